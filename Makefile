@@ -1,0 +1,56 @@
+# Two commands a new user needs: `make demo` and `make test`. Both set up .venv first.
+SHELL := /bin/bash
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+EXTRAS ?= llm,trainer,dev
+
+.PHONY: demo test lint bench bench-heuristic bench-recommend compose-tool clean help
+
+help:
+	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
+	@echo "make test   - run the whole test suite"
+	@echo "make lint   - ruff and mypy"
+	@echo "make bench  - run the benchmarks of benchmarks/ (results go to BENCHMARKS.md by hand)"
+
+$(STAMP): pyproject.toml
+	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# torch first, exactly this version: it is the CPU build that lies on this machine's disk.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
+	touch $(STAMP)
+
+# docker-compose (Debian's package) validates docker-compose.yml in the tests; no engine needed.
+compose-tool:
+	@command -v docker-compose >/dev/null 2>&1 || { \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+	    echo "installing Debian's docker-compose to validate docker-compose.yml"; \
+	    (apt-get install -y -qq docker-compose >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq docker-compose >/dev/null 2>&1)) || \
+	    echo "could not install docker-compose; the compose test will say so"; \
+	  else echo "docker-compose missing and cannot be installed here; the compose test will say so"; fi; }
+
+test: $(STAMP) compose-tool
+	$(BIN)/python -m pytest
+
+demo: $(STAMP)
+	$(BIN)/python -m oracle_service.demo
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
+
+bench: bench-heuristic bench-recommend
+
+bench-heuristic: $(STAMP)
+	$(BIN)/python -m benchmarks.heuristic_driver
+
+bench-recommend: $(STAMP)
+	$(BIN)/python -m benchmarks.recommend_throughput
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache demo-output

@@ -1,0 +1,57 @@
+"""Exceptions of the oracle service.
+
+::
+
+    OracleError
+    ├── BackendUnavailable      no link of the answer chain could answer (HTTP 503)
+    ├── BudgetExhausted         the shared LLM budget cannot cover a call (the link passes)
+    ├── ConfigError             a bad setting or chain (HTTP 422 on PUT /backend)
+    └── LLMError                a failed LLM call; the link passes with ``fallback: true``
+        ├── LLMTimeout
+        ├── LLMRateLimited
+        └── UnparsableAnswer    the answer names no action in the required format
+
+Domain code raises these; ``oracle_service.app`` maps the few that reach HTTP to status codes.
+"""
+
+from __future__ import annotations
+
+
+class OracleError(Exception):
+    """Base class of every error the oracle raises on purpose."""
+
+
+class BackendUnavailable(OracleError):
+    def __init__(self, message: str, retry_after: float = 1.0) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after
+
+
+class BudgetExhausted(OracleError):
+    pass
+
+
+class ConfigError(OracleError, ValueError):
+    pass
+
+
+class LLMError(OracleError):
+    pass
+
+
+class LLMTimeout(LLMError):
+    pass
+
+
+class LLMRateLimited(LLMError):
+    def __init__(self, message: str, retry_after: float | None = None) -> None:
+        super().__init__(message)
+        self.retry_after = retry_after
+
+
+class UnparsableAnswer(LLMError, ValueError):
+    """The LLM's text names no action in the ``Final decision: <action>`` format."""
+
+    def __init__(self, message: str, text: str = "") -> None:
+        super().__init__(message)
+        self.text = text

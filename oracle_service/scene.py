@@ -1,0 +1,201 @@
+"""Observation → Scene: what a driver sees, in the terms the prompt and the heuristic use.
+
+A :class:`Scene` holds the ego vehicle's lane and speed and, for every lane of the road, the
+nearest vehicle ahead (the *leader*) and behind (the *follower*) with the bumper-to-bumper gap,
+the relative speed, the time headway and the time to collision. It also keeps every observed
+vehicle with its closest point of approach, which the roundabout logic needs.
+
+Geometry. On the highway the road runs along +x, so longitudinal offsets are ``dx`` and lanes
+come from ``y`` (lane *i* is centred on ``y = 4 i``; lane 0 is the leftmost). On the roundabout
+the observation carries absolute ring positions whose lanes cannot be read off ``y``, so the
+lanes are given with the request and offsets are projected on the ego's heading.
+
+Conventions: distances in metres, speeds in m/s, times in seconds; ``math.inf`` where a time
+does not apply (nobody closing in, nobody there).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from oracle_service.schemas import LANE_WIDTH, Observation, lane_of_y
+
+VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
+CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
+INF = math.inf
+
+
+@dataclass(frozen=True, slots=True)
+class Vehicle:
+    """Another road user, relative to the ego vehicle."""
+
+    row: int  # row of the observation it came from
+    lane: int
+    dx: float  # [m] longitudinal offset, + ahead of the ego
+    dy: float  # [m] lateral offset, + towards higher lane indices (to the right)
+    dvx: float  # [m/s] longitudinal speed minus the ego's
+    dvy: float  # [m/s] lateral speed minus the ego's
+    speed: float  # [m/s] its own speed
+    cpa_time: float  # [s] time of closest approach in [0, CPA_HORIZON] at constant velocities
+    cpa_distance: float  # [m] centre distance at that time
+
+    @property
+    def distance(self) -> float:
+        """[m] current centre-to-centre distance."""
+        return math.hypot(self.dx, self.dy)
+
+
+@dataclass(frozen=True, slots=True)
+class Gap:
+    """The nearest vehicle ahead of or behind the ego in one lane."""
+
+    row: int
+    gap: float  # [m] bumper-to-bumper, negative when overlapping
+    relative_speed: float  # [m/s] its speed minus the ego's (+: leader pulls away / follower gains)
+    time_headway: float  # [s] gap over the speed of whoever is behind; inf at standstill
+    ttc: float  # [s] time to collision at constant speeds; inf when not closing
+
+
+@dataclass(frozen=True, slots=True)
+class LaneView:
+    index: int
+    leader: Gap | None
+    follower: Gap | None
+    ahead: int  # number of observed vehicles ahead in this lane
+    behind: int
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    env: str
+    lanes_count: int
+    ego_lane: int
+    ego_speed: float  # [m/s]
+    ego_heading: float  # [rad] 0 along +x
+    ego_position: tuple[float, float]  # [m] absolute
+    last_action: str | None
+    lanes: tuple[LaneView, ...]  # one per lane index, 0..lanes_count-1
+    vehicles: tuple[Vehicle, ...] = field(default=())
+
+    @property
+    def current(self) -> LaneView:
+        return self.lanes[self.ego_lane]
+
+    @property
+    def left(self) -> LaneView | None:
+        """The lane LANE_LEFT would move to, or None at the left edge."""
+        return self.lanes[self.ego_lane - 1] if self.ego_lane > 0 else None
+
+    @property
+    def right(self) -> LaneView | None:
+        """The lane LANE_RIGHT would move to, or None at the right edge."""
+        return self.lanes[self.ego_lane + 1] if self.ego_lane + 1 < self.lanes_count else None
+
+    def lane(self, index: int) -> LaneView | None:
+        return self.lanes[index] if 0 <= index < self.lanes_count else None
+
+
+def _gap(vehicle: Vehicle, ego_speed: float, ahead: bool) -> Gap:
+    gap = abs(vehicle.dx) - VEHICLE_LENGTH
+    behind_speed = ego_speed if ahead else vehicle.speed
+    closing = -vehicle.dvx if ahead else vehicle.dvx
+    headway = gap / behind_speed if behind_speed > 1e-6 else INF
+    ttc = max(gap, 0.0) / closing if closing > 1e-6 else INF
+    return Gap(
+        row=vehicle.row,
+        gap=gap,
+        relative_speed=vehicle.dvx,
+        time_headway=max(headway, 0.0),
+        ttc=ttc,
+    )
+
+
+def _cpa(dx: float, dy: float, dvx: float, dvy: float) -> tuple[float, float]:
+    speed2 = dvx * dvx + dvy * dvy
+    t = 0.0 if speed2 < 1e-9 else -(dx * dvx + dy * dvy) / speed2
+    t = min(max(t, 0.0), CPA_HORIZON)
+    return t, math.hypot(dx + dvx * t, dy + dvy * t)
+
+
+def analyse(obs: Observation) -> Scene:
+    """Build the :class:`Scene` of a validated observation."""
+    rows: Sequence[Sequence[float]] = obs.kinematics
+    lanes_count = obs.road_lanes
+    _, ego_x, ego_y, ego_vx, ego_vy = rows[0]
+    ego_speed = math.hypot(ego_vx, ego_vy)
+    ego_heading = math.atan2(ego_vy, ego_vx) if ego_speed > 1e-6 else 0.0
+    given = obs.vehicle_lanes
+    highway = obs.env == "highway"
+
+    if given is not None:
+        ego_lane = given[0]
+    elif obs.ego_lane is not None:
+        ego_lane = obs.ego_lane
+    else:
+        ego_lane = lane_of_y(ego_y)
+    ego_lane = min(max(ego_lane, 0), lanes_count - 1)
+
+    if highway:
+        cos_h, sin_h = 1.0, 0.0  # the road axis, not the ego's (momentary) heading
+    else:
+        cos_h, sin_h = math.cos(ego_heading), math.sin(ego_heading)
+
+    vehicles: list[Vehicle] = []
+    for i in range(1, len(rows)):
+        presence, x, y, vx, vy = rows[i]
+        if presence != 1.0:
+            continue
+        if given is not None and given[i] >= 0:
+            lane = given[i]
+        else:
+            lane = min(max(lane_of_y(ego_y + y), 0), lanes_count - 1)
+        # Rotate the relative state into the ego frame (identity on the highway).
+        dx = x * cos_h + y * sin_h
+        dy = -x * sin_h + y * cos_h
+        dvx = vx * cos_h + vy * sin_h
+        dvy = -vx * sin_h + vy * cos_h
+        cpa_t, cpa_d = _cpa(x, y, vx, vy)
+        vehicles.append(
+            Vehicle(
+                row=i,
+                lane=lane,
+                dx=dx,
+                dy=dy,
+                dvx=dvx,
+                dvy=dvy,
+                speed=math.hypot(ego_vx + vx, ego_vy + vy),
+                cpa_time=cpa_t,
+                cpa_distance=cpa_d,
+            )
+        )
+
+    views = []
+    for lane in range(lanes_count):
+        in_lane = [v for v in vehicles if v.lane == lane]
+        ahead = [v for v in in_lane if v.dx >= 0.0]
+        behind = [v for v in in_lane if v.dx < 0.0]
+        leader = min(ahead, key=lambda v: v.dx, default=None)
+        follower = max(behind, key=lambda v: v.dx, default=None)
+        views.append(
+            LaneView(
+                index=lane,
+                leader=_gap(leader, ego_speed, ahead=True) if leader else None,
+                follower=_gap(follower, ego_speed, ahead=False) if follower else None,
+                ahead=len(ahead),
+                behind=len(behind),
+            )
+        )
+
+    return Scene(
+        env=obs.env,
+        lanes_count=lanes_count,
+        ego_lane=ego_lane,
+        ego_speed=ego_speed,
+        ego_heading=ego_heading,
+        ego_position=(ego_x, ego_y),
+        last_action=obs.last_action,
+        lanes=tuple(views),
+        vehicles=tuple(vehicles),
+    )

@@ -1,0 +1,270 @@
+"""The v1 wire contract of the reward oracle (see DESIGN.md, "Wire contract").
+
+Every model here is strict: unknown fields are refused, numbers must be finite, lanes must agree
+with each other and with the lateral positions. A request that breaks one of these rules is
+answered with 422 and a message naming the field and the reason.
+
+Trainers import this module (and only this module) from ``oracle_service``; it depends on
+pydantic alone.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum, StrEnum
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+LANE_WIDTH = 4.0  # [m] highway-env's AbstractLane.DEFAULT_WIDTH
+MAX_ROWS = 15  # rows of a kinematics observation (ego first)
+ROW_WIDTH = 5  # presence, x, y, vx, vy
+MAX_ABS_VALUE = 1.0e5  # [m] or [m/s]; anything larger is not a highway-env observation
+MAX_LANES = 10
+MAX_BATCH = 1024
+DEFAULT_LANES = {"highway": 4, "roundabout": 2}
+# A vehicle may sit this far beyond the edge of its lane's 4 m band before its stated lane is
+# called inconsistent (vehicles straddle the line while they change lanes).
+LANE_TOLERANCE = 0.5  # [m]
+
+
+class Action(IntEnum):
+    """highway-env's DiscreteMetaAction indices."""
+
+    LANE_LEFT = 0
+    IDLE = 1
+    LANE_RIGHT = 2
+    FASTER = 3
+    SLOWER = 4
+
+
+ActionName = Literal["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"]
+EnvName = Literal["highway", "roundabout"]
+PromptVariant = Literal["full", "no_verification", "minimal"]
+PROMPT_VARIANTS: tuple[str, ...] = ("full", "no_verification", "minimal")
+LinkName = Literal["cache", "surrogate", "claude", "openai", "heuristic"]
+LINK_NAMES: tuple[str, ...] = ("cache", "surrogate", "claude", "openai", "heuristic")
+Source = LinkName
+
+
+class EnvKind(StrEnum):
+    HIGHWAY = "highway"
+    ROUNDABOUT = "roundabout"
+
+
+def lane_of_y(y: float) -> int:
+    """The highway lane whose centre line is nearest to the absolute lateral position ``y``."""
+    return int(math.floor(y / LANE_WIDTH + 0.5))
+
+
+Row = Annotated[
+    list[Annotated[float, Field(allow_inf_nan=False)]],
+    Field(min_length=ROW_WIDTH, max_length=ROW_WIDTH),
+]
+
+
+class Observation(BaseModel):
+    """One highway-env Kinematics observation and the context the prompt needs.
+
+    ``kinematics`` is what highway-env's ``Kinematics`` observer returns with
+    ``features=["presence", "x", "y", "vx", "vy"]``, ``normalize=False``, ``absolute=False``:
+    row 0 is the ego vehicle in absolute metres and m/s, the other rows are relative to it.
+    Rows whose presence is 0 are padding and are ignored.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    env: EnvName = Field(description='"highway" or "roundabout"')
+    kinematics: list[Row] = Field(
+        min_length=1,
+        max_length=MAX_ROWS,
+        description="1..15 rows of [presence, x, y, vx, vy]; row 0 is the ego vehicle",
+    )
+    lanes_count: int | None = Field(
+        default=None, ge=1, le=MAX_LANES, description="lanes on the road (highway default 4)"
+    )
+    ego_lane: int | None = Field(
+        default=None, ge=0, lt=MAX_LANES, description="ego lane index, 0 = leftmost"
+    )
+    vehicle_lanes: list[int] | None = Field(
+        default=None,
+        max_length=MAX_ROWS,
+        description="lane index of every row (ego first); required for roundabout",
+    )
+    last_action: ActionName | None = Field(default=None, description="the agent's last action")
+    prompt: PromptVariant = Field(default="full", description="prompt variant")
+
+    @field_validator("kinematics")
+    @classmethod
+    def _check_rows(cls, rows: list[list[float]]) -> list[list[float]]:
+        for i, row in enumerate(rows):
+            presence = row[0]
+            if presence not in (0.0, 1.0):
+                raise ValueError(f"row {i}: presence must be 0 or 1, got {presence!r}")
+            for j, value in enumerate(row):
+                if abs(value) > MAX_ABS_VALUE:
+                    raise ValueError(
+                        f"row {i} column {j}: |{value!r}| exceeds {MAX_ABS_VALUE:g}"
+                    )
+        if rows[0][0] != 1.0:
+            raise ValueError("row 0 is the ego vehicle and must have presence 1")
+        return rows
+
+    @model_validator(mode="after")
+    def _check_lanes(self) -> Observation:
+        lanes = self.lanes_count if self.lanes_count is not None else DEFAULT_LANES[self.env]
+        rows = self.kinematics
+        if self.env == "roundabout":
+            missing = [
+                name for name in ("ego_lane", "vehicle_lanes") if getattr(self, name) is None
+            ]
+            if missing:
+                raise ValueError(
+                    f"{' and '.join(missing)} required for env 'roundabout' (lanes cannot be "
+                    "derived from positions on a ring)"
+                )
+        if self.ego_lane is not None and self.ego_lane >= lanes:
+            raise ValueError(f"ego_lane {self.ego_lane} is not below lanes_count {lanes}")
+        if self.vehicle_lanes is not None:
+            if len(self.vehicle_lanes) != len(rows):
+                raise ValueError(
+                    f"vehicle_lanes has {len(self.vehicle_lanes)} entries but kinematics has "
+                    f"{len(rows)} rows; give one lane per row, ego first"
+                )
+            for i, lane in enumerate(self.vehicle_lanes):
+                # -1 marks a padding row (presence 0) whose lane is unknown.
+                if not -1 <= lane < lanes or (lane == -1 and rows[i][0] == 1.0):
+                    raise ValueError(
+                        f"vehicle_lanes[{i}] = {lane} is not a lane of a {lanes}-lane road"
+                    )
+            if self.ego_lane is not None and self.vehicle_lanes[0] != self.ego_lane:
+                raise ValueError(
+                    f"ego_lane {self.ego_lane} disagrees with vehicle_lanes[0] "
+                    f"{self.vehicle_lanes[0]}"
+                )
+        if self.env == "highway":
+            self._check_highway_lanes(lanes)
+        return self
+
+    def _check_highway_lanes(self, lanes: int) -> None:
+        rows = self.kinematics
+        ego_y = rows[0][2]
+        half = LANE_WIDTH / 2 + LANE_TOLERANCE
+        stated = list(self.vehicle_lanes) if self.vehicle_lanes is not None else None
+        if stated is None and self.ego_lane is not None:
+            stated = [self.ego_lane] + [-1] * (len(rows) - 1)
+        for i, row in enumerate(rows):
+            if row[0] != 1.0:
+                continue
+            y = row[2] if i == 0 else ego_y + row[2]
+            what = "ego" if i == 0 else f"row {i}"
+            if not -half <= y <= (lanes - 1) * LANE_WIDTH + half:
+                raise ValueError(
+                    f"kinematics: {what} at y = {y:g} m is off a {lanes}-lane road "
+                    f"(lane centres at 0..{(lanes - 1) * LANE_WIDTH:g} m, {LANE_WIDTH:g} m apart)"
+                )
+            if stated is not None and stated[i] >= 0 and abs(y - stated[i] * LANE_WIDTH) > half:
+                raise ValueError(
+                    f"{'ego_lane' if i == 0 else f'vehicle_lanes[{i}]'} = {stated[i]} disagrees "
+                    f"with {what} at y = {y:g} m (lane {lane_of_y(y)}; lanes are "
+                    f"{LANE_WIDTH:g} m wide)"
+                )
+
+    @property
+    def road_lanes(self) -> int:
+        """``lanes_count`` with the env's default filled in."""
+        return self.lanes_count if self.lanes_count is not None else DEFAULT_LANES[self.env]
+
+
+class Recommendation(BaseModel):
+    """The oracle's answer for one observation."""
+
+    action: int = Field(ge=0, le=4, description="DiscreteMetaAction index")
+    label: ActionName
+    source: Source = Field(description="the link of the answer chain that answered")
+    confidence: float = Field(ge=0.0, le=1.0)
+    prompt_id: str = Field(description="sha256 of model, prompt variant and prompt text")
+    latency_ms: float = Field(ge=0.0, description="time spent answering inside the service")
+    rationale: str | None = Field(default=None, description="the answerer's reasoning, if any")
+    fallback: bool = Field(
+        default=False, description="true when an earlier link failed and a later one answered"
+    )
+
+
+def _batch_items_within_limit(value: Any) -> Any:
+    """Reject an oversized batch before its items are validated (it becomes a 413)."""
+    if isinstance(value, dict):
+        items = value.get("items")
+        if isinstance(items, list) and len(items) > MAX_BATCH:
+            raise BatchTooLarge(len(items))
+    return value
+
+
+class BatchTooLarge(Exception):
+    """A batch with more than ``MAX_BATCH`` items; not a ValueError, so pydantic lets it through."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__(f"batch of {size} items exceeds the limit of {MAX_BATCH}")
+        self.size = size
+
+
+class BatchRequest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    items: list[Observation] = Field(min_length=1, max_length=MAX_BATCH)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _limit(cls, value: Any) -> Any:
+        return _batch_items_within_limit(value)
+
+
+class BatchResponse(BaseModel):
+    items: list[Recommendation]
+
+
+class PromptResponse(BaseModel):
+    system: str = Field(description="the static part: basic info, task and rules")
+    user: str = Field(description="scene description and safety verification")
+    variant: PromptVariant
+    model: str = Field(description="the model the prompt_id was computed for")
+    prompt_id: str
+
+
+class LinkStatus(BaseModel):
+    available: bool
+    detail: str
+
+
+class BackendConfig(BaseModel):
+    """The answer chain and the surrogate's confidence threshold, as ``PUT /backend`` takes them."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    chain: list[LinkName] = Field(min_length=1, max_length=len(LINK_NAMES))
+    surrogate_min_confidence: float = Field(default=0.9, ge=0.0, le=1.0)
+
+    @field_validator("chain")
+    @classmethod
+    def _unique(cls, chain: list[str]) -> list[str]:
+        seen = set()
+        for name in chain:
+            if name in seen:
+                raise ValueError(f"link {name!r} appears twice in the chain")
+            seen.add(name)
+        return chain
+
+
+class BackendState(BackendConfig):
+    links: dict[str, LinkStatus] = Field(description="every known link and whether it can answer")
+
+
+class Health(BaseModel):
+    status: Literal["ok"] = "ok"
+    version: str
+
+
+class Ready(BaseModel):
+    ready: bool
+    chain: list[str]
+    links: dict[str, LinkStatus]

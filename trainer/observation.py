@@ -1,0 +1,93 @@
+"""Build wire-contract observations (``oracle_service.schemas.Observation``) from a highway-env env.
+
+The agent may learn from any observation; the oracle is always asked with the contract's own:
+highway-env's ``Kinematics`` observer with ``features=["presence","x","y","vx","vy"]``,
+``normalize=False``, ``absolute=False``, vehicles behind included, plus the lane of every row
+(which the roundabout needs, since ring positions do not tell lanes).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from highway_env.envs.common.observation import KinematicObservation
+
+from oracle_service.schemas import ActionName
+
+ORACLE_ROWS = 15  # the contract's maximum: ego + 14 nearest vehicles
+FEATURES = ["presence", "x", "y", "vx", "vy"]
+ACTION_NAMES: tuple[ActionName, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+
+
+class OracleObserver:
+    """A second, unnormalized Kinematics observer bound to one env, producing request bodies."""
+
+    def __init__(self, env: Any, rows: int = ORACLE_ROWS) -> None:
+        if not 1 <= rows <= ORACLE_ROWS:
+            raise ValueError(f"rows must be in 1..{ORACLE_ROWS}, got {rows}")
+        self.env = env.unwrapped
+        self.rows = rows
+        self.env_name = _env_name(self.env)
+        self._observer = KinematicObservation(
+            self.env,
+            features=FEATURES,
+            vehicles_count=rows,
+            normalize=False,
+            absolute=False,
+            clip=False,
+            see_behind=True,
+            order="sorted",
+        )
+
+    def _observed_vehicles(self) -> list[Any]:
+        # The same call, with the same arguments, that KinematicObservation.observe makes, so
+        # the list lines up with rows 1.. of the observation.
+        obs = self._observer
+        close = self.env.road.close_objects_to(
+            obs.observer_vehicle,
+            self.env.PERCEPTION_DISTANCE,
+            count=obs.vehicles_count - 1,
+            see_behind=obs.see_behind,
+            sort=obs.order == "sorted",
+            vehicles_only=not obs.include_obstacles,
+        )
+        return list(close[-obs.vehicles_count + 1 :]) if close else []
+
+    def lanes(self) -> list[int]:
+        """highway-env's own lane index of every row, ego first; -1 for padding rows."""
+        ego = self.env.vehicle
+        lanes = [int(ego.lane_index[2])]
+        lanes += [int(v.lane_index[2]) for v in self._observed_vehicles()]
+        return lanes + [-1] * (self.rows - len(lanes))
+
+    def observe(self, last_action: int | str | None = None) -> dict[str, Any]:
+        """The JSON body of a ``POST /recommend`` for the env's current state."""
+        kinematics = self._observer.observe().astype(float).tolist()
+        lanes = self.lanes()
+        body: dict[str, Any] = {
+            "env": self.env_name,
+            "kinematics": kinematics,
+            "lanes_count": _lanes_count(self.env),
+            "ego_lane": lanes[0],
+            "vehicle_lanes": lanes,
+        }
+        if last_action is not None:
+            body["last_action"] = (
+                ACTION_NAMES[int(last_action)] if not isinstance(last_action, str) else last_action
+            )
+        return body
+
+
+def _env_name(env: Any) -> str:
+    name = type(env).__name__.lower()
+    if "roundabout" in name:
+        return "roundabout"
+    if "highway" in name:
+        return "highway"
+    raise ValueError(f"no oracle prompt for env {type(env).__name__}; use highway or roundabout")
+
+
+def _lanes_count(env: Any) -> int:
+    if _env_name(env) == "roundabout":
+        return 2
+    return int(env.config["lanes_count"])
