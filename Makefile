@@ -37,7 +37,7 @@ test: $(STAMP) compose-tool
 	$(BIN)/python -m pytest
 
 demo: $(STAMP)
-	$(BIN)/python -m oracle_service.demo
+	$(BIN)/python -m trainer.demo
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

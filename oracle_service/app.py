@@ -1,0 +1,121 @@
+"""The HTTP application: ``create_app(settings) -> FastAPI``.
+
+Heavy resources (the cache, the links and their clients) are created in the lifespan and kept
+on ``app.state``; routes reach them through :mod:`oracle_service.deps`. Domain errors are mapped
+to status codes here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from oracle_service import __version__
+from oracle_service.backends.base import Link
+from oracle_service.backends.cache import AnswerCache, CacheLink
+from oracle_service.backends.heuristic import HeuristicLink
+from oracle_service.backends.unavailable import UnavailableLink
+from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.metrics import Metrics
+from oracle_service.middleware import ServiceMiddleware
+from oracle_service.routers import backend, health, prompt, recommend
+from oracle_service.schemas import BatchTooLarge
+from oracle_service.settings import Settings, get_settings
+
+log = logging.getLogger(__name__)
+
+
+def build_links(settings: Settings, cache: AnswerCache) -> dict[str, Link]:
+    """One link object per known name; those not built yet report themselves unavailable."""
+    return {
+        "cache": CacheLink(cache),
+        "surrogate": UnavailableLink(
+            "surrogate",
+            "no surrogate model yet (the surrogate classifier arrives with issue 5)",
+            teacher=False,
+        ),
+        "claude": UnavailableLink(
+            "claude",
+            "the Claude link is not built yet (issue 3)",
+            model=f"claude:{settings.claude_model}",
+        ),
+        "openai": UnavailableLink(
+            "openai",
+            "the OpenAI-compatible link is not built yet (issue 3)",
+            model=f"openai:{settings.openai_model}",
+        ),
+        "heuristic": HeuristicLink(),
+    }
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The oracle service. ``settings`` defaults to :func:`get_settings` (the environment)."""
+    settings = settings or get_settings()
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cache = AnswerCache(settings.cache_dir, memory_entries=settings.memory_cache_entries)
+        links = build_links(settings, cache)
+        config = ChainConfig(
+            chain=tuple(settings.initial_chain),
+            surrogate_min_confidence=settings.surrogate_min_confidence,
+        )
+        chain = AnswerChain(links, config, metrics, cache=cache if cache.available else None)
+        app.state.chain = chain
+        for name in config.chain:
+            status = links[name].status()
+            log.info(
+                "link %-9s %s: %s",
+                name,
+                "ready" if status.available else "UNAVAILABLE",
+                status.detail,
+            )
+        try:
+            yield
+        finally:
+            await chain.aclose()
+
+    app = FastAPI(
+        title="Reward oracle",
+        version=__version__,
+        summary="highway-env observations → the action a careful human driver would take",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.metrics = metrics
+    app.dependency_overrides[get_settings] = lambda: settings
+    for module in (recommend, prompt, backend, health):
+        app.include_router(module.router)
+    app.add_middleware(
+        ServiceMiddleware, max_body_bytes=settings.max_body_bytes, metrics=metrics
+    )
+
+    @app.exception_handler(BackendUnavailable)
+    async def _unavailable(request: Request, exc: BackendUnavailable) -> JSONResponse:
+        return JSONResponse(
+            {"detail": str(exc)},
+            status_code=503,
+            headers={"Retry-After": str(max(1, round(exc.retry_after)))},
+        )
+
+    @app.exception_handler(BatchTooLarge)
+    async def _too_large(request: Request, exc: BatchTooLarge) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=413)
+
+    @app.exception_handler(ConfigError)
+    async def _config(request: Request, exc: ConfigError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=422)
+
+    return app
+
+
+def _uvicorn_factory() -> Any:
+    """``uvicorn oracle_service.app:_uvicorn_factory --factory``."""
+    return create_app()

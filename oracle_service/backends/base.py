@@ -1,0 +1,67 @@
+"""What every link of the answer chain has in common."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar
+
+from oracle_service.schemas import Action, LinkStatus, Observation
+
+if TYPE_CHECKING:
+    from oracle_service.prompts import Prompt
+    from oracle_service.scene import Scene
+
+
+@dataclass(slots=True)
+class Query:
+    """One observation on its way down the chain, with what links derive from it."""
+
+    observation: Observation
+    scene: Scene
+    prompt: Prompt
+    teacher_model: str  # the model whose answers the cache serves for this chain
+    prompt_id: str  # prompt_id(teacher_model, prompt)
+    surrogate_min_confidence: float = 0.9
+
+
+@dataclass(frozen=True, slots=True)
+class Answer:
+    action: Action
+    confidence: float = 1.0
+    rationale: str | None = None
+    source: str = ""  # set by the chain: the link that answered
+    model: str = ""  # the model behind the answer (cached answers keep their origin's)
+
+
+@dataclass(slots=True)
+class Pass:
+    """Why a link did not answer; ``failed`` marks a fault (it sets ``fallback`` on the answer)."""
+
+    reason: str
+    failed: bool = False
+    detail: str = field(default="")
+
+
+class Link(ABC):
+    """A link of the answer chain."""
+
+    name: ClassVar[str]
+    #: Whether this link's answers are the teacher's (stored in the cache under its model).
+    teacher: ClassVar[bool] = False
+
+    @property
+    def model(self) -> str:
+        """The model identity that enters the cache key of this link's answers."""
+        return self.name
+
+    @abstractmethod
+    def status(self) -> LinkStatus:
+        """Whether the link can answer at all, and a human-readable detail."""
+
+    @abstractmethod
+    async def answer(self, query: Query) -> Answer | Pass:
+        """Answer the query or say why not."""
+
+    async def aclose(self) -> None:  # noqa: B027 - most links hold nothing
+        """Release what the link holds (clients, files)."""

@@ -1,0 +1,139 @@
+"""The ``cache`` link: answers it has seen before, kept on disk.
+
+The store is a :class:`diskcache.Cache` (SQLite underneath), which is persistent across
+restarts and safe to share between processes. Keys are prompt ids
+(``sha256(model, variant, text)``), so an answer is only ever served for the exact prompt and
+model that produced it. A small in-process LRU sits in front of the disk: entries never change
+once written (one prompt, one answer), so the copy cannot go stale.
+
+A cache directory that cannot be opened (missing and not creatable, read-only, corrupt) is
+logged and the link reports itself unavailable: the service still starts and answers without it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.schemas import Action, LinkStatus
+
+log = logging.getLogger(__name__)
+
+
+class AnswerCache:
+    """prompt_id → answer, on disk with a bounded in-memory front."""
+
+    def __init__(self, directory: Path, memory_entries: int = 65536) -> None:
+        self.directory = Path(directory)
+        self.memory_entries = memory_entries
+        self._memory: OrderedDict[str, Answer] = OrderedDict()
+        self._disk: Any = None
+        self.error: str | None = None
+        self.hits = 0
+        self.misses = 0
+        try:
+            import diskcache
+
+            self.directory.mkdir(parents=True, exist_ok=True)
+            disk = diskcache.Cache(str(self.directory), eviction_policy="none")
+            # A write proves the directory is usable (read-only mounts open fine, then fail).
+            disk.set("__probe__", time.time())
+            self._disk = disk
+        except Exception as exc:  # any failure here must not stop the service
+            self.error = f"cache directory {self.directory} unusable: {type(exc).__name__}: {exc}"
+            log.error("%s; answering without the cache", self.error)
+
+    @property
+    def available(self) -> bool:
+        return self._disk is not None
+
+    def __len__(self) -> int:
+        if self._disk is None:
+            return 0
+        return max(len(self._disk) - 1, 0)  # minus the probe key
+
+    def get(self, key: str) -> Answer | None:
+        answer = self._memory.get(key)
+        if answer is not None:
+            self._memory.move_to_end(key)
+            return answer
+        if self._disk is None:
+            return None
+        try:
+            record = self._disk.get(key)
+        except Exception as exc:
+            log.warning("cache read failed for %s: %s", key, exc)
+            return None
+        if record is None:
+            return None
+        try:
+            answer = Answer(
+                action=Action(record["action"]),
+                confidence=float(record["confidence"]),
+                rationale=record.get("rationale"),
+                source=str(record.get("source", "")),
+                model=str(record.get("model", "")),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            log.warning("ignoring malformed cache entry %s: %s", key, exc)
+            return None
+        self._remember(key, answer)
+        return answer
+
+    def set(self, key: str, answer: Answer) -> None:
+        self._remember(key, answer)
+        if self._disk is None:
+            return
+        record = {
+            "action": int(answer.action),
+            "confidence": answer.confidence,
+            "rationale": answer.rationale,
+            "source": answer.source,
+            "model": answer.model,
+            "created": time.time(),
+        }
+        try:
+            self._disk.set(key, record)
+        except Exception as exc:
+            log.warning("cache write failed for %s: %s", key, exc)
+
+    def _remember(self, key: str, answer: Answer) -> None:
+        if self.memory_entries <= 0:
+            return
+        self._memory[key] = answer
+        self._memory.move_to_end(key)
+        while len(self._memory) > self.memory_entries:
+            self._memory.popitem(last=False)
+
+    def close(self) -> None:
+        if self._disk is not None:
+            self._disk.close()
+
+
+class CacheLink(Link):
+    name = "cache"
+
+    def __init__(self, store: AnswerCache) -> None:
+        self.store = store
+
+    def status(self) -> LinkStatus:
+        if not self.store.available:
+            return LinkStatus(available=False, detail=self.store.error or "no cache")
+        return LinkStatus(
+            available=True, detail=f"diskcache at {self.store.directory}, {len(self.store)} entries"
+        )
+
+    async def answer(self, query: Query) -> Answer | Pass:
+        answer = self.store.get(query.prompt_id)
+        if answer is None:
+            self.store.misses += 1
+            return Pass(reason="miss")
+        self.store.hits += 1
+        return answer
+
+    async def aclose(self) -> None:
+        self.store.close()

@@ -1,0 +1,30 @@
+"""The ``heuristic`` link: the rule-based careful driver of :mod:`oracle_service.heuristic`.
+
+It always answers, so it ends the default chain, and offline it stands in for the LLM.
+"""
+
+from __future__ import annotations
+
+from oracle_service import heuristic
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.schemas import LinkStatus
+
+# Part of the cache key: bump it whenever the driver's rules change, so that answers cached
+# under the old rules are not served for the new ones.
+MODEL = "heuristic-v1"
+
+
+class HeuristicLink(Link):
+    name = "heuristic"
+    teacher = True
+
+    @property
+    def model(self) -> str:
+        return MODEL
+
+    def status(self) -> LinkStatus:
+        return LinkStatus(available=True, detail=f"rule-based driver ({MODEL})")
+
+    async def answer(self, query: Query) -> Answer | Pass:
+        decision = heuristic.decide(query.scene)
+        return Answer(action=decision.action, confidence=1.0, rationale=decision.reason)

@@ -1,0 +1,30 @@
+"""A link that is named in the chain but cannot answer (not configured or not built yet)."""
+
+from __future__ import annotations
+
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.schemas import LinkStatus
+
+
+class UnavailableLink(Link):
+    """Always passes, saying why; a chain that names it falls through to the next link."""
+
+    def __init__(self, name: str, why: str, model: str | None = None, teacher: bool = True) -> None:
+        self._name = name
+        self.teacher = teacher  # type: ignore[misc]
+        self._why = why
+        self._model = model or name
+
+    @property
+    def name(self) -> str:  # type: ignore[override]
+        return self._name
+
+    @property
+    def model(self) -> str:
+        return self._model
+
+    def status(self) -> LinkStatus:
+        return LinkStatus(available=False, detail=self._why)
+
+    async def answer(self, query: Query) -> Answer | Pass:
+        return Pass(reason="unavailable", failed=True, detail=self._why)

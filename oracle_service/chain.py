@@ -1,0 +1,167 @@
+"""The answer chain: observation → Scene → prompt → the first link that answers.
+
+The chain's configuration (which links, in which order, and the surrogate's threshold) is one
+immutable :class:`ChainConfig`; ``PUT /backend`` replaces it with a single reference swap, and
+every request reads it once at its start, so a request never sees half of an old chain and
+half of a new one.
+
+Cache keys. The cache serves the answers of the chain's *teacher*: the first link after the
+cache whose answers are worth keeping (an LLM, or the heuristic), preferring one that is
+available. Every teacher answer is stored under ``prompt_id(model, prompt)`` of the model that
+gave it, so a fallback answer (say the heuristic's while the LLM's budget is spent) is never
+served later as if the LLM had said it.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.backends.cache import AnswerCache
+from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.metrics import Metrics
+from oracle_service.prompts import Prompt, build_prompt, prompt_id
+from oracle_service.scene import analyse
+from oracle_service.schemas import LINK_NAMES, Observation, Recommendation
+
+log = logging.getLogger(__name__)
+
+FALLBACK_MODEL = "heuristic"  # cache key model when a chain names no teacher at all
+
+
+@dataclass(frozen=True, slots=True)
+class ChainConfig:
+    chain: tuple[str, ...]
+    surrogate_min_confidence: float = 0.9
+
+    def __post_init__(self) -> None:
+        if not self.chain:
+            raise ConfigError("the answer chain is empty; name at least one link")
+        unknown = [name for name in self.chain if name not in LINK_NAMES]
+        if unknown:
+            raise ConfigError(f"unknown link(s) {unknown}; known: {', '.join(LINK_NAMES)}")
+        if len(set(self.chain)) != len(self.chain):
+            raise ConfigError(f"a link appears twice in the chain {list(self.chain)}")
+        if not 0.0 <= self.surrogate_min_confidence <= 1.0:
+            raise ConfigError(
+                f"surrogate_min_confidence must be in [0, 1], got {self.surrogate_min_confidence}"
+            )
+
+
+class AnswerChain:
+    """Walks the configured links for each observation and records what happened."""
+
+    def __init__(
+        self,
+        links: dict[str, Link],
+        config: ChainConfig,
+        metrics: Metrics,
+        cache: AnswerCache | None = None,
+    ) -> None:
+        missing = [name for name in LINK_NAMES if name not in links]
+        if missing:
+            raise ConfigError(f"no link object for {missing}")
+        self.links = links
+        self.metrics = metrics
+        self.cache = cache
+        self._config = config
+
+    @property
+    def config(self) -> ChainConfig:
+        return self._config
+
+    def swap(self, config: ChainConfig) -> ChainConfig:
+        """Install a new configuration atomically; returns the old one."""
+        old, self._config = self._config, config
+        self.metrics.chain_swaps.inc()
+        log.info("answer chain %s -> %s", ",".join(old.chain), ",".join(config.chain))
+        return old
+
+    def teacher(self, config: ChainConfig | None = None) -> Link | None:
+        config = config or self._config
+        teachers = [self.links[name] for name in config.chain if self.links[name].teacher]
+        for link in teachers:
+            if link.status().available:
+                return link
+        return teachers[0] if teachers else None
+
+    def teacher_model(self, config: ChainConfig | None = None) -> str:
+        link = self.teacher(config)
+        return link.model if link is not None else FALLBACK_MODEL
+
+    def prompt_for(self, observation: Observation) -> tuple[Prompt, str, str]:
+        """The prompt the chain's teacher would be sent, its model and its prompt_id."""
+        prompt = build_prompt(analyse(observation), observation.prompt)
+        model = self.teacher_model()
+        return prompt, model, prompt_id(model, prompt)
+
+    async def recommend(self, observation: Observation) -> Recommendation:
+        """Answer one observation, or raise :class:`BackendUnavailable`."""
+        start = time.perf_counter()
+        config = self._config  # read once: a concurrent swap does not affect this request
+        scene = analyse(observation)
+        prompt = build_prompt(scene, observation.prompt)
+        teacher = self.teacher(config)
+        model = teacher.model if teacher is not None else FALLBACK_MODEL
+        query = Query(
+            observation=observation,
+            scene=scene,
+            prompt=prompt,
+            teacher_model=model,
+            prompt_id=prompt_id(model, prompt),
+            surrogate_min_confidence=config.surrogate_min_confidence,
+        )
+        fallback = False
+        reasons: list[str] = []
+        for name in config.chain:
+            link = self.links[name]
+            try:
+                result = await link.answer(query)
+            except Exception as exc:  # a link's fault must never fail the request
+                log.exception("link %s raised on %s", name, query.prompt_id)
+                result = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
+            if name == "cache":
+                self.metrics.cache_lookup(isinstance(result, Answer))
+            if isinstance(result, Pass):
+                self.metrics.passes.labels(name, result.reason).inc()
+                reasons.append(f"{name}: {result.reason}")
+                fallback = fallback or result.failed
+                continue
+            if link.teacher and self.cache is not None:
+                key = query.prompt_id if link.model == model else prompt_id(link.model, prompt)
+                self.cache.set(key, _stamped(result, name, link.model))
+            elapsed = time.perf_counter() - start
+            self.metrics.answers.labels(name, "true" if fallback else "false").inc()
+            self.metrics.latency.labels(name).observe(elapsed)
+            return Recommendation.model_construct(
+                action=int(result.action),
+                label=result.action.name,
+                source=name,
+                confidence=result.confidence,
+                prompt_id=query.prompt_id,
+                latency_ms=elapsed * 1000.0,
+                rationale=result.rationale,
+                fallback=fallback,
+            )
+        raise BackendUnavailable(
+            f"no link of the chain {','.join(config.chain)} could answer ({'; '.join(reasons)})"
+        )
+
+    async def aclose(self) -> None:
+        for link in self.links.values():
+            try:
+                await link.aclose()
+            except Exception:
+                log.exception("closing link %s failed", link.name)
+
+
+def _stamped(answer: Answer, source: str, model: str) -> Answer:
+    return Answer(
+        action=answer.action,
+        confidence=answer.confidence,
+        rationale=answer.rationale,
+        source=source,
+        model=model,
+    )

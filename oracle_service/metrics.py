@@ -1,0 +1,55 @@
+"""Prometheus metrics of one service instance (its own registry, so several apps can coexist)."""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+LATENCY_BUCKETS = (
+    0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0,
+    2.5, 5.0, 10.0, 30.0,
+)  # fmt: skip
+
+
+class Metrics:
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        r = self.registry
+        self.requests = Counter(
+            "oracle_http_requests", "HTTP requests by route and status", ["route", "status"],
+            registry=r,
+        )  # fmt: skip
+        self.answers = Counter(
+            "oracle_answers", "Recommendations by answering link", ["source", "fallback"],
+            registry=r,
+        )  # fmt: skip
+        self.latency = Histogram(
+            "oracle_answer_latency_seconds", "Time to answer one observation, by source",
+            ["source"], buckets=LATENCY_BUCKETS, registry=r,
+        )  # fmt: skip
+        self.cache_lookups = Counter(
+            "oracle_cache_lookups", "Cache lookups by result", ["result"], registry=r
+        )
+        self.passes = Counter(
+            "oracle_link_passes", "Times a link passed, by reason", ["link", "reason"],
+            registry=r,
+        )  # fmt: skip
+        self.cache_hit_ratio = Gauge(
+            "oracle_cache_hit_ratio", "Cache hits over cache lookups since start", registry=r
+        )
+        self.cache_hit_ratio.set_function(self._hit_ratio)
+        self.chain_swaps = Counter(
+            "oracle_chain_swaps", "Answer chain changes through PUT /backend", registry=r
+        )
+        self._hit = self.cache_lookups.labels("hit")
+        self._miss = self.cache_lookups.labels("miss")
+
+    def _hit_ratio(self) -> float:
+        hits = self._hit._value.get()
+        total = hits + self._miss._value.get()
+        return hits / total if total else 0.0
+
+    def cache_lookup(self, hit: bool) -> None:
+        (self._hit if hit else self._miss).inc()
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)

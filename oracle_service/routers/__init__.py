@@ -1,0 +1,1 @@
+"""One APIRouter per route module; ``oracle_service.app`` includes them."""

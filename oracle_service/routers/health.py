@@ -1,0 +1,40 @@
+"""``GET /health`` (liveness), ``GET /ready`` (readiness) and ``GET /metrics`` (Prometheus)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import JSONResponse
+from prometheus_client import CONTENT_TYPE_LATEST
+
+from oracle_service import __version__
+from oracle_service.deps import ApiKey, ChainDep
+from oracle_service.schemas import Health, Ready
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/health", response_model=Health)
+async def health() -> Health:
+    """Liveness: the process answers. Needs no key."""
+    return Health(version=__version__)
+
+
+@router.get(
+    "/ready",
+    response_model=Ready,
+    dependencies=[ApiKey],
+    responses={503: {"model": Ready, "description": "no link of the chain can answer"}},
+)
+async def ready(chain: ChainDep) -> Response:
+    """Readiness: the links are loaded and at least one link of the chain can answer."""
+    links = {name: link.status() for name, link in chain.links.items()}
+    names = list(chain.config.chain)
+    is_ready = any(links[name].available for name in names)
+    body = Ready(ready=is_ready, chain=names, links=links)
+    return JSONResponse(body.model_dump(), status_code=200 if is_ready else 503)
+
+
+@router.get("/metrics", dependencies=[ApiKey], response_class=Response)
+async def metrics(request: Request) -> Response:
+    """Prometheus text: requests by route, answers by source, latency, cache hit ratio."""
+    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,128 @@
+"""Service settings, read from the environment (see README "Settings").
+
+One pydantic-settings class; the app obtains it through :func:`get_settings`, a FastAPI
+dependency that tests override, and ``create_app(settings)`` takes one directly.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+from typing import Annotated, Any
+
+from pydantic import AliasChoices, Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+from oracle_service.schemas import LINK_NAMES
+
+DEFAULT_CLAUDE_MODEL = "claude-sonnet-4-5"
+DEFAULT_OPENAI_MODEL = "phi3"
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from its environment; names are the variables'."""
+
+    model_config = SettingsConfigDict(extra="ignore", populate_by_name=True)
+
+    chain: Annotated[list[str] | None, NoDecode] = Field(
+        default=None,
+        validation_alias=AliasChoices("ORACLE_CHAIN", "chain"),
+        description="comma list of links; default cache,heuristic (cache,surrogate,claude,"
+        "heuristic when ANTHROPIC_API_KEY is set)",
+    )
+    cache_dir: Path = Field(
+        default=Path(".oracle-cache"), validation_alias=AliasChoices("ORACLE_CACHE_DIR", "cache_dir")
+    )
+    surrogate_path: Path | None = Field(
+        default=None, validation_alias=AliasChoices("ORACLE_SURROGATE_PATH", "surrogate_path")
+    )
+    surrogate_min_confidence: float = Field(
+        default=0.9,
+        ge=0.0,
+        le=1.0,
+        validation_alias=AliasChoices("ORACLE_SURROGATE_MIN_CONFIDENCE", "surrogate_min_confidence"),
+    )
+    claude_model: str = Field(
+        default=DEFAULT_CLAUDE_MODEL,
+        validation_alias=AliasChoices("ORACLE_CLAUDE_MODEL", "claude_model"),
+    )
+    openai_model: str = Field(
+        default=DEFAULT_OPENAI_MODEL,
+        validation_alias=AliasChoices("ORACLE_OPENAI_MODEL", "openai_model"),
+    )
+    openai_base_url: str | None = Field(
+        default=None, validation_alias=AliasChoices("OPENAI_BASE_URL", "openai_base_url")
+    )
+    openai_api_key: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("OPENAI_API_KEY", "openai_api_key")
+    )
+    anthropic_api_key: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("ANTHROPIC_API_KEY", "anthropic_api_key")
+    )
+    anthropic_base_url: str | None = Field(
+        default=None, validation_alias=AliasChoices("ANTHROPIC_BASE_URL", "anthropic_base_url")
+    )
+    budget_usd: float | None = Field(
+        default=None, ge=0.0, validation_alias=AliasChoices("ORACLE_BUDGET_USD", "budget_usd")
+    )
+    budget_calls: int | None = Field(
+        default=None, ge=0, validation_alias=AliasChoices("ORACLE_BUDGET_CALLS", "budget_calls")
+    )
+    llm_concurrency: int = Field(
+        default=8,
+        ge=1,
+        le=1024,
+        validation_alias=AliasChoices("ORACLE_LLM_CONCURRENCY", "llm_concurrency"),
+    )
+    api_key: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("ORACLE_API_KEY", "api_key")
+    )
+    admin_key: SecretStr | None = Field(
+        default=None, validation_alias=AliasChoices("ORACLE_ADMIN_KEY", "admin_key")
+    )
+    max_body_bytes: int = Field(
+        default=4 * 1024 * 1024,
+        ge=1024,
+        validation_alias=AliasChoices("ORACLE_MAX_BODY_BYTES", "max_body_bytes"),
+        description="[bytes] larger request bodies get 413 before they are read",
+    )
+    memory_cache_entries: int = Field(
+        default=65536,
+        ge=0,
+        validation_alias=AliasChoices("ORACLE_MEMORY_CACHE_ENTRIES", "memory_cache_entries"),
+        description="answers kept in process memory in front of the disk cache (0 = none)",
+    )
+    log_level: str = Field(
+        default="info", validation_alias=AliasChoices("ORACLE_LOG_LEVEL", "log_level")
+    )
+
+    @field_validator("chain", mode="before")
+    @classmethod
+    def _split_chain(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            value = [part.strip() for part in value.split(",") if part.strip()]
+        if value is not None:
+            unknown = [name for name in value if name not in LINK_NAMES]
+            if unknown:
+                raise ValueError(
+                    f"ORACLE_CHAIN names unknown link(s) {unknown}; known: {', '.join(LINK_NAMES)}"
+                )
+            if not value:
+                raise ValueError("ORACLE_CHAIN is empty; name at least one link")
+            if len(set(value)) != len(value):
+                raise ValueError(f"ORACLE_CHAIN names a link twice: {value}")
+        return value
+
+    @property
+    def initial_chain(self) -> list[str]:
+        if self.chain is not None:
+            return list(self.chain)
+        if self.anthropic_api_key is not None:
+            return ["cache", "surrogate", "claude", "heuristic"]
+        return ["cache", "heuristic"]
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process's settings, read once from the environment."""
+    return Settings()

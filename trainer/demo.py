@@ -1,0 +1,216 @@
+"""``make demo``: a running oracle drives one real highway-env episode.
+
+1. starts ``python -m oracle_service`` on a free loopback port (heuristic chain, cache under
+   ``demo-output/cache``) and waits for ``/ready``;
+2. drives one seeded ``highway-v0`` episode, asking ``POST /recommend`` at every decision and
+   taking the recommended action, printing a step table;
+3. replays the same seed: identical observations are now answered from the cache;
+4. prints the service's ``/metrics`` summary and what it wrote where.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import re
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import numpy as np
+
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
+from trainer.client import OracleClient
+from trainer.observation import OracleObserver
+
+# The heuristic benchmark's setting (see BENCHMARKS.md): dense 4-lane traffic, target speeds
+# widened to 5…32 m/s so a careful driver can slow down behind slower traffic.
+DEMO_CONFIG: dict[str, Any] = {
+    "lanes_count": 4,
+    "vehicles_density": 1.5,
+    "duration": 30,  # [s] = decisions at policy_frequency 1
+    "ego_spacing": 2,
+    "action": {"type": "DiscreteMetaAction", "target_speeds": np.linspace(5, 32, 9).tolist()},
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def start_oracle(port: int, cache_dir: Path, log_path: Path) -> subprocess.Popen[bytes]:
+    env = dict(os.environ)
+    env.update(
+        ORACLE_CHAIN="cache,heuristic",
+        ORACLE_CACHE_DIR=str(cache_dir),
+    )
+    env.pop("ORACLE_API_KEY", None)
+    log = log_path.open("wb")
+    return subprocess.Popen(
+        [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+
+
+def drive(client: OracleClient, seed: int, show: bool) -> list[dict[str, Any]]:
+    env = gym.make("highway-v0", config=DEMO_CONFIG)
+    env.reset(seed=seed)
+    observer = OracleObserver(env)
+    rows: list[dict[str, Any]] = []
+    last: str | None = None
+    if show:
+        print(
+            f"{'t[s]':>4} {'lane':>4} {'speed':>6} {'gap ahead':>9} {'TTC':>6}  "
+            f"{'action':<10} {'source':<9} {'ms':>6}  why"
+        )
+    for t in range(int(DEMO_CONFIG["duration"])):
+        body = observer.observe(last)
+        scene = analyse(Observation(**body))
+        rec = client.recommend(body)
+        leader = scene.current.leader
+        row = {
+            "t": t,
+            "lane": scene.ego_lane,
+            "speed": round(scene.ego_speed, 2),
+            "gap_ahead": None if leader is None else round(leader.gap, 1),
+            "ttc": None if leader is None or leader.ttc == float("inf") else round(leader.ttc, 1),
+            "action": rec["label"],
+            "source": rec["source"],
+            "latency_ms": round(rec["latency_ms"], 3),
+            "rationale": rec.get("rationale") or "",
+        }
+        _, _, terminated, truncated, info = env.step(rec["action"])
+        row["crashed"] = bool(info.get("crashed", False))
+        rows.append(row)
+        last = rec["label"]
+        if show:
+            gap = "-" if row["gap_ahead"] is None else f"{row['gap_ahead']:.0f} m"
+            ttc = "-" if row["ttc"] is None else f"{row['ttc']:.1f}s"
+            why = row["rationale"][:60]
+            print(
+                f"{t:>4} {row['lane']:>4} {row['speed']:>6.1f} {gap:>9} {ttc:>6}  "
+                f"{row['action']:<10} {row['source']:<9} {row['latency_ms']:>6.2f}  {why}"
+            )
+        if terminated or truncated:
+            break
+    env.close()
+    return rows
+
+
+def metrics_summary(text: str) -> dict[str, Any]:
+    answers: dict[str, float] = {}
+    summary: dict[str, Any] = {"answers_by_source": answers}
+    for line in text.splitlines():
+        m = re.match(r'oracle_answers_total\{fallback="(\w+)",source="(\w+)"\} (\S+)', line)
+        if m:
+            answers[m.group(2)] = answers.get(m.group(2), 0) + float(m.group(3))
+        m = re.match(r"oracle_cache_hit_ratio (\S+)", line)
+        if m:
+            summary["cache_hit_ratio"] = float(m.group(1))
+        m = re.match(r'oracle_answer_latency_seconds_(sum|count)\{source="(\w+)"\} (\S+)', line)
+        if m:
+            summary.setdefault("latency", {}).setdefault(m.group(2), {})[m.group(1)] = float(
+                m.group(3)
+            )
+    summary["mean_latency_ms"] = {
+        source: 1000 * v["sum"] / v["count"]
+        for source, v in summary.pop("latency", {}).items()
+        if v.get("count")
+    }
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m trainer.demo", description=__doc__)
+    parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument("--out", type=Path, default=Path("demo-output"))
+    parser.add_argument(
+        "--keep-cache", action="store_true", help="keep the answer cache of an earlier demo run"
+    )
+    args = parser.parse_args(argv)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    cache_dir = out / "cache"
+    if cache_dir.exists() and not args.keep_cache:
+        shutil.rmtree(cache_dir)
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    print(f"starting the oracle on {url} (chain cache,heuristic; cache in {cache_dir}) ...")
+    started = time.perf_counter()
+    proc = start_oracle(port, cache_dir, out / "oracle.log")
+    try:
+        with OracleClient(url, timeout=10.0) as client:
+            try:
+                client.wait_ready(timeout=30.0)
+            except Exception:
+                print((out / "oracle.log").read_text()[-3000:], file=sys.stderr)
+                raise
+            print(f"oracle ready in {time.perf_counter() - started:.2f} s\n")
+            print(f"episode 1: highway-v0, seed {args.seed}, the oracle drives")
+            rows = drive(client, args.seed, show=True)
+            print(f"\nepisode 2: the same seed again (identical observations → cache)")
+            replay = drive(client, args.seed, show=False)
+            metrics_text = client.metrics()
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+    crashed = any(r["crashed"] for r in rows)
+    mean_speed = sum(r["speed"] for r in rows) / len(rows)
+    lane_changes = sum(1 for a, b in zip(rows, rows[1:], strict=False) if a["lane"] != b["lane"])
+    from_cache = sum(1 for r in replay if r["source"] == "cache")
+    summary = metrics_summary(metrics_text)
+    with (out / "steps.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (out / "metrics.txt").write_text(metrics_text)
+    result = {
+        "seed": args.seed,
+        "decisions": len(rows),
+        "crashed": crashed,
+        "mean_speed_mps": round(mean_speed, 2),
+        "lane_changes": lane_changes,
+        "replay_answered_from_cache": f"{from_cache}/{len(replay)}",
+        "metrics": summary,
+    }
+    (out / "summary.json").write_text(json.dumps(result, indent=2))
+
+    print(
+        f"  {from_cache}/{len(replay)} decisions of the replay answered from the cache\n\n"
+        f"episode 1: {len(rows)} decisions, {'CRASHED' if crashed else 'no collision'}, "
+        f"mean speed {mean_speed:.1f} m/s, {lane_changes} lane changes"
+    )
+    print("oracle /metrics summary:")
+    for source, n in sorted(summary["answers_by_source"].items()):
+        mean = summary["mean_latency_ms"].get(source)
+        print(f"  answers from {source:<9} {n:>5.0f}   mean latency {mean:.3f} ms")
+    print(f"  cache hit ratio {summary.get('cache_hit_ratio', 0.0):.2f}")
+    print(
+        f"\nwrote:\n  {out / 'steps.csv'}     the step table\n"
+        f"  {out / 'summary.json'}  episode and metrics summary\n"
+        f"  {out / 'metrics.txt'}   the raw Prometheus /metrics text\n"
+        f"  {out / 'oracle.log'}    the service's log\n"
+        f"  {cache_dir}/          the oracle's answer cache (diskcache)"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
