@@ -28,8 +28,8 @@ compose-tool:
 	@command -v docker-compose >/dev/null 2>&1 || { \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
 	    echo "installing Debian's docker-compose to validate docker-compose.yml"; \
-	    (apt-get install -y -qq docker-compose >/dev/null 2>&1 || \
-	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq docker-compose >/dev/null 2>&1)) || \
+	    (apt-get install -y -qq --no-install-recommends docker-compose >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends docker-compose >/dev/null 2>&1)) || \
 	    echo "could not install docker-compose; the compose test will say so"; \
 	  else echo "docker-compose missing and cannot be installed here; the compose test will say so"; fi; }
 

@@ -12,7 +12,9 @@ import sys
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m oracle_service", description=__doc__)
-    parser.add_argument("--host", default="127.0.0.1", help="interface to bind (default %(default)s)")
+    parser.add_argument(
+        "--host", default="127.0.0.1", help="interface to bind (default %(default)s)"
+    )
     parser.add_argument("--port", type=int, default=8000, help="TCP port (default %(default)s)")
     parser.add_argument(
         "--access-log", action="store_true", help="log every request (off by default: it costs)"

@@ -7,12 +7,15 @@ to status codes here and nowhere else.
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from oracle_service import __version__
@@ -23,7 +26,7 @@ from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.metrics import Metrics
-from oracle_service.middleware import ServiceMiddleware
+from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
 from oracle_service.routers import backend, health, prompt, recommend
 from oracle_service.schemas import BatchTooLarge
 from oracle_service.settings import Settings, get_settings
@@ -90,12 +93,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    app.dependency_overrides[get_settings] = lambda: settings
     for module in (recommend, prompt, backend, health):
         app.include_router(module.router)
     app.add_middleware(
-        ServiceMiddleware, max_body_bytes=settings.max_body_bytes, metrics=metrics
+        ServiceMiddleware,
+        max_body_bytes=settings.max_body_bytes,
+        metrics=metrics,
+        api_key=settings.api_key.get_secret_value() if settings.api_key else None,
     )
+    _declare_api_key(app)
 
     @app.exception_handler(BackendUnavailable)
     async def _unavailable(request: Request, exc: BackendUnavailable) -> JSONResponse:
@@ -104,6 +110,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             status_code=503,
             headers={"Retry-After": str(max(1, round(exc.retry_after)))},
         )
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        return JSONResponse({"detail": _json_safe(exc.errors())}, status_code=422)
 
     @app.exception_handler(BatchTooLarge)
     async def _too_large(request: Request, exc: BatchTooLarge) -> JSONResponse:
@@ -114,6 +124,53 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return JSONResponse({"detail": str(exc)}, status_code=422)
 
     return app
+
+
+_MAX_ECHO = 300  # [chars] of a bad input echoed back in a 422
+
+
+def _json_safe(value: Any) -> Any:
+    """Validation errors echo the bad input; NaN/inf are not JSON, and a huge echo helps no one."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else repr(value)
+    if isinstance(value, dict):
+        out = {str(k): _json_safe(v) for k, v in value.items() if k != "url"}
+        if "input" in out:
+            text = json.dumps(out["input"], default=str)
+            if len(text) > _MAX_ECHO:
+                out["input"] = text[:_MAX_ECHO] + "…"
+        return out
+    if isinstance(value, list | tuple):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, str | int | bool) or value is None:
+        return value
+    return str(value)
+
+
+def _declare_api_key(app: FastAPI) -> None:
+    """Put the X-API-Key scheme (enforced by the middleware) into the OpenAPI schema."""
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is not None:
+            return app.openapi_schema
+        schema = default_openapi()
+        schemes = schema.setdefault("components", {}).setdefault("securitySchemes", {})
+        schemes["ApiKey"] = {"type": "apiKey", "in": "header", "name": "X-API-Key"}
+        for path, operations in schema.get("paths", {}).items():
+            if path in OPEN_PATHS:
+                continue
+            for operation in operations.values():
+                requirements = operation.setdefault("security", [])
+                if not requirements:
+                    requirements.append({"ApiKey": []})
+                else:  # admin routes need both keys
+                    for requirement in requirements:
+                        requirement.setdefault("ApiKey", [])
+        app.openapi_schema = schema
+        return schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _uvicorn_factory() -> Any:

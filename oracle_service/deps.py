@@ -1,4 +1,7 @@
-"""FastAPI dependencies: settings, the answer chain, and the API / admin key checks."""
+"""FastAPI dependencies: settings, the answer chain, and the admin key check.
+
+The API key (``X-API-Key``) is checked in :mod:`oracle_service.middleware`, for every route.
+"""
 
 from __future__ import annotations
 
@@ -9,11 +12,19 @@ from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import APIKeyHeader
 
 from oracle_service.chain import AnswerChain
-from oracle_service.settings import Settings, get_settings
+from oracle_service.settings import Settings
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
 
-_api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, scheme_name="ApiKey")
+async def app_settings(request: Request) -> Settings:
+    """The settings the app was created with (tests override this dependency or pass their own
+    ``Settings`` to ``create_app``)."""
+    return request.app.state.settings
+
+
+# Every dependency here is ``async def``: a plain ``def`` would run in the thread pool, which
+# costs more than the whole cached answer.
+SettingsDep = Annotated[Settings, Depends(app_settings)]
+
 _admin_key_header = APIKeyHeader(name="X-Admin-Key", auto_error=False, scheme_name="AdminKey")
 
 
@@ -21,19 +32,7 @@ def _same(given: str, expected: str) -> bool:
     return secrets.compare_digest(given.encode(), expected.encode())
 
 
-def require_api_key(
-    settings: SettingsDep, key: Annotated[str | None, Depends(_api_key_header)]
-) -> None:
-    """With ORACLE_API_KEY set, every endpoint but /health needs a matching X-API-Key."""
-    if settings.api_key is None:
-        return
-    if key is None:
-        raise HTTPException(status.HTTP_401_UNAUTHORIZED, "missing X-API-Key header")
-    if not _same(key, settings.api_key.get_secret_value()):
-        raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong X-API-Key")
-
-
-def require_admin_key(
+async def require_admin_key(
     settings: SettingsDep, key: Annotated[str | None, Depends(_admin_key_header)]
 ) -> None:
     """PUT endpoints need X-Admin-Key equal to ORACLE_ADMIN_KEY; unset, they are disabled."""
@@ -48,10 +47,9 @@ def require_admin_key(
         raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong X-Admin-Key")
 
 
-def get_chain(request: Request) -> AnswerChain:
+async def get_chain(request: Request) -> AnswerChain:
     return request.app.state.chain
 
 
 ChainDep = Annotated[AnswerChain, Depends(get_chain)]
-ApiKey = Depends(require_api_key)
 AdminKey = Depends(require_admin_key)

@@ -10,6 +10,9 @@ come from ``y`` (lane *i* is centred on ``y = 4 i``; lane 0 is the leftmost). On
 the observation carries absolute ring positions whose lanes cannot be read off ``y``, so the
 lanes are given with the request and offsets are projected on the ego's heading.
 
+Vehicles and gaps are named tuples: immutable, and a tenth of the construction cost
+of frozen dataclasses, which matters at up to 14 vehicles per request.
+
 Conventions: distances in metres, speeds in m/s, times in seconds; ``math.inf`` where a time
 does not apply (nobody closing in, nobody there).
 """
@@ -19,16 +22,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
-from oracle_service.schemas import LANE_WIDTH, Observation, lane_of_y
+from oracle_service.schemas import Observation, lane_of_y
 
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
 CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
 INF = math.inf
 
 
-@dataclass(frozen=True, slots=True)
-class Vehicle:
+class Vehicle(NamedTuple):
     """Another road user, relative to the ego vehicle."""
 
     row: int  # row of the observation it came from
@@ -38,17 +41,24 @@ class Vehicle:
     dvx: float  # [m/s] longitudinal speed minus the ego's
     dvy: float  # [m/s] lateral speed minus the ego's
     speed: float  # [m/s] its own speed
-    cpa_time: float  # [s] time of closest approach in [0, CPA_HORIZON] at constant velocities
-    cpa_distance: float  # [m] centre distance at that time
 
     @property
     def distance(self) -> float:
         """[m] current centre-to-centre distance."""
         return math.hypot(self.dx, self.dy)
 
+    @property
+    def cpa_time(self) -> float:
+        """[s] time of closest approach in [0, CPA_HORIZON] at constant velocities."""
+        return _cpa(self.dx, self.dy, self.dvx, self.dvy)[0]
 
-@dataclass(frozen=True, slots=True)
-class Gap:
+    @property
+    def cpa_distance(self) -> float:
+        """[m] centre distance at the closest approach."""
+        return _cpa(self.dx, self.dy, self.dvx, self.dvy)[1]
+
+
+class Gap(NamedTuple):
     """The nearest vehicle ahead of or behind the ego in one lane."""
 
     row: int
@@ -125,7 +135,14 @@ def analyse(obs: Observation) -> Scene:
     lanes_count = obs.road_lanes
     _, ego_x, ego_y, ego_vx, ego_vy = rows[0]
     ego_speed = math.hypot(ego_vx, ego_vy)
-    ego_heading = math.atan2(ego_vy, ego_vx) if ego_speed > 1e-6 else 0.0
+    if ego_speed > 0.1:
+        ego_heading = math.atan2(ego_vy, ego_vx)
+    elif obs.env == "roundabout":
+        # Standing still (yielding before the entry, as a careful driver does): face the
+        # roundabout's centre, the origin of its coordinates, which is where the entry leads.
+        ego_heading = math.atan2(-ego_y, -ego_x) if math.hypot(ego_x, ego_y) > 1e-6 else 0.0
+    else:
+        ego_heading = 0.0  # along the highway
     given = obs.vehicle_lanes
     highway = obs.env == "highway"
 
@@ -137,10 +154,8 @@ def analyse(obs: Observation) -> Scene:
         ego_lane = lane_of_y(ego_y)
     ego_lane = min(max(ego_lane, 0), lanes_count - 1)
 
-    if highway:
-        cos_h, sin_h = 1.0, 0.0  # the road axis, not the ego's (momentary) heading
-    else:
-        cos_h, sin_h = math.cos(ego_heading), math.sin(ego_heading)
+    # On the highway offsets stay along the road axis, not the ego's momentary heading.
+    cos_h, sin_h = math.cos(ego_heading), math.sin(ego_heading)
 
     vehicles: list[Vehicle] = []
     for i in range(1, len(rows)):
@@ -151,40 +166,49 @@ def analyse(obs: Observation) -> Scene:
             lane = given[i]
         else:
             lane = min(max(lane_of_y(ego_y + y), 0), lanes_count - 1)
-        # Rotate the relative state into the ego frame (identity on the highway).
-        dx = x * cos_h + y * sin_h
-        dy = -x * sin_h + y * cos_h
-        dvx = vx * cos_h + vy * sin_h
-        dvy = -vx * sin_h + vy * cos_h
-        cpa_t, cpa_d = _cpa(x, y, vx, vy)
-        vehicles.append(
-            Vehicle(
-                row=i,
-                lane=lane,
-                dx=dx,
-                dy=dy,
-                dvx=dvx,
-                dvy=dvy,
-                speed=math.hypot(ego_vx + vx, ego_vy + vy),
-                cpa_time=cpa_t,
-                cpa_distance=cpa_d,
+        speed = math.hypot(ego_vx + vx, ego_vy + vy)
+        if highway:
+            vehicles.append(Vehicle(i, lane, x, y, vx, vy, speed))
+        else:  # rotate the relative state into the ego frame
+            vehicles.append(
+                Vehicle(
+                    i,
+                    lane,
+                    x * cos_h + y * sin_h,
+                    -x * sin_h + y * cos_h,
+                    vx * cos_h + vy * sin_h,
+                    -vx * sin_h + vy * cos_h,
+                    speed,
+                )
             )
-        )
 
+    # One pass: the nearest vehicle ahead and behind in every lane, and the counts.
+    leaders: list[Vehicle | None] = [None] * lanes_count
+    followers: list[Vehicle | None] = [None] * lanes_count
+    ahead = [0] * lanes_count
+    behind = [0] * lanes_count
+    for v in vehicles:
+        lane = v.lane
+        if v.dx >= 0.0:
+            ahead[lane] += 1
+            best = leaders[lane]
+            if best is None or v.dx < best.dx:
+                leaders[lane] = v
+        else:
+            behind[lane] += 1
+            best = followers[lane]
+            if best is None or v.dx > best.dx:
+                followers[lane] = v
     views = []
     for lane in range(lanes_count):
-        in_lane = [v for v in vehicles if v.lane == lane]
-        ahead = [v for v in in_lane if v.dx >= 0.0]
-        behind = [v for v in in_lane if v.dx < 0.0]
-        leader = min(ahead, key=lambda v: v.dx, default=None)
-        follower = max(behind, key=lambda v: v.dx, default=None)
+        leader, follower = leaders[lane], followers[lane]
         views.append(
             LaneView(
                 index=lane,
                 leader=_gap(leader, ego_speed, ahead=True) if leader else None,
                 follower=_gap(follower, ego_speed, ahead=False) if follower else None,
-                ahead=len(ahead),
-                behind=len(behind),
+                ahead=ahead[lane],
+                behind=behind[lane],
             )
         )
 

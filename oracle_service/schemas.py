@@ -54,11 +54,11 @@ class EnvKind(StrEnum):
 
 def lane_of_y(y: float) -> int:
     """The highway lane whose centre line is nearest to the absolute lateral position ``y``."""
-    return int(math.floor(y / LANE_WIDTH + 0.5))
+    return math.floor(y / LANE_WIDTH + 0.5)
 
 
 Row = Annotated[
-    list[Annotated[float, Field(allow_inf_nan=False)]],
+    list[Annotated[float, Field(allow_inf_nan=False, ge=-MAX_ABS_VALUE, le=MAX_ABS_VALUE)]],
     Field(min_length=ROW_WIDTH, max_length=ROW_WIDTH),
 ]
 
@@ -99,13 +99,8 @@ class Observation(BaseModel):
     def _check_rows(cls, rows: list[list[float]]) -> list[list[float]]:
         for i, row in enumerate(rows):
             presence = row[0]
-            if presence not in (0.0, 1.0):
+            if presence != 1.0 and presence != 0.0:
                 raise ValueError(f"row {i}: presence must be 0 or 1, got {presence!r}")
-            for j, value in enumerate(row):
-                if abs(value) > MAX_ABS_VALUE:
-                    raise ValueError(
-                        f"row {i} column {j}: |{value!r}| exceeds {MAX_ABS_VALUE:g}"
-                    )
         if rows[0][0] != 1.0:
             raise ValueError("row 0 is the ego vehicle and must have presence 1")
         return rows

@@ -31,7 +31,8 @@ class Settings(BaseSettings):
         "heuristic when ANTHROPIC_API_KEY is set)",
     )
     cache_dir: Path = Field(
-        default=Path(".oracle-cache"), validation_alias=AliasChoices("ORACLE_CACHE_DIR", "cache_dir")
+        default=Path(".oracle-cache"),
+        validation_alias=AliasChoices("ORACLE_CACHE_DIR", "cache_dir"),
     )
     surrogate_path: Path | None = Field(
         default=None, validation_alias=AliasChoices("ORACLE_SURROGATE_PATH", "surrogate_path")
@@ -40,7 +41,9 @@ class Settings(BaseSettings):
         default=0.9,
         ge=0.0,
         le=1.0,
-        validation_alias=AliasChoices("ORACLE_SURROGATE_MIN_CONFIDENCE", "surrogate_min_confidence"),
+        validation_alias=AliasChoices(
+            "ORACLE_SURROGATE_MIN_CONFIDENCE", "surrogate_min_confidence"
+        ),
     )
     claude_model: str = Field(
         default=DEFAULT_CLAUDE_MODEL,

@@ -55,9 +55,7 @@ class OracleClient:
             headers["X-API-Key"] = api_key
         self._admin_key = admin_key
         self._own_client = client is None
-        self._client = client or httpx.Client(
-            base_url=base_url, timeout=timeout, headers=headers
-        )
+        self._client = client or httpx.Client(base_url=base_url, timeout=timeout, headers=headers)
         if client is not None and headers:
             self._client.headers.update(headers)
         self.retries = retries

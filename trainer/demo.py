@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import os
 import re
@@ -161,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"oracle ready in {time.perf_counter() - started:.2f} s\n")
             print(f"episode 1: highway-v0, seed {args.seed}, the oracle drives")
             rows = drive(client, args.seed, show=True)
-            print(f"\nepisode 2: the same seed again (identical observations → cache)")
+            print("\nepisode 2: the same seed again (identical observations → cache)")
             replay = drive(client, args.seed, show=False)
             metrics_text = client.metrics()
     finally:
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
 
     crashed = any(r["crashed"] for r in rows)
     mean_speed = sum(r["speed"] for r in rows) / len(rows)
-    lane_changes = sum(1 for a, b in zip(rows, rows[1:], strict=False) if a["lane"] != b["lane"])
+    lane_changes = sum(1 for a, b in itertools.pairwise(rows) if a["lane"] != b["lane"])
     from_cache = sum(1 for r in replay if r["source"] == "cache")
     summary = metrics_summary(metrics_text)
     with (out / "steps.csv").open("w", newline="") as f:

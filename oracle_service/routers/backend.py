@@ -5,18 +5,20 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from oracle_service.chain import ChainConfig
-from oracle_service.deps import AdminKey, ApiKey, ChainDep
+from oracle_service.deps import AdminKey, ChainDep
 from oracle_service.schemas import BackendConfig, BackendState
 
-router = APIRouter(tags=["backend"], dependencies=[ApiKey])
+router = APIRouter(tags=["backend"])
 
 
 def _state(chain: ChainDep) -> BackendState:
     config = chain.config
-    return BackendState(
-        chain=list(config.chain),
-        surrogate_min_confidence=config.surrogate_min_confidence,
-        links={name: link.status() for name, link in chain.links.items()},
+    return BackendState.model_validate(
+        {
+            "chain": list(config.chain),
+            "surrogate_min_confidence": config.surrogate_min_confidence,
+            "links": {name: link.status() for name, link in chain.links.items()},
+        }
     )
 
 

@@ -7,7 +7,7 @@ from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from oracle_service import __version__
-from oracle_service.deps import ApiKey, ChainDep
+from oracle_service.deps import ChainDep
 from oracle_service.schemas import Health, Ready
 
 router = APIRouter(tags=["health"])
@@ -22,7 +22,6 @@ async def health() -> Health:
 @router.get(
     "/ready",
     response_model=Ready,
-    dependencies=[ApiKey],
     responses={503: {"model": Ready, "description": "no link of the chain can answer"}},
 )
 async def ready(chain: ChainDep) -> Response:
@@ -34,7 +33,7 @@ async def ready(chain: ChainDep) -> Response:
     return JSONResponse(body.model_dump(), status_code=200 if is_ready else 503)
 
 
-@router.get("/metrics", dependencies=[ApiKey], response_class=Response)
+@router.get("/metrics", response_class=Response)
 async def metrics(request: Request) -> Response:
     """Prometheus text: requests by route, answers by source, latency, cache hit ratio."""
     return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)

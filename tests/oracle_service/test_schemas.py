@@ -78,7 +78,7 @@ def test_lane_of_y(y, lane):
         ({"kinematics": [[1.0, "ten", 0.0, 20.0, 0.0]]}, "kinematics"),
         ({"kinematics": [[0.5, 1.0, 0.0, 20.0, 0.0]]}, "presence must be 0 or 1"),
         ({"kinematics": [[0.0, 1.0, 0.0, 20.0, 0.0]]}, "row 0 is the ego"),
-        ({"kinematics": [[1.0, 1e9, 0.0, 20.0, 0.0]]}, "exceeds"),
+        ({"kinematics": [[1.0, 1e9, 0.0, 20.0, 0.0]]}, "less than or equal to 100000"),
         ({"last_action": "BRAKE"}, "last_action"),
         ({"prompt": "verbose"}, "prompt"),
         ({"lanes_count": 0}, "lanes_count"),
