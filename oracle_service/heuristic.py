@@ -1,0 +1,304 @@
+"""A rule-based careful driver: the answer of last resort when no LLM or surrogate can answer.
+
+It follows the thesis prompt's rules and nothing else:
+
+* keep a safe distance to the car ahead (time headway and time to collision);
+* change lanes rarely, only when the current lane is blocked by a slower leader, the target lane
+  is clearly better, and both its leader and follower gaps are safe ("double-check the target
+  lane"); no new lane change right after one, except to escape a danger ahead;
+* safety first, but drive efficiently: speed up when the road ahead allows it;
+* on the roundabout, check traffic and slow down (down to a stop) when merging into a conflict.
+
+The agent decides once per second and FASTER / SLOWER only move its target speed by one step, so
+every rule looks one decision period ahead: it asks what the gaps will be when the next decision
+comes, not what they are now. On a highway-env road the ego also cannot brake harder than about
+one speed step per second, so "slow down" has to start early.
+
+Gaps are recomputed here from ``scene.vehicles`` over a lateral *corridor* (the band the ego body
+sweeps now or during a lane change), so that a vehicle straddling two lanes or already moving
+into the ego's lane counts as being in it; ``Scene.lanes`` only knows each vehicle's lane index.
+
+``decide`` is a pure function of the :class:`~oracle_service.scene.Scene` (``math`` only; no
+numpy) and takes a few microseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from oracle_service.scene import VEHICLE_LENGTH, Scene, Vehicle
+from oracle_service.schemas import LANE_WIDTH, Action
+
+INF = math.inf
+LANE_CHANGES = ("LANE_LEFT", "LANE_RIGHT")
+
+
+@dataclass(frozen=True, slots=True)
+class Decision:
+    """The heuristic's answer: an action and a short sentence saying why."""
+
+    action: Action
+    reason: str
+
+
+@dataclass(frozen=True, slots=True)
+class HighwayParams:
+    """Thresholds of the highway rules."""
+
+    # Following distance.
+    min_gap: float = 6.0  # [m] bumper-to-bumper gap never to be eaten into
+    min_headway: float = 1.0  # [s] time gap below which the ego slows down
+    safe_headway: float = 1.6  # [s] time gap that must remain after speeding up
+    min_ttc: float = 5.0  # [s] time to collision below which the ego slows down
+    brake: float = 3.0  # [m/s²] deceleration the ego can count on (one SLOWER per second)
+    speed_step: float = 3.4  # [m/s] target-speed change of one FASTER / SLOWER
+    period: float = 1.0  # [s] time until the next decision
+    cruise_speed: float = 29.0  # [m/s] no FASTER at or above this speed
+    # Rear threat: do not brake in front of a close, faster follower unless the front is critical.
+    rear_min_ttc: float = 3.0  # [s]
+    rear_min_gap: float = 5.0  # [m]
+    critical_ttc: float = 2.5  # [s] the front is critical below this: brake whatever is behind
+    # Lane changes.
+    lane_gain: float = 3.0  # [m/s] expected speed a new lane must offer over the current one
+    lane_horizon: float = 5.0  # [s] horizon over which a lane's free gap counts as speed
+    lc_front_headway: float = 1.2  # [s] time gap to the new leader right after the change
+    lc_rear_headway: float = 1.0  # [s] new follower's time gap to the ego after the change
+    lc_min_ttc: float = 6.0  # [s] to the new leader and from the new follower
+    follower_brake: float = 2.0  # [m/s²] braking a lane change may impose on the new follower
+    settled_offset: float = 0.8  # [m] off the lane centre the ego counts as mid lane change
+    settled_lateral_speed: float = 1.0  # [m/s] lateral speed above which it is mid change
+    # Lateral geometry.
+    corridor_half_width: float = 2.4  # [m] half vehicle widths (1 + 1) plus a margin
+    lateral_lookahead: float = 1.0  # [s] how far lateral motion is extrapolated
+
+
+@dataclass(frozen=True, slots=True)
+class RoundaboutParams:
+    """Thresholds of the roundabout rules."""
+
+    cruise_speed: float = 15.0  # [m/s] no FASTER at or above this (top target speed is 16)
+    conflict_distance: float = 8.0  # [m] closest approach that counts as a conflict
+    conflict_horizon: float = 4.0  # [s] only conflicts this soon count
+    min_headway: float = 1.5  # [s] to a vehicle ahead in the ego's path
+    min_gap: float = 6.0  # [m]
+    path_half_width: float = 3.0  # [m] lateral band counted as the ego's path
+    look_behind: float = -3.0  # [m] vehicles further behind than this are ignored
+
+
+HIGHWAY = HighwayParams()
+ROUNDABOUT = RoundaboutParams()
+
+
+def decide(
+    scene: Scene, highway: HighwayParams = HIGHWAY, roundabout: RoundaboutParams = ROUNDABOUT
+) -> Decision:
+    """The careful driver's action for ``scene``, with its reason."""
+    if scene.env == "roundabout":
+        return _roundabout(scene, roundabout)
+    return _highway(scene, highway)
+
+
+# --- highway -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class _Other:
+    """The nearest vehicle ahead or behind in a corridor."""
+
+    gap: float  # [m] bumper to bumper
+    speed: float  # [m/s] its own speed
+    closing: float  # [m/s] rate at which the gap shrinks
+    ttc: float  # [s]
+
+
+def _other(v: Vehicle, ahead: bool) -> _Other:
+    gap = abs(v.dx) - VEHICLE_LENGTH
+    closing = -v.dvx if ahead else v.dvx
+    ttc = max(gap, 0.0) / closing if closing > 1e-6 else INF
+    return _Other(gap=gap, speed=v.speed, closing=closing, ttc=ttc)
+
+
+def _corridor(
+    scene: Scene, low: float, high: float, p: HighwayParams
+) -> tuple[_Other | None, _Other | None]:
+    """Leader and follower among vehicles whose lateral band meets ``[low, high]`` (absolute y)."""
+    ego_y = scene.ego_position[1]
+    ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
+    leader: Vehicle | None = None
+    follower: Vehicle | None = None
+    reach = p.corridor_half_width
+    for v in scene.vehicles:
+        y0 = ego_y + v.dy
+        y1 = y0 + (ego_vy + v.dvy) * p.lateral_lookahead
+        if max(y0, y1) < low - reach or min(y0, y1) > high + reach:
+            continue
+        if v.dx >= 0.0:
+            if leader is None or v.dx < leader.dx:
+                leader = v
+        elif follower is None or v.dx > follower.dx:
+            follower = v
+    return (
+        _other(leader, ahead=True) if leader else None,
+        _other(follower, ahead=False) if follower else None,
+    )
+
+
+def _required_gap(speed: float, leader_speed: float, headway: float, p: HighwayParams) -> float:
+    """[m] gap to keep at ``speed``: jam gap, time gap, and room to brake down to the leader."""
+    excess = max(speed - leader_speed, 0.0)
+    return p.min_gap + speed * headway + excess * excess / (2.0 * p.brake)
+
+
+def _lane_speed(leader: _Other | None, speed: float, p: HighwayParams) -> float:
+    """[m/s] the speed the ego can expect to hold in a lane over the next few seconds."""
+    if leader is None:
+        return p.cruise_speed
+    slack = leader.gap - (p.min_gap + speed * p.safe_headway)
+    return min(p.cruise_speed, leader.speed + max(slack, 0.0) / p.lane_horizon)
+
+
+def _lane_change_safe(
+    leader: _Other | None, follower: _Other | None, speed: float, p: HighwayParams
+) -> str | None:
+    """None when the target corridor is safe, else why not."""
+    if leader is not None:
+        needed = _required_gap(speed, leader.speed, p.lc_front_headway, p)
+        if leader.gap < needed or leader.ttc < p.lc_min_ttc:
+            return f"its leader is {leader.gap:.0f} m ahead (need {needed:.0f} m)"
+    if follower is not None:
+        excess = max(follower.speed - speed, 0.0)
+        needed = (
+            p.min_gap
+            + follower.speed * p.lc_rear_headway
+            + excess * excess / (2.0 * p.follower_brake)
+        )
+        if follower.gap < needed or follower.ttc < p.lc_min_ttc:
+            return f"its follower is {follower.gap:.0f} m behind (need {needed:.0f} m)"
+    return None
+
+
+def _highway(scene: Scene, p: HighwayParams) -> Decision:
+    v = scene.ego_speed
+    ego_y = scene.ego_position[1]
+    ego_vy = v * math.sin(scene.ego_heading)
+    lane = scene.ego_lane
+    centre = lane * LANE_WIDTH
+    settled = abs(ego_y - centre) < p.settled_offset and abs(ego_vy) < p.settled_lateral_speed
+    just_changed = scene.last_action in LANE_CHANGES
+
+    # The band the ego body sweeps over the next period (it is heading for a lane centre).
+    y_next = ego_y + ego_vy * p.lateral_lookahead
+    if not settled:
+        target_lane = min(max(round(y_next / LANE_WIDTH), 0), scene.lanes_count - 1)
+        y_next = target_lane * LANE_WIDTH
+    low, high = min(ego_y, y_next), max(ego_y, y_next)
+    leader, follower = _corridor(scene, low, high, p)
+
+    # Longitudinal assessment of the current corridor.
+    danger = ""
+    critical = False
+    if leader is not None:
+        gap_next = leader.gap - leader.closing * p.period
+        needed = _required_gap(v, leader.speed, p.min_headway, p)
+        critical = leader.ttc < p.critical_ttc or leader.gap < p.min_gap
+        if gap_next < needed or leader.ttc < p.min_ttc:
+            ttc = f", TTC {leader.ttc:.1f} s" if leader.ttc < INF else ""
+            danger = (
+                f"leader {leader.gap:.0f} m ahead closing at {leader.closing:.1f} m/s{ttc}"
+                f" (want {needed:.0f} m)"
+            )
+    rear_threat = follower is not None and (
+        follower.ttc < p.rear_min_ttc or (follower.gap < p.rear_min_gap and follower.closing > 0)
+    )
+
+    # Lane change: only settled, not right after one (unless escaping), only if clearly better.
+    current_speed = _lane_speed(leader, v, p)
+    blocked = current_speed < p.cruise_speed - p.lane_gain / 2 or bool(danger)
+    if settled and blocked and (not just_changed or danger):
+        best: tuple[float, Action, str] | None = None
+        for action, step in ((Action.LANE_LEFT, -1), (Action.LANE_RIGHT, 1)):
+            target = lane + step
+            if not 0 <= target < scene.lanes_count:
+                continue
+            t_centre = target * LANE_WIDTH
+            t_leader, t_follower = _corridor(
+                scene, min(ego_y, t_centre), max(ego_y, t_centre), p
+            )
+            gain = _lane_speed(t_leader, v, p) - current_speed
+            if gain < p.lane_gain:
+                continue
+            if _lane_change_safe(t_leader, t_follower, v, p) is not None:
+                continue
+            side = "left" if step < 0 else "right"
+            why = (
+                f"current lane blocked ({danger or f'expect {current_speed:.0f} m/s'}); "
+                f"lane {target} on the {side} is clear and {gain:.0f} m/s faster: change {side}"
+            )
+            if best is None or gain > best[0]:
+                best = (gain, action, why)
+        if best is not None:
+            return Decision(best[1], best[2])
+
+    if danger:
+        if rear_threat and not critical:
+            return Decision(
+                Action.IDLE,
+                f"{danger}, but a follower is {follower.gap:.0f} m behind closing at "  # type: ignore[union-attr]
+                f"{follower.closing:.1f} m/s: hold speed rather than brake",  # type: ignore[union-attr]
+            )
+        return Decision(Action.SLOWER, f"{danger}: slow down")
+
+    if v < p.cruise_speed:
+        faster = v + p.speed_step
+        if leader is None:
+            return Decision(Action.FASTER, "no vehicle ahead in my lane: speed up")
+        # Gap when the next decision comes if the ego speeds up now (it covers most of the step).
+        gap_next = leader.gap - (v + 0.6 * p.speed_step - leader.speed) * p.period
+        needed = _required_gap(faster, leader.speed, p.safe_headway, p)
+        closing = faster - leader.speed
+        ttc = gap_next / closing if closing > 1e-6 else INF
+        if gap_next >= needed and ttc >= p.min_ttc:
+            return Decision(
+                Action.FASTER,
+                f"leader {leader.gap:.0f} m ahead at {leader.speed:.0f} m/s leaves room "
+                f"(need {needed:.0f} m at {faster:.0f} m/s): speed up",
+            )
+        return Decision(
+            Action.IDLE,
+            f"leader {leader.gap:.0f} m ahead at {leader.speed:.0f} m/s: keep the distance",
+        )
+    return Decision(Action.IDLE, f"cruising at {v:.0f} m/s with a safe gap: keep speed")
+
+
+# --- roundabout --------------------------------------------------------------------------------
+
+
+def _roundabout(scene: Scene, p: RoundaboutParams) -> Decision:
+    v = scene.ego_speed
+    conflict: Vehicle | None = None
+    leader: Vehicle | None = None
+    for other in scene.vehicles:
+        if other.dx < p.look_behind:
+            continue
+        if other.cpa_distance < p.conflict_distance and other.cpa_time < p.conflict_horizon:
+            if conflict is None or other.cpa_time < conflict.cpa_time:
+                conflict = other
+        if other.dx > 0 and abs(other.dy) < p.path_half_width:
+            if leader is None or other.dx < leader.dx:
+                leader = other
+    if conflict is not None:
+        return Decision(
+            Action.SLOWER,
+            f"vehicle {conflict.distance:.0f} m away comes within {conflict.cpa_distance:.0f} m "
+            f"in {conflict.cpa_time:.1f} s: yield and slow down",
+        )
+    if leader is not None:
+        gap = leader.dx - VEHICLE_LENGTH
+        if gap < p.min_gap + v * p.min_headway:
+            return Decision(
+                Action.SLOWER, f"vehicle {gap:.0f} m ahead in my path: keep the distance"
+            )
+    if v < p.cruise_speed:
+        return Decision(Action.FASTER, "no conflicting traffic: speed up")
+    return Decision(Action.IDLE, "no conflicting traffic: keep speed")
