@@ -14,13 +14,10 @@ help:
 	@echo "make lint   - ruff and mypy"
 	@echo "make bench  - run the benchmarks of benchmarks/ (results go to BENCHMARKS.md by hand)"
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
-	# torch first, exactly this version: it is the CPU build that lies on this machine's disk.
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[$(EXTRAS)]'
+	# The same script the Dockerfile runs; torch==2.13.0 first (the CPU build on this disk).
+	PYTHON=$(PYTHON) sh scripts/install.sh $(VENV) '$(EXTRAS)' editable
 	touch $(STAMP)
 
 # docker-compose (Debian's package) validates docker-compose.yml in the tests; no engine needed.

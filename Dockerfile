@@ -1,0 +1,29 @@
+# The reward oracle service. Small: the service needs no torch, SB3 or highway-env.
+#   docker build -t llm-reward-oracle .        docker compose up oracle
+FROM python:3.11-slim AS oracle
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PATH=/opt/venv/bin:$PATH \
+    ORACLE_CACHE_DIR=/data/cache
+
+WORKDIR /app
+# Dependencies first (cached layer), through the same script the Makefile uses for the tests.
+COPY pyproject.toml README.md ./
+COPY scripts/install.sh scripts/install.sh
+COPY oracle_service oracle_service
+COPY trainer trainer
+COPY surrogate surrogate
+COPY macbf macbf
+RUN sh scripts/install.sh /opt/venv llm \
+ && useradd --create-home --uid 10001 --shell /usr/sbin/nologin oracle \
+ && mkdir -p /data/cache && chown -R oracle:oracle /data
+
+USER oracle
+VOLUME ["/data/cache"]
+EXPOSE 8000
+HEALTHCHECK --interval=10s --timeout=3s --start-period=10s --retries=3 \
+  CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"]
+CMD ["python", "-m", "oracle_service", "--host", "0.0.0.0", "--port", "8000"]

@@ -1,0 +1,44 @@
+# docker compose up oracle          → the reward oracle on http://localhost:8000
+# Keys and settings are passed through from your shell when set (see README "Settings").
+services:
+  oracle:
+    build:
+      context: .
+      target: oracle
+    image: llm-reward-oracle:latest
+    ports:
+      - "${ORACLE_PORT:-8000}:8000"
+    environment:
+      - ORACLE_CACHE_DIR=/data/cache
+      - ORACLE_CHAIN
+      - ORACLE_SURROGATE_PATH
+      - ORACLE_SURROGATE_MIN_CONFIDENCE
+      - ORACLE_CLAUDE_MODEL
+      - ORACLE_OPENAI_MODEL
+      - ORACLE_BUDGET_USD
+      - ORACLE_BUDGET_CALLS
+      - ORACLE_LLM_CONCURRENCY
+      - ORACLE_API_KEY
+      - ORACLE_ADMIN_KEY
+      - ORACLE_MAX_BODY_BYTES
+      - ORACLE_LOG_LEVEL
+      - ANTHROPIC_API_KEY
+      - ANTHROPIC_BASE_URL
+      - OPENAI_API_KEY
+      - OPENAI_BASE_URL
+    volumes:
+      - oracle-cache:/data/cache
+    healthcheck:
+      test:
+        - CMD
+        - python
+        - -c
+        - "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"
+      interval: 10s
+      timeout: 3s
+      start_period: 10s
+      retries: 3
+    restart: unless-stopped
+
+volumes:
+  oracle-cache:

@@ -1,0 +1,68 @@
+"""docker-compose.yml and the Dockerfile, checked without a Docker engine.
+
+``docker-compose config`` (Debian's docker-compose, which ``make test`` installs when missing)
+parses and validates the compose file against the compose schema; the rest checks what the
+oracle service promises a user of ``docker compose up oracle``.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+
+import pytest
+import yaml
+
+from tests.conftest import ROOT
+
+
+@pytest.fixture(scope="module")
+def compose_config():
+    tool = shutil.which("docker-compose")
+    if tool is None:
+        if os.environ.get("CI"):
+            pytest.fail("docker-compose is missing in CI: the Makefile should have installed it")
+        pytest.skip("docker-compose not installed (make test installs Debian's package)")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ORACLE_", "ANTHROPIC_"))}
+    env["ANTHROPIC_API_KEY"] = "sk-from-the-shell"
+    out = subprocess.run(
+        [tool, "-f", "docker-compose.yml", "config"],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    return yaml.safe_load(out.stdout)
+
+
+def test_oracle_service(compose_config):
+    oracle = compose_config["services"]["oracle"]
+    assert oracle["build"]["target"] == "oracle"
+    assert any(p["target"] == 8000 and p["published"] == 8000 for p in oracle["ports"])
+    env = oracle["environment"]
+    assert env["ANTHROPIC_API_KEY"] == "sk-from-the-shell"  # passed through from the shell
+    for name in ("OPENAI_API_KEY", "OPENAI_BASE_URL", "ORACLE_API_KEY", "ORACLE_ADMIN_KEY"):
+        assert name in env
+    assert env["ORACLE_CACHE_DIR"] == "/data/cache"
+    volume, path = oracle["volumes"][0].split(":")[:2]
+    assert (volume, path) == ("oracle-cache", "/data/cache")
+    assert "oracle-cache" in compose_config["volumes"]  # a named volume, kept across restarts
+    assert "/health" in " ".join(oracle["healthcheck"]["test"])
+
+
+def test_dockerfile_uses_the_test_install_steps_and_no_root():
+    text = (ROOT / "Dockerfile").read_text()
+    makefile = (ROOT / "Makefile").read_text()
+    assert "scripts/install.sh" in makefile and re.search(r"RUN sh scripts/install.sh", text)
+    assert re.search(r"^FROM python:3\.11-slim AS oracle$", text, re.M)
+    user = re.findall(r"^USER (\S+)$", text, re.M)
+    assert user and user[-1] not in {"root", "0"}
+    assert "EXPOSE 8000" in text and "HEALTHCHECK" in text
+    assert '"-m", "oracle_service"' in text
+    for path in re.findall(r"^COPY (\S+) ", text, re.M):
+        assert (ROOT / path).exists(), f"Dockerfile copies {path}, which does not exist"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert ".venv" in ignored and ".git" in ignored
