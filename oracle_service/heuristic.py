@@ -66,6 +66,7 @@ class HighwayParams:
     lc_rear_headway: float = 1.0  # [s] new follower's time gap to the ego after the change
     lc_min_ttc: float = 6.0  # [s] to the new leader and from the new follower
     follower_brake: float = 2.0  # [m/s²] braking a lane change may impose on the new follower
+    escape_gap: float = 2.0  # [m] gap to the current leader the ego must keep while it moves out
     settled_offset: float = 0.8  # [m] off the lane centre the ego counts as mid lane change
     settled_lateral_speed: float = 1.0  # [m/s] lateral speed above which it is mid change
     # Lateral geometry.
@@ -221,10 +222,12 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
             target = lane + step
             if not 0 <= target < scene.lanes_count:
                 continue
+            # The target lane's own band: vehicles in it or moving into it. The current lane's
+            # leader only matters if the ego would hit it before it is out of the lane.
             t_centre = target * LANE_WIDTH
-            t_leader, t_follower = _corridor(
-                scene, min(ego_y, t_centre), max(ego_y, t_centre), p
-            )
+            t_leader, t_follower = _corridor(scene, t_centre, t_centre, p)
+            if leader is not None and leader.gap - leader.closing * p.period < p.escape_gap:
+                continue
             gain = _lane_speed(t_leader, v, p) - current_speed
             if gain < p.lane_gain:
                 continue

@@ -89,12 +89,14 @@ def test_swap_chain_and_keys_over_http(oracle_server):
 def test_bad_inputs_get_their_codes_and_the_server_keeps_answering(oracle_server):
     server = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_MAX_BODY_BYTES="100000")
     json_headers = {"content-type": "application/json"}
+    nan = b'{"env": "highway", "kinematics": [[1, NaN, 0, 1, 0]]}'
+    tiny = {"env": "highway", "kinematics": [[1, 0, 0, 1, 0]]}
     cases = [
         ("POST", "/recommend", {"json": {"env": "highway"}}, 422),
-        ("POST", "/recommend", {"content": b'{"env": "highway", "kinematics": [[1, NaN, 0, 1, 0]]}', "headers": json_headers}, 422),
+        ("POST", "/recommend", {"content": nan, "headers": json_headers}, 422),
         ("POST", "/recommend", {"content": b"{", "headers": json_headers}, 422),
         ("POST", "/recommend", {"content": b"[" * 200_000, "headers": json_headers}, 413),
-        ("POST", "/recommend/batch", {"json": {"items": [{"env": "highway", "kinematics": [[1, 0, 0, 1, 0]]}] * 1025}}, 413),
+        ("POST", "/recommend/batch", {"json": {"items": [tiny] * 1025}}, 413),
         ("PUT", "/backend", {"json": {"chain": ["heuristic"]}}, 403),  # no admin key configured
         ("GET", "/nowhere", {}, 404),
         ("DELETE", "/recommend", {}, 405),
