@@ -66,7 +66,7 @@ def start_oracle(port: int, cache_dir: Path, log_path: Path) -> subprocess.Popen
     )
 
 
-def drive(client: OracleClient, seed: int, show: bool) -> list[dict[str, Any]]:
+def drive(client: OracleClient, seed: int, show: bool, steps: int) -> list[dict[str, Any]]:
     env = gym.make("highway-v0", config=DEMO_CONFIG)
     env.reset(seed=seed)
     observer = OracleObserver(env)
@@ -77,7 +77,7 @@ def drive(client: OracleClient, seed: int, show: bool) -> list[dict[str, Any]]:
             f"{'t[s]':>4} {'lane':>4} {'speed':>6} {'gap ahead':>9} {'TTC':>6}  "
             f"{'action':<10} {'source':<9} {'ms':>6}  why"
         )
-    for t in range(int(DEMO_CONFIG["duration"])):
+    for t in range(steps):
         body = observer.observe(last)
         scene = analyse(Observation(**body))
         rec = client.recommend(body)
@@ -137,6 +137,9 @@ def metrics_summary(text: str) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m trainer.demo", description=__doc__)
     parser.add_argument("--seed", type=int, default=2026)
+    parser.add_argument(
+        "--steps", type=int, default=int(DEMO_CONFIG["duration"]), help="decisions to drive"
+    )
     parser.add_argument("--out", type=Path, default=Path("demo-output"))
     parser.add_argument(
         "--keep-cache", action="store_true", help="keep the answer cache of an earlier demo run"
@@ -161,9 +164,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise
             print(f"oracle ready in {time.perf_counter() - started:.2f} s\n")
             print(f"episode 1: highway-v0, seed {args.seed}, the oracle drives")
-            rows = drive(client, args.seed, show=True)
+            rows = drive(client, args.seed, show=True, steps=args.steps)
             print("\nepisode 2: the same seed again (identical observations → cache)")
-            replay = drive(client, args.seed, show=False)
+            replay = drive(client, args.seed, show=False, steps=args.steps)
             metrics_text = client.metrics()
     finally:
         proc.terminate()
