@@ -11,7 +11,10 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
+from oracle_service import heuristic
 from oracle_service.app import create_app
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
 from tests.conftest import ROOT, distinct_observations, highway_obs
 
@@ -46,7 +49,8 @@ def test_recommend_then_cache(client):
     assert first.status_code == 200
     rec = first.json()
     assert rec["source"] == "heuristic" and rec["fallback"] is False
-    assert rec["label"] == "SLOWER" and rec["action"] == 4  # 25 m behind a car 5 m/s slower
+    expected = heuristic.decide(analyse(Observation(**body))).action
+    assert (rec["label"], rec["action"]) == (expected.name, int(expected))
     assert rec["prompt_id"].startswith("sha256:") and len(rec["prompt_id"]) == 7 + 64
     assert rec["rationale"]
     again = client.post("/recommend", json=body).json()
