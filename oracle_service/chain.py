@@ -83,7 +83,7 @@ class AnswerChain:
         config = config or self._config
         teachers = [self.links[name] for name in config.chain if self.links[name].teacher]
         for link in teachers:
-            if link.status().available:
+            if link.available:
                 return link
         return teachers[0] if teachers else None
 
@@ -133,8 +133,7 @@ class AnswerChain:
                 key = query.prompt_id if link.model == model else prompt_id(link.model, prompt)
                 self.cache.set(key, _stamped(result, name, link.model))
             elapsed = time.perf_counter() - start
-            self.metrics.answers.labels(name, "true" if fallback else "false").inc()
-            self.metrics.latency.labels(name).observe(elapsed)
+            self.metrics.answered(name, fallback, elapsed)
             return Recommendation.model_construct(
                 action=int(result.action),
                 label=result.action.name,

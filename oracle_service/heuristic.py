@@ -66,7 +66,8 @@ class HighwayParams:
     lc_rear_headway: float = 1.0  # [s] new follower's time gap to the ego after the change
     lc_min_ttc: float = 6.0  # [s] to the new leader and from the new follower
     follower_brake: float = 2.0  # [m/s²] braking a lane change may impose on the new follower
-    escape_gap: float = 2.0  # [m] gap to the current leader the ego must keep while it moves out
+    escape_gap: float = 0.5  # [m] gap to the current leader that must remain while moving out
+    escape_time: float = 0.6  # [s] time the ego needs to move its body out of the lane
     settled_offset: float = 0.8  # [m] off the lane centre the ego counts as mid lane change
     settled_lateral_speed: float = 1.0  # [m/s] lateral speed above which it is mid change
     # Lateral geometry.
@@ -105,12 +106,22 @@ def decide(
 
 @dataclass(frozen=True, slots=True)
 class _Other:
-    """The nearest vehicle ahead or behind in a corridor."""
+    """A vehicle ahead of or behind the ego in a corridor."""
 
     gap: float  # [m] bumper to bumper
     speed: float  # [m/s] its own speed
     closing: float  # [m/s] rate at which the gap shrinks
     ttc: float  # [s]
+
+
+@dataclass(frozen=True, slots=True)
+class _Corridor:
+    ahead: tuple[_Other, ...]  # every vehicle ahead in the band, nearest first
+    follower: _Other | None  # the nearest vehicle behind
+
+    @property
+    def leader(self) -> _Other | None:
+        return self.ahead[0] if self.ahead else None
 
 
 def _other(v: Vehicle, ahead: bool) -> _Other:
@@ -120,13 +131,11 @@ def _other(v: Vehicle, ahead: bool) -> _Other:
     return _Other(gap=gap, speed=v.speed, closing=closing, ttc=ttc)
 
 
-def _corridor(
-    scene: Scene, low: float, high: float, p: HighwayParams
-) -> tuple[_Other | None, _Other | None]:
-    """Leader and follower among vehicles whose lateral band meets ``[low, high]`` (absolute y)."""
+def _corridor(scene: Scene, low: float, high: float, p: HighwayParams) -> _Corridor:
+    """Vehicles whose lateral band, now or within the lookahead, meets ``[low, high]``."""
     ego_y = scene.ego_position[1]
     ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
-    leader: Vehicle | None = None
+    ahead: list[Vehicle] = []
     follower: Vehicle | None = None
     reach = p.corridor_half_width
     for v in scene.vehicles:
@@ -135,38 +144,68 @@ def _corridor(
         if max(y0, y1) < low - reach or min(y0, y1) > high + reach:
             continue
         if v.dx >= 0.0:
-            if leader is None or v.dx < leader.dx:
-                leader = v
+            ahead.append(v)
         elif follower is None or v.dx > follower.dx:
             follower = v
-    return (
-        _other(leader, ahead=True) if leader else None,
-        _other(follower, ahead=False) if follower else None,
+    ahead.sort(key=lambda v: v.dx)
+    return _Corridor(
+        ahead=tuple(_other(v, ahead=True) for v in ahead),
+        follower=_other(follower, ahead=False) if follower else None,
     )
 
 
-def _required_gap(speed: float, leader_speed: float, headway: float, p: HighwayParams) -> float:
-    """[m] gap to keep at ``speed``: jam gap, time gap, and room to brake down to the leader."""
-    excess = max(speed - leader_speed, 0.0)
-    return p.min_gap + speed * headway + excess * excess / (2.0 * p.brake)
+def _brake_distance(speed: float, other_speed: float, p: HighwayParams) -> float:
+    """[m] distance lost while braking from ``speed`` down to ``other_speed``."""
+    excess = max(speed - other_speed, 0.0)
+    return excess * excess / (2.0 * p.brake)
 
 
-def _lane_speed(leader: _Other | None, speed: float, p: HighwayParams) -> float:
+def _front_problem(
+    ahead: tuple[_Other, ...], speed: float, headway: float, p: HighwayParams
+) -> str:
+    """Why keeping ``speed`` for one more period is unsafe, or "" when it is safe.
+
+    The nearest vehicle must keep the time headway; every vehicle ahead (a slow car behind the
+    leader is the start of a jam wave) must leave room to brake down to its speed, braking from
+    the next decision on.
+    """
+    for k, other in enumerate(ahead):
+        gap_next = other.gap - (speed - other.speed) * p.period
+        needed = p.min_gap + _brake_distance(speed, other.speed, p)
+        if k == 0:
+            needed += speed * headway
+            if other.ttc < p.min_ttc:
+                return (
+                    f"leader {other.gap:.0f} m ahead closing at {other.closing:.1f} m/s "
+                    f"(TTC {other.ttc:.1f} s)"
+                )
+        if gap_next < needed:
+            who = "leader" if k == 0 else f"vehicle {k + 1} ahead in my lane"
+            return (
+                f"{who} {other.gap:.0f} m ahead at {other.speed:.0f} m/s, I drive "
+                f"{speed:.0f} m/s (want {needed:.0f} m)"
+            )
+    return ""
+
+
+def _lane_speed(corridor: _Corridor, speed: float, p: HighwayParams) -> float:
     """[m/s] the speed the ego can expect to hold in a lane over the next few seconds."""
-    if leader is None:
-        return p.cruise_speed
-    slack = leader.gap - (p.min_gap + speed * p.safe_headway)
-    return min(p.cruise_speed, leader.speed + max(slack, 0.0) / p.lane_horizon)
+    expected = p.cruise_speed
+    for other in corridor.ahead:
+        slack = other.gap - (p.min_gap + speed * p.safe_headway)
+        expected = min(expected, other.speed + max(slack, 0.0) / p.lane_horizon)
+    return expected
 
 
-def _lane_change_safe(
-    leader: _Other | None, follower: _Other | None, speed: float, p: HighwayParams
-) -> str | None:
-    """None when the target corridor is safe, else why not."""
-    if leader is not None:
-        needed = _required_gap(speed, leader.speed, p.lc_front_headway, p)
-        if leader.gap < needed or leader.ttc < p.lc_min_ttc:
-            return f"its leader is {leader.gap:.0f} m ahead (need {needed:.0f} m)"
+def _lane_change_problem(corridor: _Corridor, speed: float, p: HighwayParams) -> str:
+    """Why moving into the corridor's lane is unsafe, or "" when both gaps are safe."""
+    front = _front_problem(corridor.ahead, speed, p.lc_front_headway, p)
+    leader = corridor.leader
+    if not front and leader is not None and leader.ttc < p.lc_min_ttc:
+        front = f"its leader is {leader.gap:.0f} m ahead (TTC {leader.ttc:.1f} s)"
+    if front:
+        return front
+    follower = corridor.follower
     if follower is not None:
         excess = max(follower.speed - speed, 0.0)
         needed = (
@@ -176,7 +215,7 @@ def _lane_change_safe(
         )
         if follower.gap < needed or follower.ttc < p.lc_min_ttc:
             return f"its follower is {follower.gap:.0f} m behind (need {needed:.0f} m)"
-    return None
+    return ""
 
 
 def _highway(scene: Scene, p: HighwayParams) -> Decision:
@@ -193,50 +232,43 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
     if not settled:
         target_lane = min(max(round(y_next / LANE_WIDTH), 0), scene.lanes_count - 1)
         y_next = target_lane * LANE_WIDTH
-    low, high = min(ego_y, y_next), max(ego_y, y_next)
-    leader, follower = _corridor(scene, low, high, p)
+    here = _corridor(scene, min(ego_y, y_next), max(ego_y, y_next), p)
+    leader, follower = here.leader, here.follower
 
     # Longitudinal assessment of the current corridor.
-    danger = ""
-    critical = False
-    if leader is not None:
-        gap_next = leader.gap - leader.closing * p.period
-        needed = _required_gap(v, leader.speed, p.min_headway, p)
-        critical = leader.ttc < p.critical_ttc or leader.gap < p.min_gap
-        if gap_next < needed or leader.ttc < p.min_ttc:
-            ttc = f", TTC {leader.ttc:.1f} s" if leader.ttc < INF else ""
-            danger = (
-                f"leader {leader.gap:.0f} m ahead closing at {leader.closing:.1f} m/s{ttc}"
-                f" (want {needed:.0f} m)"
-            )
+    danger = _front_problem(here.ahead, v, p.min_headway, p)
+    critical = leader is not None and (
+        leader.ttc < p.critical_ttc
+        or leader.gap < p.min_gap
+        or any(o.gap < _brake_distance(v, o.speed, p) + p.escape_gap for o in here.ahead)
+    )
     rear_threat = follower is not None and (
         follower.ttc < p.rear_min_ttc or (follower.gap < p.rear_min_gap and follower.closing > 0)
     )
 
-    # Lane change: only settled, not right after one (unless escaping), only if clearly better.
-    current_speed = _lane_speed(leader, v, p)
+    # Lane change: only settled, not right after one (unless escaping), only if clearly better
+    # or (when braking alone will not do) to escape.
+    current_speed = _lane_speed(here, v, p)
     blocked = current_speed < p.cruise_speed - p.lane_gain / 2 or bool(danger)
-    if settled and blocked and (not just_changed or danger):
+    can_escape = leader is None or (leader.gap - leader.closing * p.escape_time >= p.escape_gap)
+    if settled and blocked and can_escape and (not just_changed or critical):
         best: tuple[float, Action, str] | None = None
         for action, step in ((Action.LANE_LEFT, -1), (Action.LANE_RIGHT, 1)):
             target = lane + step
             if not 0 <= target < scene.lanes_count:
                 continue
-            # The target lane's own band: vehicles in it or moving into it. The current lane's
-            # leader only matters if the ego would hit it before it is out of the lane.
-            t_centre = target * LANE_WIDTH
-            t_leader, t_follower = _corridor(scene, t_centre, t_centre, p)
-            if leader is not None and leader.gap - leader.closing * p.period < p.escape_gap:
+            # The target lane's own band: vehicles in it or moving into it.
+            there = _corridor(scene, target * LANE_WIDTH, target * LANE_WIDTH, p)
+            gain = _lane_speed(there, v, p) - current_speed
+            if gain < (0.0 if critical else p.lane_gain):
                 continue
-            gain = _lane_speed(t_leader, v, p) - current_speed
-            if gain < p.lane_gain:
-                continue
-            if _lane_change_safe(t_leader, t_follower, v, p) is not None:
+            if _lane_change_problem(there, v, p):
                 continue
             side = "left" if step < 0 else "right"
             why = (
-                f"current lane blocked ({danger or f'expect {current_speed:.0f} m/s'}); "
-                f"lane {target} on the {side} is clear and {gain:.0f} m/s faster: change {side}"
+                f"{danger or f'my lane only allows {current_speed:.0f} m/s'}; lane {target} "
+                f"on the {side} has safe gaps ahead and behind and is {gain:.0f} m/s faster: "
+                f"change {side}"
             )
             if best is None or gain > best[0]:
                 best = (gain, action, why)
@@ -244,11 +276,11 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
             return Decision(best[1], best[2])
 
     if danger:
-        if rear_threat and not critical:
+        if rear_threat and not critical and follower is not None:
             return Decision(
                 Action.IDLE,
-                f"{danger}, but a follower is {follower.gap:.0f} m behind closing at "  # type: ignore[union-attr]
-                f"{follower.closing:.1f} m/s: hold speed rather than brake",  # type: ignore[union-attr]
+                f"{danger}, but a follower is {follower.gap:.0f} m behind closing at "
+                f"{follower.closing:.1f} m/s: hold speed rather than brake",
             )
         return Decision(Action.SLOWER, f"{danger}: slow down")
 
@@ -256,16 +288,24 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
         faster = v + p.speed_step
         if leader is None:
             return Decision(Action.FASTER, "no vehicle ahead in my lane: speed up")
-        # Gap when the next decision comes if the ego speeds up now (it covers most of the step).
-        gap_next = leader.gap - (v + 0.6 * p.speed_step - leader.speed) * p.period
-        needed = _required_gap(faster, leader.speed, p.safe_headway, p)
-        closing = faster - leader.speed
-        ttc = gap_next / closing if closing > 1e-6 else INF
-        if gap_next >= needed and ttc >= p.min_ttc:
+        # Speeding up now covers most of the step before the next decision: check the gaps
+        # as if the ego already drove at the higher speed.
+        reach = v + 0.6 * p.speed_step
+        shifted = tuple(
+            _Other(
+                gap=o.gap - (reach - faster) * p.period,
+                speed=o.speed,
+                closing=faster - o.speed,
+                ttc=o.gap / (faster - o.speed) if faster - o.speed > 1e-6 else INF,
+            )
+            for o in here.ahead
+        )
+        problem = _front_problem(shifted, faster, p.safe_headway, p)
+        if not problem:
             return Decision(
                 Action.FASTER,
-                f"leader {leader.gap:.0f} m ahead at {leader.speed:.0f} m/s leaves room "
-                f"(need {needed:.0f} m at {faster:.0f} m/s): speed up",
+                f"leader {leader.gap:.0f} m ahead at {leader.speed:.0f} m/s leaves room to "
+                f"drive {faster:.0f} m/s: speed up",
             )
         return Decision(
             Action.IDLE,

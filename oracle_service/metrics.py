@@ -2,7 +2,19 @@
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from typing import Any
+
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Gauge,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+)
+
+# The *_created series double the output and say nothing a scraper needs here.
+disable_created_metrics()
 
 LATENCY_BUCKETS = (
     0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0,
@@ -40,6 +52,7 @@ class Metrics:
         self.chain_swaps = Counter(
             "oracle_chain_swaps", "Answer chain changes through PUT /backend", registry=r
         )
+        self._children: dict[tuple[str, bool], tuple[Any, Any]] = {}
         self._hit = self.cache_lookups.labels("hit")
         self._miss = self.cache_lookups.labels("miss")
 
@@ -47,6 +60,17 @@ class Metrics:
         hits = self._hit._value.get()
         total = hits + self._miss._value.get()
         return hits / total if total else 0.0
+
+    def answered(self, source: str, fallback: bool, seconds: float) -> None:
+        children = self._children.get((source, fallback))
+        if children is None:  # label lookups cost; keep the children per (source, fallback)
+            children = (
+                self.answers.labels(source, "true" if fallback else "false"),
+                self.latency.labels(source),
+            )
+            self._children[(source, fallback)] = children
+        children[0].inc()
+        children[1].observe(seconds)
 
     def cache_lookup(self, hit: bool) -> None:
         (self._hit if hit else self._miss).inc()

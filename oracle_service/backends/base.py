@@ -59,6 +59,11 @@ class Link(ABC):
     def status(self) -> LinkStatus:
         """Whether the link can answer at all, and a human-readable detail."""
 
+    @property
+    def available(self) -> bool:
+        """``status().available``, cheaply (the chain asks on every request)."""
+        return self.status().available
+
     @abstractmethod
     async def answer(self, query: Query) -> Answer | Pass:
         """Answer the query or say why not."""

@@ -120,6 +120,10 @@ class CacheLink(Link):
     def __init__(self, store: AnswerCache) -> None:
         self.store = store
 
+    @property
+    def available(self) -> bool:
+        return self.store.available
+
     def status(self) -> LinkStatus:
         if not self.store.available:
             return LinkStatus(available=False, detail=self.store.error or "no cache")

@@ -22,6 +22,10 @@ class HeuristicLink(Link):
     def model(self) -> str:
         return MODEL
 
+    @property
+    def available(self) -> bool:
+        return True
+
     def status(self) -> LinkStatus:
         return LinkStatus(available=True, detail=f"rule-based driver ({MODEL})")
 

@@ -23,6 +23,10 @@ class UnavailableLink(Link):
     def model(self) -> str:
         return self._model
 
+    @property
+    def available(self) -> bool:
+        return False
+
     def status(self) -> LinkStatus:
         return LinkStatus(available=False, detail=self._why)
 
