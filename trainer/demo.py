@@ -66,8 +66,17 @@ def start_oracle(port: int, cache_dir: Path, log_path: Path) -> subprocess.Popen
     )
 
 
-def drive(client: OracleClient, seed: int, show: bool, steps: int) -> list[dict[str, Any]]:
-    env = gym.make("highway-v0", config=DEMO_CONFIG)
+FRAME_EVERY = 5  # [decisions] between the frames of the picture strip
+
+
+def drive(
+    client: OracleClient, seed: int, show: bool, steps: int, frames: list[Any] | None = None
+) -> list[dict[str, Any]]:
+    """One episode driven by the oracle; appends (frame, caption) pairs to ``frames``."""
+    config = {**DEMO_CONFIG, "offscreen_rendering": True}
+    env = gym.make(
+        "highway-v0", config=config, render_mode="rgb_array" if frames is not None else None
+    )
     env.reset(seed=seed)
     observer = OracleObserver(env)
     rows: list[dict[str, Any]] = []
@@ -93,6 +102,11 @@ def drive(client: OracleClient, seed: int, show: bool, steps: int) -> list[dict[
             "latency_ms": round(rec["latency_ms"], 3),
             "rationale": rec.get("rationale") or "",
         }
+        if frames is not None and t % FRAME_EVERY == 0:
+            caption = (
+                f"t = {t} s   lane {scene.ego_lane}   {scene.ego_speed:.1f} m/s   -> {rec['label']}"
+            )
+            frames.append((env.render(), caption))
         _, _, terminated, truncated, info = env.step(rec["action"])
         row["crashed"] = bool(info.get("crashed", False))
         rows.append(row)
@@ -109,6 +123,28 @@ def drive(client: OracleClient, seed: int, show: bool, steps: int) -> list[dict[
             break
     env.close()
     return rows
+
+
+def save_strip(frames: list[Any], path: Path) -> bool:
+    """Stack the frames with their captions into one PNG; False when pygame cannot."""
+    try:
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        import pygame
+
+        pygame.font.init()
+        font = pygame.font.Font(None, 22)
+        height, width = frames[0][0].shape[:2]
+        strip = pygame.Surface((width, (height + 4) * len(frames)))
+        strip.fill((255, 255, 255))
+        for i, (frame, caption) in enumerate(frames):
+            surface = pygame.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2)))
+            surface.blit(font.render(caption, True, (0, 0, 0), (255, 255, 255)), (6, 6))
+            strip.blit(surface, (0, i * (height + 4)))
+        pygame.image.save(strip, str(path))
+        return True
+    except Exception as exc:  # a picture is a bonus; never fail the demo for it
+        print(f"  (no picture: {type(exc).__name__}: {exc})")
+        return False
 
 
 def metrics_summary(text: str) -> dict[str, Any]:
@@ -164,7 +200,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise
             print(f"oracle ready in {time.perf_counter() - started:.2f} s\n")
             print(f"episode 1: highway-v0, seed {args.seed}, the oracle drives")
-            rows = drive(client, args.seed, show=True, steps=args.steps)
+            frames: list[Any] = []
+            rows = drive(client, args.seed, show=True, steps=args.steps, frames=frames)
             print("\nepisode 2: the same seed again (identical observations → cache)")
             replay = drive(client, args.seed, show=False, steps=args.steps)
             metrics_text = client.metrics()
@@ -195,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
         "metrics": summary,
     }
     (out / "summary.json").write_text(json.dumps(result, indent=2))
+    picture = frames and save_strip(frames, out / "episode.png")
 
     print(
         f"  {from_cache}/{len(replay)} decisions of the replay answered from the cache\n\n"
@@ -206,13 +244,18 @@ def main(argv: list[str] | None = None) -> int:
         mean = summary["mean_latency_ms"].get(source)
         print(f"  answers from {source:<9} {n:>5.0f}   mean latency {mean:.3f} ms")
     print(f"  cache hit ratio {summary.get('cache_hit_ratio', 0.0):.2f}")
-    print(
-        f"\nwrote:\n  {out / 'steps.csv'}     the step table\n"
-        f"  {out / 'summary.json'}  episode and metrics summary\n"
-        f"  {out / 'metrics.txt'}   the raw Prometheus /metrics text\n"
-        f"  {out / 'oracle.log'}    the service's log\n"
-        f"  {cache_dir}/          the oracle's answer cache (diskcache)"
-    )
+    written = [
+        (out / "steps.csv", "the step table"),
+        (out / "summary.json", "episode and metrics summary"),
+        (out / "metrics.txt", "the raw Prometheus /metrics text"),
+        (out / "oracle.log", "the service's log"),
+        (cache_dir, "the oracle's answer cache (diskcache)"),
+    ]
+    if picture:
+        written.insert(0, (out / "episode.png", f"the episode, a frame every {FRAME_EVERY} s"))
+    print("\nwrote:")
+    for path, what in written:
+        print(f"  {path!s:<26} {what}")
     return 0
 
 
