@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Request, Response
 
 from oracle_service.chain import AnswerChain
+from oracle_service.routers._body import body_schema, read_body
 from oracle_service.schemas import BatchRequest, BatchResponse, Observation, Recommendation
 
 router = APIRouter(tags=["recommend"])
@@ -17,13 +18,20 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 }
 
 
-@router.post("/recommend", response_model=Recommendation, responses=_ERRORS)
-async def recommend(observation: Observation, request: Request) -> Recommendation:
+@router.post(
+    "/recommend",
+    response_model=Recommendation,
+    responses=_ERRORS,
+    openapi_extra=body_schema(Observation),
+)
+async def recommend(request: Request) -> Response:
     """One observation → the action a careful driver would take."""
-    # The chain is read off app.state directly: this is the hot path, and a dependency costs
-    # more to resolve than a cached answer.
+    # The hot path: the body is validated from its bytes, the chain read off app.state (a
+    # dependency costs more to resolve than a cached answer), the answer serialized once.
+    observation = await read_body(request, Observation)
     chain: AnswerChain = request.app.state.chain
-    return await chain.recommend(observation)
+    answer = await chain.recommend(observation)
+    return Response(answer.model_dump_json(), media_type="application/json")
 
 
 @router.post("/recommend/batch", response_model=BatchResponse, responses=_ERRORS)
