@@ -29,14 +29,16 @@ async def read_body(request: Request, model: type[M]) -> M:
 
 
 def body_schema(model: type[BaseModel]) -> dict[str, Any]:
-    """``openapi_extra`` declaring ``model`` as the route's JSON body (for /docs and fuzzers)."""
+    """``openapi_extra`` declaring ``model`` as the route's JSON body (for /docs and fuzzers).
+
+    Nested models are referenced under ``#/components/schemas``, where the routes that take them
+    as ordinary parameters (``/prompt`` takes an Observation) have registered them.
+    """
+    schema = model.model_json_schema(ref_template="#/components/schemas/{model}")
+    schema.pop("$defs", None)
     return {
         "requestBody": {
             "required": True,
-            "content": {
-                "application/json": {
-                    "schema": model.model_json_schema(ref_template="#/components/schemas/{model}")
-                }
-            },
+            "content": {"application/json": {"schema": schema}},
         }
     }

@@ -34,9 +34,17 @@ async def recommend(request: Request) -> Response:
     return Response(answer.model_dump_json(), media_type="application/json")
 
 
-@router.post("/recommend/batch", response_model=BatchResponse, responses=_ERRORS)
-async def recommend_batch(batch: BatchRequest, request: Request) -> BatchResponse:
+@router.post(
+    "/recommend/batch",
+    response_model=BatchResponse,
+    responses=_ERRORS,
+    openapi_extra=body_schema(BatchRequest),
+)
+async def recommend_batch(request: Request) -> Response:
     """Up to 1024 observations → their recommendations, in the same order."""
+    batch = await read_body(request, BatchRequest)
     chain: AnswerChain = request.app.state.chain
     items = [await chain.recommend(observation) for observation in batch.items]
-    return BatchResponse.model_construct(items=items)
+    return Response(
+        BatchResponse.model_construct(items=items).model_dump_json(), media_type="application/json"
+    )

@@ -313,3 +313,25 @@ def test_settings_from_environment(monkeypatch, tmp_path):
     monkeypatch.setenv("ORACLE_CHAIN", "cache,gpt")
     with pytest.raises(ValueError, match="unknown link"):
         Settings()
+
+
+def test_openapi_declares_bodies_and_every_ref_resolves(client):
+    schema = client.get("/openapi.json").json()
+    body = schema["paths"]["/recommend"]["post"]["requestBody"]["content"]["application/json"]
+    assert set(body["schema"]["required"]) == {"env", "kinematics"}
+    batch = schema["paths"]["/recommend/batch"]["post"]["requestBody"]["content"]
+    assert batch["application/json"]["schema"]["properties"]["items"]["maxItems"] == 1024
+
+    def refs(node):
+        if isinstance(node, dict):
+            if "$ref" in node:
+                yield node["$ref"]
+            for value in node.values():
+                yield from refs(value)
+        elif isinstance(node, list):
+            for value in node:
+                yield from refs(value)
+
+    components = schema["components"]["schemas"]
+    for ref in refs(schema):
+        assert ref.startswith("#/components/schemas/") and ref.rsplit("/", 1)[1] in components
