@@ -51,7 +51,8 @@ class HighwayParams:
     min_headway: float = 1.0  # [s] time gap below which the ego slows down
     safe_headway: float = 1.6  # [s] time gap that must remain after speeding up
     min_ttc: float = 5.0  # [s] time to collision below which the ego slows down
-    brake: float = 3.0  # [m/s²] deceleration the ego can count on (one SLOWER per second)
+    brake: float = 2.5  # [m/s²] deceleration the ego can count on (one SLOWER per second)
+    max_closing: float = 6.0  # [m/s] no FASTER that would close in on a leader faster than this
     speed_step: float = 3.4  # [m/s] target-speed change of one FASTER / SLOWER
     period: float = 1.0  # [s] time until the next decision
     cruise_speed: float = 29.0  # [m/s] no FASTER at or above this speed
@@ -301,6 +302,8 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
             for o in here.ahead
         )
         problem = _front_problem(shifted, faster, p.safe_headway, p)
+        if faster - leader.speed > p.max_closing:
+            problem = f"would close in on the leader at {faster - leader.speed:.0f} m/s"
         if not problem:
             return Decision(
                 Action.FASTER,
