@@ -51,7 +51,7 @@ def test_observer_requests_validate_and_describe(env_id, config, steps):
 def test_observer_refuses_unknown_env_and_bad_rows():
     env = gym.make("merge-v1")
     env.reset(seed=0)
-    with pytest.raises(ValueError, match="no oracle prompt for env .*Merge"):
+    with pytest.raises(ValueError, match=r"no oracle prompt for env .*Merge"):
         OracleObserver(env)
     highway = gym.make("highway-fast-v0")
     with pytest.raises(ValueError, match=r"rows must be in 1\.\.15"):
