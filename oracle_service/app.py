@@ -7,6 +7,7 @@ to status codes here and nowhere else.
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import math
@@ -17,44 +18,91 @@ from typing import Any
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
+from pydantic import SecretStr
 
 from oracle_service import __version__
 from oracle_service.backends.base import Link
 from oracle_service.backends.cache import AnswerCache, CacheLink
+from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
+from oracle_service.backends.llm import LLMOptions
+from oracle_service.backends.openai_compat import OpenAICompatLink
 from oracle_service.backends.unavailable import UnavailableLink
+from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.distill import DistillationLog
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
-from oracle_service.routers import backend, health, prompt, recommend
+from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
+from oracle_service.routers import backend, budget, health, prompt, recommend
 from oracle_service.schemas import BatchTooLarge
 from oracle_service.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)
 
 
-def build_links(settings: Settings, cache: AnswerCache) -> dict[str, Link]:
-    """One link object per known name; those not built yet report themselves unavailable."""
-    return {
+def build_links(
+    settings: Settings,
+    cache: AnswerCache,
+    ledger: BudgetLedger | None = None,
+    ledger_error: str | None = None,
+    distill: DistillationLog | None = None,
+) -> dict[str, Link]:
+    """One link object per known name; those that cannot work say why in their status."""
+    links: dict[str, Link] = {
         "cache": CacheLink(cache),
         "surrogate": UnavailableLink(
             "surrogate",
             "no surrogate model yet (the surrogate classifier arrives with issue 5)",
             teacher=False,
         ),
-        "claude": UnavailableLink(
-            "claude",
-            "the Claude link is not built yet (issue 3)",
-            model=f"claude:{settings.claude_model}",
-        ),
-        "openai": UnavailableLink(
-            "openai",
-            "the OpenAI-compatible link is not built yet (issue 3)",
-            model=f"openai:{settings.openai_model}",
-        ),
         "heuristic": HeuristicLink(),
     }
+    if ledger is None:  # no ledger, no LLM: the budget is a promise
+        why = f"no budget ledger ({ledger_error or 'not opened'}); LLM calls are off"
+        links["claude"] = UnavailableLink("claude", why, model=f"claude:{settings.claude_model}")
+        links["openai"] = UnavailableLink("openai", why, model=f"openai:{settings.openai_model}")
+        return links
+    overrides = parse_prices(settings.prices)
+    limiter = asyncio.Semaphore(settings.llm_concurrency)  # shared by both LLM links
+    options = LLMOptions(
+        max_tokens=settings.llm_max_tokens,
+        timeout=settings.llm_timeout,
+        retries=settings.llm_retries,
+    )
+    common = {"ledger": ledger, "limiter": limiter, "options": options, "distill": distill}
+    links["claude"] = ClaudeLink(
+        api_key=_secret(settings.anthropic_api_key),
+        base_url=settings.anthropic_base_url,
+        model_name=settings.claude_model,
+        price=price_for(settings.claude_model, overrides, default=DEFAULT_PRICES["claude"]),
+        **common,
+    )
+    links["openai"] = OpenAICompatLink(
+        api_key=_secret(settings.openai_api_key),
+        base_url=settings.openai_base_url,
+        model_name=settings.openai_model,
+        price=price_for(settings.openai_model, overrides),
+        **common,
+    )
+    return links
+
+
+def _secret(value: SecretStr | None) -> str | None:
+    return value.get_secret_value() if value is not None else None
+
+
+def open_ledger(settings: Settings) -> tuple[BudgetLedger | None, str | None]:
+    try:
+        ledger = BudgetLedger(
+            settings.cache_dir, limit_usd=settings.budget_usd, limit_calls=settings.budget_calls
+        )
+    except Exception as exc:
+        error = f"budget ledger in {settings.cache_dir} unusable: {type(exc).__name__}: {exc}"
+        log.error("%s; LLM links are off", error)
+        return None, error
+    return ledger, None
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -65,7 +113,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cache = AnswerCache(settings.cache_dir, memory_entries=settings.memory_cache_entries)
-        links = build_links(settings, cache)
+        ledger, ledger_error = open_ledger(settings)
+        distill = DistillationLog(settings.cache_dir) if ledger is not None else None
+        app.state.ledger, app.state.ledger_error = ledger, ledger_error
+        links = build_links(settings, cache, ledger, ledger_error, distill)
         config = ChainConfig(
             chain=tuple(settings.initial_chain),
             surrogate_min_confidence=settings.surrogate_min_confidence,
@@ -84,6 +135,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             yield
         finally:
             await chain.aclose()
+            if ledger is not None:
+                ledger.close()
 
     app = FastAPI(
         title="Reward oracle",
@@ -93,7 +146,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    for module in (recommend, prompt, backend, health):
+    for module in (recommend, prompt, backend, budget, health):
         app.include_router(module.router)
     app.add_middleware(
         ServiceMiddleware,

@@ -7,8 +7,9 @@
     ├── BudgetExhausted         the shared LLM budget cannot cover a call (the link passes)
     ├── ConfigError             a bad setting or chain (HTTP 422 on PUT /backend)
     └── LLMError                a failed LLM call; the link passes with ``fallback: true``
-        ├── LLMTimeout
-        ├── LLMRateLimited
+        ├── LLMTimeout          no answer within the per-call timeout (retried)
+        ├── LLMRateLimited      429 / 529 overloaded (retried after ``retry_after``)
+        ├── LLMRejected         4xx: the request itself is wrong (bad key, model); not retried
         └── UnparsableAnswer    the answer names no action in the required format
 
 Domain code raises these; ``oracle_service.app`` maps the few that reach HTTP to status codes.
@@ -36,11 +37,17 @@ class ConfigError(OracleError, ValueError):
 
 
 class LLMError(OracleError):
-    pass
+    """A failed LLM request; ``retryable`` says whether asking again may help."""
+
+    retryable = True
 
 
 class LLMTimeout(LLMError):
     pass
+
+
+class LLMRejected(LLMError):
+    retryable = False
 
 
 class LLMRateLimited(LLMError):

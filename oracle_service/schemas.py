@@ -263,3 +263,38 @@ class Ready(BaseModel):
     ready: bool
     chain: list[str]
     links: dict[str, LinkStatus]
+
+
+class Tokens(BaseModel):
+    input: int
+    output: int
+    cache_write: int
+    cache_read: int
+
+
+class BudgetView(BaseModel):
+    """The shared LLM budget (``GET /budget``)."""
+
+    limit_usd: float | None = Field(description="null: unlimited")
+    limit_calls: int | None = Field(description="null: unlimited")
+    spent_usd: float = Field(description="priced usage of the answered LLM calls")
+    reserved_usd: float = Field(description="worst cases of the calls in flight")
+    uncertain_usd: float = Field(
+        description="worst cases of calls that timed out (maybe billed); counts against the limit"
+    )
+    remaining_usd: float | None
+    calls: int = Field(description="LLM requests sent, failed ones included")
+    reserved_calls: int
+    remaining_calls: int | None
+    refused: int = Field(description="calls the budget refused")
+    tokens: Tokens
+
+
+class BudgetUpdate(BaseModel):
+    """``PUT /budget``: a field that is present is applied (null = unlimited)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    limit_usd: float | None = Field(default=None, ge=0.0)
+    limit_calls: int | None = Field(default=None, ge=0)
+    reset: bool = Field(default=False, description="zero the spend, calls and token counters")

@@ -77,6 +77,38 @@ class Settings(BaseSettings):
         le=1024,
         validation_alias=AliasChoices("ORACLE_LLM_CONCURRENCY", "llm_concurrency"),
     )
+    llm_timeout: float = Field(
+        default=30.0,
+        gt=0.0,
+        validation_alias=AliasChoices("ORACLE_LLM_TIMEOUT", "llm_timeout"),
+        description="[s] per LLM request attempt",
+    )
+    llm_retries: int = Field(
+        default=3,
+        ge=0,
+        le=10,
+        validation_alias=AliasChoices("ORACLE_LLM_RETRIES", "llm_retries"),
+        description="retries of a failed LLM request (429/529/5xx/timeout)",
+    )
+    llm_max_tokens: int = Field(
+        default=300,
+        ge=16,
+        le=8192,
+        validation_alias=AliasChoices("ORACLE_LLM_MAX_TOKENS", "llm_max_tokens"),
+        description="output tokens per LLM answer (reasoning + decision)",
+    )
+    prices: dict[str, dict[str, float]] = Field(
+        default_factory=dict,
+        validation_alias=AliasChoices("ORACLE_PRICES", "prices"),
+        description="JSON: model (prefix) -> USD per million tokens, see oracle_service.pricing",
+    )
+    label_concurrency: int = Field(
+        default=8,
+        ge=1,
+        le=256,
+        validation_alias=AliasChoices("ORACLE_LABEL_CONCURRENCY", "label_concurrency"),
+        description="items of a /label job answered at once",
+    )
     api_key: SecretStr | None = Field(
         default=None, validation_alias=AliasChoices("ORACLE_API_KEY", "api_key")
     )
@@ -114,6 +146,14 @@ class Settings(BaseSettings):
                 raise ValueError("ORACLE_CHAIN is empty; name at least one link")
             if len(set(value)) != len(value):
                 raise ValueError(f"ORACLE_CHAIN names a link twice: {value}")
+        return value
+
+    @field_validator("prices")
+    @classmethod
+    def _check_prices(cls, value: dict[str, Any]) -> dict[str, Any]:
+        from oracle_service.pricing import parse_prices
+
+        parse_prices(value)
         return value
 
     @property

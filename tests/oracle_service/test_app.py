@@ -173,7 +173,7 @@ def test_unbuilt_links_fall_through_with_fallback(make_client):
     assert rec["fallback"] is True  # the claude link could not answer
     ready = client.get("/ready").json()
     assert ready["ready"] is True
-    assert "issue 3" in ready["links"]["claude"]["detail"]
+    assert "ANTHROPIC_API_KEY is not set" in ready["links"]["claude"]["detail"]
 
 
 def test_nothing_can_answer_is_503_with_retry_after(make_client):

@@ -1,0 +1,248 @@
+"""What the LLM links (``claude``, ``openai``) share: single-flight, limits, retries, budget.
+
+For one query a link
+
+1. joins the call already in flight for the same prompt id, if any (single-flight: 32
+   identical concurrent observations make one LLM call);
+2. otherwise, for each attempt: reserves the call's worst case in the budget ledger (the link
+   passes with ``budget`` when it does not fit), waits for a slot among
+   ``ORACLE_LLM_CONCURRENCY``, sends the request with a timeout, settles the real cost;
+3. retries 429 / 529 / 5xx / timeouts with exponential backoff, honouring ``retry-after``;
+4. parses ``Final decision: <action>``; an unparsable answer is asked once more with a reminder
+   of the format (a second turn of the same conversation), then the link passes;
+5. appends every answer it parsed to the distillation log.
+
+Nothing here raises into the chain: every fault becomes a :class:`Pass` with ``failed=True``,
+so the next link answers and the response says ``fallback: true``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import email.utils
+import logging
+import time
+from abc import abstractmethod
+from dataclasses import dataclass
+from typing import Any
+
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.budget import BudgetLedger, Price, Usage
+from oracle_service.distill import DistillationLog
+from oracle_service.errors import LLMError, LLMRateLimited, LLMTimeout, UnparsableAnswer
+from oracle_service.parsing import extract_rationale, parse_action
+from oracle_service.prompts import prompt_id
+from oracle_service.schemas import LinkStatus
+
+log = logging.getLogger(__name__)
+
+REMINDER = (
+    "Your answer did not end with a decision in the required format. Reply with exactly one "
+    "line:\nFinal decision: <one of IDLE, SLOWER, FASTER, LANE_LEFT, LANE_RIGHT>"
+)
+MAX_RETRY_WAIT = 30.0  # [s] cap on a provider's retry-after
+
+
+@dataclass(frozen=True, slots=True)
+class Completion:
+    text: str
+    usage: Usage
+    request_id: str = ""
+    stop_reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class LLMOptions:
+    max_tokens: int = 300  # output tokens; the reasoning comes before the decision line
+    timeout: float = 30.0  # [s] per attempt
+    retries: int = 3  # attempts after the first, on retryable faults
+    backoff: float = 0.5  # [s] first wait between attempts, doubled each time
+
+
+def retry_after_seconds(headers: Any) -> float | None:
+    """``retry-after-ms`` or ``retry-after`` (seconds or an HTTP date), as the providers send."""
+    if headers is None:
+        return None
+    value = headers.get("retry-after-ms")
+    if value is not None:
+        try:
+            return max(float(value) / 1000.0, 0.0)
+        except ValueError:
+            pass
+    value = headers.get("retry-after")
+    if value is None:
+        return None
+    try:
+        return max(float(value), 0.0)
+    except ValueError:
+        try:
+            when = email.utils.parsedate_to_datetime(value)
+        except (TypeError, ValueError):
+            return None
+        return max(when.timestamp() - time.time(), 0.0)
+
+
+class LLMLink(Link):
+    """A teacher link backed by an LLM behind an official SDK."""
+
+    teacher = True
+
+    def __init__(
+        self,
+        *,
+        model_name: str,
+        price: Price,
+        ledger: BudgetLedger | None,
+        limiter: asyncio.Semaphore,
+        options: LLMOptions,
+        distill: DistillationLog | None = None,
+    ) -> None:
+        self.model_name = model_name
+        self.price = price
+        self.ledger = ledger
+        self.limiter = limiter
+        self.options = options
+        self.distill = distill
+        self._inflight: dict[str, asyncio.Future[Answer | Pass]] = {}
+        self.shared_calls = 0  # queries that joined a call already in flight
+
+    # -- what a provider implements ------------------------------------------------------------
+    @property
+    @abstractmethod
+    def why_unavailable(self) -> str | None:
+        """None when configured; otherwise what to set."""
+
+    @abstractmethod
+    async def request(self, system: str, messages: list[dict[str, str]]) -> Completion:
+        """One request; raises LLMTimeout / LLMRateLimited / LLMError / LLMRejected."""
+
+    # -- Link -------------------------------------------------------------------------------------
+    @property
+    def available(self) -> bool:
+        return self.why_unavailable is None
+
+    def status(self) -> LinkStatus:
+        why = self.why_unavailable
+        if why is not None:
+            return LinkStatus(available=False, detail=why)
+        return LinkStatus(
+            available=True, detail=f"{self.model}, up to {self.options.max_tokens} tokens"
+        )
+
+    async def answer(self, query: Query) -> Answer | Pass:
+        why = self.why_unavailable
+        if why is not None:
+            return Pass(reason="unavailable", failed=True, detail=why)
+        key = f"{self.model}|{query.prompt_id}"
+        joined = self._inflight.get(key)
+        if joined is not None:
+            self.shared_calls += 1
+            return await asyncio.shield(joined)
+        future: asyncio.Future[Answer | Pass] = asyncio.get_running_loop().create_future()
+        self._inflight[key] = future
+        try:
+            result = await self._ask(query)
+        except asyncio.CancelledError:
+            future.set_result(Pass(reason="cancelled", failed=True))
+            raise
+        except Exception as exc:  # a bug here must not hang the joiners or fail the request
+            log.exception("%s failed on %s", self.name, query.prompt_id)
+            result = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
+        finally:
+            self._inflight.pop(key, None)
+        if not future.done():
+            future.set_result(result)
+        return result
+
+    async def _ask(self, query: Query) -> Answer | Pass:
+        system = query.prompt.system
+        messages = [{"role": "user", "content": query.prompt.user}]
+        for turn in range(2):
+            outcome = await self._complete(system, messages)
+            if isinstance(outcome, Pass):
+                return outcome
+            try:
+                action = parse_action(outcome.text)
+            except UnparsableAnswer as exc:
+                log.info("%s answer unparsable (turn %d): %s", self.name, turn + 1, exc)
+                if turn == 0:
+                    messages = [
+                        *messages,
+                        {"role": "assistant", "content": outcome.text or "(no answer)"},
+                        {"role": "user", "content": REMINDER},
+                    ]
+                    continue
+                return Pass(reason="unparsable", failed=True, detail=str(exc))
+            rationale = extract_rationale(outcome.text)
+            answer = Answer(action=action, confidence=1.0, rationale=rationale, model=self.model)
+            self._log(query, answer, outcome)
+            return answer
+        return Pass(reason="unparsable", failed=True)  # not reached
+
+    async def _complete(self, system: str, messages: list[dict[str, str]]) -> Completion | Pass:
+        opts = self.options
+        size = len(system.encode()) + sum(len(m["content"].encode()) for m in messages)
+        worst = self.price.worst_case(size, opts.max_tokens)
+        wait = opts.backoff
+        last = "no attempt"
+        for attempt in range(opts.retries + 1):
+            reservation = None
+            if self.ledger is not None:
+                reservation = self.ledger.reserve(worst)
+                if reservation is None:
+                    return Pass(reason="budget", failed=True, detail="the LLM budget is spent")
+            try:
+                async with self.limiter:
+                    completion = await self.request(system, messages)
+            except LLMTimeout as exc:
+                last = f"timeout: {exc}"
+                if reservation is not None:  # billed or not, we cannot know: count it against
+                    self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+            except LLMError as exc:
+                last = f"{type(exc).__name__}: {exc}"
+                if reservation is not None:
+                    self.ledger.settle(reservation, 0.0)  # type: ignore[union-attr]
+                if not exc.retryable:
+                    log.error("%s refused the request: %s", self.name, exc)
+                    return Pass(reason="rejected", failed=True, detail=last)
+                if isinstance(exc, LLMRateLimited) and exc.retry_after is not None:
+                    wait = max(wait, min(exc.retry_after, MAX_RETRY_WAIT))
+            except BaseException:
+                if reservation is not None:  # cancelled mid-call: assume the worst
+                    self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+                raise
+            else:
+                if reservation is not None:
+                    cost = self.price.cost(completion.usage)
+                    self.ledger.settle(reservation, cost, completion.usage)  # type: ignore[union-attr]
+                return completion
+            if attempt < opts.retries:
+                log.info(
+                    "%s attempt %d failed (%s); retry in %.2fs", self.name, attempt + 1, last, wait
+                )
+                await asyncio.sleep(wait)
+                wait = min(wait * 2, MAX_RETRY_WAIT)
+        return Pass(reason="error", failed=True, detail=last)
+
+    def _log(self, query: Query, answer: Answer, completion: Completion) -> None:
+        if self.distill is None:
+            return
+        usage = completion.usage
+        self.distill.append(
+            {
+                "prompt_id": prompt_id(self.model, query.prompt),
+                "model": self.model,
+                "variant": query.observation.prompt,
+                "observation": query.observation.model_dump(mode="json"),
+                "action": int(answer.action),
+                "label": answer.action.name,
+                "rationale": answer.rationale,
+                "usage": {
+                    "input_tokens": usage.input_tokens,
+                    "output_tokens": usage.output_tokens,
+                    "cache_write_tokens": usage.cache_write_tokens,
+                    "cache_read_tokens": usage.cache_read_tokens,
+                },
+                "cost_usd": self.price.cost(usage),
+            }
+        )

@@ -1,0 +1,300 @@
+"""The shared LLM budget: a ledger in the cache directory, atomic across processes.
+
+Every LLM request goes through three steps:
+
+1. :meth:`BudgetLedger.reserve` its worst-case cost (one call, and the price of every input
+   byte as a token at the dearest input rate plus ``max_tokens`` of output) — refused, and the
+   link passes, when ``spent + reserved + uncertain + worst`` would exceed a limit;
+2. the request;
+3. :meth:`BudgetLedger.settle` with the real usage priced from the table, or with nothing when
+   the provider answered with an error (errors are not billed). A request that timed out may
+   or may not have been billed: its worst case moves to ``uncertain``, which counts against the
+   limit but not as spend, so the limit holds whatever the provider did.
+
+The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN IMMEDIATE``
+transactions, so any number of oracle processes on one cache directory share one budget and
+can never together reserve past it. A reservation remembers its process id; reservations of
+processes that died (SIGKILL mid-call) are released when the ledger is next opened or read.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, slots=True)
+class Usage:
+    input_tokens: int = 0
+    output_tokens: int = 0
+    cache_write_tokens: int = 0
+    cache_read_tokens: int = 0
+
+    def __add__(self, other: Usage) -> Usage:
+        return Usage(
+            self.input_tokens + other.input_tokens,
+            self.output_tokens + other.output_tokens,
+            self.cache_write_tokens + other.cache_write_tokens,
+            self.cache_read_tokens + other.cache_read_tokens,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class Price:
+    """USD per million tokens."""
+
+    input: float
+    output: float
+    cache_write: float | None = None  # defaults to 1.25 x input (Anthropic's 5-minute cache)
+    cache_read: float | None = None  # defaults to 0.1 x input
+
+    def cost(self, usage: Usage, discount: float = 1.0) -> float:
+        cache_write = self.cache_write if self.cache_write is not None else 1.25 * self.input
+        cache_read = self.cache_read if self.cache_read is not None else 0.1 * self.input
+        micro = (
+            usage.input_tokens * self.input
+            + usage.output_tokens * self.output
+            + usage.cache_write_tokens * cache_write
+            + usage.cache_read_tokens * cache_read
+        )
+        return micro * discount / 1e6
+
+    def worst_case(self, input_bytes: int, max_tokens: int, discount: float = 1.0) -> float:
+        """An upper bound: no token is shorter than one byte, none cheaper to write than this."""
+        dearest_input = max(
+            self.input, self.cache_write if self.cache_write is not None else 1.25 * self.input
+        )
+        return (input_bytes * dearest_input + max_tokens * self.output) * discount / 1e6
+
+
+@dataclass(frozen=True, slots=True)
+class Reservation:
+    id: int
+    usd: float
+    calls: int
+
+
+@dataclass(frozen=True, slots=True)
+class BudgetState:
+    limit_usd: float | None
+    limit_calls: int | None
+    spent_usd: float
+    reserved_usd: float
+    uncertain_usd: float
+    calls: int
+    reserved_calls: int
+    refused: int
+    usage: Usage
+
+    @property
+    def remaining_usd(self) -> float | None:
+        if self.limit_usd is None:
+            return None
+        return max(self.limit_usd - self.spent_usd - self.reserved_usd - self.uncertain_usd, 0.0)
+
+    @property
+    def remaining_calls(self) -> int | None:
+        if self.limit_calls is None:
+            return None
+        return max(self.limit_calls - self.calls - self.reserved_calls, 0)
+
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS ledger (
+    id INTEGER PRIMARY KEY CHECK (id = 1),
+    limit_usd REAL, limit_calls INTEGER,
+    env_limit_usd REAL, env_limit_calls INTEGER,
+    spent_usd REAL NOT NULL DEFAULT 0, uncertain_usd REAL NOT NULL DEFAULT 0,
+    calls INTEGER NOT NULL DEFAULT 0, refused INTEGER NOT NULL DEFAULT 0,
+    input_tokens INTEGER NOT NULL DEFAULT 0, output_tokens INTEGER NOT NULL DEFAULT 0,
+    cache_write_tokens INTEGER NOT NULL DEFAULT 0, cache_read_tokens INTEGER NOT NULL DEFAULT 0
+);
+CREATE TABLE IF NOT EXISTS reservations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    usd REAL NOT NULL, calls INTEGER NOT NULL, pid INTEGER NOT NULL, created REAL NOT NULL
+);
+INSERT OR IGNORE INTO ledger (id) VALUES (1);
+"""
+
+_UNSET = object()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class BudgetLedger:
+    """Limits in calls and USD, shared through one SQLite file."""
+
+    FILENAME = "budget.sqlite3"
+
+    def __init__(
+        self,
+        directory: Path,
+        limit_usd: float | None = None,
+        limit_calls: int | None = None,
+    ) -> None:
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        self.path = directory / self.FILENAME
+        self._lock = threading.Lock()  # one connection, used from the event loop and threads
+        self._db = sqlite3.connect(
+            self.path, timeout=30.0, isolation_level=None, check_same_thread=False
+        )
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")  # money: survive power loss, not just crashes
+        self._db.executescript(_SCHEMA)
+        self._apply_configured_limits(limit_usd, limit_calls)
+        self._release_orphans()
+
+    @contextmanager
+    def _transaction(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            else:
+                self._db.execute("COMMIT")
+
+    def _apply_configured_limits(self, limit_usd: float | None, limit_calls: int | None) -> None:
+        """The environment's limits win when they changed since they were last applied; limits
+        set through ``PUT /budget`` survive restarts with the same environment."""
+        with self._transaction() as db:
+            env_usd, env_calls = db.execute(
+                "SELECT env_limit_usd, env_limit_calls FROM ledger WHERE id = 1"
+            ).fetchone()
+            if (env_usd, env_calls) != (limit_usd, limit_calls):
+                db.execute(
+                    "UPDATE ledger SET limit_usd = ?, limit_calls = ?, env_limit_usd = ?, "
+                    "env_limit_calls = ? WHERE id = 1",
+                    (limit_usd, limit_calls, limit_usd, limit_calls),
+                )
+
+    def _release_orphans(self) -> int:
+        with self._transaction() as db:
+            rows = db.execute("SELECT id, pid FROM reservations").fetchall()
+            dead = [rid for rid, pid in rows if pid != os.getpid() and not _alive(pid)]
+            db.executemany("DELETE FROM reservations WHERE id = ?", [(rid,) for rid in dead])
+        if dead:
+            log.warning("released %d reservation(s) of processes that died", len(dead))
+        return len(dead)
+
+    def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
+        """Reserve a call's worst case; None (and the refusal counted) when it does not fit."""
+        if usd < 0 or calls < 0:
+            raise ValueError(f"cannot reserve negative amounts ({usd} USD, {calls} calls)")
+        with self._transaction() as db:
+            limit_usd, limit_calls, spent, uncertain, made = db.execute(
+                "SELECT limit_usd, limit_calls, spent_usd, uncertain_usd, calls FROM ledger"
+            ).fetchone()
+            reserved_usd, reserved_calls = db.execute(
+                "SELECT COALESCE(SUM(usd), 0), COALESCE(SUM(calls), 0) FROM reservations"
+            ).fetchone()
+            over_usd = limit_usd is not None and spent + uncertain + reserved_usd + usd > limit_usd
+            over_calls = limit_calls is not None and made + reserved_calls + calls > limit_calls
+            if over_usd or over_calls:
+                db.execute("UPDATE ledger SET refused = refused + 1")
+                return None
+            cursor = db.execute(
+                "INSERT INTO reservations (usd, calls, pid, created) VALUES (?, ?, ?, ?)",
+                (usd, calls, os.getpid(), time.time()),
+            )
+            return Reservation(id=int(cursor.lastrowid or 0), usd=usd, calls=calls)
+
+    def settle(
+        self,
+        reservation: Reservation,
+        usd: float,
+        usage: Usage = Usage(),
+        calls: int | None = None,
+        uncertain: bool = False,
+    ) -> None:
+        """Replace the reservation by what the call really cost (or, ``uncertain``, its worst
+        case as uncertain spend). ``calls`` defaults to the reserved count."""
+        calls = reservation.calls if calls is None else calls
+        with self._transaction() as db:
+            db.execute("DELETE FROM reservations WHERE id = ?", (reservation.id,))
+            db.execute(
+                "UPDATE ledger SET spent_usd = spent_usd + ?, uncertain_usd = uncertain_usd + ?, "
+                "calls = calls + ?, input_tokens = input_tokens + ?, "
+                "output_tokens = output_tokens + ?, cache_write_tokens = cache_write_tokens + ?, "
+                "cache_read_tokens = cache_read_tokens + ?",
+                (
+                    0.0 if uncertain else usd,
+                    reservation.usd if uncertain else 0.0,
+                    calls,
+                    usage.input_tokens,
+                    usage.output_tokens,
+                    usage.cache_write_tokens,
+                    usage.cache_read_tokens,
+                ),
+            )
+
+    def release(self, reservation: Reservation) -> None:
+        """Give a reservation back unused (the request was never sent)."""
+        with self._transaction() as db:
+            db.execute("DELETE FROM reservations WHERE id = ?", (reservation.id,))
+
+    def state(self) -> BudgetState:
+        self._release_orphans()
+        with self._lock:
+            row = self._db.execute(
+                "SELECT limit_usd, limit_calls, spent_usd, uncertain_usd, calls, refused, "
+                "input_tokens, output_tokens, cache_write_tokens, cache_read_tokens FROM ledger"
+            ).fetchone()
+            reserved_usd, reserved_calls = self._db.execute(
+                "SELECT COALESCE(SUM(usd), 0), COALESCE(SUM(calls), 0) FROM reservations"
+            ).fetchone()
+        return BudgetState(
+            limit_usd=row[0],
+            limit_calls=row[1],
+            spent_usd=row[2],
+            uncertain_usd=row[3],
+            calls=row[4],
+            refused=row[5],
+            reserved_usd=reserved_usd,
+            reserved_calls=reserved_calls,
+            usage=Usage(row[6], row[7], row[8], row[9]),
+        )
+
+    def update(
+        self,
+        limit_usd: float | object | None = _UNSET,
+        limit_calls: int | object | None = _UNSET,
+        reset: bool = False,
+    ) -> BudgetState:
+        """Change the limits (None = unlimited) and/or zero the spend and counters."""
+        with self._transaction() as db:
+            if limit_usd is not _UNSET:
+                db.execute("UPDATE ledger SET limit_usd = ?", (limit_usd,))
+            if limit_calls is not _UNSET:
+                db.execute("UPDATE ledger SET limit_calls = ?", (limit_calls,))
+            if reset:
+                db.execute(
+                    "UPDATE ledger SET spent_usd = 0, uncertain_usd = 0, calls = 0, refused = 0, "
+                    "input_tokens = 0, output_tokens = 0, cache_write_tokens = 0, "
+                    "cache_read_tokens = 0"
+                )
+        return self.state()
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

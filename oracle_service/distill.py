@@ -1,0 +1,59 @@
+"""The distillation log: every LLM answer, appended as one JSON line, for the surrogate.
+
+File: ``<cache dir>/distill/llm-answers.jsonl``. One object per line::
+
+    {"ts": 1765670000.1, "prompt_id": "sha256:…", "model": "claude:claude-sonnet-4-5",
+     "variant": "full", "observation": {…the request as received…}, "action": 4,
+     "label": "SLOWER", "rationale": "…", "usage": {"input_tokens": …, "output_tokens": …,
+     "cache_write_tokens": …, "cache_read_tokens": …}, "cost_usd": 0.0021}
+
+Appends take an exclusive ``flock`` and write one line with ``O_APPEND``, so several oracle
+processes on one cache directory never interleave lines. ``surrogate.refit`` reads it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import logging
+import os
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+log = logging.getLogger(__name__)
+
+
+class DistillationLog:
+    RELATIVE_PATH = Path("distill") / "llm-answers.jsonl"
+
+    def __init__(self, cache_dir: Path) -> None:
+        self.path = Path(cache_dir) / self.RELATIVE_PATH
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+
+    def append(self, record: dict[str, Any]) -> None:
+        record = {"ts": time.time(), **record}
+        line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode()
+        try:
+            fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+                os.write(fd, line)
+            finally:
+                os.close(fd)  # closing releases the lock
+        except OSError as exc:  # the answer still counts; only the log line is lost
+            log.error("could not append to the distillation log %s: %s", self.path, exc)
+
+    def __iter__(self) -> Iterator[dict[str, Any]]:
+        """Every complete record; a torn last line (a crash mid-write) is skipped."""
+        if not self.path.exists():
+            return
+        with self.path.open("rb") as f:
+            for raw in f:
+                if not raw.endswith(b"\n"):
+                    break
+                try:
+                    yield json.loads(raw)
+                except json.JSONDecodeError:
+                    log.warning("skipping a corrupt line of %s", self.path)
