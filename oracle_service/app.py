@@ -32,10 +32,11 @@ from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
 from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.jobs import JobRunner, JobStore
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
-from oracle_service.routers import backend, budget, health, prompt, recommend
+from oracle_service.routers import backend, budget, health, label, prompt, recommend
 from oracle_service.schemas import BatchTooLarge
 from oracle_service.settings import Settings, get_settings
 
@@ -123,6 +124,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         chain = AnswerChain(links, config, metrics, cache=cache if cache.available else None)
         app.state.chain = chain
+        app.state.jobs = None
+        if cache.available:
+            try:
+                app.state.jobs = JobRunner(
+                    JobStore(settings.cache_dir), chain, settings.label_concurrency
+                )
+            except Exception as exc:
+                log.error("label jobs are off: %s", exc)
+            else:
+                app.state.jobs.resume()
         for name in config.chain:
             status = links[name].status()
             log.info(
@@ -134,6 +145,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         try:
             yield
         finally:
+            if app.state.jobs is not None:
+                await app.state.jobs.aclose()
             await chain.aclose()
             if ledger is not None:
                 ledger.close()
@@ -146,7 +159,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    for module in (recommend, prompt, backend, budget, health):
+    for module in (recommend, prompt, label, backend, budget, health):
         app.include_router(module.router)
     app.add_middleware(
         ServiceMiddleware,

@@ -248,6 +248,11 @@ class BudgetLedger:
                 ),
             )
 
+    def charge(self, usd: float, usage: Usage = Usage(), calls: int = 1) -> None:
+        """Record spend that happened without a live reservation (a Message Batch submitted
+        before a restart, whose reservation went with the process that made it)."""
+        self.settle(Reservation(id=-1, usd=0.0, calls=calls), usd, usage)
+
     def release(self, reservation: Reservation) -> None:
         """Give a reservation back unused (the request was never sent)."""
         with self._transaction() as db:

@@ -97,10 +97,14 @@ class AnswerChain:
         model = self.teacher_model()
         return prompt, model, prompt_id(model, prompt)
 
-    async def recommend(self, observation: Observation) -> Recommendation:
-        """Answer one observation, or raise :class:`BackendUnavailable`."""
+    async def recommend(
+        self, observation: Observation, config: ChainConfig | None = None
+    ) -> Recommendation:
+        """Answer one observation (with ``config``'s chain instead of the service's, when given),
+        or raise :class:`BackendUnavailable`."""
         start = time.perf_counter()
-        config = self._config  # read once: a concurrent swap does not affect this request
+        # Read once: a concurrent swap does not affect this request.
+        config = config if config is not None else self._config
         scene = analyse(observation)
         prompt = build_prompt(scene, observation.prompt)
         teacher = self.teacher(config)

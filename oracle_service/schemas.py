@@ -298,3 +298,39 @@ class BudgetUpdate(BaseModel):
     limit_usd: float | None = Field(default=None, ge=0.0)
     limit_calls: int | None = Field(default=None, ge=0)
     reset: bool = Field(default=False, description="zero the spend, calls and token counters")
+
+
+MAX_LABEL_ITEMS = 100_000
+
+
+class LabelRequest(BaseModel):
+    """``POST /label``: observations to label, persisted and answered in the background."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    items: list[Observation] = Field(min_length=1, max_length=MAX_LABEL_ITEMS)
+    backend: LinkName | None = Field(
+        default=None,
+        description="label with this link alone (plus the cache of its own answers); "
+        "default: the current answer chain",
+    )
+    mode: Literal["online", "batch"] = Field(
+        default="online",
+        description="batch: one Anthropic Message Batch (backend claude; half price, slower)",
+    )
+
+
+class LabelAccepted(BaseModel):
+    job_id: str
+    total: int
+
+
+class LabelStatus(BaseModel):
+    job_id: str
+    state: Literal["running", "done", "failed"]
+    done: int
+    total: int
+    failed: int
+    backend: str | None
+    mode: str
+    error: str | None = None
