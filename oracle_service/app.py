@@ -128,7 +128,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         if cache.available:
             try:
                 app.state.jobs = JobRunner(
-                    JobStore(settings.cache_dir), chain, settings.label_concurrency
+                    JobStore(settings.cache_dir),
+                    chain,
+                    settings.label_concurrency,
+                    batch_poll_interval=settings.batch_poll_seconds,
                 )
             except Exception as exc:
                 log.error("label jobs are off: %s", exc)

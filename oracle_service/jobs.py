@@ -200,10 +200,17 @@ class JobStore:
 class JobRunner:
     """Runs the jobs of a :class:`JobStore` in the service's event loop."""
 
-    def __init__(self, store: JobStore, chain: AnswerChain, concurrency: int) -> None:
+    def __init__(
+        self,
+        store: JobStore,
+        chain: AnswerChain,
+        concurrency: int,
+        batch_poll_interval: float = 30.0,  # [s] between polls of a Message Batch
+    ) -> None:
         self.store = store
         self.chain = chain
         self.concurrency = concurrency
+        self.batch_poll_interval = batch_poll_interval
         self._tasks: dict[str, asyncio.Task[None]] = {}
 
     def resume(self) -> list[str]:

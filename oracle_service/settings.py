@@ -109,6 +109,12 @@ class Settings(BaseSettings):
         validation_alias=AliasChoices("ORACLE_LABEL_CONCURRENCY", "label_concurrency"),
         description="items of a /label job answered at once",
     )
+    batch_poll_seconds: float = Field(
+        default=30.0,
+        gt=0.0,
+        validation_alias=AliasChoices("ORACLE_BATCH_POLL_SECONDS", "batch_poll_seconds"),
+        description="[s] between polls of a Message Batch of a /label job in batch mode",
+    )
     api_key: SecretStr | None = Field(
         default=None, validation_alias=AliasChoices("ORACLE_API_KEY", "api_key")
     )
