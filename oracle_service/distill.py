@@ -2,7 +2,7 @@
 
 File: ``<cache dir>/distill/llm-answers.jsonl``. One object per line::
 
-    {"ts": 1765670000.1, "prompt_id": "sha256:…", "model": "claude:claude-sonnet-4-5",
+    {"ts": 1765670000.1, "prompt_id": "sha256:…", "model": "claude:claude-sonnet-5-5",
      "variant": "full", "observation": {…the request as received…}, "action": 4,
      "label": "SLOWER", "rationale": "…", "usage": {"input_tokens": …, "output_tokens": …,
      "cache_write_tokens": …, "cache_read_tokens": …}, "cost_usd": 0.0021}

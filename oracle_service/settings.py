@@ -15,7 +15,7 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 from oracle_service.schemas import LINK_NAMES
 
-DEFAULT_CLAUDE_MODEL = "claude-sonnet-4-5"
+DEFAULT_CLAUDE_MODEL = "claude-sonnet-5-5"  # the current Sonnet (the thesis used Sonnet)
 DEFAULT_OPENAI_MODEL = "phi3"
 
 

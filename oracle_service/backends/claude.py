@@ -1,8 +1,12 @@
 """The ``claude`` link: Anthropic's Messages API through the official async SDK.
 
-Temperature 0, a small ``max_tokens``, and the static part of the prompt (basic info, task,
-rules) as a system block marked ``cache_control: ephemeral`` so that Anthropic serves it from
-its prompt cache after the first call: every later call pays the cache-read rate for it.
+A small ``max_tokens``, and the static part of the prompt (basic info, task, rules) as a system
+block marked ``cache_control: ephemeral`` so that Anthropic serves it from its prompt cache
+after the first call: every later call pays the cache-read rate for it.
+
+No ``temperature``: the thesis asked for 0, but the Messages API version that the 2.x SDK sends
+(2026-10-21) refuses every sampling parameter with a 400, and the SDK no longer accepts them.
+Repeatability comes from the answer cache instead: one prompt, one answer, asked once.
 ``ANTHROPIC_BASE_URL`` and ``ANTHROPIC_API_KEY`` are honoured as the SDK does. The SDK's own
 retries are off (``max_retries=0``): :mod:`oracle_service.backends.llm` retries, so that every
 request that reaches the provider passes through the budget ledger.
@@ -53,7 +57,6 @@ class ClaudeLink(LLMLink):
         return {
             "model": self.model_name,
             "max_tokens": self.options.max_tokens,
-            "temperature": 0,
             "system": [{"type": "text", "text": system, "cache_control": {"type": "ephemeral"}}],
             "messages": messages,
         }
