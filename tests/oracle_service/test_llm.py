@@ -64,7 +64,7 @@ def fake_cost(fake) -> float:
 
 async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             body = highway_obs(last_action="IDLE")
             first = (await http.post("/recommend", json=body)).json()
             assert (first["source"], first["label"], first["fallback"]) == (
@@ -98,7 +98,7 @@ async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
 
 async def test_call_budget_holds_under_64_concurrent_requests(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_calls=10) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake), budget_calls=10) as (http, _app):
             bodies = distinct_observations(64)
             answers = await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
             budget = (await http.get("/budget")).json()
@@ -114,7 +114,7 @@ async def test_call_budget_holds_under_64_concurrent_requests(tmp_path):
 
 async def test_usd_budget_is_never_overspent(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.02) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_usd=0.05) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake), budget_usd=0.05) as (http, _app):
             bodies = distinct_observations(40)
             await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
             budget = (await http.get("/budget")).json()
@@ -125,7 +125,7 @@ async def test_usd_budget_is_never_overspent(tmp_path):
 
 async def test_identical_prompts_in_flight_share_one_call(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.3) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             body = highway_obs(last_action="FASTER")
             answers = await asyncio.gather(*(http.post("/recommend", json=body) for _ in range(32)))
     assert fake.calls == 1
@@ -135,7 +135,7 @@ async def test_identical_prompts_in_flight_share_one_call(tmp_path):
 
 async def test_concurrency_limit(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=3) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=3) as (http, _app):
             await asyncio.gather(
                 *(http.post("/recommend", json=b) for b in distinct_observations(12))
             )
@@ -145,7 +145,7 @@ async def test_concurrency_limit(tmp_path):
 
 async def test_retries_honour_retry_after(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["429", "529", "ok"], retry_after=0.3) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             start = time.perf_counter()
             rec = (await http.post("/recommend", json=highway_obs())).json()
             elapsed = time.perf_counter() - start
@@ -160,7 +160,7 @@ async def test_retries_honour_retry_after(tmp_path):
 @pytest.mark.parametrize("fault", ["500", "529", "disconnect"])
 async def test_persistent_faults_fall_back_never_500(tmp_path, fault):
     with FakeAnthropic(answer=DECIDE, faults=[fault] * 10, retry_after=0.0) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_retries=1) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake), llm_retries=1) as (http, _app):
             response = await http.post("/recommend", json=highway_obs())
     assert response.status_code == 200
     rec = response.json()
@@ -171,7 +171,7 @@ async def test_persistent_faults_fall_back_never_500(tmp_path, fault):
 async def test_timeouts_count_as_uncertain_spend(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["timeout"] * 2, hang=2.0) as fake:
         settings = claude_settings(fake, llm_timeout=0.3, llm_retries=1)
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with oracle(tmp_path, **settings) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
             budget = (await http.get("/budget")).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True
@@ -180,7 +180,7 @@ async def test_timeouts_count_as_uncertain_spend(tmp_path):
 
 async def test_unparsable_answer_is_asked_once_more(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["garbage", "ok"]) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
     assert rec["source"] == "claude" and rec["label"] == "SLOWER"
     assert fake.calls == 2
@@ -189,14 +189,14 @@ async def test_unparsable_answer_is_asked_once_more(tmp_path):
     assert "Final decision" in retry[-1]["content"]
 
     with FakeAnthropic(answer=DECIDE, faults=["garbage", "garbage"]) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=distinct_observations(2)[1])).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True and fake.calls == 2
 
 
 async def test_wrong_key_is_not_retried(tmp_path):
     with FakeAnthropic(answer=DECIDE, api_key="the-right-key") as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True
     assert fake.calls == 1
@@ -210,7 +210,7 @@ async def test_openai_link_and_runtime_swap(tmp_path):
         settings = claude_settings(
             claude, openai_base_url=groq.base_url, openai_api_key="gsk", openai_model="llama-3"
         )
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with oracle(tmp_path, **settings) as (http, _app):
             body = highway_obs()
             assert (await http.post("/recommend", json=body)).json()["source"] == "claude"
             swap = {"chain": ["cache", "openai", "heuristic"]}
@@ -227,7 +227,7 @@ async def test_openai_link_and_runtime_swap(tmp_path):
 
 async def test_budget_endpoints(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_calls=1) as (http, app):
+        async with oracle(tmp_path, **claude_settings(fake), budget_calls=1) as (http, _app):
             await http.post("/recommend", json=distinct_observations(1)[0])
             state = (await http.get("/budget")).json()
             assert (state["limit_calls"], state["calls"], state["remaining_calls"]) == (1, 1, 0)
