@@ -1,0 +1,150 @@
+"""``/label`` jobs: in-process against the fake Claude, and a real server killed mid-job."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import httpx
+import pytest
+
+from oracle_service.budget import Usage
+from oracle_service.pricing import price_for
+from tests.conftest import distinct_observations
+from tests.fakes import FakeAnthropic
+from tests.oracle_service.test_llm import DECIDE, MODEL, claude_settings, oracle
+
+pytestmark = pytest.mark.anyio
+
+
+async def wait_done(http: httpx.AsyncClient, job_id: str, timeout: float = 30.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        status = (await http.get(f"/label/{job_id}")).json()
+        if status["state"] != "running":
+            return status
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"job {job_id} still running after {timeout}s: {status}")
+
+
+async def results(http: httpx.AsyncClient, job_id: str) -> list[dict]:
+    response = await http.get(f"/label/{job_id}/results")
+    assert response.headers["content-type"].startswith("application/x-ndjson")
+    return [json.loads(line) for line in response.text.splitlines()]
+
+
+def items_with_repeats() -> list[dict]:
+    distinct = distinct_observations(15)
+    return distinct + distinct[:5]  # 20 items, 15 distinct prompts
+
+
+async def test_online_job_labels_every_item_once_per_prompt(tmp_path):
+    with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
+        async with oracle(tmp_path, **claude_settings(fake), label_concurrency=4) as (http, _app):
+            items = items_with_repeats()
+            start = time.perf_counter()
+            accepted = await http.post("/label", json={"items": items, "backend": "claude"})
+            assert accepted.status_code == 202 and time.perf_counter() - start < 1.0
+            job = accepted.json()
+            assert job["total"] == 20
+            status = await wait_done(http, job["job_id"])
+            labeled = await results(http, job["job_id"])
+    assert (status["state"], status["done"], status["failed"]) == ("done", 20, 0)
+    assert [r["index"] for r in labeled] == list(range(20))
+    assert {r["label"] for r in labeled} == {"SLOWER"}
+    assert {r["source"] for r in labeled} <= {"claude", "cache"}
+    assert fake.ok_calls == 15 == fake.calls
+
+
+async def test_job_with_the_heuristic_and_bad_requests(tmp_path):
+    async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):
+        items = distinct_observations(6)
+        job = (await http.post("/label", json={"items": items, "backend": "heuristic"})).json()
+        status = await wait_done(http, job["job_id"])
+        assert status["done"] == 6 and status["backend"] == "heuristic"
+        assert {r["source"] for r in await results(http, job["job_id"])} == {"heuristic"}
+
+        assert (await http.get("/label/nope")).status_code == 404
+        assert (await http.get("/label/nope/results")).status_code == 404
+        assert (await http.post("/label", json={"items": []})).status_code == 422
+        bad_item = {"items": [{"env": "highway", "kinematics": [[1, 0]]}]}
+        assert (await http.post("/label", json=bad_item)).status_code == 422
+        batch_openai = {"items": items, "backend": "openai", "mode": "batch"}
+        response = await http.post("/label", json=batch_openai)
+        assert response.status_code == 422 and "batch" in response.json()["detail"]
+
+
+async def test_claude_job_fails_items_it_cannot_answer(tmp_path):
+    async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):  # no Claude key
+        job = (
+            await http.post("/label", json={"items": distinct_observations(3), "backend": "claude"})
+        ).json()
+        status = await wait_done(http, job["job_id"])
+    assert (status["state"], status["done"], status["failed"]) == ("done", 0, 3)
+
+
+async def test_batch_mode_uses_the_message_batches_api(tmp_path):
+    with FakeAnthropic(answer=DECIDE) as fake:
+        settings = claude_settings(fake, batch_poll_seconds=0.05)
+        async with oracle(tmp_path, **settings) as (http, _app):
+            items = items_with_repeats()
+            body = {"items": items, "backend": "claude", "mode": "batch"}
+            job = (await http.post("/label", json=body)).json()
+            status = await wait_done(http, job["job_id"])
+            labeled = await results(http, job["job_id"])
+            budget = (await http.get("/budget")).json()
+            # The answers went to the cache: asking again costs nothing.
+            again = (await http.post("/recommend", json=items[0])).json()
+    assert (status["state"], status["done"], status["mode"]) == ("done", 20, "batch")
+    assert [r["index"] for r in labeled] == list(range(20))
+    assert fake.batch_requests == 15 and fake.calls == 0
+    assert again["source"] == "cache"
+    u = fake.usage
+    usage = Usage(
+        u["input_tokens"],
+        u["output_tokens"],
+        u["cache_creation_input_tokens"],
+        u["cache_read_input_tokens"],
+    )
+    assert budget["spent_usd"] == pytest.approx(price_for(MODEL).cost(usage, 0.5), abs=1e-12)
+    assert budget["reserved_usd"] == 0
+
+
+def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
+    with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
+        env = {
+            "ORACLE_CHAIN": "cache,claude,heuristic",
+            "ANTHROPIC_API_KEY": "sk-test",
+            "ANTHROPIC_BASE_URL": fake.url,
+            "ORACLE_CLAUDE_MODEL": MODEL,
+            "ORACLE_LABEL_CONCURRENCY": "2",
+        }
+        items = distinct_observations(30)
+        first = oracle_server(**env)
+        job = httpx.post(first.url + "/label", json={"items": items, "backend": "claude"}).json()
+        deadline = time.monotonic() + 30
+        while httpx.get(f"{first.url}/label/{job['job_id']}").json()["done"] < 8:
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        first.stop(sig="kill")
+        done_at_kill = fake.ok_calls
+
+        second = oracle_server(**env)  # same cache directory: the job resumes by itself
+        deadline = time.monotonic() + 60
+        while (status := httpx.get(f"{second.url}/label/{job['job_id']}").json())[
+            "state"
+        ] == "running":
+            assert time.monotonic() < deadline
+            time.sleep(0.05)
+        labeled = [
+            json.loads(line)
+            for line in httpx.get(f"{second.url}/label/{job['job_id']}/results").text.splitlines()
+        ]
+        time.sleep(0.3)  # let calls that the killed process left behind finish on the fake
+    assert (status["state"], status["done"], status["failed"]) == ("done", 30, 0)
+    assert [r["index"] for r in labeled] == list(range(30))  # nothing lost, nothing twice
+    assert done_at_kill >= 8
+    # Every prompt was answered exactly once: what the first process was answered is not asked
+    # again; calls cut off by the kill were never answered.
+    assert fake.ok_calls == 30
