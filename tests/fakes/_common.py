@@ -400,7 +400,10 @@ class FakeLLMServer:
         """Serve on a free port and return once the port answers."""
         if self._thread is not None:
             raise RuntimeError(f"{type(self).__name__} is already running on {self.url}")
-        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        # proto=IPPROTO_TCP, not 0: asyncio turns Nagle off (TCP_NODELAY) only on sockets that
+        # say they are TCP, and with Nagle on every keep-alive response waited ~40 ms for the
+        # client's delayed ACK between its header and body writes.
+        sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         sock.bind((self.host, 0))
         sock.listen(128)
