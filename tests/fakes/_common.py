@@ -123,6 +123,23 @@ class DropConnection(Response):
         await send({"type": "http.response.body", "body": b'{"id": ', "more_body": True})
 
 
+class _Server(uvicorn.Server):
+    """uvicorn's server, checking for ``should_exit`` every 10 ms instead of every 100 ms.
+
+    Tests start and stop a fake per test, so the stop latency adds up; the tick only refreshes
+    the ``date`` header (every 10th tick here, i.e. every 0.1 s) besides checking for exit.
+    """
+
+    async def main_loop(self) -> None:
+        if not hasattr(self, "on_tick"):  # a uvicorn without the hook: keep its loop
+            await super().main_loop()
+            return
+        counter = 0
+        while not await self.on_tick(counter):
+            counter = (counter + 1) % 864_000
+            await asyncio.sleep(0.01)
+
+
 class FakeLLMServer:
     """Base of the fakes: lifecycle, answer function, faults, latency and counters.
 
@@ -419,7 +436,7 @@ class FakeLLMServer:
             access_log=False,
             timeout_graceful_shutdown=2,
         )
-        self._server = uvicorn.Server(config)
+        self._server = _Server(config)
         self._thread = threading.Thread(
             target=self._server.run,
             kwargs={"sockets": [sock]},
