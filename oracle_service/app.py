@@ -57,6 +57,7 @@ def build_links(
             "surrogate",
             "no surrogate model yet (the surrogate classifier arrives with issue 5)",
             teacher=False,
+            fault=False,  # a missing cheap tier is not a fault: the teacher still answers
         ),
         "heuristic": HeuristicLink(),
     }

@@ -9,9 +9,17 @@ from oracle_service.schemas import LinkStatus
 class UnavailableLink(Link):
     """Always passes, saying why; a chain that names it falls through to the next link."""
 
-    def __init__(self, name: str, why: str, model: str | None = None, teacher: bool = True) -> None:
+    def __init__(
+        self,
+        name: str,
+        why: str,
+        model: str | None = None,
+        teacher: bool = True,
+        fault: bool = True,
+    ) -> None:
         self._name = name
         self.teacher = teacher  # type: ignore[misc]
+        self.fault = fault  # whether passing here makes the answer a fallback
         self._why = why
         self._model = model or name
 
@@ -31,4 +39,4 @@ class UnavailableLink(Link):
         return LinkStatus(available=False, detail=self._why)
 
     async def answer(self, query: Query) -> Answer | Pass:
-        return Pass(reason="unavailable", failed=True, detail=self._why)
+        return Pass(reason="unavailable", failed=self.fault, detail=self._why)

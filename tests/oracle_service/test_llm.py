@@ -96,6 +96,19 @@ async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
     )
 
 
+async def test_default_chain_with_a_key_answers_from_claude_without_fallback(tmp_path):
+    with FakeAnthropic(answer=DECIDE) as fake:
+        settings = claude_settings(fake)
+        settings.pop("chain")  # the default with a key: cache,surrogate,claude,heuristic
+        async with oracle(tmp_path, **settings) as (http, _app):
+            assert (await http.get("/backend")).json()["chain"] == [
+                "cache", "surrogate", "claude", "heuristic"
+            ]  # fmt: skip
+            rec = (await http.post("/recommend", json=highway_obs())).json()
+    assert (rec["source"], rec["fallback"]) == ("claude", False)
+    assert fake.calls == 1
+
+
 async def test_call_budget_holds_under_64_concurrent_requests(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
         async with oracle(tmp_path, **claude_settings(fake), budget_calls=10) as (http, _app):
