@@ -66,3 +66,16 @@ def test_dockerfile_uses_the_test_install_steps_and_no_root():
         assert (ROOT / path).exists(), f"Dockerfile copies {path}, which does not exist"
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert ".venv" in ignored and ".git" in ignored
+
+
+def test_compose_passes_every_setting_through(compose_config):
+    """Every environment variable the service reads can be set through compose."""
+    from oracle_service.settings import Settings
+
+    env = compose_config["services"]["oracle"]["environment"]
+    names = set()
+    for field in Settings.model_fields.values():
+        alias = field.validation_alias
+        names.update(c for c in getattr(alias, "choices", []) if isinstance(c, str) and c.isupper())
+    missing = sorted(names - set(env))
+    assert not missing, f"docker-compose.yml does not pass {missing}"

@@ -193,6 +193,7 @@ class FakeLLMServer:
         self._ok_calls = 0
         self._requests: list[Any] = []
         self._outcomes: list[str] = []
+        self._errors: list[Exception] = []
         self._in_flight = 0
         self._max_in_flight = 0
         self._usage: dict[str, int] = dict.fromkeys(self._usage_keys(), 0)
@@ -225,9 +226,16 @@ class FakeLLMServer:
 
     @property
     def outcomes(self) -> list[str]:
-        """What each completion call got: a fault kind, ``"ok"``, ``"401"`` or ``"400"``."""
+        """What each call got, in the order answered: a fault kind, ``"ok"``, ``"401"``, ``"400"``
+        or ``"error"`` (the answer function raised)."""
         with self._lock:
             return list(self._outcomes)
+
+    @property
+    def errors(self) -> list[Exception]:
+        """Exceptions the answer function raised (each answered as a 500, outcome ``"error"``)."""
+        with self._lock:
+            return list(self._errors)
 
     @property
     def in_flight(self) -> int:
@@ -390,7 +398,14 @@ class FakeLLMServer:
                 if await request.is_disconnected():
                     self._record_outcome(kind)
                     return Response(status_code=499)  # nobody is listening any more
-            payload, usage = self._complete(body, garbage=kind == "garbage")
+            try:
+                payload, usage = self._complete(body, garbage=kind == "garbage")
+            except Exception as exc:  # a broken answer function: say so, answer 500
+                log.exception("fake %s server: answering call %d failed", self.provider, number)
+                with self._lock:
+                    self._errors.append(exc)
+                self._record_outcome("error")
+                return self._fault_response("500")
             self._add_usage(usage)
             self._record_outcome(kind, ok=True)
             return JSONResponse(payload, headers=self._success_headers(number))

@@ -443,6 +443,16 @@ def test_faults_changed_at_run_time() -> None:
         assert fake.outcomes == ["ok", "529", "garbage", "ok"]
 
 
+def test_answer_function_error_is_a_500_and_recorded() -> None:
+    def broken(system_text: str, user_text: str) -> str:
+        raise KeyError("no such scene")
+
+    with FakeOpenAI(answer=broken) as fake:
+        with pytest.raises(openai.InternalServerError):
+            ask(fake)
+        assert fake.outcomes == ["error"] and isinstance(fake.errors[0], KeyError)
+
+
 def test_stop_frees_the_port() -> None:
     with FakeOpenAI() as fake:
         port = fake.port
