@@ -115,3 +115,7 @@ def oracle_server(tmp_path: Path) -> Iterator[Callable[..., OracleProcess]]:
     yield start
     for server in started:
         server.stop()
+
+
+# The wire-level fake LLM servers, as fixtures for every test module.
+from tests.fakes.fixtures import fake_anthropic, fake_openai  # noqa: E402, F401

@@ -226,8 +226,9 @@ class FakeLLMServer:
 
     @property
     def outcomes(self) -> list[str]:
-        """What each call got, in the order answered: a fault kind, ``"ok"``, ``"401"``, ``"400"``
-        or ``"error"`` (the answer function raised)."""
+        """What each call got, in the order answered: a fault kind, ``"ok"``, ``"401"``, ``"400"``,
+        ``"error"`` (the answer function raised) or ``"abandoned"`` (the caller hung up during
+        ``latency``: not answered, not counted in ``ok_calls`` or ``usage``)."""
         with self._lock:
             return list(self._outcomes)
 
@@ -387,6 +388,11 @@ class FakeLLMServer:
                 return response
             kind = self._next_fault()
             await self._sleep(self.latency)
+            if self.latency > 0 and await request.is_disconnected():
+                # The caller went away while the model "thought" (killed, timed out): like a
+                # provider that stops generating, nothing is answered and nothing billed.
+                self._record_outcome("abandoned")
+                return Response(status_code=499)
             if kind == "disconnect":
                 self._record_outcome(kind)
                 return DropConnection()

@@ -49,7 +49,7 @@ from collections import deque
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import Any, cast
 
 from fastapi import FastAPI
 from starlette.exceptions import HTTPException as StarletteHTTPException
@@ -589,7 +589,7 @@ class FakeAnthropic(FakeLLMServer):
                 parse_prompt(params)
             except InvalidRequest as exc:
                 return self.error_response(400, f"requests.{i}.params.{exc}")
-            items.append((custom_id, params))
+            items.append((custom_id, cast(dict[str, Any], params)))  # parse_prompt checked it
         batch = Batch(id=self._next_id("msgbatch_fake"), created_at=time.time(), requests=items)
         with self._batch_lock:
             self._batches[batch.id] = batch

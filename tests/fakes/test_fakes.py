@@ -18,7 +18,7 @@ fake_anthropic = fixtures.fake_anthropic
 fake_openai = fixtures.fake_openai
 
 MODEL = "claude-fake-1"
-USER = [{"role": "user", "content": "Ego speed 25 m/s, leader 12 m ahead."}]
+USER: Any = [{"role": "user", "content": "Ego speed 25 m/s, leader 12 m ahead."}]
 SYSTEM_TEXT = "You are a careful highway driver. Answer with 'Final decision: <ACTION>'. " * 8
 CACHED_SYSTEM = [{"type": "text", "text": SYSTEM_TEXT, "cache_control": {"type": "ephemeral"}}]
 
@@ -229,7 +229,7 @@ def test_anthropic_async_client_and_concurrency_counter() -> None:
 
 
 def test_anthropic_batches_round_trip_sync() -> None:
-    params = {"model": MODEL, "max_tokens": 32, "messages": USER, "system": CACHED_SYSTEM}
+    params: Any = {"model": MODEL, "max_tokens": 32, "messages": USER, "system": CACHED_SYSTEM}
     with FakeAnthropic(batch_pending_polls=1, batch_faults=["ok", "529", "garbage"]) as fake:
         client = anthropic_client(fake)
         batch = client.messages.batches.create(
@@ -255,8 +255,8 @@ def test_anthropic_batches_round_trip_sync() -> None:
     assert ok.message.usage.service_tier == "batch"
     assert errored.type == "errored" and errored.error.error.type == "overloaded_error"
     # Batch items share the prompt cache: the first writes it, the second reads it.
-    assert ok.message.usage.cache_creation_input_tokens > 0
-    assert garbage.message.usage.cache_read_input_tokens > 0
+    assert (ok.message.usage.cache_creation_input_tokens or 0) > 0
+    assert (garbage.message.usage.cache_read_input_tokens or 0) > 0
     assert usage == batch_usage and usage["output_tokens"] > 0
 
 
@@ -264,7 +264,7 @@ def test_anthropic_batches_async_and_cancel() -> None:
     async def main(fake: FakeAnthropic) -> tuple[list[Any], Any]:
         client = anthropic.AsyncAnthropic(api_key="test", base_url=fake.url, max_retries=0)
         try:
-            params = {"model": MODEL, "max_tokens": 16, "messages": USER}
+            params: Any = {"model": MODEL, "max_tokens": 16, "messages": USER}
             requests: Any = [
                 {"custom_id": "a", "params": params},
                 {"custom_id": "b", "params": params},
