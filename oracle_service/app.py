@@ -73,7 +73,12 @@ def build_links(
         timeout=settings.llm_timeout,
         retries=settings.llm_retries,
     )
-    common = {"ledger": ledger, "limiter": limiter, "options": options, "distill": distill}
+    common: dict[str, Any] = {
+        "ledger": ledger,
+        "limiter": limiter,
+        "options": options,
+        "distill": distill,
+    }
     links["claude"] = ClaudeLink(
         api_key=_secret(settings.anthropic_api_key),
         base_url=settings.anthropic_base_url,

@@ -48,8 +48,10 @@ class HighwayParams:
 
     # Following distance.
     min_gap: float = 6.0  # [m] bumper-to-bumper gap never to be eaten into
-    min_headway: float = 1.0  # [s] time gap below which the ego slows down
-    safe_headway: float = 1.6  # [s] time gap that must remain after speeding up
+    # Time gaps: 0.8 s / 1.2 s keep the lane's pace (the flow ahead sets the ego's speed) while
+    # the TTC and brake-distance checks below carry the safety; 1.0 s / 1.6 s cost 0.2 m/s.
+    min_headway: float = 0.8  # [s] time gap below which the ego slows down
+    safe_headway: float = 1.2  # [s] time gap that must remain after speeding up
     min_ttc: float = 5.0  # [s] time to collision below which the ego slows down
     brake: float = 2.5  # [m/s²] deceleration the ego can count on (one SLOWER per second)
     max_closing: float = 6.0  # [m/s] no FASTER that would close in on a leader faster than this

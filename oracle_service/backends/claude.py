@@ -24,12 +24,6 @@ from oracle_service.errors import LLMError, LLMRateLimited, LLMRejected, LLMTime
 class ClaudeLink(LLMLink):
     name = "claude"
 
-    def __init__(self, *, api_key: str | None, base_url: str | None, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.api_key = api_key
-        self.base_url = base_url
-        self._client: Any = None
-
     @property
     def model(self) -> str:
         return f"claude:{self.model_name}"
@@ -73,10 +67,6 @@ class ClaudeLink(LLMLink):
         except anthropic.APIConnectionError as exc:
             raise LLMError(f"connection failed: {exc}") from exc
         return completion_of(message)
-
-    async def aclose(self) -> None:
-        if self._client is not None:
-            await self._client.close()
 
 
 def completion_of(message: Any) -> Completion:

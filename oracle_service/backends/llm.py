@@ -95,8 +95,13 @@ class LLMLink(Link):
         ledger: BudgetLedger | None,
         limiter: asyncio.Semaphore,
         options: LLMOptions,
+        api_key: str | None = None,
+        base_url: str | None = None,
         distill: DistillationLog | None = None,
     ) -> None:
+        self.api_key = api_key
+        self.base_url = base_url
+        self._client: Any = None  # the SDK client, made on first use
         self.model_name = model_name
         self.price = price
         self.ledger = ledger
@@ -115,6 +120,10 @@ class LLMLink(Link):
     @abstractmethod
     async def request(self, system: str, messages: list[dict[str, str]]) -> Completion:
         """One request; raises LLMTimeout / LLMRateLimited / LLMError / LLMRejected."""
+
+    async def aclose(self) -> None:
+        if self._client is not None:
+            await self._client.close()
 
     # -- Link -------------------------------------------------------------------------------------
     @property

@@ -18,12 +18,6 @@ from oracle_service.errors import LLMError, LLMRateLimited, LLMRejected, LLMTime
 class OpenAICompatLink(LLMLink):
     name = "openai"
 
-    def __init__(self, *, api_key: str | None, base_url: str | None, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.api_key = api_key
-        self.base_url = base_url
-        self._client: Any = None
-
     @property
     def model(self) -> str:
         return f"openai:{self.model_name}"
@@ -86,7 +80,3 @@ class OpenAICompatLink(LLMLink):
             request_id=response.id or "",
             stop_reason=(choice.finish_reason or "") if choice is not None else "",
         )
-
-    async def aclose(self) -> None:
-        if self._client is not None:
-            await self._client.close()

@@ -70,6 +70,19 @@ def test_leader_at_a_safe_distance_at_same_speed_is_followed() -> None:
     assert decide(highway(1, 25.0, others)).action in (Action.IDLE, Action.FASTER)
 
 
+@pytest.mark.parametrize(("gap", "slows"), [(18.0, True), (26.0, False)])
+def test_time_gap_to_an_equally_fast_leader(gap: float, slows: bool) -> None:
+    # At 20 m/s the ego keeps the 6 m margin plus min_headway (0.8 s): 22 m. A closer leader
+    # at the same speed makes it slow down; a leader just beyond that is followed, not braked for.
+    assert HIGHWAY.min_gap + 20.0 * HIGHWAY.min_headway == pytest.approx(22.0)
+    others = [(1, gap + 5.0, 20.0), (0, 0.0, 20.0), (2, 0.0, 20.0)]
+    decision = decide(highway(1, 20.0, others))
+    assert (decision.action is Action.SLOWER) is slows, decision.reason
+    if not slows:
+        # ... and not sped up either: 1.2 s must remain at the higher speed.
+        assert decision.action is Action.IDLE, decision.reason
+
+
 def test_far_leader_at_same_speed_lets_the_ego_speed_up() -> None:
     others = [(1, 120.0, 22.0)]
     assert decide(highway(1, 18.0, others)).action is Action.FASTER
