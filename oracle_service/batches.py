@@ -85,11 +85,18 @@ async def run_batch_job(runner: JobRunner, job_id: str, job: dict[str, Any], con
         store.set_batch(job_id, batch_id)
         log.info("label job %s: message batch %s with %d prompts", job_id, batch_id, len(requests))
 
-    while True:
-        batch = await client.messages.batches.retrieve(batch_id)
-        if batch.processing_status == "ended":
-            break
-        await asyncio.sleep(runner.batch_poll_interval)
+    try:
+        while True:
+            batch = await client.messages.batches.retrieve(batch_id)
+            if batch.processing_status == "ended":
+                break
+            await asyncio.sleep(runner.batch_poll_interval)
+    except asyncio.CancelledError:
+        # Shutting down with the batch still running: the job resumes at the next start and
+        # charges the real cost then, so this process's reservation must not linger.
+        if reservation is not None and link.ledger is not None:
+            link.ledger.release(reservation)
+        raise
 
     usage = Usage()
     answered = 0

@@ -34,6 +34,17 @@ async def results(http: httpx.AsyncClient, job_id: str) -> list[dict]:
     return [json.loads(line) for line in response.text.splitlines()]
 
 
+def batch_cost(fake: FakeAnthropic) -> float:
+    u = fake.usage
+    usage = Usage(
+        u["input_tokens"],
+        u["output_tokens"],
+        u["cache_creation_input_tokens"],
+        u["cache_read_input_tokens"],
+    )
+    return price_for(MODEL).cost(usage, 0.5)  # the Message Batches API is half price
+
+
 def items_with_repeats() -> list[dict]:
     distinct = distinct_observations(15)
     return distinct + distinct[:5]  # 20 items, 15 distinct prompts
@@ -100,14 +111,7 @@ async def test_batch_mode_uses_the_message_batches_api(tmp_path):
     assert [r["index"] for r in labeled] == list(range(20))
     assert fake.batch_requests == 15 and fake.calls == 0
     assert again["source"] == "cache"
-    u = fake.usage
-    usage = Usage(
-        u["input_tokens"],
-        u["output_tokens"],
-        u["cache_creation_input_tokens"],
-        u["cache_read_input_tokens"],
-    )
-    assert budget["spent_usd"] == pytest.approx(price_for(MODEL).cost(usage, 0.5), abs=1e-12)
+    assert budget["spent_usd"] == pytest.approx(batch_cost(fake), abs=1e-12)
     assert budget["reserved_usd"] == 0
 
 
@@ -148,3 +152,27 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
     # Every prompt was answered exactly once: what the first process was answered is not asked
     # again; calls cut off by the kill were never answered.
     assert fake.ok_calls == 30
+
+
+async def test_batch_job_resumes_the_same_batch_after_a_restart(tmp_path):
+    with FakeAnthropic(answer=DECIDE, batch_pending_polls=10**6) as fake:
+        settings = claude_settings(fake, batch_poll_seconds=0.02)
+        items = distinct_observations(6)
+        async with oracle(tmp_path, **settings) as (http, app):
+            body = {"items": items, "backend": "claude", "mode": "batch"}
+            job = (await http.post("/label", json=body)).json()
+            store = app.state.jobs.store
+            for _ in range(200):
+                if store.job(job["job_id"])["batch_id"]:
+                    break
+                await asyncio.sleep(0.02)
+            assert store.job(job["job_id"])["batch_id"]
+        # The service stopped with the batch in progress; it ends while the service is down.
+        fake.batch_pending_polls = 0
+        async with oracle(tmp_path, **settings) as (http, _app):
+            status = await wait_done(http, job["job_id"])
+            budget = (await http.get("/budget")).json()
+    assert (status["state"], status["done"]) == ("done", 6)
+    assert fake.batches_created == 1 and fake.batch_requests == 6
+    assert budget["reserved_usd"] == 0
+    assert budget["spent_usd"] == pytest.approx(batch_cost(fake), abs=1e-12)
