@@ -11,7 +11,7 @@ from oracle_service.schemas import LinkStatus
 
 # Part of the cache key: bump it whenever the driver's rules change, so that answers cached
 # under the old rules are not served for the new ones.
-MODEL = "heuristic-v1"
+MODEL = "heuristic-v2"
 
 
 class HeuristicLink(Link):

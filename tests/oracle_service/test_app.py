@@ -13,6 +13,7 @@ from fastapi.testclient import TestClient
 
 from oracle_service import heuristic
 from oracle_service.app import create_app
+from oracle_service.backends import heuristic as heuristic_link
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
@@ -127,7 +128,7 @@ def test_prompt_endpoint_matches_recommend(client):
     body = highway_obs(last_action="IDLE", prompt="no_verification")
     prompt = client.post("/prompt", json=body).json()
     assert prompt["variant"] == "no_verification"
-    assert prompt["model"] == "heuristic-v1"
+    assert prompt["model"] == heuristic_link.MODEL
     assert prompt["user"].rstrip().endswith("Final decision: <final decision>")
     assert "Attention points" not in prompt["user"]
     assert client.post("/recommend", json=body).json()["prompt_id"] == prompt["prompt_id"]

@@ -7,6 +7,7 @@ import asyncio
 import pytest
 
 from oracle_service.app import build_links
+from oracle_service.backends import heuristic as heuristic_link
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.backends.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
@@ -78,7 +79,7 @@ def test_a_fallback_answer_is_not_served_as_the_teachers(tmp_path):
     assert first.source == "heuristic" and first.fallback is True
     # The heuristic's answer went in under the heuristic's key, not the LLM's ...
     prompt = build_prompt(analyse(o), o.prompt)
-    assert cache.get(prompt_id("heuristic-v1", prompt)) is not None
+    assert cache.get(prompt_id(heuristic_link.MODEL, prompt)) is not None
     assert cache.get(prompt_id("fake-llm", prompt)) is None
     # ... so the next request asks the LLM again instead of replaying the fallback.
     asyncio.run(chain.recommend(o))
