@@ -1,0 +1,297 @@
+"""Reward shaping by the oracle: ``r = w_env * r_env + w_llm * [a == a_oracle]``.
+
+The recommendation for a state is requested as soon as the state exists — right after
+``reset`` or ``step`` returned it — in a background thread, so the HTTP round trip runs while
+the agent picks its action; ``step`` collects it before stepping the env. If the oracle does
+not answer within ``timeout`` (down, slow, refusing), the step gets the env reward alone
+(``info["oracle_source"] == "miss"``), the miss is counted and logged; with ``required=True``
+the step raises :class:`OracleMissed` instead.
+
+* :class:`OracleShapedReward` wraps one gymnasium env (and passes ``check_env``).
+* :class:`OracleRequestInfo` + :class:`OracleShapedVecEnv` do the same for an SB3 ``VecEnv``
+  (sub-envs possibly in other processes) with one ``/recommend/batch`` call per vector step.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from trainer.client import OracleClient, OracleError
+from trainer.observation import ACTION_NAMES, OracleObserver
+
+log = logging.getLogger(__name__)
+
+ENV_WEIGHT = 0.7  # the thesis's weights
+LLM_WEIGHT = 0.3
+
+
+class OracleMissed(RuntimeError):
+    """The oracle gave no answer for a step and ``required`` was set."""
+
+
+class _MissLog:
+    """Counts misses; logs the first and then every 100th, not every step."""
+
+    def __init__(self) -> None:
+        self.count = 0
+
+    def record(self, why: str) -> None:
+        self.count += 1
+        if self.count == 1 or self.count % 100 == 0:
+            log.warning("oracle missed %d step(s) so far; last: %s", self.count, why)
+
+
+def _action_name(action: Any) -> str:
+    return ACTION_NAMES[int(np.asarray(action).item())]
+
+
+class OracleShapedReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Shapes one env's reward with the oracle's recommendation for the state acted in."""
+
+    def __init__(
+        self,
+        env: gym.Env,
+        client: OracleClient,
+        *,
+        env_weight: float = ENV_WEIGHT,
+        llm_weight: float = LLM_WEIGHT,
+        prompt: str = "full",
+        timeout: float = 5.0,  # [s] to wait for a prefetched answer at step time
+        required: bool = False,
+    ) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self,
+            client=client,
+            env_weight=env_weight,
+            llm_weight=llm_weight,
+            prompt=prompt,
+            timeout=timeout,
+            required=required,
+        )
+        gym.Wrapper.__init__(self, env)
+        if env_weight < 0 or llm_weight < 0:
+            raise ValueError(f"weights must be >= 0, got {env_weight}, {llm_weight}")
+        self.client = client
+        self.env_weight = env_weight
+        self.llm_weight = llm_weight
+        self.prompt = prompt
+        self.timeout = timeout
+        self.required = required
+        self.observer = OracleObserver(env)
+        self.misses = _MissLog()
+        self.asked = 0
+        self.matched = 0
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
+        self._pending: Future[dict[str, Any]] | None = None
+
+    def _prefetch(self, last_action: str | None) -> None:
+        body = self.observer.observe(last_action)  # built now, from the state that exists now
+        body["prompt"] = self.prompt
+        self._pending = self._pool.submit(self.client.recommend, body)
+
+    def _collect(self) -> dict[str, Any] | None:
+        pending, self._pending = self._pending, None
+        if pending is None:
+            why = "no request was made for this state"
+        else:
+            try:
+                return pending.result(timeout=self.timeout)
+            except FutureTimeout:
+                why = f"no answer within {self.timeout:g} s"
+            except OracleError as exc:
+                why = str(exc)
+        if self.required:
+            raise OracleMissed(f"the oracle gave no recommendation: {why}")
+        self.misses.record(why)
+        return None
+
+    def reset(self, **kwargs: Any) -> Any:
+        if self._pending is not None:
+            self._pending.cancel()
+        obs, info = self.env.reset(**kwargs)
+        self._prefetch(None)
+        return obs, info
+
+    def step(self, action: Any) -> Any:
+        rec = self._collect()
+        obs, env_reward, terminated, truncated, info = self.env.step(action)
+        shaped, llm_reward = shape(env_reward, action, rec, self.env_weight, self.llm_weight)
+        self.asked += rec is not None
+        self.matched += llm_reward == 1.0
+        info = {
+            **info,
+            "env_reward": float(env_reward),
+            "llm_reward": llm_reward,
+            "oracle_source": rec["source"] if rec is not None else "miss",
+            "oracle_action": rec["action"] if rec is not None else None,
+        }
+        if not (terminated or truncated):
+            self._prefetch(_action_name(action))
+        return obs, shaped, terminated, truncated, info
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        super().close()
+
+
+def shape(
+    env_reward: float,
+    action: Any,
+    rec: dict[str, Any] | None,
+    env_weight: float = ENV_WEIGHT,
+    llm_weight: float = LLM_WEIGHT,
+) -> tuple[float, float]:
+    """(shaped reward, llm reward); without a recommendation, the env reward alone."""
+    if rec is None:
+        return float(env_reward), 0.0
+    llm_reward = 1.0 if int(np.asarray(action).item()) == int(rec["action"]) else 0.0
+    return env_weight * float(env_reward) + llm_weight * llm_reward, llm_reward
+
+
+class OracleRequestInfo(gym.Wrapper, gym.utils.RecordConstructorArgs):
+    """Puts the oracle request body of the state just reached in ``info["oracle_request"]``
+    (so that a vectorized wrapper can ask for sub-envs that live in other processes)."""
+
+    def __init__(self, env: gym.Env, prompt: str = "full") -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, prompt=prompt)
+        gym.Wrapper.__init__(self, env)
+        self.observer = OracleObserver(env)
+        self.prompt = prompt
+
+    def _body(self, last_action: str | None) -> dict[str, Any]:
+        body = self.observer.observe(last_action)
+        body["prompt"] = self.prompt
+        return body
+
+    def reset(self, **kwargs: Any) -> Any:
+        obs, info = self.env.reset(**kwargs)
+        return obs, {**info, "oracle_request": self._body(None)}
+
+    def step(self, action: Any) -> Any:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return (
+            obs,
+            reward,
+            terminated,
+            truncated,
+            {**info, "oracle_request": self._body(_action_name(action))},
+        )
+
+
+def _vec_env_wrapper_base() -> type:
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    return VecEnvWrapper
+
+
+class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
+    """One ``/recommend/batch`` call per vector step, prefetched while the agent thinks.
+
+    Every sub-env must be wrapped in :class:`OracleRequestInfo`.
+    """
+
+    def __init__(
+        self,
+        venv: Any,
+        client: OracleClient,
+        *,
+        env_weight: float = ENV_WEIGHT,
+        llm_weight: float = LLM_WEIGHT,
+        timeout: float = 5.0,
+        required: bool = False,
+    ) -> None:
+        super().__init__(venv)
+        self.client = client
+        self.env_weight = env_weight
+        self.llm_weight = llm_weight
+        self.timeout = timeout
+        self.required = required
+        self.misses = _MissLog()
+        self.asked = 0
+        self.matched = 0
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
+        self._pending: Future[list[dict[str, Any]]] | None = None
+        self._actions: np.ndarray | None = None
+        self.wait_seconds = 0.0  # time step_wait spent waiting for the oracle
+
+    def _prefetch(self, bodies: list[dict[str, Any] | None]) -> None:
+        if any(b is None for b in bodies):
+            self._pending = None
+            self.misses.record("a sub-env gave no oracle_request (wrap it in OracleRequestInfo)")
+            return
+        self._pending = self._pool.submit(self.client.recommend_batch, bodies)  # type: ignore[arg-type]
+
+    def _collect(self) -> list[dict[str, Any]] | None:
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return None
+        start = time.perf_counter()
+        try:
+            return pending.result(timeout=self.timeout)
+        except FutureTimeout:
+            why = f"no answer within {self.timeout:g} s"
+        except OracleError as exc:
+            why = str(exc)
+        finally:
+            self.wait_seconds += time.perf_counter() - start
+        if self.required:
+            raise OracleMissed(f"the oracle gave no recommendation: {why}")
+        self.misses.record(why)
+        return None
+
+    def reset(self) -> Any:
+        obs = self.venv.reset()
+        self._prefetch([info.get("oracle_request") for info in self.venv.reset_infos])
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+        self.venv.step_async(actions)
+
+    def step_wait(self) -> Any:
+        obs, rewards, dones, infos = self.venv.step_wait()
+        recs = self._collect()
+        actions = self._actions if self._actions is not None else np.zeros(len(rewards), int)
+        shaped = np.array(rewards, dtype=np.float32)
+        next_bodies: list[dict[str, Any] | None] = []
+        for i, info in enumerate(infos):
+            rec = recs[i] if recs is not None else None
+            value, llm_reward = shape(rewards[i], actions[i], rec, self.env_weight, self.llm_weight)
+            shaped[i] = value
+            self.asked += rec is not None
+            self.matched += llm_reward == 1.0
+            info["env_reward"] = float(rewards[i])
+            info["llm_reward"] = llm_reward
+            info["oracle_source"] = rec["source"] if rec is not None else "miss"
+            # After an automatic reset the next state is the reset's, reported in reset_infos.
+            source = self.venv.reset_infos[i] if dones[i] else info
+            next_bodies.append(source.get("oracle_request"))
+        self._prefetch(next_bodies)
+        return obs, shaped, dones, infos
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.venv.close()
+
+
+def shaped_stats(env: Any) -> dict[str, float]:
+    """Asked / matched / missed counts of whichever shaping wrapper ``env`` is or holds."""
+    seen: Callable[[Any], Any] = lambda e: getattr(e, "venv", None) or getattr(e, "env", None)  # noqa: E731
+    while env is not None and not isinstance(env, OracleShapedReward | OracleShapedVecEnv):
+        env = seen(env)
+    if env is None:
+        return {}
+    asked = env.asked
+    return {
+        "oracle_asked": asked,
+        "oracle_missed": env.misses.count,
+        "oracle_agreement": env.matched / asked if asked else 0.0,
+    }
