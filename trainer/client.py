@@ -61,22 +61,6 @@ class OracleClient:
         self.retries = retries
         self.backoff = backoff
         self.max_retry_after = max_retry_after
-        self._init = {
-            "base_url": base_url,
-            "api_key": api_key,
-            "admin_key": admin_key,
-            "timeout": timeout,
-            "retries": retries,
-            "backoff": backoff,
-            "max_retry_after": max_retry_after,
-        }
-
-    def __deepcopy__(self, memo: dict[int, Any]) -> OracleClient:
-        """A copy talks to the same oracle over its own connections (gymnasium deep-copies a
-        wrapper's arguments to re-make an env); an injected ``httpx.Client`` is shared."""
-        if not self._own_client:
-            return self
-        return OracleClient(**self._init)
 
     # -- plumbing ---------------------------------------------------------------------------
     def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:

@@ -53,8 +53,12 @@ def _action_name(action: Any) -> str:
     return ACTION_NAMES[int(np.asarray(action).item())]
 
 
-class OracleShapedReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
-    """Shapes one env's reward with the oracle's recommendation for the state acted in."""
+class OracleShapedReward(gym.Wrapper):
+    """Shapes one env's reward with the oracle's recommendation for the state acted in.
+
+    It holds a live client and a prefetch thread, so it does not record its constructor
+    arguments: an env spec cannot re-make it (``check_env(..., skip_close_check=True)``).
+    """
 
     def __init__(
         self,
@@ -67,16 +71,7 @@ class OracleShapedReward(gym.Wrapper, gym.utils.RecordConstructorArgs):
         timeout: float = 5.0,  # [s] to wait for a prefetched answer at step time
         required: bool = False,
     ) -> None:
-        gym.utils.RecordConstructorArgs.__init__(
-            self,
-            client=client,
-            env_weight=env_weight,
-            llm_weight=llm_weight,
-            prompt=prompt,
-            timeout=timeout,
-            required=required,
-        )
-        gym.Wrapper.__init__(self, env)
+        super().__init__(env)
         if env_weight < 0 or llm_weight < 0:
             raise ValueError(f"weights must be >= 0, got {env_weight}, {llm_weight}")
         self.client = client
