@@ -1,5 +1,6 @@
-# The reward oracle service. Small: the service needs no torch, SB3 or highway-env.
-#   docker build -t llm-reward-oracle .        docker compose up oracle
+# The reward oracle service (small: it needs no torch, SB3 or highway-env) and the trainer.
+#   docker build --target oracle -t llm-reward-oracle .       docker compose up oracle
+#   docker compose up --scale trainer=4                         four trainers, one oracle
 FROM python:3.11-slim AS oracle
 
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -27,3 +28,19 @@ EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=10s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"]
 CMD ["python", "-m", "oracle_service", "--host", "0.0.0.0", "--port", "8000"]
+
+# The trainer: the oracle image plus torch, SB3, highway-env. torch==2.13.0 from PyPI is a CUDA
+# build of several GB; to get the CPU build, pass your CPU wheel index:
+#   docker build --target trainer --build-arg PIP_EXTRA_INDEX_URL=<cpu wheel index> .
+FROM oracle AS trainer
+ARG PIP_EXTRA_INDEX_URL=
+ENV PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL} \
+    SDL_VIDEODRIVER=dummy \
+    MPLBACKEND=Agg
+USER root
+RUN sh scripts/install.sh /opt/venv llm,trainer \
+ && mkdir -p /runs && chown -R oracle:oracle /runs
+USER oracle
+VOLUME ["/runs"]
+HEALTHCHECK NONE
+CMD ["python", "-m", "trainer.train", "--help"]

@@ -1,5 +1,7 @@
-# docker compose up oracle          → the reward oracle on http://localhost:8000
-# Keys and settings are passed through from your shell when set (see README "Settings").
+# docker compose up oracle                     → the reward oracle on http://localhost:8000
+# docker compose up --scale trainer=4          → four DQN trainers sharing that oracle (and budget)
+# Keys and settings are passed through from your shell when set (see README "Settings");
+# TRAIN_ARGS are the trainers' `python -m trainer.train` options.
 services:
   oracle:
     build:
@@ -47,5 +49,26 @@ services:
       retries: 3
     restart: unless-stopped
 
+  trainer:
+    build:
+      context: .
+      target: trainer
+    image: llm-reward-oracle-trainer:latest
+    depends_on:
+      oracle:
+        condition: service_healthy
+    environment:
+      - ORACLE_URL=http://oracle:8000
+      - ORACLE_API_KEY
+      - TRAIN_ARGS=${TRAIN_ARGS:---shaping oracle --timesteps 100000}
+    # Each replica trains with its own random seed into /runs/<its hostname>.
+    command:
+      - sh
+      - -c
+      - exec python -m trainer.train --seed random --out /runs/$$(hostname) $$TRAIN_ARGS
+    volumes:
+      - runs:/runs
+
 volumes:
   oracle-cache:
+  runs:

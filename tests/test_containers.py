@@ -79,3 +79,18 @@ def test_compose_passes_every_setting_through(compose_config):
         names.update(c for c in getattr(alias, "choices", []) if isinstance(c, str) and c.isupper())
     missing = sorted(names - set(env))
     assert not missing, f"docker-compose.yml does not pass {missing}"
+
+
+def test_trainer_service_scales_against_the_oracle(compose_config):
+    trainer = compose_config["services"]["trainer"]
+    assert trainer["build"]["target"] == "trainer"
+    assert trainer["depends_on"]["oracle"]["condition"] == "service_healthy"
+    assert trainer["environment"]["ORACLE_URL"] == "http://oracle:8000"
+    command = " ".join(trainer["command"])
+    # Replicas of `--scale trainer=N` differ only by hostname: distinct seeds and run dirs.
+    assert "python -m trainer.train --seed random --out /runs/$$(hostname)" in command
+    assert "ports" not in trainer  # replicas must not fight over a host port
+    assert any(v.startswith("runs:/runs") for v in trainer["volumes"])
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM oracle AS trainer$", dockerfile, re.M)
+    assert "scripts/install.sh /opt/venv llm,trainer" in dockerfile

@@ -92,6 +92,14 @@ def _range(text: str) -> float | tuple[float, float]:
     return float(text)
 
 
+def _seed(text: str) -> int:
+    if text == "random":
+        import secrets
+
+        return secrets.randbelow(2**31)
+    return int(text)
+
+
 def _lane(text: str) -> int | tuple[int, int] | None:
     if text == "random":
         return None
@@ -111,7 +119,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     )
     p.add_argument("--shaping", choices=["none", "oracle"], default="none")
     p.add_argument("--timesteps", type=int, default=100_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="an integer, or 'random' (recorded)")
     p.add_argument("--n-envs", type=int, default=1)
     p.add_argument("--oracle-url", default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"))
     p.add_argument("--oracle-timeout", type=float, default=5.0, help="[s] per step")

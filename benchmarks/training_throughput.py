@@ -1,0 +1,109 @@
+"""Env steps per second of DQN training: shaped vs unshaped, and ``--n-envs 2`` vs 1.
+
+Each configuration is a real ``python -m trainer.train`` process (thesis defaults: MLP 256x256,
+learning starts 200, one gradient step per vector step) on ``highway-fast-v0``; the rate is
+``progress.json``'s, which counts from the start of learning (process start-up excluded). The
+shaped runs ask a real oracle (``python -m oracle_service``, chain ``cache,heuristic``, started
+here) through the prefetching ``/recommend/batch`` wrapper. Configurations alternate over
+``--rounds`` rounds; each figure is the best round.
+
+    .venv/bin/python -m benchmarks.training_throughput [--timesteps 3000] [--rounds 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+
+ROOT = Path(__file__).resolve().parent.parent
+
+CONFIGS = {
+    "unshaped, 1 env": ["--shaping", "none", "--n-envs", "1"],
+    "shaped, 1 env": ["--shaping", "oracle", "--n-envs", "1"],
+    "unshaped, 2 envs": ["--shaping", "none", "--n-envs", "2"],
+    "shaped, 2 envs": ["--shaping", "oracle", "--n-envs", "2"],
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def run(name: str, extra: list[str], timesteps: int, url: str, work: Path) -> float:
+    out = work / name.replace(" ", "").replace(",", "-")
+    cmd = [
+        sys.executable, "-m", "trainer.train", "--timesteps", str(timesteps), "--no-progress",
+        "--oracle-url", url, "--out", str(out), "--checkpoint-every", str(10 * timesteps),
+        *extra,
+    ]  # fmt: skip
+    subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
+    progress = json.loads((out / "progress.json").read_text())
+    return float(progress["steps_per_s"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--timesteps", type=int, default=3000)
+    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+    work = Path(tempfile.mkdtemp(prefix="bench-train-"))
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {**os.environ, "ORACLE_CHAIN": "cache,heuristic", "ORACLE_CACHE_DIR": str(work / "cache")}
+    oracle = subprocess.Popen(
+        [sys.executable, "-m", "oracle_service", "--port", str(port)],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        for _ in range(200):
+            try:
+                if httpx.get(url + "/ready", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.05)
+        rates: dict[str, list[float]] = {name: [] for name in CONFIGS}
+        for r in range(args.rounds):
+            for name, extra in CONFIGS.items():
+                rate = run(name, extra, args.timesteps, url, work / f"round{r}")
+                rates[name].append(rate)
+                print(f"  round {r}: {name:<17} {rate:7.1f} steps/s", file=sys.stderr)
+    finally:
+        oracle.terminate()
+        oracle.wait(timeout=10)
+    best = {name: max(values) for name, values in rates.items()}
+    report = {
+        "date": time.strftime("%Y-%m-%d"),
+        "cpus": os.cpu_count(),
+        "timesteps": args.timesteps,
+        "steps_per_s": best,
+        "shaped_over_unshaped_1env": round(best["shaped, 1 env"] / best["unshaped, 1 env"], 3),
+        "shaped_over_unshaped_2envs": round(best["shaped, 2 envs"] / best["unshaped, 2 envs"], 3),
+        "two_envs_over_one_unshaped": round(best["unshaped, 2 envs"] / best["unshaped, 1 env"], 3),
+        "two_envs_over_one_shaped": round(best["shaped, 2 envs"] / best["shaped, 1 env"], 3),
+    }
+    print(json.dumps(report, indent=2))
+    print(
+        f"\nshaped / unshaped: {report['shaped_over_unshaped_1env']:.2f} (1 env), "
+        f"{report['shaped_over_unshaped_2envs']:.2f} (2 envs) — target >= 0.95;  "
+        f"2 envs / 1: {report['two_envs_over_one_unshaped']:.2f} unshaped, "
+        f"{report['two_envs_over_one_shaped']:.2f} shaped — target >= 1.6"
+    )
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
