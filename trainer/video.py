@@ -12,7 +12,6 @@ ffmpeg binary comes with the wheel).
 from __future__ import annotations
 
 import logging
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -80,23 +79,22 @@ class EpisodeRecorder:
             return frame
         text = f"{self.title}  {self.caption}".strip()
         try:
-            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-            import pygame
+            # Pillow, not pygame: pygame's font module, once initialised, turns the frames of
+            # a later highway-env viewer black after an earlier env's close() ran pygame.quit().
+            from PIL import Image, ImageDraw, ImageFont
 
             if self._font is None:
-                pygame.font.init()
-                self._font = pygame.font.Font(None, 20)
-            label = self._font.render(text, True, (0, 0, 0), (255, 255, 255))
-            pixels = pygame.surfarray.array3d(label).transpose(1, 0, 2)
+                self._font = ImageFont.load_default()
+            image = Image.fromarray(frame)
+            draw = ImageDraw.Draw(image)
+            left, top, right, bottom = draw.textbbox((6, 4), text, font=self._font)
+            draw.rectangle((left - 2, top - 2, right + 2, bottom + 2), fill=(255, 255, 255))
+            draw.text((6, 4), text, fill=(0, 0, 0), font=self._font)
         except Exception as exc:  # a caption is a bonus; never lose the video for it
             log.debug("no caption (%s: %s)", type(exc).__name__, exc)
             self.config.caption = False
             return frame
-        out = frame.copy()
-        h = min(pixels.shape[0], out.shape[0] - 4)
-        w = min(pixels.shape[1], out.shape[1] - 4)
-        out[4 : 4 + h, 4 : 4 + w] = pixels[:h, :w]
-        return out
+        return np.asarray(image, dtype=np.uint8)
 
     def save(self, path: Path) -> Path:
         return write_mp4(self.frames, path, fps=self.config.fps, quality=self.config.quality)
