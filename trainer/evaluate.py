@@ -55,7 +55,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from oracle_service.schemas import MAX_BATCH
-from trainer.client import OracleClient, OracleUnavailable
+from trainer.client import OracleClient, OracleError, OracleUnavailable
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import ACTION_NAMES, OracleObserver
 from trainer.video import EpisodeRecorder, VideoConfig
@@ -317,7 +317,7 @@ class _Episode:
         return body
 
     def step(self, action: int, recommended: int) -> None:
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # highway-env's AbstractEnv
         before = base.vehicle.lane_index
         if self.recorder:
             self.recorder.caption = (
@@ -341,7 +341,7 @@ class _Episode:
         self.done = bool(terminated or truncated)
 
     def result(self, policy: str, member: str, video_path: Path | None) -> EpisodeResult:
-        base = self.env.unwrapped
+        base: Any = self.env.unwrapped  # highway-env's AbstractEnv
         driving_s = len(self.actions) / float(base.config["policy_frequency"])
         video = None
         if self.recorder and video_path is not None:
@@ -430,6 +430,7 @@ def evaluate(
     for name, members in members_of.items():
         for m, member in enumerate(members):
             started = time.perf_counter()
+            finished = 0
             for start in range(0, episodes, batch):
                 chunk = []
                 for k in range(start, min(start + batch, episodes)):
@@ -450,22 +451,24 @@ def evaluate(
                                 f"policy {name} ({member.name}) chose action {action!r}"
                             )
                         episode.step(a, int(answer["action"]))
+                        if episode.done:
+                            finished += 1
+                            log.info(
+                                "%s (%s): episode %d/%d (seed %d) return %.2f, %s, %.0f s",
+                                name,
+                                member.name,
+                                finished,
+                                episodes,
+                                episode.seed,
+                                episode.env_return,
+                                "COLLISION" if episode.crashed else "no collision",
+                                time.perf_counter() - started,
+                            )
                 for episode in chunk:
                     path = None
                     if episode.recorder is not None and video_dir is not None:
                         path = Path(video_dir) / f"{slug(name)}_seed{episode.seed}.mp4"
                     results.append(episode.result(name, member.name, path))
-                done = results[-len(chunk) :]
-                log.info(
-                    "%s (%s): episodes %d..%d/%d, %d collision(s), %.1f s",
-                    name,
-                    member.name,
-                    start + 1,
-                    start + len(chunk),
-                    episodes,
-                    sum(r.crashed for r in done),
-                    time.perf_counter() - started,
-                )
     return results
 
 
@@ -598,6 +601,8 @@ def write_markdown(
     seed0: int,
     oracle_url: str,
     runs: Mapping[str, Sequence[Run]],
+    prompt: str | None = "full",
+    oracle_chain: Sequence[str] | None = None,
     figures: Sequence[Path] = (),
     videos: Sequence[str] = (),
 ) -> Path:
@@ -609,7 +614,8 @@ def write_markdown(
         f"- env config: `{env_config.to_json()}`",
         f"- episodes: {episodes} per run, seeds {seed0}..{seed0 + episodes - 1} "
         "(`env.reset(seed=seed0 + k)`), the same for every policy",
-        f"- oracle: {oracle_url} (asked at every decision of every policy)",
+        f"- oracle: {oracle_url}, chain {','.join(oracle_chain) if oracle_chain else 'unknown'}, "
+        f"prompt {prompt or 'default'} (asked at every decision of every policy)",
     ]
     for policy, policy_runs in runs.items():
         if policy_runs:
@@ -694,7 +700,9 @@ def _parser() -> argparse.ArgumentParser:
         help="comma-separated subset of rl,llm,rl+llm (default: llm plus those given runs)",
     )
     parser.add_argument(
-        "--oracle-url", default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000")
+        "--oracle-url",
+        default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"),
+        help="default: $ORACLE_URL, else http://127.0.0.1:8000",
     )
     parser.add_argument(
         "--api-key", default=os.environ.get("ORACLE_API_KEY"), help="default: $ORACLE_API_KEY"
@@ -703,7 +711,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--oracle-wait", type=float, default=5.0, help="[s] to wait for the oracle's /ready"
     )
-    parser.add_argument("--prompt", default="full", help="prompt variant asked of the oracle")
+    parser.add_argument(
+        "--prompt",
+        help="prompt variant asked of the oracle (default: the rl+llm runs' config.json "
+        "'prompt', else full)",
+    )
     parser.add_argument("--episodes", type=int, default=20, help="episodes per run")
     parser.add_argument("--seed0", type=int, default=1000, help="episode k uses seed seed0 + k")
     parser.add_argument(
@@ -747,6 +759,15 @@ def _policy_list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> l
     return [p for p in POLICY_NAMES if p in chosen]
 
 
+def _training_prompt(runs: Sequence[Run]) -> str:
+    """The prompt variant the shaped runs were trained with (``full`` when none says)."""
+    prompts = {run.config.get("prompt") or "full" for run in runs} or {"full"}
+    if len(prompts) > 1:
+        log.warning("the rl+llm runs were trained with prompts %s; asking with 'full'", prompts)
+        return "full"
+    return prompts.pop()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -759,6 +780,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--env-config must be a JSON object, got {args.env_config!r}")
     policies = _policy_list(args, parser)
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # not a line per oracle request
 
     try:
         runs: dict[str, list[Run]] = {
@@ -775,6 +797,7 @@ def main(argv: list[str] | None = None) -> int:
         env_config, origin = resolve_env_config(
             runs["rl"] + runs["rl+llm"], args.env, args.slow, args.env_config
         )
+        prompt = args.prompt or _training_prompt(runs["rl+llm"])
         out: Path = args.out or Path("runs") / f"eval-{env_config.env}"
         out.mkdir(parents=True, exist_ok=True)
         members: dict[str, list[Policy]] = {}
@@ -793,15 +816,26 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
-    log.info("evaluating %s on %s (%s)", ", ".join(policies), env_config.env_id, origin)
+    log.info(
+        "evaluating %s on %s (%s), prompt %r",
+        ", ".join(policies),
+        env_config.env_id,
+        origin,
+        prompt,
+    )
     with client:
+        try:
+            chain: list[str] | None = list(client.backend().get("chain", []))
+        except OracleError as exc:
+            log.warning("could not ask the oracle for its chain: %s", exc)
+            chain = None
         results = evaluate(
             members,
             env_config,
             args.episodes,
             args.seed0,
             client,
-            prompt=args.prompt,
+            prompt=prompt,
             videos=args.videos,
             video_dir=out / "videos",
             video=VideoConfig(fps=args.fps),
@@ -824,6 +858,8 @@ def main(argv: list[str] | None = None) -> int:
             seed0=args.seed0,
             oracle_url=args.oracle_url,
             runs=used_runs,
+            prompt=prompt,
+            oracle_chain=chain,
             figures=figures,
             videos=videos,
         ),

@@ -89,8 +89,9 @@ def plot_learning_curves(
     if not drawn:
         return None
     ax.set_xlabel("environment timesteps")
-    ax.set_ylabel(f"episode return (rolling mean of {window} episodes)")
-    ax.set_title(title or "learning curves: mean over runs, band = min..max")
+    ax.set_ylabel(f"episode env return (Monitor, mean of last {window})")
+    what = "learning curves: mean over runs, band = min..max"
+    ax.set_title(f"{title}: {what}" if title else what)
     ax.grid(alpha=0.3)
     ax.legend()
     path = Path(path)

@@ -118,7 +118,7 @@ def write_mp4(frames: list[np.ndarray], path: Path, fps: int = 15, quality: int 
     path.parent.mkdir(parents=True, exist_ok=True)
     writer = imageio.get_writer(
         str(path),
-        format="FFMPEG",  # type: ignore[arg-type]
+        format="FFMPEG",
         mode="I",
         fps=fps,
         codec="libx264",

@@ -7,6 +7,7 @@ import json
 import math
 from pathlib import Path
 
+import imageio.v2 as imageio
 import pytest
 from stable_baselines3 import DQN
 from stable_baselines3.common.monitor import Monitor
@@ -126,6 +127,7 @@ def test_evaluate_all_policies_end_to_end(oracle_server, runs, tmp_path, capsys)
     table = [line for line in md.splitlines() if line.startswith("| ")]
     assert len(table) == 1 + 3  # header + one row per policy
     assert "highway-fast-v0" in md and "training EnvConfig" in md
+    assert "chain cache,heuristic, prompt full" in md
 
     pngs = sorted(out.glob("*.png"))
     assert out / "learning_curves.png" in pngs
@@ -143,6 +145,10 @@ def test_evaluate_all_policies_end_to_end(oracle_server, runs, tmp_path, capsys)
         data = video.read_bytes()
         assert len(data) > 1000
         assert data[4:8] == b"ftyp", video
+        with imageio.get_reader(video, format="FFMPEG") as reader:
+            frames = [frame for frame in reader]  # not list(): the reader's len() is inf
+        assert len(frames) > 5  # intermediate simulation steps are filmed too
+        assert all(frame.mean() > 60 for frame in frames), f"{video} has blank frames"
 
 
 def test_run_without_model_zip_is_a_clear_error(runs, tmp_path, capsys) -> None:
