@@ -149,20 +149,20 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 "initial_lane_id": self._draw(cfg.initial_lane, integer=True),
                 "initial_spacing": self._draw(cfg.initial_spacing),
             }
-            base = self.env.unwrapped
+            unwrapped: Any = self.env.unwrapped
             for key in ("vehicles_density", "ego_spacing", "initial_lane_id"):
-                base.config[key] = knobs[key]
+                unwrapped.config[key] = knobs[key]
         self.episode_knobs = knobs
         obs, info = self.env.reset(seed=seed, options=options)
         spacing = knobs.get("initial_spacing", 1.0)
         if spacing != 1.0:
-            base = self.env.unwrapped
-            ego = base.vehicle
-            for vehicle in base.road.vehicles:
+            highway: Any = self.env.unwrapped  # highway-env's AbstractEnv
+            ego = highway.vehicle
+            for vehicle in highway.road.vehicles:
                 if vehicle is not ego:
                     dx = vehicle.position[0] - ego.position[0]
                     vehicle.position[0] = ego.position[0] + dx * spacing
-            obs = base.observation_type.observe()
+            obs = highway.observation_type.observe()
         info = {**info, "knobs": dict(knobs)}
         return obs, info
 

@@ -118,7 +118,7 @@ class OracleShapedReward(gym.Wrapper):
     def step(self, action: Any) -> Any:
         rec = self._collect()
         obs, env_reward, terminated, truncated, info = self.env.step(action)
-        shaped, llm_reward = shape(env_reward, action, rec, self.env_weight, self.llm_weight)
+        shaped, llm_reward = shape(float(env_reward), action, rec, self.env_weight, self.llm_weight)
         self.asked += rec is not None
         self.matched += llm_reward == 1.0
         info = {
