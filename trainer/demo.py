@@ -147,6 +147,62 @@ def save_strip(frames: list[Any], path: Path) -> bool:
         return False
 
 
+def train_and_evaluate(url: str, out: Path, args: argparse.Namespace) -> list[tuple[Path, str]]:
+    """Short unshaped and shaped trainings side by side, then the evaluation of rl, llm, rl+llm."""
+    runs = out / "runs"
+    if runs.exists():
+        shutil.rmtree(runs)
+    common = [
+        "--timesteps", str(args.train_steps), "--duration", "20", "--net-arch", "64,64",
+        "--learning-starts", "100", "--checkpoint-every", str(args.train_steps),
+        "--oracle-url", url, "--no-progress", "--seed", "0",
+    ]  # fmt: skip
+    print(
+        f"\ntraining two small DQNs side by side ({args.train_steps} steps each, "
+        "highway-fast-v0): on the env reward alone, and shaped 0.7 r_env + 0.3 [a == a_oracle] ..."
+    )
+    started = time.perf_counter()
+    procs = {}
+    for name, shaping in (("rl-s0", "none"), ("shaped-s0", "oracle")):
+        (runs / name).mkdir(parents=True, exist_ok=True)
+        log = (runs / name / "train.log").open("wb")
+        cmd = [
+            sys.executable,
+            "-m",
+            "trainer.train",
+            "--shaping",
+            shaping,
+            "--out",
+            str(runs / name),
+        ]
+        procs[name] = subprocess.Popen(cmd + common, stdout=log, stderr=subprocess.STDOUT)
+    for name, proc in procs.items():
+        if proc.wait() != 0:
+            print((runs / name / "train.log").read_text()[-2000:], file=sys.stderr)
+            raise SystemExit(f"training {name} failed; its log is {runs / name / 'train.log'}")
+    print(f"  trained in {time.perf_counter() - started:.0f} s")
+    evaluation = out / "eval"
+    print(
+        f"\nevaluating rl, llm (the oracle driving) and rl+llm on {args.eval_episodes} "
+        "seeded episodes ..."
+    )
+    cmd = [
+        sys.executable, "-m", "trainer.evaluate", "--env", "highway",
+        "--rl", str(runs / "rl-s0"), "--rl-llm", str(runs / "shaped-s0"), "--oracle-url", url,
+        "--episodes", str(args.eval_episodes), "--videos", "1", "--out", str(evaluation),
+    ]  # fmt: skip
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        print(result.stdout[-2000:], result.stderr[-2000:], file=sys.stderr)
+        raise SystemExit("the evaluation failed")
+    print(result.stdout.strip())
+    return [
+        (runs, "the two training runs (model.zip, monitor/, tb/, config.json)"),
+        (evaluation / "results.md", "the evaluation table with its figures and videos"),
+        (evaluation, "results.csv, learning_curves.png, bars_*.png, videos/*.mp4"),
+    ]
+
+
 def metrics_summary(text: str) -> dict[str, Any]:
     answers: dict[str, float] = {}
     summary: dict[str, Any] = {"answers_by_source": answers}
@@ -180,6 +236,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--keep-cache", action="store_true", help="keep the answer cache of an earlier demo run"
     )
+    parser.add_argument(
+        "--train-steps", type=int, default=1500, help="steps of each demo training (0: none)"
+    )
+    parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per policy")
     args = parser.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -204,6 +264,10 @@ def main(argv: list[str] | None = None) -> int:
             rows = drive(client, args.seed, show=True, steps=args.steps, frames=frames)
             print("\nepisode 2: the same seed again (identical observations → cache)")
             replay = drive(client, args.seed, show=False, steps=args.steps)
+            print(f"  {sum(r['source'] == 'cache' for r in replay)}/{len(replay)} from the cache")
+            learned = []
+            if args.train_steps > 0:
+                learned = train_and_evaluate(url, out, args)
             metrics_text = client.metrics()
     finally:
         proc.terminate()
@@ -235,8 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     picture = frames and save_strip(frames, out / "episode.png")
 
     print(
-        f"  {from_cache}/{len(replay)} decisions of the replay answered from the cache\n\n"
-        f"episode 1: {len(rows)} decisions, {'CRASHED' if crashed else 'no collision'}, "
+        f"\nepisode 1: {len(rows)} decisions, {'CRASHED' if crashed else 'no collision'}, "
         f"mean speed {mean_speed:.1f} m/s, {lane_changes} lane changes"
     )
     print("oracle /metrics summary:")
@@ -253,9 +316,10 @@ def main(argv: list[str] | None = None) -> int:
     ]
     if picture:
         written.insert(0, (out / "episode.png", f"the episode, a frame every {FRAME_EVERY} s"))
+    written += learned
     print("\nwrote:")
     for path, what in written:
-        print(f"  {path!s:<26} {what}")
+        print(f"  {path!s:<30} {what}")
     return 0
 
 

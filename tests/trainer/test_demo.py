@@ -17,7 +17,19 @@ pytest.importorskip("highway_env")
 def test_demo_drives_and_replays_from_cache(tmp_path):
     out = tmp_path / "demo"
     run = subprocess.run(
-        [sys.executable, "-m", "trainer.demo", "--steps", "6", "--out", str(out)],
+        [
+            sys.executable,
+            "-m",
+            "trainer.demo",
+            "--steps",
+            "6",
+            "--out",
+            str(out),
+            "--train-steps",
+            "150",
+            "--eval-episodes",
+            "1",
+        ],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -29,8 +41,15 @@ def test_demo_drives_and_replays_from_cache(tmp_path):
     assert summary["decisions"] >= 1
     decisions = summary["decisions"]
     assert summary["replay_answered_from_cache"] == f"{decisions}/{decisions}"
-    assert summary["metrics"]["answers_by_source"]["heuristic"] == decisions
-    assert summary["metrics"]["answers_by_source"]["cache"] == decisions
+    # The driven episode, then the shaped training and the evaluation, all asked the oracle.
+    assert summary["metrics"]["answers_by_source"]["heuristic"] > decisions
+    assert summary["metrics"]["answers_by_source"]["cache"] >= decisions
+    results = (out / "eval" / "results.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in results[1:]] == ["rl", "llm", "rl+llm"]
+    assert (out / "runs" / "shaped-s0" / "model.zip").exists()
+    assert (out / "eval" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert list((out / "eval" / "videos").glob("*.mp4"))
+    assert "demo-output" not in run.stdout and str(out) in run.stdout  # paths printed at the end
     steps = (out / "steps.csv").read_text().splitlines()
     assert steps[0].startswith("t,lane,speed,gap_ahead")
     assert len(steps) == decisions + 1
