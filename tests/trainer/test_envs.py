@@ -1,0 +1,62 @@
+"""make_env: the thesis's knobs, fixed or drawn per episode, and the agent's observation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("highway_env")
+
+from trainer.envs import HIGHWAY_TARGET_SPEEDS, EnvConfig, make_env
+
+
+def test_defaults_are_the_training_setting():
+    env = make_env()
+    obs, info = env.reset(seed=0)
+    assert env.unwrapped.spec.id == "highway-fast-v0"
+    assert obs.shape == (10, 5)
+    assert list(env.unwrapped.action_type.target_speeds) == pytest.approx(HIGHWAY_TARGET_SPEEDS)
+    assert HIGHWAY_TARGET_SPEEDS[0] == 5.0 and HIGHWAY_TARGET_SPEEDS[-1] == 32.0
+    assert len(HIGHWAY_TARGET_SPEEDS) == 9
+    assert info["knobs"]["vehicles_density"] == 1.0
+
+
+def test_ranges_are_drawn_per_episode_and_seeded():
+    config = EnvConfig(vehicles_density=(0.5, 2.0), ego_spacing=(1.0, 3.0), initial_lane=(1, 2))
+    env = make_env(config)
+    draws = [env.reset(seed=s)[1]["knobs"] for s in range(8)]
+    assert all(0.5 <= d["vehicles_density"] <= 2.0 for d in draws)
+    assert all(d["initial_lane_id"] in (1, 2) for d in draws)
+    assert len({round(d["vehicles_density"], 6) for d in draws}) == 8
+    assert env.reset(seed=3)[1]["knobs"] == draws[3]  # the same seed, the same episode
+    for seed in range(4):
+        env.reset(seed=seed)
+        base = env.unwrapped
+        assert base.vehicle.lane_index[2] == base.config["initial_lane_id"]
+
+
+def test_initial_spacing_scales_the_distances_to_the_ego():
+    def distances(spacing):
+        env = make_env(EnvConfig(initial_spacing=spacing, vehicles_count=10))
+        env.reset(seed=5)
+        base = env.unwrapped
+        ego = base.vehicle.position[0]
+        return np.array(
+            sorted(v.position[0] - ego for v in base.road.vehicles if v is not base.vehicle)
+        )
+
+    np.testing.assert_allclose(distances(2.0), 2.0 * distances(1.0), rtol=1e-9)
+
+
+def test_roundabout_and_bad_knobs():
+    env = make_env(EnvConfig(env="roundabout"))
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (10, 5) and env.unwrapped.spec.id == "roundabout-v0"
+    with pytest.raises(ValueError, match="apply to the highway"):
+        EnvConfig(env="roundabout", ego_spacing=3.0)
+    with pytest.raises(ValueError, match="vehicles_density must be > 0"):
+        EnvConfig(vehicles_density=(2.0, 1.0))
+    with pytest.raises(ValueError, match="initial_lane 4 is not a lane of a 4-lane road"):
+        EnvConfig(initial_lane=4)
+    with pytest.raises(ValueError, match="env must be"):
+        EnvConfig(env="parking")
