@@ -57,7 +57,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--timesteps", type=int, default=3000)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument(
+        "--only", choices=["1", "2"], default=None, help="only the 1- or 2-env pair"
+    )
     args = parser.parse_args(argv)
+    configs = {k: v for k, v in CONFIGS.items() if args.only is None or f"{args.only} env" in k}
     work = Path(tempfile.mkdtemp(prefix="bench-train-"))
     port = free_port()
     url = f"http://127.0.0.1:{port}"
@@ -73,9 +77,9 @@ def main(argv: list[str] | None = None) -> int:
                     break
             except httpx.TransportError:
                 time.sleep(0.05)
-        rates: dict[str, list[float]] = {name: [] for name in CONFIGS}
+        rates: dict[str, list[float]] = {name: [] for name in configs}
         for r in range(args.rounds):
-            for name, extra in CONFIGS.items():
+            for name, extra in configs.items():
                 rate = run(name, extra, args.timesteps, url, work / f"round{r}")
                 rates[name].append(rate)
                 print(f"  round {r}: {name:<17} {rate:7.1f} steps/s", file=sys.stderr)
@@ -83,22 +87,26 @@ def main(argv: list[str] | None = None) -> int:
         oracle.terminate()
         oracle.wait(timeout=10)
     best = {name: max(values) for name, values in rates.items()}
+
+    def ratio(a: str, b: str) -> float | None:
+        return round(best[a] / best[b], 3) if a in best and b in best else None
+
     report = {
         "date": time.strftime("%Y-%m-%d"),
         "cpus": os.cpu_count(),
         "timesteps": args.timesteps,
         "steps_per_s": best,
-        "shaped_over_unshaped_1env": round(best["shaped, 1 env"] / best["unshaped, 1 env"], 3),
-        "shaped_over_unshaped_2envs": round(best["shaped, 2 envs"] / best["unshaped, 2 envs"], 3),
-        "two_envs_over_one_unshaped": round(best["unshaped, 2 envs"] / best["unshaped, 1 env"], 3),
-        "two_envs_over_one_shaped": round(best["shaped, 2 envs"] / best["shaped, 1 env"], 3),
+        "shaped_over_unshaped_1env": ratio("shaped, 1 env", "unshaped, 1 env"),
+        "shaped_over_unshaped_2envs": ratio("shaped, 2 envs", "unshaped, 2 envs"),
+        "two_envs_over_one_unshaped": ratio("unshaped, 2 envs", "unshaped, 1 env"),
+        "two_envs_over_one_shaped": ratio("shaped, 2 envs", "shaped, 1 env"),
     }
     print(json.dumps(report, indent=2))
     print(
-        f"\nshaped / unshaped: {report['shaped_over_unshaped_1env']:.2f} (1 env), "
-        f"{report['shaped_over_unshaped_2envs']:.2f} (2 envs) — target >= 0.95;  "
-        f"2 envs / 1: {report['two_envs_over_one_unshaped']:.2f} unshaped, "
-        f"{report['two_envs_over_one_shaped']:.2f} shaped — target >= 1.6"
+        f"\nshaped / unshaped: {report['shaped_over_unshaped_1env']} (1 env), "
+        f"{report['shaped_over_unshaped_2envs']} (2 envs) — target >= 0.95;  "
+        f"2 envs / 1: {report['two_envs_over_one_unshaped']} unshaped, "
+        f"{report['two_envs_over_one_shaped']} shaped — target >= 1.6"
     )
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))

@@ -53,17 +53,29 @@ class OracleObserver:
         )
         return list(close[-obs.vehicles_count + 1 :]) if close else []
 
-    def lanes(self) -> list[int]:
+    def lanes(self, vehicles: list[Any] | None = None) -> list[int]:
         """highway-env's own lane index of every row, ego first; -1 for padding rows."""
-        ego = self.env.vehicle
-        lanes = [int(ego.lane_index[2])]
-        lanes += [int(v.lane_index[2]) for v in self._observed_vehicles()]
+        ego = self._observer.observer_vehicle
+        observed = self._observed_vehicles() if vehicles is None else vehicles
+        lanes = [int(ego.lane_index[2])] + [int(v.lane_index[2]) for v in observed]
         return lanes + [-1] * (self.rows - len(lanes))
+
+    def kinematics(self, vehicles: list[Any] | None = None) -> list[list[float]]:
+        """The rows highway-env's Kinematics observer gives with this configuration, built the
+        way it builds them (the ego's ``to_dict()``, the others' ``to_dict(ego)``, zero rows
+        after) but without its pandas round trip, which costs ~10x more than the rest of a
+        request here. ``self._observer.observe()`` gives the same array (a test checks)."""
+        ego = self._observer.observer_vehicle
+        observed = self._observed_vehicles() if vehicles is None else vehicles
+        records = [ego.to_dict()] + [v.to_dict(ego) for v in observed]
+        rows = [[float(record[f]) for f in FEATURES] for record in records]
+        return rows + [[0.0] * len(FEATURES) for _ in range(self.rows - len(rows))]
 
     def observe(self, last_action: int | str | None = None) -> dict[str, Any]:
         """The JSON body of a ``POST /recommend`` for the env's current state."""
-        kinematics = self._observer.observe().astype(float).tolist()
-        lanes = self.lanes()
+        vehicles = self._observed_vehicles()
+        kinematics = self.kinematics(vehicles)
+        lanes = self.lanes(vehicles)
         body: dict[str, Any] = {
             "env": self.env_name,
             "kinematics": kinematics,

@@ -32,6 +32,11 @@ def test_observer_requests_validate_and_describe(env_id, config, steps):
     for _ in range(steps):
         body = observer.observe(last)
         assert len(body["kinematics"]) == 15 and len(body["vehicle_lanes"]) == 15
+        # Built without pandas, yet what highway-env's own observer gives (which rounds to
+        # float32; ours keep float64).
+        np.testing.assert_allclose(
+            np.array(body["kinematics"]), observer._observer.observe(), rtol=1e-6, atol=1e-5
+        )
         obs = Observation(**body)
         scene = analyse(obs)
         assert scene.ego_lane == body["ego_lane"]
