@@ -51,6 +51,7 @@ class TrainConfig:
     oracle_api_key: str | None = None
     oracle_timeout: float = 5.0  # [s] to wait for a prefetched answer before a step goes unshaped
     oracle_required: bool = False  # fail instead of training on env reward alone
+    oracle_wait: float = 15.0  # [s] to wait for the oracle's /ready at the start
     prompt: str = "full"
     env_weight: float = 0.7
     llm_weight: float = 0.3
@@ -346,7 +347,7 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
         client = OracleClient(config.oracle_url, api_key=config.oracle_api_key, timeout=10.0)
         own_client = True
         try:
-            client.wait_ready(timeout=15.0)
+            client.wait_ready(timeout=config.oracle_wait)
         except OracleUnavailable as exc:
             if config.oracle_required:
                 raise SystemExit(f"oracle at {config.oracle_url} is not ready: {exc}") from exc

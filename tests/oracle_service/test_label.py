@@ -9,11 +9,9 @@ import time
 import httpx
 import pytest
 
-from oracle_service.budget import Usage
-from oracle_service.pricing import price_for
 from tests.conftest import distinct_observations
 from tests.fakes import FakeAnthropic
-from tests.oracle_service.test_llm import DECIDE, MODEL, claude_settings, oracle
+from tests.oracle_service.test_llm import DECIDE, MODEL, claude_settings, fake_cost, oracle
 
 pytestmark = pytest.mark.anyio
 
@@ -35,14 +33,7 @@ async def results(http: httpx.AsyncClient, job_id: str) -> list[dict]:
 
 
 def batch_cost(fake: FakeAnthropic) -> float:
-    u = fake.usage
-    usage = Usage(
-        u["input_tokens"],
-        u["output_tokens"],
-        u["cache_creation_input_tokens"],
-        u["cache_read_input_tokens"],
-    )
-    return price_for(MODEL).cost(usage, 0.5)  # the Message Batches API is half price
+    return fake_cost(fake, discount=0.5)  # the Message Batches API is half price
 
 
 def items_with_repeats() -> list[dict]:

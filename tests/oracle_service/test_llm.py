@@ -51,7 +51,8 @@ def claude_settings(fake, **more):
     }
 
 
-def fake_cost(fake) -> float:
+def fake_cost(fake, discount: float = 1.0) -> float:
+    """The fake's own token totals, priced as the ledger prices them."""
     u = fake.usage
     usage = Usage(
         u["input_tokens"],
@@ -59,7 +60,7 @@ def fake_cost(fake) -> float:
         u["cache_creation_input_tokens"],
         u["cache_read_input_tokens"],
     )
-    return price_for(MODEL).cost(usage)
+    return price_for(MODEL).cost(usage, discount)
 
 
 async def test_claude_answers_with_rationale_and_cached_system(tmp_path):

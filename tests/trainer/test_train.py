@@ -182,7 +182,8 @@ def test_training_survives_an_oracle_that_is_down(tmp_path):
         timesteps=40,
         out=tmp_path / "run",
         oracle_url="http://127.0.0.1:9",  # nothing listens there
-        oracle_timeout=0.5,
+        oracle_timeout=0.1,
+        oracle_wait=0.5,
         **TINY,
     )
     train(config)
