@@ -6,13 +6,13 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,dev
 
-.PHONY: demo test lint bench bench-heuristic bench-recommend compose-tool clean help
+.PHONY: demo test lint bench bench-heuristic bench-recommend bench-llm bench-train compose-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
 	@echo "make test   - run the whole test suite"
 	@echo "make lint   - ruff and mypy"
-	@echo "make bench  - run the benchmarks of benchmarks/ (results go to BENCHMARKS.md by hand)"
+	@echo "make bench  - every benchmark of benchmarks/ (about 30 min; figures go to BENCHMARKS.md)"
 
 $(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
@@ -41,13 +41,20 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: bench-heuristic bench-recommend
+bench: bench-recommend bench-llm bench-train bench-heuristic
 
 bench-heuristic: $(STAMP)
 	$(BIN)/python -m benchmarks.heuristic_driver
 
 bench-recommend: $(STAMP)
+	@command -v wrk >/dev/null 2>&1 || apt-get install -y -qq wrk >/dev/null 2>&1 || true
 	$(BIN)/python -m benchmarks.recommend_throughput
+
+bench-llm: $(STAMP)
+	$(BIN)/python -m benchmarks.llm_budget
+
+bench-train: $(STAMP)
+	$(BIN)/python -m benchmarks.training_throughput
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache demo-output
