@@ -24,6 +24,12 @@ from pathlib import Path
 from typing import Any
 
 
+def _interruptible() -> None:
+    """In the child before exec: a process started in the background inherits SIGINT ignored,
+    and Python then installs no KeyboardInterrupt handler; the workers must stop on our SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def worker_commands(args: argparse.Namespace, extra: list[str]) -> list[tuple[Path, list[str]]]:
     if args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
@@ -69,6 +75,8 @@ def render(rows: list[tuple[str, dict[str, Any], str]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    # Ctrl-C is this supervisor's way to stop, even when started from a background shell.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     extra: list[str] = []
     if "--" in argv:
         cut = argv.index("--")
@@ -95,7 +103,13 @@ def main(argv: list[str] | None = None) -> int:
         out.mkdir(parents=True, exist_ok=True)
         log = (out / "train.log").open("wb")
         # Own process group: a Ctrl-C at the terminal reaches us once, and we pass it on.
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+            preexec_fn=_interruptible,
+        )
         procs.append((f"worker-{i}", out, proc))
     print(f"started {len(procs)} worker(s) against {args.oracle_url}; logs in {args.out}/worker-*/")
     interactive = sys.stdout.isatty()
@@ -120,11 +134,16 @@ def main(argv: list[str] | None = None) -> int:
         for _, _, proc in procs:
             if proc.poll() is None:
                 proc.send_signal(signal.SIGINT)
+        # Ask again every few seconds (a signal that lands while a worker is still starting up
+        # can be lost), then give up after a minute.
         deadline = time.monotonic() + 60
         for _, _, proc in procs:
-            try:
-                proc.wait(timeout=max(deadline - time.monotonic(), 1))
-            except subprocess.TimeoutExpired:
+            while proc.poll() is None and time.monotonic() < deadline:
+                try:
+                    proc.wait(timeout=5)
+                except subprocess.TimeoutExpired:
+                    proc.send_signal(signal.SIGINT)
+            if proc.poll() is None:
                 proc.kill()
         return 130
     for name, out, proc in procs:

@@ -26,6 +26,7 @@ import json
 import logging
 import os
 import re
+import signal
 import sys
 import time
 from collections import deque
@@ -408,10 +409,17 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
     return final
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(
         level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
+    logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request otherwise
+    # `docker stop` and `launch` may send SIGTERM: stop like Ctrl-C, saving the model.
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         config, resume = parse_args(argv)
     except ValueError as exc:

@@ -223,8 +223,16 @@ def test_launch_stops_cleanly_on_ctrl_c(tmp_path, oracle_server):
     server = oracle_server(ORACLE_CHAIN="cache,heuristic")
     proc = _launch(tmp_path, server, 100_000)
     deadline = time.monotonic() + 120
-    progress = tmp_path / "sweep" / "worker-1" / "progress.json"
-    while not progress.exists():
+
+    def steps(i):
+        try:
+            return json.loads((tmp_path / "sweep" / f"worker-{i}" / "progress.json").read_text())[
+                "timesteps"
+            ]
+        except (OSError, ValueError):
+            return 0
+
+    while min(steps(0), steps(1)) < 10:  # both are training
         assert time.monotonic() < deadline and proc.poll() is None
         time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
