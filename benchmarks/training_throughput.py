@@ -52,6 +52,38 @@ def run(name: str, extra: list[str], timesteps: int, url: str, work: Path) -> fl
     return float(progress["steps_per_s"])
 
 
+def overhead(url: str, steps: int, seed: int = 0) -> dict[str, float]:
+    """Env steps/s with one seeded random action sequence, unshaped vs shaped, no learning:
+    the shaping's own cost, without the trajectory differences a learning agent brings."""
+    import numpy as np
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from trainer.client import OracleClient
+    from trainer.envs import make_env
+    from trainer.wrappers import OracleRequestInfo, OracleShapedVecEnv
+
+    actions = np.random.default_rng(seed).integers(0, 5, size=steps)
+    rates = {}
+    for name in ("unshaped", "shaped", "unshaped ", "shaped "):
+        client = OracleClient(url)
+        if name.strip() == "shaped":
+            venv = OracleShapedVecEnv(DummyVecEnv([lambda: OracleRequestInfo(make_env())]), client)
+        else:
+            venv = DummyVecEnv([make_env])
+        venv.seed(seed)
+        venv.reset()
+        start = time.perf_counter()
+        for a in actions:
+            venv.step(np.array([a]))
+        rates[name] = steps / (time.perf_counter() - start)
+        venv.close()
+        client.close()
+    return {
+        "unshaped": max(rates["unshaped"], rates["unshaped "]),
+        "shaped": max(rates["shaped"], rates["shaped "]),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--timesteps", type=int, default=3000)
@@ -59,6 +91,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument(
         "--only", choices=["1", "2"], default=None, help="only the 1- or 2-env pair"
+    )
+    parser.add_argument(
+        "--overhead",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="instead: the same random actions with and without shaping, no learning",
     )
     args = parser.parse_args(argv)
     configs = {k: v for k, v in CONFIGS.items() if args.only is None or f"{args.only} env" in k}
@@ -77,6 +116,12 @@ def main(argv: list[str] | None = None) -> int:
                     break
             except httpx.TransportError:
                 time.sleep(0.05)
+        if args.overhead:
+            figures = overhead(url, args.overhead)
+            ratio = figures["shaped"] / figures["unshaped"]
+            print(json.dumps({**figures, "ratio": round(ratio, 3)}, indent=2))
+            print(f"\nshaping overhead alone: shaped / unshaped = {ratio:.3f} (same actions)")
+            return 0
         rates: dict[str, list[float]] = {name: [] for name in configs}
         for r in range(args.rounds):
             for name, extra in configs.items():
