@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import subprocess
 import sys
@@ -31,6 +30,7 @@ from typing import Any
 
 import httpx
 
+from benchmarks._util import free_port, observations, wait_ready
 from oracle_service.budget import Usage
 from oracle_service.pricing import price_for
 from tests.fakes import FakeAnthropic
@@ -38,33 +38,6 @@ from tests.fakes import FakeAnthropic
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = "claude-sonnet-5-5"
 ANSWER = "Keeping a safe distance to the vehicle ahead.\nFinal decision: IDLE"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def observations(n: int, seed: int) -> list[dict[str, Any]]:
-    import gymnasium as gym
-    import highway_env  # noqa: F401
-    import numpy as np
-
-    from trainer.observation import OracleObserver
-
-    env = gym.make("highway-fast-v0", config={"lanes_count": 4, "vehicles_density": 1.5})
-    env.reset(seed=seed)
-    observer = OracleObserver(env)
-    rng = np.random.default_rng(seed)
-    out: list[dict[str, Any]] = []
-    while len(out) < n:
-        out.append(observer.observe(int(rng.integers(5))))
-        _, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
-        if terminated or truncated:
-            env.reset()
-    env.close()
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,7 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     print("collecting observations ...", file=sys.stderr)
-    work = [observations(args.per_client, seed=100 + c) for c in range(args.clients)]
+    work = [
+        observations(args.per_client, seed=100 + c, density=1.5, last_action=None)
+        for c in range(args.clients)
+    ]
     cache_dir = Path(tempfile.mkdtemp(prefix="bench-llm-"))
     fake = FakeAnthropic(
         answer=ANSWER,
@@ -109,12 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         url = f"http://127.0.0.1:{port}"
         try:
-            for _ in range(300):
-                try:
-                    if httpx.get(url + "/ready", timeout=1).status_code == 200:
-                        break
-                except httpx.TransportError:
-                    time.sleep(0.05)
+            wait_ready(url)
             latencies: list[float] = []
             sources: dict[str, int] = {}
             prompt_ids: set[str] = set()

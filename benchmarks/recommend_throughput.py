@@ -23,16 +23,16 @@ import json
 import os
 import re
 import shutil
-import socket
 import subprocess
 import sys
 import tempfile
 import textwrap
 import time
 from pathlib import Path
-from typing import Any
 
 import httpx
+
+from benchmarks._util import free_port, observations, wait_ready
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -70,47 +70,6 @@ request = function()
   return wrk.format(nil, "%s", nil, bodies[i])
 end
 """
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_ready(url: str, timeout: float = 30.0) -> float:
-    start = time.perf_counter()
-    deadline = start + timeout
-    while time.perf_counter() < deadline:
-        try:
-            if httpx.get(url + "/ready", timeout=1.0).status_code == 200:
-                return time.perf_counter() - start
-        except httpx.TransportError:
-            pass
-        time.sleep(0.01)
-    raise RuntimeError(f"{url} not ready after {timeout}s")
-
-
-def observations(n: int, seed: int) -> list[dict[str, Any]]:
-    """Real highway-env observations (dense traffic), one per decision of a few episodes."""
-    import gymnasium as gym
-    import highway_env  # noqa: F401
-    import numpy as np
-
-    from trainer.observation import OracleObserver
-
-    env = gym.make("highway-fast-v0", config={"lanes_count": 4, "vehicles_density": 2.0})
-    env.reset(seed=seed)
-    observer = OracleObserver(env)
-    rng = np.random.default_rng(seed)
-    out = []
-    while len(out) < n:
-        out.append(observer.observe("IDLE"))
-        _, _, terminated, truncated, _ = env.step(int(rng.integers(5)))
-        if terminated or truncated:
-            env.reset()
-    env.close()
-    return out
 
 
 def wrk(url: str, path: str, bodies_file: Path, duration: int, connections: int) -> float:

@@ -15,14 +15,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-import httpx
+from benchmarks._util import free_port, wait_ready
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -32,12 +31,6 @@ CONFIGS = {
     "unshaped, 2 envs": ["--shaping", "none", "--n-envs", "2"],
     "shaped, 2 envs": ["--shaping", "oracle", "--n-envs", "2"],
 }
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def run(name: str, extra: list[str], timesteps: int, url: str, work: Path) -> float:
@@ -110,12 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
     )  # fmt: skip
     try:
-        for _ in range(200):
-            try:
-                if httpx.get(url + "/ready", timeout=1).status_code == 200:
-                    break
-            except httpx.TransportError:
-                time.sleep(0.05)
+        wait_ready(url)
         if args.overhead:
             figures = overhead(url, args.overhead)
             ratio = figures["shaped"] / figures["unshaped"]
