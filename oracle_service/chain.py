@@ -14,6 +14,7 @@ served later as if the LLM had said it.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from dataclasses import dataclass
@@ -151,6 +152,17 @@ class AnswerChain:
         raise BackendUnavailable(
             f"no link of the chain {','.join(config.chain)} could answer ({'; '.join(reasons)})"
         )
+
+    async def recommend_many(self, observations: list[Observation]) -> list[Recommendation]:
+        """Answer a batch in order. When a link of the chain waits on the network (an LLM), the
+        items are asked concurrently (the LLM limits and single-flight still apply); otherwise
+        one after another, since tasks would only add overhead to microsecond answers."""
+        config = self._config
+        if any(
+            self.links[name].waits_on_io and self.links[name].available for name in config.chain
+        ):
+            return list(await asyncio.gather(*(self.recommend(o, config) for o in observations)))
+        return [await self.recommend(o, config) for o in observations]
 
     async def aclose(self) -> None:
         for link in self.links.values():

@@ -49,6 +49,8 @@ class Link(ABC):
     name: ClassVar[str]
     #: Whether this link's answers are the teacher's (stored in the cache under its model).
     teacher: ClassVar[bool] = False
+    #: Whether answering waits on the network (an LLM): batches then ask concurrently.
+    waits_on_io: ClassVar[bool] = False
 
     @property
     def model(self) -> str:

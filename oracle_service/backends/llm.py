@@ -86,6 +86,7 @@ class LLMLink(Link):
     """A teacher link backed by an LLM behind an official SDK."""
 
     teacher = True
+    waits_on_io = True
 
     def __init__(
         self,

@@ -44,7 +44,7 @@ async def recommend_batch(request: Request) -> Response:
     """Up to 1024 observations → their recommendations, in the same order."""
     batch = await read_body(request, BatchRequest)
     chain: AnswerChain = request.app.state.chain
-    items = [await chain.recommend(observation) for observation in batch.items]
+    items = await chain.recommend_many(batch.items)
     return Response(
         BatchResponse.model_construct(items=items).model_dump_json(), media_type="application/json"
     )

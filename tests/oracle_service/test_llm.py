@@ -147,6 +147,18 @@ async def test_identical_prompts_in_flight_share_one_call(tmp_path):
     assert {a.json()["label"] for a in answers} == {"SLOWER"}
 
 
+async def test_a_batch_asks_the_llm_concurrently_and_keeps_order(tmp_path):
+    with FakeAnthropic(answer=DECIDE, latency=0.2) as fake:
+        async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=4) as (http, _app):
+            bodies = distinct_observations(8)
+            batch = (await http.post("/recommend/batch", json={"items": bodies})).json()["items"]
+            singles = [(await http.post("/recommend", json=b)).json() for b in bodies]
+    assert fake.calls == 8 and fake.max_in_flight > 1  # not one after another
+    assert fake.max_in_flight <= 4
+    assert [r["prompt_id"] for r in batch] == [r["prompt_id"] for r in singles]
+    assert {r["source"] for r in singles} == {"cache"}
+
+
 async def test_concurrency_limit(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
         async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=3) as (http, _app):
