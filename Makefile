@@ -4,7 +4,7 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS ?= llm,trainer,dev
+EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
 .PHONY: demo test lint bench bench-heuristic bench-recommend bench-llm bench-train compose-tool clean help
 
