@@ -1,0 +1,223 @@
+"""Train the MACBF barrier and policy networks: ``python -m macbf.train [--option value ...]``.
+
+Each update draws a fresh random scenario, rolls the current policy out without a graph for up
+to ``rollout_steps`` steps (stopping once the mean goal distance is below ``stop_dist``), then
+computes the losses of all visited states in one batched pass and takes one Adam step, on the
+CBF for ``alternate_every`` updates, then on the policy for as many, and so on. The network not
+being updated is frozen during the pass, which skips gradients that would be thrown away.
+
+Checkpoints (``run_dir/checkpoints/step_XXXXXX.pt`` and ``latest.pt``) hold both networks, both
+optimisers, the scenario generator and the config; ``--resume auto`` continues from
+``latest.pt``. TensorBoard scalars go to ``run_dir/tb``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from macbf import core
+from macbf.config import TrainConfig, add_arguments, from_args, method_fields
+
+log = logging.getLogger(__name__)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``cpu`` or ``cuda``; asking for CUDA where there is none is an error, not a fallback."""
+    if name not in ("cpu", "cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda', got {name!r}")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' requested but torch.cuda.is_available() is False")
+    return torch.device(name)
+
+
+@torch.no_grad()
+def rollout(policy: core.PolicyNet, s: Tensor, g: Tensor, cfg: TrainConfig) -> Tensor:
+    """States at which the losses are taken: ``s_0 .. s_t`` (``[T, N, 4]``), no graph.
+
+    The rollout stops after the step that brings the mean goal distance below ``stop_dist``;
+    the state it reaches is not used, as in the original loop.
+    """
+    visited = []
+    for _ in range(cfg.rollout_steps):
+        visited.append(s)
+        nb = core.neighbourhood(s, cfg.top_k)
+        a = policy(core.relative_states(s, nb.idx), nb.is_self, s, g)
+        s = core.euler_step(s, a, cfg.dt)
+        if float(core.goal_distances(s, g).mean()) < cfg.stop_dist:
+            break
+    return torch.stack(visited)
+
+
+def _set_trainable(module: nn.Module, flag: bool) -> None:
+    for p in module.parameters():
+        p.requires_grad_(flag)
+
+
+class Trainer:
+    """Networks, optimisers, scenario generator and step counter of one training run."""
+
+    def __init__(self, cfg: TrainConfig) -> None:
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        torch.manual_seed(cfg.seed)
+        cbf, policy = core.make_networks(cfg)
+        self.cbf, self.policy = cbf.to(self.device), policy.to(self.device)
+        self.opt_cbf = torch.optim.Adam(self.cbf.parameters(), lr=cfg.lr)
+        self.opt_policy = torch.optim.Adam(self.policy.parameters(), lr=cfg.lr)
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.step = 0
+
+    # ----------------------------------------------------------------- one update
+    def phase(self, step: int | None = None) -> str:
+        """``"cbf"`` or ``"policy"``: which network update ``step`` trains."""
+        step = self.step if step is None else step
+        return "cbf" if (step // self.cfg.alternate_every) % 2 == 0 else "policy"
+
+    def update(self) -> dict[str, float]:
+        """One scenario, one rollout, one batched loss pass, one Adam step."""
+        cfg = self.cfg
+        s, g = core.random_scenario(cfg.num_agents, cfg, self.gen)
+        s, g = s.to(self.device), g.to(self.device)
+        states = rollout(self.policy, s, g, cfg)
+        phase = self.phase()
+        train_cbf = phase == "cbf"
+        _set_trainable(self.cbf, train_cbf)
+        _set_trainable(self.policy, not train_cbf)
+        opt = self.opt_cbf if train_cbf else self.opt_policy
+        opt.zero_grad(set_to_none=True)
+        out = core.losses(self.cbf, self.policy, states, g, cfg)
+        decay = core.weight_decay([self.cbf if train_cbf else self.policy], cfg.weight_decay)
+        (out["total"] + decay).backward()
+        opt.step()
+        _set_trainable(self.cbf, True)
+        _set_trainable(self.policy, True)
+        self.step += 1
+        stats = {k: float(v.detach()) for k, v in out.items()}
+        stats["rollout_len"] = float(states.shape[0])
+        stats["final_goal_dist"] = float(core.goal_distances(states[-1], g).mean())
+        self._last_states = states
+        return stats
+
+    def rollout_safety(self) -> float:
+        """Mean safety ratio (the evaluation metric) over the last rollout's states."""
+        states = getattr(self, "_last_states", None)
+        if states is None:
+            return float("nan")
+        return sum(core.safety_ratio(st, self.cfg) for st in states) / states.shape[0]
+
+    # ----------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "cbf": self.cbf.state_dict(),
+            "policy": self.policy.state_dict(),
+            "opt_cbf": self.opt_cbf.state_dict(),
+            "opt_policy": self.opt_policy.state_dict(),
+            "generator": self.gen.get_state(),
+            "config": dataclasses.asdict(self.cfg),
+            "method": method_fields(self.cfg),
+        }
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        torch.save(self.state_dict(), tmp)
+        tmp.replace(path)
+
+    def load(self, path: Path) -> None:
+        ckpt = torch.load(path, map_location=self.device, weights_only=False)
+        self.cbf.load_state_dict(ckpt["cbf"])
+        self.policy.load_state_dict(ckpt["policy"])
+        self.opt_cbf.load_state_dict(ckpt["opt_cbf"])
+        self.opt_policy.load_state_dict(ckpt["opt_policy"])
+        self.gen.set_state(ckpt["generator"])
+        self.step = int(ckpt["step"])
+
+
+def _resume_path(cfg: TrainConfig) -> Path | None:
+    if not cfg.resume:
+        return None
+    if cfg.resume == "auto":
+        latest = Path(cfg.run_dir) / "checkpoints" / "latest.pt"
+        return latest if latest.exists() else None
+    path = Path(cfg.resume)
+    if not path.exists():
+        raise FileNotFoundError(f"--resume {cfg.resume!r}: no such checkpoint")
+    return path
+
+
+def train(cfg: TrainConfig) -> tuple[Trainer, list[dict[str, float]]]:
+    """Run (or continue) a training; returns the trainer and the per-update statistics."""
+    if cfg.device == "cpu":
+        torch.set_num_threads(cfg.num_threads)
+    trainer = Trainer(cfg)
+    resume = _resume_path(cfg)
+    if resume is not None:
+        trainer.load(resume)
+        log.info("resumed from %s at step %d", resume, trainer.step)
+    run_dir = Path(cfg.run_dir)
+    ckpt_dir = run_dir / "checkpoints"
+    from torch.utils.tensorboard import SummaryWriter  # heavy import, only when training
+
+    writer = SummaryWriter(str(run_dir / "tb"))
+    history: list[dict[str, float]] = []
+    bar: Any = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=cfg.train_steps, initial=trainer.step, desc="macbf", dynamic_ncols=True)
+    start = time.perf_counter()
+    try:
+        while trainer.step < cfg.train_steps:
+            stats = trainer.update()
+            history.append(stats)
+            step = trainer.step
+            if step % cfg.log_every == 0:
+                stats["safety_ratio"] = trainer.rollout_safety()
+                for key, value in stats.items():
+                    group = "loss" if key in (*core.LOSS_TERMS, "total") else "train"
+                    writer.add_scalar(f"{group}/{key}", value, step)
+                writer.add_scalar("train/updates_per_s", step / (time.perf_counter() - start), step)
+            if bar is not None:
+                bar.update(1)
+                if step % cfg.log_every == 0:
+                    bar.set_postfix(
+                        loss=f"{stats['total']:.4f}",
+                        safe=f"{stats['safety_ratio']:.3f}",
+                        phase=trainer.phase(step - 1),
+                    )
+            if step % cfg.save_every == 0:
+                trainer.save(ckpt_dir / f"step_{step:06d}.pt")
+                trainer.save(ckpt_dir / "latest.pt")
+    finally:  # an interrupted run keeps its progress
+        trainer.save(ckpt_dir / "latest.pt")
+        writer.close()
+        if bar is not None:
+            bar.close()
+    return trainer, history
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        prog="python -m macbf.train", description=(__doc__ or "").split("\n")[0]
+    )
+    add_arguments(parser, TrainConfig)
+    cfg = from_args(TrainConfig, parser.parse_args(argv))
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    log.info("config: %s", cfg)
+    t0 = time.perf_counter()
+    trainer, _ = train(cfg)
+    log.info("trained to step %d in %.1f s", trainer.step, time.perf_counter() - t0)
+
+
+if __name__ == "__main__":
+    main()
