@@ -1,0 +1,127 @@
+"""Training: config CLI, a short training lowers the loss, checkpoints resume exactly."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+import torch
+
+from macbf import core, train
+from macbf.config import EvalConfig, TrainConfig, add_arguments, from_args
+
+
+def small(tmp_path: Path, **kw) -> TrainConfig:
+    base = {
+        "num_agents": 8,
+        "rollout_steps": 20,
+        "train_steps": 40,
+        "log_every": 10,
+        "save_every": 20,
+        "progress": False,
+        "run_dir": str(tmp_path / "run"),
+    }
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_cli_overrides_every_kind_of_field() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser, EvalConfig)
+    cfg = from_args(
+        EvalConfig,
+        parser.parse_args(
+            ["--agent-counts", "8", "64", "--refine-lr", "0.5", "--no-figures", "--top-k", "6"]
+        ),
+    )
+    assert cfg.agent_counts == (8, 64) and cfg.refine_lr == 0.5
+    assert cfg.figures is False and cfg.top_k == 6
+    assert from_args(EvalConfig, parser.parse_args([])) == EvalConfig()
+
+
+def test_defaults_are_the_issue_constants() -> None:
+    cfg = TrainConfig()
+    assert (cfg.dt, cfg.top_k, cfg.obs_radius, cfg.dist_min) == (0.1, 12, 1.0, 0.07)
+    assert (cfg.time_to_collision, cfg.lr, cfg.alternate_every) == (2.0, 1e-4, 10)
+    assert (cfg.refine_steps, cfg.refine_lr, cfg.train_steps, cfg.save_every) == (
+        50,
+        0.3,
+        70000,
+        1000,
+    )
+
+
+def test_phases_alternate_every_ten_updates(tmp_path: Path) -> None:
+    trainer = train.Trainer(small(tmp_path))
+    phases = [trainer.phase(i) for i in range(40)]
+    assert phases == ["cbf"] * 10 + ["policy"] * 10 + ["cbf"] * 10 + ["policy"] * 10
+
+
+def test_rollout_stops_at_goal_and_keeps_visited_states(tmp_path: Path) -> None:
+    cfg = small(tmp_path, rollout_steps=50)
+    _, policy = core.make_networks(cfg)
+    s = torch.zeros(2, 4)
+    s[1, 0] = 3.0
+    g = s[:, :2].clone()  # already at the goals: one loss state, then stop
+    assert train.rollout(policy, s, g, cfg).shape == (1, 2, 4)
+    g[:, 1] += 0.5
+    states = train.rollout(policy, s, g, cfg)
+    assert 1 < states.shape[0] <= 50 and torch.equal(states[0], s)
+
+
+def _fixed_loss(trainer: train.Trainer, data: list[tuple[torch.Tensor, torch.Tensor]]) -> float:
+    with torch.no_grad():
+        return sum(
+            float(core.losses(trainer.cbf, trainer.policy, s, g, trainer.cfg)["total"])
+            for s, g in data
+        ) / len(data)
+
+
+def test_short_training_lowers_the_loss(tmp_path: Path) -> None:
+    cfg = small(tmp_path, lr=1e-3, train_steps=40)
+    start = train.Trainer(cfg)
+    gen = torch.Generator().manual_seed(123)
+    data = []
+    for _ in range(4):  # held-out visited states of the initial policy
+        s, g = core.random_scenario(cfg.num_agents, cfg, gen)
+        data.append((train.rollout(start.policy, s, g, cfg), g))
+    before = _fixed_loss(start, data)
+    trained, history = train.train(cfg)
+    assert len(history) == 40
+    assert _fixed_loss(trained, data) < 0.7 * before
+    assert (Path(cfg.run_dir) / "checkpoints" / "step_000020.pt").exists()
+    assert any((Path(cfg.run_dir) / "tb").iterdir())
+
+
+def test_resume_continues_exactly(tmp_path: Path) -> None:
+    straight, _ = train.train(small(tmp_path / "a", train_steps=24))
+    train.train(small(tmp_path / "b", train_steps=12))
+    resumed, history = train.train(small(tmp_path / "b", train_steps=24, resume="auto"))
+    assert resumed.step == 24 and len(history) == 12
+    for p, q in zip(straight.policy.parameters(), resumed.policy.parameters(), strict=True):
+        assert torch.equal(p, q)
+    for p, q in zip(straight.cbf.parameters(), resumed.cbf.parameters(), strict=True):
+        assert torch.equal(p, q)
+
+
+def test_bad_device_and_missing_resume_are_errors(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="tpu"):
+        train.resolve_device("tpu")
+    with pytest.raises(FileNotFoundError, match="nope"):
+        train.train(small(tmp_path, resume=str(tmp_path / "nope.pt")))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_cuda_training_step(tmp_path: Path) -> None:
+    trainer, history = train.train(small(tmp_path, device="cuda", train_steps=2))
+    assert next(trainer.cbf.parameters()).is_cuda and len(history) == 2
+
+
+def test_config_is_stored_in_checkpoints(tmp_path: Path) -> None:
+    cfg = small(tmp_path, train_steps=2)
+    train.train(cfg)
+    ckpt = torch.load(Path(cfg.run_dir) / "checkpoints" / "latest.pt", weights_only=False)
+    assert ckpt["config"] == dataclasses.asdict(cfg) and ckpt["step"] == 2
