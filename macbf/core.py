@@ -349,37 +349,40 @@ def refine_action(
     """Test-time refinement: gradient steps on a residual that minimise ``Σ max(-d, 0)``.
 
     ``d = h(s') - h(s) + dt α h(s)`` over observed pairs (masked at ``s`` and ``s'``), summed
-    over all agents, ``refine_steps`` plain gradient steps of size ``refine_lr``. Only pairs
-    that violate the condition give gradient, so the network is evaluated only on the rows
-    (agents) that can have a violation: those violated at the start and those with an agent
-    whose residual has moved. Every other row keeps its initial, zero, violation, so the
-    result equals the all-rows computation. ``s`` is one scenario ``[N, 4]``.
+    over all agents; ``refine_steps`` plain gradient steps of size ``refine_lr``. Only pairs
+    that violate the condition give gradient, so the network is evaluated only on the pairs
+    that can: those violated at the start and those with an agent whose residual has moved.
+    Every other pair keeps its initial, zero, violation (an agent's own pair never changes),
+    so the result equals the all-pairs computation. ``s`` is one scenario ``[N, 4]``.
     """
     if s.dim() != 2:
         raise ValueError(f"refine_action takes one scenario [N, 4], got shape {tuple(s.shape)}")
+    n, k = nb.idx.shape
     with torch.no_grad():
         h, mask = cbf(relative_states(s, nb.idx), nb.is_self)
         target = h - cfg.dt * cfg.alpha_cbf * h  # d >= 0  <=>  h(s') >= target
         h_next, mask_next = cbf(relative_states(euler_step(s, a, cfg.dt), nb.idx), nb.is_self)
-        violated = ((h_next < target) & (mask * mask_next > 0)).any(dim=-1)
+        observed = (mask > 0) & (nb.is_self == 0)
+        violated = (h_next < target) & (mask_next > 0) & observed
+    rows = torch.arange(n, device=s.device).unsqueeze(1).expand(n, k)
     residual = torch.zeros_like(a)
-    moved = torch.zeros_like(violated)
-    rows = violated
+    moved = torch.zeros(n, dtype=torch.bool, device=s.device)
+    active = violated
     for _ in range(cfg.refine_steps):
-        if not bool(rows.any()):
+        i, j = rows[active], nb.idx[active]
+        if i.numel() == 0:
             break
-        r = rows.nonzero().squeeze(1)
         residual.requires_grad_(True)
         s_next = euler_step(s, a + residual, cfg.dt)
-        x_next = s_next[r].unsqueeze(1) - s_next[nb.idx[r]]
-        h_next, mask_next = cbf(x_next, nb.is_self[r])
-        violation = F.relu(-(h_next - target[r]) * mask[r] * mask_next).sum()
-        if not violation.item() > 0:  # nothing violated: further steps would not move
+        h_next, mask_next = cbf(s_next[i] - s_next[j], torch.zeros_like(i, dtype=s.dtype))
+        violation = F.relu(target[active] - h_next) * mask_next
+        (grad,) = torch.autograd.grad(violation.sum(), residual)
+        step = grad.abs().sum(dim=-1) > 0
+        if not bool(step.any()):  # nothing violated: further steps would not move
             break
-        (grad,) = torch.autograd.grad(violation, residual)
         residual = (residual - cfg.refine_lr * grad).detach()
-        moved |= grad.abs().sum(dim=-1) > 0
-        rows = violated | moved | moved[nb.idx].any(dim=-1)
+        moved |= step
+        active = observed & (violated | moved.unsqueeze(1) | moved[nb.idx])
     return (a + residual).detach()
 
 
