@@ -125,3 +125,15 @@ def test_config_is_stored_in_checkpoints(tmp_path: Path) -> None:
     train.train(cfg)
     ckpt = torch.load(Path(cfg.run_dir) / "checkpoints" / "latest.pt", weights_only=False)
     assert ckpt["config"] == dataclasses.asdict(cfg) and ckpt["step"] == 2
+
+
+def test_package_entry_point_dispatches(tmp_path: Path) -> None:
+    from macbf.__main__ import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["fly"])
+    assert exc.value.code == 2
+    run_dir = tmp_path / "cli"
+    main(["train", "--train-steps", "1", "--num-agents", "4", "--rollout-steps", "3",
+          "--no-progress", "--run-dir", str(run_dir)])  # fmt: skip
+    assert (run_dir / "checkpoints" / "latest.pt").exists()
