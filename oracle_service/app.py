@@ -27,11 +27,12 @@ from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.llm import LLMOptions
 from oracle_service.backends.openai_compat import OpenAICompatLink
+from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
-from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.errors import BackendUnavailable, ConfigError, ModelRefused
 from oracle_service.jobs import JobRunner, JobStore
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
@@ -53,12 +54,7 @@ def build_links(
     """One link object per known name; those that cannot work say why in their status."""
     links: dict[str, Link] = {
         "cache": CacheLink(cache),
-        "surrogate": UnavailableLink(
-            "surrogate",
-            "no surrogate model yet (the surrogate classifier arrives with issue 5)",
-            teacher=False,
-            fault=False,  # a missing cheap tier is not a fault: the teacher still answers
-        ),
+        "surrogate": _surrogate(settings),
         "heuristic": HeuristicLink(),
     }
     if ledger is None:  # no ledger, no LLM: the budget is a promise
@@ -94,6 +90,18 @@ def build_links(
         **common,
     )
     return links
+
+
+def _surrogate(settings: Settings) -> SurrogateLink:
+    """The surrogate link, with ``ORACLE_SURROGATE_PATH`` loaded when set. A file it refuses
+    is logged and leaves the link unavailable (the rest of the chain still answers)."""
+    link = SurrogateLink()
+    if settings.surrogate_path is not None:
+        try:
+            link.load(settings.surrogate_path)
+        except ModelRefused:
+            pass  # logged by the link; its status says why
+    return link
 
 
 def _secret(value: SecretStr | None) -> str | None:

@@ -14,7 +14,6 @@ served later as if the LLM had said it.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
 from dataclasses import dataclass
@@ -98,6 +97,53 @@ class AnswerChain:
         model = self.teacher_model()
         return prompt, model, prompt_id(model, prompt)
 
+    def _query(self, observation: Observation, config: ChainConfig, model: str) -> Query:
+        scene = analyse(observation)
+        prompt = build_prompt(scene, observation.prompt)
+        return Query(
+            observation=observation,
+            scene=scene,
+            prompt=prompt,
+            teacher_model=model,
+            prompt_id=prompt_id(model, prompt),
+            surrogate_min_confidence=config.surrogate_min_confidence,
+        )
+
+    def _record(self, name: str, result: Answer | Pass, reasons: list[str]) -> None:
+        """Count one link's result (and say why it passed)."""
+        if name == "cache":
+            self.metrics.cache_lookup(isinstance(result, Answer))
+        if isinstance(result, Pass):
+            self.metrics.passes.labels(name, result.reason).inc()
+            reasons.append(f"{name}: {result.reason}")
+
+    def _settle(
+        self, name: str, link: Link, query: Query, result: Answer, fallback: bool, start: float
+    ) -> Recommendation:
+        """Cache a teacher's answer under its own model and build the recommendation."""
+        if link.teacher and self.cache is not None:
+            same = link.model == query.teacher_model
+            key = query.prompt_id if same else prompt_id(link.model, query.prompt)
+            self.cache.set(key, _stamped(result, name, link.model))
+        elapsed = time.perf_counter() - start
+        self.metrics.answered(name, fallback, elapsed)
+        return Recommendation.model_construct(
+            action=int(result.action),
+            label=result.action.name,
+            source=name,
+            confidence=result.confidence,
+            prompt_id=query.prompt_id,
+            latency_ms=elapsed * 1000.0,
+            rationale=result.rationale,
+            fallback=fallback,
+        )
+
+    @staticmethod
+    def _unavailable(config: ChainConfig, reasons: list[str]) -> BackendUnavailable:
+        return BackendUnavailable(
+            f"no link of the chain {','.join(config.chain)} could answer ({'; '.join(reasons)})"
+        )
+
     async def recommend(
         self, observation: Observation, config: ChainConfig | None = None
     ) -> Recommendation:
@@ -106,18 +152,7 @@ class AnswerChain:
         start = time.perf_counter()
         # Read once: a concurrent swap does not affect this request.
         config = config if config is not None else self._config
-        scene = analyse(observation)
-        prompt = build_prompt(scene, observation.prompt)
-        teacher = self.teacher(config)
-        model = teacher.model if teacher is not None else FALLBACK_MODEL
-        query = Query(
-            observation=observation,
-            scene=scene,
-            prompt=prompt,
-            teacher_model=model,
-            prompt_id=prompt_id(model, prompt),
-            surrogate_min_confidence=config.surrogate_min_confidence,
-        )
+        query = self._query(observation, config, self.teacher_model(config))
         fallback = False
         reasons: list[str] = []
         for name in config.chain:
@@ -127,42 +162,48 @@ class AnswerChain:
             except Exception as exc:  # a link's fault must never fail the request
                 log.exception("link %s raised on %s", name, query.prompt_id)
                 result = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
-            if name == "cache":
-                self.metrics.cache_lookup(isinstance(result, Answer))
+            self._record(name, result, reasons)
             if isinstance(result, Pass):
-                self.metrics.passes.labels(name, result.reason).inc()
-                reasons.append(f"{name}: {result.reason}")
                 fallback = fallback or result.failed
                 continue
-            if link.teacher and self.cache is not None:
-                key = query.prompt_id if link.model == model else prompt_id(link.model, prompt)
-                self.cache.set(key, _stamped(result, name, link.model))
-            elapsed = time.perf_counter() - start
-            self.metrics.answered(name, fallback, elapsed)
-            return Recommendation.model_construct(
-                action=int(result.action),
-                label=result.action.name,
-                source=name,
-                confidence=result.confidence,
-                prompt_id=query.prompt_id,
-                latency_ms=elapsed * 1000.0,
-                rationale=result.rationale,
-                fallback=fallback,
-            )
-        raise BackendUnavailable(
-            f"no link of the chain {','.join(config.chain)} could answer ({'; '.join(reasons)})"
-        )
+            return self._settle(name, link, query, result, fallback, start)
+        raise self._unavailable(config, reasons)
 
     async def recommend_many(self, observations: list[Observation]) -> list[Recommendation]:
-        """Answer a batch in order. When a link of the chain waits on the network (an LLM), the
-        items are asked concurrently (the LLM limits and single-flight still apply); otherwise
-        one after another, since tasks would only add overhead to microsecond answers."""
+        """Answer a batch in order, link by link: each link gets every item that the links
+        before it passed on, at once (:meth:`Link.answer_many`: one prediction for the whole
+        batch on the surrogate, concurrent calls on an LLM). Each item still walks the chain in
+        order, so it gets the answer it would get alone."""
+        start = time.perf_counter()
         config = self._config
-        if any(
-            self.links[name].waits_on_io and self.links[name].available for name in config.chain
-        ):
-            return list(await asyncio.gather(*(self.recommend(o, config) for o in observations)))
-        return [await self.recommend(o, config) for o in observations]
+        model = self.teacher_model(config)
+        queries = [self._query(o, config, model) for o in observations]
+        out: list[Recommendation | None] = [None] * len(queries)
+        fallback = [False] * len(queries)
+        reasons: list[list[str]] = [[] for _ in queries]
+        pending = list(range(len(queries)))
+        for name in config.chain:
+            if not pending:
+                break
+            link = self.links[name]
+            try:
+                results = await link.answer_many([queries[i] for i in pending])
+            except Exception as exc:  # a link's fault must never fail the request
+                log.exception("link %s raised on a batch of %d", name, len(pending))
+                failed = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
+                results = [failed] * len(pending)
+            still: list[int] = []
+            for i, result in zip(pending, results, strict=True):
+                self._record(name, result, reasons[i])
+                if isinstance(result, Pass):
+                    fallback[i] = fallback[i] or result.failed
+                    still.append(i)
+                    continue
+                out[i] = self._settle(name, link, queries[i], result, fallback[i], start)
+            pending = still
+        if pending:
+            raise self._unavailable(config, reasons[pending[0]])
+        return out  # type: ignore[return-value]
 
     async def aclose(self) -> None:
         for link in self.links.values():

@@ -62,3 +62,7 @@ class UnparsableAnswer(LLMError, ValueError):
     def __init__(self, message: str, text: str = "") -> None:
         super().__init__(message)
         self.text = text
+
+
+class ModelRefused(Exception):
+    """A surrogate model file this oracle cannot serve; the message says why."""

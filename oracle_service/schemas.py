@@ -238,6 +238,13 @@ class BackendConfig(BaseModel):
 
     chain: list[LinkName] = Field(min_length=1, max_length=len(LINK_NAMES))
     surrogate_min_confidence: float = Field(default=0.9, ge=0.0, le=1.0)
+    surrogate_path: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=4096,
+        description="a surrogate model file on the oracle's disk to load before the swap "
+        "(PUT); the loaded model's file (GET)",
+    )
 
     @field_validator("chain")
     @classmethod

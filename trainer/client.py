@@ -9,6 +9,7 @@ at once with the service's ``detail``.
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from typing import Any
@@ -118,13 +119,37 @@ class OracleClient:
         return self._request("GET", "/backend").json()
 
     def set_backend(
-        self, chain: list[str], surrogate_min_confidence: float | None = None
+        self,
+        chain: list[str],
+        surrogate_min_confidence: float | None = None,
+        surrogate_path: str | None = None,
     ) -> dict[str, Any]:
+        """``PUT /backend`` (needs the admin key). ``surrogate_path``: a model file, on the
+        oracle's own disk, to load into the ``surrogate`` link first."""
         body: dict[str, Any] = {"chain": chain}
         if surrogate_min_confidence is not None:
             body["surrogate_min_confidence"] = surrogate_min_confidence
+        if surrogate_path is not None:
+            body["surrogate_path"] = surrogate_path
         headers = {"X-Admin-Key": self._admin_key} if self._admin_key else {}
         return self._request("PUT", "/backend", json=body, headers=headers).json()
+
+    def label(
+        self, items: list[dict[str, Any]], backend: str | None = None, mode: str = "online"
+    ) -> dict[str, Any]:
+        """``POST /label``: start a persisted labeling job; ``{"job_id", "total"}``."""
+        body: dict[str, Any] = {"items": items, "mode": mode}
+        if backend is not None:
+            body["backend"] = backend
+        return self._request("POST", "/label", json=body).json()
+
+    def label_status(self, job_id: str) -> dict[str, Any]:
+        return self._request("GET", f"/label/{job_id}").json()
+
+    def label_results(self, job_id: str) -> list[dict[str, Any]]:
+        """Every labeled item of a job, ``{"index", "action", "label", "source"}``, by index."""
+        text = self._request("GET", f"/label/{job_id}/results").text
+        return [json.loads(line) for line in text.splitlines() if line.strip()]
 
     def wait_ready(self, timeout: float = 10.0) -> None:
         """Block until ``/ready`` answers 200, or raise :class:`OracleUnavailable`."""

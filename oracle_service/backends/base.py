@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar
@@ -11,6 +13,8 @@ from oracle_service.schemas import Action, LinkStatus, Observation
 if TYPE_CHECKING:
     from oracle_service.prompts import Prompt
     from oracle_service.scene import Scene
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(slots=True)
@@ -69,6 +73,20 @@ class Link(ABC):
     @abstractmethod
     async def answer(self, query: Query) -> Answer | Pass:
         """Answer the query or say why not."""
+
+    async def answer_many(self, queries: list[Query]) -> list[Answer | Pass]:
+        """Answer several queries (a batch): concurrently when the link waits on the network,
+        one after another otherwise. Links that can do a batch at once (the surrogate) do."""
+        if self.waits_on_io:
+            return list(await asyncio.gather(*(self._safe(q) for q in queries)))
+        return [await self._safe(q) for q in queries]
+
+    async def _safe(self, query: Query) -> Answer | Pass:
+        try:
+            return await self.answer(query)
+        except Exception as exc:  # one item's fault must not fail the others
+            log.exception("link %s raised on %s", self.name, query.prompt_id)
+            return Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
 
     async def aclose(self) -> None:  # noqa: B027 - most links hold nothing
         """Release what the link holds (clients, files)."""

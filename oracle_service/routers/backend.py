@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+import asyncio
 
+from fastapi import APIRouter, HTTPException
+
+from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import ChainConfig
 from oracle_service.deps import AdminKey, ChainDep
+from oracle_service.errors import ModelRefused
 from oracle_service.schemas import BackendConfig, BackendState
 
 router = APIRouter(tags=["backend"])
@@ -13,10 +17,13 @@ router = APIRouter(tags=["backend"])
 
 def _state(chain: ChainDep) -> BackendState:
     config = chain.config
+    surrogate = chain.links["surrogate"]
+    current = surrogate.current if isinstance(surrogate, SurrogateLink) else None
     return BackendState.model_validate(
         {
             "chain": list(config.chain),
             "surrogate_min_confidence": config.surrogate_min_confidence,
+            "surrogate_path": current.path if current is not None else None,
             "links": {name: link.status() for name, link in chain.links.items()},
         }
     )
@@ -32,13 +39,27 @@ async def get_backend(chain: ChainDep) -> BackendState:
     "/backend",
     response_model=BackendState,
     dependencies=[AdminKey],
-    responses={401: {"description": "no X-Admin-Key"}, 403: {"description": "wrong key"}},
+    responses={
+        401: {"description": "no X-Admin-Key"},
+        403: {"description": "wrong key"},
+        422: {"description": "bad chain, or a surrogate model file the oracle refuses"},
+    },
 )
 async def put_backend(config: BackendConfig, chain: ChainDep) -> BackendState:
-    """Replace the answer chain and threshold atomically (needs ``X-Admin-Key``)."""
-    chain.swap(
-        ChainConfig(
-            chain=tuple(config.chain), surrogate_min_confidence=config.surrogate_min_confidence
-        )
-    )
+    """Replace the answer chain and threshold atomically (needs ``X-Admin-Key``).
+
+    With ``surrogate_path`` the model file is loaded and checked first (off the event loop);
+    if it is refused the answer is 422 with the reason and nothing changes."""
+    new = ChainConfig(
+        chain=tuple(config.chain), surrogate_min_confidence=config.surrogate_min_confidence
+    )  # validated before anything is loaded
+    if config.surrogate_path is not None:
+        link = chain.links["surrogate"]
+        if not isinstance(link, SurrogateLink):  # pragma: no cover - tests may replace links
+            raise HTTPException(422, "this oracle's surrogate link cannot load models")
+        try:
+            await asyncio.to_thread(link.load, config.surrogate_path)
+        except ModelRefused as exc:
+            raise HTTPException(422, str(exc)) from exc
+    chain.swap(new)
     return _state(chain)

@@ -117,9 +117,11 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
         }
         items = distinct_observations(30)
         first = oracle_server(**env)
-        job = httpx.post(first.url + "/label", json={"items": items, "backend": "claude"}).json()
+        job = httpx.post(
+            first.url + "/label", json={"items": items, "backend": "claude"}, timeout=30
+        ).json()
         deadline = time.monotonic() + 30
-        while httpx.get(f"{first.url}/label/{job['job_id']}").json()["done"] < 8:
+        while httpx.get(f"{first.url}/label/{job['job_id']}", timeout=30).json()["done"] < 8:
             assert time.monotonic() < deadline
             time.sleep(0.02)
         first.stop(sig="kill")
@@ -127,7 +129,7 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
 
         second = oracle_server(**env)  # same cache directory: the job resumes by itself
         deadline = time.monotonic() + 60
-        while (status := httpx.get(f"{second.url}/label/{job['job_id']}").json())[
+        while (status := httpx.get(f"{second.url}/label/{job['job_id']}", timeout=30).json())[
             "state"
         ] == "running":
             assert time.monotonic() < deadline

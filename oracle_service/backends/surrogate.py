@@ -1,0 +1,125 @@
+"""The ``surrogate`` link: a classifier distilled from the teacher's labels, the cheap tier.
+
+It answers when the top class probability reaches the request's ``surrogate_min_confidence``
+and passes otherwise ("low confidence"), and it passes on envs its data did not cover. Its
+answers are not the teacher's, so they are not cached (a later LLM answer for the same prompt
+would otherwise be shadowed).
+
+The model comes from ``ORACLE_SURROGATE_PATH`` at start or from ``PUT /backend`` with
+``surrogate_path`` at run time (:meth:`SurrogateLink.load`, then one reference swap: requests in
+flight finish on the model they started with). A file the oracle refuses (see
+:mod:`oracle_service.surrogate_model`) leaves the link as it was and says why.
+
+numpy and scikit-learn are imported on the first load, not before, so an oracle without a
+surrogate starts without them.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.errors import ModelRefused
+from oracle_service.schemas import Action, LinkStatus
+
+if TYPE_CHECKING:
+    from oracle_service.surrogate_model import SurrogateModel
+
+log = logging.getLogger(__name__)
+
+NO_MODEL = (
+    "no surrogate model loaded (set ORACLE_SURROGATE_PATH, or PUT /backend with surrogate_path; "
+    "make one with `python -m surrogate.fit`)"
+)
+
+
+class SurrogateLink(Link):
+    name = "surrogate"
+    teacher = False
+
+    def __init__(self) -> None:
+        self._model: SurrogateModel | None = None
+        self._error: str | None = None
+
+    @property
+    def model(self) -> str:
+        current = self._model
+        return f"surrogate:{current.model_id}" if current is not None else "surrogate"
+
+    @property
+    def current(self) -> SurrogateModel | None:
+        return self._model
+
+    @property
+    def available(self) -> bool:
+        return self._model is not None
+
+    def status(self) -> LinkStatus:
+        current = self._model
+        if current is None:
+            return LinkStatus(available=False, detail=self._error or NO_MODEL)
+        meta = current.meta
+        detail = (
+            f"{current.model_id} from {current.path} ({current.size_bytes / 1e6:.1f} MB, loaded "
+            f"in {current.load_seconds:.2f} s); held-out macro-F1 "
+            f"{meta.get('scores', {}).get('macro_f1', float('nan')):.3f}; "
+            f"recommended threshold {meta.get('recommended_min_confidence')}"
+        )
+        if self._error:
+            detail += f"; last load refused: {self._error}"
+        return LinkStatus(available=True, detail=detail)
+
+    def load(self, path: Path | str) -> SurrogateModel:
+        """Load and check ``path``, then swap it in. Raises ``ModelRefused`` (the link keeps
+        its current model) when the file is not one this oracle can serve."""
+        try:
+            from oracle_service.surrogate_model import load
+        except ImportError as exc:
+            self._error = (
+                f"the surrogate needs numpy and scikit-learn ({exc}); install the "
+                "`surrogate-serve` extra"
+            )
+            raise ModelRefused(self._error) from exc
+        try:
+            model = load(path)
+        except ModelRefused as exc:
+            self._error = str(exc)
+            log.error("surrogate model refused: %s", exc)
+            raise
+        self._model, self._error = model, None
+        log.info(
+            "surrogate model %s loaded from %s in %.2f s", model.model_id, path, model.load_seconds
+        )
+        return model
+
+    async def answer(self, query: Query) -> Answer | Pass:
+        return (await self.answer_many([query]))[0]
+
+    async def answer_many(self, queries: list[Query]) -> list[Answer | Pass]:
+        model = self._model  # read once: a swap mid-batch does not mix two models
+        if model is None:
+            return [Pass(reason="unavailable", detail=self._error or NO_MODEL)] * len(queries)
+        from oracle_service.features import Batch
+
+        results: list[Answer | Pass] = [
+            Pass(reason="env", detail=f"{q.observation.env} is not in the surrogate's data")
+            for q in queries
+        ]
+        covered = [i for i, q in enumerate(queries) if q.observation.env in model.envs]
+        if not covered:
+            return results
+        batch = Batch.of([queries[i].observation for i in covered])
+        actions, confidences = model.predict(batch)
+        for i, action, confidence in zip(
+            covered, actions.tolist(), confidences.tolist(), strict=True
+        ):
+            threshold = queries[i].surrogate_min_confidence
+            if confidence >= threshold:
+                results[i] = Answer(action=Action(action), confidence=float(confidence))
+            else:
+                results[i] = Pass(
+                    reason="low_confidence", detail=f"p={confidence:.2f} < {threshold:.2f}"
+                )
+        return results

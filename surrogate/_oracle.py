@@ -1,0 +1,61 @@
+"""A throwaway oracle process for the command-line tools, when no ``--oracle-url`` is given."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+
+from trainer.client import OracleClient
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def local_oracle(
+    cache_dir: Path | None = None, chain: str = "cache,heuristic", **env: str
+) -> Iterator[str]:
+    """Start ``python -m oracle_service`` on a free loopback port; yields its URL.
+
+    ``cache_dir`` defaults to a temporary directory (answers and jobs are then forgotten).
+    """
+    with contextlib.ExitStack() as stack:
+        if cache_dir is None:
+            cache_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oracle-")))
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        port = free_port()
+        environ = dict(os.environ)
+        environ.pop("ORACLE_API_KEY", None)
+        environ.update(ORACLE_CHAIN=chain, ORACLE_CACHE_DIR=str(cache_dir), **env)
+        log_path = cache_dir / "oracle.log"
+        log = stack.enter_context(log_path.open("ab"))
+        process = subprocess.Popen(
+            [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
+            env=environ,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
+        url = f"http://127.0.0.1:{port}"
+        try:
+            with OracleClient(url) as client:
+                try:
+                    client.wait_ready(timeout=30.0)
+                except Exception as exc:
+                    tail = log_path.read_text(errors="replace")[-2000:]
+                    raise RuntimeError(f"the local oracle did not start:\n{tail}") from exc
+            yield url
+        finally:
+            process.terminate()
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()

@@ -1,0 +1,112 @@
+"""The feature vectors: hand-made scenes with known answers, shapes, and the raw layout."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from oracle_service.features import FAR, FEATURE_NAMES, MAX_HEADWAY, Batch, features
+from oracle_service.schemas import Observation
+
+
+def obs(rows: list[list[float]], lanes: int = 4, last: str | None = None) -> Observation:
+    body: dict = {"env": "highway", "kinematics": rows, "lanes_count": lanes}
+    if last:
+        body["last_action"] = last
+    return Observation.model_validate(body)
+
+
+def scene_row(*observations: Observation) -> list[dict[str, float]]:
+    X = features(Batch.of(list(observations)), "scene")
+    names = FEATURE_NAMES["scene"]
+    return [dict(zip(names, row, strict=True)) for row in X]
+
+
+def test_names_match_the_columns() -> None:
+    o = obs([[1, 100, 4, 25, 0]])
+    for name in ("raw", "scene"):
+        X = features(Batch.of([o]), name)
+        assert X.shape == (1, len(FEATURE_NAMES[name]))
+        assert np.isfinite(X).all()
+    assert len(FEATURE_NAMES["raw"]) == 50
+
+
+def test_raw_is_the_first_ten_rows_flattened_and_padded() -> None:
+    rows = [[1, 100, 4, 25, 0], [1, 20, 0, -3, 0], [1, -15, 4, 2, 0.5]]
+    X = features(Batch.of([obs(rows)]), "raw")[0]
+    assert X[:15].tolist() == [v for r in rows for v in r]
+    assert X[15:].tolist() == [0.0] * 35  # missing rows are zeros, as highway-env pads them
+
+
+def test_leader_and_follower_in_the_ego_lane() -> None:
+    # Ego in lane 1 at 25 m/s; a car 30 m ahead 5 m/s slower; one 20 m behind 2 m/s faster.
+    (f,) = scene_row(obs([[1, 100, 4, 25, 0], [1, 30, 0, -5, 0], [1, -20, 0, 2, 0]]))
+    assert f["ego_lane"] == 1 and f["ego_speed"] == 25
+    assert f["current_lead_gap"] == pytest.approx(25.0)  # 30 m centre to centre - 5 m length
+    assert f["current_lead_dv"] == -5
+    assert f["current_lead_inv_ttc"] == pytest.approx(5 / 25)
+    assert f["current_lead_drac"] == pytest.approx(25 / (2 * 25))
+    assert f["current_lead_headway"] == pytest.approx(25 / 25)
+    assert f["current_follow_gap"] == pytest.approx(15.0)
+    assert f["current_follow_inv_ttc"] == pytest.approx(2 / 15)
+    assert f["current_follow_headway"] == pytest.approx(15 / 27)
+    # The lane allows the leader's speed plus its gap spread over five seconds.
+    assert f["current_speed"] == pytest.approx(20 + 25 / 5)
+    assert f["current_ahead"] == 1
+    # Nobody in the neighbouring lanes: far, not closing.
+    assert f["left_exists"] == 1 and f["left_lead_gap"] == FAR and f["left_lead_inv_ttc"] == 0
+    assert f["right_follow_headway"] == MAX_HEADWAY
+
+
+def test_lanes_off_the_road_do_not_exist() -> None:
+    (left_edge,) = scene_row(obs([[1, 0, 0, 20, 0], [1, 20, 4, 0, 0]], lanes=3))
+    assert left_edge["left_exists"] == 0 and left_edge["left_ahead"] == 0
+    assert left_edge["right_exists"] == 1 and left_edge["right_lead_gap"] == pytest.approx(15)
+    (right_edge,) = scene_row(obs([[1, 0, 8, 20, 0], [1, 20, -4, 0, 0]], lanes=3))
+    assert right_edge["right_exists"] == 0
+    assert right_edge["left_lead_gap"] == pytest.approx(15)
+
+
+def test_a_car_cutting_in_counts_in_the_ego_path() -> None:
+    # A car in the left lane 20 m ahead moving right at 3 m/s: in a second it is 1 m from the
+    # ego's lane centre, so it is the ego's leader already.
+    rows = [[1, 0, 4, 25, 0], [1, 20, -4, 0, 3]]
+    (f,) = scene_row(obs(rows))
+    assert f["current_lead_gap"] == pytest.approx(15)
+    # The same car not moving sideways stays out of the ego's path.
+    (g,) = scene_row(obs([[1, 0, 4, 25, 0], [1, 20, -4, 0, 0]]))
+    assert g["current_lead_gap"] == FAR and g["left_lead_gap"] == pytest.approx(15)
+
+
+def test_second_vehicle_ahead_and_last_action() -> None:
+    rows = [[1, 0, 4, 25, 0], [1, 50, 0, -1, 0], [1, 20, 0, -2, 0]]
+    (f,) = scene_row(obs(rows, last="LANE_LEFT"))
+    assert f["current_lead_gap"] == pytest.approx(15)  # the nearer one, whatever its row
+    assert f["current_lead2_gap"] == pytest.approx(45) and f["current_lead2_dv"] == -1
+    assert f["last_LANE_LEFT"] == 1 and f["last_none"] == 0
+    (g,) = scene_row(obs(rows))
+    assert g["last_none"] == 1 and sum(v for k, v in g.items() if k.startswith("last_")) == 1
+
+
+def test_a_batch_equals_its_rows_alone() -> None:
+    rng = np.random.default_rng(3)
+    many = []
+    for _ in range(30):
+        lane = int(rng.integers(4))
+        others = [
+            [1, float(rng.uniform(-50, 50)), 4.0 * (int(rng.integers(4)) - lane),
+             float(rng.uniform(-5, 5)), 0]
+            for _ in range(int(rng.integers(0, 8)))
+        ]  # fmt: skip
+        many.append(obs([[1, 0, 4.0 * lane, 20 + 5 * rng.random(), 0], *others]))
+    together = features(Batch.of(many), "scene")
+    alone = np.vstack([features(Batch.of([o]), "scene") for o in many])
+    np.testing.assert_array_equal(together, alone)
+    assert not math.isnan(together.sum())
+
+
+def test_unknown_feature_set() -> None:
+    with pytest.raises(ValueError, match="unknown feature set 'pixels'"):
+        features(Batch.of([obs([[1, 0, 0, 20, 0]])]), "pixels")
