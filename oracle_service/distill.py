@@ -32,6 +32,13 @@ class DistillationLog:
         self.path = Path(cache_dir) / self.RELATIVE_PATH
         self.path.parent.mkdir(parents=True, exist_ok=True)
 
+    @classmethod
+    def reading(cls, path: Path) -> DistillationLog:
+        """A log to read at ``path`` (the file itself), creating nothing."""
+        log = cls.__new__(cls)
+        log.path = Path(path)
+        return log
+
     def append(self, record: dict[str, Any]) -> None:
         record = {"ts": time.time(), **record}
         line = (json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n").encode()

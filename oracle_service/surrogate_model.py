@@ -186,6 +186,7 @@ def load(path: Path | str) -> SurrogateModel:
     if not isinstance(meta, dict) or pipeline is None:
         raise ModelRefused(f"{path} lacks its pipeline or its metadata")
     _check(meta, pipeline, str(path))
+    _single_threaded(pipeline)
     return SurrogateModel(
         pipeline=pipeline,
         meta=meta,
@@ -193,6 +194,15 @@ def load(path: Path | str) -> SurrogateModel:
         load_seconds=time.perf_counter() - start,
         size_bytes=path.stat().st_size,
     )
+
+
+def _single_threaded(estimator: Any) -> None:
+    """Predict on the calling thread: a server worker owns one core, and thread pools that
+    wait for busy cores made a 256-row prediction 4x slower here."""
+    params = estimator.get_params() if hasattr(estimator, "get_params") else {}
+    changes = {key: 1 for key in params if key == "n_jobs" or key.endswith("__n_jobs")}
+    if changes:
+        estimator.set_params(**changes)
 
 
 def _check(meta: dict[str, Any], pipeline: Any, where: str) -> None:

@@ -1,0 +1,184 @@
+"""``python -m surrogate.refit``: retrain on the dataset plus the LLM's answers, hot-swap it in.
+
+The oracle appends every LLM answer to its distillation log (``<cache dir>/distill/
+llm-answers.jsonl``, see :mod:`oracle_service.distill`). Refitting:
+
+1. reads the labeled dataset (``--data``, optional) and the log (``--distill``), keeping the
+   highway answers of ``--teacher`` (default: every model in the log);
+2. merges them, the log's answer winning where the same observation is in both (it is the
+   teacher's own word); each log record is its own group in the held-out split;
+3. writes the merged rows beside the model (``<out>.data.parquet``: the data hash in the model
+   file refers to it) and fits with ``surrogate.fit`` (report included with ``--report``);
+4. with ``--oracle-url``, swaps the new model into the running oracle (``PUT /backend`` with
+   ``surrogate_path``; needs ``--admin-key``), keeping its chain, and the threshold unless
+   ``--min-confidence`` says otherwise (``auto``: the one the new model's coverage table
+   recommends). The oracle loads the file from its own disk, so the path must be valid there.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import joblib
+import pandas as pd
+
+from oracle_service.distill import DistillationLog
+from oracle_service.schemas import Action
+from surrogate import features as sf
+from surrogate import fit
+from trainer.client import OracleClient, OracleError
+
+ACTIONS = [a.name for a in Action]
+
+
+def distilled_rows(path: Path, teacher: str | None = None) -> pd.DataFrame:
+    """The highway answers of the distillation log as dataset rows."""
+    log = DistillationLog.reading(path)
+    rows: list[dict[str, Any]] = []
+    for record in log:
+        observation = record.get("observation")
+        if not isinstance(observation, dict) or observation.get("env", "highway") != "highway":
+            continue
+        if teacher is not None and record.get("model") != teacher:
+            continue
+        action = int(record["action"])
+        rows.append(
+            {
+                "episode": -1 - len(rows),  # every answer its own group
+                "step": 0,
+                "vehicles_density": float("nan"),
+                "observation": json.dumps(observation, separators=(",", ":")),
+                "action": action,
+                "label": ACTIONS[action],
+                "source": str(record.get("model", "llm")),
+                "backend": "distill",
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def merge(dataset: pd.DataFrame | None, distilled: pd.DataFrame) -> pd.DataFrame:
+    """Dataset rows and log rows; a log answer replaces the dataset's label of the same
+    observation."""
+    if dataset is None or dataset.empty:
+        return distilled.reset_index(drop=True)
+    if distilled.empty:
+        return dataset.reset_index(drop=True)
+    key = [_canonical(o) for o in dataset["observation"]]
+    answered = {_canonical(o) for o in distilled["observation"]}
+    kept = dataset[[k not in answered for k in key]]
+    return pd.concat([kept, distilled], ignore_index=True)
+
+
+def _canonical(observation: str) -> str:
+    return json.dumps(json.loads(observation), sort_keys=True, separators=(",", ":"))
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m surrogate.refit",
+        description="Retrain the surrogate on the dataset plus the oracle's distillation log "
+        "of LLM answers, then hot-swap it into a running oracle.",
+    )
+    p.add_argument("--data", type=Path, default=None, help="labeled dataset (Parquet)")
+    p.add_argument(
+        "--distill",
+        type=Path,
+        required=True,
+        help="the oracle's distillation log: <cache dir>/distill/llm-answers.jsonl, or the "
+        "cache dir itself",
+    )
+    p.add_argument("--teacher", default=None, help="keep only this model's answers")
+    p.add_argument("--out", type=Path, required=True, help="the new model file")
+    p.add_argument("--model", default="xgb", help="as surrogate.fit --model (default xgb)")
+    p.add_argument("--features", default="scene", choices=("raw", "scene"))
+    p.add_argument("--preprocessing", default="scene")
+    p.add_argument("--report", type=Path, default=None)
+    p.add_argument("--oracle-url", default=None, help="swap the model into this oracle")
+    p.add_argument("--admin-key", default=os.environ.get("ORACLE_ADMIN_KEY"))
+    p.add_argument("--api-key", default=os.environ.get("ORACLE_API_KEY"))
+    p.add_argument(
+        "--min-confidence",
+        default=None,
+        help="threshold to set with the swap: a number, or 'auto' for the new model's "
+        "recommendation (default: keep the oracle's)",
+    )
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    distill_path = args.distill
+    if distill_path.is_dir():
+        distill_path = distill_path / DistillationLog.RELATIVE_PATH
+    if not distill_path.is_file():
+        print(f"error: no distillation log at {distill_path}", file=sys.stderr)
+        return 2
+    dataset = sf.load(args.data) if args.data is not None else None
+    distilled = distilled_rows(distill_path, args.teacher)
+    merged = merge(dataset, distilled)
+    if merged.empty:
+        print(
+            "error: nothing to fit: the dataset and the log hold no highway rows", file=sys.stderr
+        )
+        return 2
+    print(
+        f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}"
+        + (
+            f" + {len(merged) - len(distilled)} dataset rows from {args.data}"
+            if dataset is not None
+            else ""
+        )
+    )
+    data_path = args.out.with_name(args.out.stem + ".data.parquet")
+    data_path.parent.mkdir(parents=True, exist_ok=True)
+    merged.to_parquet(data_path, index=False)
+    fit_args = [
+        "--data", str(data_path), "--features", args.features, "--model", args.model,
+        "--preprocessing", args.preprocessing, "--no-density-split", "--tsne-rows", "0",
+        "--out", str(args.out), "--serve-features", args.features, "--seed", str(args.seed),
+    ]  # fmt: skip
+    if args.report is not None:
+        fit_args += ["--report", str(args.report)]
+    code = fit.main(fit_args)
+    if code != 0:
+        return code
+    if args.oracle_url is None:
+        return 0
+    threshold: float | None = None
+    if args.min_confidence == "auto":
+        threshold = joblib.load(args.out)["meta"].get("recommended_min_confidence")
+        if threshold is None:
+            print("no threshold reaches the agreement target; keeping the oracle's")
+    elif args.min_confidence is not None:
+        threshold = float(args.min_confidence)
+    try:
+        with OracleClient(
+            args.oracle_url, api_key=args.api_key, admin_key=args.admin_key
+        ) as client:
+            current = client.backend()
+            state = client.set_backend(
+                current["chain"],
+                surrogate_min_confidence=(
+                    threshold if threshold is not None else current["surrogate_min_confidence"]
+                ),
+                surrogate_path=str(args.out.resolve()),
+            )
+    except OracleError as exc:
+        print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"swapped into {args.oracle_url}: {state['links']['surrogate']['detail']}; chain "
+        f"{','.join(state['chain'])}, surrogate_min_confidence {state['surrogate_min_confidence']}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

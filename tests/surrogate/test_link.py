@@ -1,0 +1,111 @@
+"""The surrogate link in the answer chain: gating by threshold, envs it does not cover, batches."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from oracle_service.app import build_links
+from oracle_service.backends.cache import AnswerCache
+from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.errors import ModelRefused
+from oracle_service.metrics import Metrics
+from oracle_service.schemas import Observation
+from oracle_service.settings import Settings
+from oracle_service.surrogate_model import load
+
+pytestmark = pytest.mark.anyio
+
+
+def chain_with(
+    tmp_path: Path, model_file: Path | None, chain: str, threshold: float
+) -> AnswerChain:
+    settings = Settings(cache_dir=tmp_path / "cache", surrogate_path=model_file)
+    cache = AnswerCache(settings.cache_dir)
+    links = build_links(settings, cache)
+    config = ChainConfig(tuple(chain.split(",")), surrogate_min_confidence=threshold)
+    return AnswerChain(links, config, Metrics(), cache=cache)
+
+
+def observations(frame: pd.DataFrame, n: int = 120) -> list[Observation]:
+    return [Observation.model_validate_json(o) for o in frame["observation"][:n]]
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.6, 0.9, 1.0])
+async def test_answers_only_at_or_above_the_threshold(
+    tmp_path: Path, model_file: Path, labeled_frame: pd.DataFrame, threshold: float
+) -> None:
+    chain = chain_with(tmp_path, model_file, "surrogate,heuristic", threshold)
+    items = observations(labeled_frame)
+    from oracle_service.features import Batch
+
+    _, confidence = load(model_file).predict(Batch.of(items))
+    answers = await chain.recommend_many(items)
+    expected = ["surrogate" if c >= threshold else "heuristic" for c in confidence]
+    assert [a.source for a in answers] == expected
+    for answer, c in zip(answers, confidence, strict=True):
+        if answer.source == "surrogate":
+            assert answer.confidence == pytest.approx(c) and answer.confidence >= threshold
+    # Passing for low confidence is not a fault: the teacher's answer is no fallback.
+    assert not any(a.fallback for a in answers)
+    if threshold == 0.0:
+        assert expected.count("surrogate") == len(items)
+
+
+async def test_a_batch_equals_its_items_alone(
+    tmp_path: Path, model_file: Path, labeled_frame: pd.DataFrame
+) -> None:
+    items = observations(labeled_frame, 60)
+    batched = chain_with(tmp_path / "a", model_file, "cache,surrogate,heuristic", 0.8)
+    single = chain_with(tmp_path / "b", model_file, "cache,surrogate,heuristic", 0.8)
+    together = await batched.recommend_many(items)
+    alone = [await single.recommend(o) for o in items]
+    assert {a.source for a in together} == {"surrogate", "heuristic"}
+    assert [(a.action, a.source, a.prompt_id) for a in together] == [
+        (a.action, a.source, a.prompt_id) for a in alone
+    ]
+
+
+async def test_passes_on_the_roundabout_and_without_a_model(
+    tmp_path: Path, model_file: Path
+) -> None:
+    chain = chain_with(tmp_path, model_file, "surrogate,heuristic", 0.0)
+    roundabout = Observation.model_validate(
+        {"env": "roundabout", "kinematics": [[1, 2, 50, 0, -8]], "ego_lane": 0,
+         "vehicle_lanes": [0], "lanes_count": 2}
+    )  # fmt: skip
+    (answer,) = await chain.recommend_many([roundabout])
+    assert answer.source == "heuristic" and not answer.fallback
+    bare = chain_with(tmp_path / "2", None, "surrogate,heuristic", 0.0)
+    status = bare.links["surrogate"].status()
+    assert not status.available and "ORACLE_SURROGATE_PATH" in status.detail
+    highway = Observation.model_validate({"env": "highway", "kinematics": [[1, 0, 4, 25, 0]]})
+    assert (await bare.recommend(highway)).source == "heuristic"
+
+
+async def test_a_refused_file_at_start_leaves_the_link_unavailable(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.joblib"
+    bad.write_text("not a model")
+    chain = chain_with(tmp_path, bad, "surrogate,heuristic", 0.0)
+    status = chain.links["surrogate"].status()
+    assert not status.available and "could not be loaded" in status.detail
+    link = chain.links["surrogate"]
+    with pytest.raises(ModelRefused):
+        link.load(tmp_path / "missing.joblib")  # type: ignore[attr-defined]
+
+
+def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys; from oracle_service.app import create_app; create_app(); "
+        "print(json.dumps(sorted(m for m in ('numpy', 'sklearn', 'xgboost') if m in sys.modules)))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", "import json; " + code], capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout) == []

@@ -1,0 +1,87 @@
+"""The model file: saved with its metadata, loaded back identical, refused when it does not fit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import joblib
+import numpy as np
+import pandas as pd
+import pytest
+
+from oracle_service import features as F
+from oracle_service.errors import ModelRefused
+from oracle_service.surrogate_model import library_versions, load
+from surrogate.features import batch_of
+
+
+def tampered(model_file: Path, tmp_path: Path, change) -> Path:
+    payload = joblib.load(model_file)
+    change(payload)
+    out = tmp_path / "tampered.joblib"
+    joblib.dump(payload, out)
+    return out
+
+
+def test_round_trip_predicts_the_same(model_file: Path, labeled_frame: pd.DataFrame) -> None:
+    model = load(model_file)
+    meta = model.meta
+    assert meta["feature_set"] == "scene" and meta["model"] == "rf"
+    assert meta["feature_names"] == list(F.FEATURE_NAMES["scene"])
+    assert meta["data_sha256"].startswith("sha256:") and meta["train_rows"] > 0
+    assert set(meta["versions"]) >= {"python", "numpy", "scikit-learn"}
+    assert "xgboost" not in meta["versions"]  # only the libraries the pipeline uses
+    assert sorted(meta["classes"]) == meta["classes"]
+    batch = batch_of(labeled_frame["observation"][:50])
+    actions, confidence = model.predict(batch)
+    payload = joblib.load(model_file)
+    proba = payload["pipeline"].predict_proba(F.features(batch, "scene"))
+    np.testing.assert_array_equal(actions, np.asarray(meta["classes"])[proba.argmax(1)])
+    np.testing.assert_allclose(confidence, proba.max(1))
+    assert model.size_bytes == model_file.stat().st_size
+    assert model.model_id.startswith("rf/scene@")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda p: p["meta"].update(feature_version=F.FEATURE_VERSION + 1), "features version"),
+        (
+            lambda p: p["meta"].update(feature_names=p["meta"]["feature_names"][:-1]),
+            "other columns",
+        ),
+        (lambda p: p["meta"].update(feature_set="pixels"), "unknown feature set 'pixels'"),
+        (lambda p: p["meta"].update(classes=[0, 0, 1]), "not distinct action indices"),
+        (lambda p: p["meta"].update(classes=[0, 1, 9]), "not distinct action indices"),
+        (lambda p: p["meta"].update(classes=[0, 1]), "expected 0..1"),
+        (lambda p: p["meta"]["versions"].update({"scikit-learn": "0.1.0"}), "scikit-learn 0.1.0"),
+        (lambda p: p["meta"].pop("data_sha256"), "lacks ['data_sha256']"),
+        (lambda p: p.update(format=99), "not a surrogate model file of format 1"),
+    ],
+)
+def test_refused_with_the_reason(model_file: Path, tmp_path: Path, change, message: str) -> None:
+    with pytest.raises(ModelRefused, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load(tampered(model_file, tmp_path, change))
+
+
+def test_refused_files(tmp_path: Path) -> None:
+    with pytest.raises(ModelRefused, match="no surrogate model file at"):
+        load(tmp_path / "missing.joblib")
+    garbage = tmp_path / "garbage.joblib"
+    garbage.write_bytes(b"\x00not a pickle at all")
+    with pytest.raises(ModelRefused, match="could not be loaded as a surrogate model"):
+        load(garbage)
+    other = tmp_path / "other.joblib"
+    joblib.dump({"weights": [1, 2, 3]}, other)
+    with pytest.raises(ModelRefused, match="not a surrogate model file"):
+        load(other)
+
+
+def test_versions_are_the_installed_ones() -> None:
+    versions = library_versions()
+    from importlib.metadata import version
+
+    assert versions["scikit-learn"] == version("scikit-learn")
+    assert versions["numpy"] == np.__version__
+    json.dumps(versions)  # plain data in the metadata
