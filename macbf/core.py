@@ -355,18 +355,18 @@ def _violation_grad(
     A hand-written backward pass of the CBF's ReLU MLP (the same arithmetic as autograd,
     without its bookkeeping), since refinement runs it thousands of times per episode.
     """
-    pre = []
+    acts = []
     x = feats
     for k, (w, b) in enumerate(layers):
         x = torch.addmm(b, x, w.T)
         if k < len(layers) - 1:
-            pre.append(x)
-            x = x.clamp(min=0)
+            x = x.clamp_(min=0)
+            acts.append(x)
     gap = target - x.squeeze(-1)
     up = -(gap > 0).to(x.dtype).unsqueeze(-1)  # d max(target - h, 0) / dh
     grad = up * layers[-1][0]  # [P, 64]
     for k in range(len(layers) - 2, -1, -1):
-        grad = grad * (pre[k] > 0)
+        grad = torch.ops.aten.threshold_backward(grad, acts[k], 0.0)  # ReLU's backward
         w = layers[k][0]
         grad = grad @ (w[:, 2:4] if k == 0 else w)
     return gap.clamp(min=0).sum(), grad
