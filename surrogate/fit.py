@@ -475,7 +475,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--preprocessing",
         default="thesis",
         help="comma list of presets: thesis (all steps: one-hot, drop constant, scale, SMOTE, "
-        "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA)",
+        "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA); "
+        "FEATURES:PRESET applies one to one feature set only, e.g. raw:thesis,scene:scene",
     )
     p.add_argument("--resample", choices=("none", "down", "smote"), default=None,
                    help="override the presets' resampling")  # fmt: skip
@@ -499,15 +500,31 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    presets = [name.strip() for name in args.preprocessing.split(",") if name.strip()]
-    unknown = [name for name in presets if name not in PRESETS]
-    if unknown or not presets:
+    # OpenMP pools (t-SNE, XGBoost) that wait for busy cores made t-SNE 50x slower on this
+    # 2-core box: use as many threads as --n-jobs says, no more.
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=max(args.n_jobs, 1)):
+        return _main(args)
+
+
+def _main(args: argparse.Namespace) -> int:
+    # "thesis,scene" applies each preset to every feature set; "raw:thesis,scene:scene" pairs.
+    pairs: list[tuple[str | None, str]] = []
+    for item in (part.strip() for part in args.preprocessing.split(",")):
+        if item:
+            only, _, name = item.rpartition(":")
+            pairs.append((only or None, name))
+    unknown = [name for _, name in pairs if name not in PRESETS]
+    unknown += [only for only, _ in pairs if only not in (None, "raw", "scene")]
+    if unknown or not pairs:
         print(
-            f"error: unknown preprocessing preset(s) {unknown}; known: {', '.join(PRESETS)}",
+            f"error: unknown preprocessing preset(s) {unknown}; known: {', '.join(PRESETS)} "
+            "(optionally as FEATURES:PRESET)",
             file=sys.stderr,
         )
         return 2
-    for name in presets:
+    for name in {name for _, name in pairs}:
         overrides: dict[str, Any] = {}
         if args.resample is not None:
             overrides["resample"] = args.resample
@@ -531,7 +548,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         args.report.mkdir(parents=True, exist_ok=True)
 
-    jobs = [(f, p, m, s) for f in feature_sets for p in presets for m in models for s in splits]
+    jobs = [
+        (f, p, m, s)
+        for f in feature_sets
+        for only, p in pairs
+        if only in (None, f)
+        for m in models
+        for s in splits
+    ]
     fits: list[Fit] = []
     bar = tqdm(jobs, desc="fits", unit="fit", file=sys.stderr)
     for features, preset, model, split in bar:

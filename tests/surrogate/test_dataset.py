@@ -1,0 +1,79 @@
+"""``surrogate.dataset`` end to end: real highway-env, a real oracle over HTTP, resumable."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from surrogate.dataset import COLUMNS, DatasetConfig, Parts, build, main, simulate_chunk
+from trainer.client import OracleClient
+
+pytestmark = pytest.mark.integration
+SMALL = {"duration": 6, "chunk_episodes": 2}
+
+
+class CountingClient(OracleClient):
+    labels = 0
+
+    def label(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        self.labels += 1
+        return super().label(*args, **kwargs)
+
+
+def test_labels_through_the_oracle_and_resumes(oracle_server, tmp_path: Path) -> None:
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    out = tmp_path / "labels.parquet"
+    config = DatasetConfig(samples=10, **SMALL)
+    with CountingClient(server.url, timeout=30) as client:
+        first = build(config, out, client, quiet=True)
+    assert list(first.columns) == list(COLUMNS) and len(first) == 10
+    assert set(first["source"]) == {"heuristic"} and set(first["backend"]) == {"heuristic"}
+    assert first["vehicles_density"].between(0.5, 2.5).all()
+    body = json.loads(first["observation"][0])
+    assert body["env"] == "highway" and len(body["kinematics"]) == 15
+    part0 = Parts(out, config).path(0)
+    stamp = part0.stat().st_mtime_ns
+
+    # More samples: the saved chunk is reused as it is, new chunks are simulated and labeled.
+    more = DatasetConfig(samples=30, **SMALL)
+    with CountingClient(server.url, timeout=30) as client:
+        second = build(more, out, client, quiet=True)
+    assert part0.stat().st_mtime_ns == stamp
+    assert len(second) == 30
+    pd.testing.assert_frame_equal(second.iloc[:10], first)
+    assert pd.read_parquet(out).shape[0] == 30
+
+    # Other settings on the same output: refused with a clear message, nothing touched.
+    with pytest.raises(SystemExit, match="other settings"):
+        Parts(out, DatasetConfig(samples=30, epsilon=0.5, **SMALL))
+
+
+def test_a_job_submitted_before_a_crash_is_polled_not_resent(oracle_server, tmp_path) -> None:
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    out = tmp_path / "labels.parquet"
+    config = DatasetConfig(samples=5, **SMALL)
+    parts = Parts(out, config)
+    rows = simulate_chunk(config, 0)
+    with OracleClient(server.url, timeout=30) as client:
+        job = client.label([json.loads(r["observation"]) for r in rows], backend="heuristic")
+    parts.set_jobs(0, [job["job_id"]])  # ... and the process died before the part was saved
+    with CountingClient(server.url, timeout=30) as client:
+        data = build(config, out, client, quiet=True)
+        assert client.labels == 0  # chunk 0 came from the job already submitted
+    assert len(data) == 5
+
+
+def test_simulation_is_deterministic() -> None:
+    config = DatasetConfig(samples=5, **SMALL)
+    a, b = simulate_chunk(config, 1), simulate_chunk(config, 1)
+    assert a == b and a[0]["episode"] == 2
+
+
+def test_bad_arguments_are_named(capsys) -> None:
+    assert main(["--epsilon", "2", "--out", "/tmp/x.parquet"]) == 2
+    assert "--epsilon must be in [0, 1]" in capsys.readouterr().err
+    assert main(["--density", "0,1", "--out", "/tmp/x.parquet"]) == 2
+    assert "vehicles_density must be > 0" in capsys.readouterr().err

@@ -1,0 +1,99 @@
+"""``surrogate.fit``: the report a user reads and the model it saves."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+from oracle_service.surrogate_model import load
+from surrogate.fit import main
+
+
+def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -> None:
+    report, out = tmp_path / "report", tmp_path / "model.joblib"
+    code = main(
+        [
+            "--data",
+            str(labeled_parquet),
+            "--features",
+            "both",
+            "--model",
+            "rf",
+            "--preprocessing",
+            "thesis,scene",
+            "--tsne-rows",
+            "200",
+            "--report",
+            str(report),
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    assert "saved rf on scene features" in capsys.readouterr().out
+    text = (report / "report.md").read_text()
+    # 2 feature sets x 2 preprocessings x 1 model x 2 splits, plus the thesis comparison.
+    assert text.count("| rf | episodes |") == 4 and text.count("| rf | density |") == 4
+    assert "53.78" in text and "macro-F1 0.332" in text
+    assert "Recommended `surrogate_min_confidence`" in text or "No threshold reaches" in text
+    with (report / "results.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 8 and all(0 <= float(r["macro_f1"]) <= 1 for r in rows)
+    for name in ("tsne.png", "reliability.png", "confusion-raw-thesis-rf.png",
+                 "confusion-scene-scene-rf.png"):  # fmt: skip
+        assert (report / name).stat().st_size > 5000, name
+    coverage = json.loads((report / "coverage.json").read_text())
+    answered = [r["answered"] for r in coverage]
+    assert answered == sorted(answered, reverse=True) and answered[0] == 1.0
+    model = load(out)
+    assert model.meta["coverage"] == coverage
+    assert model.meta["scores"]["macro_f1"] == pytest.approx(
+        max(
+            float(r["macro_f1"])
+            for r in rows
+            if r["features"] == "scene" and r["split"] == "episodes"
+        )
+    )
+    # The scene features beat the raw ones on the same data: the point of the issue.
+    best = {
+        f: max(float(r["macro_f1"]) for r in rows if r["features"] == f) for f in ("raw", "scene")
+    }
+    assert best["scene"] > best["raw"] + 0.1
+
+
+def test_xgboost_on_encoded_labels(labeled_parquet: Path, tmp_path: Path) -> None:
+    out = tmp_path / "xgb.joblib"
+    code = main(
+        ["--data", str(labeled_parquet), "--features", "scene", "--model", "xgb",
+         "--preprocessing", "scene", "--no-density-split", "--tsne-rows", "0", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    model = load(out)
+    assert model.meta["model"] == "xgb" and "xgboost" in model.meta["versions"]
+    assert model.meta["scores"]["macro_f1"] > 0.5
+
+
+def test_bad_input_is_named(tmp_path: Path, labeled_parquet: Path, capsys) -> None:
+    assert main(["--data", str(tmp_path / "none.parquet")]) == 2
+    assert "no dataset at" in capsys.readouterr().err
+    assert main(["--data", str(labeled_parquet), "--preprocessing", "magic"]) == 2
+    assert "unknown preprocessing preset(s) ['magic']" in capsys.readouterr().err
+    assert main(["--data", str(labeled_parquet), "--preprocessing", "pixels:thesis"]) == 2
+    assert "['pixels']" in capsys.readouterr().err
+
+
+def test_presets_per_feature_set(labeled_frame, tmp_path: Path) -> None:
+    data = tmp_path / "small.parquet"
+    labeled_frame.iloc[:300].to_parquet(data)
+    report = tmp_path / "report"
+    code = main(
+        ["--data", str(data), "--model", "rf", "--preprocessing", "raw:thesis,scene:scene",
+         "--no-density-split", "--tsne-rows", "0", "--report", str(report)]
+    )  # fmt: skip
+    assert code == 0
+    with (report / "results.csv").open() as f:
+        rows = {(r["features"], r["preprocessing"]) for r in csv.DictReader(f)}
+    assert rows == {("raw", "thesis"), ("scene", "scene")}
