@@ -164,7 +164,12 @@ def fit_one(
     pipeline = build_pipeline(model, features, PRESETS[preset], seed=seed, n_jobs=n_jobs)
     if "resample" in pipeline.named_steps and PRESETS[preset].resample == "smote":
         smallest = int(np.bincount(y_enc).min())
-        pipeline.set_params(resample__k_neighbors=max(1, min(5, smallest - 1)))
+        if smallest < 2:  # SMOTE interpolates between two samples of a class at least
+            from imblearn.over_sampling import RandomOverSampler
+
+            pipeline.set_params(resample=RandomOverSampler(random_state=seed))
+        else:
+            pipeline.set_params(resample__k_neighbors=min(5, smallest - 1))
     pipeline.fit(X[train], y_enc)
     proba = pipeline.predict_proba(X[split.test])
     y_pred = np.asarray(classes)[np.argmax(proba, axis=1)]

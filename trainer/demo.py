@@ -5,7 +5,15 @@
 2. drives one seeded ``highway-v0`` episode, asking ``POST /recommend`` at every decision and
    taking the recommended action, printing a step table;
 3. replays the same seed: identical observations are now answered from the cache;
-4. prints the service's ``/metrics`` summary and what it wrote where.
+4. the surrogate: labels a small dataset through ``/label`` (``python -m surrogate.dataset``),
+   fits the thesis's pipeline on raw and on scene features (``python -m surrogate.fit``) and
+   swaps the model into the running oracle (chain ``cache,surrogate,heuristic``);
+5. trains two small DQNs side by side, unshaped and shaped (the shaped one asking the chain
+   above, so the surrogate answers most of its requests), and evaluates rl, llm and rl+llm;
+6. prints the service's ``/metrics`` summary and what it wrote where.
+
+The surrogate and the trainers are run as their own commands, the way a user runs them; the
+demo only passes them the oracle's URL.
 """
 
 from __future__ import annotations
@@ -16,6 +24,7 @@ import itertools
 import json
 import os
 import re
+import secrets
 import shutil
 import socket
 import subprocess
@@ -50,11 +59,15 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+ADMIN_KEY = secrets.token_hex(16)  # this demo's own oracle, for the surrogate swap
+
+
 def start_oracle(port: int, cache_dir: Path, log_path: Path) -> subprocess.Popen[bytes]:
     env = dict(os.environ)
     env.update(
         ORACLE_CHAIN="cache,heuristic",
         ORACLE_CACHE_DIR=str(cache_dir),
+        ORACLE_ADMIN_KEY=ADMIN_KEY,
     )
     env.pop("ORACLE_API_KEY", None)
     log = log_path.open("wb")
@@ -203,6 +216,63 @@ def train_and_evaluate(url: str, out: Path, args: argparse.Namespace) -> list[tu
     ]
 
 
+def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple[Path, str]]:
+    """Label a small dataset through the oracle, fit, and swap the model into the chain."""
+    folder = out / "surrogate"
+    if folder.exists():
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True)
+    data, model, report = folder / "labels.parquet", folder / "model.joblib", folder / "report"
+    print(
+        f"\nthe surrogate: labeling {args.surrogate_samples} observations of random-knob highway "
+        "episodes through POST /label ..."
+    )
+    started = time.perf_counter()
+    _run(
+        [sys.executable, "-m", "surrogate.dataset", "--samples", str(args.surrogate_samples),
+         "--oracle-url", url, "--out", str(data), "--duration", "30", "--quiet"],
+        "labeling the dataset",
+    )  # fmt: skip
+    print(f"  labeled in {time.perf_counter() - started:.0f} s; fitting the thesis's pipeline on")
+    print("  raw features and XGBoost on scene features ...")
+    started = time.perf_counter()
+    fitted = _run(
+        [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "both",
+         "--model", "xgb", "--preprocessing", "raw:thesis,scene:scene", "--tsne-rows", "600",
+         "--report", str(report), "--out", str(model)],
+        "fitting the surrogate",
+    )  # fmt: skip
+    for line in fitted.stderr.splitlines():
+        if "macro-F1" in line and "fits:" not in line:
+            print("   ", line.strip())
+    print(f"  fitted in {time.perf_counter() - started:.0f} s")
+    meta = json.loads((report / "coverage.json").read_text())
+    threshold = next((r["threshold"] for r in meta if r["agreement"] >= 0.97), 0.9)
+    with OracleClient(url, admin_key=ADMIN_KEY, timeout=30.0) as client:
+        state = client.set_backend(
+            ["cache", "surrogate", "heuristic"],
+            surrogate_min_confidence=threshold,
+            surrogate_path=str(model.resolve()),
+        )
+    print(
+        f"  swapped in: chain {','.join(state['chain'])}, surrogate_min_confidence {threshold}"
+        f"\n  {state['links']['surrogate']['detail']}"
+    )
+    return [
+        (data, "the labeled dataset (Parquet: observation, knobs, episode, label)"),
+        (report / "report.md", "the surrogate report: raw vs scene, confusion matrices, t-SNE"),
+        (model, "the served surrogate model (joblib with its metadata)"),
+    ]
+
+
+def _run(cmd: list[str], what: str) -> subprocess.CompletedProcess[str]:
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    if result.returncode != 0:
+        print(result.stdout[-2000:], result.stderr[-3000:], file=sys.stderr)
+        raise SystemExit(f"{what} failed: {' '.join(cmd)}")
+    return result
+
+
 def metrics_summary(text: str) -> dict[str, Any]:
     answers: dict[str, float] = {}
     summary: dict[str, Any] = {"answers_by_source": answers}
@@ -240,6 +310,12 @@ def main(argv: list[str] | None = None) -> int:
         "--train-steps", type=int, default=1500, help="steps of each demo training (0: none)"
     )
     parser.add_argument("--eval-episodes", type=int, default=5, help="episodes per policy")
+    parser.add_argument(
+        "--surrogate-samples",
+        type=int,
+        default=1500,
+        help="observations to label for the surrogate (0: no surrogate stage)",
+    )
     args = parser.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -266,9 +342,13 @@ def main(argv: list[str] | None = None) -> int:
             replay = drive(client, args.seed, show=False, steps=args.steps)
             print(f"  {sum(r['source'] == 'cache' for r in replay)}/{len(replay)} from the cache")
             learned = []
+            if args.surrogate_samples > 0:
+                learned += surrogate_stage(url, out, args)
+            before = metrics_summary(client.metrics())["answers_by_source"]
             if args.train_steps > 0:
-                learned = train_and_evaluate(url, out, args)
+                learned += train_and_evaluate(url, out, args)
             metrics_text = client.metrics()
+            after = metrics_summary(metrics_text)["answers_by_source"]
     finally:
         proc.terminate()
         try:
@@ -307,6 +387,15 @@ def main(argv: list[str] | None = None) -> int:
         mean = summary["mean_latency_ms"].get(source)
         print(f"  answers from {source:<9} {n:>5.0f}   mean latency {mean:.3f} ms")
     print(f"  cache hit ratio {summary.get('cache_hit_ratio', 0.0):.2f}")
+    during = {k: after.get(k, 0.0) - before.get(k, 0.0) for k in after}
+    asked = sum(during.values())
+    if args.surrogate_samples > 0 and asked > 0:
+        shares = ", ".join(
+            f"{k} {100 * v / asked:.0f}%" for k, v in sorted(during.items(), key=lambda kv: -kv[1])
+        )
+        print(f"  during training and evaluation ({asked:.0f} answers): {shares}")
+        result["answered_during_training"] = {k: int(v) for k, v in during.items()}
+        (out / "summary.json").write_text(json.dumps(result, indent=2))
     written = [
         (out / "steps.csv", "the step table"),
         (out / "summary.json", "episode and metrics summary"),

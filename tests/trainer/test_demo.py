@@ -29,11 +29,13 @@ def test_demo_drives_and_replays_from_cache(tmp_path):
             "150",
             "--eval-episodes",
             "1",
+            "--surrogate-samples",
+            "200",
         ],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=480,
     )
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
     assert "oracle /metrics summary" in run.stdout
@@ -50,6 +52,12 @@ def test_demo_drives_and_replays_from_cache(tmp_path):
     assert (out / "eval" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert list((out / "eval" / "videos").glob("*.mp4"))
     assert "demo-output" not in run.stdout and str(out) in run.stdout  # paths printed at the end
+    # The surrogate stage: a dataset labeled through /label, a report, a model swapped in that
+    # then answered part of the trainer's requests.
+    assert len(__import__("pandas").read_parquet(out / "surrogate" / "labels.parquet")) == 200
+    assert "| raw | thesis | xgb | episodes |" in (out / "surrogate/report/report.md").read_text()
+    assert "swapped in: chain cache,surrogate,heuristic" in run.stdout
+    assert summary["answered_during_training"].get("surrogate", 0) > 0
     steps = (out / "steps.csv").read_text().splitlines()
     assert steps[0].startswith("t,lane,speed,gap_ahead")
     assert len(steps) == decisions + 1
