@@ -4,7 +4,8 @@
   controller, with the per-step safety metric over all pairs, as ``python -m macbf.evaluate``
   runs it (the best of ``--rounds``);
 * **training throughput**: updates per second of ``macbf.train`` at 32 agents (rollout of up
-  to 50 steps plus one batched loss pass and one Adam step each), from fresh weights;
+  to 50 steps plus one batched loss pass and one Adam step each), continued from the
+  checkpoint's weights and optimiser state;
 * **table**: the random-scenario rows of the evaluation for ``--agent-counts``.
 
     .venv/bin/python -m benchmarks.macbf_bench [--checkpoint macbf/checkpoints/macbf_32.pt]
@@ -42,17 +43,21 @@ def eval_time(
     return out
 
 
-def train_throughput(updates: int, threads: int) -> float:
-    """Updates per second of a fresh 32-agent training (after two warm-up updates)."""
+def train_throughput(updates: int, threads: int, checkpoint: str) -> tuple[float, float]:
+    """Updates per second and mean rollout length of a 32-agent training continued from
+    ``checkpoint`` (steady state: fresh weights often stop rollouts early), after two warm-up
+    updates."""
     with tempfile.TemporaryDirectory() as tmp:
         cfg = TrainConfig(progress=False, run_dir=tmp, num_threads=threads)
         trainer = train.Trainer(cfg)
+        trainer.load(Path(checkpoint))
         for _ in range(2):
             trainer.update()
+        lengths = []
         t0 = time.perf_counter()
         for _ in range(updates):
-            trainer.update()
-        return updates / (time.perf_counter() - t0)
+            lengths.append(trainer.update()["rollout_len"])
+        return updates / (time.perf_counter() - t0), sum(lengths) / len(lengths)
 
 
 def main() -> None:
@@ -76,9 +81,10 @@ def main() -> None:
     print("| controller | seconds | safety ratio |\n|---|---|---|")
     for controller, (sec, safety) in eval_time(cfg, cbf, policy, args.agents, args.rounds).items():
         print(f"| {controller} | {sec:.1f} | {safety:.4f} |")
-    rate = train_throughput(args.train_updates, args.threads)
+    rate, length = train_throughput(args.train_updates, args.threads, args.checkpoint)
     print(
-        f"\n## training throughput, 32 agents: {rate:.1f} updates/s "
+        f"\n## training throughput, 32 agents, continued from the checkpoint: {rate:.1f} "
+        f"updates/s, mean rollout {length:.0f} steps "
         f"({1000 / rate:.0f} ms/update; 70000 updates = {70000 / rate / 3600:.1f} h)"
     )
     if not args.no_table:
