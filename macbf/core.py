@@ -336,8 +336,8 @@ def losses(
 
 def weight_decay(modules: list[nn.Module], coefficient: float) -> Tensor:
     """``coefficient * Σ w² / 2`` over all parameters (TF's ``l2_loss``)."""
-    total = sum(p.square().sum() for m in modules for p in m.parameters())
-    return coefficient * 0.5 * total
+    squares = [p.square().sum() for m in modules for p in m.parameters()]
+    return coefficient * 0.5 * torch.stack(squares).sum()
 
 
 # --------------------------------------------------------------------------- control

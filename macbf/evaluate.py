@@ -281,12 +281,14 @@ def write_gif(ep: Episode, g: Tensor, cfg: EvalConfig, title: str, path: Path) -
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     traj, unsafe = _kept(ep)
     lo = min(traj[..., :2].min(), float(g.min())) - 0.3
     hi = max(traj[..., :2].max(), float(g.max())) + 0.3
-    frames = []
+    frames: list[Any] = []
     fig, ax = plt.subplots(figsize=(4.5, 4.5), dpi=80)
+    canvas = FigureCanvasAgg(fig)
     for t in range(traj.shape[0]):
         ax.clear()
         ax.set_xlim(lo, hi)
@@ -300,18 +302,9 @@ def write_gif(ep: Episode, g: Tensor, cfg: EvalConfig, title: str, path: Path) -
             ax.add_patch(
                 plt.Circle((traj[t, i, 0], traj[t, i, 1]), cfg.dist_min / 2, color=colours[i])
             )
-            ax.add_patch(
-                plt.Circle(
-                    (traj[t, i, 0], traj[t, i, 1]),
-                    0.05,
-                    fill=False,
-                    color=colours[i],
-                    linewidth=0.5,
-                )
-            )
         ax.set_title(f"{title}  t = {t * cfg.dt:.1f} s", fontsize=9)
-        fig.canvas.draw()
-        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+        canvas.draw()
+        frames.append(np.asarray(canvas.buffer_rgba())[..., :3].copy())
     plt.close(fig)
     imageio.mimsave(path, frames, duration=cfg.dt, loop=0)
 
