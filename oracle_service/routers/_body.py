@@ -14,6 +14,8 @@ from fastapi import Request
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
+from oracle_service.schemas import batch_too_large
+
 M = TypeVar("M", bound=BaseModel)
 
 
@@ -22,6 +24,9 @@ async def read_body(request: Request, model: type[M]) -> M:
     try:
         return model.model_validate_json(body)
     except ValidationError as exc:
+        too_large = batch_too_large(exc.errors(include_url=False))
+        if too_large is not None:
+            raise too_large from None
         errors = [
             {**error, "loc": ("body", *error["loc"])} for error in exc.errors(include_url=False)
         ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -14,6 +15,7 @@ from oracle_service.schemas import (
     BatchRequest,
     BatchTooLarge,
     Observation,
+    batch_too_large,
     lane_of_y,
 )
 
@@ -127,8 +129,16 @@ def test_lane_changing_vehicle_within_tolerance():
 def test_batch_limit_is_its_own_error():
     item = obs()
     BatchRequest(items=[item] * MAX_BATCH)
-    with pytest.raises(BatchTooLarge, match="1025 items exceeds the limit of 1024"):
-        BatchRequest(items=[item] * (MAX_BATCH + 1))
+    bad = {**item, "env": "nowhere"}  # items past the limit are never validated
+    body = json.dumps({"items": [bad] * (MAX_BATCH + 1)})
+    with pytest.raises(ValidationError) as info:
+        BatchRequest.model_validate_json(body)
+    errors = info.value.errors()
+    assert [e["type"] for e in errors] == ["too_long"]
+    too_large = batch_too_large(errors)
+    assert isinstance(too_large, BatchTooLarge)
+    assert "1025 items exceeds the limit of 1024" in str(too_large)
+    assert batch_too_large([]) is None
     with pytest.raises(ValidationError):
         BatchRequest(items=[])
 
