@@ -1,4 +1,5 @@
 # The reward oracle service (small: it needs no torch, SB3 or highway-env) and the trainer.
+# The oracle serves a surrogate model from /models (ORACLE_SURROGATE_PATH=/models/<file>).
 #   docker build --target oracle -t llm-reward-oracle .       docker compose up oracle
 #   docker compose up --scale trainer=4                         four trainers, one oracle
 FROM python:3.11-slim AS oracle
@@ -18,18 +19,19 @@ COPY oracle_service oracle_service
 COPY trainer trainer
 COPY surrogate surrogate
 COPY macbf macbf
-RUN sh scripts/install.sh /opt/venv llm \
+RUN sh scripts/install.sh /opt/venv llm,serve \
  && useradd --create-home --uid 10001 --shell /usr/sbin/nologin oracle \
- && mkdir -p /data/cache && chown -R oracle:oracle /data
+ && mkdir -p /data/cache /models && chown -R oracle:oracle /data /models
 
 USER oracle
-VOLUME ["/data/cache"]
+VOLUME ["/data/cache", "/models"]
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=10s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"]
 CMD ["python", "-m", "oracle_service", "--host", "0.0.0.0", "--port", "8000"]
 
-# The trainer: the oracle image plus torch, SB3, highway-env. torch==2.13.0 from PyPI is a CUDA
+# The trainer: the oracle image plus torch, SB3, highway-env, and the surrogate's tools
+# (dataset, fit, refit) and MACBF. torch==2.13.0 from PyPI is a CUDA
 # build of several GB; to get the CPU build, pass your CPU wheel index:
 #   docker build --target trainer --build-arg PIP_EXTRA_INDEX_URL=<cpu wheel index> .
 FROM oracle AS trainer
@@ -38,7 +40,7 @@ ENV PIP_EXTRA_INDEX_URL=${PIP_EXTRA_INDEX_URL} \
     SDL_VIDEODRIVER=dummy \
     MPLBACKEND=Agg
 USER root
-RUN sh scripts/install.sh /opt/venv llm,trainer \
+RUN sh scripts/install.sh /opt/venv llm,trainer,surrogate,macbf \
  && mkdir -p /runs && chown -R oracle:oracle /runs
 USER oracle
 VOLUME ["/runs"]

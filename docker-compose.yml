@@ -2,6 +2,10 @@
 # docker compose up --scale trainer=4          → four DQN trainers sharing that oracle (and budget)
 # Keys and settings are passed through from your shell when set (see README "Settings");
 # TRAIN_ARGS are the trainers' `python -m trainer.train` options.
+# The surrogate: models live in the `models` volume (the oracle reads, trainers write), e.g.
+#   docker compose run --rm trainer python -m surrogate.refit --distill /data/cache \
+#     --out /models/v2.joblib --oracle-url http://oracle:8000 --admin-key "$ORACLE_ADMIN_KEY"
+# and ORACLE_SURROGATE_PATH=/models/<file> loads one at start.
 services:
   oracle:
     build:
@@ -37,6 +41,7 @@ services:
       - OPENAI_BASE_URL
     volumes:
       - oracle-cache:/data/cache
+      - models:/models
     healthcheck:
       test:
         - CMD
@@ -68,7 +73,10 @@ services:
       - exec python -m trainer.train --seed random --out /runs/$$(hostname) $$TRAIN_ARGS
     volumes:
       - runs:/runs
+      - models:/models
+      - oracle-cache:/data/cache:ro  # the distillation log, for surrogate.refit
 
 volumes:
   oracle-cache:
   runs:
+  models:

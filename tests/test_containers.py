@@ -50,6 +50,7 @@ def test_oracle_service(compose_config):
     volume, path = oracle["volumes"][0].split(":")[:2]
     assert (volume, path) == ("oracle-cache", "/data/cache")
     assert "oracle-cache" in compose_config["volumes"]  # a named volume, kept across restarts
+    assert any(v.startswith("models:/models") for v in oracle["volumes"])  # surrogate models
     assert "/health" in " ".join(oracle["healthcheck"]["test"])
 
 
@@ -93,4 +94,9 @@ def test_trainer_service_scales_against_the_oracle(compose_config):
     assert any(v.startswith("runs:/runs") for v in trainer["volumes"])
     dockerfile = (ROOT / "Dockerfile").read_text()
     assert re.search(r"^FROM oracle AS trainer$", dockerfile, re.M)
-    assert "scripts/install.sh /opt/venv llm,trainer" in dockerfile
+    assert "scripts/install.sh /opt/venv llm,trainer,surrogate,macbf" in dockerfile
+    # The oracle image serves surrogate models without the training stack.
+    assert "scripts/install.sh /opt/venv llm,serve" in dockerfile
+    volumes = trainer["volumes"]
+    assert any(v.startswith("models:/models") for v in volumes)
+    assert any(v.startswith("oracle-cache:/data/cache") and v.endswith(":ro") for v in volumes)
