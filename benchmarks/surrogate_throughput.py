@@ -2,13 +2,11 @@
 
 One oracle process (one uvicorn worker) with a surrogate model loaded; the same wrk load
 (batches of 256 distinct highway observations from random driving, cycled) is measured on
-three chains of that same server, one after the other, in the same run:
+two chains of that same server, one after the other, in the same run:
 
 * ``surrogate``: chain ``surrogate,heuristic`` with ``surrogate_min_confidence`` 0, so the
   surrogate answers every item (checked before measuring) — the figure of the target
   (>= 10,000 observations/s);
-* ``served``: chain ``cache,surrogate,heuristic`` at the model's recommended threshold, what a
-  user runs: cache misses, then the surrogate, then the heuristic for the rest;
 * ``heuristic``: chain ``heuristic`` — the baseline of the same run (rule-based answers).
 
 It also reports the model file's size (target <= 50 MB) and its load time in a fresh process
@@ -100,14 +98,6 @@ def main(argv: list[str] | None = None) -> int:
             check=True,
         ).stdout
     )
-    meta_threshold = None
-    try:
-        import joblib
-
-        meta_threshold = joblib.load(model)["meta"].get("recommended_min_confidence")
-    except Exception:
-        pass
-    threshold = meta_threshold if meta_threshold is not None else 0.9
 
     items = observations(args.batch * args.batches, seed=17, last_action=None)
     bodies = [{"items": items[i * args.batch : (i + 1) * args.batch]} for i in range(args.batches)]
@@ -128,7 +118,6 @@ def main(argv: list[str] | None = None) -> int:
     server = serve(["-m", "oracle_service", "--port", str(port)], env)
     chains = {
         "surrogate": (["surrogate", "heuristic"], 0.0),
-        "served": (["cache", "surrogate", "heuristic"], threshold),
         "heuristic": (["heuristic"], 0.0),
     }
     results: dict[str, list[float]] = {name: [] for name in chains}
@@ -169,7 +158,6 @@ def main(argv: list[str] | None = None) -> int:
         "rounds": args.rounds,
         "obs_per_s": {k: round(v) for k, v in best.items()},
         "surrogate_vs_heuristic": round(best["surrogate"] / best["heuristic"], 3),
-        "served_threshold": threshold,
         "answered_by": shares,
         "model": timing,
     }

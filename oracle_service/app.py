@@ -8,6 +8,7 @@ to status codes here and nowhere else.
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import math
@@ -159,6 +160,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 "ready" if status.available else "UNAVAILABLE",
                 status.detail,
             )
+        # Everything built so far lives as long as the service: keep it out of the garbage
+        # collector's full passes, which otherwise walk it again and again under load.
+        gc.collect()
+        gc.freeze()
         try:
             yield
         finally:

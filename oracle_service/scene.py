@@ -29,6 +29,9 @@ from oracle_service.schemas import Observation, lane_of_y
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
 CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
 INF = math.inf
+# Built with tuple.__new__ directly: a NamedTuple's own __new__ is a Python function whose call
+# was a tenth of a batch request's time here.
+_new = tuple.__new__
 
 
 class Vehicle(NamedTuple):
@@ -68,9 +71,10 @@ class Gap(NamedTuple):
     ttc: float  # [s] time to collision at constant speeds; inf when not closing
 
 
-@dataclass(frozen=True, slots=True)
-class LaneView:
-    index: int
+class LaneView(NamedTuple):
+    """One lane as the ego sees it."""
+
+    index: int  # type: ignore[assignment]
     leader: Gap | None
     follower: Gap | None
     ahead: int  # number of observed vehicles ahead in this lane
@@ -113,13 +117,7 @@ def _gap(vehicle: Vehicle, ego_speed: float, ahead: bool) -> Gap:
     closing = -vehicle.dvx if ahead else vehicle.dvx
     headway = gap / behind_speed if behind_speed > 1e-6 else INF
     ttc = max(gap, 0.0) / closing if closing > 1e-6 else INF
-    return Gap(
-        row=vehicle.row,
-        gap=gap,
-        relative_speed=vehicle.dvx,
-        time_headway=max(headway, 0.0),
-        ttc=ttc,
-    )
+    return _new(Gap, (vehicle.row, gap, vehicle.dvx, max(headway, 0.0), ttc))
 
 
 def _cpa(dx: float, dy: float, dvx: float, dvy: float) -> tuple[float, float]:
@@ -168,17 +166,20 @@ def analyse(obs: Observation) -> Scene:
             lane = min(max(lane_of_y(ego_y + y), 0), lanes_count - 1)
         speed = math.hypot(ego_vx + vx, ego_vy + vy)
         if highway:
-            vehicles.append(Vehicle(i, lane, x, y, vx, vy, speed))
+            vehicles.append(_new(Vehicle, (i, lane, x, y, vx, vy, speed)))
         else:  # rotate the relative state into the ego frame
             vehicles.append(
-                Vehicle(
-                    i,
-                    lane,
-                    x * cos_h + y * sin_h,
-                    -x * sin_h + y * cos_h,
-                    vx * cos_h + vy * sin_h,
-                    -vx * sin_h + vy * cos_h,
-                    speed,
+                _new(
+                    Vehicle,
+                    (
+                        i,
+                        lane,
+                        x * cos_h + y * sin_h,
+                        -x * sin_h + y * cos_h,
+                        vx * cos_h + vy * sin_h,
+                        -vx * sin_h + vy * cos_h,
+                        speed,
+                    ),
                 )
             )
 
@@ -203,12 +204,15 @@ def analyse(obs: Observation) -> Scene:
     for lane in range(lanes_count):
         leader, follower = leaders[lane], followers[lane]
         views.append(
-            LaneView(
-                index=lane,
-                leader=_gap(leader, ego_speed, ahead=True) if leader else None,
-                follower=_gap(follower, ego_speed, ahead=False) if follower else None,
-                ahead=ahead[lane],
-                behind=behind[lane],
+            _new(
+                LaneView,
+                (
+                    lane,
+                    _gap(leader, ego_speed, ahead=True) if leader else None,
+                    _gap(follower, ego_speed, ahead=False) if follower else None,
+                    ahead[lane],
+                    behind[lane],
+                ),
             )
         )
 

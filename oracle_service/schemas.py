@@ -57,6 +57,8 @@ def lane_of_y(y: float) -> int:
     return math.floor(y / LANE_WIDTH + 0.5)
 
 
+_PRESENCE = frozenset((0.0, 1.0))
+
 Row = Annotated[
     list[Annotated[float, Field(allow_inf_nan=False, ge=-MAX_ABS_VALUE, le=MAX_ABS_VALUE)]],
     Field(min_length=ROW_WIDTH, max_length=ROW_WIDTH),
@@ -97,10 +99,10 @@ class Observation(BaseModel):
     @field_validator("kinematics")
     @classmethod
     def _check_rows(cls, rows: list[list[float]]) -> list[list[float]]:
-        for i, row in enumerate(rows):
-            presence = row[0]
-            if presence != 1.0 and presence != 0.0:
-                raise ValueError(f"row {i}: presence must be 0 or 1, got {presence!r}")
+        if not {row[0] for row in rows} <= _PRESENCE:  # one set, not a Python loop per row
+            for i, row in enumerate(rows):
+                if row[0] not in _PRESENCE:
+                    raise ValueError(f"row {i}: presence must be 0 or 1, got {row[0]!r}")
         if rows[0][0] != 1.0:
             raise ValueError("row 0 is the ego vehicle and must have presence 1")
         return rows
@@ -148,12 +150,18 @@ class Observation(BaseModel):
         stated = list(self.vehicle_lanes) if self.vehicle_lanes is not None else None
         if stated is None and self.ego_lane is not None:
             stated = [self.ego_lane] + [-1] * (len(rows) - 1)
+        top = (lanes - 1) * LANE_WIDTH + half
         for i, row in enumerate(rows):
             if row[0] != 1.0:
                 continue
             y = row[2] if i == 0 else ego_y + row[2]
+            ok_y = -half <= y <= top
+            if ok_y and (
+                stated is None or stated[i] < 0 or abs(y - stated[i] * LANE_WIDTH) <= half
+            ):
+                continue  # the common case: no message to build
             what = "ego" if i == 0 else f"row {i}"
-            if not -half <= y <= (lanes - 1) * LANE_WIDTH + half:
+            if not ok_y:
                 raise ValueError(
                     f"kinematics: {what} at y = {y:g} m is off a {lanes}-lane road "
                     f"(lane centres at 0..{(lanes - 1) * LANE_WIDTH:g} m, {LANE_WIDTH:g} m apart)"

@@ -209,7 +209,16 @@ def coverage_table(
 
 
 def pick_threshold(rows: list[dict[str, float]]) -> float | None:
-    """The lowest threshold whose agreement reaches the target (most answers at that quality)."""
+    """The highest threshold that still answers ``TARGET_COVERAGE`` of the held-out requests
+    with ``TARGET_AGREEMENT``: the most agreement the coverage target allows. When no threshold
+    meets both, the lowest one that reaches the agreement (fewer answers, but right ones)."""
+    both = [
+        r["threshold"]
+        for r in rows
+        if r["answered"] >= TARGET_COVERAGE and r["agreement"] >= TARGET_AGREEMENT
+    ]
+    if both:
+        return max(both)
     for row in rows:
         if row["agreement"] >= TARGET_AGREEMENT:
             return row["threshold"]
@@ -413,8 +422,10 @@ def write_report(
             ],
             "",
             (
-                f"Recommended `surrogate_min_confidence`: **{threshold:.2f}** (the lowest "
-                f"threshold with ≥ {100 * TARGET_AGREEMENT:.0f}% agreement)."
+                f"Recommended `surrogate_min_confidence`: **{threshold:.2f}** (the highest "
+                f"threshold answering ≥ {100 * TARGET_COVERAGE:.0f}% with ≥ "
+                f"{100 * TARGET_AGREEMENT:.0f}% agreement, else the lowest reaching that "
+                "agreement)."
                 if threshold is not None
                 else f"No threshold reaches {100 * TARGET_AGREEMENT:.0f}% agreement."
             ),

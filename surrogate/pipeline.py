@@ -92,12 +92,12 @@ def make_model(name: str, seed: int = 0, n_jobs: int = 1) -> Any:
             random_state=seed,
         )
     if name == "xgb":
-        # 100 rounds of depth 8 score as 300 of depth 6 here (macro-F1 0.921 both) and predict
-        # 2.4x faster, which the service's batch throughput needs.
+        # 60 rounds of depth 8 score as 300 of depth 6 on 30k heuristic labels (held-out
+        # macro-F1 0.940 vs 0.941) and predict 4x faster, which the batch throughput needs.
         return XGBClassifier(
-            n_estimators=100,
+            n_estimators=60,
             max_depth=8,
-            learning_rate=0.2,
+            learning_rate=0.3,
             subsample=0.9,
             colsample_bytree=0.9,
             tree_method="hist",

@@ -246,8 +246,10 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
         if "macro-F1" in line and "fits:" not in line:
             print("   ", line.strip())
     print(f"  fitted in {time.perf_counter() - started:.0f} s")
-    meta = json.loads((report / "coverage.json").read_text())
-    threshold = next((r["threshold"] for r in meta if r["agreement"] >= 0.97), 0.9)
+    import joblib  # the recommendation saved with the model (see surrogate.fit)
+
+    recommended = joblib.load(model)["meta"].get("recommended_min_confidence")
+    threshold = recommended if recommended is not None else 0.9
     with OracleClient(url, admin_key=ADMIN_KEY, timeout=30.0) as client:
         state = client.set_backend(
             ["cache", "surrogate", "heuristic"],
