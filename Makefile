@@ -6,13 +6,13 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test lint bench bench-heuristic bench-recommend bench-llm bench-train compose-tool clean help
+.PHONY: demo test lint bench bench-heuristic bench-recommend bench-llm bench-train bench-surrogate bench-macbf compose-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
 	@echo "make test   - run the whole test suite"
 	@echo "make lint   - ruff and mypy"
-	@echo "make bench  - every benchmark of benchmarks/ (about 30 min; figures go to BENCHMARKS.md)"
+	@echo "make bench  - every benchmark of benchmarks/ (about 45 min; figures go to BENCHMARKS.md)"
 
 $(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
@@ -41,7 +41,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: bench-recommend bench-llm bench-train bench-heuristic
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf
 
 bench-heuristic: $(STAMP)
 	$(BIN)/python -m benchmarks.heuristic_driver
@@ -55,6 +55,13 @@ bench-llm: $(STAMP)
 
 bench-train: $(STAMP)
 	$(BIN)/python -m benchmarks.training_throughput
+
+bench-surrogate: $(STAMP)
+	@command -v wrk >/dev/null 2>&1 || apt-get install -y -qq wrk >/dev/null 2>&1 || true
+	$(BIN)/python -m benchmarks.surrogate_throughput
+
+bench-macbf: $(STAMP)
+	$(BIN)/python -m benchmarks.macbf_bench
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache demo-output
