@@ -13,6 +13,7 @@ here) through the prefetching ``/recommend/batch`` wrapper. Configurations alter
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
 import subprocess
@@ -65,6 +66,8 @@ def overhead(url: str, steps: int, seed: int = 0) -> dict[str, float]:
             venv = DummyVecEnv([make_env])
         venv.seed(seed)
         venv.reset()
+        gc.collect()
+        gc.freeze()  # as trainer.train does before learning
         start = time.perf_counter()
         for a in actions:
             venv.step(np.array([a]))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import logging
 import os
@@ -388,6 +389,10 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
     remaining = config.timesteps - model.num_timesteps
     callbacks = CallbackList([_checkpoint_callback(config), _progress_callback(config)])
     final = out / "model.zip"
+    # Everything built so far (env, networks, buffer, client) lives for the whole run: keep it
+    # out of the garbage collector's full passes, which otherwise walk it again and again.
+    gc.collect()
+    gc.freeze()
     try:
         if remaining > 0:
             model.learn(
