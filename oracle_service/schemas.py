@@ -271,6 +271,13 @@ class BackendState(BackendConfig):
     links: dict[str, LinkStatus] = Field(description="every known link and whether it can answer")
 
 
+class ErrorDetail(BaseModel):
+    """An error answer: ``detail`` is a message, or for 422 one entry per problem (FastAPI's
+    ``{"type", "loc", "msg", "input"}``)."""
+
+    detail: str | list[dict[str, Any]]
+
+
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str

@@ -8,12 +8,22 @@ from fastapi import APIRouter, Request, Response
 
 from oracle_service.chain import AnswerChain
 from oracle_service.routers._body import body_schema, read_body
-from oracle_service.schemas import BatchRequest, BatchResponse, Observation, Recommendation
+from oracle_service.schemas import (
+    BatchRequest,
+    BatchResponse,
+    ErrorDetail,
+    Observation,
+    Recommendation,
+)
 
 router = APIRouter(tags=["recommend"])
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     413: {"description": "body or batch over its limit"},
+    422: {
+        "description": "malformed observation: each problem with its field and reason",
+        "model": ErrorDetail,
+    },
     503: {"description": "no link of the answer chain could answer (see Retry-After)"},
 }
 
