@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test lint bench bench-heuristic bench-recommend bench-llm bench-train bench-surrogate bench-macbf compose-tool clean help
+.PHONY: demo test fuzz lint bench bench-heuristic bench-recommend bench-llm bench-train bench-surrogate bench-macbf compose-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
@@ -32,6 +32,10 @@ compose-tool:
 
 test: $(STAMP) compose-tool
 	$(BIN)/python -m pytest
+
+# The schema fuzzing of tests/test_fuzz.py with 500 examples per operation (CI runs 25).
+fuzz: $(STAMP)
+	FUZZ_EXAMPLES=500 $(BIN)/python -m pytest tests/test_fuzz.py -v
 
 demo: $(STAMP)
 	$(BIN)/python -m trainer.demo

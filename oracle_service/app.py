@@ -39,7 +39,7 @@ from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.routers import backend, budget, health, label, prompt, recommend
-from oracle_service.schemas import BatchTooLarge
+from oracle_service.schemas import BatchTooLarge, ErrorDetail
 from oracle_service.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)
@@ -178,6 +178,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="highway-env observations → the action a careful human driver would take",
         lifespan=lifespan,
+        # What any route may answer before its own code runs (declared so that clients and
+        # schema-driven fuzzers know them).
+        responses={
+            400: {"description": "the body is not JSON text (not UTF-8)", "model": ErrorDetail},
+            413: {"description": "body over ORACLE_MAX_BODY_BYTES", "model": ErrorDetail},
+        },
     )
     app.state.settings = settings
     app.state.metrics = metrics
@@ -189,7 +195,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics=metrics,
         api_key=settings.api_key.get_secret_value() if settings.api_key else None,
     )
-    _declare_api_key(app)
+    if settings.api_key is not None:  # the schema says what this instance enforces
+        _declare_api_key(app)
 
     @app.exception_handler(BackendUnavailable)
     async def _unavailable(request: Request, exc: BackendUnavailable) -> JSONResponse:
@@ -245,10 +252,20 @@ def _declare_api_key(app: FastAPI) -> None:
         schema = default_openapi()
         schemes = schema.setdefault("components", {}).setdefault("securitySchemes", {})
         schemes["ApiKey"] = {"type": "apiKey", "in": "header", "name": "X-API-Key"}
+        error_ref = {"$ref": "#/components/schemas/ErrorDetail"}
         for path, operations in schema.get("paths", {}).items():
             if path in OPEN_PATHS:
                 continue
             for operation in operations.values():
+                responses = operation.setdefault("responses", {})
+                for status, why in (("401", "no X-API-Key"), ("403", "wrong X-API-Key")):
+                    responses.setdefault(
+                        status,
+                        {
+                            "description": why,
+                            "content": {"application/json": {"schema": error_ref}},
+                        },
+                    )
                 requirements = operation.setdefault("security", [])
                 if not requirements:
                     requirements.append({"ApiKey": []})

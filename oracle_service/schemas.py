@@ -319,8 +319,9 @@ class BudgetUpdate(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    limit_usd: float | None = Field(default=None, ge=0.0)
-    limit_calls: int | None = Field(default=None, ge=0)
+    # Bounded so that they fit the ledger's SQLite columns (a fuzzer's 10**37 calls was a 500).
+    limit_usd: float | None = Field(default=None, ge=0.0, le=1e12, allow_inf_nan=False)
+    limit_calls: int | None = Field(default=None, ge=0, le=10**15)
     reset: bool = Field(default=False, description="zero the spend, calls and token counters")
 
 

@@ -66,10 +66,16 @@ class Settings(BaseSettings):
         default=None, validation_alias=AliasChoices("ANTHROPIC_BASE_URL", "anthropic_base_url")
     )
     budget_usd: float | None = Field(
-        default=None, ge=0.0, validation_alias=AliasChoices("ORACLE_BUDGET_USD", "budget_usd")
+        default=None,
+        ge=0.0,
+        le=1e12,
+        validation_alias=AliasChoices("ORACLE_BUDGET_USD", "budget_usd"),
     )
     budget_calls: int | None = Field(
-        default=None, ge=0, validation_alias=AliasChoices("ORACLE_BUDGET_CALLS", "budget_calls")
+        default=None,
+        ge=0,
+        le=10**15,
+        validation_alias=AliasChoices("ORACLE_BUDGET_CALLS", "budget_calls"),
     )
     llm_concurrency: int = Field(
         default=8,

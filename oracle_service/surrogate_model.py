@@ -169,7 +169,11 @@ def load(path: Path | str) -> SurrogateModel:
     """Load and check a model file, or raise :class:`ModelRefused` saying why not."""
     start = time.perf_counter()
     path = Path(path)
-    if not path.is_file():
+    try:
+        exists = path.is_file()
+    except OSError as exc:  # a name too long for the file system, a permission error, ...
+        raise ModelRefused(f"the surrogate model path cannot be used: {exc}") from exc
+    if not exists:
         raise ModelRefused(f"no surrogate model file at {path}")
     try:
         payload = joblib.load(path)

@@ -72,6 +72,8 @@ def test_refused_files(tmp_path: Path) -> None:
     garbage.write_bytes(b"\x00not a pickle at all")
     with pytest.raises(ModelRefused, match="could not be loaded as a surrogate model"):
         load(garbage)
+    with pytest.raises(ModelRefused, match="path cannot be used"):
+        load(tmp_path / ("0" * 5000))  # longer than any file name (a fuzzer found the 500)
     other = tmp_path / "other.joblib"
     joblib.dump({"weights": [1, 2, 3]}, other)
     with pytest.raises(ModelRefused, match="not a surrogate model file"):
