@@ -14,7 +14,8 @@ Every LLM request goes through three steps:
 The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN IMMEDIATE``
 transactions, so any number of oracle processes on one cache directory share one budget and
 can never together reserve past it. A reservation remembers its process id; reservations of
-processes that died (SIGKILL mid-call) are released when the ledger is next opened or read.
+processes that died (SIGKILL mid-call) become uncertain spend (the calls may have been billed)
+when the ledger is next opened or read.
 """
 
 from __future__ import annotations
@@ -189,12 +190,22 @@ class BudgetLedger:
                 )
 
     def _release_orphans(self) -> int:
+        """Reservations of processes that died become uncertain spend, like a timed-out call:
+        the request may have reached the provider and been billed before the process died
+        (a SIGKILL test found such calls counted as free when they were simply dropped)."""
         with self._transaction() as db:
-            rows = db.execute("SELECT id, pid FROM reservations").fetchall()
-            dead = [rid for rid, pid in rows if pid != os.getpid() and not _alive(pid)]
-            db.executemany("DELETE FROM reservations WHERE id = ?", [(rid,) for rid in dead])
+            rows = db.execute("SELECT id, pid, usd, calls FROM reservations").fetchall()
+            dead = [r for r in rows if r[1] != os.getpid() and not _alive(r[1])]
+            db.executemany("DELETE FROM reservations WHERE id = ?", [(r[0],) for r in dead])
+            if dead:
+                db.execute(
+                    "UPDATE ledger SET uncertain_usd = uncertain_usd + ?, calls = calls + ?",
+                    (sum(r[2] for r in dead), sum(r[3] for r in dead)),
+                )
         if dead:
-            log.warning("released %d reservation(s) of processes that died", len(dead))
+            log.warning(
+                "%d reservation(s) of processes that died are now uncertain spend", len(dead)
+            )
         return len(dead)
 
     def reserve(self, usd: float, calls: int = 1) -> Reservation | None:

@@ -4,9 +4,9 @@ For one query a link
 
 1. joins the call already in flight for the same prompt id, if any (single-flight: 32
    identical concurrent observations make one LLM call);
-2. otherwise, for each attempt: reserves the call's worst case in the budget ledger (the link
-   passes with ``budget`` when it does not fit), waits for a slot among
-   ``ORACLE_LLM_CONCURRENCY``, sends the request with a timeout, settles the real cost;
+2. otherwise, for each attempt: waits for a slot among ``ORACLE_LLM_CONCURRENCY``, reserves the
+   call's worst case in the budget ledger (the link passes with ``budget`` when it does not
+   fit), sends the request with a timeout, settles the real cost;
 3. retries 429 / 529 / 5xx / timeouts with exponential backoff, honouring ``retry-after``;
 4. parses ``Final decision: <action>``; an unparsable answer is asked once more with a reminder
    of the format (a second turn of the same conversation), then the link passes;
@@ -196,36 +196,39 @@ class LLMLink(Link):
         wait = opts.backoff
         last = "no attempt"
         for attempt in range(opts.retries + 1):
-            reservation = None
-            if self.ledger is not None:
-                reservation = self.ledger.reserve(worst)
-                if reservation is None:
-                    return Pass(reason="budget", failed=True, detail="the LLM budget is spent")
-            try:
-                async with self.limiter:
+            # Reserve once a concurrency slot is held, right before the request goes out: a
+            # call waiting for a slot has cost nothing yet (and, if its process dies or it is
+            # cancelled there, it must not be counted as maybe billed).
+            async with self.limiter:
+                reservation = None
+                if self.ledger is not None:
+                    reservation = self.ledger.reserve(worst)
+                    if reservation is None:
+                        return Pass(reason="budget", failed=True, detail="the LLM budget is spent")
+                try:
                     completion = await self.request(system, messages)
-            except LLMTimeout as exc:
-                last = f"timeout: {exc}"
-                if reservation is not None:  # billed or not, we cannot know: count it against
-                    self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
-            except LLMError as exc:
-                last = f"{type(exc).__name__}: {exc}"
-                if reservation is not None:
-                    self.ledger.settle(reservation, 0.0)  # type: ignore[union-attr]
-                if not exc.retryable:
-                    log.error("%s refused the request: %s", self.name, exc)
-                    return Pass(reason="rejected", failed=True, detail=last)
-                if isinstance(exc, LLMRateLimited) and exc.retry_after is not None:
-                    wait = max(wait, min(exc.retry_after, MAX_RETRY_WAIT))
-            except BaseException:
-                if reservation is not None:  # cancelled mid-call: assume the worst
-                    self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
-                raise
-            else:
-                if reservation is not None:
-                    cost = self.price.cost(completion.usage)
-                    self.ledger.settle(reservation, cost, completion.usage)  # type: ignore[union-attr]
-                return completion
+                except LLMTimeout as exc:
+                    last = f"timeout: {exc}"
+                    if reservation is not None:  # billed or not, we cannot know: count it
+                        self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+                except LLMError as exc:
+                    last = f"{type(exc).__name__}: {exc}"
+                    if reservation is not None:
+                        self.ledger.settle(reservation, 0.0)  # type: ignore[union-attr]
+                    if not exc.retryable:
+                        log.error("%s refused the request: %s", self.name, exc)
+                        return Pass(reason="rejected", failed=True, detail=last)
+                    if isinstance(exc, LLMRateLimited) and exc.retry_after is not None:
+                        wait = max(wait, min(exc.retry_after, MAX_RETRY_WAIT))
+                except BaseException:
+                    if reservation is not None:  # cancelled mid-call: assume the worst
+                        self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+                    raise
+                else:
+                    if reservation is not None:
+                        cost = self.price.cost(completion.usage)
+                        self.ledger.settle(reservation, cost, completion.usage)  # type: ignore[union-attr]
+                    return completion
             if attempt < opts.retries:
                 log.info(
                     "%s attempt %d failed (%s); retry in %.2fs", self.name, attempt + 1, last, wait

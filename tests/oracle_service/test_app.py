@@ -246,11 +246,14 @@ def test_roundabout_request(client):
     assert missing.status_code == 422
 
 
-@pytest.mark.parametrize("problem", ["file", "readonly"])
+@pytest.mark.parametrize("problem", ["file", "readonly", "corrupt"])
 def test_unusable_cache_dir_still_serves(make_client, tmp_path, problem, caplog):
     target = tmp_path / "bad-cache"
     if problem == "file":
         target.write_text("not a directory")
+    elif problem == "corrupt":  # the cache's SQLite file overwritten with garbage
+        target.mkdir()
+        (target / "cache.db").write_bytes(b"\x00garbage, not a database" * 100)
     else:
         target.mkdir()
         target.chmod(0o500)

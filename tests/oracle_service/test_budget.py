@@ -69,18 +69,21 @@ def test_limits_persist_and_admin_changes_survive_restart(tmp_path):
     assert reset.spent_usd == 0 and reset.calls == 0 and reset.limit_usd == 7.0
 
 
-def test_reservations_of_dead_processes_are_released(tmp_path):
+def test_reservations_of_dead_processes_become_uncertain(tmp_path):
     code = (
         "import os, sys\n"
         "from oracle_service.budget import BudgetLedger\n"
         f"ledger = BudgetLedger({str(tmp_path)!r}, limit_calls=5)\n"
-        "ledger.reserve(0.0); ledger.reserve(0.0)\n"
-        "os._exit(0)  # dies holding two reservations\n"
+        "ledger.reserve(0.25); ledger.reserve(0.5)\n"
+        "os._exit(0)  # dies holding two reservations, maybe with both requests sent\n"
     )
     subprocess.run([sys.executable, "-c", code], cwd=ROOT, check=True)
     ledger = BudgetLedger(tmp_path, limit_calls=5)
-    assert ledger.state().reserved_calls == 0
-    assert ledger.state().remaining_calls == 5
+    state = ledger.state()
+    assert state.reserved_calls == 0 and state.reserved_usd == 0
+    # Not free: the worst cases stay counted, as for a call that timed out.
+    assert state.uncertain_usd == 0.75 and state.spent_usd == 0
+    assert state.calls == 2 and state.remaining_calls == 3
 
 
 def _hammer(directory: str, tries: int, queue) -> None:

@@ -1,0 +1,76 @@
+"""SIGKILL during a burst of /recommend calls (issue 7): after a restart the cache and the ledger
+are intact — what was answered is served from the cache, never asked (or paid) again."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import httpx
+import pytest
+
+from tests.conftest import distinct_observations
+from tests.fakes import FakeAnthropic
+from tests.oracle_service.test_llm import DECIDE, MODEL, fake_cost
+
+pytestmark = pytest.mark.integration
+
+
+def test_sigkill_mid_burst_keeps_cache_and_ledger(oracle_server):
+    items = distinct_observations(48)
+    answered: dict[int, dict] = {}
+    with FakeAnthropic(answer=DECIDE, latency=0.1) as fake:
+        env = {
+            "ORACLE_CHAIN": "cache,claude,heuristic",
+            "ANTHROPIC_API_KEY": "sk-test",
+            "ANTHROPIC_BASE_URL": fake.url,
+            "ORACLE_CLAUDE_MODEL": MODEL,
+            "ORACLE_LLM_CONCURRENCY": "4",
+        }
+        first = oracle_server(**env)
+
+        def ask(i: int) -> None:
+            try:
+                r = httpx.post(first.url + "/recommend", json=items[i], timeout=30)
+            except httpx.TransportError:
+                return  # cut off by the kill
+            if r.status_code == 200:
+                answered[i] = r.json()
+
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(len(items))]
+        for t in threads:
+            t.start()
+        deadline = time.monotonic() + 30
+        while fake.ok_calls < 12:  # mid-burst: some answered, most still waiting
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        first.stop(sig="kill")
+        for t in threads:
+            t.join()
+        time.sleep(0.3)  # calls the dead process left on the fake finish there
+        assert 0 < len(answered) < len(items)
+
+        second = oracle_server(**env)  # same cache directory
+        budget = httpx.get(second.url + "/budget").json()
+        # The ledger: every call the first process settled is there; calls cut off by the kill
+        # are released as uncertain (never counted as free), none is still reserved.
+        assert budget["reserved_usd"] == 0 and budget["reserved_calls"] == 0
+        assert budget["calls"] >= sum(1 for a in answered.values() if a["source"] == "claude")
+        assert budget["calls"] <= fake.calls  # never more calls than the provider received
+        # What the provider billed is covered: settled spend, plus the worst case of the calls
+        # the kill cut off (counted as uncertain, never as free).
+        billed = fake_cost(fake)
+        assert budget["spent_usd"] <= billed + 1e-12
+        assert billed <= budget["spent_usd"] + budget["uncertain_usd"] + 1e-12
+        # The cache: everything answered before the kill comes back from it, unpaid.
+        calls = fake.calls
+        for i, first_answer in answered.items():
+            again = httpx.post(second.url + "/recommend", json=items[i]).json()
+            assert again["source"] == "cache" and again["action"] == first_answer["action"]
+        assert fake.calls == calls
+        # And the rest is answered normally by the restarted service.
+        rest = [i for i in range(len(items)) if i not in answered]
+        for i in rest:
+            assert (
+                httpx.post(second.url + "/recommend", json=items[i], timeout=30).status_code == 200
+            )
