@@ -1,0 +1,67 @@
+"""The oracle stops in the middle of a training run and comes back (issue 7): training goes on,
+the missed steps are counted, nothing crashes, and shaping resumes once the oracle is back."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.conftest import ROOT, OracleProcess
+
+pytestmark = pytest.mark.integration
+
+
+def read_progress(run) -> dict:
+    try:
+        return json.loads((run / "progress.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return {}
+
+
+def test_training_rides_out_an_oracle_restart(tmp_path):
+    cache = tmp_path / "cache"
+    oracle = OracleProcess({"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-1.log").start()
+    run = tmp_path / "run"
+    trainer = subprocess.Popen(
+        [
+            sys.executable, "-m", "trainer.train", "--shaping", "oracle", "--timesteps", "900",
+            "--duration", "6", "--net-arch", "8", "--learning-starts", "20",
+            "--buffer-size", "500", "--no-progress", "--out", str(run),
+            "--oracle-url", oracle.url, "--oracle-timeout", "0.2",
+        ],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while read_progress(run).get("oracle_asked", 0) < 50:
+            assert trainer.poll() is None, trainer.communicate()[0][-3000:]
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        oracle.stop(sig="kill")  # the oracle dies mid-run
+        down = time.monotonic()
+        while time.monotonic() - down < 3.0:  # the trainer keeps stepping meanwhile
+            assert trainer.poll() is None, trainer.communicate()[0][-3000:]
+            time.sleep(0.1)
+        at_restart = read_progress(run)
+        # The same port and cache: the oracle is back.
+        back = OracleProcess({"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-2.log")
+        back.port, back.url = oracle.port, oracle.url
+        back.start()
+        try:
+            output, _ = trainer.communicate(timeout=240)
+        finally:
+            back.stop()
+    finally:
+        if trainer.poll() is None:
+            trainer.kill()
+    assert trainer.returncode == 0, output[-3000:]
+    final = read_progress(run)
+    assert final["timesteps"] == 900
+    assert at_restart["oracle_missed"] > 0  # the steps without the oracle were counted
+    assert final["oracle_asked"] > at_restart["oracle_asked"]  # shaping resumed after restart
+    assert final["oracle_asked"] + final["oracle_missed"] >= 900
+    assert (run / "model.zip").exists()
