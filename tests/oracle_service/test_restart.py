@@ -56,7 +56,9 @@ def test_sigkill_mid_burst_keeps_cache_and_ledger(oracle_server):
         # are released as uncertain (never counted as free), none is still reserved.
         assert budget["reserved_usd"] == 0 and budget["reserved_calls"] == 0
         assert budget["calls"] >= sum(1 for a in answered.values() if a["source"] == "claude")
-        assert budget["calls"] <= fake.calls  # never more calls than the provider received
+        # At most the provider's count, plus the calls that were reserved (a slot held, the
+        # request on its way) when the kill came: those count as maybe sent.
+        assert budget["calls"] <= fake.calls + 4  # 4 = ORACLE_LLM_CONCURRENCY
         # What the provider billed is covered: settled spend, plus the worst case of the calls
         # the kill cut off (counted as uncertain, never as free).
         billed = fake_cost(fake)
