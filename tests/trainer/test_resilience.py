@@ -43,8 +43,11 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
             time.sleep(0.1)
         oracle.stop(sig="kill")  # the oracle dies mid-run
         down = time.monotonic()
-        while time.monotonic() - down < 3.0:  # the trainer keeps stepping meanwhile
+        # The trainer keeps stepping meanwhile: at least 3 s, and until its progress file
+        # (written every 2 s) shows the misses.
+        while time.monotonic() - down < 3.0 or read_progress(run).get("oracle_missed", 0) == 0:
             assert trainer.poll() is None, trainer.communicate()[0][-3000:]
+            assert time.monotonic() - down < 60, "no miss counted with the oracle down"
             time.sleep(0.1)
         at_restart = read_progress(run)
         # The same port and cache: the oracle is back.
