@@ -220,7 +220,6 @@ def label_chunk(
     chunk: int,
     rows: list[dict[str, Any]],
     backend: str | None,
-    progress: tqdm[Any] | None = None,
     poll: float = 0.2,
 ) -> pd.DataFrame:
     """Label the rows of a chunk through ``/label`` jobs (reusing those already submitted)."""
@@ -237,12 +236,8 @@ def label_chunk(
         parts.set_jobs(chunk, job_ids)
     labels: list[dict[str, Any]] = []
     for job_id in job_ids:
-        seen = 0
         while True:
             status = client.label_status(job_id)
-            if progress is not None:
-                progress.update(status["done"] + status["failed"] - seen)
-                seen = status["done"] + status["failed"]
             if status["state"] != "running":
                 break
             time.sleep(poll)

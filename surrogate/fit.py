@@ -91,10 +91,10 @@ class Fit:
     split: str
     scores: dict[str, Any]
     seconds: float
-    pipeline: Any = None
-    proba: np.ndarray | None = None
-    y_true: np.ndarray | None = None
+    proba: np.ndarray  # held-out class probabilities
+    y_true: np.ndarray  # held-out teacher labels
     classes: list[int] = field(default_factory=list)
+    pipeline: Any = None
 
 
 def make_splits(
@@ -154,6 +154,7 @@ def fit_one(
     seed: int,
     n_jobs: int,
     svc_max_rows: int,
+    presets: dict[str, Preprocessing] = PRESETS,
 ) -> Fit:
     start = time.perf_counter()
     train = split.train
@@ -161,8 +162,8 @@ def fit_one(
         rng = np.random.default_rng(seed)  # random subsample keeps it to minutes
         train = np.sort(rng.choice(train, svc_max_rows, replace=False))
     y_enc, classes = encode(y[train])
-    pipeline = build_pipeline(model, features, PRESETS[preset], seed=seed, n_jobs=n_jobs)
-    if "resample" in pipeline.named_steps and PRESETS[preset].resample == "smote":
+    pipeline = build_pipeline(model, features, presets[preset], seed=seed, n_jobs=n_jobs)
+    if "resample" in pipeline.named_steps and presets[preset].resample == "smote":
         smallest = int(np.bincount(y_enc).min())
         if smallest < 2:  # SMOTE interpolates between two samples of a class at least
             from imblearn.over_sampling import RandomOverSampler
@@ -239,7 +240,6 @@ def _plt() -> Any:
 
 def plot_confusion(fit: Fit, path: Path) -> None:
     plt = _plt()
-    assert fit.proba is not None and fit.y_true is not None
     pred = np.asarray(fit.classes)[np.argmax(fit.proba, axis=1)]
     matrix = confusion_matrix(fit.y_true, pred, labels=range(len(ACTIONS)))
     fig, ax = plt.subplots(figsize=(5.2, 4.4))
@@ -293,7 +293,6 @@ def plot_tsne(
 
 def plot_reliability(fit: Fit, path: Path) -> None:
     plt = _plt()
-    assert fit.proba is not None and fit.y_true is not None
     top = fit.proba.max(axis=1)
     correct = np.asarray(fit.classes)[np.argmax(fit.proba, axis=1)] == fit.y_true
     edges = np.linspace(0.0, 1.0, 11)
@@ -331,6 +330,7 @@ def write_report(
     threshold: float | None,
     data_path: Path,
     frame: pd.DataFrame,
+    presets: dict[str, Preprocessing] = PRESETS,
 ) -> None:
     thesis = confusion_scores(THESIS_RF_CONFUSION)
     lines = [
@@ -342,7 +342,7 @@ def write_report(
         *[f"- split `{s.name}`: {s.note}" for s in splits],
         "",
         "Preprocessing presets: "
-        + "; ".join(f"`{k}` = {v.describe()}" for k, v in PRESETS.items()),
+        + "; ".join(f"`{k}` = {v.describe()}" for k, v in presets.items()),
         "",
         "| features | preprocessing | model | split | accuracy | macro-F1 | balanced acc | "
         + " | ".join(f"recall {a}" for a in ACTIONS)
@@ -540,6 +540,7 @@ def _main(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 2
+    presets = dict(PRESETS)  # the overrides apply to this run only
     for name in {name for _, name in pairs}:
         overrides: dict[str, Any] = {}
         if args.resample is not None:
@@ -547,8 +548,7 @@ def _main(args: argparse.Namespace) -> int:
         if args.pca is not None:
             overrides["pca"] = None if args.pca == "none" else float(args.pca)
         if overrides:
-            base = PRESETS[name]
-            PRESETS[name] = Preprocessing(**{**base.__dict__, **overrides})
+            presets[name] = Preprocessing(**{**presets[name].__dict__, **overrides})
     try:
         frame = sf.load(args.data)
     except (FileNotFoundError, ValueError) as exc:
@@ -586,6 +586,7 @@ def _main(args: argparse.Namespace) -> int:
             args.seed,
             args.n_jobs,
             args.svc_max_rows,
+            presets,
         )
         fits.append(fit)
         tqdm.write(
@@ -608,7 +609,6 @@ def _main(args: argparse.Namespace) -> int:
     coverage: list[dict[str, float]] = []
     threshold = None
     if served is not None:
-        assert served.proba is not None and served.y_true is not None
         coverage = coverage_table(served.proba, served.y_true, served.classes)
         threshold = pick_threshold(coverage)
     if args.report:
@@ -616,7 +616,9 @@ def _main(args: argparse.Namespace) -> int:
             plot_tsne(matrices, y, args.report / "tsne.png", args.tsne_rows, args.seed)
         if served is not None:
             plot_reliability(served, args.report / "reliability.png")
-        write_report(args.report, fits, splits, served, coverage, threshold, args.data, frame)
+        write_report(
+            args.report, fits, splits, served, coverage, threshold, args.data, frame, presets
+        )
         (args.report / "coverage.json").write_text(json.dumps(coverage, indent=1))
     if args.out:
         if served is None:
@@ -625,7 +627,7 @@ def _main(args: argparse.Namespace) -> int:
         meta = {
             "feature_set": served.features,
             "model": served.model,
-            "preprocessing": PRESETS[served.preprocessing].describe(),
+            "preprocessing": presets[served.preprocessing].describe(),
             "classes": served.classes,
             "envs": ["highway"],
             "data_sha256": surrogate_model.data_hash(
