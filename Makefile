@@ -6,13 +6,13 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test fuzz lint bench bench-heuristic bench-recommend bench-llm bench-train bench-surrogate bench-macbf compose-tool clean help
+.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-train bench-surrogate bench-macbf compose-tool wrk-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
 	@echo "make test   - run the whole test suite"
 	@echo "make lint   - ruff and mypy"
-	@echo "make bench  - every benchmark of benchmarks/ (about 45 min; figures go to BENCHMARKS.md)"
+	@echo "make bench  - every benchmark of benchmarks/ (about 2 h), then their figures into BENCHMARKS.md"
 
 $(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
@@ -45,23 +45,36 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
 
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf
+# Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
+# the summary table at the top of BENCHMARKS.md.
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls
+	$(MAKE) bench-summary
+
+bench-summary: $(STAMP)
+	$(BIN)/python -m benchmarks.summary
 
 bench-heuristic: $(STAMP)
-	$(BIN)/python -m benchmarks.heuristic_driver
+	$(BIN)/python -m benchmarks.heuristic_driver --episodes 50 --env both --seed0 0
+	$(BIN)/python -m benchmarks.heuristic_driver --episodes 50 --env both --seed0 1000
 
-bench-recommend: $(STAMP)
+# wrk (Debian's package) drives the HTTP throughput benchmarks.
+wrk-tool:
 	@command -v wrk >/dev/null 2>&1 || apt-get install -y -qq wrk >/dev/null 2>&1 || true
+
+bench-recommend: $(STAMP) wrk-tool
 	$(BIN)/python -m benchmarks.recommend_throughput
 
 bench-llm: $(STAMP)
 	$(BIN)/python -m benchmarks.llm_budget
 
+# About 70 min: 100,000 DQN steps against a fake Claude answering after 1.5 s.
+bench-calls: $(STAMP)
+	$(BIN)/python -m benchmarks.llm_calls
+
 bench-train: $(STAMP)
 	$(BIN)/python -m benchmarks.training_throughput
 
-bench-surrogate: $(STAMP)
-	@command -v wrk >/dev/null 2>&1 || apt-get install -y -qq wrk >/dev/null 2>&1 || true
+bench-surrogate: $(STAMP) wrk-tool
 	$(BIN)/python -m benchmarks.surrogate_throughput
 
 bench-macbf: $(STAMP)

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
-import socket
+import json
+import os
+import platform
+import shlex
+import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import httpx
 
+from trainer.oracle_process import free_port
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["free_port", "observations", "save_result", "wait_ready"]
 
 
 def wait_ready(url: str, timeout: float = 30.0) -> float:
@@ -54,3 +57,44 @@ def observations(
             env.reset()
     env.close()
     return out
+
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def machine() -> str:
+    """``"<cpu model>, <n> cores, <arch>"`` of this box."""
+    model = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} cores, {platform.machine()}"
+
+
+def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None = None) -> Path:
+    """Write ``report`` with when, where and how it was measured to ``benchmarks/results/<name>
+    .json`` (what ``python -m benchmarks.summary`` puts into BENCHMARKS.md), and to
+    ``extra_path`` too when given."""
+    payload = {
+        **report,
+        "_meta": {
+            "benchmark": name,
+            "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+            "machine": machine(),
+            "python": platform.python_version(),
+            "command": " ".join(
+                ["python -m", f"benchmarks.{name.split('-')[0]}", *map(shlex.quote, sys.argv[1:])]
+            ),
+        },
+    }
+    text = json.dumps(payload, indent=2) + "\n"
+    RESULTS.mkdir(exist_ok=True)
+    path = RESULTS / f"{name}.json"
+    path.write_text(text)
+    if extra_path is not None:
+        Path(extra_path).write_text(text)
+    return path

@@ -16,7 +16,6 @@ consecutive decisions while it stays on the same road segment), episodes and wal
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import random
 import sys
@@ -29,6 +28,7 @@ import gymnasium as gym
 import highway_env
 import numpy as np
 
+from benchmarks._util import save_result
 from oracle_service.heuristic import decide
 from oracle_service.scene import Scene, analyse
 from oracle_service.schemas import Action, Observation
@@ -242,17 +242,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"Seeds {args.seed0}..{args.seed0 + args.episodes - 1}; success = no collision.")
     print(format_table(summaries))
-    if args.json:
-        payload = {
-            "seed0": args.seed0,
-            "episodes": args.episodes,
-            "lane_change_count": "ego lane_index change between decisions, same road segment",
-            "python": platform.python_version(),
-            "highway_env": getattr(highway_env, "__version__", "unknown"),
-            "results": [asdict(s) for s in summaries],
-        }
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(payload, f, indent=2)
+    payload = {
+        "seed0": args.seed0,
+        "episodes": args.episodes,
+        "lane_change_count": "ego lane_index change between decisions, same road segment",
+        "python": platform.python_version(),
+        "highway_env": getattr(highway_env, "__version__", "unknown"),
+        "results": [asdict(s) for s in summaries],
+    }
+    save_result(f"heuristic_driver-{args.env}-{args.seed0}", payload, args.json)
     return 0
 
 

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -30,10 +29,11 @@ from typing import Any
 
 import httpx
 
-from benchmarks._util import free_port, observations, wait_ready
+from benchmarks._util import free_port, observations, save_result, wait_ready
 from oracle_service.budget import Usage
 from oracle_service.pricing import price_for
 from tests.fakes import FakeAnthropic
+from trainer.oracle_process import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 MODEL = "claude-sonnet-5-5"
@@ -66,22 +66,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     with fake:
         port = free_port()
-        env = {
-            **os.environ,
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ORACLE_CACHE_DIR": str(cache_dir),
-            "ANTHROPIC_API_KEY": "sk-bench",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LLM_CONCURRENCY": str(args.concurrency),
-            "ORACLE_LLM_RETRIES": "5",
-        }
-        server = subprocess.Popen(
-            [sys.executable, "-m", "oracle_service", "--port", str(port)],
-            cwd=ROOT,
-            env=env,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
+        server = spawn(
+            port,
+            cache_dir,
+            subprocess.DEVNULL,
+            "cache,claude,heuristic",
+            ANTHROPIC_API_KEY="sk-bench",
+            ANTHROPIC_BASE_URL=fake.url,
+            ORACLE_CLAUDE_MODEL=MODEL,
+            ORACLE_LLM_CONCURRENCY=str(args.concurrency),
+            ORACLE_LLM_RETRIES="5",
         )
         url = f"http://127.0.0.1:{port}"
         try:
@@ -165,8 +159,7 @@ def main(argv: list[str] | None = None) -> int:
         f" (${budget['spent_usd']:.4f} vs ${fake_cost:.4f}); p50 {report['p50_s']} s,"
         f" p99 {report['p99_s']} s"
     )
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+    save_result("llm_budget", report, args.json)
     return 0 if same and not errors else 1
 
 

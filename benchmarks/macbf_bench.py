@@ -22,6 +22,7 @@ from pathlib import Path
 
 import torch
 
+from benchmarks._util import save_result
 from macbf import core, evaluate, train
 from macbf.config import EvalConfig, TrainConfig
 
@@ -79,14 +80,22 @@ def main() -> None:
     )
     print(f"\n## evaluation time, random scenario, {args.agents} agents x 50 steps\n")
     print("| controller | seconds | safety ratio |\n|---|---|---|")
-    for controller, (sec, safety) in eval_time(cfg, cbf, policy, args.agents, args.rounds).items():
+    timing = eval_time(cfg, cbf, policy, args.agents, args.rounds)
+    for controller, (sec, safety) in timing.items():
         print(f"| {controller} | {sec:.1f} | {safety:.4f} |")
+    report: dict[str, object] = {
+        "agents": args.agents,
+        "steps": 50,
+        "threads": args.threads,
+        "eval": {c: {"seconds": sec, "safety": safety} for c, (sec, safety) in timing.items()},
+    }
     rate, length = train_throughput(args.train_updates, args.threads, args.checkpoint)
     print(
         f"\n## training throughput, 32 agents, continued from the checkpoint: {rate:.1f} "
         f"updates/s, mean rollout {length:.0f} steps "
         f"({1000 / rate:.0f} ms/update; 70000 updates = {70000 / rate / 3600:.1f} h)"
     )
+    report["train_updates_per_s"] = rate
     if not args.no_table:
         table_cfg = EvalConfig(
             checkpoint=args.checkpoint,
@@ -102,6 +111,8 @@ def main() -> None:
         Path(tempfile.gettempdir(), "macbf_bench_table.md").write_text(
             evaluate.markdown_table(rows)
         )
+        report["table"] = evaluate.markdown_table(rows)
+    save_result("macbf_bench", report)
 
 
 if __name__ == "__main__":

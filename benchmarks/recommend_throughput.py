@@ -32,7 +32,7 @@ from pathlib import Path
 
 import httpx
 
-from benchmarks._util import free_port, observations, wait_ready
+from benchmarks._util import free_port, observations, save_result, wait_ready
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -169,8 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         f" x trivial endpoint ({best['trivial']:.0f} req/s; target >= 0.70);"
         f" start-up to /ready {startup_total:.2f} s (target < 2 s)"
     )
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+    save_result("recommend_throughput", report, args.json)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 

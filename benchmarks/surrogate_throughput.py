@@ -31,7 +31,7 @@ from pathlib import Path
 
 import httpx
 
-from benchmarks._util import free_port, observations, wait_ready
+from benchmarks._util import free_port, observations, save_result, wait_ready
 from benchmarks.recommend_throughput import serve, wrk
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -169,8 +169,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(target <= 50), load {timing['first_load_s']:.2f} s + {timing['import_s']:.2f} s of "
         f"imports in a fresh process, reload {timing['reload_s']:.2f} s (target <= 1 s)."
     )
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+    save_result("surrogate_throughput", report, args.json)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 

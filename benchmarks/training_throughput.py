@@ -22,7 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks._util import free_port, wait_ready
+from benchmarks._util import free_port, save_result, wait_ready
+from trainer.oracle_process import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -100,11 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench-train-"))
     port = free_port()
     url = f"http://127.0.0.1:{port}"
-    env = {**os.environ, "ORACLE_CHAIN": "cache,heuristic", "ORACLE_CACHE_DIR": str(work / "cache")}
-    oracle = subprocess.Popen(
-        [sys.executable, "-m", "oracle_service", "--port", str(port)],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
+    oracle = spawn(port, work / "cache", subprocess.DEVNULL, "cache,heuristic")
     try:
         wait_ready(url)
         if args.overhead:
@@ -144,8 +141,8 @@ def main(argv: list[str] | None = None) -> int:
         f"2 envs / 1: {report['two_envs_over_one_unshaped']} unshaped, "
         f"{report['two_envs_over_one_shaped']} shaped — target >= 1.6"
     )
-    if args.json:
-        args.json.write_text(json.dumps(report, indent=2))
+    name = "training_throughput" + (f"-{args.only}env" if args.only else "")
+    save_result(name, report, args.json)
     return 0
 
 

@@ -10,6 +10,10 @@ cache whose answers are worth keeping (an LLM, or the heuristic), preferring one
 available. Every teacher answer is stored under ``prompt_id(model, prompt)`` of the model that
 gave it, so a fallback answer (say the heuristic's while the LLM's budget is spent) is never
 served later as if the LLM had said it.
+
+Last resort. When every link passes, a link that passed with a ``tentative`` answer (the
+surrogate below its threshold) answers after all, flagged ``fallback``: a guess the model was
+not sure of is worth more to a trainer than no answer. Without one the request fails (503).
 """
 
 from __future__ import annotations
@@ -155,6 +159,7 @@ class AnswerChain:
         query = self._query(observation, config, self.teacher_model(config))
         fallback = False
         reasons: list[str] = []
+        tentative: tuple[str, Answer] | None = None
         for name in config.chain:
             link = self.links[name]
             try:
@@ -165,8 +170,13 @@ class AnswerChain:
             self._record(name, result, reasons)
             if isinstance(result, Pass):
                 fallback = fallback or result.failed
+                if tentative is None and result.tentative is not None:
+                    tentative = (name, result.tentative)
                 continue
             return self._settle(name, link, query, result, fallback, start)
+        if tentative is not None:
+            name, answer = tentative
+            return self._settle(name, self.links[name], query, answer, True, start)
         raise self._unavailable(config, reasons)
 
     async def recommend_many(self, observations: list[Observation]) -> list[Recommendation]:
@@ -181,6 +191,7 @@ class AnswerChain:
         out: list[Recommendation | None] = [None] * len(queries)
         fallback = [False] * len(queries)
         reasons: list[list[str]] = [[] for _ in queries]
+        tentative: list[tuple[str, Answer] | None] = [None] * len(queries)
         pending = list(range(len(queries)))
         for name in config.chain:
             if not pending:
@@ -197,10 +208,17 @@ class AnswerChain:
                 self._record(name, result, reasons[i])
                 if isinstance(result, Pass):
                     fallback[i] = fallback[i] or result.failed
+                    if tentative[i] is None and result.tentative is not None:
+                        tentative[i] = (name, result.tentative)
                     still.append(i)
                     continue
                 out[i] = self._settle(name, link, queries[i], result, fallback[i], start)
             pending = still
+        for i in pending:
+            guess = tentative[i]
+            if guess is not None:
+                out[i] = self._settle(guess[0], self.links[guess[0]], queries[i], guess[1], True, start)
+        pending = [i for i in pending if out[i] is None]
         if pending:
             raise self._unavailable(config, reasons[pending[0]])
         return out  # type: ignore[return-value]

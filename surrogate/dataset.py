@@ -413,7 +413,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args.out.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    from surrogate._oracle import local_oracle
+    from trainer.oracle_process import local_oracle
 
     try:
         if args.oracle_url:

@@ -134,6 +134,16 @@ class OracleClient:
         headers = {"X-Admin-Key": self._admin_key} if self._admin_key else {}
         return self._request("PUT", "/backend", json=body, headers=headers).json()
 
+    def budget(self) -> dict[str, Any]:
+        """``GET /budget``: the shared LLM budget's limits, spend and calls."""
+        return self._request("GET", "/budget").json()
+
+    def set_budget(self, **update: Any) -> dict[str, Any]:
+        """``PUT /budget`` (needs the admin key) with any of ``limit_usd``, ``limit_calls``
+        (``None``: unlimited) and ``reset``."""
+        headers = {"X-Admin-Key": self._admin_key} if self._admin_key else {}
+        return self._request("PUT", "/budget", json=update, headers=headers).json()
+
     def label(
         self, items: list[dict[str, Any]], backend: str | None = None, mode: str = "online"
     ) -> dict[str, Any]:

@@ -26,7 +26,6 @@ import os
 import re
 import secrets
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -41,6 +40,7 @@ from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from trainer.client import OracleClient
 from trainer.observation import OracleObserver
+from trainer.oracle_process import free_port, spawn, stop
 
 # The heuristic benchmark's setting (see BENCHMARKS.md): dense 4-lane traffic, target speeds
 # widened to 5…32 m/s so a careful driver can slow down behind slower traffic.
@@ -53,30 +53,11 @@ DEMO_CONFIG: dict[str, Any] = {
 }
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 ADMIN_KEY = secrets.token_hex(16)  # this demo's own oracle, for the surrogate swap
 
 
 def start_oracle(port: int, cache_dir: Path, log_path: Path) -> subprocess.Popen[bytes]:
-    env = dict(os.environ)
-    env.update(
-        ORACLE_CHAIN="cache,heuristic",
-        ORACLE_CACHE_DIR=str(cache_dir),
-        ORACLE_ADMIN_KEY=ADMIN_KEY,
-    )
-    env.pop("ORACLE_API_KEY", None)
-    log = log_path.open("wb")
-    return subprocess.Popen(
-        [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
+    return spawn(port, cache_dir, log_path.open("wb"), ORACLE_ADMIN_KEY=ADMIN_KEY)
 
 
 FRAME_EVERY = 5  # [decisions] between the frames of the picture strip
@@ -352,11 +333,7 @@ def main(argv: list[str] | None = None) -> int:
             metrics_text = client.metrics()
             after = metrics_summary(metrics_text)["answers_by_source"]
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop(proc)
 
     crashed = any(r["crashed"] for r in rows)
     mean_speed = sum(r["speed"] for r in rows) / len(rows)

@@ -45,6 +45,9 @@ class Pass:
     reason: str
     failed: bool = False
     detail: str = field(default="")
+    #: An answer the link would give but does not stand behind (the surrogate below its
+    #: threshold). The chain uses it only when every later link passes too.
+    tentative: Answer | None = None
 
 
 class Link(ABC):

@@ -1,7 +1,10 @@
 """The ``surrogate`` link: a classifier distilled from the teacher's labels, the cheap tier.
 
 It answers when the top class probability reaches the request's ``surrogate_min_confidence``
-and passes otherwise ("low confidence"), and it passes on envs its data did not cover. Its
+and passes otherwise ("low confidence"), and it passes on envs its data did not cover. A pass
+for low confidence carries the answer it would have given (``Pass.tentative``): when every later
+link passes as well (the LLM's budget spent, say), the chain answers with it, flagged
+``fallback``, instead of failing the request. Its
 answers are not the teacher's, so they are not cached (a later LLM answer for the same prompt
 would otherwise be shadowed).
 
@@ -120,6 +123,8 @@ class SurrogateLink(Link):
                 results[i] = Answer(action=Action(action), confidence=float(confidence))
             else:
                 results[i] = Pass(
-                    reason="low_confidence", detail=f"p={confidence:.2f} < {threshold:.2f}"
+                    reason="low_confidence",
+                    detail=f"p={confidence:.2f} < {threshold:.2f}",
+                    tentative=Answer(action=Action(action), confidence=float(confidence)),
                 )
         return results

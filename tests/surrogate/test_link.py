@@ -69,6 +69,33 @@ async def test_a_batch_equals_its_items_alone(
     ]
 
 
+async def test_a_low_confidence_guess_answers_when_every_later_link_passes(
+    tmp_path: Path, model_file: Path, labeled_frame: pd.DataFrame
+) -> None:
+    """``claude`` has no key here, so it passes on everything: the surrogate's own guess answers
+    the items below the threshold, flagged ``fallback``, alone and in a batch; a chain without
+    the surrogate still fails them."""
+    from oracle_service.errors import BackendUnavailable
+    from oracle_service.features import Batch
+
+    items = observations(labeled_frame, 80)
+    actions, confidence = load(model_file).predict(Batch.of(items))
+    threshold = float(sorted(confidence)[len(items) // 2])  # about half are unsure
+    chain = chain_with(tmp_path, model_file, "cache,surrogate,claude", threshold)
+    together = await chain.recommend_many(items)
+    alone = [await chain.recommend(o) for o in items]
+    for answers in (together, alone):
+        assert [a.source for a in answers] == ["surrogate"] * len(items)
+        assert [a.action for a in answers] == actions.tolist()
+        assert [a.fallback for a in answers] == [bool(c < threshold) for c in confidence]
+    assert any(a.fallback for a in together) and not all(a.fallback for a in together)
+    # Guesses are not the teacher's: nothing was cached for the LLM to be shadowed by.
+    assert chain.cache is not None and len(chain.cache) == 0
+    without = chain_with(tmp_path / "2", model_file, "cache,claude", threshold)
+    with pytest.raises(BackendUnavailable, match="claude"):
+        await without.recommend(items[0])
+
+
 async def test_passes_on_the_roundabout_and_without_a_model(
     tmp_path: Path, model_file: Path
 ) -> None:

@@ -86,3 +86,18 @@ def test_4xx_raise_at_once_with_the_detail():
 def test_negative_retries_rejected():
     with pytest.raises(ValueError, match="retries must be >= 0"):
         OracleClient(retries=-1)
+
+
+def test_budget_read_and_set_with_the_admin_key():
+    seen = []
+
+    def handler(request):
+        seen.append(request)
+        return httpx.Response(200, json={"limit_calls": 7, "calls": 3})
+
+    with client_with(handler, admin_key="adm") as oracle:
+        assert oracle.budget()["calls"] == 3
+        assert oracle.set_budget(limit_calls=7)["limit_calls"] == 7
+    assert [(r.method, r.url.path) for r in seen] == [("GET", "/budget"), ("PUT", "/budget")]
+    assert "X-Admin-Key" not in seen[0].headers and seen[1].headers["X-Admin-Key"] == "adm"
+    assert __import__("json").loads(seen[1].content) == {"limit_calls": 7}

@@ -1,4 +1,5 @@
-"""A throwaway oracle process for the command-line tools, when no ``--oracle-url`` is given."""
+"""An oracle in a child process on a free loopback port: for the demo, for the command-line tools
+when no ``--oracle-url`` is given, and for the benchmarks."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import IO
 
 from trainer.client import OracleClient
 
@@ -18,6 +20,33 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def spawn(
+    port: int, cache_dir: Path, log: IO[bytes] | int, chain: str = "cache,heuristic", **env: str
+) -> subprocess.Popen[bytes]:
+    """``python -m oracle_service`` on ``127.0.0.1:port`` with ``chain`` and ``cache_dir``, its
+    output into ``log``; ``env`` adds settings (``ORACLE_ADMIN_KEY=...``). The caller's
+    ``ORACLE_API_KEY`` is not passed on: the child answers without one."""
+    environ = dict(os.environ)
+    environ.pop("ORACLE_API_KEY", None)
+    environ.update(ORACLE_CHAIN=chain, ORACLE_CACHE_DIR=str(cache_dir), **env)
+    return subprocess.Popen(
+        [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
+        env=environ,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+
+
+def stop(process: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
+    """SIGTERM (uvicorn shuts down cleanly), then SIGKILL after ``timeout`` seconds."""
+    process.terminate()
+    try:
+        process.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        process.wait()
 
 
 @contextlib.contextmanager
@@ -33,17 +62,8 @@ def local_oracle(
             cache_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oracle-")))
         cache_dir.mkdir(parents=True, exist_ok=True)
         port = free_port()
-        environ = dict(os.environ)
-        environ.pop("ORACLE_API_KEY", None)
-        environ.update(ORACLE_CHAIN=chain, ORACLE_CACHE_DIR=str(cache_dir), **env)
         log_path = cache_dir / "oracle.log"
-        log = stack.enter_context(log_path.open("ab"))
-        process = subprocess.Popen(
-            [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
-            env=environ,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
+        process = spawn(port, cache_dir, stack.enter_context(log_path.open("ab")), chain, **env)
         url = f"http://127.0.0.1:{port}"
         try:
             with OracleClient(url) as client:
@@ -54,8 +74,4 @@ def local_oracle(
                     raise RuntimeError(f"the local oracle did not start:\n{tail}") from exc
             yield url
         finally:
-            process.terminate()
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
+            stop(process)

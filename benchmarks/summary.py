@@ -1,0 +1,298 @@
+"""Every benchmark's headline figure in one table, written into BENCHMARKS.md.
+
+Each benchmark saves its report to ``benchmarks/results/<name>.json`` with the date, the
+machine and the command (:func:`benchmarks._util.save_result`). This reads them all and
+replaces the part of BENCHMARKS.md between the ``summary`` markers with one table: the figure,
+the baseline it was measured against in the same run, the target, whether it is met, and when,
+where and how it was measured. A benchmark that has not been run yet gets a row saying so.
+
+    .venv/bin/python -m benchmarks.summary [--results benchmarks/results] [--out BENCHMARKS.md]
+
+``make bench`` runs every benchmark and then this.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from benchmarks._util import RESULTS
+
+ROOT = Path(__file__).resolve().parent.parent
+BEGIN = "<!-- summary:begin (written by `python -m benchmarks.summary`) -->"
+END = "<!-- summary:end -->"
+
+
+@dataclass(frozen=True)
+class Row:
+    figure: str
+    measured: str
+    baseline: str
+    target: str
+    met: bool | None  # None: no target, or not measured
+    source: str  # the result file's name, or "" when not run
+
+
+Figures = Callable[[dict[str, Any]], Iterator[Row]]
+
+
+def _recommend(r: dict[str, Any]) -> Iterator[Row]:
+    rps = r["req_per_s"]
+    ratio = r["ratio_vs_trivial"]
+    yield Row(
+        "`/recommend` from the cache vs a trivial FastAPI endpoint (req/s ratio)",
+        f"{ratio:.2f} ({rps['oracle']:,} req/s)",
+        f"trivial endpoint, same body: {rps['trivial']:,} req/s",
+        "≥ 0.70",
+        ratio >= 0.70,
+        "recommend_throughput",
+    )
+    startup = r["startup_process_to_ready_s"]
+    yield Row(
+        "oracle start-up, process start to `/ready` 200",
+        f"{startup:.2f} s",
+        "",
+        "< 2 s",
+        startup < 2.0,
+        "recommend_throughput",
+    )
+
+
+def _surrogate(r: dict[str, Any]) -> Iterator[Row]:
+    obs = r["obs_per_s"]
+    yield Row(
+        f"`/recommend/batch` of {r['batch']} on the surrogate tier (observations/s)",
+        f"{obs['surrogate']:,}",
+        f"heuristic chain, same server: {obs['heuristic']:,} ({r['surrogate_vs_heuristic']:.2f}×)",
+        "≥ 10,000",
+        obs["surrogate"] >= 10_000,
+        "surrogate_throughput",
+    )
+
+
+def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
+    steps = r["steps_per_s"]
+    one = r.get("shaped_over_unshaped_1env")
+    if one is not None:
+        yield Row(
+            "DQN env steps/s, shaped ÷ unshaped, 1 env",
+            f"{one:.3f}",
+            f"unshaped: {steps['unshaped, 1 env']:.1f} steps/s",
+            "≥ 0.95",
+            one >= 0.95,
+            source,
+        )
+    two = r.get("two_envs_over_one_unshaped")
+    if two is not None:
+        yield Row(
+            "DQN env steps/s, `--n-envs 2` ÷ 1 (unshaped)",
+            f"{two:.3f}",
+            f"1 env: {steps['unshaped, 1 env']:.1f} steps/s",
+            "≥ 1.6",
+            two >= 1.6,
+            source,
+        )
+
+
+def _llm_calls(r: dict[str, Any]) -> Iterator[Row]:
+    n = r["timesteps"]
+    per_100k = r["llm_calls"] * 100_000 / n
+    yield Row(
+        f"LLM calls per 100,000 training steps, cache → surrogate → LLM ({n:,} steps run)",
+        f"{per_100k:,.0f} ({r['bootstrap_calls']} bootstrap + "
+        f"{r['llm_calls_in_training']} in training; budget-paced)",
+        "one call per step: 100,000",
+        "≤ 1,000",
+        per_100k <= 1000,
+        "llm_calls",
+    )
+    yield Row(
+        "agreement with the LLM on the steps it was not asked",
+        f"{r['agreement_llm']:.3f} (with the noise-free heuristic: {r['agreement_heuristic']:.3f})",
+        f"ceiling {r['noise_ceiling']:.2f}: {1 - r['noise_ceiling']:.0%} of the LLM's answers "
+        "are unlearnable noise",
+        "≥ 0.95",
+        r["agreement_llm"] >= 0.95,
+        "llm_calls",
+    )
+    yield Row(
+        f"training wall time for {n:,} steps, chain vs one LLM call per step",
+        f"{r['wall_seconds'] + r['bootstrap_seconds']:,.0f} s",
+        f"one call per step: {r['baseline_wall_extrapolated']:,.0f} s (extrapolated from "
+        f"{r['baseline_steps']} steps)",
+        "",
+        None,
+        "llm_calls",
+    )
+
+
+def _llm_budget(r: dict[str, Any]) -> Iterator[Row]:
+    ratio = r["wall_over_ideal"]
+    same = abs(r["ledger_spent_usd"] - r["fake_usage_usd"]) < 1e-9
+    yield Row(
+        f"{r['requests']:,} requests on a {r['latency_s']} s LLM with {r['fault_rate']:.0%} 529s: "
+        "wall time ÷ ideal",
+        f"{ratio:.2f} ({r['answered']}/{r['requests']} answered, {r['errors']} errors)",
+        f"ideal: distinct prompts × latency ÷ concurrency = {r['ideal_s']:.1f} s",
+        "≤ 1.5",
+        ratio <= 1.5 and r["errors"] == 0,
+        "llm_budget",
+    )
+    yield Row(
+        "budget ledger spend vs the fake provider's own usage",
+        f"${r['ledger_spent_usd']:.4f}",
+        f"fake's usage: ${r['fake_usage_usd']:.4f}",
+        "equal",
+        same,
+        "llm_budget",
+    )
+
+
+def _heuristic(r: dict[str, Any], source: str) -> Iterator[Row]:
+    seeds = f"seeds {r['seed0']}..{r['seed0'] + r['episodes'] - 1}"
+    by = {(s["env"], s["policy"]): s for s in r["results"]}
+    for env in ("highway", "roundabout"):
+        mine = by.get((env, "heuristic"))
+        if mine is None:
+            continue
+        base = by.get((env, "keep-distance")) or by.get((env, "idle"))
+        baseline = (
+            f"{base['policy']}: {base['success_rate']:.0%} at {base['mean_speed']:.1f} m/s"
+            if base is not None
+            else ""
+        )
+        success, speed = mine["success_rate"], mine["mean_speed"]
+        if env == "highway":
+            target, met = "≥ 95% at ≥ 20 m/s", success >= 0.95 and speed >= 20.0
+        else:
+            target, met = "", None
+        yield Row(
+            f"heuristic driver, {env}, {seeds} (success, mean speed)",
+            f"{success:.0%} at {speed:.1f} m/s",
+            baseline,
+            target,
+            met,
+            source,
+        )
+
+
+def _macbf(r: dict[str, Any]) -> Iterator[Row]:
+    ev = r["eval"]
+    best = "macbf+refine" if "macbf+refine" in ev else "macbf"
+    lqr = ev.get("lqr")
+    yield Row(
+        f"MACBF safety ratio, {r['agents']} agents × {r['steps']} steps ({best})",
+        f"{ev[best]['safety']:.4f} in {ev[best]['seconds']:.1f} s",
+        f"LQR: {lqr['safety']:.4f} in {lqr['seconds']:.1f} s" if lqr else "",
+        "",
+        None,
+        "macbf_bench",
+    )
+
+
+SINGLE: dict[str, Figures] = {
+    "recommend_throughput": _recommend,
+    "surrogate_throughput": _surrogate,
+    "llm_calls": _llm_calls,
+    "llm_budget": _llm_budget,
+    "macbf_bench": _macbf,
+}
+ORDER = (
+    "recommend_throughput",
+    "surrogate_throughput",
+    "training_throughput",
+    "llm_calls",
+    "llm_budget",
+    "heuristic_driver",
+    "macbf_bench",
+)
+
+
+def rows(results: Path) -> tuple[list[Row], dict[str, dict[str, Any]]]:
+    """The table's rows and each result file's ``_meta``, by file name."""
+    files = {p.stem: json.loads(p.read_text()) for p in sorted(results.glob("*.json"))}
+    out: list[Row] = []
+    metas = {name: data.get("_meta", {}) for name, data in files.items()}
+    for bench in ORDER:
+        mine = sorted(n for n in files if n == bench or n.startswith(bench + "-"))
+        if bench == "training_throughput" and "training_throughput" in mine:
+            mine = ["training_throughput"]  # the full run supersedes a --only 1 run
+        if not mine:
+            out.append(Row(f"`{bench}`", "not run yet", "", "", None, ""))
+            continue
+        for name in mine:
+            data = files[name]
+            try:
+                if bench == "training_throughput":
+                    out.extend(_training(data, name))
+                elif bench == "heuristic_driver":
+                    out.extend(_heuristic(data, name))
+                else:
+                    out.extend(SINGLE[bench](data))
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"{results / name}.json lacks {exc} (an older format?)") from exc
+    return out, metas
+
+
+def table(results: Path) -> str:
+    found, metas = rows(results)
+    lines = [
+        "| figure | measured | baseline, same run | target | met | when, where, how |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in found:
+        met = {True: "**yes**", False: "**no**", None: "—"}[r.met]
+        meta = metas.get(r.source, {})
+        how = (
+            f"{meta.get('date', '?')}; {meta.get('machine', '?')}; `{meta.get('command', '?')}`"
+            if r.source
+            else ""
+        )
+        lines.append(f"| {r.figure} | {r.measured} | {r.baseline} | {r.target} | {met} | {how} |")
+    return "\n".join(lines)
+
+
+def write(markdown: Path, results: Path) -> str:
+    """Replace the summary block of ``markdown`` (inserted after the title when missing)."""
+    text = markdown.read_text() if markdown.exists() else "# Benchmarks\n"
+    block = (
+        f"{BEGIN}\n\n## Summary\n\nThe headline figure of every benchmark, from "
+        f"`benchmarks/results/*.json`. The sections below give the method and the details.\n\n"
+        f"{table(results)}\n\n{END}"
+    )
+    if BEGIN in text and END in text:
+        head, rest = text.split(BEGIN, 1)
+        _, tail = rest.split(END, 1)
+        new = head + block + tail
+    else:
+        title, _, body = text.partition("\n")
+        new = f"{title}\n\n{block}\n{body}"
+    markdown.write_text(new)
+    return new
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results", type=Path, default=RESULTS)
+    parser.add_argument("--out", type=Path, default=ROOT / "BENCHMARKS.md")
+    args = parser.parse_args(argv)
+    if not args.results.is_dir():
+        print(f"error: no results directory {args.results}; run a benchmark first", file=sys.stderr)
+        return 2
+    try:
+        write(args.out, args.results)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(table(args.results))
+    print(f"\nwritten into {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,66 @@
+"""``benchmarks.summary``: result files → the table in BENCHMARKS.md (not the figures themselves,
+which only the benchmarks measure)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from benchmarks import summary
+
+META = {"date": "2026-12-15 03:00 UTC", "machine": "Test CPU, 2 cores, x86_64",
+        "command": "python -m benchmarks.x --y 1"}  # fmt: skip
+
+
+def result(directory: Path, name: str, **report: object) -> None:
+    directory.mkdir(exist_ok=True)
+    (directory / f"{name}.json").write_text(json.dumps({**report, "_meta": META}))
+
+
+def test_rows_judge_each_figure_against_its_target(tmp_path: Path) -> None:
+    res = tmp_path / "results"
+    result(res, "recommend_throughput", req_per_s={"oracle": 7000, "trivial": 10000},
+           ratio_vs_trivial=0.7, startup_process_to_ready_s=2.5)  # fmt: skip
+    result(res, "training_throughput-1env", shaped_over_unshaped_1env=0.96,
+           steps_per_s={"unshaped, 1 env": 40.0})  # fmt: skip
+    result(res, "heuristic_driver-highway-0", seed0=0, episodes=50, results=[
+        {"env": "highway", "policy": "heuristic", "success_rate": 1.0, "mean_speed": 18.1},
+        {"env": "highway", "policy": "keep-distance", "success_rate": 0.9, "mean_speed": 17.0},
+    ])  # fmt: skip
+    found, metas = summary.rows(res)
+    by = {r.figure.split(" (")[0]: r for r in found}
+    assert by["`/recommend` from the cache vs a trivial FastAPI endpoint"].met is True  # 0.70
+    assert by["oracle start-up, process start to `/ready` 200"].met is False  # 2.5 s
+    shaped = by["DQN env steps/s, shaped ÷ unshaped, 1 env"]
+    assert shaped.met is True and shaped.source == "training_throughput-1env"
+    highway = by["heuristic driver, highway, seeds 0..49"]
+    assert highway.measured == "100% at 18.1 m/s" and highway.met is False
+    assert "keep-distance: 90%" in highway.baseline
+    # What was not run says so instead of vanishing.
+    assert by["`surrogate_throughput`"].measured == "not run yet"
+    assert metas["recommend_throughput"] == META
+
+
+def test_write_replaces_only_its_block(tmp_path: Path) -> None:
+    res = tmp_path / "results"
+    result(res, "surrogate_throughput", batch=256, obs_per_s={"surrogate": 9000,
+           "heuristic": 6000}, surrogate_vs_heuristic=1.5)  # fmt: skip
+    md = tmp_path / "BENCHMARKS.md"
+    md.write_text("# Benchmarks\n\n## Details\n\nhand-written text\n")
+    first = summary.write(md, res)
+    assert first.startswith("# Benchmarks\n") and first.count(summary.BEGIN) == 1
+    assert "| 9,000 |" in first and "**no**" in first and "hand-written text" in first
+    assert META["command"] in first
+    result(res, "surrogate_throughput", batch=256, obs_per_s={"surrogate": 12000,
+           "heuristic": 6000}, surrogate_vs_heuristic=2.0)  # fmt: skip
+    second = summary.write(md, res)
+    assert second.count(summary.BEGIN) == 1
+    assert "| 12,000 |" in second and "| 9,000 |" not in second
+    assert second.endswith("## Details\n\nhand-written text\n")
+
+
+def test_an_old_result_file_is_named_in_the_error(tmp_path: Path, capsys) -> None:
+    res = tmp_path / "results"
+    result(res, "llm_budget", requests=10)
+    assert summary.main(["--results", str(res), "--out", str(tmp_path / "B.md")]) == 2
+    assert "llm_budget.json lacks" in capsys.readouterr().err
