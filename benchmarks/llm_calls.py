@@ -236,7 +236,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workdir", type=Path, default=None, help="default: a new temp dir")
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--plot", type=Path, default=None, help="who answered, per window (PNG)")
+    parser.add_argument("--replot", type=Path, default=None, help="only plot this result file")
     args = parser.parse_args(argv)
+    if args.replot is not None:
+        target = args.plot or args.replot.with_suffix(".png")
+        out = plot(json.loads(args.replot.read_text()), target)
+        print(f"plot: {out}")
+        return 0
     if not 0 < args.bootstrap < args.calls:
         parser.error("--bootstrap must be positive and below --calls")
     if args.timesteps < args.refit_every:
@@ -266,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     result["unregistered_prompts"] = teacher.unknown
     report(result)
     save_result("llm_calls", result, args.json)
+    if "windows" in result:
+        print(f"plot: {plot(result, args.plot or work / 'llm_calls.png')}")
     print(f"work files (oracle log, models, runs): {work}")
     return 0
 
@@ -388,6 +397,42 @@ def _window(last: dict[str, Any], now: dict[str, Any]) -> dict[str, Any]:
             for k in ("cache", "surrogate", "surrogate (guess)", "claude")
         },
     }
+
+
+def plot(r: dict[str, Any], path: Path) -> Path:
+    """Who answered, window by window, and the LLM calls each window made."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    windows = r["windows"]
+    labels = [w["steps"] for w in windows]
+    kinds = [("cache", "tab:gray"), ("surrogate", "tab:green"),
+             ("surrogate (guess)", "tab:olive"), ("claude", "tab:red")]  # fmt: skip
+    fig, (ax, calls) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True,
+                                    gridspec_kw={"height_ratios": [3, 1]})  # fmt: skip
+    bottom = [0.0] * len(windows)
+    for kind, colour in kinds:
+        share = [100 * w.get(kind, 0.0) for w in windows]
+        ax.bar(labels, share, bottom=bottom, color=colour, label=kind)
+        bottom = [b + v for b, v in zip(bottom, share, strict=True)]
+    ax.set_ylabel("share of the window's steps [%]")
+    ax.set_ylim(0, 100)
+    ax.legend(loc="lower right", fontsize=8)
+    ax.set_title(
+        f"cache → surrogate → LLM: {r['llm_calls']} LLM calls for {r['steps']:,} steps; "
+        f"agreement with the LLM {r['agreement_llm']:.3f}",
+        fontsize=9,
+    )
+    calls.bar(labels, [w["llm_calls"] for w in windows], color="tab:red")
+    calls.set_ylabel("LLM calls")
+    calls.set_xlabel("training steps")
+    plt.setp(calls.get_xticklabels(), rotation=30, ha="right", fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def report(r: dict[str, Any]) -> None:
