@@ -47,6 +47,7 @@ class TrainConfig:
     timesteps: int = 100_000  # env steps in total (over all --n-envs)
     seed: int = 0
     n_envs: int = 1
+    overlap: bool = True  # envs in subprocesses, gradient steps while they step
     out: Path = Path("runs/default")
     # The oracle
     oracle_url: str = "http://127.0.0.1:8000"
@@ -124,6 +125,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     p.add_argument("--timesteps", type=int, default=100_000)
     p.add_argument("--seed", type=_seed, default=0, help="an integer, or 'random' (recorded)")
     p.add_argument("--n-envs", type=int, default=1)
+    p.add_argument(
+        "--no-overlap",
+        action="store_true",
+        help="step the env in this process (one env) and take each gradient step after the "
+        "envs stepped (SB3's order), not while they step in subprocesses",
+    )
     p.add_argument("--oracle-url", default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"))
     p.add_argument("--oracle-timeout", type=float, default=5.0, help="[s] per step")
     p.add_argument(
@@ -181,6 +188,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
         timesteps=a.timesteps,
         seed=a.seed,
         n_envs=a.n_envs,
+        overlap=not a.no_overlap,
         out=out,
         oracle_url=a.oracle_url,
         oracle_api_key=os.environ.get("ORACLE_API_KEY"),
@@ -223,7 +231,10 @@ def build_vec_env(config: TrainConfig, client: Any = None) -> Any:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     factories = [_env_factory(config, rank) for rank in range(config.n_envs)]
-    venv = DummyVecEnv(factories) if config.n_envs == 1 else SubprocVecEnv(factories)
+    # With overlap even one env steps in a subprocess, so that the gradient step, the agent's
+    # forward pass and the oracle's round trip all run while it steps (trainer.overlap).
+    in_process = config.n_envs == 1 and not config.overlap
+    venv: Any = DummyVecEnv(factories) if in_process else SubprocVecEnv(factories)
     venv.seed(config.seed)
     if config.shaping == "oracle":
         from trainer.wrappers import OracleShapedVecEnv
@@ -236,6 +247,10 @@ def build_vec_env(config: TrainConfig, client: Any = None) -> Any:
             timeout=config.oracle_timeout,
             required=config.oracle_required,
         )
+    if config.overlap:
+        from trainer.overlap import TrainDuringStep
+
+        venv = TrainDuringStep(venv)
     return venv
 
 
@@ -334,10 +349,10 @@ def _progress_callback(config: TrainConfig) -> Any:
 def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path:
     """Train (or resume) one run; returns the path of the saved model."""
     import torch
-    from stable_baselines3 import DQN
     from stable_baselines3.common.callbacks import CallbackList
 
     from trainer.client import OracleClient, OracleUnavailable
+    from trainer.overlap import OverlappedDQN as DQN
 
     torch.set_num_threads(1)  # one core per worker; n_envs and launch use the others
     out = config.out
