@@ -217,7 +217,8 @@ class AnswerChain:
         for i in pending:
             guess = tentative[i]
             if guess is not None:
-                out[i] = self._settle(guess[0], self.links[guess[0]], queries[i], guess[1], True, start)
+                name, answer = guess
+                out[i] = self._settle(name, self.links[name], queries[i], answer, True, start)
         pending = [i for i in pending if out[i] is None]
         if pending:
             raise self._unavailable(config, reasons[pending[0]])
