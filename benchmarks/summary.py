@@ -97,6 +97,17 @@ def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
             two >= 1.6,
             source,
         )
+    gain = r.get("overlap_gain_1env")
+    if gain is not None:
+        yield Row(
+            "DQN env steps/s, trainer's overlapped loop ÷ SB3's order, 1 env / 2 envs (unshaped)",
+            f"{gain:.2f} / {r.get('overlap_gain_2envs') or float('nan'):.2f}",
+            f"SB3 order: shaped ÷ unshaped {r.get('sb3_order_shaped_over_unshaped_1env')}, "
+            f"2 envs ÷ 1 {r.get('sb3_order_two_envs_over_one')}",
+            "",
+            None,
+            source,
+        )
 
 
 def _llm_calls(r: dict[str, Any]) -> Iterator[Row]:
@@ -185,12 +196,13 @@ def _macbf(r: dict[str, Any]) -> Iterator[Row]:
     ev = r["eval"]
     best = "macbf+refine" if "macbf+refine" in ev else "macbf"
     lqr = ev.get("lqr")
+    safety, seconds = ev[best]["safety"], ev[best]["seconds"]
     yield Row(
-        f"MACBF safety ratio, {r['agents']} agents × {r['steps']} steps ({best})",
-        f"{ev[best]['safety']:.4f} in {ev[best]['seconds']:.1f} s",
+        f"MACBF safety ratio and time, {r['agents']} agents × {r['steps']} steps ({best})",
+        f"{safety:.4f} in {seconds:.1f} s",
         f"LQR: {lqr['safety']:.4f} in {lqr['seconds']:.1f} s" if lqr else "",
-        "",
-        None,
+        "≥ 0.98 in ≤ 60 s" if r["agents"] >= 1024 else "",
+        safety >= 0.98 and seconds <= 60.0 if r["agents"] >= 1024 else None,
         "macbf_bench",
     )
 

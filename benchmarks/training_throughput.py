@@ -32,6 +32,11 @@ CONFIGS = {
     "shaped, 1 env": ["--shaping", "oracle", "--n-envs", "1"],
     "unshaped, 2 envs": ["--shaping", "none", "--n-envs", "2"],
     "shaped, 2 envs": ["--shaping", "oracle", "--n-envs", "2"],
+    # SB3's own order (env in this process for one env, gradient step after the step): the
+    # baseline of trainer.overlap's gain.
+    "unshaped, 1 env, SB3 order": ["--shaping", "none", "--n-envs", "1", "--no-overlap"],
+    "shaped, 1 env, SB3 order": ["--shaping", "oracle", "--n-envs", "1", "--no-overlap"],
+    "unshaped, 2 envs, SB3 order": ["--shaping", "none", "--n-envs", "2", "--no-overlap"],
 }
 
 
@@ -133,6 +138,14 @@ def main(argv: list[str] | None = None) -> int:
         "shaped_over_unshaped_2envs": ratio("shaped, 2 envs", "unshaped, 2 envs"),
         "two_envs_over_one_unshaped": ratio("unshaped, 2 envs", "unshaped, 1 env"),
         "two_envs_over_one_shaped": ratio("shaped, 2 envs", "shaped, 1 env"),
+        "overlap_gain_1env": ratio("unshaped, 1 env", "unshaped, 1 env, SB3 order"),
+        "overlap_gain_2envs": ratio("unshaped, 2 envs", "unshaped, 2 envs, SB3 order"),
+        "sb3_order_shaped_over_unshaped_1env": ratio(
+            "shaped, 1 env, SB3 order", "unshaped, 1 env, SB3 order"
+        ),
+        "sb3_order_two_envs_over_one": ratio(
+            "unshaped, 2 envs, SB3 order", "unshaped, 1 env, SB3 order"
+        ),
     }
     print(json.dumps(report, indent=2))
     print(
