@@ -115,8 +115,8 @@ def _llm_calls(r: dict[str, Any]) -> Iterator[Row]:
     per_100k = r["llm_calls"] * 100_000 / n
     yield Row(
         f"LLM calls per 100,000 training steps, cache → surrogate → LLM ({n:,} steps run)",
-        f"{per_100k:,.0f} ({r['bootstrap_calls']} bootstrap + "
-        f"{r['llm_calls_in_training']} in training; budget-paced)",
+        f"{per_100k:,.0f}: the run's budget ({r['bootstrap_calls']} bootstrap + "
+        f"{r['llm_calls_in_training']} in training)",
         "one call per step: 100,000",
         "≤ 1,000",
         per_100k <= 1000,
