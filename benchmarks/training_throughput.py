@@ -33,7 +33,7 @@ CONFIGS = {
     "unshaped, 2 envs": ["--shaping", "none", "--n-envs", "2"],
     "shaped, 2 envs": ["--shaping", "oracle", "--n-envs", "2"],
     # SB3's own order (env in this process for one env, gradient step after the step): the
-    # baseline of trainer.overlap's gain.
+    # baseline of trainer.overlap's gain. "unshaped, 1 env" is that order too by default.
     "unshaped, 1 env, SB3 order": ["--shaping", "none", "--n-envs", "1", "--no-overlap"],
     "shaped, 1 env, SB3 order": ["--shaping", "oracle", "--n-envs", "1", "--no-overlap"],
     "unshaped, 2 envs, SB3 order": ["--shaping", "none", "--n-envs", "2", "--no-overlap"],

@@ -47,7 +47,10 @@ class TrainConfig:
     timesteps: int = 100_000  # env steps in total (over all --n-envs)
     seed: int = 0
     n_envs: int = 1
-    overlap: bool = True  # envs in subprocesses, gradient steps while they step
+    # Envs in subprocesses, gradient steps while they step (trainer.overlap). None: where it
+    # measured faster, i.e. with shaping or more than one env; one unshaped env is faster in
+    # this process (the pipe costs more than the overlap saves).
+    overlap: bool | None = None
     out: Path = Path("runs/default")
     # The oracle
     oracle_url: str = "http://127.0.0.1:8000"
@@ -81,6 +84,12 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_starts < 0:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+
+    @property
+    def uses_overlap(self) -> bool:
+        if self.overlap is not None:
+            return self.overlap
+        return self.shaping == "oracle" or self.n_envs > 1
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
@@ -126,10 +135,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     p.add_argument("--seed", type=_seed, default=0, help="an integer, or 'random' (recorded)")
     p.add_argument("--n-envs", type=int, default=1)
     p.add_argument(
-        "--no-overlap",
-        action="store_true",
-        help="step the env in this process (one env) and take each gradient step after the "
-        "envs stepped (SB3's order), not while they step in subprocesses",
+        "--overlap",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="step the envs in subprocesses and take DQN's gradient step while they step; "
+        "--no-overlap: SB3's order, one env in this process (default: overlap with shaping "
+        "or --n-envs > 1)",
     )
     p.add_argument("--oracle-url", default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"))
     p.add_argument("--oracle-timeout", type=float, default=5.0, help="[s] per step")
@@ -188,7 +199,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
         timesteps=a.timesteps,
         seed=a.seed,
         n_envs=a.n_envs,
-        overlap=not a.no_overlap,
+        overlap=a.overlap,
         out=out,
         oracle_url=a.oracle_url,
         oracle_api_key=os.environ.get("ORACLE_API_KEY"),
@@ -233,7 +244,8 @@ def build_vec_env(config: TrainConfig, client: Any = None) -> Any:
     factories = [_env_factory(config, rank) for rank in range(config.n_envs)]
     # With overlap even one env steps in a subprocess, so that the gradient step, the agent's
     # forward pass and the oracle's round trip all run while it steps (trainer.overlap).
-    in_process = config.n_envs == 1 and not config.overlap
+    overlap = config.uses_overlap
+    in_process = config.n_envs == 1 and not overlap
     venv: Any = DummyVecEnv(factories) if in_process else SubprocVecEnv(factories)
     venv.seed(config.seed)
     if config.shaping == "oracle":
@@ -247,7 +259,7 @@ def build_vec_env(config: TrainConfig, client: Any = None) -> Any:
             timeout=config.oracle_timeout,
             required=config.oracle_required,
         )
-    if config.overlap:
+    if overlap:
         from trainer.overlap import TrainDuringStep
 
         venv = TrainDuringStep(venv)

@@ -64,3 +64,14 @@ def test_overlap_takes_as_many_gradient_steps_as_sb3(tmp_path) -> None:
     # (240 - 60) / 2 vector steps after learning starts, one gradient step each.
     assert counts[True] == counts[False] >= 80
     assert (tmp_path / "on" / "checkpoints").is_dir()
+
+
+def test_overlap_by_default_where_it_measured_faster() -> None:
+    from trainer.train import parse_args
+
+    assert TrainConfig().uses_overlap is False  # one unshaped env: in this process
+    assert TrainConfig(shaping="oracle").uses_overlap is True
+    assert TrainConfig(n_envs=2).uses_overlap is True
+    assert TrainConfig(shaping="oracle", overlap=False).uses_overlap is False
+    assert parse_args(["--shaping", "oracle", "--no-overlap"])[0].uses_overlap is False
+    assert parse_args(["--overlap"])[0].uses_overlap is True
