@@ -232,17 +232,21 @@ def rows(results: Path) -> tuple[list[Row], dict[str, dict[str, Any]]]:
     metas = {name: data.get("_meta", {}) for name, data in files.items()}
     for bench in ORDER:
         mine = sorted(n for n in files if n == bench or n.startswith(bench + "-"))
-        if bench == "training_throughput" and "training_throughput" in mine:
-            mine = ["training_throughput"]  # the full run supersedes a --only 1 run
         if not mine:
             out.append(Row(f"`{bench}`", "not run yet", "", "", None, ""))
+            continue
+        if bench == "training_throughput":  # each figure from the newest run that has it
+            newest = sorted(mine, key=lambda n: str(metas[n].get("date", "")), reverse=True)
+            figures: dict[str, Row] = {}
+            for name in newest:
+                for row in _training(files[name], name):
+                    figures.setdefault(row.figure, row)
+            out.extend(figures.values())
             continue
         for name in mine:
             data = files[name]
             try:
-                if bench == "training_throughput":
-                    out.extend(_training(data, name))
-                elif bench == "heuristic_driver":
+                if bench == "heuristic_driver":
                     out.extend(_heuristic(data, name))
                 else:
                     out.extend(SINGLE[bench](data))

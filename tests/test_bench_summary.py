@@ -27,12 +27,19 @@ def test_rows_judge_each_figure_against_its_target(tmp_path: Path) -> None:
         {"env": "highway", "policy": "heuristic", "success_rate": 1.0, "mean_speed": 18.1},
         {"env": "highway", "policy": "keep-distance", "success_rate": 0.9, "mean_speed": 17.0},
     ])  # fmt: skip
+    older = {**META, "date": "2026-12-14 03:00 UTC"}
+    (res / "training_throughput.json").write_text(json.dumps({
+        "shaped_over_unshaped_1env": 0.5, "two_envs_over_one_unshaped": 1.7,
+        "steps_per_s": {"unshaped, 1 env": 30.0}, "_meta": older}))  # fmt: skip
     found, metas = summary.rows(res)
     by = {r.figure.split(" (")[0]: r for r in found}
     assert by["`/recommend` from the cache vs a trivial FastAPI endpoint"].met is True  # 0.70
     assert by["oracle start-up, process start to `/ready` 200"].met is False  # 2.5 s
     shaped = by["DQN env steps/s, shaped ÷ unshaped, 1 env"]
+    # Each training figure from the newest run that measured it.
     assert shaped.met is True and shaped.source == "training_throughput-1env"
+    two = by["DQN env steps/s, `--n-envs 2` ÷ 1"]
+    assert two.source == "training_throughput" and two.met is True
     highway = by["heuristic driver, highway, seeds 0..49"]
     assert highway.measured == "100% at 18.1 m/s" and highway.met is False
     assert "keep-distance: 90%" in highway.baseline
