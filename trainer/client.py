@@ -131,8 +131,7 @@ class OracleClient:
             body["surrogate_min_confidence"] = surrogate_min_confidence
         if surrogate_path is not None:
             body["surrogate_path"] = surrogate_path
-        headers = {"X-Admin-Key": self._admin_key} if self._admin_key else {}
-        return self._request("PUT", "/backend", json=body, headers=headers).json()
+        return self._request("PUT", "/backend", json=body, headers=self._admin_headers()).json()
 
     def budget(self) -> dict[str, Any]:
         """``GET /budget``: the shared LLM budget's limits, spend and calls."""
@@ -141,8 +140,10 @@ class OracleClient:
     def set_budget(self, **update: Any) -> dict[str, Any]:
         """``PUT /budget`` (needs the admin key) with any of ``limit_usd``, ``limit_calls``
         (``None``: unlimited) and ``reset``."""
-        headers = {"X-Admin-Key": self._admin_key} if self._admin_key else {}
-        return self._request("PUT", "/budget", json=update, headers=headers).json()
+        return self._request("PUT", "/budget", json=update, headers=self._admin_headers()).json()
+
+    def _admin_headers(self) -> dict[str, str]:
+        return {"X-Admin-Key": self._admin_key} if self._admin_key else {}
 
     def label(
         self, items: list[dict[str, Any]], backend: str | None = None, mode: str = "online"

@@ -4,9 +4,8 @@ It answers when the top class probability reaches the request's ``surrogate_min_
 and passes otherwise ("low confidence"), and it passes on envs its data did not cover. A pass
 for low confidence carries the answer it would have given (``Pass.tentative``): when every later
 link passes as well (the LLM's budget spent, say), the chain answers with it, flagged
-``fallback``, instead of failing the request. Its
-answers are not the teacher's, so they are not cached (a later LLM answer for the same prompt
-would otherwise be shadowed).
+``fallback``, instead of failing the request. Its answers are not the teacher's, so they are
+not cached (a later LLM answer for the same prompt would otherwise be shadowed).
 
 The model comes from ``ORACLE_SURROGATE_PATH`` at start or from ``PUT /backend`` with
 ``surrogate_path`` at run time (:meth:`SurrogateLink.load`, then one reference swap: requests in
