@@ -75,13 +75,23 @@ def _surrogate(r: dict[str, Any]) -> Iterator[Row]:
     )
 
 
+def _paired(r: dict[str, Any], key: str) -> str:
+    """``0.973`` or, for a paired-rounds run, ``0.973 (median of 6 paired rounds, 0.91–1.02)``."""
+    rounds = r.get(f"{key}_by_round")
+    if not rounds:
+        return f"{r[key]:.3f}"
+    return (
+        f"{r[key]:.3f} (median of {len(rounds)} paired rounds, {min(rounds):.2f}–{max(rounds):.2f})"
+    )
+
+
 def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
     steps = r["steps_per_s"]
     one = r.get("shaped_over_unshaped_1env")
     if one is not None:
         yield Row(
             "DQN env steps/s, shaped ÷ unshaped, 1 env",
-            f"{one:.3f}",
+            _paired(r, "shaped_over_unshaped_1env"),
             f"unshaped: {steps['unshaped, 1 env']:.1f} steps/s",
             "≥ 0.95",
             one >= 0.95,
@@ -91,7 +101,7 @@ def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
     if two is not None:
         yield Row(
             "DQN env steps/s, `--n-envs 2` ÷ 1 (unshaped)",
-            f"{two:.3f}",
+            _paired(r, "two_envs_over_one_unshaped"),
             f"1 env: {steps['unshaped, 1 env']:.1f} steps/s",
             "≥ 1.6",
             two >= 1.6,

@@ -75,6 +75,7 @@ class TrainConfig:
     gradient_steps: int = 1
     checkpoint_every: int = 10_000  # [steps]
     progress_bar: bool = True
+    progress_every: float = 2.0  # [s] between writes of progress.json
 
     def __post_init__(self) -> None:
         if self.shaping not in ("none", "oracle"):
@@ -84,6 +85,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_starts < 0:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        if not self.progress_every > 0:
+            raise ValueError(f"progress_every must be > 0 seconds, got {self.progress_every}")
 
     @property
     def uses_overlap(self) -> bool:
@@ -175,6 +178,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     p.add_argument("--target-update", type=int, default=50)
     p.add_argument("--checkpoint-every", type=int, default=10_000)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--progress-every", type=float, default=2.0, metavar="SECONDS",
+        help="how often progress.json is rewritten (default 2)",
+    )  # fmt: skip
     a = p.parse_args(argv)
     env = EnvConfig(
         env=a.env,
@@ -218,6 +225,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
         target_update_interval=a.target_update,
         checkpoint_every=a.checkpoint_every,
         progress_bar=not a.no_progress,
+        progress_every=a.progress_every,
     )
     return config, a.resume
 
@@ -328,7 +336,7 @@ def _progress_callback(config: TrainConfig) -> Any:
                     self.episodes += 1
                     self.returns.append(float(episode["r"]))
             now = time.perf_counter()
-            if now - self._last >= 2.0:
+            if now - self._last >= config.progress_every:
                 self._last = now
                 self.write(now)
             return True

@@ -86,6 +86,7 @@ class OracleShapedReward(gym.Wrapper):
         self.matched = 0
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
         self._pending: Future[dict[str, Any]] | None = None
+        self.wait_seconds = 0.0  # time step() spent waiting for the oracle
 
     def _prefetch(self, last_action: str | None) -> None:
         body = self.observer.observe(last_action)  # built now, from the state that exists now
@@ -97,12 +98,15 @@ class OracleShapedReward(gym.Wrapper):
         if pending is None:
             why = "no request was made for this state"
         else:
+            start = time.perf_counter()
             try:
                 return pending.result(timeout=self.timeout)
             except FutureTimeout:
                 why = f"no answer within {self.timeout:g} s"
             except OracleError as exc:
                 why = str(exc)
+            finally:
+                self.wait_seconds += time.perf_counter() - start
         if self.required:
             raise OracleMissed(f"the oracle gave no recommendation: {why}")
         self.misses.record(why)
@@ -289,4 +293,6 @@ def shaped_stats(env: Any) -> dict[str, float]:
         "oracle_asked": asked,
         "oracle_missed": env.misses.count,
         "oracle_agreement": env.matched / asked if asked else 0.0,
+        # The oracle's share of the critical path: time the env step waited for an answer.
+        "oracle_wait_s": round(env.wait_seconds, 3),
     }
