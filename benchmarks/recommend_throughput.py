@@ -23,6 +23,7 @@ import json
 import os
 import re
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -100,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=int, default=10, help="[s] per wrk run")
     parser.add_argument("--connections", type=int, default=32)
     parser.add_argument("--bodies", type=int, default=64, help="distinct observations cycled")
-    parser.add_argument("--rounds", type=int, default=2, help="alternating rounds per server")
+    parser.add_argument("--rounds", type=int, default=3, help="alternating rounds per server")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
     if shutil.which("wrk") is None:
@@ -151,6 +152,12 @@ def main(argv: list[str] | None = None) -> int:
             proc.wait(timeout=10)
 
     best = {name: max(values) for name, values in results.items()}
+    # Each round's servers ran within a minute of each other: the ratio inside a round is the
+    # one this box's drift over minutes disturbs least, and the headline is their median.
+    by_round = [round(o / t, 3) for o, t in zip(results["oracle"], results["trivial"], strict=True)]
+    by_round_dict = [
+        round(o / t, 3) for o, t in zip(results["oracle"], results["trivial-dict"], strict=True)
+    ]
     report = {
         "date": time.strftime("%Y-%m-%d"),
         "cpus": os.cpu_count(),
@@ -158,15 +165,19 @@ def main(argv: list[str] | None = None) -> int:
         "duration_s": args.duration,
         "rounds": args.rounds,
         "req_per_s": {k: round(v) for k, v in best.items()},
-        "ratio_vs_trivial": round(best["oracle"] / best["trivial"], 3),
-        "ratio_vs_trivial_dict": round(best["oracle"] / best["trivial-dict"], 3),
+        "req_per_s_by_round": {k: [round(x) for x in v] for k, v in results.items()},
+        "ratio_vs_trivial": round(statistics.median(by_round), 3),
+        "ratio_vs_trivial_by_round": by_round,
+        "ratio_vs_trivial_best": round(best["oracle"] / best["trivial"], 3),
+        "ratio_vs_trivial_dict": round(statistics.median(by_round_dict), 3),
         "startup_to_ready_s": round(startup, 3),
         "startup_process_to_ready_s": round(startup_total, 3),
     }
     print(json.dumps(report, indent=2))
     print(
-        f"\n/recommend from cache: {best['oracle']:.0f} req/s = {report['ratio_vs_trivial']:.2f}"
-        f" x trivial endpoint ({best['trivial']:.0f} req/s; target >= 0.70);"
+        f"\n/recommend from cache: {report['ratio_vs_trivial']:.2f} x the trivial endpoint, median"
+        f" of {args.rounds} rounds {by_round} (best {best['oracle']:.0f} vs"
+        f" {best['trivial']:.0f} req/s; target >= 0.70);"
         f" start-up to /ready {startup_total:.2f} s (target < 2 s)"
     )
     save_result("recommend_throughput", report, args.json)

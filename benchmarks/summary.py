@@ -44,9 +44,13 @@ Figures = Callable[[dict[str, Any]], Iterator[Row]]
 def _recommend(r: dict[str, Any]) -> Iterator[Row]:
     rps = r["req_per_s"]
     ratio = r["ratio_vs_trivial"]
+    rounds = r.get("ratio_vs_trivial_by_round")
+    spread = (
+        f"median of {len(rounds)} rounds, {min(rounds):.2f}–{max(rounds):.2f}; " if rounds else ""
+    )
     yield Row(
         "`/recommend` from the cache vs a trivial FastAPI endpoint (req/s ratio)",
-        f"{ratio:.2f} ({rps['oracle']:,} req/s)",
+        f"{ratio:.2f} ({spread}best {rps['oracle']:,} req/s)",
         f"trivial endpoint, same body: {rps['trivial']:,} req/s",
         "≥ 0.70",
         ratio >= 0.70,
@@ -64,10 +68,12 @@ def _recommend(r: dict[str, Any]) -> Iterator[Row]:
 
 
 def _surrogate(r: dict[str, Any]) -> Iterator[Row]:
-    obs = r["obs_per_s"]
+    obs = r.get("obs_per_s_median") or r["obs_per_s"]
+    rounds = (r.get("obs_per_s_by_round") or {}).get("surrogate")
+    spread = f" (median of {len(rounds)} rounds, {min(rounds):,}–{max(rounds):,})" if rounds else ""
     yield Row(
         f"`/recommend/batch` of {r['batch']} on the surrogate tier (observations/s)",
-        f"{obs['surrogate']:,}",
+        f"{obs['surrogate']:,}{spread}",
         f"heuristic chain, same server: {obs['heuristic']:,} ({r['surrogate_vs_heuristic']:.2f}×)",
         "≥ 10,000",
         obs["surrogate"] >= 10_000,

@@ -23,6 +23,7 @@ import argparse
 import json
 import os
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batches", type=int, default=8, help="distinct batch bodies cycled")
     parser.add_argument("--duration", type=int, default=10, help="[s] per wrk run")
     parser.add_argument("--connections", type=int, default=4)
-    parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
     if shutil.which("wrk") is None:
@@ -149,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         server.wait(timeout=10)
 
     best = {name: max(values) for name, values in results.items()}
+    median = {name: round(statistics.median(values)) for name, values in results.items()}
     report = {
         "date": time.strftime("%Y-%m-%d"),
         "cpus": os.cpu_count(),
@@ -157,15 +159,25 @@ def main(argv: list[str] | None = None) -> int:
         "duration_s": args.duration,
         "rounds": args.rounds,
         "obs_per_s": {k: round(v) for k, v in best.items()},
-        "surrogate_vs_heuristic": round(best["surrogate"] / best["heuristic"], 3),
+        "obs_per_s_median": median,
+        "obs_per_s_by_round": {k: [round(x) for x in v] for k, v in results.items()},
+        # Each round measured both chains within a minute: the ratio inside a round, median.
+        "surrogate_vs_heuristic": round(
+            statistics.median(
+                s / h for s, h in zip(results["surrogate"], results["heuristic"], strict=True)
+            ),
+            3,
+        ),
         "answered_by": shares,
         "model": timing,
     }
     print(json.dumps(report, indent=2))
     print(
-        f"\n/recommend/batch of {args.batch} on the surrogate tier: {best['surrogate']:.0f} obs/s "
-        f"(target >= 10,000); {report['surrogate_vs_heuristic']:.2f} x the heuristic chain on "
-        f"the same server ({best['heuristic']:.0f} obs/s). Model {timing['size_mb']:.1f} MB "
+        f"\n/recommend/batch of {args.batch} on the surrogate tier: {median['surrogate']} obs/s,"
+        f" median of {args.rounds} rounds {[round(x) for x in results['surrogate']]}"
+        " (target >= 10,000);"
+        f" {report['surrogate_vs_heuristic']:.2f} x the heuristic chain on the same server"
+        f" ({median['heuristic']} obs/s). Model {timing['size_mb']:.1f} MB "
         f"(target <= 50), load {timing['first_load_s']:.2f} s + {timing['import_s']:.2f} s of "
         f"imports in a fresh process, reload {timing['reload_s']:.2f} s (target <= 1 s)."
     )

@@ -84,6 +84,10 @@ def _command(
     ]  # fmt: skip
 
 
+def _slug(name: str) -> str:
+    return name.replace(" ", "").replace(",", "-")
+
+
 def _steps(out: Path) -> tuple[int, bool] | None:
     try:
         progress = json.loads((out / "progress.json").read_text())
@@ -93,20 +97,28 @@ def _steps(out: Path) -> tuple[int, bool] | None:
 
 
 def interleaved(
-    pair: tuple[str, str], timesteps: int, url: str, work: Path, seed: int, slice_s: float = 2.0
+    commands: dict[str, list[str]],
+    outs: dict[str, Path],
+    slice_s: float = 2.0,
+    min_steps: int = 200,
 ) -> dict[str, float]:
-    """Both configurations of ``pair`` at once, but never running together: the benchmark
-    SIGSTOPs one process group and SIGCONTs the other every ``slice_s`` seconds, so both see
-    the same machine (its drift over minutes hits them alike). Each rate is steps over the
-    configuration's own running time, from its first progress sample past ``learning_starts``
-    to its last one before the end (progress is rewritten every 0.2 s of running)."""
-    outs = {name: work / name.replace(" ", "").replace(",", "-") for name in pair}
+    """Two commands (``trainer.train`` runs writing ``progress.json`` into ``outs[name]``) at
+    once, but never running together: this SIGSTOPs one process group and SIGCONTs the other
+    every ``slice_s`` seconds, the first command first, so both see the same machine (its drift
+    over minutes hits them alike). Each rate is steps over that run's own running time, from its
+    first progress sample past ``min_steps`` (the learning start) to its last one before the end
+    (progress is rewritten every 0.2 s of running, so either end is stale by at most that)."""
+    pair = tuple(commands)
+    if len(pair) != 2:
+        raise ValueError(f"interleaved runs two commands, got {len(pair)}")
+    # stderr to files: a pipe nobody reads before the end could fill and block a trainer.
+    logs = {name: tempfile.TemporaryFile() for name in pair}
     procs = {
         name: subprocess.Popen(
-            _command(name, CONFIGS[name], timesteps, url, outs[name], seed),
+            commands[name],
             cwd=ROOT,
             stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
+            stderr=logs[name],
             start_new_session=True,
         )
         for name in pair
@@ -130,19 +142,21 @@ def interleaved(
                 os.killpg(proc.pid, signal.SIGSTOP)
             running_time[name] += time.perf_counter() - start
             seen = _steps(outs[name])
-            if seen is not None and not seen[1] and seen[0] > 200:  # learning has started
+            if seen is not None and not seen[1] and seen[0] > min_steps:
                 samples[name].append((running_time[name], seen[0]))
-    finally:
+    finally:  # a stopped group would wait for ever: wake it, then end it, workers included
         for proc in procs.values():
             if proc.poll() is None:
                 os.killpg(proc.pid, signal.SIGCONT)
-                proc.terminate()
+                os.killpg(proc.pid, signal.SIGTERM)
                 proc.wait(timeout=30)
-    rates = {}
     for name, proc in procs.items():
         if proc.returncode != 0:
-            err = proc.stderr.read().decode(errors="replace")[-2000:] if proc.stderr else ""
+            logs[name].seek(0)
+            err = logs[name].read().decode(errors="replace")[-2000:]
             raise RuntimeError(f"{name} exited with {proc.returncode}:\n{err}")
+    rates = {}
+    for name in pair:
         points = samples[name]
         if len(points) < 2 or points[-1][0] - points[0][0] < 5 * slice_s:
             raise RuntimeError(f"{name}: too few progress samples ({points}); raise --timesteps")
@@ -152,7 +166,7 @@ def interleaved(
 
 
 def run(name: str, extra: list[str], timesteps: int, url: str, work: Path, seed: int) -> float:
-    out = work / name.replace(" ", "").replace(",", "-")
+    out = work / _slug(name)
     cmd = [
         sys.executable, "-m", "trainer.train", "--timesteps", str(timesteps), "--no-progress",
         "--seed", str(seed),
@@ -242,7 +256,12 @@ def interleaved_rounds(args: argparse.Namespace, url: str, work: Path) -> dict[s
     for r in range(args.rounds):
         for key, top, bottom in pairs:
             order = (top, bottom) if r % 2 == 0 else (bottom, top)
-            got = interleaved(order, args.timesteps, url, work / f"round{r}-{key}", seed=r)
+            outs = {name: work / f"round{r}" / _slug(name) for name in order}
+            commands = {
+                name: _command(name, CONFIGS[name], args.timesteps, url, outs[name], seed=r)
+                for name in order
+            }
+            got = interleaved(commands, outs)
             by_round[key].append(round(got[top] / got[bottom], 3))
             for name, rate in got.items():
                 rates.setdefault(f"{name} [{key}]", []).append(rate)
@@ -289,6 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         help="instead: the same random actions with and without shaping, no learning",
     )
     args = parser.parse_args(argv)
+    # SIGTERM ends the run through the finally clauses (no trainer is left stopped).
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     configs = {k: v for k, v in CONFIGS.items() if args.only is None or f"{args.only} env" in k}
     work = Path(tempfile.mkdtemp(prefix="bench-train-"))
     port = free_port()

@@ -61,14 +61,22 @@ class OracleObserver:
         return lanes + [-1] * (self.rows - len(lanes))
 
     def kinematics(self, vehicles: list[Any] | None = None) -> list[list[float]]:
-        """The rows highway-env's Kinematics observer gives with this configuration, built the
-        way it builds them (the ego's ``to_dict()``, the others' ``to_dict(ego)``, zero rows
-        after) but without its pandas round trip, which costs ~10x more than the rest of a
-        request here. ``self._observer.observe()`` gives the same array (a test checks)."""
+        """The rows highway-env's Kinematics observer gives with this configuration: the ego's
+        presence, position and velocity, the others' relative to it (the same subtraction its
+        ``to_dict(ego)`` makes, so the same floats), zero rows after. Built from the vehicles'
+        positions and velocities directly: ``to_dict`` also computes headings and lane offsets
+        this observation drops, and the ego's dict again for every row, and the observer's pandas
+        round trip costs ~10x more than the rest of a request. ``self._observer.observe()`` gives
+        the same array (a test checks)."""
         ego = self._observer.observer_vehicle
         observed = self._observed_vehicles() if vehicles is None else vehicles
-        records = [ego.to_dict()] + [v.to_dict(ego) for v in observed]
-        rows = [[float(record[f]) for f in FEATURES] for record in records]
+        ex, ey = ego.position
+        evx, evy = ego.velocity
+        rows = [[1.0, float(ex), float(ey), float(evx), float(evy)]]
+        for v in observed:
+            x, y = v.position
+            vx, vy = v.velocity
+            rows.append([1.0, float(x - ex), float(y - ey), float(vx - evx), float(vy - evy)])
         return rows + [[0.0] * len(FEATURES) for _ in range(self.rows - len(rows))]
 
     def observe(self, last_action: int | str | None = None) -> dict[str, Any]:

@@ -1,8 +1,9 @@
 """Reward shaping by the oracle: ``r = w_env * r_env + w_llm * [a == a_oracle]``.
 
-The recommendation for a state is requested as soon as the state exists — right after
-``reset`` or ``step`` returned it — in a background thread, so the HTTP round trip runs while
-the agent picks its action; ``step`` collects it before stepping the env. If the oracle does
+The recommendation for a state is requested in a background thread as soon as the state exists
+(right after ``reset`` or ``step`` returned it) or, in the vectorized wrapper, as soon as the
+actions for it went out to the envs; either way the HTTP round trip is hidden behind work the
+step does anyway, and ``step`` collects the answer when it needs it. If the oracle does
 not answer within ``timeout`` (down, slow, refusing), the step gets the env reward alone
 (``info["oracle_source"] == "miss"``), the miss is counted and logged; with ``required=True``
 the step raises :class:`OracleMissed` instead.
@@ -192,7 +193,15 @@ def _vec_env_wrapper_base() -> type:
 
 
 class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
-    """One ``/recommend/batch`` call per vector step, prefetched while the agent thinks.
+    """One ``/recommend/batch`` call per vector step, prefetched while the envs step.
+
+    The bodies of the states a step reached are sent in :meth:`step_async`, right after the
+    agent's actions for them went out to the envs, rather than the moment the states arrive:
+    the request thread's CPU work (building, sending and parsing the HTTP exchange) then runs
+    beside the env step and the overlapped gradient step, not between the states' arrival and
+    the next actions, where it took the GIL from the agent and the envs waited for both
+    (measured 5-11% more steps/s with one env, same trajectories, BENCHMARKS.md). The answer
+    still has the whole env step to arrive. After :meth:`reset` the bodies are sent at once.
 
     Every sub-env must be wrapped in :class:`OracleRequestInfo`.
     """
@@ -218,6 +227,7 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
         self.matched = 0
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
         self._pending: Future[list[dict[str, Any]]] | None = None
+        self._next: list[dict[str, Any] | None] | None = None  # bodies to ask at step_async
         self._actions: np.ndarray | None = None
         self.wait_seconds = 0.0  # time step_wait spent waiting for the oracle
 
@@ -248,12 +258,16 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
 
     def reset(self) -> Any:
         obs = self.venv.reset()
+        self._next = None
         self._prefetch([info.get("oracle_request") for info in self.venv.reset_infos])
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
         self.venv.step_async(actions)
+        if self._next is not None:
+            bodies, self._next = self._next, None
+            self._prefetch(bodies)
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
@@ -273,7 +287,7 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
             # After an automatic reset the next state is the reset's, reported in reset_infos.
             source = self.venv.reset_infos[i] if dones[i] else info
             next_bodies.append(source.get("oracle_request"))
-        self._prefetch(next_bodies)
+        self._next = next_bodies  # asked at the next step_async (see the class docstring)
         return obs, shaped, dones, infos
 
     def close(self) -> None:

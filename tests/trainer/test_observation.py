@@ -37,6 +37,12 @@ def test_observer_requests_validate_and_describe(env_id, config, steps):
         np.testing.assert_allclose(
             np.array(body["kinematics"]), observer._observer.observe(), rtol=1e-6, atol=1e-5
         )
+        # And exactly the floats of highway-env's own records, which it builds with to_dict.
+        ego = observer._observer.observer_vehicle
+        vehicles = observer._observed_vehicles()
+        records = [ego.to_dict()] + [v.to_dict(ego) for v in vehicles]
+        expected = [[float(r[f]) for f in ("presence", "x", "y", "vx", "vy")] for r in records]
+        assert body["kinematics"][: len(expected)] == expected
         obs = Observation(**body)
         scene = analyse(obs)
         assert scene.ego_lane == body["ego_lane"]

@@ -130,11 +130,17 @@ def test_vectorized_shaping_makes_one_batch_call_per_step():
         assert rewards[0] == pytest.approx(0.7 * infos[0]["env_reward"] + 0.3)
         assert rewards[1] == pytest.approx(0.7 * infos[1]["env_reward"])
     assert dones_seen >= 2  # episodes ended and were reset under the wrapper
-    for _ in range(100):  # the 8th request, for the state after the last step, is in flight
+    # The reset's request went out at once, each step's with the next actions: the state after
+    # the last step is asked about when its actions are sent, before that step is waited for.
+    time.sleep(0.05)
+    assert len(client.batches) == 7
+    venv.step_async(np.array([1, 3]))
+    for _ in range(100):  # the 8th request is in flight
         if len(client.batches) == 8:
             break
         time.sleep(0.01)
     assert len(client.batches) == 8 and all(len(b) == 2 for b in client.batches)
+    venv.step_wait()
     # After an automatic reset, the next request is for the new episode's first state.
     assert any("last_action" not in b[0] for b in client.batches[1:])
     venv.close()
