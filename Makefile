@@ -12,7 +12,7 @@ help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
 	@echo "make test   - run the whole test suite"
 	@echo "make lint   - ruff and mypy"
-	@echo "make bench  - every benchmark of benchmarks/ (about 2 h), then their figures into BENCHMARKS.md"
+	@echo "make bench  - every benchmark of benchmarks/ (about 3 h), then their figures into BENCHMARKS.md"
 
 $(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }

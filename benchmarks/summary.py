@@ -98,7 +98,12 @@ def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
         yield Row(
             "DQN env steps/s, shaped ÷ unshaped, 1 env",
             _paired(r, "shaped_over_unshaped_1env"),
-            f"unshaped: {steps['unshaped, 1 env']:.1f} steps/s",
+            f"unshaped: {steps['unshaped, 1 env']:.1f} steps/s"
+            + (
+                f"; A/A pair (unshaped vs itself): {r['a_a_unshaped_1env']:.3f}"
+                if r.get("a_a_unshaped_1env") is not None
+                else ""
+            ),
             "≥ 0.95",
             one >= 0.95,
             source,
@@ -111,6 +116,16 @@ def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
             f"1 env: {steps['unshaped, 1 env']:.1f} steps/s",
             "≥ 1.6",
             two >= 1.6,
+            source,
+        )
+    shaped_two = r.get("shaped_over_unshaped_2envs")
+    if shaped_two is not None:
+        yield Row(
+            "DQN env steps/s, shaped ÷ unshaped, 2 envs on 2 cores (the oracle server shares them)",
+            _paired(r, "shaped_over_unshaped_2envs"),
+            f"unshaped, 2 envs: {steps['unshaped, 2 envs']:.1f} steps/s",
+            "",
+            None,
             source,
         )
     gain = r.get("overlap_gain_1env")
