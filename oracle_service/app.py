@@ -189,6 +189,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     for module in (recommend, prompt, label, backend, budget, health):
         app.include_router(module.router)
+    app.router.routes[0:0] = recommend.FAST_ROUTES  # matched first (see recommend.FAST_ROUTES)
     app.add_middleware(
         ServiceMiddleware,
         max_body_bytes=settings.max_body_bytes,
