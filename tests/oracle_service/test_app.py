@@ -339,3 +339,21 @@ def test_openapi_declares_bodies_and_every_ref_resolves(client):
     components = schema["components"]["schemas"]
     for ref in refs(schema):
         assert ref.startswith("#/components/schemas/") and ref.rsplit("/", 1)[1] in components
+
+
+def test_hot_routes_are_served_by_plain_routes_and_still_documented(client):
+    from starlette.routing import Match, Route
+
+    from oracle_service.routers import recommend
+
+    # The plain routes come first, so they are what answers a POST (FastAPI's twins only
+    # describe the operations); removing them would silently bring FastAPI's cost back.
+    app = client.app
+    for path in ("/recommend", "/recommend/batch"):
+        scope = {"type": "http", "path": path, "method": "POST", "root_path": ""}
+        first = next(r for r in app.router.routes if r.matches(scope)[0] == Match.FULL)
+        assert type(first) is Route and first in recommend.FAST_ROUTES
+    operations = client.get("/openapi.json").json()["paths"]
+    for path in ("/recommend", "/recommend/batch"):
+        post = operations[path]["post"]
+        assert "requestBody" in post and {"200", "413", "422", "503"} <= set(post["responses"])
