@@ -91,43 +91,29 @@ def _paired(r: dict[str, Any], key: str) -> str:
     )
 
 
+#: The paired training figures: (key, figure, baseline configuration, target, minimum).
+_TRAINING = (
+    ("shaped_over_unshaped_1env", "DQN env steps/s, shaped ÷ unshaped, 1 env",
+     "unshaped, 1 env", "≥ 0.95", 0.95),
+    ("two_envs_over_one_unshaped", "DQN env steps/s, `--n-envs 2` ÷ 1 (unshaped)",
+     "unshaped, 1 env", "≥ 1.6", 1.6),
+    ("shaped_over_unshaped_2envs",
+     "DQN env steps/s, shaped ÷ unshaped, 2 envs on 2 cores (the oracle server shares them)",
+     "unshaped, 2 envs", "", None),
+)  # fmt: skip
+
+
 def _training(r: dict[str, Any], source: str) -> Iterator[Row]:
     steps = r["steps_per_s"]
-    one = r.get("shaped_over_unshaped_1env")
-    if one is not None:
-        yield Row(
-            "DQN env steps/s, shaped ÷ unshaped, 1 env",
-            _paired(r, "shaped_over_unshaped_1env"),
-            f"unshaped: {steps['unshaped, 1 env']:.1f} steps/s"
-            + (
-                f"; A/A pair (unshaped vs itself): {r['a_a_unshaped_1env']:.3f}"
-                if r.get("a_a_unshaped_1env") is not None
-                else ""
-            ),
-            "≥ 0.95",
-            one >= 0.95,
-            source,
-        )
-    two = r.get("two_envs_over_one_unshaped")
-    if two is not None:
-        yield Row(
-            "DQN env steps/s, `--n-envs 2` ÷ 1 (unshaped)",
-            _paired(r, "two_envs_over_one_unshaped"),
-            f"1 env: {steps['unshaped, 1 env']:.1f} steps/s",
-            "≥ 1.6",
-            two >= 1.6,
-            source,
-        )
-    shaped_two = r.get("shaped_over_unshaped_2envs")
-    if shaped_two is not None:
-        yield Row(
-            "DQN env steps/s, shaped ÷ unshaped, 2 envs on 2 cores (the oracle server shares them)",
-            _paired(r, "shaped_over_unshaped_2envs"),
-            f"unshaped, 2 envs: {steps['unshaped, 2 envs']:.1f} steps/s",
-            "",
-            None,
-            source,
-        )
+    for key, figure, baseline, target, minimum in _TRAINING:
+        value = r.get(key)
+        if value is None:
+            continue
+        base = f"{baseline}: {steps[baseline]:.1f} steps/s"
+        if key == "shaped_over_unshaped_1env" and r.get("a_a_unshaped_1env") is not None:
+            base += f"; A/A pair (unshaped vs itself): {r['a_a_unshaped_1env']:.3f}"
+        met = value >= minimum if minimum is not None else None
+        yield Row(figure, _paired(r, key), base, target, met, source)
     gain = r.get("overlap_gain_1env")
     if gain is not None:
         yield Row(

@@ -67,16 +67,13 @@ RATIOS = (
 #: The pairs the default (interleaved) mode runs: (ratio key, numerator, denominator). The A/A
 #: pair runs one configuration against itself under another name: its spread is the noise floor.
 PAIRS = (
-    ("shaped_over_unshaped_1env", "shaped, 1 env", "unshaped, 1 env"),
+    *(r for r in RATIOS if r[0] in ("shaped_over_unshaped_1env", "two_envs_over_one_unshaped",
+                                    "shaped_over_unshaped_2envs")),
     ("a_a_unshaped_1env", "unshaped, 1 env, SB3 order", "unshaped, 1 env"),
-    ("two_envs_over_one_unshaped", "unshaped, 2 envs", "unshaped, 1 env"),
-    ("shaped_over_unshaped_2envs", "shaped, 2 envs", "unshaped, 2 envs"),
-)
+)  # fmt: skip
 
 
-def _command(
-    name: str, extra: list[str], timesteps: int, url: str, out: Path, seed: int
-) -> list[str]:
+def _command(extra: list[str], timesteps: int, url: str, out: Path, seed: int) -> list[str]:
     return [
         sys.executable, "-m", "trainer.train", "--timesteps", str(timesteps), "--no-progress",
         "--seed", str(seed), "--oracle-url", url, "--out", str(out),
@@ -150,11 +147,17 @@ def interleaved(
                 os.killpg(proc.pid, signal.SIGCONT)
                 os.killpg(proc.pid, signal.SIGTERM)
                 proc.wait(timeout=30)
+    errors = {}
     for name, proc in procs.items():
         if proc.returncode != 0:
             logs[name].seek(0)
-            err = logs[name].read().decode(errors="replace")[-2000:]
-            raise RuntimeError(f"{name} exited with {proc.returncode}:\n{err}")
+            errors[name] = (
+                f"{name} exited with {proc.returncode}:\n"
+                + logs[name].read().decode(errors="replace")[-2000:]
+            )
+        logs[name].close()
+    if errors:
+        raise RuntimeError("\n".join(errors.values()))
     rates = {}
     for name in pair:
         points = samples[name]
@@ -167,12 +170,7 @@ def interleaved(
 
 def run(name: str, extra: list[str], timesteps: int, url: str, work: Path, seed: int) -> float:
     out = work / _slug(name)
-    cmd = [
-        sys.executable, "-m", "trainer.train", "--timesteps", str(timesteps), "--no-progress",
-        "--seed", str(seed),
-        "--oracle-url", url, "--out", str(out), "--checkpoint-every", str(10 * timesteps),
-        *extra,
-    ]  # fmt: skip
+    cmd = _command(extra, timesteps, url, out, seed)
     subprocess.run(cmd, cwd=ROOT, check=True, capture_output=True)
     progress = json.loads((out / "progress.json").read_text())
     return float(progress["steps_per_s"])
@@ -258,7 +256,7 @@ def interleaved_rounds(args: argparse.Namespace, url: str, work: Path) -> dict[s
             order = (top, bottom) if r % 2 == 0 else (bottom, top)
             outs = {name: work / f"round{r}" / _slug(name) for name in order}
             commands = {
-                name: _command(name, CONFIGS[name], args.timesteps, url, outs[name], seed=r)
+                name: _command(CONFIGS[name], args.timesteps, url, outs[name], seed=r)
                 for name in order
             }
             got = interleaved(commands, outs)

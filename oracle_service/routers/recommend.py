@@ -37,10 +37,6 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 )
 async def recommend(request: Request) -> Response:
     """One observation → the action a careful driver would take."""
-    return await _recommend(request)
-
-
-async def _recommend(request: Request) -> Response:
     # The hot path: the body is validated from its bytes, the chain read off app.state (a
     # dependency costs more to resolve than a cached answer), the answer serialized once.
     observation = await read_body(request, Observation)
@@ -57,10 +53,6 @@ async def _recommend(request: Request) -> Response:
 )
 async def recommend_batch(request: Request) -> Response:
     """Up to 1024 observations → their recommendations, in the same order."""
-    return await _recommend_batch(request)
-
-
-async def _recommend_batch(request: Request) -> Response:
     batch = await read_body(request, BatchRequest)
     chain: AnswerChain = request.app.state.chain
     items = await chain.recommend_many(batch.items)
@@ -69,13 +61,12 @@ async def _recommend_batch(request: Request) -> Response:
     )
 
 
-#: The two hot routes as plain Starlette routes, put ahead of the FastAPI ones above by
+#: The same two endpoints as plain Starlette routes, put ahead of their FastAPI routes by
 #: ``create_app``. The endpoints take the raw request and validate the body themselves, so
 #: FastAPI's per-request work (solving the endpoint's dependencies, wrapping its call) buys
 #: nothing here and costs more than a cached answer does. The FastAPI routes stay registered:
-#: they are what /docs and /openapi.json describe, and they answer exactly what these answer.
-#: Errors still go through the app's exception handlers.
+#: they are what /docs and /openapi.json describe. Errors still go through the app's handlers.
 FAST_ROUTES = [
-    Route("/recommend", _recommend, methods=["POST"]),
-    Route("/recommend/batch", _recommend_batch, methods=["POST"]),
+    Route("/recommend", recommend, methods=["POST"]),
+    Route("/recommend/batch", recommend_batch, methods=["POST"]),
 ]
