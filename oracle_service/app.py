@@ -33,7 +33,7 @@ from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
-from oracle_service.errors import BackendUnavailable, ConfigError, ModelRefused
+from oracle_service.errors import BackendUnavailable, ConfigError, ModelRefused, StorageFull
 from oracle_service.jobs import JobRunner, JobStore
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
@@ -214,6 +214,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(BatchTooLarge)
     async def _too_large(request: Request, exc: BatchTooLarge) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=413)
+
+    @app.exception_handler(StorageFull)
+    async def _full(request: Request, exc: StorageFull) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=507)
 
     @app.exception_handler(ConfigError)
     async def _config(request: Request, exc: ConfigError) -> JSONResponse:

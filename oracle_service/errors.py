@@ -6,6 +6,7 @@
     ├── BackendUnavailable      no link of the answer chain could answer (HTTP 503)
     ├── BudgetExhausted         the shared LLM budget cannot cover a call (the link passes)
     ├── ConfigError             a bad setting or chain (HTTP 422 on PUT /backend)
+    ├── StorageFull             the disk under the cache directory is full (HTTP 507)
     └── LLMError                a failed LLM call; the link passes with ``fallback: true``
         ├── LLMTimeout          no answer within the per-call timeout (retried)
         ├── LLMRateLimited      429 / 529 overloaded (retried after ``retry_after``)
@@ -34,6 +35,11 @@ class BudgetExhausted(OracleError):
 
 class ConfigError(OracleError, ValueError):
     pass
+
+
+class StorageFull(OracleError):
+    """A write to the cache directory failed for want of space; retrying after space is freed
+    works (nothing half-written is kept)."""
 
 
 class LLMError(OracleError):
