@@ -11,8 +11,8 @@ pydantic alone.
 from __future__ import annotations
 
 import math
-from enum import IntEnum, StrEnum
-from typing import Annotated, Any, Literal
+from enum import IntEnum
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -41,15 +41,16 @@ class Action(IntEnum):
 ActionName = Literal["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"]
 EnvName = Literal["highway", "roundabout"]
 PromptVariant = Literal["full", "no_verification", "minimal"]
-PROMPT_VARIANTS: tuple[str, ...] = ("full", "no_verification", "minimal")
 LinkName = Literal["cache", "surrogate", "claude", "openai", "heuristic"]
-LINK_NAMES: tuple[str, ...] = ("cache", "surrogate", "claude", "openai", "heuristic")
 Source = LinkName
 
-
-class EnvKind(StrEnum):
-    HIGHWAY = "highway"
-    ROUNDABOUT = "roundabout"
+# The one list of each name set; every other module (and the trainers' CLIs) takes it from here.
+ACTION_NAMES: tuple[ActionName, ...] = get_args(ActionName)  # in index order
+ENV_NAMES: tuple[EnvName, ...] = get_args(EnvName)
+PROMPT_VARIANTS: tuple[PromptVariant, ...] = get_args(PromptVariant)
+LINK_NAMES: tuple[LinkName, ...] = get_args(LinkName)
+if ACTION_NAMES != tuple(a.name for a in Action):  # pragma: no cover - a broken edit
+    raise ImportError(f"ActionName {ACTION_NAMES} disagrees with Action {list(Action)}")
 
 
 def lane_of_y(y: float) -> int:
