@@ -4,7 +4,8 @@ One persistent :class:`httpx.Client` per :class:`OracleClient` (a new connection
 costs tens of milliseconds). Pass ``transport=httpx.ASGITransport(app)``-style clients in
 tests, or a base URL in real use. Transient failures (connection errors, timeouts, 5xx, 503
 with ``Retry-After``) are retried with backoff; 4xx answers are the caller's fault and raise
-at once with the service's ``detail``.
+at once with the service's ``detail``. The errors are those of :mod:`trainer.errors`
+(:class:`OracleRequestFailed` and its two subclasses).
 """
 
 from __future__ import annotations
@@ -16,24 +17,13 @@ from typing import Any
 
 import httpx
 
+from trainer.errors import OracleRejected, OracleRequestFailed, OracleUnavailable
+
 log = logging.getLogger(__name__)
 
 
-class OracleError(Exception):
-    """The oracle could not be asked or refused the request."""
-
-
-class OracleUnavailable(OracleError):
-    """No answer after the retries: down, overloaded or timing out."""
-
-
-class OracleRejected(OracleError):
-    """The oracle answered 4xx: the request is wrong (bad observation, missing key, ...)."""
-
-    def __init__(self, status: int, detail: Any) -> None:
-        super().__init__(f"oracle refused the request with {status}: {detail}")
-        self.status = status
-        self.detail = detail
+# The name surrogate/ still imports; the trainer's own code says OracleRequestFailed.
+OracleError = OracleRequestFailed
 
 
 class OracleClient:

@@ -39,6 +39,7 @@ import numpy as np
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from trainer.client import OracleClient
+from trainer.errors import DemoStepFailed
 from trainer.observation import OracleObserver
 from trainer.oracle_process import free_port, spawn, stop
 
@@ -172,8 +173,9 @@ def train_and_evaluate(url: str, out: Path, args: argparse.Namespace) -> list[tu
         procs[name] = subprocess.Popen(cmd + common, stdout=log, stderr=subprocess.STDOUT)
     for name, proc in procs.items():
         if proc.wait() != 0:
-            print((runs / name / "train.log").read_text()[-2000:], file=sys.stderr)
-            raise SystemExit(f"training {name} failed; its log is {runs / name / 'train.log'}")
+            log_path = runs / name / "train.log"
+            print(log_path.read_text()[-2000:], file=sys.stderr)
+            raise DemoStepFailed(f"training {name} failed; its log is {log_path}")
     print(f"  trained in {time.perf_counter() - started:.0f} s")
     evaluation = out / "eval"
     print(
@@ -188,7 +190,7 @@ def train_and_evaluate(url: str, out: Path, args: argparse.Namespace) -> list[tu
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
         print(result.stdout[-2000:], result.stderr[-2000:], file=sys.stderr)
-        raise SystemExit("the evaluation failed")
+        raise DemoStepFailed("the evaluation failed")
     print(result.stdout.strip())
     return [
         (runs, "the two training runs (model.zip, monitor/, tb/, config.json)"),
@@ -252,7 +254,7 @@ def _run(cmd: list[str], what: str) -> subprocess.CompletedProcess[str]:
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
         print(result.stdout[-2000:], result.stderr[-3000:], file=sys.stderr)
-        raise SystemExit(f"{what} failed: {' '.join(cmd)}")
+        raise DemoStepFailed(f"{what} failed: {' '.join(cmd)}")
     return result
 
 
@@ -300,6 +302,15 @@ def main(argv: list[str] | None = None) -> int:
         help="observations to label for the surrogate (0: no surrogate stage)",
     )
     args = parser.parse_args(argv)
+    try:
+        return run_demo(args)
+    except DemoStepFailed as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+
+
+def run_demo(args: argparse.Namespace) -> int:
+    """The demo's stages for parsed ``args``; raises :class:`DemoStepFailed` when one fails."""
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     cache_dir = out / "cache"

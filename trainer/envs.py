@@ -24,6 +24,8 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
+from oracle_service.schemas import ENV_NAMES, EnvName
+
 Range = tuple[float, float]
 
 AGENT_FEATURES = ["presence", "x", "y", "vx", "vy"]
@@ -40,7 +42,7 @@ ENV_IDS = {
 class EnvConfig:
     """One environment setting. Numbers are fixed; ``(low, high)`` pairs are drawn per episode."""
 
-    env: str = "highway"  # "highway" | "roundabout"
+    env: EnvName = "highway"  # one of oracle_service.schemas.ENV_NAMES
     fast: bool = True  # highway-fast-v0 (5 Hz simulation, for training) or highway-v0 (15 Hz)
     vehicles_density: float | Range = 1.0  # highway-env's traffic density
     initial_spacing: float | Range = 1.0  # x the longitudinal gaps highway-env places
@@ -54,8 +56,8 @@ class EnvConfig:
     extra: dict[str, Any] = field(default_factory=dict)  # more highway-env config, verbatim
 
     def __post_init__(self) -> None:
-        if self.env not in ("highway", "roundabout"):
-            raise ValueError(f"env must be 'highway' or 'roundabout', got {self.env!r}")
+        if self.env not in ENV_NAMES:
+            raise ValueError(f"env must be one of {', '.join(ENV_NAMES)}, got {self.env!r}")
         for name in ("vehicles_density", "initial_spacing", "ego_spacing"):
             value = getattr(self, name)
             low, high = value if isinstance(value, tuple | list) else (value, value)

@@ -54,10 +54,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from oracle_service.schemas import MAX_BATCH
-from trainer.client import OracleClient, OracleError, OracleUnavailable
+from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, MAX_BATCH
+from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
-from trainer.observation import ACTION_NAMES, OracleObserver
+from trainer.errors import OracleRequestFailed, OracleUnavailable, RunError
+from trainer.observation import OracleObserver
 from trainer.video import EpisodeRecorder, VideoConfig
 
 log = logging.getLogger(__name__)
@@ -65,10 +66,6 @@ log = logging.getLogger(__name__)
 POLICY_NAMES = ("rl", "llm", "rl+llm")
 SHAPING_OF = {"rl": "none", "rl+llm": "oracle"}  # RUN/config.json "shaping" each policy needs
 FASTER, SLOWER = ACTION_NAMES.index("FASTER"), ACTION_NAMES.index("SLOWER")
-
-
-class RunError(ValueError):
-    """A run directory that cannot be evaluated (missing files, wrong env or shaping)."""
 
 
 # -- runs and policies ------------------------------------------------------------------------
@@ -485,8 +482,8 @@ def resolve_env_config(
     logged and the first run's config wins), else highway-env's defaults for ``env``; then
     ``overrides`` (``EnvConfig`` fields); ``slow`` sets ``fast=False`` (``highway-v0``).
     """
-    if env is not None and env not in ("highway", "roundabout"):
-        raise ValueError(f"env must be 'highway' or 'roundabout', got {env!r}")
+    if env is not None and env not in ENV_NAMES:
+        raise ValueError(f"env must be one of {', '.join(ENV_NAMES)}, got {env!r}")
     if runs:
         first = runs[0]
         for run in runs:
@@ -687,7 +684,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--env",
-        choices=["highway", "roundabout"],
+        choices=ENV_NAMES,
         help="the env to evaluate on (default: the runs' env, else highway); runs trained on "
         "another env are an error",
     )
@@ -826,7 +823,7 @@ def main(argv: list[str] | None = None) -> int:
     with client:
         try:
             chain: list[str] | None = list(client.backend().get("chain", []))
-        except OracleError as exc:
+        except OracleRequestFailed as exc:
             log.warning("could not ask the oracle for its chain: %s", exc)
             chain = None
         results = evaluate(

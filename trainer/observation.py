@@ -12,11 +12,10 @@ from typing import Any
 
 from highway_env.envs.common.observation import KinematicObservation
 
-from oracle_service.schemas import ActionName
+from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, EnvName
 
 ORACLE_ROWS = 15  # the contract's maximum: ego + 14 nearest vehicles
 FEATURES = ["presence", "x", "y", "vx", "vy"]
-ACTION_NAMES: tuple[ActionName, ...] = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
 
 
 class OracleObserver:
@@ -98,13 +97,14 @@ class OracleObserver:
         return body
 
 
-def _env_name(env: Any) -> str:
+def _env_name(env: Any) -> EnvName:
     name = type(env).__name__.lower()
-    if "roundabout" in name:
-        return "roundabout"
-    if "highway" in name:
-        return "highway"
-    raise ValueError(f"no oracle prompt for env {type(env).__name__}; use highway or roundabout")
+    for known in ENV_NAMES:
+        if known in name:
+            return known
+    raise ValueError(
+        f"no oracle prompt for env {type(env).__name__}; use one of {', '.join(ENV_NAMES)}"
+    )
 
 
 def _lanes_count(env: Any) -> int:

@@ -35,7 +35,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS, PromptVariant
 from trainer.envs import EnvConfig, make_env
+from trainer.errors import OracleUnavailable, TrainerError
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +60,7 @@ class TrainConfig:
     oracle_timeout: float = 5.0  # [s] to wait for a prefetched answer before a step goes unshaped
     oracle_required: bool = False  # fail instead of training on env reward alone
     oracle_wait: float = 15.0  # [s] to wait for the oracle's /ready at the start
-    prompt: str = "full"
+    prompt: PromptVariant = "full"  # one of oracle_service.schemas.PROMPT_VARIANTS
     env_weight: float = 0.7
     llm_weight: float = 0.3
     # DQN
@@ -129,7 +131,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     p = argparse.ArgumentParser(
         prog="python -m trainer.train", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--env", choices=["highway", "roundabout"], default="highway")
+    p.add_argument("--env", choices=ENV_NAMES, default="highway")
     p.add_argument(
         "--slow", action="store_true", help="highway-v0 (15 Hz) instead of highway-fast-v0"
     )
@@ -150,7 +152,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
     p.add_argument(
         "--oracle-required", action="store_true", help="fail fast when the oracle misses"
     )
-    p.add_argument("--prompt", choices=["full", "no_verification", "minimal"], default="full")
+    p.add_argument("--prompt", choices=PROMPT_VARIANTS, default="full")
     p.add_argument("--env-weight", type=float, default=0.7)
     p.add_argument("--llm-weight", type=float, default=0.3)
     p.add_argument(
@@ -371,7 +373,7 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
     import torch
     from stable_baselines3.common.callbacks import CallbackList
 
-    from trainer.client import OracleClient, OracleUnavailable
+    from trainer.client import OracleClient
     from trainer.overlap import OverlappedDQN as DQN
 
     torch.set_num_threads(1)  # one core per worker; n_envs and launch use the others
@@ -387,7 +389,10 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
             client.wait_ready(timeout=config.oracle_wait)
         except OracleUnavailable as exc:
             if config.oracle_required:
-                raise SystemExit(f"oracle at {config.oracle_url} is not ready: {exc}") from exc
+                raise OracleUnavailable(
+                    f"oracle at {config.oracle_url} is not ready and --oracle-required is set: "
+                    f"{exc}"
+                ) from exc
             log.warning("oracle at %s not ready (%s); steps go unshaped until it answers",
                         config.oracle_url, exc)  # fmt: skip
 
@@ -469,6 +474,9 @@ def main(argv: list[str] | None = None) -> int:
         path = train(config, resume=resume)
     except KeyboardInterrupt:
         return 130
+    except TrainerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
     print(f"model saved to {path}; logs under {config.out}")
     return 0
 

@@ -25,17 +25,15 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from trainer.client import OracleClient, OracleError
-from trainer.observation import ACTION_NAMES, OracleObserver
+from oracle_service.schemas import ACTION_NAMES
+from trainer.client import OracleClient
+from trainer.errors import OracleMissed, OracleRequestFailed
+from trainer.observation import OracleObserver
 
 log = logging.getLogger(__name__)
 
 ENV_WEIGHT = 0.7  # the thesis's weights
 LLM_WEIGHT = 0.3
-
-
-class OracleMissed(RuntimeError):
-    """The oracle gave no answer for a step and ``required`` was set."""
 
 
 class _MissLog:
@@ -52,6 +50,85 @@ class _MissLog:
 
 def _action_name(action: Any) -> str:
     return ACTION_NAMES[int(np.asarray(action).item())]
+
+
+class _Asker:
+    """What both shaping wrappers do with the oracle: ask in a background thread, collect the
+    answer within ``timeout`` (or count a miss, or raise :class:`OracleMissed` when
+    ``required``), and shape the rewards with it, counting asked and matched steps."""
+
+    def __init__(
+        self, *, env_weight: float, llm_weight: float, timeout: float, required: bool
+    ) -> None:
+        if env_weight < 0 or llm_weight < 0:
+            raise ValueError(f"weights must be >= 0, got {env_weight}, {llm_weight}")
+        self.env_weight = env_weight
+        self.llm_weight = llm_weight
+        self.timeout = timeout  # [s] to wait for a prefetched answer at step time
+        self.required = required
+        self.misses = _MissLog()
+        self.asked = 0
+        self.matched = 0
+        self.wait_seconds = 0.0  # time the steps spent waiting for the oracle
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
+        self._pending: Future[Any] | None = None
+        self._unasked = "no request was made for this state"
+
+    def ask(self, request: Callable[[Any], Any], body: Any) -> None:
+        """Send ``request(body)`` now; its answer is what the next :meth:`collect` returns."""
+        self.drop()
+        self._pending = self._pool.submit(request, body)
+
+    def drop(self, why: str = "no request was made for this state") -> None:
+        """Forget the pending request: the next :meth:`collect` is a miss, for ``why``."""
+        if self._pending is not None:
+            self._pending.cancel()
+        self._pending, self._unasked = None, why
+
+    def collect(self) -> Any | None:
+        """The answer of the last request, or None (a miss) if it failed or took too long."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            why = self._unasked
+        else:
+            start = time.perf_counter()
+            try:
+                return pending.result(timeout=self.timeout)
+            except FutureTimeout:
+                why = f"no answer within {self.timeout:g} s"
+            except OracleRequestFailed as exc:
+                why = str(exc)
+            finally:
+                self.wait_seconds += time.perf_counter() - start
+        if self.required:
+            raise OracleMissed(f"the oracle gave no recommendation: {why}")
+        self.misses.record(why)
+        return None
+
+    def shape(
+        self, env_reward: float, action: Any, rec: dict[str, Any] | None
+    ) -> tuple[float, dict[str, Any]]:
+        """The shaped reward of one step and the ``info`` entries that explain it."""
+        value, llm_reward = shape(env_reward, action, rec, self.env_weight, self.llm_weight)
+        self.asked += rec is not None
+        self.matched += llm_reward == 1.0
+        return value, {
+            "env_reward": float(env_reward),
+            "llm_reward": llm_reward,
+            "oracle_source": rec["source"] if rec is not None else "miss",
+        }
+
+    def stats(self) -> dict[str, float]:
+        return {
+            "oracle_asked": self.asked,
+            "oracle_missed": self.misses.count,
+            "oracle_agreement": self.matched / self.asked if self.asked else 0.0,
+            # The oracle's share of the critical path: time the env step waited for an answer.
+            "oracle_wait_s": round(self.wait_seconds, 3),
+        }
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
 
 
 class OracleShapedReward(gym.Wrapper):
@@ -73,72 +150,35 @@ class OracleShapedReward(gym.Wrapper):
         required: bool = False,
     ) -> None:
         super().__init__(env)
-        if env_weight < 0 or llm_weight < 0:
-            raise ValueError(f"weights must be >= 0, got {env_weight}, {llm_weight}")
+        self.oracle = _Asker(
+            env_weight=env_weight, llm_weight=llm_weight, timeout=timeout, required=required
+        )
         self.client = client
-        self.env_weight = env_weight
-        self.llm_weight = llm_weight
         self.prompt = prompt
-        self.timeout = timeout
-        self.required = required
         self.observer = OracleObserver(env)
-        self.misses = _MissLog()
-        self.asked = 0
-        self.matched = 0
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
-        self._pending: Future[dict[str, Any]] | None = None
-        self.wait_seconds = 0.0  # time step() spent waiting for the oracle
 
     def _prefetch(self, last_action: str | None) -> None:
         body = self.observer.observe(last_action)  # built now, from the state that exists now
         body["prompt"] = self.prompt
-        self._pending = self._pool.submit(self.client.recommend, body)
-
-    def _collect(self) -> dict[str, Any] | None:
-        pending, self._pending = self._pending, None
-        if pending is None:
-            why = "no request was made for this state"
-        else:
-            start = time.perf_counter()
-            try:
-                return pending.result(timeout=self.timeout)
-            except FutureTimeout:
-                why = f"no answer within {self.timeout:g} s"
-            except OracleError as exc:
-                why = str(exc)
-            finally:
-                self.wait_seconds += time.perf_counter() - start
-        if self.required:
-            raise OracleMissed(f"the oracle gave no recommendation: {why}")
-        self.misses.record(why)
-        return None
+        self.oracle.ask(self.client.recommend, body)
 
     def reset(self, **kwargs: Any) -> Any:
-        if self._pending is not None:
-            self._pending.cancel()
+        self.oracle.drop()
         obs, info = self.env.reset(**kwargs)
         self._prefetch(None)
         return obs, info
 
     def step(self, action: Any) -> Any:
-        rec = self._collect()
+        rec = self.oracle.collect()
         obs, env_reward, terminated, truncated, info = self.env.step(action)
-        shaped, llm_reward = shape(float(env_reward), action, rec, self.env_weight, self.llm_weight)
-        self.asked += rec is not None
-        self.matched += llm_reward == 1.0
-        info = {
-            **info,
-            "env_reward": float(env_reward),
-            "llm_reward": llm_reward,
-            "oracle_source": rec["source"] if rec is not None else "miss",
-            "oracle_action": rec["action"] if rec is not None else None,
-        }
+        shaped, explained = self.oracle.shape(float(env_reward), action, rec)
+        info = {**info, **explained, "oracle_action": rec["action"] if rec is not None else None}
         if not (terminated or truncated):
             self._prefetch(_action_name(action))
         return obs, shaped, terminated, truncated, info
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.oracle.close()
         super().close()
 
 
@@ -217,44 +257,18 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
         required: bool = False,
     ) -> None:
         super().__init__(venv)
+        self.oracle = _Asker(
+            env_weight=env_weight, llm_weight=llm_weight, timeout=timeout, required=required
+        )
         self.client = client
-        self.env_weight = env_weight
-        self.llm_weight = llm_weight
-        self.timeout = timeout
-        self.required = required
-        self.misses = _MissLog()
-        self.asked = 0
-        self.matched = 0
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
-        self._pending: Future[list[dict[str, Any]]] | None = None
         self._next: list[dict[str, Any] | None] | None = None  # bodies to ask at step_async
         self._actions: np.ndarray | None = None
-        self.wait_seconds = 0.0  # time step_wait spent waiting for the oracle
 
     def _prefetch(self, bodies: list[dict[str, Any] | None]) -> None:
         if any(b is None for b in bodies):
-            self._pending = None
-            self.misses.record("a sub-env gave no oracle_request (wrap it in OracleRequestInfo)")
-            return
-        self._pending = self._pool.submit(self.client.recommend_batch, bodies)  # type: ignore[arg-type]
-
-    def _collect(self) -> list[dict[str, Any]] | None:
-        pending, self._pending = self._pending, None
-        if pending is None:
-            return None
-        start = time.perf_counter()
-        try:
-            return pending.result(timeout=self.timeout)
-        except FutureTimeout:
-            why = f"no answer within {self.timeout:g} s"
-        except OracleError as exc:
-            why = str(exc)
-        finally:
-            self.wait_seconds += time.perf_counter() - start
-        if self.required:
-            raise OracleMissed(f"the oracle gave no recommendation: {why}")
-        self.misses.record(why)
-        return None
+            self.oracle.drop("a sub-env gave no oracle_request (wrap it in OracleRequestInfo)")
+        else:
+            self.oracle.ask(self.client.recommend_batch, bodies)
 
     def reset(self) -> Any:
         obs = self.venv.reset()
@@ -271,19 +285,14 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
-        recs = self._collect()
+        recs = self.oracle.collect()
         actions = self._actions if self._actions is not None else np.zeros(len(rewards), int)
         shaped = np.array(rewards, dtype=np.float32)
         next_bodies: list[dict[str, Any] | None] = []
         for i, info in enumerate(infos):
             rec = recs[i] if recs is not None else None
-            value, llm_reward = shape(rewards[i], actions[i], rec, self.env_weight, self.llm_weight)
-            shaped[i] = value
-            self.asked += rec is not None
-            self.matched += llm_reward == 1.0
-            info["env_reward"] = float(rewards[i])
-            info["llm_reward"] = llm_reward
-            info["oracle_source"] = rec["source"] if rec is not None else "miss"
+            shaped[i], explained = self.oracle.shape(rewards[i], actions[i], rec)
+            info.update(explained)
             # After an automatic reset the next state is the reset's, reported in reset_infos.
             source = self.venv.reset_infos[i] if dones[i] else info
             next_bodies.append(source.get("oracle_request"))
@@ -291,7 +300,7 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
         return obs, shaped, dones, infos
 
     def close(self) -> None:
-        self._pool.shutdown(wait=False, cancel_futures=True)
+        self.oracle.close()
         self.venv.close()
 
 
@@ -302,11 +311,4 @@ def shaped_stats(env: Any) -> dict[str, float]:
         env = seen(env)
     if env is None:
         return {}
-    asked = env.asked
-    return {
-        "oracle_asked": asked,
-        "oracle_missed": env.misses.count,
-        "oracle_agreement": env.matched / asked if asked else 0.0,
-        # The oracle's share of the critical path: time the env step waited for an answer.
-        "oracle_wait_s": round(env.wait_seconds, 3),
-    }
+    return env.oracle.stats()

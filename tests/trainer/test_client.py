@@ -5,7 +5,8 @@ from __future__ import annotations
 import httpx
 import pytest
 
-from trainer.client import OracleClient, OracleRejected, OracleUnavailable
+from trainer.client import OracleClient
+from trainer.errors import OracleRejected, OracleUnavailable
 
 REC = {
     "action": 1, "label": "IDLE", "source": "heuristic", "confidence": 1.0,

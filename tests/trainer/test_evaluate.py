@@ -13,8 +13,9 @@ from stable_baselines3 import DQN
 from stable_baselines3.common.monitor import Monitor
 
 from tests.conftest import free_port
-from trainer.client import OracleClient, OracleUnavailable
+from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
+from trainer.errors import OracleUnavailable
 from trainer.evaluate import (
     DQNPolicy,
     OraclePolicy,

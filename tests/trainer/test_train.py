@@ -17,11 +17,11 @@ pytest.importorskip("stable_baselines3")
 from gymnasium.utils.env_checker import check_env
 
 from tests.conftest import ROOT
-from trainer.client import OracleClient, OracleUnavailable
+from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
+from trainer.errors import OracleMissed, OracleUnavailable
 from trainer.train import TrainConfig, latest_checkpoint, train
 from trainer.wrappers import (
-    OracleMissed,
     OracleRequestInfo,
     OracleShapedReward,
     OracleShapedVecEnv,
@@ -144,6 +144,61 @@ def test_vectorized_shaping_makes_one_batch_call_per_step():
     # After an automatic reset, the next request is for the new episode's first state.
     assert any("last_action" not in b[0] for b in client.batches[1:])
     venv.close()
+
+
+@pytest.mark.parametrize("vectorized", [False, True])
+def test_both_wrappers_miss_and_require_alike(vectorized, caplog):
+    """One collect path: a down oracle is a counted miss, or OracleMissed when required."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    def build(client, required):
+        if vectorized:
+            venv = DummyVecEnv([lambda: OracleRequestInfo(make_env(SHORT))])
+            return OracleShapedVecEnv(venv, client, required=required)
+        return OracleShapedReward(make_env(SHORT), client, required=required)
+
+    def step(env, action):
+        if vectorized:
+            _, rewards, _, infos = env.step(np.array([action]))
+            return rewards[0], infos[0]
+        _, reward, _, _, info = env.step(action)
+        return reward, info
+
+    lenient = build(RecordingClient(fail=True), required=False)
+    lenient.reset()
+    reward, info = step(lenient, 1)
+    assert info["oracle_source"] == "miss" and reward == pytest.approx(info["env_reward"])
+    assert shaped_stats(lenient) == {
+        "oracle_asked": 0,
+        "oracle_missed": 1,
+        "oracle_agreement": 0.0,
+        "oracle_wait_s": pytest.approx(shaped_stats(lenient)["oracle_wait_s"]),
+    }
+    lenient.close()
+    assert "oracle down (test)" in caplog.text
+    strict = build(RecordingClient(fail=True), required=True)
+    strict.reset()
+    with pytest.raises(OracleMissed, match="oracle down"):
+        step(strict, 1)
+    strict.close()
+
+
+def test_vectorized_shaping_without_request_info_is_a_miss_or_an_error():
+    """Sub-envs without OracleRequestInfo: each step is a miss saying so; required raises."""
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    venv = OracleShapedVecEnv(DummyVecEnv([lambda: make_env(SHORT)]), RecordingClient())
+    venv.reset()
+    _, _, _, infos = venv.step(np.array([1]))
+    assert infos[0]["oracle_source"] == "miss" and shaped_stats(venv)["oracle_missed"] == 1
+    venv.close()
+    strict = OracleShapedVecEnv(
+        DummyVecEnv([lambda: make_env(SHORT)]), RecordingClient(), required=True
+    )
+    strict.reset()
+    with pytest.raises(OracleMissed, match="wrap it in OracleRequestInfo"):
+        strict.step(np.array([1]))
+    strict.close()
 
 
 @pytest.mark.integration
