@@ -1,19 +1,17 @@
 """Typed configuration of MACBF: method constants, training and evaluation options.
 
 The defaults are those of the original "cars" experiment as issue 6 states them. Every field
-can be overridden on the command line (``--field-name value``) through :func:`add_arguments`
-and :func:`from_args`; tuple fields take several values (``--agent-counts 8 32``) and booleans
-take ``--flag`` / ``--no-flag``.
+can be overridden on the command line (``--field-name value``) through
+:func:`oracle_service.cli.add_arguments` and :func:`oracle_service.cli.from_args`, which show
+each field's comment as its ``--help``; tuple fields take several values
+(``--agent-counts 8 32``) and booleans take ``--flag`` / ``--no-flag``.
 """
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import types
-import typing
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import Any
 
 
 @dataclass
@@ -98,49 +96,6 @@ class EvalConfig(MethodConfig):
     progress: bool = True  # show a tqdm progress bar
 
 
-C = TypeVar("C")
-
-
-def _base_type(tp: Any) -> tuple[Any, bool]:
-    """The element type of a field annotation and whether it is a variadic tuple."""
-    origin = typing.get_origin(tp)
-    if origin is tuple:
-        return typing.get_args(tp)[0], True
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        return args[0], False
-    return tp, False
-
-
-def add_arguments(parser: argparse.ArgumentParser, cls: type[Any]) -> None:
-    """Add one ``--field-name`` option per dataclass field of ``cls``."""
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
-        tp, variadic = _base_type(hints[f.name])
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default if f.default is not dataclasses.MISSING else None
-        if tp is bool:
-            parser.add_argument(
-                flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default
-            )
-        elif variadic:
-            parser.add_argument(flag, dest=f.name, type=tp, nargs="+", default=default)
-        else:
-            parser.add_argument(flag, dest=f.name, type=tp, default=default)
-
-
-def from_args(cls: type[C], namespace: argparse.Namespace) -> C:
-    """Build ``cls`` from parsed options (tuples restored from argparse's lists)."""
-    hints = typing.get_type_hints(cls)
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):  # type: ignore[arg-type]
-        value = getattr(namespace, f.name)
-        if _base_type(hints[f.name])[1]:
-            value = tuple(value)
-        kwargs[f.name] = value
-    return cls(**kwargs)
-
-
 def method_fields(cfg: MethodConfig) -> dict[str, Any]:
     """The method constants of any config, as a plain dict (stored in checkpoints)."""
     return {f.name: getattr(cfg, f.name) for f in dataclasses.fields(MethodConfig)}
@@ -150,7 +105,5 @@ __all__ = [
     "EvalConfig",
     "MethodConfig",
     "TrainConfig",
-    "add_arguments",
-    "from_args",
     "method_fields",
 ]

@@ -32,8 +32,9 @@ import torch
 from torch import Tensor
 
 from macbf import core
-from macbf.config import EvalConfig, MethodConfig, add_arguments, from_args, method_fields
+from macbf.config import EvalConfig, MethodConfig, method_fields
 from macbf.train import resolve_device
+from oracle_service.cli import add_arguments, from_args
 
 log = logging.getLogger(__name__)
 

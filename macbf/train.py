@@ -25,7 +25,8 @@ import torch
 from torch import Tensor, nn
 
 from macbf import core
-from macbf.config import TrainConfig, add_arguments, from_args, method_fields
+from macbf.config import TrainConfig, method_fields
+from oracle_service.cli import add_arguments, from_args
 
 log = logging.getLogger(__name__)
 

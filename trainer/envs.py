@@ -24,6 +24,7 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
+from oracle_service.cli import option
 from oracle_service.schemas import ENV_NAMES, EnvName
 
 Range = tuple[float, float]
@@ -38,22 +39,87 @@ ENV_IDS = {
 }
 
 
+def number_or_range(text: str) -> float | Range:
+    """``"1.5"`` -> 1.5, ``"1:2"`` -> (1.0, 2.0)."""
+    if ":" in text:
+        low, high = text.split(":", 1)
+        return (float(low), float(high))
+    return float(text)
+
+
+def lane_or_range(text: str) -> int | tuple[int, int] | None:
+    """``"2"`` -> 2, ``"0:2"`` -> (0, 2), ``"random"`` -> None."""
+    if text == "random":
+        return None
+    if ":" in text:
+        low, high = text.split(":", 1)
+        return (int(low), int(high))
+    return int(text)
+
+
+def show_range(value: Any) -> str:
+    """The command-line spelling of a knob: ``N``, ``LOW:HIGH`` or ``random``."""
+    if value is None:
+        return "random"
+    if isinstance(value, tuple | list):
+        return ":".join(f"{v:g}" for v in value)
+    return f"{value:g}"
+
+
 @dataclass
 class EnvConfig:
     """One environment setting. Numbers are fixed; ``(low, high)`` pairs are drawn per episode."""
 
-    env: EnvName = "highway"  # one of oracle_service.schemas.ENV_NAMES
-    fast: bool = True  # highway-fast-v0 (5 Hz simulation, for training) or highway-v0 (15 Hz)
-    vehicles_density: float | Range = 1.0  # highway-env's traffic density
-    initial_spacing: float | Range = 1.0  # x the longitudinal gaps highway-env places
-    ego_spacing: float | Range = 2.0  # highway-env's spacing of the ego's start
-    initial_lane: int | tuple[int, int] | None = None  # None: highway-env draws it
-    lanes_count: int = 4
-    vehicles_count: int | None = None  # None: the env's default (50, fast: 20)
-    duration: int | None = None  # [s] of an episode (= decisions); None: the env's default
-    target_speeds: tuple[float, ...] | None = None  # [m/s]; None: 5..32 in 9 (highway)
+    env: EnvName = "highway"  # the road
+    fast: bool = field(
+        default=True,
+        metadata=option(
+            "highway-v0 (15 Hz simulation) instead of highway-fast-v0 (5 Hz, for training)",
+            flag="--slow",
+            invert=True,
+        ),
+    )
+    vehicles_density: float | Range = field(
+        default=1.0,
+        metadata=option(
+            "highway-env's traffic density: N, or LOW:HIGH drawn per episode",
+            flag="--density",
+            parse=number_or_range,
+            show=show_range,
+        ),
+    )
+    initial_spacing: float | Range = field(
+        default=1.0,
+        metadata=option(
+            "x the longitudinal gaps highway-env places: N or LOW:HIGH",
+            parse=number_or_range,
+            show=show_range,
+        ),
+    )
+    ego_spacing: float | Range = field(
+        default=2.0,
+        metadata=option(
+            "highway-env's spacing of the ego's start: N or LOW:HIGH",
+            parse=number_or_range,
+            show=show_range,
+        ),
+    )
+    initial_lane: int | tuple[int, int] | None = field(
+        default=None,
+        metadata=option(
+            "the ego's first lane: N, LOW:HIGH, or random (highway-env draws it)",
+            parse=lane_or_range,
+            show=show_range,
+        ),
+    )
+    lanes_count: int = field(default=4, metadata=option("lanes of the highway", flag="--lanes"))
+    vehicles_count: int | None = None  # other vehicles; unset: the env's default (50, fast: 20)
+    duration: int | None = None  # [s] of an episode (= decisions); unset: the env's default
+    target_speeds: tuple[float, ...] | None = None  # [m/s] meta-action speeds; unset: 5..32 in 9
     agent_vehicles: int = 10  # rows of the agent's Kinematics observation
-    extra: dict[str, Any] = field(default_factory=dict)  # more highway-env config, verbatim
+    extra: dict[str, Any] = field(  # more highway-env config, verbatim
+        default_factory=dict, metadata=option(cli=False)
+    )
 
     def __post_init__(self) -> None:
         if self.env not in ENV_NAMES:

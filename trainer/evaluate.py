@@ -42,7 +42,6 @@ import dataclasses
 import json
 import logging
 import math
-import os
 import re
 import statistics
 import sys
@@ -54,7 +53,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, MAX_BATCH
+from oracle_service.cli import add_arguments, from_args, option
+from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, MAX_BATCH, EnvName, PromptVariant
 from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
 from trainer.errors import OracleRequestFailed, OracleUnavailable, RunError
@@ -676,84 +676,101 @@ def write_figures(
 
 
 # -- CLI ----------------------------------------------------------------------------------------
-def _parser() -> argparse.ArgumentParser:
+@dataclass
+class EvalOptions:
+    """The options of ``python -m trainer.evaluate`` (``--help`` shows each field's doc)."""
+
+    env: EnvName | None = field(
+        default=None,
+        metadata=option(
+            "the env to evaluate on; runs trained on another env are an error",
+            show=lambda _: "the runs' env, else highway",
+        ),
+    )
+    rl: tuple[Path, ...] = field(default=(), metadata=option("runs of policy rl", metavar="RUN"))
+    rl_llm: tuple[Path, ...] = field(
+        default=(), metadata=option("runs of policy rl+llm", metavar="RUN")
+    )
+    policies: str | None = field(
+        default=None,
+        metadata=option(
+            "comma-separated subset of rl,llm,rl+llm",
+            show=lambda _: "llm plus those given runs",
+        ),
+    )
+    oracle_url: str = field(
+        default="http://127.0.0.1:8000", metadata=option("the oracle's URL", env="ORACLE_URL")
+    )
+    api_key: str | None = field(
+        default=None, metadata=option("X-API-Key of the oracle", env="ORACLE_API_KEY")
+    )
+    oracle_timeout: float = 30.0  # [s] per oracle request
+    oracle_wait: float = 5.0  # [s] to wait for the oracle's /ready
+    prompt: PromptVariant | None = field(
+        default=None,
+        metadata=option(
+            "prompt variant asked of the oracle",
+            show=lambda _: "the rl+llm runs' config.json 'prompt', else full",
+        ),
+    )
+    episodes: int = 20  # episodes per run
+    seed0: int = 1000  # episode k uses seed seed0 + k
+    videos: int = 1  # film the first N episodes of every policy
+    fps: int = 15  # [frames/s] of the videos
+    slow: bool = False  # evaluate on highway-v0 (15 Hz simulation), not the runs' fast setting
+    env_config: dict[str, Any] | None = field(
+        default=None,
+        metadata=option(
+            'EnvConfig overrides, e.g. \'{"vehicles_density": 1.5, "duration": 40}\'',
+            parse=json.loads,
+            metavar="JSON",
+        ),
+    )
+    batch: int = 16  # episodes driven side by side (one oracle batch)
+    smooth: int = 20  # [episodes] rolling mean of the learning curves
+    out: Path | None = field(
+        default=None, metadata=option("output directory", show=lambda _: "runs/eval-ENV")
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "batch", "fps", "smooth"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name} must be >= 1, got {getattr(self, name)}")
+        if self.videos < 0:
+            raise ValueError(f"--videos must be >= 0, got {self.videos}")
+        if self.env_config is not None and not isinstance(self.env_config, dict):
+            raise ValueError(f"--env-config must be a JSON object, got {self.env_config!r}")
+        self.policy_list()  # raises for a bad --policies
+
+    def policy_list(self) -> list[str]:
+        """The policies to evaluate, in ``POLICY_NAMES`` order."""
+        if self.policies is None:
+            chosen = ["rl"] * bool(self.rl) + ["llm"] + ["rl+llm"] * bool(self.rl_llm)
+        else:
+            chosen = [p.strip() for p in self.policies.split(",") if p.strip()]
+        unknown = [p for p in chosen if p not in POLICY_NAMES]
+        if unknown or not chosen:
+            raise ValueError(f"--policies {self.policies!r}: choose from {','.join(POLICY_NAMES)}")
+        if "rl" in chosen and not self.rl:
+            raise ValueError("policy rl needs --rl RUN [RUN ...]")
+        if "rl+llm" in chosen and not self.rl_llm:
+            raise ValueError("policy rl+llm needs --rl-llm RUN [RUN ...]")
+        return [p for p in POLICY_NAMES if p in chosen]
+
+
+def parse_args(argv: list[str] | None = None) -> EvalOptions:
+    """The options of a ``python -m trainer.evaluate`` command line (exit 2 when invalid)."""
     parser = argparse.ArgumentParser(
         prog="python -m trainer.evaluate",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument(
-        "--env",
-        choices=ENV_NAMES,
-        help="the env to evaluate on (default: the runs' env, else highway); runs trained on "
-        "another env are an error",
-    )
-    parser.add_argument("--rl", nargs="+", default=[], metavar="RUN", help="runs of policy rl")
-    parser.add_argument(
-        "--rl-llm", nargs="+", default=[], metavar="RUN", help="runs of policy rl+llm"
-    )
-    parser.add_argument(
-        "--policies",
-        help="comma-separated subset of rl,llm,rl+llm (default: llm plus those given runs)",
-    )
-    parser.add_argument(
-        "--oracle-url",
-        default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"),
-        help="default: $ORACLE_URL, else http://127.0.0.1:8000",
-    )
-    parser.add_argument(
-        "--api-key", default=os.environ.get("ORACLE_API_KEY"), help="default: $ORACLE_API_KEY"
-    )
-    parser.add_argument("--oracle-timeout", type=float, default=30.0, help="[s] per oracle request")
-    parser.add_argument(
-        "--oracle-wait", type=float, default=5.0, help="[s] to wait for the oracle's /ready"
-    )
-    parser.add_argument(
-        "--prompt",
-        help="prompt variant asked of the oracle (default: the rl+llm runs' config.json "
-        "'prompt', else full)",
-    )
-    parser.add_argument("--episodes", type=int, default=20, help="episodes per run")
-    parser.add_argument("--seed0", type=int, default=1000, help="episode k uses seed seed0 + k")
-    parser.add_argument(
-        "--videos", type=int, default=1, help="film the first N episodes of every policy"
-    )
-    parser.add_argument("--fps", type=int, default=15, help="[frames/s] of the videos")
-    parser.add_argument(
-        "--slow",
-        action="store_true",
-        help="evaluate on highway-v0 (15 Hz simulation) instead of the runs' fast setting",
-    )
-    parser.add_argument(
-        "--env-config",
-        type=json.loads,
-        default=None,
-        metavar="JSON",
-        help='EnvConfig overrides, e.g. \'{"vehicles_density": 1.5, "duration": 40}\'',
-    )
-    parser.add_argument(
-        "--batch", type=int, default=16, help="episodes driven side by side (one oracle batch)"
-    )
-    parser.add_argument(
-        "--smooth", type=int, default=20, help="[episodes] rolling mean of the learning curves"
-    )
-    parser.add_argument("--out", type=Path, help="output directory (default: runs/eval-ENV)")
-    return parser
-
-
-def _policy_list(args: argparse.Namespace, parser: argparse.ArgumentParser) -> list[str]:
-    if args.policies is None:
-        chosen = ["rl"] * bool(args.rl) + ["llm"] + ["rl+llm"] * bool(args.rl_llm)
-    else:
-        chosen = [p.strip() for p in args.policies.split(",") if p.strip()]
-    unknown = [p for p in chosen if p not in POLICY_NAMES]
-    if unknown or not chosen:
-        parser.error(f"--policies {args.policies!r}: choose from {','.join(POLICY_NAMES)}")
-    if "rl" in chosen and not args.rl:
-        parser.error("policy rl needs --rl RUN [RUN ...]")
-    if "rl+llm" in chosen and not args.rl_llm:
-        parser.error("policy rl+llm needs --rl-llm RUN [RUN ...]")
-    return [p for p in POLICY_NAMES if p in chosen]
+    add_arguments(parser, EvalOptions)
+    namespace = parser.parse_args(argv)
+    try:
+        return from_args(EvalOptions, namespace)
+    except ValueError as exc:
+        parser.error(str(exc))
 
 
 def _training_prompt(runs: Sequence[Run]) -> str:
@@ -766,16 +783,8 @@ def _training_prompt(runs: Sequence[Run]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _parser()
-    args = parser.parse_args(argv)
-    for name in ("episodes", "batch", "fps", "smooth"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    if args.videos < 0:
-        parser.error(f"--videos must be >= 0, got {args.videos}")
-    if args.env_config is not None and not isinstance(args.env_config, dict):
-        parser.error(f"--env-config must be a JSON object, got {args.env_config!r}")
-    policies = _policy_list(args, parser)
+    args = parse_args(argv)
+    policies = args.policy_list()
     logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stderr)
     logging.getLogger("httpx").setLevel(logging.WARNING)  # not a line per oracle request
 

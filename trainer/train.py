@@ -25,7 +25,6 @@ import dataclasses
 import gc
 import json
 import logging
-import os
 import re
 import signal
 import sys
@@ -33,55 +32,99 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
-from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS, PromptVariant
+from oracle_service.cli import add_arguments, comma_ints, comma_list, from_args, option
+from oracle_service.schemas import PROMPT_VARIANTS, PromptVariant
 from trainer.envs import EnvConfig, make_env
 from trainer.errors import OracleUnavailable, TrainerError
 
 log = logging.getLogger(__name__)
 
 
+def _seed(text: str) -> int:
+    """``--seed``: an integer, or ``random`` (a fresh one, recorded in config.json)."""
+    if text == "random":
+        import secrets
+
+        return secrets.randbelow(2**31)
+    return int(text)
+
+
+Shaping = Literal["none", "oracle"]
+
+
 @dataclass
 class TrainConfig:
-    env: EnvConfig = field(default_factory=EnvConfig)
-    shaping: str = "none"  # "none" | "oracle"
+    """One training run; every field is a ``python -m trainer.train`` option (``--help``)."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)  # the env's options: see trainer.envs
+    shaping: Shaping = "none"  # oracle: r = env_weight * r_env + llm_weight * [a == a_oracle]
     timesteps: int = 100_000  # env steps in total (over all --n-envs)
-    seed: int = 0
-    n_envs: int = 1
-    # Envs in subprocesses, gradient steps while they step (trainer.overlap). None: where it
-    # measured faster, i.e. with shaping or more than one env; one unshaped env is faster in
-    # this process (the pipe costs more than the overlap saves).
-    overlap: bool | None = None
-    out: Path = Path("runs/default")
+    seed: int = field(
+        default=0, metadata=option("an integer, or 'random' (drawn and recorded)", parse=_seed)
+    )
+    n_envs: int = 1  # envs stepped side by side
+    overlap: bool | None = field(
+        default=None,
+        metadata=option(
+            "step the envs in subprocesses and take DQN's gradient step while they step; "
+            "--no-overlap: SB3's order, one env in this process",
+            # Where it measured faster: one unshaped env is faster in this process (the pipe
+            # costs more than the overlap saves).
+            show=lambda _: "overlap with shaping or --n-envs > 1",
+        ),
+    )
+    out: Path | None = field(
+        default=None,
+        metadata=option("run directory", show=lambda _: "runs/<env>-<shaping>-s<seed>"),
+    )
     # The oracle
-    oracle_url: str = "http://127.0.0.1:8000"
-    oracle_api_key: str | None = None
+    oracle_url: str = field(
+        default="http://127.0.0.1:8000", metadata=option("the oracle's URL", env="ORACLE_URL")
+    )
+    oracle_api_key: str | None = field(
+        default=None, metadata=option("X-API-Key of the oracle", env="ORACLE_API_KEY", cli=False)
+    )
     oracle_timeout: float = 5.0  # [s] to wait for a prefetched answer before a step goes unshaped
     oracle_required: bool = False  # fail instead of training on env reward alone
     oracle_wait: float = 15.0  # [s] to wait for the oracle's /ready at the start
-    prompt: PromptVariant = "full"  # one of oracle_service.schemas.PROMPT_VARIANTS
-    env_weight: float = 0.7
-    llm_weight: float = 0.3
+    prompt: PromptVariant = "full"  # the prompt variant the oracle is asked with
+    env_weight: float = 0.7  # weight of highway-env's reward in the shaped reward
+    llm_weight: float = 0.3  # weight of [a == a_oracle] in the shaped reward
     # DQN
-    learning_rate: float = 5e-4
-    exploration_fraction: float = 0.7
-    exploration_final_eps: float = 0.05
-    net_arch: tuple[int, ...] = (256, 256)
-    buffer_size: int = 15_000
-    learning_starts: int = 200
-    batch_size: int = 32
-    gamma: float = 0.8
-    target_update_interval: int = 50
-    train_freq: int = 1
-    gradient_steps: int = 1
-    checkpoint_every: int = 10_000  # [steps]
-    progress_bar: bool = True
-    progress_every: float = 2.0  # [s] between writes of progress.json
+    learning_rate: float = 5e-4  # Adam's step size
+    exploration_fraction: float = 0.7  # share of the timesteps over which epsilon decays
+    exploration_final_eps: float = 0.05  # epsilon after the decay
+    net_arch: tuple[int, ...] = field(
+        default=(256, 256),
+        metadata=option("hidden layer sizes, comma separated", parse=comma_ints, show=comma_list),
+    )
+    buffer_size: int = 15_000  # [transitions] of the replay buffer
+    learning_starts: int = 200  # [steps] before the first gradient step
+    batch_size: int = 32  # transitions per gradient step
+    gamma: float = 0.8  # discount factor
+    target_update_interval: int = field(
+        default=50,
+        metadata=option("[steps] between target network updates", flag="--target-update"),
+    )
+    train_freq: int = 1  # [steps] between gradient steps
+    gradient_steps: int = 1  # gradient steps each time
+    checkpoint_every: int = 10_000  # [steps] between checkpoints (model and replay buffer)
+    progress_bar: bool = field(default=True, metadata=option("a progress bar", flag="--progress"))
+    progress_every: float = field(
+        default=2.0, metadata=option("[s] between writes of progress.json", metavar="SECONDS")
+    )
 
     def __post_init__(self) -> None:
-        if self.shaping not in ("none", "oracle"):
+        if self.shaping not in get_args(Shaping):
             raise ValueError(f"shaping must be 'none' or 'oracle', got {self.shaping!r}")
+        if self.prompt not in PROMPT_VARIANTS:
+            raise ValueError(
+                f"prompt must be one of {', '.join(PROMPT_VARIANTS)}, got {self.prompt!r}"
+            )
+        if self.out is None:
+            self.out = Path("runs") / f"{self.env.env}-{self.shaping}-s{self.seed}"
         for name in ("timesteps", "n_envs", "buffer_size", "batch_size", "checkpoint_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -91,6 +134,11 @@ class TrainConfig:
             raise ValueError(f"progress_every must be > 0 seconds, got {self.progress_every}")
 
     @property
+    def run_dir(self) -> Path:
+        """``out``, resolved (``runs/<env>-<shaping>-s<seed>`` when it was not given)."""
+        return self.out or Path("runs") / f"{self.env.env}-{self.shaping}-s{self.seed}"
+
+    @property
     def uses_overlap(self) -> bool:
         if self.overlap is not None:
             return self.overlap
@@ -98,138 +146,22 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
-        data["out"] = str(self.out)
+        data["out"] = str(self.run_dir)
         data["oracle_api_key"] = "***" if self.oracle_api_key else None
         return data
 
 
-def _range(text: str) -> float | tuple[float, float]:
-    if ":" in text:
-        low, high = text.split(":", 1)
-        return (float(low), float(high))
-    return float(text)
-
-
-def _seed(text: str) -> int:
-    if text == "random":
-        import secrets
-
-        return secrets.randbelow(2**31)
-    return int(text)
-
-
-def _lane(text: str) -> int | tuple[int, int] | None:
-    if text == "random":
-        return None
-    if ":" in text:
-        low, high = text.split(":", 1)
-        return (int(low), int(high))
-    return int(text)
-
-
 def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, bool]:
-    p = argparse.ArgumentParser(
-        prog="python -m trainer.train", description=__doc__.split("\n\n")[0]
+    """The config and ``--resume`` of a ``python -m trainer.train`` command line."""
+    parser = argparse.ArgumentParser(
+        prog="python -m trainer.train", description=(__doc__ or "").split("\n\n")[0]
     )
-    p.add_argument("--env", choices=ENV_NAMES, default="highway")
-    p.add_argument(
-        "--slow", action="store_true", help="highway-v0 (15 Hz) instead of highway-fast-v0"
-    )
-    p.add_argument("--shaping", choices=["none", "oracle"], default="none")
-    p.add_argument("--timesteps", type=int, default=100_000)
-    p.add_argument("--seed", type=_seed, default=0, help="an integer, or 'random' (recorded)")
-    p.add_argument("--n-envs", type=int, default=1)
-    p.add_argument(
-        "--overlap",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="step the envs in subprocesses and take DQN's gradient step while they step; "
-        "--no-overlap: SB3's order, one env in this process (default: overlap with shaping "
-        "or --n-envs > 1)",
-    )
-    p.add_argument("--oracle-url", default=os.environ.get("ORACLE_URL", "http://127.0.0.1:8000"))
-    p.add_argument("--oracle-timeout", type=float, default=5.0, help="[s] per step")
-    p.add_argument(
-        "--oracle-required", action="store_true", help="fail fast when the oracle misses"
-    )
-    p.add_argument("--prompt", choices=PROMPT_VARIANTS, default="full")
-    p.add_argument("--env-weight", type=float, default=0.7)
-    p.add_argument("--llm-weight", type=float, default=0.3)
-    p.add_argument(
-        "--out",
-        type=Path,
-        default=None,
-        help="run directory (default runs/<env>-<shaping>-s<seed>)",
-    )
-    p.add_argument(
+    add_arguments(parser, TrainConfig)
+    parser.add_argument(
         "--resume", action="store_true", help="continue from the newest checkpoint in --out"
     )
-    p.add_argument("--density", type=_range, default=1.0, help="vehicles_density, N or LOW:HIGH")
-    p.add_argument("--initial-spacing", type=_range, default=1.0, help="N or LOW:HIGH")
-    p.add_argument("--ego-spacing", type=_range, default=2.0, help="N or LOW:HIGH")
-    p.add_argument("--initial-lane", type=_lane, default=None, help="N, LOW:HIGH or random")
-    p.add_argument("--lanes", type=int, default=4)
-    p.add_argument("--duration", type=int, default=None, help="[s] per episode")
-    p.add_argument("--net-arch", default="256,256", help="hidden layer sizes, comma separated")
-    p.add_argument("--learning-rate", type=float, default=5e-4)
-    p.add_argument("--exploration-fraction", type=float, default=0.7)
-    p.add_argument("--buffer-size", type=int, default=15_000)
-    p.add_argument("--learning-starts", type=int, default=200)
-    p.add_argument("--batch-size", type=int, default=32)
-    p.add_argument("--gamma", type=float, default=0.8)
-    p.add_argument("--target-update", type=int, default=50)
-    p.add_argument("--checkpoint-every", type=int, default=10_000)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument(
-        "--progress-every", type=float, default=2.0, metavar="SECONDS",
-        help="how often progress.json is rewritten (default 2)",
-    )  # fmt: skip
-    a = p.parse_args(argv)
-    env = EnvConfig(
-        env=a.env,
-        fast=not a.slow,
-        **(
-            {}
-            if a.env == "roundabout"
-            else {
-                "vehicles_density": a.density,
-                "initial_spacing": a.initial_spacing,
-                "ego_spacing": a.ego_spacing,
-                "initial_lane": a.initial_lane,
-                "lanes_count": a.lanes,
-            }
-        ),
-        duration=a.duration,
-    )
-    out = a.out or Path("runs") / f"{a.env}-{a.shaping}-s{a.seed}"
-    config = TrainConfig(
-        env=env,
-        shaping=a.shaping,
-        timesteps=a.timesteps,
-        seed=a.seed,
-        n_envs=a.n_envs,
-        overlap=a.overlap,
-        out=out,
-        oracle_url=a.oracle_url,
-        oracle_api_key=os.environ.get("ORACLE_API_KEY"),
-        oracle_timeout=a.oracle_timeout,
-        oracle_required=a.oracle_required,
-        prompt=a.prompt,
-        env_weight=a.env_weight,
-        llm_weight=a.llm_weight,
-        learning_rate=a.learning_rate,
-        exploration_fraction=a.exploration_fraction,
-        net_arch=tuple(int(x) for x in a.net_arch.split(",") if x),
-        buffer_size=a.buffer_size,
-        learning_starts=a.learning_starts,
-        batch_size=a.batch_size,
-        gamma=a.gamma,
-        target_update_interval=a.target_update,
-        checkpoint_every=a.checkpoint_every,
-        progress_bar=not a.no_progress,
-        progress_every=a.progress_every,
-    )
-    return config, a.resume
+    namespace = parser.parse_args(argv)
+    return from_args(TrainConfig, namespace), namespace.resume
 
 
 def _env_factory(config: TrainConfig, rank: int) -> Any:
@@ -240,7 +172,7 @@ def _env_factory(config: TrainConfig, rank: int) -> Any:
 
         env = make_env(config.env)
         # The Monitor sits under the shaping: it records the environment's own return.
-        env = Monitor(env, filename=str(config.out / "monitor" / str(rank)))
+        env = Monitor(env, filename=str(config.run_dir / "monitor" / str(rank)))
         if config.shaping == "oracle":
             env = OracleRequestInfo(env, prompt=config.prompt)
         return env
@@ -298,15 +230,15 @@ def _checkpoint_callback(config: TrainConfig) -> Any:
         def _on_step(self) -> bool:
             keep = super()._on_step()
             if self.n_calls % self.save_freq == 0:
-                newest = latest_checkpoint(config.out)
-                for old in (config.out / "checkpoints").glob("dqn_replay_buffer_*_steps.pkl"):
+                newest = latest_checkpoint(config.run_dir)
+                for old in (config.run_dir / "checkpoints").glob("dqn_replay_buffer_*_steps.pkl"):
                     if newest is None or old != newest[1]:
                         old.unlink(missing_ok=True)
             return keep
 
     return Checkpoints(
         save_freq=max(config.checkpoint_every // config.n_envs, 1),
-        save_path=str(config.out / "checkpoints"),
+        save_path=str(config.run_dir / "checkpoints"),
         name_prefix="dqn",
         save_replay_buffer=True,
     )
@@ -361,9 +293,9 @@ def _progress_callback(config: TrainConfig) -> Any:
                 "done": done,
                 **stats,
             }
-            tmp = config.out / "progress.json.tmp"
+            tmp = config.run_dir / "progress.json.tmp"
             tmp.write_text(json.dumps(progress))
-            tmp.replace(config.out / "progress.json")  # atomic: launch reads it any time
+            tmp.replace(config.run_dir / "progress.json")  # atomic: launch reads it any time
 
     return Progress()
 
@@ -377,7 +309,7 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
     from trainer.overlap import OverlappedDQN as DQN
 
     torch.set_num_threads(1)  # one core per worker; n_envs and launch use the others
-    out = config.out
+    out = config.run_dir
     (out / "monitor").mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(config.to_dict(), indent=2, default=str))
 
@@ -477,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
     except TrainerError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    print(f"model saved to {path}; logs under {config.out}")
+    print(f"model saved to {path}; logs under {config.run_dir}")
     return 0
 
 

@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from macbf import core, train
-from macbf.config import EvalConfig, TrainConfig, add_arguments, from_args
+from macbf.config import EvalConfig, TrainConfig
+from oracle_service.cli import add_arguments, from_args
 
 
 def small(tmp_path: Path, **kw) -> TrainConfig:
@@ -137,3 +138,39 @@ def test_package_entry_point_dispatches(tmp_path: Path) -> None:
     main(["train", "--train-steps", "1", "--num-agents", "4", "--rollout-steps", "3",
           "--no-progress", "--run-dir", str(run_dir)])  # fmt: skip
     assert (run_dir / "checkpoints" / "latest.pt").exists()
+
+
+def test_help_shows_each_fields_comment(capsys) -> None:
+    from macbf.evaluate import main as evaluate_main
+    from macbf.train import main as train_main
+
+    for run, expected in (
+        (train_main, "--lr LR Adam learning rate of both networks (default: 0.0001)"),
+        (evaluate_main, "--agent-counts AGENT_COUNTS [AGENT_COUNTS ...] N values of the table"),
+        (evaluate_main, "--figures, --no-figures write plots, trajectory PNGs and the GIF"),
+        (train_main, "--dt DT [s] forward-Euler step of the double integrator (default: 0.1)"),
+    ):
+        with pytest.raises(SystemExit):
+            run(["--help"])
+        assert expected in " ".join(capsys.readouterr().out.split())
+
+
+@pytest.mark.parametrize(
+    ("cls", "argv", "expected"),
+    [  # the command lines of README.md and macbf/README.md
+        (TrainConfig, "--run-dir runs/macbf_32", {"run_dir": "runs/macbf_32"}),
+        (TrainConfig, "--run-dir runs/macbf_32 --resume auto", {"resume": "auto"}),
+        (TrainConfig, "--device cuda --num-agents 16 --lr 3e-4", {"num_agents": 16, "lr": 3e-4}),
+        (TrainConfig, "--run-dir runs/macbf_32 --train-steps 70000", {"train_steps": 70000}),
+        (EvalConfig, "--agent-counts 32 1024 --scenarios random --no-figures",
+         {"agent_counts": (32, 1024), "scenarios": ("random",), "figures": False}),
+        (EvalConfig, "--num-threads 1", {"num_threads": 1}),
+    ],
+)  # fmt: skip
+def test_documented_command_lines_parse(cls, argv, expected) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    add_arguments(parser, cls)
+    cfg = from_args(cls, parser.parse_args(argv.split()))
+    assert {name: getattr(cfg, name) for name in expected} == expected

@@ -19,7 +19,7 @@ from trainer.errors import (
     RunError,
     TrainerError,
 )
-from trainer.train import TrainConfig, train
+from trainer.train import TrainConfig, main, train
 
 
 def _classes(module) -> dict[str, type]:
@@ -83,3 +83,13 @@ def test_a_required_oracle_that_is_not_ready_raises(tmp_path):
     )
     with pytest.raises(OracleUnavailable, match=r"not ready and --oracle-required is set"):
         train(config)
+
+
+def test_main_reports_a_trainer_error_in_one_line_and_exits_1(tmp_path, capsys):
+    url = f"http://127.0.0.1:{free_port()}"  # nothing listens there
+    argv = ["--shaping", "oracle", "--oracle-url", url, "--oracle-required", "--timesteps", "10"]
+    argv += ["--out", str(tmp_path / "cli"), "--no-progress", "--oracle-wait", "0.2"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert f"error: oracle at {url} is not ready and --oracle-required is set" in err
+    assert "Traceback" not in err
