@@ -25,17 +25,15 @@ import dataclasses
 import gc
 import json
 import logging
-import re
 import signal
 import sys
-import time
-from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 from oracle_service.cli import add_arguments, comma_ints, comma_list, from_args, option
 from oracle_service.schemas import PROMPT_VARIANTS, PromptVariant
+from trainer.checkpoints import latest_checkpoint
 from trainer.envs import EnvConfig, make_env
 from trainer.errors import OracleUnavailable, TrainerError
 
@@ -208,103 +206,12 @@ def build_vec_env(config: TrainConfig, client: Any = None) -> Any:
     return venv
 
 
-def latest_checkpoint(out: Path) -> tuple[Path, Path | None] | None:
-    found = []
-    for path in (out / "checkpoints").glob("dqn_*_steps.zip"):
-        m = re.fullmatch(r"dqn_(\d+)_steps\.zip", path.name)
-        if m:
-            found.append((int(m.group(1)), path))
-    if not found:
-        return None
-    steps, model = max(found)
-    buffer = out / "checkpoints" / f"dqn_replay_buffer_{steps}_steps.pkl"
-    return model, buffer if buffer.exists() else None
-
-
-def _checkpoint_callback(config: TrainConfig) -> Any:
-    from stable_baselines3.common.callbacks import CheckpointCallback
-
-    class Checkpoints(CheckpointCallback):
-        """SB3's checkpoints, keeping only the newest replay buffer."""
-
-        def _on_step(self) -> bool:
-            keep = super()._on_step()
-            if self.n_calls % self.save_freq == 0:
-                newest = latest_checkpoint(config.run_dir)
-                for old in (config.run_dir / "checkpoints").glob("dqn_replay_buffer_*_steps.pkl"):
-                    if newest is None or old != newest[1]:
-                        old.unlink(missing_ok=True)
-            return keep
-
-    return Checkpoints(
-        save_freq=max(config.checkpoint_every // config.n_envs, 1),
-        save_path=str(config.run_dir / "checkpoints"),
-        name_prefix="dqn",
-        save_replay_buffer=True,
-    )
-
-
-def _progress_callback(config: TrainConfig) -> Any:
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    from trainer.wrappers import shaped_stats
-
-    class Progress(BaseCallback):
-        """Writes progress.json and the oracle's figures to TensorBoard every few seconds."""
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.returns: deque[float] = deque(maxlen=20)
-            self.episodes = 0
-            self._last = 0.0
-            self._start = time.perf_counter()
-            self._start_steps = 0
-
-        def _on_training_start(self) -> None:
-            self._start_steps = self.model.num_timesteps
-
-        def _on_step(self) -> bool:
-            for info in self.locals.get("infos", []):
-                episode = info.get("episode")
-                if episode is not None:
-                    self.episodes += 1
-                    self.returns.append(float(episode["r"]))
-            now = time.perf_counter()
-            if now - self._last >= config.progress_every:
-                self._last = now
-                self.write(now)
-            return True
-
-        def _on_training_end(self) -> None:
-            self.write(time.perf_counter(), done=True)
-
-        def write(self, now: float, done: bool = False) -> None:
-            stats = shaped_stats(self.training_env)
-            for key, value in stats.items():
-                self.logger.record(f"oracle/{key.removeprefix('oracle_')}", value)
-            steps = self.model.num_timesteps
-            rate = (steps - self._start_steps) / max(now - self._start, 1e-9)
-            progress = {
-                "timesteps": steps,
-                "total": config.timesteps,
-                "steps_per_s": round(rate, 1),
-                "episodes": self.episodes,
-                "recent_return": (sum(self.returns) / len(self.returns)) if self.returns else None,
-                "done": done,
-                **stats,
-            }
-            tmp = config.run_dir / "progress.json.tmp"
-            tmp.write_text(json.dumps(progress))
-            tmp.replace(config.run_dir / "progress.json")  # atomic: launch reads it any time
-
-    return Progress()
-
-
 def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path:
     """Train (or resume) one run; returns the path of the saved model."""
     import torch
     from stable_baselines3.common.callbacks import CallbackList
 
+    from trainer.callbacks import Checkpoints, Progress
     from trainer.client import OracleClient
     from trainer.overlap import OverlappedDQN as DQN
 
@@ -359,7 +266,12 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
             verbose=0,
         )
     remaining = config.timesteps - model.num_timesteps
-    callbacks = CallbackList([_checkpoint_callback(config), _progress_callback(config)])
+    callbacks = CallbackList(
+        [
+            Checkpoints(out, every=max(config.checkpoint_every // config.n_envs, 1)),
+            Progress(out, total=config.timesteps, every=config.progress_every),
+        ]
+    )
     final = out / "model.zip"
     # Everything built so far (env, networks, buffer, client) lives for the whole run: keep it
     # out of the garbage collector's full passes, which otherwise walk it again and again.
