@@ -1,6 +1,6 @@
 """Many clients, one slow and flaky LLM, one budget: does the oracle keep its promises?
 
-The fake Claude server of ``tests/fakes`` answers after ``--latency`` seconds and answers
+The fake Claude server of ``fakes`` answers after ``--latency`` seconds and answers
 ``--fault-rate`` of the calls with 529 ``overloaded_error``. ``--clients`` threads each ask the
 real oracle (``python -m oracle_service`` on loopback, chain ``cache,claude,heuristic``)
 ``--per-client`` distinct highway-env observations, one after another. Reported:
@@ -30,9 +30,9 @@ from typing import Any
 import httpx
 
 from benchmarks._util import free_port, observations, save_result, wait_ready
+from fakes import FakeAnthropic
 from oracle_service.budget import Usage
 from oracle_service.pricing import price_for
-from tests.fakes import FakeAnthropic
 from trainer.oracle_process import spawn
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -1,6 +1,6 @@
 """LLM calls per training run: the chain cache → surrogate → LLM against one LLM call per step.
 
-The LLM is the fake Claude server of ``tests/fakes`` (real Messages API on loopback) answering
+The LLM is the fake Claude server of ``fakes`` (real Messages API on loopback) answering
 after ``--latency`` seconds as the heuristic driver would, except for ``--noise`` of the prompts,
 whose answer is replaced by another action. Which prompts are replaced is a function of the
 prompt's text (a hash), so the same prompt always gets the same answer, as from a real LLM
@@ -45,11 +45,11 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._util import free_port, save_result, wait_ready
+from fakes import FakeAnthropic
 from oracle_service.heuristic import decide
 from oracle_service.prompts import build_prompt
 from oracle_service.scene import analyse
 from oracle_service.schemas import Action, Observation
-from tests.fakes import FakeAnthropic
 from trainer.client import OracleClient
 from trainer.oracle_process import spawn
 

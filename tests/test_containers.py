@@ -100,3 +100,13 @@ def test_trainer_service_scales_against_the_oracle(compose_config):
     volumes = trainer["volumes"]
     assert any(v.startswith("models:/models") for v in volumes)
     assert any(v.startswith("oracle-cache:/data/cache") and v.endswith(":ro") for v in volumes)
+
+
+def test_the_service_image_ships_no_testing_tools():
+    """The fake LLM servers (``fakes/``), the tests and the benchmarks stay out of the image."""
+    text = (ROOT / "Dockerfile").read_text()
+    copied = re.findall(r"^COPY (\S+) ", text, re.M)
+    tools = ("fakes", "tests", "benchmarks")
+    assert not [p for p in copied if p.split("/")[0] in tools], f"Dockerfile copies {copied}"
+    ignored = (ROOT / ".dockerignore").read_text().split()
+    assert set(tools) <= set(ignored), f".dockerignore lacks {set(tools) - set(ignored)}"

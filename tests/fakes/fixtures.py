@@ -20,8 +20,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from tests.fakes.anthropic_server import FakeAnthropic
-from tests.fakes.openai_server import FakeOpenAI
+from fakes import FakeAnthropic, FakeOpenAI
 
 
 @pytest.fixture

@@ -12,7 +12,8 @@ import httpx
 import openai
 import pytest
 
-from tests.fakes import DEFAULT_ANSWER, GARBAGE_ANSWER, FakeAnthropic, FakeOpenAI, fixtures
+from fakes import DEFAULT_ANSWER, GARBAGE_ANSWER, FakeAnthropic, FakeOpenAI
+from tests.fakes import fixtures
 
 fake_anthropic = fixtures.fake_anthropic
 fake_openai = fixtures.fake_openai

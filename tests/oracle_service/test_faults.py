@@ -6,8 +6,8 @@ import asyncio
 
 import pytest
 
+from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.fakes import FakeAnthropic
 from tests.oracle_service.test_llm import DECIDE, claude_settings, fake_cost, oracle
 
 pytestmark = pytest.mark.anyio

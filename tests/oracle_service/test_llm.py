@@ -1,4 +1,4 @@
-"""The LLM links through the official SDKs against the wire-level fakes of ``tests/fakes``.
+"""The LLM links through the official SDKs against the wire-level fakes of :mod:`fakes`.
 
 The app runs in-process (ASGI, its real lifespan) on the test's event loop, so that many
 requests are really concurrent; the fakes run on loopback in their own threads.
@@ -14,13 +14,13 @@ import time
 import httpx
 import pytest
 
+from fakes import FakeAnthropic, FakeOpenAI
 from oracle_service.app import create_app
 from oracle_service.budget import Usage
 from oracle_service.distill import DistillationLog
 from oracle_service.pricing import price_for
 from oracle_service.settings import Settings
 from tests.conftest import distinct_observations, highway_obs
-from tests.fakes import FakeAnthropic, FakeOpenAI
 
 pytestmark = pytest.mark.anyio
 

@@ -9,8 +9,8 @@ import time
 import httpx
 import pytest
 
+from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.fakes import FakeAnthropic
 from tests.oracle_service.test_llm import DECIDE, MODEL, fake_cost
 
 pytestmark = pytest.mark.integration

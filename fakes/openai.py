@@ -3,7 +3,7 @@
 The official ``openai`` SDK talks to it unmodified::
 
     import openai
-    from tests.fakes import FakeOpenAI
+    from fakes import FakeOpenAI
 
     def test_backend_gives_up_on_bad_key():
         with FakeOpenAI(api_key="right") as fake:
@@ -29,7 +29,7 @@ gets the system/developer messages joined by newlines and the last user message.
 
 Faults: ``"429"`` → 429 ``rate_limit_exceeded``; ``"500"`` → 500 ``server_error``; ``"503"`` and
 ``"529"`` → 503 "overloaded" (OpenAI-compatible servers have no 529; the alias lets a fault
-schedule be shared with :class:`~tests.fakes.anthropic_server.FakeAnthropic`).
+schedule be shared with :class:`~fakes.anthropic.FakeAnthropic`).
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 
-from tests.fakes._common import FakeLLMServer, count_tokens, truncate
+from fakes.answers import count_tokens, truncate
+from fakes.server import FakeLLMServer
 
 USAGE_KEYS = ("prompt_tokens", "completion_tokens", "total_tokens")
 ROLES = frozenset({"system", "developer", "user", "assistant", "tool", "function"})
@@ -130,7 +131,7 @@ def parse_chat(body: Any) -> tuple[str, str, int, int | None]:
 class FakeOpenAI(FakeLLMServer):
     """A fake OpenAI-compatible chat completions server. See the module docstring.
 
-    Arguments beyond :class:`~tests.fakes._common.FakeLLMServer`'s: ``require_key`` (default
+    Arguments beyond :class:`~fakes.server.FakeLLMServer`'s: ``require_key`` (default
     True: a missing ``Authorization: Bearer`` is a 401) and ``models`` (ids listed by
     ``GET /v1/models``; any model name is answered). ``usage`` totals ``prompt_tokens``,
     ``completion_tokens`` and ``total_tokens``.
