@@ -27,22 +27,23 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from oracle_service.scene import VEHICLE_LENGTH
-from oracle_service.schemas import LANE_WIDTH, Action, Observation
+from oracle_service.scene import (
+    CORRIDOR_HALF_WIDTH,
+    LANE_HORIZON,
+    LATERAL_LOOKAHEAD,
+    VEHICLE_LENGTH,
+)
+from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH, Observation
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
 
-ACTION_NAMES = tuple(a.name for a in Action)  # in index order
 FEATURE_VERSION = 1  # bump whenever a definition below changes
 FEATURE_SETS = ("raw", "scene")
 RAW_ROWS = 10  # the thesis's 10 x 5 observation
 ROWS = 15  # the most rows a request may carry
 FAR = 150.0  # [m] gap standing for "no vehicle observed"
 MAX_HEADWAY = 10.0  # [s] time headways are capped here
-PATH_HALF_WIDTH = 2.4  # [m] half of two vehicle widths plus a margin: "in the ego's path"
-LATERAL_LOOKAHEAD = 1.0  # [s]
-LANE_HORIZON = 5.0  # [s] over which a free gap ahead counts as speed
 MAX_SPEED = 40.0  # [m/s] "the lane allows any speed"
 
 _RAW_NAMES = tuple(f"v{i}_{f}" for i in range(RAW_ROWS) for f in ("presence", "x", "y", "vx", "vy"))
@@ -116,7 +117,7 @@ class Batch:
         for i, k in enumerate(kinematics):
             m = min(len(k), ROWS)
             rows[i, :m] = k[:m]
-        index = {name: j for j, name in enumerate(ACTION_NAMES)}
+        index: dict[str, int] = {name: j for j, name in enumerate(ACTION_NAMES)}
         last = np.array([index.get(a, -1) if a else -1 for a in last_action], dtype=np.int64)
         return cls(rows, np.asarray(lanes_count, dtype=np.int64), last)
 
@@ -199,8 +200,8 @@ def _scene(batch: Batch) -> NDArray[np.float64]:
             band_low, band_high = np.minimum(ego_y, ego_next), np.maximum(ego_y, ego_next)
         else:
             band_low = band_high = target * LANE_WIDTH
-        meets = (high >= band_low[:, None] - PATH_HALF_WIDTH) & (
-            low <= band_high[:, None] + PATH_HALF_WIDTH
+        meets = (high >= band_low[:, None] - CORRIDOR_HALF_WIDTH) & (
+            low <= band_high[:, None] + CORRIDOR_HALF_WIDTH
         )
         inside = present & meets & exists[:, None]
         lead_col, lead_found, lead2_col, lead2_found = _nearest(dx, inside & ahead)

@@ -28,6 +28,12 @@ from oracle_service.schemas import Observation, lane_of_y
 
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
 CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
+# The lateral corridor of a lane: a vehicle counts as in it when its band, swept now or within
+# the lookahead, meets the lane's (so a car cutting in counts in the lane it is entering). One
+# definition for the heuristic's rules and the surrogate's scene features.
+CORRIDOR_HALF_WIDTH = 2.4  # [m] half of two vehicle widths (1 + 1) plus a margin
+LATERAL_LOOKAHEAD = 1.0  # [s] how far lateral motion is extrapolated
+LANE_HORIZON = 5.0  # [s] horizon over which a lane's free gap ahead counts as speed
 INF = math.inf
 # Built with tuple.__new__ directly: a NamedTuple's own __new__ is a Python function whose call
 # was a tenth of a batch request's time here.

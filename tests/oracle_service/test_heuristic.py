@@ -210,16 +210,18 @@ def test_decide_is_fast() -> None:
     assert math.isfinite(per_call)
 
 
-def test_heuristic_module_imports_no_simulator() -> None:
+def test_heuristic_package_imports_no_simulator() -> None:
     import ast
     import pathlib
 
-    import oracle_service.heuristic as module
+    import oracle_service.heuristic as package
 
-    tree = ast.parse(pathlib.Path(module.__file__).read_text())
+    files = sorted(pathlib.Path(package.__file__).parent.glob("*.py"))
+    assert {f.name for f in files} >= {"__init__.py", "highway.py", "roundabout.py"}
     imported = {
         (node.module or "") if isinstance(node, ast.ImportFrom) else alias.name
-        for node in ast.walk(tree)
+        for path in files
+        for node in ast.walk(ast.parse(path.read_text()))
         if isinstance(node, ast.Import | ast.ImportFrom)
         for alias in node.names
     }

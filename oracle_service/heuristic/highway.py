@@ -1,25 +1,9 @@
-"""A rule-based careful driver: the answer of last resort when no LLM or surrogate can answer.
-
-It follows the thesis prompt's rules and nothing else:
-
-* keep a safe distance to the car ahead (time headway and time to collision);
-* change lanes rarely, only when the current lane is blocked by a slower leader, the target lane
-  is clearly better, and both its leader and follower gaps are safe ("double-check the target
-  lane"); no new lane change right after one, except to escape a danger ahead;
-* safety first, but drive efficiently: speed up when the road ahead allows it;
-* on the roundabout, check traffic and slow down (down to a stop) when merging into a conflict.
-
-The agent decides once per second and FASTER / SLOWER only move its target speed by one step, so
-every rule looks one decision period ahead: it asks what the gaps will be when the next decision
-comes, not what they are now. On a highway-env road the ego also cannot brake harder than about
-one speed step per second, so "slow down" has to start early.
+"""The careful driver on the highway: safe distance, rare and double-checked lane changes.
 
 Gaps are recomputed here from ``scene.vehicles`` over a lateral *corridor* (the band the ego body
-sweeps now or during a lane change), so that a vehicle straddling two lanes or already moving
-into the ego's lane counts as being in it; ``Scene.lanes`` only knows each vehicle's lane index.
-
-``decide`` is a pure function of the :class:`~oracle_service.scene.Scene` (``math`` only; no
-numpy) and takes a few microseconds.
+sweeps now or during a lane change, :data:`~oracle_service.scene.CORRIDOR_HALF_WIDTH` either
+side), so that a vehicle straddling two lanes or already moving into the ego's lane counts as
+being in it; ``Scene.lanes`` only knows each vehicle's lane index.
 """
 
 from __future__ import annotations
@@ -27,19 +11,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from oracle_service.scene import VEHICLE_LENGTH, Scene, Vehicle
+from oracle_service.heuristic.decision import INF, Decision
+from oracle_service.scene import (
+    CORRIDOR_HALF_WIDTH,
+    LANE_HORIZON,
+    LATERAL_LOOKAHEAD,
+    VEHICLE_LENGTH,
+    Scene,
+    Vehicle,
+)
 from oracle_service.schemas import LANE_WIDTH, Action
 
-INF = math.inf
-LANE_CHANGES = ("LANE_LEFT", "LANE_RIGHT")
-
-
-@dataclass(frozen=True, slots=True)
-class Decision:
-    """The heuristic's answer: an action and a short sentence saying why."""
-
-    action: Action
-    reason: str
+LANE_CHANGES = (Action.LANE_LEFT.name, Action.LANE_RIGHT.name)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,7 +47,7 @@ class HighwayParams:
     critical_ttc: float = 2.5  # [s] the front is critical below this: brake whatever is behind
     # Lane changes.
     lane_gain: float = 3.0  # [m/s] expected speed a new lane must offer over the current one
-    lane_horizon: float = 5.0  # [s] horizon over which a lane's free gap counts as speed
+    lane_horizon: float = LANE_HORIZON  # [s] horizon over which a lane's free gap counts as speed
     lc_front_headway: float = 1.2  # [s] time gap to the new leader right after the change
     lc_rear_headway: float = 1.0  # [s] new follower's time gap to the ego after the change
     lc_min_ttc: float = 6.0  # [s] to the new leader and from the new follower
@@ -74,45 +57,11 @@ class HighwayParams:
     settled_offset: float = 0.8  # [m] off the lane centre the ego counts as mid lane change
     settled_lateral_speed: float = 1.0  # [m/s] lateral speed above which it is mid change
     # Lateral geometry.
-    corridor_half_width: float = 2.4  # [m] half vehicle widths (1 + 1) plus a margin
-    lateral_lookahead: float = 1.0  # [s] how far lateral motion is extrapolated
-
-
-@dataclass(frozen=True, slots=True)
-class RoundaboutParams:
-    """Thresholds of the roundabout rules (highway-env's ring: centre (0, 0), radii 20 and 24 m)."""
-
-    centre: tuple[float, float] = (0.0, 0.0)  # [m] ring centre, absolute
-    ring_inner: float = 20.0  # [m] radius of the inner lane's centre line
-    ring_outer: float = 24.0  # [m] radius of the outer lane's centre line
-    ring_margin: float = 3.0  # [m] beyond the lane centre lines a vehicle counts as on the ring
-    cruise_speed: float = 15.0  # [m/s] no FASTER at or above this (top target speed is 16)
-    merge_window: float = 2.5  # [s] a ring vehicle passing the entry this close to the ego's
-    # arrival (before or after) is a conflict
-    merge_behind: float = 1.0  # [s] a ring vehicle that passed the entry this recently still is
-    entry_speed: float = 8.0  # [m/s] the ego's assumed speed to the entry when it speeds up
-    conflict_distance: float = 7.0  # [m] closest approach that counts as a conflict on the ring
-    conflict_horizon: float = 3.0  # [s] only conflicts this soon count
-    min_headway: float = 1.5  # [s] to a vehicle ahead in the ego's path
-    min_gap: float = 6.0  # [m]
-    path_half_width: float = 3.0  # [m] lateral band counted as the ego's path
-    standstill_speed: float = 0.5  # [m/s] below this the ego's heading is unknown
+    corridor_half_width: float = CORRIDOR_HALF_WIDTH  # [m] half vehicle widths plus a margin
+    lateral_lookahead: float = LATERAL_LOOKAHEAD  # [s] how far lateral motion is extrapolated
 
 
 HIGHWAY = HighwayParams()
-ROUNDABOUT = RoundaboutParams()
-
-
-def decide(
-    scene: Scene, highway: HighwayParams = HIGHWAY, roundabout: RoundaboutParams = ROUNDABOUT
-) -> Decision:
-    """The careful driver's action for ``scene``, with its reason."""
-    if scene.env == "roundabout":
-        return _roundabout(scene, roundabout)
-    return _highway(scene, highway)
-
-
-# --- highway -----------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,7 +178,8 @@ def _lane_change_problem(corridor: _Corridor, speed: float, p: HighwayParams) ->
     return ""
 
 
-def _highway(scene: Scene, p: HighwayParams) -> Decision:
+def decide(scene: Scene, p: HighwayParams = HIGHWAY) -> Decision:
+    """The careful driver's action on a highway ``scene``, with its reason."""
     v = scene.ego_speed
     ego_y = scene.ego_position[1]
     ego_vy = v * math.sin(scene.ego_heading)
@@ -325,91 +275,3 @@ def _highway(scene: Scene, p: HighwayParams) -> Decision:
             f"leader {leader.gap:.0f} m ahead at {leader.speed:.0f} m/s: keep the distance",
         )
     return Decision(Action.IDLE, f"cruising at {v:.0f} m/s with a safe gap: keep speed")
-
-
-# --- roundabout --------------------------------------------------------------------------------
-
-
-def _absolute(scene: Scene, other: Vehicle) -> tuple[float, float, float, float]:
-    """Absolute position and velocity of ``other`` (its offsets are in the ego's frame)."""
-    cos_h, sin_h = math.cos(scene.ego_heading), math.sin(scene.ego_heading)
-    ex, ey = scene.ego_position
-    evx, evy = scene.ego_speed * cos_h, scene.ego_speed * sin_h
-    x = ex + other.dx * cos_h - other.dy * sin_h
-    y = ey + other.dx * sin_h + other.dy * cos_h
-    vx = evx + other.dvx * cos_h - other.dvy * sin_h
-    vy = evy + other.dvx * sin_h + other.dvy * cos_h
-    return x, y, vx, vy
-
-
-def _merge_conflict(scene: Scene, p: RoundaboutParams) -> str:
-    """Before entering the ring: a ring vehicle reaching the ego's entry point near its arrival."""
-    cx, cy = p.centre
-    ex, ey = scene.ego_position[0] - cx, scene.ego_position[1] - cy
-    radius = math.hypot(ex, ey)
-    distance = max(radius - p.ring_outer, 0.0)
-    arrival = distance / max(scene.ego_speed, p.entry_speed)
-    entry_angle = math.atan2(ey, ex)
-    for other in scene.vehicles:
-        x, y, vx, vy = _absolute(scene, other)
-        x, y = x - cx, y - cy
-        r = math.hypot(x, y)
-        if not p.ring_inner - p.ring_margin <= r <= p.ring_outer + p.ring_margin:
-            continue
-        omega = (x * vy - y * vx) / (r * r)  # [rad/s] its angular speed around the centre
-        if abs(omega) < 1e-3:
-            continue
-        # Angle still to go to the ego's entry point, in its direction of travel.
-        to_go = (entry_angle - math.atan2(y, x)) * (1.0 if omega > 0 else -1.0)
-        to_go = (to_go + math.pi) % (2.0 * math.pi) - math.pi
-        eta = to_go / abs(omega)
-        if -p.merge_behind <= eta <= arrival + p.merge_window:
-            return (
-                f"vehicle on the ring reaches my entry in {max(eta, 0.0):.1f} s, "
-                f"I arrive in {arrival:.1f} s"
-            )
-    return ""
-
-
-def _roundabout(scene: Scene, p: RoundaboutParams) -> Decision:
-    v = scene.ego_speed
-    cx, cy = p.centre
-    radius = math.hypot(scene.ego_position[0] - cx, scene.ego_position[1] - cy)
-    approaching = radius > p.ring_outer + p.ring_margin
-    if approaching:
-        # Moving towards the centre: the ego has not merged yet.
-        heading_x, heading_y = math.cos(scene.ego_heading), math.sin(scene.ego_heading)
-        inward = (scene.ego_position[0] - cx) * heading_x + (scene.ego_position[1] - cy) * heading_y
-        # At a standstill the scene's heading is 0 (it comes from the velocity): a stopped ego
-        # outside the ring is waiting to merge.
-        approaching = inward < 0.0 or v < p.standstill_speed
-    if approaching:
-        why = _merge_conflict(scene, p)
-        if why:
-            return Decision(Action.SLOWER, f"{why}: yield and slow down before merging")
-
-    conflict: Vehicle | None = None
-    leader: Vehicle | None = None
-    for other in scene.vehicles:
-        if other.dx <= 0.0:
-            continue
-        if other.cpa_distance < p.conflict_distance and other.cpa_time < p.conflict_horizon:
-            if conflict is None or other.cpa_time < conflict.cpa_time:
-                conflict = other
-        if abs(other.dy) < p.path_half_width and (leader is None or other.dx < leader.dx):
-            leader = other
-    if conflict is not None:
-        return Decision(
-            Action.SLOWER,
-            f"vehicle {conflict.distance:.0f} m away comes within {conflict.cpa_distance:.0f} m "
-            f"in {conflict.cpa_time:.1f} s: yield and slow down",
-        )
-    if leader is not None:
-        gap = leader.dx - VEHICLE_LENGTH
-        if gap < p.min_gap + v * p.min_headway:
-            return Decision(
-                Action.SLOWER, f"vehicle {gap:.0f} m ahead in my path: keep the distance"
-            )
-    if v < p.cruise_speed:
-        return Decision(Action.FASTER, "no conflicting traffic: speed up")
-    return Decision(Action.IDLE, "no conflicting traffic: keep speed")
