@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
@@ -152,77 +153,55 @@ class AnswerChain:
         self, observation: Observation, config: ChainConfig | None = None
     ) -> Recommendation:
         """Answer one observation (with ``config``'s chain instead of the service's, when given),
-        or raise :class:`BackendUnavailable`."""
-        start = time.perf_counter()
-        # Read once: a concurrent swap does not affect this request.
-        config = config if config is not None else self._config
-        query = self._query(observation, config, self.teacher_model(config))
-        fallback = False
-        reasons: list[str] = []
-        tentative: tuple[str, Answer] | None = None
-        for name in config.chain:
-            link = self.links[name]
-            try:
-                result = await link.answer(query)
-            except Exception as exc:  # a link's fault must never fail the request
-                log.exception("link %s raised on %s", name, query.prompt_id)
-                result = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
-            self._record(name, result, reasons)
-            if isinstance(result, Pass):
-                fallback = fallback or result.failed
-                if tentative is None and result.tentative is not None:
-                    tentative = (name, result.tentative)
-                continue
-            return self._settle(name, link, query, result, fallback, start)
-        if tentative is not None:
-            name, answer = tentative
-            return self._settle(name, self.links[name], query, answer, True, start)
-        raise self._unavailable(config, reasons)
+        or raise :class:`BackendUnavailable`: :meth:`recommend_many` of one."""
+        return (await self.recommend_many((observation,), config))[0]
 
-    async def recommend_many(self, observations: list[Observation]) -> list[Recommendation]:
+    async def recommend_many(
+        self, observations: Sequence[Observation], config: ChainConfig | None = None
+    ) -> list[Recommendation]:
         """Answer a batch in order, link by link: each link gets every item that the links
         before it passed on, at once (:meth:`Link.answer_many`: one prediction for the whole
         batch on the surrogate, concurrent calls on an LLM). Each item still walks the chain in
-        order, so it gets the answer it would get alone."""
+        order, so it gets the answer it would get alone. Raises :class:`BackendUnavailable` when
+        an item finds no answer (the first such item's reasons)."""
         start = time.perf_counter()
-        config = self._config
+        # Read once: a concurrent swap does not affect this request.
+        config = config if config is not None else self._config
         model = self.teacher_model(config)
-        queries = [self._query(o, config, model) for o in observations]
-        out: list[Recommendation | None] = [None] * len(queries)
-        fallback = [False] * len(queries)
-        reasons: list[list[str]] = [[] for _ in queries]
-        tentative: list[tuple[str, Answer] | None] = [None] * len(queries)
-        pending = list(range(len(queries)))
+        walks = [_Walk(self._query(o, config, model)) for o in observations]
+        if not walks:
+            return []
+        pending = walks
         for name in config.chain:
-            if not pending:
-                break
             link = self.links[name]
             try:
-                results = await link.answer_many([queries[i] for i in pending])
+                if len(pending) == 1:  # one item (every /recommend): the link's plain call
+                    results = [await link.answer(pending[0].query)]
+                else:
+                    results = await link.answer_many([walk.query for walk in pending])
             except Exception as exc:  # a link's fault must never fail the request
-                log.exception("link %s raised on a batch of %d", name, len(pending))
-                failed = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
-                results = [failed] * len(pending)
-            still: list[int] = []
-            for i, result in zip(pending, results, strict=True):
-                self._record(name, result, reasons[i])
+                results = _failed(link, pending, exc)
+            still: list[_Walk] = []
+            for walk, result in zip(pending, results, strict=True):
+                self._record(name, result, walk.reasons)
                 if isinstance(result, Pass):
-                    fallback[i] = fallback[i] or result.failed
-                    if tentative[i] is None and result.tentative is not None:
-                        tentative[i] = (name, result.tentative)
-                    still.append(i)
-                    continue
-                out[i] = self._settle(name, link, queries[i], result, fallback[i], start)
+                    walk.passed(name, result)
+                    still.append(walk)
+                else:
+                    walk.answer = self._settle(name, link, walk.query, result, walk.fallback, start)
+            if not still:
+                return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
             pending = still
-        for i in pending:
-            guess = tentative[i]
-            if guess is not None:
-                name, answer = guess
-                out[i] = self._settle(name, self.links[name], queries[i], answer, True, start)
-        pending = [i for i in pending if out[i] is None]
-        if pending:
-            raise self._unavailable(config, reasons[pending[0]])
-        return out  # type: ignore[return-value]
+        unanswered: _Walk | None = None
+        for walk in pending:  # last resort: a tentative answer, flagged fallback
+            if walk.tentative is None:
+                unanswered = unanswered or walk
+                continue
+            name, guess = walk.tentative
+            walk.answer = self._settle(name, self.links[name], walk.query, guess, True, start)
+        if unanswered is not None:
+            raise self._unavailable(config, unanswered.reasons)
+        return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
 
     async def aclose(self) -> None:
         for link in self.links.values():
@@ -230,6 +209,32 @@ class AnswerChain:
                 await link.aclose()
             except Exception:
                 log.exception("closing link %s failed", link.name)
+
+
+class _Walk:
+    """One item's way down the chain: its query, what the links said so far, its answer."""
+
+    __slots__ = ("answer", "fallback", "query", "reasons", "tentative")
+
+    def __init__(self, query: Query) -> None:
+        self.query = query
+        self.answer: Recommendation | None = None
+        self.fallback = False  # a link failed (rather than declined) before the one that answered
+        self.reasons: list[str] = []  # "link: reason" of every pass, for the 503's message
+        self.tentative: tuple[str, Answer] | None = None  # the first pass's tentative answer
+
+    def passed(self, name: str, result: Pass) -> None:
+        self.fallback = self.fallback or result.failed
+        if self.tentative is None and result.tentative is not None:
+            self.tentative = (name, result.tentative)
+
+
+def _failed(link: Link, walks: list[_Walk], exc: Exception) -> list[Answer | Pass]:
+    """What a link that raised gives every item it was asked: an ``error`` pass."""
+    what = walks[0].query.prompt_id if len(walks) == 1 else f"a batch of {len(walks)}"
+    log.exception("link %s raised on %s", link.name, what)
+    failed = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
+    return [failed] * len(walks)
 
 
 def _stamped(answer: Answer, source: str, model: str) -> Answer:

@@ -113,6 +113,36 @@ def test_a_link_that_raises_falls_through(tmp_path):
     assert rec.source == "heuristic" and rec.fallback is True
 
 
+def test_a_link_whose_batch_call_raises_falls_through_for_every_item(tmp_path):
+    class BrokenBatch(SlowTeacher):
+        async def answer_many(self, queries):
+            raise RuntimeError("kaboom")
+
+    llm = BrokenBatch(0, Action.FASTER)
+    chain, _ = make_chain(tmp_path, ["claude", "heuristic"], claude=llm)
+    recs = asyncio.run(chain.recommend_many([obs(0), obs(1)]))
+    assert [(r.source, r.fallback) for r in recs] == [("heuristic", True)] * 2
+    # One item takes the link's plain call, which works here.
+    (alone,) = asyncio.run(chain.recommend_many([obs(2)]))
+    assert (alone.source, alone.label, alone.fallback) == ("claude", "FASTER", False)
+
+
+def test_one_walk_for_one_item_and_a_batch(tmp_path):
+    """A batch answers each item as it is answered alone, with the chain it is given, and an
+    item no link answers is a 503 naming why each link passed."""
+    chain, _ = make_chain(tmp_path, ["cache", "heuristic"])
+    items = [obs(i) for i in range(3)]
+    alone = [asyncio.run(chain.recommend(o)) for o in items]  # fills the cache
+    together = asyncio.run(chain.recommend_many(items))
+    assert [r.label for r in together] == [r.label for r in alone]
+    assert {r.source for r in together} == {"cache"}
+    direct = asyncio.run(chain.recommend_many(items, ChainConfig(("heuristic",))))
+    assert [(r.source, r.label) for r in direct] == [("heuristic", r.label) for r in alone]
+    with pytest.raises(BackendUnavailable, match="cache: miss"):
+        asyncio.run(chain.recommend_many([obs(3), *items], ChainConfig(("cache",))))
+    assert asyncio.run(chain.recommend_many([])) == []
+
+
 @pytest.mark.parametrize(
     ("chain", "message"),
     [((), "empty"), (("cache", "gpt"), "unknown link"), (("cache", "cache"), "twice")],
