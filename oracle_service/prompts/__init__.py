@@ -13,16 +13,12 @@ that near-identical scenes share one text, one ``prompt_id`` and one cache entry
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 from oracle_service.prompts import highway, roundabout
 from oracle_service.scene import Scene
-from oracle_service.schemas import PROMPT_VARIANTS
-
-VARIANTS: tuple[str, ...] = ("full", "no_verification", "minimal")
-if VARIANTS != PROMPT_VARIANTS:  # the wire contract and the texts must list the same variants
-    raise ImportError(f"prompt variants {VARIANTS} differ from schemas' {PROMPT_VARIANTS}")
+from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS
 
 _DESCRIPTIONS = {
     "full": "the thesis's prompt: basic info and rules, scene description, safety-verification "
@@ -37,6 +33,18 @@ _ENVS: dict[str, tuple[dict[str, str], Callable[[Scene, str], str]]] = {
     "highway": (highway.SYSTEM, highway.build_user),
     "roundabout": (roundabout.SYSTEM, roundabout.build_user),
 }
+
+
+def _require(what: str, keys: Iterable[str], names: tuple[str, ...]) -> None:
+    """Refuse to import when a table keyed by one of schemas' name lists does not cover it."""
+    if set(keys) != set(names):  # pragma: no cover - a broken edit
+        raise ImportError(f"{what} cover {sorted(keys)}, not schemas' {list(names)}")
+
+
+_require("prompt envs", _ENVS, ENV_NAMES)
+_require("variant descriptions", _DESCRIPTIONS, PROMPT_VARIANTS)
+for _env, (_systems, _) in _ENVS.items():
+    _require(f"{_env} system texts", _systems, PROMPT_VARIANTS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,7 +63,8 @@ class Prompt:
 def build_prompt(scene: Scene, variant: str = "full") -> Prompt:
     """The prompt of ``scene`` in ``variant``; ``ValueError`` names an unknown variant or env."""
     if variant not in _DESCRIPTIONS:
-        raise ValueError(f"unknown prompt variant {variant!r}; expected one of {list(VARIANTS)}")
+        expected = list(PROMPT_VARIANTS)
+        raise ValueError(f"unknown prompt variant {variant!r}; expected one of {expected}")
     try:
         systems, build_user = _ENVS[scene.env]
     except KeyError:
@@ -76,8 +85,8 @@ def prompt_id(model: str, prompt: Prompt) -> str:
 
 
 def describe_variants() -> dict[str, str]:
-    """Variant → one-line description, in :data:`VARIANTS` order."""
-    return {name: _DESCRIPTIONS[name] for name in VARIANTS}
+    """Variant → one-line description, in the wire contract's ``PROMPT_VARIANTS`` order."""
+    return {name: _DESCRIPTIONS[name] for name in PROMPT_VARIANTS}
 
 
-__all__ = ["VARIANTS", "Prompt", "build_prompt", "describe_variants", "prompt_id"]
+__all__ = ["Prompt", "build_prompt", "describe_variants", "prompt_id"]

@@ -27,6 +27,7 @@ from functools import lru_cache
 
 from oracle_service.prompts._format import signed_half, time_gap, ttc
 from oracle_service.scene import Gap, Scene
+from oracle_service.schemas import ACTION_NAMES
 
 ACTIONS_TEXT = """Your available actions are:
 - LANE_LEFT: change to the lane on your left
@@ -84,7 +85,7 @@ Otherwise, make a new decision and verify its safety from scratch.
 
 ANSWER_FORMAT = "Final decision: <final decision>"
 
-_LAST_ACTIONS = (None, "LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+_LAST_ACTIONS: tuple[str | None, ...] = (None, *ACTION_NAMES)
 
 
 def _last_sentence(last: str | None) -> str:

@@ -31,6 +31,7 @@ from functools import lru_cache
 from oracle_service.prompts._format import half, metres
 from oracle_service.prompts.highway import ACTIONS_TEXT, ANSWER_FORMAT
 from oracle_service.scene import Scene, Vehicle
+from oracle_service.schemas import ACTION_NAMES
 
 BASIC_INFO = """You are now acting as a mature driving assistant, who can give accurate and \
 correct advice for human drivers in complex urban driving scenarios.
@@ -62,7 +63,7 @@ ATTENTION_POINTS = """Attention points:
 4. Always verify the safety of your decision. If unsafe, redo the decision process.
 5. Choose one from: IDLE, SLOWER, FASTER, LANE_LEFT, LANE_RIGHT."""
 
-_LAST_ACTIONS = (None, "LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")
+_LAST_ACTIONS: tuple[str | None, ...] = (None, *ACTION_NAMES)
 
 
 def _tail(variant: str, last: str | None) -> str:

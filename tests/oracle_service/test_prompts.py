@@ -11,17 +11,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from oracle_service.prompts import (
-    VARIANTS,
     Prompt,
     build_prompt,
     describe_variants,
     prompt_id,
 )
 from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import PROMPT_VARIANTS, Observation
+from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS, Observation
 
 FORMAT_LINE = "Final decision: <final decision>"
-ENVS = ("highway", "roundabout")
+ENVS = ENV_NAMES
 
 
 def highway(
@@ -95,7 +94,7 @@ def scene_for(env: str, **kwargs) -> Scene:
 # --- every variant builds ---------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", PROMPT_VARIANTS)
 @pytest.mark.parametrize("env", ENVS)
 def test_every_env_and_variant_builds(env: str, variant: str) -> None:
     prompt = build_prompt(scene_for(env, last="IDLE"), variant)
@@ -114,9 +113,8 @@ def test_default_variant_is_full() -> None:
 
 
 def test_variants_match_the_wire_contract() -> None:
-    assert VARIANTS == PROMPT_VARIANTS
     described = describe_variants()
-    assert list(described) == list(VARIANTS)
+    assert list(described) == list(PROMPT_VARIANTS)
     for text in described.values():
         assert text and "\n" not in text
     described["full"] = "changed"
@@ -138,7 +136,7 @@ def test_unknown_env_is_a_value_error_naming_it() -> None:
 # --- the static part is cacheable -------------------------------------------------------------
 
 
-@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("variant", PROMPT_VARIANTS)
 @pytest.mark.parametrize("env", ENVS)
 def test_system_part_is_identical_for_every_scene(env: str, variant: str) -> None:
     prompts = [build_prompt(scene, variant) for scene in SCENES[env]]
@@ -160,7 +158,7 @@ def test_full_and_no_verification_share_the_system_part() -> None:
 
 @pytest.mark.parametrize("env", ENVS)
 def test_prompt_text_does_not_claim_to_be_claude(env: str) -> None:
-    for variant in VARIANTS:
+    for variant in PROMPT_VARIANTS:
         assert "Claude" not in build_prompt(scene_for(env), variant).text
 
 
@@ -277,7 +275,7 @@ def test_times_not_closing_standing_still_and_far_away() -> None:
 
 def test_no_negative_zero() -> None:
     scene = highway([(2, 20.0, -0.2), (1, -15.0, 0.1), (3, 5.4, -0.24)], speed=0.1)
-    for variant in VARIANTS:
+    for variant in PROMPT_VARIANTS:
         text = build_prompt(scene, variant).text
         assert not re.search(r"(?<!\w)-0(?:\.0)?(?![.\d])", text), text
 
@@ -310,7 +308,7 @@ def test_single_lane_road() -> None:
 @pytest.mark.parametrize("env", ENVS)
 @pytest.mark.parametrize("last", ["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER", None])
 def test_last_action_appears_in_the_user_part(env: str, last: str | None) -> None:
-    for variant in VARIANTS:
+    for variant in PROMPT_VARIANTS:
         prompt = build_prompt(scene_for(env, last=last), variant)
         if last is None:
             assert "first decision" in prompt.user
@@ -374,7 +372,7 @@ def test_near_identical_scenes_share_text_and_id_while_3_m_does_not() -> None:
     base = highway([(2, 30.0, -2.0), (2, -20.0, 1.0), (1, 40.0, 0.0)], speed=25.0)
     nudged = highway([(2, 30.2, -2.1), (2, -20.2, 1.1), (1, 39.8, 0.1)], speed=25.1)
     moved = highway([(2, 33.0, -2.0), (2, -20.0, 1.0), (1, 40.0, 0.0)], speed=25.0)
-    for variant in VARIANTS:
+    for variant in PROMPT_VARIANTS:
         a, b, c = (build_prompt(s, variant) for s in (base, nudged, moved))
         assert a.text == b.text
         assert prompt_id("m", a) == prompt_id("m", b)
@@ -416,7 +414,7 @@ def test_jitter_within_the_rounding_grid_never_changes_the_text(
     ]
     a = highway(exact, ego_lane=ego_lane, speed=speed)
     b = highway(jittered, ego_lane=ego_lane, speed=speed + jitter[-1], dy=jitter[-2] * 5)
-    for variant in VARIANTS:
+    for variant in PROMPT_VARIANTS:
         assert build_prompt(a, variant).text == build_prompt(b, variant).text
 
 
