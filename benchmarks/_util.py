@@ -98,3 +98,13 @@ def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None
     if extra_path is not None:
         Path(extra_path).write_text(text)
     return path
+
+
+def publish(
+    name: str, report: dict[str, Any], headline: str, extra_path: Path | str | None = None
+) -> Path:
+    """Print ``report`` as JSON and then its ``headline`` (the figures in words), and
+    :func:`save_result` it."""
+    print(json.dumps(report, indent=2))
+    print(f"\n{headline}")
+    return save_result(name, report, extra_path)

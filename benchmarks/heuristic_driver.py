@@ -31,7 +31,7 @@ import numpy as np
 from benchmarks._util import save_result
 from oracle_service.heuristic import decide
 from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import Action, Observation
+from oracle_service.schemas import ENV_NAMES, Action, Observation
 from trainer.observation import OracleObserver
 
 HIGHWAY_TARGET_SPEEDS = np.linspace(5, 32, 9).tolist()  # [m/s] the widened speed range
@@ -212,7 +212,7 @@ def format_table(summaries: list[Summary]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=50)
-    parser.add_argument("--env", choices=["highway", "roundabout", "both"], default="both")
+    parser.add_argument("--env", choices=[*ENV_NAMES, "both"], default="both")
     parser.add_argument("--seed0", type=int, default=0, help="episode k uses seed seed0 + k")
     parser.add_argument(
         "--policy",
@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"unknown policy {unknown}; choose from {', '.join(POLICIES)}")
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
-    envs = ["highway", "roundabout"] if args.env == "both" else [args.env]
+    envs = list(ENV_NAMES) if args.env == "both" else [args.env]
 
     summaries = [
         run(env_name, policy, args.episodes, args.seed0, args.trace)

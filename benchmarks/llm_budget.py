@@ -17,7 +17,6 @@ real oracle (``python -m oracle_service`` on loopback, chain ``cache,claude,heur
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import subprocess
 import sys
@@ -29,7 +28,7 @@ from typing import Any
 
 import httpx
 
-from benchmarks._util import free_port, observations, save_result, wait_ready
+from benchmarks._util import free_port, observations, publish, wait_ready
 from fakes import FakeAnthropic
 from oracle_service.budget import Usage
 from oracle_service.pricing import price_for
@@ -113,13 +112,8 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             server.terminate()
             server.wait(timeout=10)
-        u = fake.usage
-        usage = Usage(
-            u["input_tokens"],
-            u["output_tokens"],
-            u["cache_creation_input_tokens"],
-            u["cache_read_input_tokens"],
-        )
+        tokens = ("input", "output", "cache_creation_input", "cache_read_input")  # Usage's order
+        usage = Usage(*(fake.usage[f"{kind}_tokens"] for kind in tokens))
         fake_cost = price_for(MODEL).cost(usage)
         calls, ok_calls = fake.calls, fake.ok_calls
 
@@ -149,17 +143,16 @@ def main(argv: list[str] | None = None) -> int:
         "fake_usage_usd": fake_cost,
         "ledger_calls": budget["calls"],
     }
-    print(json.dumps(report, indent=2))
     same = abs(budget["spent_usd"] - fake_cost) < 1e-9
     first_error = errors[0] if errors else "no errors"
-    print(
-        f"\n{len(latencies)}/{report['requests']} answered ({first_error});"
+    headline = (
+        f"{len(latencies)}/{report['requests']} answered ({first_error});"
         f" wall {wall:.1f} s = {wall / ideal:.2f} x ideal {ideal:.1f} s (target <= 1.5);"
         f" spend {'equals' if same else 'DIFFERS FROM'} the fake's usage"
         f" (${budget['spent_usd']:.4f} vs ${fake_cost:.4f}); p50 {report['p50_s']} s,"
         f" p99 {report['p99_s']} s"
     )
-    save_result("llm_budget", report, args.json)
+    publish("llm_budget", report, headline, args.json)
     return 0 if same and not errors else 1
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import httpx
 
-from benchmarks._util import free_port, observations, save_result, wait_ready
+from benchmarks._util import free_port, observations, publish, wait_ready
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -173,14 +173,13 @@ def main(argv: list[str] | None = None) -> int:
         "startup_to_ready_s": round(startup, 3),
         "startup_process_to_ready_s": round(startup_total, 3),
     }
-    print(json.dumps(report, indent=2))
-    print(
-        f"\n/recommend from cache: {report['ratio_vs_trivial']:.2f} x the trivial endpoint, median"
+    headline = (
+        f"/recommend from cache: {report['ratio_vs_trivial']:.2f} x the trivial endpoint, median"
         f" of {args.rounds} rounds {by_round} (best {best['oracle']:.0f} vs"
         f" {best['trivial']:.0f} req/s; target >= 0.70);"
         f" start-up to /ready {startup_total:.2f} s (target < 2 s)"
     )
-    save_result("recommend_throughput", report, args.json)
+    publish("recommend_throughput", report, headline, args.json)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._util import RESULTS
+from oracle_service.schemas import ENV_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN = "<!-- summary:begin (written by `python -m benchmarks.summary`) -->"
@@ -184,7 +185,7 @@ def _llm_budget(r: dict[str, Any]) -> Iterator[Row]:
 def _heuristic(r: dict[str, Any], source: str) -> Iterator[Row]:
     seeds = f"seeds {r['seed0']}..{r['seed0'] + r['episodes'] - 1}"
     by = {(s["env"], s["policy"]): s for s in r["results"]}
-    for env in ("highway", "roundabout"):
+    for env in ENV_NAMES:
         mine = by.get((env, "heuristic"))
         if mine is None:
             continue

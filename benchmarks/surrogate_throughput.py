@@ -32,7 +32,7 @@ from pathlib import Path
 
 import httpx
 
-from benchmarks._util import free_port, observations, save_result, wait_ready
+from benchmarks._util import free_port, observations, publish, wait_ready
 from benchmarks.recommend_throughput import serve, wrk
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -171,9 +171,8 @@ def main(argv: list[str] | None = None) -> int:
         "answered_by": shares,
         "model": timing,
     }
-    print(json.dumps(report, indent=2))
-    print(
-        f"\n/recommend/batch of {args.batch} on the surrogate tier: {median['surrogate']} obs/s,"
+    headline = (
+        f"/recommend/batch of {args.batch} on the surrogate tier: {median['surrogate']} obs/s,"
         f" median of {args.rounds} rounds {[round(x) for x in results['surrogate']]}"
         " (target >= 10,000);"
         f" {report['surrogate_vs_heuristic']:.2f} x the heuristic chain on the same server"
@@ -181,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         f"(target <= 50), load {timing['first_load_s']:.2f} s + {timing['import_s']:.2f} s of "
         f"imports in a fresh process, reload {timing['reload_s']:.2f} s (target <= 1 s)."
     )
-    save_result("surrogate_throughput", report, args.json)
+    publish("surrogate_throughput", report, headline, args.json)
     shutil.rmtree(work, ignore_errors=True)
     return 0
 

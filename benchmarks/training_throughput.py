@@ -6,13 +6,15 @@ learning starts 200, one gradient step per vector step) on ``highway-fast-v0``; 
 shaped runs ask a real oracle (``python -m oracle_service``, chain ``cache,heuristic``, started
 here) through the prefetching ``/recommend/batch`` wrapper.
 
-This box's speed drifts by 10-25% over minutes, and a learning agent's trajectory (and so the
-env's cost per step) depends on its seed and its rewards. So the configurations are compared in
-*paired rounds*: round ``r`` runs every configuration once with seed ``r``, back to back, in an
-order that reverses every round (drift within a round hits both sides of a pair alike over two
-rounds). Each ratio is computed inside each round, and the headline figure is the median of the
-per-round ratios (with their range); the best round of each configuration and the ratio of the
-bests are reported too.
+The box's speed drifts over minutes (BENCHMARKS.md shows by how much), and a learning agent's
+trajectory (and so the env's cost per step) depends on its seed and its rewards. So the
+configurations are compared in *paired rounds*, seed ``r`` for both sides of a pair in round
+``r``. By default each pair of :data:`PAIRS` runs *interleaved* (:func:`interleaved`: both
+trainings started together, one stopped while the other runs, so both see the same minutes of
+the machine), with an A/A pair (one configuration against itself) for the noise floor;
+``--sequential`` runs every configuration once per round instead, back to back, in an order that
+reverses every round. Each ratio is computed inside each round, and the headline figure is the
+median of the per-round ratios (with their range).
 
     .venv/bin/python -m benchmarks.training_throughput [--timesteps 1500] [--rounds 6] [--only 1]
 """
@@ -32,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks._util import free_port, save_result, wait_ready
+from benchmarks._util import free_port, publish, wait_ready
 from trainer.oracle_process import spawn
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -336,16 +338,15 @@ def main(argv: list[str] | None = None) -> int:
         "mode": "sequential" if args.sequential else "interleaved",
         **report,
     }
-    print(json.dumps(report, indent=2))
-    print(
-        f"\nmedians of {args.rounds} paired rounds ({report['mode']}): "
+    headline = (
+        f"medians of {args.rounds} paired rounds ({report['mode']}): "
         f"shaped / unshaped: {report.get('shaped_over_unshaped_1env')} (1 env), "
         f"{report.get('shaped_over_unshaped_2envs')} (2 envs) — target >= 0.95;  "
         f"2 envs / 1: {report.get('two_envs_over_one_unshaped')} unshaped — target >= 1.6;  "
         f"A/A (one config against itself): {report.get('a_a_unshaped_1env')}"
     )
     name = "training_throughput" + (f"-{args.only}env" if args.only else "")
-    save_result(name, report, args.json)
+    publish(name, report, headline, args.json)
     return 0
 
 

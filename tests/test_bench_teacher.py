@@ -1,12 +1,12 @@
-"""The fake LLM's mind in ``benchmarks.llm_calls``: the heuristic, with a fixed share of prompts
-answered otherwise, the same answer every time a prompt comes back."""
+"""The fake LLM's mind in ``benchmarks.llm_calls.teacher``: the heuristic, with a fixed share of
+prompts answered otherwise, the same answer every time a prompt comes back."""
 
 from __future__ import annotations
 
 import pytest
 
 from benchmarks._util import observations
-from benchmarks.llm_calls import NoisyTeacher
+from benchmarks.llm_calls.teacher import NoisyTeacher
 from oracle_service.parsing import parse_action
 from oracle_service.prompts import build_prompt
 from oracle_service.scene import analyse
