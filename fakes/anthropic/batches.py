@@ -174,7 +174,11 @@ class AnthropicBatches(AnthropicMessages):
             if waited and batch.polls > self.batch_pending_polls:
                 self._finish(batch)
 
-    def _find_batch(self, batch_id: str) -> Batch | Response:
+    def _lookup(self, request: Request, batch_id: str) -> Batch | Response:
+        """The batch a route names, or the error response (headers refused, unknown id)."""
+        rejected = self._check_headers(request)
+        if rejected is not None:
+            return rejected[1]
         batch = self._batches.get(batch_id)
         if batch is None:
             return self.error_response(404, f"No message batch with id {batch_id!r} (fake)")
@@ -216,10 +220,7 @@ class AnthropicBatches(AnthropicMessages):
         return JSONResponse(self._batch_json(batch))
 
     async def _retrieve_batch(self, request: Request, batch_id: str) -> Response:
-        rejected = self._check_headers(request)
-        if rejected is not None:
-            return rejected[1]
-        batch = self._find_batch(batch_id)
+        batch = self._lookup(request, batch_id)
         if isinstance(batch, Response):
             return batch
         self._maybe_finish(batch, poll=True)
@@ -242,10 +243,7 @@ class AnthropicBatches(AnthropicMessages):
         )
 
     async def _cancel_batch(self, request: Request, batch_id: str) -> Response:
-        rejected = self._check_headers(request)
-        if rejected is not None:
-            return rejected[1]
-        batch = self._find_batch(batch_id)
+        batch = self._lookup(request, batch_id)
         if isinstance(batch, Response):
             return batch
         with self._batch_lock:
@@ -258,10 +256,7 @@ class AnthropicBatches(AnthropicMessages):
         return JSONResponse(self._batch_json(batch))
 
     async def _delete_batch(self, request: Request, batch_id: str) -> Response:
-        rejected = self._check_headers(request)
-        if rejected is not None:
-            return rejected[1]
-        batch = self._find_batch(batch_id)
+        batch = self._lookup(request, batch_id)
         if isinstance(batch, Response):
             return batch
         if batch.status != "ended":
@@ -271,10 +266,7 @@ class AnthropicBatches(AnthropicMessages):
         return JSONResponse({"id": batch_id, "type": "message_batch_deleted"})
 
     async def _batch_results(self, request: Request, batch_id: str) -> Response:
-        rejected = self._check_headers(request)
-        if rejected is not None:
-            return rejected[1]
-        batch = self._find_batch(batch_id)
+        batch = self._lookup(request, batch_id)
         if isinstance(batch, Response):
             return batch
         self._maybe_finish(batch, poll=False)
