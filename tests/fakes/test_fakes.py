@@ -471,3 +471,29 @@ def test_fixtures_yield_running_fakes(
     fake_anthropic.answer = "Final decision: SLOWER"
     assert ask(fake_anthropic) == "Final decision: SLOWER"
     assert ask(fake_openai) == DEFAULT_ANSWER
+
+
+def _imports(package: str) -> set[str]:
+    """Top-level names of every module that the files of ``package`` import."""
+    import ast
+    import pathlib
+
+    from tests.conftest import ROOT
+
+    names: set[str] = set()
+    for path in (pathlib.Path(ROOT) / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                names.update(alias.name.split(".")[0] for alias in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names.add(node.module.split(".")[0])
+    return names
+
+
+def test_the_fakes_stand_apart_from_the_product() -> None:
+    """The fakes are testing tools: they need none of the project's packages (so any of them
+    can use the fakes), and the service never imports them (its image does not ship them)."""
+    project = {"oracle_service", "trainer", "surrogate", "macbf", "benchmarks", "tests"}
+    assert not _imports("fakes") & project
+    for package in ("oracle_service", "trainer", "surrogate", "macbf"):
+        assert "fakes" not in _imports(package), f"{package} imports the fakes"
