@@ -33,13 +33,19 @@ from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
-from oracle_service.errors import BackendUnavailable, ConfigError, ModelRefused, StorageFull
+from oracle_service.errors import (
+    BackendUnavailable,
+    BatchTooLarge,
+    ConfigError,
+    ModelRefused,
+    StorageFull,
+)
 from oracle_service.jobs import JobRunner, JobStore
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.routers import backend, budget, health, label, prompt, recommend
-from oracle_service.schemas import BatchTooLarge, ErrorDetail
+from oracle_service.schemas import ErrorDetail
 from oracle_service.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)

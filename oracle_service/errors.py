@@ -6,7 +6,13 @@
     ├── BackendUnavailable      no link of the answer chain could answer (HTTP 503)
     ├── BudgetExhausted         the shared LLM budget cannot cover a call (the link passes)
     ├── ConfigError             a bad setting or chain (HTTP 422 on PUT /backend)
+    ├── ModelRefused            a surrogate model file the oracle will not serve (HTTP 422 on
+    │                           PUT /backend; the link stays unavailable at start)
     ├── StorageFull             the disk under the cache directory is full (HTTP 507)
+    ├── RequestRefused          a request body the HTTP layer refuses before any route code
+    │   ├── BodyTooLarge        over ORACLE_MAX_BODY_BYTES (HTTP 413)
+    │   ├── BatchTooLarge       a /recommend/batch over MAX_BATCH items (HTTP 413)
+    │   └── BodyNotUTF8         the body is not UTF-8 text, so not JSON (HTTP 400)
     └── LLMError                a failed LLM call; the link passes with ``fallback: true``
         ├── LLMTimeout          no answer within the per-call timeout (retried)
         ├── LLMRateLimited      429 / 529 overloaded (retried after ``retry_after``)
@@ -70,5 +76,32 @@ class UnparsableAnswer(LLMError, ValueError):
         self.text = text
 
 
-class ModelRefused(Exception):
+class ModelRefused(OracleError):
     """A surrogate model file this oracle cannot serve; the message says why."""
+
+
+class RequestRefused(OracleError):
+    """A request body refused as a whole (its size or encoding), before it is validated."""
+
+
+class BodyTooLarge(RequestRefused):
+    def __init__(self, limit: int) -> None:
+        super().__init__(f"request body exceeds the limit of {limit} bytes")
+        self.limit = limit
+
+
+class BatchTooLarge(RequestRefused):
+    """A batch with more items than ``limit``, found before any item is validated."""
+
+    def __init__(self, count: int | None, limit: int) -> None:
+        super().__init__(
+            f"a batch of {count if count is not None else 'more than ' + str(limit)} items "
+            f"exceeds the limit of {limit}; split it"
+        )
+        self.count = count
+        self.limit = limit
+
+
+class BodyNotUTF8(RequestRefused):
+    def __init__(self, reason: str) -> None:
+        super().__init__(f"the request body is not UTF-8 text (JSON must be): {reason}")

@@ -12,6 +12,7 @@ import hmac
 import json
 from typing import Any
 
+from oracle_service.errors import BodyTooLarge
 from oracle_service.metrics import Metrics
 
 Scope = dict[str, Any]
@@ -28,10 +29,6 @@ def route_label(path: str) -> str:
         if path == route or path.startswith(route + "/"):
             return route
     return "other"
-
-
-class BodyTooLarge(Exception):
-    pass
 
 
 #: Paths that answer without the API key.
@@ -111,7 +108,7 @@ class ServiceMiddleware:
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > limit:
-                    raise BodyTooLarge()
+                    raise BodyTooLarge(limit)
             return message
 
         try:

@@ -5,7 +5,7 @@ with each other and with the lateral positions. A request that breaks one of the
 answered with 422 and a message naming the field and the reason.
 
 Trainers import this module (and only this module) from ``oracle_service``; it depends on
-pydantic alone.
+pydantic and ``oracle_service.errors`` (which imports nothing) alone.
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ from enum import IntEnum
 from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from oracle_service.errors import BatchTooLarge
 
 LANE_WIDTH = 4.0  # [m] highway-env's AbstractLane.DEFAULT_WIDTH
 MAX_ROWS = 15  # rows of a kinematics observation (ego first)
@@ -195,17 +197,6 @@ class Recommendation(BaseModel):
     )
 
 
-class BatchTooLarge(Exception):
-    """A batch with more than ``MAX_BATCH`` items; not a ValueError, so pydantic lets it through."""
-
-    def __init__(self, count: int | None) -> None:
-        super().__init__(
-            f"a batch of {count if count is not None else 'more than ' + str(MAX_BATCH)} items "
-            f"exceeds the limit of {MAX_BATCH}; split it"
-        )
-        self.count = count
-
-
 class BatchRequest(BaseModel):
     """``POST /recommend/batch``. Over ``MAX_BATCH`` items is a ``too_long`` error, found from
     the JSON array's length before any item is validated; :func:`batch_too_large` turns it into
@@ -221,7 +212,7 @@ def batch_too_large(errors: list[Any]) -> BatchTooLarge | None:
     """The :class:`BatchTooLarge` behind a batch's validation errors, if that is what they say."""
     for error in errors:
         if error.get("type") == "too_long" and tuple(error.get("loc", ())) == ("items",):
-            return BatchTooLarge(error.get("ctx", {}).get("actual_length"))
+            return BatchTooLarge(error.get("ctx", {}).get("actual_length"), MAX_BATCH)
     return None
 
 

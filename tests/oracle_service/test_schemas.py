@@ -8,12 +8,12 @@ import math
 import pytest
 from pydantic import ValidationError
 
+from oracle_service.errors import BatchTooLarge
 from oracle_service.schemas import (
     MAX_BATCH,
     Action,
     BackendConfig,
     BatchRequest,
-    BatchTooLarge,
     Observation,
     batch_too_large,
     lane_of_y,
