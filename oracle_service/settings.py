@@ -20,38 +20,31 @@ DEFAULT_OPENAI_MODEL = "phi3"
 
 
 class Settings(BaseSettings):
-    """Everything the service reads from its environment; names are the variables'."""
+    """Everything the service reads from its environment: field ``x`` is ``ORACLE_X``, but for
+    the four variables the Anthropic and OpenAI SDKs define (``ANTHROPIC_API_KEY``, ...).
+    Fields may also be given by name (``Settings(chain="heuristic", cache_dir=...)``)."""
 
-    model_config = SettingsConfigDict(extra="ignore", populate_by_name=True)
+    model_config = SettingsConfigDict(env_prefix="ORACLE_", extra="ignore", populate_by_name=True)
 
     chain: Annotated[list[str] | None, NoDecode] = Field(
         default=None,
-        validation_alias=AliasChoices("ORACLE_CHAIN", "chain"),
         description="comma list of links; default cache,heuristic (cache,surrogate,claude,"
         "heuristic when ANTHROPIC_API_KEY is set)",
     )
     cache_dir: Path = Field(
         default=Path(".oracle-cache"),
-        validation_alias=AliasChoices("ORACLE_CACHE_DIR", "cache_dir"),
     )
-    surrogate_path: Path | None = Field(
-        default=None, validation_alias=AliasChoices("ORACLE_SURROGATE_PATH", "surrogate_path")
-    )
+    surrogate_path: Path | None = Field(default=None)
     surrogate_min_confidence: float = Field(
         default=0.9,
         ge=0.0,
         le=1.0,
-        validation_alias=AliasChoices(
-            "ORACLE_SURROGATE_MIN_CONFIDENCE", "surrogate_min_confidence"
-        ),
     )
     claude_model: str = Field(
         default=DEFAULT_CLAUDE_MODEL,
-        validation_alias=AliasChoices("ORACLE_CLAUDE_MODEL", "claude_model"),
     )
     openai_model: str = Field(
         default=DEFAULT_OPENAI_MODEL,
-        validation_alias=AliasChoices("ORACLE_OPENAI_MODEL", "openai_model"),
     )
     openai_base_url: str | None = Field(
         default=None, validation_alias=AliasChoices("OPENAI_BASE_URL", "openai_base_url")
@@ -69,79 +62,69 @@ class Settings(BaseSettings):
         default=None,
         ge=0.0,
         le=1e12,
-        validation_alias=AliasChoices("ORACLE_BUDGET_USD", "budget_usd"),
     )
     budget_calls: int | None = Field(
         default=None,
         ge=0,
         le=10**15,
-        validation_alias=AliasChoices("ORACLE_BUDGET_CALLS", "budget_calls"),
     )
     llm_concurrency: int = Field(
         default=8,
         ge=1,
         le=1024,
-        validation_alias=AliasChoices("ORACLE_LLM_CONCURRENCY", "llm_concurrency"),
     )
     llm_timeout: float = Field(
         default=30.0,
         gt=0.0,
-        validation_alias=AliasChoices("ORACLE_LLM_TIMEOUT", "llm_timeout"),
         description="[s] per LLM request attempt",
     )
     llm_retries: int = Field(
         default=3,
         ge=0,
         le=10,
-        validation_alias=AliasChoices("ORACLE_LLM_RETRIES", "llm_retries"),
         description="retries of a failed LLM request (429/529/5xx/timeout)",
     )
     llm_max_tokens: int = Field(
         default=300,
         ge=16,
         le=8192,
-        validation_alias=AliasChoices("ORACLE_LLM_MAX_TOKENS", "llm_max_tokens"),
         description="output tokens per LLM answer (reasoning + decision)",
     )
     prices: dict[str, dict[str, float]] = Field(
         default_factory=dict,
-        validation_alias=AliasChoices("ORACLE_PRICES", "prices"),
         description="JSON: model (prefix) -> USD per million tokens, see oracle_service.pricing",
     )
     label_concurrency: int = Field(
         default=8,
         ge=1,
         le=256,
-        validation_alias=AliasChoices("ORACLE_LABEL_CONCURRENCY", "label_concurrency"),
         description="items of a /label job answered at once",
     )
     batch_poll_seconds: float = Field(
         default=30.0,
         gt=0.0,
-        validation_alias=AliasChoices("ORACLE_BATCH_POLL_SECONDS", "batch_poll_seconds"),
         description="[s] between polls of a Message Batch of a /label job in batch mode",
     )
-    api_key: SecretStr | None = Field(
-        default=None, validation_alias=AliasChoices("ORACLE_API_KEY", "api_key")
-    )
-    admin_key: SecretStr | None = Field(
-        default=None, validation_alias=AliasChoices("ORACLE_ADMIN_KEY", "admin_key")
-    )
+    api_key: SecretStr | None = Field(default=None)
+    admin_key: SecretStr | None = Field(default=None)
     max_body_bytes: int = Field(
         default=4 * 1024 * 1024,
         ge=1024,
-        validation_alias=AliasChoices("ORACLE_MAX_BODY_BYTES", "max_body_bytes"),
         description="[bytes] larger request bodies get 413 before they are read",
     )
     memory_cache_entries: int = Field(
         default=65536,
         ge=0,
-        validation_alias=AliasChoices("ORACLE_MEMORY_CACHE_ENTRIES", "memory_cache_entries"),
         description="answers kept in process memory in front of the disk cache (0 = none)",
     )
-    log_level: str = Field(
-        default="info", validation_alias=AliasChoices("ORACLE_LOG_LEVEL", "log_level")
+    header_timeout: float = Field(
+        default=10.0,
+        gt=0.0,
+        le=3600.0,
+        description="[s] a request head (request line and headers) not complete this long after "
+        "the connection opened or the request began closes the connection",
     )
+    log_level: str = Field(default="info")
 
     @field_validator("chain", mode="before")
     @classmethod

@@ -1,0 +1,91 @@
+"""Every variable the README's Settings table documents is read by ``Settings``."""
+
+from __future__ import annotations
+
+import json
+import re
+from typing import Any
+
+import pytest
+
+from oracle_service.settings import Settings
+from tests.conftest import ROOT
+
+#: A valid value for every documented variable, and the field it sets.
+VALUES: dict[str, tuple[str, str]] = {
+    "ORACLE_CHAIN": ("heuristic", "chain"),
+    "ORACLE_CACHE_DIR": ("/tmp/elsewhere", "cache_dir"),
+    "ORACLE_MEMORY_CACHE_ENTRIES": ("12", "memory_cache_entries"),
+    "ORACLE_SURROGATE_PATH": ("/models/s.joblib", "surrogate_path"),
+    "ORACLE_SURROGATE_MIN_CONFIDENCE": ("0.75", "surrogate_min_confidence"),
+    "ORACLE_CLAUDE_MODEL": ("claude-x", "claude_model"),
+    "ORACLE_OPENAI_MODEL": ("llama", "openai_model"),
+    "OPENAI_BASE_URL": ("http://127.0.0.1:1/v1", "openai_base_url"),
+    "OPENAI_API_KEY": ("sk-openai", "openai_api_key"),
+    "ANTHROPIC_API_KEY": ("sk-ant", "anthropic_api_key"),
+    "ANTHROPIC_BASE_URL": ("http://127.0.0.1:2", "anthropic_base_url"),
+    "ORACLE_BUDGET_USD": ("2.5", "budget_usd"),
+    "ORACLE_BUDGET_CALLS": ("7", "budget_calls"),
+    "ORACLE_PRICES": ('{"claude": {"input": 1.5, "output": 2.5}}', "prices"),
+    "ORACLE_LLM_CONCURRENCY": ("3", "llm_concurrency"),
+    "ORACLE_LLM_TIMEOUT": ("4.5", "llm_timeout"),
+    "ORACLE_LLM_RETRIES": ("1", "llm_retries"),
+    "ORACLE_LLM_MAX_TOKENS": ("64", "llm_max_tokens"),
+    "ORACLE_LABEL_CONCURRENCY": ("2", "label_concurrency"),
+    "ORACLE_BATCH_POLL_SECONDS": ("0.5", "batch_poll_seconds"),
+    "ORACLE_API_KEY": ("k", "api_key"),
+    "ORACLE_ADMIN_KEY": ("a", "admin_key"),
+    "ORACLE_MAX_BODY_BYTES": ("2048", "max_body_bytes"),
+    "ORACLE_HEADER_TIMEOUT": ("2.5", "header_timeout"),
+    "ORACLE_LOG_LEVEL": ("debug", "log_level"),
+}
+
+
+def documented() -> set[str]:
+    readme = (ROOT / "README.md").read_text()
+    table = readme.split("## Settings", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in table.splitlines() if line.startswith("| `")]
+    return {name for row in rows for name in re.findall(r"`([A-Z][A-Z0-9_]+)`", row.split("|")[1])}
+
+
+def test_the_table_and_this_test_name_the_same_variables():
+    assert documented() == set(VALUES)
+
+
+@pytest.mark.parametrize("name", sorted(VALUES))
+def test_each_documented_variable_is_read(monkeypatch, name):
+    value, field = VALUES[name]
+    for other in VALUES:
+        monkeypatch.delenv(other, raising=False)
+    default = getattr(Settings(), field)
+    monkeypatch.setenv(name, value)
+    read = getattr(Settings(), field)
+    assert read != default, name
+    assert as_text(read) == as_text(parse(value, read)), name
+
+
+def parse(value: str, like: Any) -> Any:
+    """``value`` as the type of ``like``, the way a reader of the README would take it."""
+    if isinstance(like, dict):
+        return json.loads(value)
+    if isinstance(like, float):
+        return float(value)
+    return value
+
+
+def as_text(value: Any) -> str:
+    if hasattr(value, "get_secret_value"):
+        return str(value.get_secret_value())
+    if isinstance(value, list):
+        return ",".join(value)
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True)
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def test_fields_can_be_given_by_name(tmp_path):
+    settings = Settings(chain="cache,heuristic", cache_dir=tmp_path, anthropic_api_key="sk")
+    assert settings.initial_chain == ["cache", "heuristic"] and settings.cache_dir == tmp_path
+    assert settings.anthropic_api_key is not None
