@@ -9,6 +9,8 @@ import argparse
 import logging
 import sys
 
+KEEP_ALIVE_SECONDS = 5  # [s] an idle connection between requests is closed after this (uvicorn's)
+
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m oracle_service", description=__doc__)
@@ -26,6 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     from pydantic import ValidationError
 
     from oracle_service.app import create_app
+    from oracle_service.serving import header_deadline_protocol
     from oracle_service.settings import get_settings
 
     try:
@@ -41,6 +44,8 @@ def main(argv: list[str] | None = None) -> int:
         port=args.port,
         log_level=level.lower(),
         access_log=args.access_log,
+        http=header_deadline_protocol(settings.header_timeout),
+        timeout_keep_alive=KEEP_ALIVE_SECONDS,
     )
     return 0
 

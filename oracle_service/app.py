@@ -36,16 +36,17 @@ from oracle_service.distill import DistillationLog
 from oracle_service.errors import (
     BackendUnavailable,
     BatchTooLarge,
+    BodyNotUTF8,
+    BodyTooLarge,
     ConfigError,
     ModelRefused,
     StorageFull,
 )
 from oracle_service.jobs import JobRunner, JobStore
 from oracle_service.metrics import Metrics
-from oracle_service.middleware import OPEN_PATHS, ServiceMiddleware
+from oracle_service.middleware import ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.routers import backend, budget, health, label, prompt, recommend
-from oracle_service.schemas import ErrorDetail
 from oracle_service.settings import Settings, get_settings
 
 log = logging.getLogger(__name__)
@@ -184,26 +185,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="highway-env observations → the action a careful human driver would take",
         lifespan=lifespan,
-        # What any route may answer before its own code runs (declared so that clients and
-        # schema-driven fuzzers know them).
-        responses={
-            400: {"description": "the body is not JSON text (not UTF-8)", "model": ErrorDetail},
-            413: {"description": "body over ORACLE_MAX_BODY_BYTES", "model": ErrorDetail},
-        },
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    for module in (recommend, prompt, label, backend, budget, health):
-        app.include_router(module.router)
-    app.router.routes[0:0] = recommend.FAST_ROUTES  # matched first (see recommend.FAST_ROUTES)
+    # One flat list of routes, ours first: matching a hot route tries nothing before it.
+    app.router.routes[0:0] = (
+        [
+            route
+            for module in (recommend, prompt, label, backend, budget)
+            for route in module.router.routes
+        ]
+        + health.router.routes
+        + health.open_router.routes
+    )
     app.add_middleware(
         ServiceMiddleware,
         max_body_bytes=settings.max_body_bytes,
         metrics=metrics,
+        routes=app.router.routes,
         api_key=settings.api_key.get_secret_value() if settings.api_key else None,
     )
-    if settings.api_key is not None:  # the schema says what this instance enforces
-        _declare_api_key(app)
 
     @app.exception_handler(BackendUnavailable)
     async def _unavailable(request: Request, exc: BackendUnavailable) -> JSONResponse:
@@ -220,6 +221,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @app.exception_handler(BatchTooLarge)
     async def _too_large(request: Request, exc: BatchTooLarge) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=413)
+
+    @app.exception_handler(BodyTooLarge)
+    async def _body_too_large(request: Request, exc: BodyTooLarge) -> JSONResponse:
+        # The rest of the body is never read: the connection cannot be reused.
+        return JSONResponse({"detail": str(exc)}, status_code=413, headers={"Connection": "close"})
+
+    @app.exception_handler(BodyNotUTF8)
+    async def _not_utf8(request: Request, exc: BodyNotUTF8) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=400)
 
     @app.exception_handler(StorageFull)
     async def _full(request: Request, exc: StorageFull) -> JSONResponse:
@@ -242,51 +252,18 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, dict):
         out = {str(k): _json_safe(v) for k, v in value.items() if k != "url"}
         if "input" in out:
-            text = json.dumps(out["input"], default=str)
+            text = json.dumps(out["input"], default=str)  # ASCII: surrogates are escaped
             if len(text) > _MAX_ECHO:
                 out["input"] = text[:_MAX_ECHO] + "…"
         return out
     if isinstance(value, list | tuple):
         return [_json_safe(v) for v in value]
-    if isinstance(value, str | int | bool) or value is None:
+    if isinstance(value, str):
+        # A lone surrogate ("\ud800" decoded by a lenient parser) cannot be encoded as UTF-8.
+        return value if value.isascii() else value.encode("utf-8", "backslashreplace").decode()
+    if isinstance(value, int | bool) or value is None:
         return value
-    return str(value)
-
-
-def _declare_api_key(app: FastAPI) -> None:
-    """Put the X-API-Key scheme (enforced by the middleware) into the OpenAPI schema."""
-    default_openapi = app.openapi
-
-    def openapi() -> dict[str, Any]:
-        if app.openapi_schema is not None:
-            return app.openapi_schema
-        schema = default_openapi()
-        schemes = schema.setdefault("components", {}).setdefault("securitySchemes", {})
-        schemes["ApiKey"] = {"type": "apiKey", "in": "header", "name": "X-API-Key"}
-        error_ref = {"$ref": "#/components/schemas/ErrorDetail"}
-        for path, operations in schema.get("paths", {}).items():
-            if path in OPEN_PATHS:
-                continue
-            for operation in operations.values():
-                responses = operation.setdefault("responses", {})
-                for status, why in (("401", "no X-API-Key"), ("403", "wrong X-API-Key")):
-                    responses.setdefault(
-                        status,
-                        {
-                            "description": why,
-                            "content": {"application/json": {"schema": error_ref}},
-                        },
-                    )
-                requirements = operation.setdefault("security", [])
-                if not requirements:
-                    requirements.append({"ApiKey": []})
-                else:  # admin routes need both keys
-                    for requirement in requirements:
-                        requirement.setdefault("ApiKey", [])
-        app.openapi_schema = schema
-        return schema
-
-    app.openapi = openapi  # type: ignore[method-assign]
+    return _json_safe(str(value))
 
 
 def _uvicorn_factory() -> Any:

@@ -1,6 +1,9 @@
-"""FastAPI dependencies: settings, the answer chain, and the admin key check.
+"""FastAPI dependencies: every piece of app state a route reads, and the two keys.
 
-The API key (``X-API-Key``) is checked in :mod:`oracle_service.middleware`, for every route.
+Each state dependency reads what the lifespan put on ``app.state``; one that a broken cache
+directory left missing answers 503 saying why. ``X-API-Key`` is checked by
+:mod:`oracle_service.middleware` (cheaply, before routing); :data:`api_key_header` declares it
+on the routes that need it, which is what the OpenAPI schema and the middleware read.
 """
 
 from __future__ import annotations
@@ -11,8 +14,16 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import APIKeyHeader
 
+from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain
+from oracle_service.jobs import JobRunner
+from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings
+
+#: The API key scheme. As a dependency it only declares the key (``auto_error=False``: it
+#: returns the header and checks nothing); the middleware has checked it before routing.
+api_key_header = APIKeyHeader(name="X-API-Key", auto_error=False, scheme_name="ApiKey")
+ApiKey = Depends(api_key_header)
 
 
 async def app_settings(request: Request) -> Settings:
@@ -47,9 +58,37 @@ async def require_admin_key(
         raise HTTPException(status.HTTP_403_FORBIDDEN, "wrong X-Admin-Key")
 
 
-async def get_chain(request: Request) -> AnswerChain:
+AdminKey = Depends(require_admin_key)
+
+
+def chain_of(request: Request) -> AnswerChain:
+    """The answer chain; the request-only hot routes call this directly (see ``_route``)."""
     return request.app.state.chain
 
 
+async def get_chain(request: Request) -> AnswerChain:
+    return chain_of(request)
+
+
+async def get_ledger(request: Request) -> BudgetLedger:
+    ledger: BudgetLedger | None = request.app.state.ledger
+    if ledger is None:
+        raise HTTPException(503, request.app.state.ledger_error or "no budget ledger")
+    return ledger
+
+
+async def get_jobs(request: Request) -> JobRunner:
+    runner: JobRunner | None = request.app.state.jobs
+    if runner is None:
+        raise HTTPException(503, "label jobs need a usable cache directory")
+    return runner
+
+
+async def get_metrics(request: Request) -> Metrics:
+    return request.app.state.metrics
+
+
 ChainDep = Annotated[AnswerChain, Depends(get_chain)]
-AdminKey = Depends(require_admin_key)
+LedgerDep = Annotated[BudgetLedger, Depends(get_ledger)]
+JobsDep = Annotated[JobRunner, Depends(get_jobs)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]

@@ -1,38 +1,71 @@
-"""Pure ASGI middleware: the API key (401/403), the body limit (413), per-route counting.
+"""Pure ASGI middleware: the API key (401/403), the body limit (413), per-route counting, and
+the last word on errors (every unhandled one is a counted JSON 500).
 
-Plain ASGI (not ``BaseHTTPMiddleware``, not a FastAPI dependency on every route), so the checks
-cost microseconds on the hot path. The API key is checked here rather than in a dependency
-because dependency resolution per request costs more than a cached answer; the OpenAPI schema
-still declares the key (see ``oracle_service.app``).
+Plain ASGI (not ``BaseHTTPMiddleware``, not a dependency resolved on every route), so the checks
+cost microseconds on the hot path. Which routes need the API key and what label a request is
+counted under come from the app's own routes (:class:`RouteTable`): a route needs the key when
+it declares ``oracle_service.deps.api_key_header`` (``create_app`` gives it to every router but
+the open one); a path no route declares (``/docs``, ``/openapi.json``, unknown paths) needs it.
 """
 
 from __future__ import annotations
 
 import hmac
 import json
+import logging
+import re
+from collections.abc import Sequence
 from typing import Any
+
+from starlette.requests import ClientDisconnect
 
 from oracle_service.errors import BodyTooLarge
 from oracle_service.metrics import Metrics
 
 Scope = dict[str, Any]
+log = logging.getLogger(__name__)
 
-# Route labels for the request counter: fixed paths, so an attacker cannot grow its label set.
-_ROUTES = (
-    "/recommend/batch", "/recommend", "/prompt", "/backend", "/budget", "/label", "/health",
-    "/ready", "/metrics", "/docs", "/openapi.json",
-)  # fmt: skip
+#: The status a request is counted under when its client left before the answer (nginx's).
+CLIENT_GONE = 499
 
 
-def route_label(path: str) -> str:
-    for route in _ROUTES:
-        if path == route or path.startswith(route + "/"):
-            return route
-    return "other"
+class RouteTable:
+    """Route label and API-key need of a path, read from the app's routes on first use.
 
+    A label is a route's path template (``/label/{job_id}``), or ``other`` for no route, so
+    an attacker cannot grow the label set of the request counter.
+    """
 
-#: Paths that answer without the API key.
-OPEN_PATHS = frozenset({"/health"})
+    def __init__(self, routes: Sequence[Any]) -> None:
+        self._routes = routes  # the app's list; complete by the first request
+        self._static: dict[str, tuple[str, bool]] | None = None
+        self._templated: list[tuple[re.Pattern[str], str, bool]] = []
+
+    def _build(self) -> dict[str, tuple[str, bool]]:
+        static: dict[str, tuple[str, bool]] = {}
+        for route in self._routes:
+            path = getattr(route, "path", None)
+            if not isinstance(path, str):
+                continue
+            needs_key = bool(getattr(route, "needs_api_key", True))
+            if "{" in path:
+                self._templated.append((route.path_regex, path, needs_key))
+            else:  # several methods on one path: the key is needed if any of them needs it
+                needs_key = needs_key or static.get(path, (path, False))[1]
+                static[path] = (path, needs_key)
+        self._static = static
+        return static
+
+    def lookup(self, path: str) -> tuple[str, bool]:
+        """``(label, needs_api_key)`` of a request path."""
+        static = self._static if self._static is not None else self._build()
+        found = static.get(path)
+        if found is not None:
+            return found
+        for regex, label, needs_key in self._templated:
+            if regex.match(path):
+                return label, needs_key
+        return "other", True
 
 
 async def _send_error(send: Any, status: int, detail: str, close: bool = False) -> None:
@@ -47,27 +80,31 @@ async def _send_error(send: Any, status: int, detail: str, close: bool = False) 
     await send({"type": "http.response.body", "body": body})
 
 
-async def _send_413(send: Any, limit: int) -> None:
-    await _send_error(send, 413, f"request body exceeds the limit of {limit} bytes", close=True)
-
-
 class ServiceMiddleware:
-    """Checks ``X-API-Key`` (when ``api_key`` is set), refuses bodies over ``max_body_bytes``
-    before reading them, and counts responses by route and status."""
+    """Checks ``X-API-Key`` (when ``api_key`` is set) on the routes that declare it, refuses
+    bodies over ``max_body_bytes`` (before reading them when they say their length, as soon
+    as they pass it when chunked), counts responses by route and status, answers an exception
+    no handler took with a JSON 500, and logs a client that left mid-request in one line."""
 
     def __init__(
-        self, app: Any, max_body_bytes: int, metrics: Metrics, api_key: str | None = None
+        self,
+        app: Any,
+        max_body_bytes: int,
+        metrics: Metrics,
+        routes: Sequence[Any],
+        api_key: str | None = None,
     ) -> None:
         self.app = app
         self.max_body_bytes = max_body_bytes
         self.metrics = metrics
+        self.routes = RouteTable(routes)
         self.api_key = api_key.encode() if api_key else None
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        route = route_label(scope["path"])
+        route, needs_key = self.routes.lookup(scope["path"])
         limit = self.max_body_bytes
         status_seen: list[int] = []
 
@@ -86,7 +123,7 @@ class ServiceMiddleware:
                     declared = -1
             elif name == b"x-api-key":
                 given_key = value
-        if self.api_key is not None and scope["path"] not in OPEN_PATHS:
+        if self.api_key is not None and needs_key:
             if given_key is None:
                 self.metrics.requests.labels(route, "401").inc()
                 await _send_error(send, 401, "missing X-API-Key header")
@@ -97,7 +134,7 @@ class ServiceMiddleware:
                 return
         if declared > limit:
             self.metrics.requests.labels(route, "413").inc()
-            await _send_413(send, limit)
+            await _send_error(send, 413, str(BodyTooLarge(limit)), close=True)
             return
 
         received = 0
@@ -113,10 +150,20 @@ class ServiceMiddleware:
 
         try:
             await self.app(scope, limited_receive, counting_send)
-        except BodyTooLarge:
-            if not status_seen:
-                await _send_413(send, limit)
-                status_seen.append(413)
+        except BodyTooLarge as exc:  # raised where no handler of the app could take it
+            if status_seen:
+                raise
+            await _send_error(send, 413, str(exc), close=True)
+            status_seen.append(413)
+        except ClientDisconnect:
+            log.info("%s %s: the client left before sending its whole body", scope["method"], route)
+            status_seen[:] = status_seen or [CLIENT_GONE]
+        except Exception:
+            log.exception("%s %s failed", scope["method"], route)
+            if status_seen:  # the answer has started: the connection can only be cut
+                raise
+            await _send_error(send, 500, "internal error; the oracle's log has the cause", True)
+            status_seen.append(500)
         finally:
             if status_seen:
                 self.metrics.requests.labels(route, str(status_seen[0])).inc()

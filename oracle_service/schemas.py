@@ -1,8 +1,11 @@
 """The v1 wire contract of the reward oracle (see DESIGN.md, "Wire contract").
 
-Every model here is strict: unknown fields are refused, numbers must be finite, lanes must agree
-with each other and with the lateral positions. A request that breaks one of these rules is
-answered with 422 and a message naming the field and the reason.
+Every request model here is strict: unknown fields are refused, numbers must be finite, lanes
+must agree with each other and with the lateral positions, and a request body is validated with
+``strict=True`` (``oracle_service.routers._route.read_body``): no string or boolean where a
+number is expected, no number where a string is (an integer where a float is expected is
+fine). A request that breaks one of these rules is answered with 422 and a message naming the
+field and the reason.
 
 Trainers import this module (and only this module) from ``oracle_service``; it depends on
 pydantic and ``oracle_service.errors`` (which imports nothing) alone.
@@ -335,6 +338,16 @@ class LabelRequest(BaseModel):
         default="online",
         description="batch: one Anthropic Message Batch (backend claude; half price, slower)",
     )
+
+    @field_validator("backend")
+    @classmethod
+    def _not_the_cache(cls, backend: str | None) -> str | None:
+        if backend == "cache":
+            raise ValueError(
+                "backend 'cache' cannot label: the cache only holds answers another link gave; "
+                "name the link that should answer (its cached answers are used anyway)"
+            )
+        return backend
 
 
 class LabelAccepted(BaseModel):

@@ -1,1 +1,2 @@
-"""One APIRouter per route module; ``oracle_service.app`` includes them."""
+"""One router per route module, made by ``_route.oracle_router``; ``oracle_service.app`` adds
+their routes to the app."""

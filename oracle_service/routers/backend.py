@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import asyncio
 
-from fastapi import APIRouter, HTTPException
+from fastapi import HTTPException, Request
 
 from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import ChainConfig
 from oracle_service.deps import AdminKey, ChainDep
 from oracle_service.errors import ModelRefused
-from oracle_service.schemas import BackendConfig, BackendState
+from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail
 
-router = APIRouter(tags=["backend"])
+router = oracle_router("backend")
 
 
 def _state(chain: ChainDep) -> BackendState:
@@ -39,17 +40,22 @@ async def get_backend(chain: ChainDep) -> BackendState:
     "/backend",
     response_model=BackendState,
     dependencies=[AdminKey],
+    openapi_extra=body_schema(BackendConfig),
     responses={
-        401: {"description": "no X-Admin-Key"},
-        403: {"description": "wrong key"},
-        422: {"description": "bad chain, or a surrogate model file the oracle refuses"},
+        401: {"description": "no X-Admin-Key", "model": ErrorDetail},
+        403: {"description": "wrong key", "model": ErrorDetail},
+        422: {
+            "description": "bad chain, or a surrogate model file the oracle refuses",
+            "model": ErrorDetail,
+        },
     },
 )
-async def put_backend(config: BackendConfig, chain: ChainDep) -> BackendState:
+async def put_backend(request: Request, chain: ChainDep) -> BackendState:
     """Replace the answer chain and threshold atomically (needs ``X-Admin-Key``).
 
     With ``surrogate_path`` the model file is loaded and checked first (off the event loop);
     if it is refused the answer is 422 with the reason and nothing changes."""
+    config = await read_body(request, BackendConfig)
     new = ChainConfig(
         chain=tuple(config.chain), surrogate_min_confidence=config.surrogate_min_confidence
     )  # validated before anything is loaded

@@ -4,20 +4,17 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import Request
 
-from oracle_service.budget import BudgetLedger, BudgetState
-from oracle_service.deps import AdminKey
-from oracle_service.schemas import BudgetUpdate, BudgetView, Tokens
+from oracle_service.budget import BudgetState
+from oracle_service.deps import AdminKey, LedgerDep
+from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.schemas import BudgetUpdate, BudgetView, ErrorDetail, Tokens
 
-router = APIRouter(tags=["budget"])
-
-
-def _ledger(request: Request) -> BudgetLedger:
-    ledger: BudgetLedger | None = request.app.state.ledger
-    if ledger is None:
-        raise HTTPException(503, request.app.state.ledger_error or "no budget ledger")
-    return ledger
+router = oracle_router("budget")
+_NO_LEDGER: dict[int | str, dict[str, Any]] = {
+    503: {"description": "no budget ledger (the cache directory is unusable)", "model": ErrorDetail}
+}
 
 
 def view(state: BudgetState) -> BudgetView:
@@ -42,23 +39,31 @@ def view(state: BudgetState) -> BudgetView:
     )
 
 
-@router.get("/budget", response_model=BudgetView)
-async def get_budget(request: Request) -> BudgetView:
+@router.get("/budget", response_model=BudgetView, responses=_NO_LEDGER)
+async def get_budget(ledger: LedgerDep) -> BudgetView:
     """Limit, spent, reserved, calls and tokens of the LLM budget shared by every process."""
-    return view(_ledger(request).state())
+    return view(ledger.state())
 
 
 @router.put(
     "/budget",
     response_model=BudgetView,
     dependencies=[AdminKey],
-    responses={401: {"description": "no X-Admin-Key"}, 403: {"description": "wrong key"}},
+    openapi_extra=body_schema(BudgetUpdate),
+    responses={
+        401: {"description": "no X-Admin-Key", "model": ErrorDetail},
+        403: {"description": "wrong key", "model": ErrorDetail},
+        422: {"description": "a limit out of range", "model": ErrorDetail},
+        507: {"description": "the disk under the cache directory is full", "model": ErrorDetail},
+        **_NO_LEDGER,
+    },
 )
-async def put_budget(update: BudgetUpdate, request: Request) -> BudgetView:
+async def put_budget(request: Request, ledger: LedgerDep) -> BudgetView:
     """Raise (or lower) the limits and/or reset the counters (needs ``X-Admin-Key``)."""
+    update = await read_body(request, BudgetUpdate)
     changes: dict[str, Any] = {
         name: getattr(update, name)
         for name in ("limit_usd", "limit_calls")
         if name in update.model_fields_set
     }
-    return view(_ledger(request).update(reset=update.reset, **changes))
+    return view(ledger.update(reset=update.reset, **changes))

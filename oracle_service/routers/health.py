@@ -2,18 +2,21 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
+from fastapi import Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from oracle_service import __version__
-from oracle_service.deps import ChainDep
+from oracle_service.deps import ChainDep, MetricsDep
+from oracle_service.routers._route import oracle_router
 from oracle_service.schemas import Health, Ready
 
-router = APIRouter(tags=["health"])
+router = oracle_router("health")
+#: The routes that answer without the API key.
+open_router = oracle_router("health", open=True)
 
 
-@router.get("/health", response_model=Health)
+@open_router.get("/health", response_model=Health)
 async def health() -> Health:
     """Liveness: the process answers. Needs no key."""
     return Health(version=__version__)
@@ -34,6 +37,6 @@ async def ready(chain: ChainDep) -> Response:
 
 
 @router.get("/metrics", response_class=Response)
-async def metrics(request: Request) -> Response:
+async def metrics(metrics: MetricsDep) -> Response:
     """Prometheus text: requests by route, answers by source, latency, cache hit ratio."""
-    return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
+    return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)

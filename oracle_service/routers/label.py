@@ -2,33 +2,42 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Request
+from fastapi import HTTPException, Request
 from fastapi.responses import StreamingResponse
 
-from oracle_service.jobs import JobRunner, dump_results
-from oracle_service.schemas import LabelAccepted, LabelRequest, LabelStatus
+from oracle_service.deps import JobsDep
+from oracle_service.jobs import dump_results
+from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.schemas import ErrorDetail, LabelAccepted, LabelRequest, LabelStatus
 
-router = APIRouter(tags=["label"])
-
-
-def _runner(request: Request) -> JobRunner:
-    runner: JobRunner | None = request.app.state.jobs
-    if runner is None:
-        raise HTTPException(503, "label jobs need a usable cache directory")
-    return runner
+router = oracle_router("label")
 
 
-@router.post("/label", status_code=202, response_model=LabelAccepted)
-async def create_job(body: LabelRequest, request: Request) -> LabelAccepted:
+@router.post(
+    "/label",
+    status_code=202,
+    response_model=LabelAccepted,
+    openapi_extra=body_schema(LabelRequest),
+    responses={
+        422: {
+            "description": "malformed items, or a backend that cannot label",
+            "model": ErrorDetail,
+        },
+        503: {"description": "no usable cache directory", "model": ErrorDetail},
+        507: {"description": "the disk under the cache directory is full", "model": ErrorDetail},
+    },
+)
+async def create_job(request: Request, runner: JobsDep) -> LabelAccepted:
     """Persist a labeling job and start it; answers at once with its id."""
-    job_id = _runner(request).submit(body.items, body.backend, body.mode)
+    body = await read_body(request, LabelRequest)
+    job_id = runner.submit(body.items, body.backend, body.mode)
     return LabelAccepted(job_id=job_id, total=len(body.items))
 
 
 @router.get("/label/{job_id}", response_model=LabelStatus, responses={404: {}})
-async def job_status(job_id: str, request: Request) -> LabelStatus:
+async def job_status(job_id: str, runner: JobsDep) -> LabelStatus:
     """Progress of a job: how many items are labeled, how many failed."""
-    status = _runner(request).store.status(job_id)
+    status = runner.store.status(job_id)
     if status is None:
         raise HTTPException(404, f"no label job {job_id!r}")
     return LabelStatus(
@@ -48,9 +57,9 @@ async def job_status(job_id: str, request: Request) -> LabelStatus:
     response_class=StreamingResponse,
     responses={200: {"content": {"application/x-ndjson": {}}}, 404: {}},
 )
-async def job_results(job_id: str, request: Request) -> StreamingResponse:
+async def job_results(job_id: str, runner: JobsDep) -> StreamingResponse:
     """NDJSON, one ``{"index", "action", "label", "source"}`` per labeled item, by index."""
-    store = _runner(request).store
+    store = runner.store
     if store.job(job_id) is None:
         raise HTTPException(404, f"no label job {job_id!r}")
     return StreamingResponse(dump_results(store, job_id), media_type="application/x-ndjson")

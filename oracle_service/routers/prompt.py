@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import Request
 
 from oracle_service.deps import ChainDep
-from oracle_service.schemas import Observation, PromptResponse
+from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.schemas import ErrorDetail, Observation, PromptResponse
 
-router = APIRouter(tags=["prompt"])
+router = oracle_router("prompt")
 
 
-@router.post("/prompt", response_model=PromptResponse)
-async def prompt(observation: Observation, chain: ChainDep) -> PromptResponse:
+@router.post(
+    "/prompt",
+    response_model=PromptResponse,
+    openapi_extra=body_schema(Observation),
+    responses={422: {"description": "malformed observation", "model": ErrorDetail}},
+)
+async def prompt(request: Request, chain: ChainDep) -> PromptResponse:
     """The system and user text the chain's teacher would be asked, and its prompt_id."""
+    observation = await read_body(request, Observation)
     built, model, pid = chain.prompt_for(observation)
     return PromptResponse(
         system=built.system,

@@ -1,15 +1,19 @@
-"""``POST /recommend`` and ``POST /recommend/batch``."""
+"""``POST /recommend`` and ``POST /recommend/batch``: the hot routes.
+
+Both take only the request and read their body with ``read_body``, so ``OracleRoute`` calls
+them directly (see ``oracle_service.routers._route``); the answer is serialized once.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request, Response
-from starlette.routing import Route
+from fastapi import Request, Response
 
-from oracle_service.chain import AnswerChain
-from oracle_service.routers._body import body_schema, read_body
+from oracle_service.deps import chain_of
+from oracle_service.routers._route import body_schema, oracle_router, read_body
 from oracle_service.schemas import (
+    MAX_BATCH,
     BatchRequest,
     BatchResponse,
     ErrorDetail,
@@ -17,15 +21,18 @@ from oracle_service.schemas import (
     Recommendation,
 )
 
-router = APIRouter(tags=["recommend"])
+router = oracle_router("recommend")
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
-    413: {"description": "body or batch over its limit"},
+    413: {"description": "body or batch over its limit", "model": ErrorDetail},
     422: {
         "description": "malformed observation: each problem with its field and reason",
         "model": ErrorDetail,
     },
-    503: {"description": "no link of the answer chain could answer (see Retry-After)"},
+    503: {
+        "description": "no link of the answer chain could answer (see Retry-After)",
+        "model": ErrorDetail,
+    },
 }
 
 
@@ -37,11 +44,8 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 )
 async def recommend(request: Request) -> Response:
     """One observation → the action a careful driver would take."""
-    # The hot path: the body is validated from its bytes, the chain read off app.state (a
-    # dependency costs more to resolve than a cached answer), the answer serialized once.
     observation = await read_body(request, Observation)
-    chain: AnswerChain = request.app.state.chain
-    answer = await chain.recommend(observation)
+    answer = await chain_of(request).recommend(observation)
     return Response(answer.model_dump_json(), media_type="application/json")
 
 
@@ -50,23 +54,11 @@ async def recommend(request: Request) -> Response:
     response_model=BatchResponse,
     responses=_ERRORS,
     openapi_extra=body_schema(BatchRequest),
+    description=f"Up to {MAX_BATCH} observations → their recommendations, in the same order.",
 )
 async def recommend_batch(request: Request) -> Response:
-    """Up to 1024 observations → their recommendations, in the same order."""
     batch = await read_body(request, BatchRequest)
-    chain: AnswerChain = request.app.state.chain
-    items = await chain.recommend_many(batch.items)
+    items = await chain_of(request).recommend_many(batch.items)
     return Response(
         BatchResponse.model_construct(items=items).model_dump_json(), media_type="application/json"
     )
-
-
-#: The same two endpoints as plain Starlette routes, put ahead of their FastAPI routes by
-#: ``create_app``. The endpoints take the raw request and validate the body themselves, so
-#: FastAPI's per-request work (solving the endpoint's dependencies, wrapping its call) buys
-#: nothing here and costs more than a cached answer does. The FastAPI routes stay registered:
-#: they are what /docs and /openapi.json describe. Errors still go through the app's handlers.
-FAST_ROUTES = [
-    Route("/recommend", recommend, methods=["POST"]),
-    Route("/recommend/batch", recommend_batch, methods=["POST"]),
-]

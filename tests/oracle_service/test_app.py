@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from fastapi import Request
 from fastapi.testclient import TestClient
 
 from oracle_service import heuristic
@@ -341,19 +342,64 @@ def test_openapi_declares_bodies_and_every_ref_resolves(client):
         assert ref.startswith("#/components/schemas/") and ref.rsplit("/", 1)[1] in components
 
 
-def test_hot_routes_are_served_by_plain_routes_and_still_documented(client):
-    from starlette.routing import Match, Route
+def test_one_route_per_operation_and_the_hot_ones_call_their_endpoint(client):
+    from fastapi.routing import APIRoute
+    from starlette.routing import Match
 
-    from oracle_service.routers import recommend
+    from oracle_service.routers._route import OracleRoute
 
-    # The plain routes come first, so they are what answers a POST (FastAPI's twins only
-    # describe the operations); removing them would silently bring FastAPI's cost back.
     app = client.app
+    operations = [
+        (method, route.path)
+        for route in app.router.routes
+        if isinstance(route, APIRoute)
+        for method in route.methods
+    ]
+    assert len(operations) == len(set(operations)), "an operation is registered twice"
+    assert all(type(r) is OracleRoute for r in app.router.routes if isinstance(r, APIRoute))
     for path in ("/recommend", "/recommend/batch"):
+        # The first route that matches is ours, and it calls the endpoint itself: removing
+        # that would silently bring FastAPI's per-request cost back.
         scope = {"type": "http", "path": path, "method": "POST", "root_path": ""}
         first = next(r for r in app.router.routes if r.matches(scope)[0] == Match.FULL)
-        assert type(first) is Route and first in recommend.FAST_ROUTES
-    operations = client.get("/openapi.json").json()["paths"]
+        assert isinstance(first, OracleRoute) and first.takes_only_the_request
+        assert first.get_route_handler() is first.endpoint
+    prompt = next(r for r in app.router.routes if getattr(r, "path", None) == "/prompt")
+    assert not prompt.takes_only_the_request  # it takes the chain as a dependency
+    documented = client.get("/openapi.json").json()["paths"]
     for path in ("/recommend", "/recommend/batch"):
-        post = operations[path]["post"]
+        post = documented[path]["post"]
         assert "requestBody" in post and {"200", "413", "422", "503"} <= set(post["responses"])
+
+
+def test_an_exception_no_handler_takes_is_a_counted_json_500(make_client, caplog):
+    from oracle_service.routers._route import OracleRoute
+
+    client = make_client(chain="cache,heuristic")
+
+    async def broken(request: Request) -> None:
+        raise RuntimeError("a bug")
+
+    client.app.router.routes.insert(0, OracleRoute("/broken", broken, methods=["GET"]))
+    response = client.get("/broken")
+    assert response.status_code == 500
+    assert response.headers["content-type"] == "application/json"
+    assert "log" in response.json()["detail"]
+    assert "RuntimeError: a bug" in caplog.text  # the cause, with its traceback, in the log
+    text = client.get("/metrics").text
+    assert 'oracle_http_requests_total{route="/broken",status="500"} 1.0' in text
+
+
+def test_a_full_disk_is_507_with_the_reason(make_client):
+    from oracle_service.errors import StorageFull
+    from oracle_service.routers._route import OracleRoute
+
+    client = make_client(chain="cache,heuristic")
+
+    async def full(request: Request) -> None:
+        raise StorageFull("the disk under /cache is full: database or disk is full")
+
+    client.app.router.routes.insert(0, OracleRoute("/full", full, methods=["POST"]))
+    response = client.post("/full")
+    assert response.status_code == 507
+    assert "disk is full" in response.json()["detail"]
