@@ -19,10 +19,11 @@ from uvicorn.protocols.http.auto import AutoHTTPProtocol
 log = logging.getLogger(__name__)
 
 
-def header_deadline_protocol(timeout: float) -> type[asyncio.Protocol]:
-    """uvicorn's HTTP protocol class with a ``timeout`` [s] on every request head."""
+def header_deadline_protocol(timeout: float, base: type[Any] = AutoHTTPProtocol) -> type[Any]:
+    """uvicorn's HTTP protocol class (``base``: httptools' when installed, else h11's) with a
+    ``timeout`` [s] on every request head."""
 
-    class HeaderDeadlineProtocol(AutoHTTPProtocol):  # type: ignore[misc, valid-type]
+    class HeaderDeadlineProtocol(base):  # type: ignore[misc, valid-type]
         _head_timer: asyncio.TimerHandle | None = None
 
         def connection_made(self, transport: Any) -> None:

@@ -403,3 +403,13 @@ def test_a_full_disk_is_507_with_the_reason(make_client):
     response = client.post("/full")
     assert response.status_code == 507
     assert "disk is full" in response.json()["detail"]
+
+
+def test_request_labels_are_route_templates_or_other(client):
+    for path in ("/label/abc", "/label/def/results", "/nowhere", "/nowhere/else", "/docs"):
+        client.get(path)
+    text = client.get("/metrics").text
+    assert 'oracle_http_requests_total{route="/label/{job_id}",status="404"} 1.0' in text
+    assert 'oracle_http_requests_total{route="/label/{job_id}/results",status="404"} 1.0' in text
+    assert 'oracle_http_requests_total{route="other",status="404"} 2.0' in text
+    assert 'oracle_http_requests_total{route="/docs",status="200"} 1.0' in text
