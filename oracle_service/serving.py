@@ -23,7 +23,7 @@ def header_deadline_protocol(timeout: float, base: type[Any] = AutoHTTPProtocol)
     """uvicorn's HTTP protocol class (``base``: httptools' when installed, else h11's) with a
     ``timeout`` [s] on every request head."""
 
-    class HeaderDeadlineProtocol(base):  # type: ignore[misc, valid-type]
+    class HeaderDeadlineProtocol(base):
         _head_timer: asyncio.TimerHandle | None = None
 
         def connection_made(self, transport: Any) -> None:
