@@ -188,7 +188,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     )
     app.state.settings = settings
     app.state.metrics = metrics
-    # One flat list of routes, ours first: matching a hot route tries nothing before it.
+    # One flat list of routes, ours first, so that matching a hot route tries nothing before it
+    # (``include_router`` would put each router behind a layer that every request walks).
     app.router.routes[0:0] = (
         [
             route

@@ -1,10 +1,10 @@
 """The one way a route is registered, and the one way a request body is read.
 
-Every route is an :class:`OracleRoute`. An endpoint that takes only the
-request (``async def f(request: Request) -> Response``) and reads its body with
-:func:`read_body` is called directly: FastAPI's per-request work (solving dependencies,
-wrapping the call) buys such an endpoint nothing and costs more than a cached answer. Any other
-endpoint gets FastAPI's standard handler. Both are described by /docs and /openapi.json alike:
+Every route is an :class:`OracleRoute`. An endpoint that takes only the request
+(``async def f(request: Request) -> Response``) and reads its body with :func:`read_body` is
+called directly: FastAPI's per-request work (solving dependencies, wrapping the call) buys such
+an endpoint nothing and costs more than a cached answer. Any other endpoint gets FastAPI's
+standard handler. Both are described by /docs and /openapi.json alike:
 ``openapi_extra=body_schema(Model)`` declares the body an endpoint reads itself.
 
 Routers are made by :func:`oracle_router`. Every route of a router that is not ``open``
@@ -98,7 +98,7 @@ def oracle_router(tag: str, *, open: bool = False) -> APIRouter:
 async def read_body(request: Request, model: type[M]) -> M:
     """The request's JSON body as ``model``, by the rules in this module's docstring."""
     body = await request.body()
-    if body[:3] == _BOM:
+    if body.startswith(_BOM):
         body = body[3:]
     try:
         return model.model_validate_json(body, strict=True)
