@@ -1,5 +1,5 @@
 # The reward oracle service (small: it needs no torch, SB3 or highway-env) and the trainer.
-# The oracle serves a surrogate model from /models (ORACLE_SURROGATE_PATH=/models/<file>).
+# The oracle serves a surrogate model from /models (ORACLE_SURROGATE_PATH=/models/<file>.skops).
 #   docker build --target oracle -t llm-reward-oracle .       docker compose up oracle
 #   docker compose up --scale trainer=4                         four trainers, one oracle
 FROM python:3.11-slim AS oracle

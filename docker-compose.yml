@@ -4,7 +4,7 @@
 # TRAIN_ARGS are the trainers' `python -m trainer.train` options.
 # The surrogate: models live in the `models` volume (the oracle reads, trainers write), e.g.
 #   docker compose run --rm trainer python -m surrogate.refit --distill /data/cache \
-#     --out /models/v2.joblib --oracle-url http://oracle:8000 --admin-key "$ORACLE_ADMIN_KEY"
+#     --out /models/v2.skops --oracle-url http://oracle:8000 --admin-key "$ORACLE_ADMIN_KEY"
 # and ORACLE_SURROGATE_PATH=/models/<file> loads one at start.
 services:
   oracle:

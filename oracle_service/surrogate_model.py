@@ -1,31 +1,43 @@
 """The surrogate model file: a fitted pipeline plus the metadata that says what it may answer.
 
-A model file is a joblib dump of ``{"format": 1, "pipeline": …, "meta": {…}}``. ``meta`` holds
-the feature set and the exact feature names it was fitted on (with
+A model file (``*.skops``) is a :mod:`skops.io` archive of ``{"format": 2, "pipeline": …,
+"meta": "<JSON>"}``. skops stores objects as a JSON schema plus numpy arrays and never unpickles:
+loading rebuilds only the types that skops trusts by itself (scikit-learn's estimators, numpy)
+and those in :data:`TRUSTED_TYPES`, the few more that the project's own writer puts in a
+pipeline (imbalanced-learn's pipeline and samplers, XGBoost's classifier, scikit-learn's tree
+and optimizer internals, :class:`LaneOneHot`). A file holding any other type is refused before
+anything in it is built. XGBoost's booster travels as XGBoost's own serialized model (the bytes
+of ``Booster.save_raw``), which XGBoost parses; no pickle is involved. Files in another format —
+the joblib/pickle files of format 1 included — are refused without being opened as pickles;
+``python -m surrogate.convert`` re-saves a file that you trust.
+
+``meta`` holds the feature set and the exact feature names it was fitted on (with
 :data:`oracle_service.features.FEATURE_VERSION`), the classes as action indices, the library
 versions it was fitted with, the envs its data came from, the sha256 of its training data, and
 its held-out scores. :func:`load` refuses a file — with a message naming the mismatch — when any
 of that disagrees with this oracle (another feature definition, another scikit-learn, …), since
-unpickling across versions can silently change predictions.
+a model read by other library versions can silently change predictions. A refusal never quotes
+the file's bytes: values from the metadata appear only when they are short plain words.
 
 The pipeline's last step predicts encoded classes ``0..k-1``; ``meta["classes"][j]`` is the action
-of column ``j`` of ``predict_proba``. Only scikit-learn, imbalanced-learn and xgboost objects and
-:class:`LaneOneHot` (below) appear in a pipeline, so loading needs no code from ``surrogate/``.
+of column ``j`` of ``predict_proba``. Loading needs no code from ``surrogate/``.
 
-Imported only when a surrogate is used: it needs numpy and scikit-learn.
+Imported only when a surrogate is used: it needs numpy, scikit-learn and skops.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import platform
+import re
 import time
+import zipfile
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import joblib
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 
@@ -35,7 +47,9 @@ from oracle_service.schemas import Action
 
 __all__ = ["LaneOneHot", "ModelRefused", "SurrogateModel", "load", "save"]
 
-FORMAT = 1
+FORMAT = 2
+#: The name the writers give a model file by default.
+SUFFIX = ".skops"
 #: Libraries whose version must match between fitting and serving (major.minor).
 CHECKED_LIBRARIES = ("scikit-learn", "imbalanced-learn", "xgboost", "numpy")
 
@@ -58,6 +72,30 @@ class LaneOneHot(TransformerMixin, BaseEstimator):
         lane = np.clip(np.floor(X[:, self.column] / self.divisor + 0.5), 0, self.lanes - 1)
         onehot = (lane[:, None] == np.arange(self.lanes)[None, :]).astype(np.float64)
         return np.hstack([np.delete(X, self.column, axis=1), onehot])
+
+
+def trusted_types() -> list[str]:
+    """The types beyond skops's own trusted set that a project pipeline may hold, by the
+    fully qualified names skops records (computed from the classes, so a library moving a
+    class to another private module keeps loading)."""
+    from imblearn.over_sampling import SMOTE, RandomOverSampler
+    from imblearn.pipeline import Pipeline
+    from imblearn.under_sampling import RandomUnderSampler
+    from sklearn.neural_network._stochastic_optimizers import AdamOptimizer, SGDOptimizer
+    from sklearn.tree._tree import Tree
+    from sklearn.utils import Bunch
+
+    classes: list[type] = [
+        Pipeline, SMOTE, RandomOverSampler, RandomUnderSampler, LaneOneHot,
+        Tree, AdamOptimizer, SGDOptimizer, Bunch,
+    ]  # fmt: skip
+    try:
+        from xgboost import Booster, XGBClassifier
+    except ImportError:  # an oracle without xgboost serves the other models
+        pass
+    else:
+        classes += [XGBClassifier, Booster]
+    return [f"{c.__module__}.{c.__qualname__}" for c in classes]
 
 
 _DISTRIBUTIONS = {"sklearn": "scikit-learn", "imblearn": "imbalanced-learn", "xgboost": "xgboost"}
@@ -126,10 +164,17 @@ def save(path: Path, pipeline: Any, meta: dict[str, Any]) -> Path:
         **meta,
     }
     _check(full, pipeline, str(path))
+    import skops.io as sio
+
+    payload = {"format": FORMAT, "pipeline": pipeline, "meta": json.dumps(full)}
+    data = sio.dumps(payload, compression=zipfile.ZIP_DEFLATED)
+    foreign = sorted(set(sio.get_untrusted_types(data=data)) - set(trusted_types()))
+    if foreign:  # a new kind of step: add it to trusted_types() once it is known to be safe
+        raise TypeError(f"the pipeline holds types the oracle would refuse: {foreign}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    joblib.dump({"format": FORMAT, "pipeline": pipeline, "meta": full}, tmp, compress=3)
+    tmp.write_bytes(data)
     tmp.replace(path)
     return path
 
@@ -175,18 +220,17 @@ def load(path: Path | str) -> SurrogateModel:
         raise ModelRefused(f"the surrogate model path cannot be used: {exc}") from exc
     if not exists:
         raise ModelRefused(f"no surrogate model file at {path}")
-    try:
-        payload = joblib.load(path)
-    except Exception as exc:  # unpickling errors come in every type
-        raise ModelRefused(
-            f"{path} could not be loaded as a surrogate model: {type(exc).__name__}: {exc}"
-        ) from exc
+    payload = _read(path)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelRefused(
             f"{path} is not a surrogate model file of format {FORMAT} "
             "(make one with `python -m surrogate.fit`)"
         )
-    meta, pipeline = payload.get("meta"), payload.get("pipeline")
+    pipeline = payload.get("pipeline")
+    try:
+        meta = json.loads(payload["meta"])
+    except (KeyError, TypeError, ValueError):
+        meta = None
     if not isinstance(meta, dict) or pipeline is None:
         raise ModelRefused(f"{path} lacks its pipeline or its metadata")
     _check(meta, pipeline, str(path))
@@ -200,6 +244,45 @@ def load(path: Path | str) -> SurrogateModel:
     )
 
 
+def _read(path: Path) -> Any:
+    """The file's objects, built by skops from trusted types only. Nothing of the file is
+    quoted in a refusal: its bytes are whatever whoever wrote it chose."""
+    cannot = f"{path} could not be loaded as a surrogate model"
+    if not zipfile.is_zipfile(path):
+        raise ModelRefused(
+            f"{cannot}: it is not a skops model file (format {FORMAT}). Model files in other "
+            "formats, such as the joblib/pickle files of format 1, are refused and never "
+            "unpickled: re-save one that you trust with `python -m surrogate.convert OLD "
+            f"NEW{SUFFIX}`, or refit with `python -m surrogate.fit ... --out NEW{SUFFIX}`"
+        )
+    import skops.io as sio
+    from skops.io.exceptions import UntrustedTypesFoundException
+
+    try:
+        return sio.load(path, trusted=trusted_types())
+    except UntrustedTypesFoundException as exc:
+        raise ModelRefused(
+            f"{cannot}: it holds object types outside those a model written by "
+            "`python -m surrogate.fit` holds, and none of them was built"
+        ) from exc
+    except Exception as exc:  # a damaged archive fails in many ways
+        raise ModelRefused(
+            f"{cannot}: the skops archive is damaged or not a model ({type(exc).__name__})"
+        ) from exc
+
+
+_PLAIN = re.compile(r"[A-Za-z0-9_.+-]{1,40}")
+
+
+def _shown(value: Any) -> str:
+    """``value`` for a refusal message when it is a short plain word or number, else a
+    placeholder: metadata is the file's content too."""
+    text = str(value)
+    if isinstance(value, bool | int | float | str) and _PLAIN.fullmatch(text):
+        return text
+    return "an unreadable value"
+
+
 def _single_threaded(estimator: Any) -> None:
     """Predict on the calling thread: a server worker owns one core, and thread pools that
     wait for busy cores made a 256-row prediction 4x slower here."""
@@ -210,47 +293,87 @@ def _single_threaded(estimator: Any) -> None:
 
 
 def _check(meta: dict[str, Any], pipeline: Any, where: str) -> None:
+    """Refuse (:class:`ModelRefused`) metadata or a pipeline this oracle cannot serve."""
+    try:
+        _check_meta(meta, where)
+        _check_pipeline(meta, pipeline, where)
+    except ModelRefused:
+        raise
+    except Exception as exc:  # metadata of the wrong shape fails in many ways
+        raise ModelRefused(f"{where}: its metadata is malformed ({type(exc).__name__})") from exc
+
+
+def _check_meta(meta: dict[str, Any], where: str) -> None:
     required = ("feature_set", "feature_names", "feature_version", "classes", "versions")
     missing = [key for key in (*required, "data_sha256") if key not in meta]
     if missing:
         raise ModelRefused(f"{where}: metadata lacks {missing}")
     feature_set = meta["feature_set"]
-    if feature_set not in F.FEATURE_SETS:
+    if not isinstance(feature_set, str) or feature_set not in F.FEATURE_SETS:
         raise ModelRefused(
-            f"{where}: unknown feature set {feature_set!r} (this oracle knows "
+            f"{where}: unknown feature set {_shown(feature_set)} (this oracle knows "
             f"{', '.join(F.FEATURE_SETS)})"
         )
     if meta["feature_version"] != F.FEATURE_VERSION or list(meta["feature_names"]) != list(
         F.FEATURE_NAMES[feature_set]
     ):
         raise ModelRefused(
-            f"{where}: fitted on {feature_set!r} features version {meta['feature_version']}, "
-            f"but this oracle computes version {F.FEATURE_VERSION} with other columns; "
-            "refit the model on this version (`python -m surrogate.fit`)"
+            f"{where}: fitted on {feature_set} features version "
+            f"{_shown(meta['feature_version'])}, but this oracle computes version "
+            f"{F.FEATURE_VERSION} with other columns; refit the model on this version "
+            "(`python -m surrogate.fit`)"
         )
-    classes = list(meta["classes"])
+    classes = meta["classes"]
     known = {int(a) for a in Action}
-    if not classes or len(set(classes)) != len(classes) or not set(classes) <= known:
-        raise ModelRefused(f"{where}: classes {classes} are not distinct action indices")
-    fitted = getattr(pipeline, "classes_", None)
-    if fitted is not None and list(np.asarray(fitted)) != list(range(len(classes))):
-        raise ModelRefused(
-            f"{where}: the pipeline predicts classes {list(fitted)}, expected 0..{len(classes) - 1}"
-        )
-    n_in = getattr(pipeline, "n_features_in_", None)
-    if n_in is not None and n_in != len(meta["feature_names"]):
-        raise ModelRefused(
-            f"{where}: the pipeline takes {n_in} features, the metadata names "
-            f"{len(meta['feature_names'])}"
-        )
+    if (
+        not isinstance(classes, list)
+        or not classes
+        or not all(type(c) is int and c in known for c in classes)
+        or len(set(classes)) != len(classes)
+    ):
+        shown = ", ".join(_shown(c) for c in classes[:10]) if isinstance(classes, list) else ""
+        raise ModelRefused(f"{where}: classes [{shown}] are not distinct action indices")
+    if not isinstance(meta["versions"], dict):
+        raise ModelRefused(f"{where}: its library versions are unreadable")
     installed = library_versions()
     for name in CHECKED_LIBRARIES:
         trained = meta["versions"].get(name)
         if trained is None:
             continue  # not used when the model was fitted
-        if _minor(trained) != _minor(installed.get(name)):
+        if not isinstance(trained, str) or _minor(trained) != _minor(installed.get(name)):
             raise ModelRefused(
-                f"{where}: fitted with {name} {trained}, but this oracle has "
+                f"{where}: fitted with {name} {_shown(trained)}, but this oracle has "
                 f"{installed.get(name) or 'none'}; refit the model here or install "
-                f"{name}=={trained}"
+                f"that version of {name}"
             )
+
+
+def _check_pipeline(meta: dict[str, Any], pipeline: Any, where: str) -> None:
+    """The pipeline is an estimator that takes the metadata's columns and gives one
+    probability per class: checked on one row of zeros, so a file that passes cannot fail
+    its first request."""
+    classes, width = meta["classes"], len(meta["feature_names"])
+    if not isinstance(pipeline, BaseEstimator) or not hasattr(pipeline, "predict_proba"):
+        raise ModelRefused(f"{where}: the pipeline is not a classifier with probabilities")
+    fitted = getattr(pipeline, "classes_", None)
+    if fitted is not None and np.asarray(fitted).tolist() != list(range(len(classes))):
+        raise ModelRefused(
+            f"{where}: the pipeline predicts other classes than the metadata's "
+            f"0..{len(classes) - 1}"
+        )
+    n_in = getattr(pipeline, "n_features_in_", None)
+    if n_in is not None and n_in != width:
+        raise ModelRefused(
+            f"{where}: the pipeline takes {_shown(n_in)} features, the metadata names {width}"
+        )
+    try:
+        proba = np.asarray(pipeline.predict_proba(np.zeros((1, width))))
+    except Exception as exc:  # an unfitted or inconsistent pipeline
+        raise ModelRefused(
+            f"{where}: the pipeline fails to predict one row ({type(exc).__name__})"
+        ) from exc
+    if proba.shape != (1, len(classes)):
+        raise ModelRefused(
+            f"{where}: the pipeline gives {proba.shape[-1]} probabilities for "
+            f"{len(classes)} classes"
+        )

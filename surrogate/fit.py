@@ -499,7 +499,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--pca", default=None, help="override the presets' PCA: a variance share or 'none'"
     )
-    p.add_argument("--out", type=Path, default=None, help="save the served model here (joblib)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="save the served model here (a .skops file)"
+    )
     p.add_argument("--report", type=Path, default=None, help="directory for the report")
     p.add_argument("--serve-features", choices=("raw", "scene"), default="scene")
     p.add_argument("--serve-model", choices=MODELS, default=None,

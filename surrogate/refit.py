@@ -24,9 +24,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import joblib
 import pandas as pd
 
+from oracle_service import surrogate_model
 from oracle_service.distill import DistillationLog
 from oracle_service.schemas import Action
 from surrogate import features as sf
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     threshold: float | None = None
     if args.min_confidence == "auto":
-        threshold = joblib.load(args.out)["meta"].get("recommended_min_confidence")
+        threshold = surrogate_model.load(args.out).meta.get("recommended_min_confidence")
         if threshold is None:
             print("no threshold reaches the agreement target; keeping the oracle's")
     elif args.min_confidence is not None:

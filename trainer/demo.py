@@ -203,7 +203,7 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
     if folder.exists():
         shutil.rmtree(folder)
     folder.mkdir(parents=True)
-    data, model, report = folder / "labels.parquet", folder / "model.joblib", folder / "report"
+    data, model, report = folder / "labels.parquet", folder / "model.skops", folder / "report"
     print(
         f"\nthe surrogate: labeling {args.surrogate_samples} observations of random-knob highway "
         "episodes through POST /label ..."
@@ -227,9 +227,9 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
         if "macro-F1" in line and "fits:" not in line:
             print("   ", line.strip())
     print(f"  fitted in {time.perf_counter() - started:.0f} s")
-    import joblib  # the recommendation saved with the model (see surrogate.fit)
+    from oracle_service import surrogate_model  # the recommendation saved with the model
 
-    recommended = joblib.load(model)["meta"].get("recommended_min_confidence")
+    recommended = surrogate_model.load(model).meta.get("recommended_min_confidence")
     threshold = recommended if recommended is not None else 0.9
     with OracleClient(url, admin_key=ADMIN_KEY, timeout=30.0) as client:
         state = client.set_backend(
@@ -244,7 +244,7 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
     return [
         (data, "the labeled dataset (Parquet: observation, knobs, episode, label)"),
         (report / "report.md", "the surrogate report: raw vs scene, confusion matrices, t-SNE"),
-        (model, "the served surrogate model (joblib with its metadata)"),
+        (model, "the served surrogate model (skops, with its metadata)"),
     ]
 
 

@@ -87,7 +87,7 @@ def model_file(tmp_path_factory: pytest.TempPathFactory, labeled_parquet: Path) 
     """A served-format model (random forest on scene features) fitted on the synthetic data."""
     from surrogate.fit import main
 
-    out = tmp_path_factory.mktemp("model") / "model.joblib"
+    out = tmp_path_factory.mktemp("model") / "model.skops"
     code = main(
         ["--data", str(labeled_parquet), "--features", "scene", "--model", "rf",
          "--preprocessing", "scene", "--no-density-split", "--tsne-rows", "0", "--out", str(out)]

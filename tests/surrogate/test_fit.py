@@ -13,7 +13,7 @@ from surrogate.fit import main
 
 
 def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -> None:
-    report, out = tmp_path / "report", tmp_path / "model.joblib"
+    report, out = tmp_path / "report", tmp_path / "model.skops"
     code = main(
         [
             "--data",
@@ -65,7 +65,7 @@ def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -
 
 
 def test_xgboost_on_encoded_labels(labeled_parquet: Path, tmp_path: Path) -> None:
-    out = tmp_path / "xgb.joblib"
+    out = tmp_path / "xgb.skops"
     code = main(
         ["--data", str(labeled_parquet), "--features", "scene", "--model", "xgb",
          "--preprocessing", "scene", "--no-density-split", "--tsne-rows", "0", "--out", str(out)]

@@ -114,14 +114,14 @@ async def test_passes_on_the_roundabout_and_without_a_model(
 
 
 async def test_a_refused_file_at_start_leaves_the_link_unavailable(tmp_path: Path) -> None:
-    bad = tmp_path / "bad.joblib"
+    bad = tmp_path / "bad.skops"
     bad.write_text("not a model")
     chain = chain_with(tmp_path, bad, "surrogate,heuristic", 0.0)
     status = chain.links["surrogate"].status()
     assert not status.available and "could not be loaded" in status.detail
     link = chain.links["surrogate"]
     with pytest.raises(ModelRefused):
-        link.load(tmp_path / "missing.joblib")  # type: ignore[attr-defined]
+        link.load(tmp_path / "missing.skops")  # type: ignore[attr-defined]
 
 
 def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:

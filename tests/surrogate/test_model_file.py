@@ -5,22 +5,28 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import joblib
 import numpy as np
 import pandas as pd
 import pytest
+import skops.io as sio
 
 from oracle_service import features as F
 from oracle_service.errors import ModelRefused
-from oracle_service.surrogate_model import library_versions, load
+from oracle_service.surrogate_model import library_versions, load, trusted_types
 from surrogate.features import batch_of
 
 
+def read(model_file: Path) -> dict:
+    """The file's payload with its metadata decoded (the file keeps it as JSON text)."""
+    payload = sio.load(model_file, trusted=trusted_types())
+    return {**payload, "meta": json.loads(payload["meta"])}
+
+
 def tampered(model_file: Path, tmp_path: Path, change) -> Path:
-    payload = joblib.load(model_file)
+    payload = read(model_file)
     change(payload)
-    out = tmp_path / "tampered.joblib"
-    joblib.dump(payload, out)
+    out = tmp_path / "tampered.skops"
+    sio.dump({**payload, "meta": json.dumps(payload["meta"])}, out)
     return out
 
 
@@ -35,7 +41,7 @@ def test_round_trip_predicts_the_same(model_file: Path, labeled_frame: pd.DataFr
     assert sorted(meta["classes"]) == meta["classes"]
     batch = batch_of(labeled_frame["observation"][:50])
     actions, confidence = model.predict(batch)
-    payload = joblib.load(model_file)
+    payload = read(model_file)
     proba = payload["pipeline"].predict_proba(F.features(batch, "scene"))
     np.testing.assert_array_equal(actions, np.asarray(meta["classes"])[proba.argmax(1)])
     np.testing.assert_allclose(confidence, proba.max(1))
@@ -51,13 +57,18 @@ def test_round_trip_predicts_the_same(model_file: Path, labeled_frame: pd.DataFr
             lambda p: p["meta"].update(feature_names=p["meta"]["feature_names"][:-1]),
             "other columns",
         ),
-        (lambda p: p["meta"].update(feature_set="pixels"), "unknown feature set 'pixels'"),
+        (lambda p: p["meta"].update(feature_set="pixels"), "unknown feature set pixels"),
+        (lambda p: p["meta"].update(feature_set="\x1b[2J" * 9), "unknown feature set an unr"),
         (lambda p: p["meta"].update(classes=[0, 0, 1]), "not distinct action indices"),
         (lambda p: p["meta"].update(classes=[0, 1, 9]), "not distinct action indices"),
-        (lambda p: p["meta"].update(classes=[0, 1]), "expected 0..1"),
+        (lambda p: p["meta"].update(classes=[0, 1]), "other classes than the metadata's 0..1"),
+        (lambda p: p["meta"].update(classes="0,1,2"), "are not distinct action indices"),
+        (lambda p: p["meta"].update(feature_names=None), "metadata is malformed \\(TypeError"),
+        (lambda p: p.update(pipeline={"not": "a model"}), "not a classifier with probabilities"),
+        (lambda p: p.update(meta="{"), "lacks its pipeline or its metadata"),
         (lambda p: p["meta"]["versions"].update({"scikit-learn": "0.1.0"}), "scikit-learn 0.1.0"),
         (lambda p: p["meta"].pop("data_sha256"), "lacks ['data_sha256']"),
-        (lambda p: p.update(format=99), "not a surrogate model file of format 1"),
+        (lambda p: p.update(format=99), "not a surrogate model file of format 2"),
     ],
 )
 def test_refused_with_the_reason(model_file: Path, tmp_path: Path, change, message: str) -> None:
@@ -67,17 +78,22 @@ def test_refused_with_the_reason(model_file: Path, tmp_path: Path, change, messa
 
 def test_refused_files(tmp_path: Path) -> None:
     with pytest.raises(ModelRefused, match="no surrogate model file at"):
-        load(tmp_path / "missing.joblib")
-    garbage = tmp_path / "garbage.joblib"
-    garbage.write_bytes(b"\x00not a pickle at all")
-    with pytest.raises(ModelRefused, match="could not be loaded as a surrogate model"):
+        load(tmp_path / "missing.skops")
+    garbage = tmp_path / "garbage.skops"
+    garbage.write_bytes(b"\x00not a model at all")
+    with pytest.raises(ModelRefused, match="not a skops model file") as refused:
         load(garbage)
+    assert "not a model at all" not in str(refused.value)
     with pytest.raises(ModelRefused, match="path cannot be used"):
         load(tmp_path / ("0" * 5000))  # longer than any file name (a fuzzer found the 500)
-    other = tmp_path / "other.joblib"
-    joblib.dump({"weights": [1, 2, 3]}, other)
+    other = tmp_path / "other.skops"
+    sio.dump({"weights": [1, 2, 3]}, other)
     with pytest.raises(ModelRefused, match="not a surrogate model file"):
         load(other)
+    damaged = tmp_path / "damaged.skops"
+    damaged.write_bytes(other.read_bytes()[:-40])  # a torn copy
+    with pytest.raises(ModelRefused, match="could not be loaded as a surrogate model"):
+        load(damaged)
 
 
 def test_versions_are_the_installed_ones() -> None:
@@ -87,3 +103,24 @@ def test_versions_are_the_installed_ones() -> None:
     assert versions["scikit-learn"] == version("scikit-learn")
     assert versions["numpy"] == np.__version__
     json.dumps(versions)  # plain data in the metadata
+
+
+def test_convert_resaves_a_trusted_old_file(
+    model_file: Path, tmp_path: Path, labeled_frame: pd.DataFrame
+) -> None:
+    import joblib
+
+    from surrogate import convert
+
+    payload = read(model_file)
+    old = tmp_path / "old.joblib"
+    joblib.dump({"format": 1, "pipeline": payload["pipeline"], "meta": payload["meta"]}, old)
+    with pytest.raises(ModelRefused, match=r"surrogate\.convert"):
+        load(old)
+    new = tmp_path / "new.skops"
+    assert convert.main([str(old), str(new)]) == 0
+    converted, original = load(new), load(model_file)
+    assert converted.meta["versions"] == original.meta["versions"]
+    batch = batch_of(labeled_frame["observation"][:50])
+    np.testing.assert_array_equal(converted.predict(batch)[0], original.predict(batch)[0])
+    assert convert.main([str(model_file), str(tmp_path / "again.skops")]) == 2  # not joblib

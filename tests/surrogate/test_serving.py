@@ -65,7 +65,7 @@ def test_hot_swap_under_traffic_and_refusal(
         assert swapped.json()["links"]["surrogate"]["available"] is True
         first_id = swapped.json()["links"]["surrogate"]["detail"].split(" ")[0]
         # A refused file: 422 naming why, and the chain and model stay as they were.
-        bad = tmp_path / "bad.joblib"
+        bad = tmp_path / "bad.skops"
         bad.write_bytes(b"garbage")
         refused = httpx.put(
             server.url + "/backend",
@@ -81,7 +81,7 @@ def test_hot_swap_under_traffic_and_refusal(
         assert state["links"]["surrogate"]["detail"].startswith(first_id)
         assert "last load refused" in state["links"]["surrogate"]["detail"]
         # A second model file (a copy) swaps in while requests keep flowing.
-        copy = tmp_path / "second.joblib"
+        copy = tmp_path / "second.skops"
         shutil.copy(model_file, copy)
         again = httpx.put(server.url + "/backend", json={**put, "surrogate_path": str(copy)},
                           headers=ADMIN, timeout=30)  # fmt: skip
@@ -109,7 +109,7 @@ def test_refit_from_the_distillation_log_swaps_in(
             f.write(json.dumps(record) + "\n")
         f.write('{"torn": ')  # a crash mid-line: skipped
     server = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_ADMIN_KEY="admin-secret")
-    out = tmp_path / "models" / "refit.joblib"
+    out = tmp_path / "models" / "refit.skops"
     code = refit.main(
         [
             "--data",
@@ -151,5 +151,5 @@ def test_refit_from_the_distillation_log_swaps_in(
 
 
 def test_refit_needs_a_log(tmp_path: Path, capsys) -> None:
-    assert refit.main(["--distill", str(tmp_path), "--out", str(tmp_path / "m.joblib")]) == 2
+    assert refit.main(["--distill", str(tmp_path), "--out", str(tmp_path / "m.skops")]) == 2
     assert "no distillation log" in capsys.readouterr().err
