@@ -13,9 +13,14 @@ The report directory gets ``report.md`` (the table beside the thesis's own figur
 side), and for the saved model ``reliability.png`` and the coverage table: for each confidence
 threshold, the share of held-out requests it answers and its agreement with the teacher there.
 
+Each feature set gets the preprocessing preset that suits it unless ``--preprocessing`` says
+otherwise: the thesis's steps on raw features, the ``scene`` preset on scene features.
+
 The saved model (``--out``) is the best of the ``--serve-features`` fits by macro-F1 on held-out
 episodes; its file carries the metadata the oracle checks (see
-:mod:`oracle_service.surrogate_model`) and the threshold the coverage table recommends.
+:mod:`oracle_service.surrogate_model`) and the threshold the coverage table recommends, if any
+(see :mod:`surrogate.coverage`: none when no threshold meets the coverage target, and the output
+and the report say so).
 """
 
 from __future__ import annotations
@@ -44,12 +49,13 @@ from tqdm import tqdm
 from oracle_service import surrogate_model
 from oracle_service.schemas import Action
 from surrogate import features as sf
+from surrogate.coverage import Recommendation, coverage_table, recommend
 from surrogate.pipeline import MODELS, SCENE, THESIS, Preprocessing, build_pipeline, encode
 
 ACTIONS = [a.name for a in Action]
 PRESETS = {"thesis": THESIS, "scene": SCENE}
-THRESHOLDS = (0.0, 0.5, 0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 0.97, 0.99)
-TARGET_COVERAGE, TARGET_AGREEMENT = 0.90, 0.97
+#: The default ``--preprocessing``: each feature set with the preset that suits it.
+DEFAULT_PREPROCESSING = "raw:thesis,scene:scene"
 
 # The thesis's own results (its "Model Accuracy" table and its random forest's confusion matrix,
 # rows true class, columns predicted, in its label order).
@@ -192,40 +198,6 @@ def fit_one(
     )
 
 
-def coverage_table(
-    proba: np.ndarray, y_true: np.ndarray, classes: list[int]
-) -> list[dict[str, float]]:
-    """For each threshold: the share answered (top probability ≥ it) and the agreement there."""
-    top = proba.max(axis=1)
-    pred = np.asarray(classes)[np.argmax(proba, axis=1)]
-    rows = []
-    for t in THRESHOLDS:
-        answered = top >= t
-        share = float(answered.mean())
-        agree = (
-            float((pred[answered] == y_true[answered]).mean()) if answered.any() else float("nan")
-        )
-        rows.append({"threshold": t, "answered": share, "agreement": agree})
-    return rows
-
-
-def pick_threshold(rows: list[dict[str, float]]) -> float | None:
-    """The highest threshold that still answers ``TARGET_COVERAGE`` of the held-out requests
-    with ``TARGET_AGREEMENT``: the most agreement the coverage target allows. When no threshold
-    meets both, the lowest one that reaches the agreement (fewer answers, but right ones)."""
-    both = [
-        r["threshold"]
-        for r in rows
-        if r["answered"] >= TARGET_COVERAGE and r["agreement"] >= TARGET_AGREEMENT
-    ]
-    if both:
-        return max(both)
-    for row in rows:
-        if row["agreement"] >= TARGET_AGREEMENT:
-            return row["threshold"]
-    return None
-
-
 # --- plots --------------------------------------------------------------------------------------
 
 
@@ -327,7 +299,7 @@ def write_report(
     splits: list[Split],
     served: Fit | None,
     coverage: list[dict[str, float]],
-    threshold: float | None,
+    recommendation: Recommendation,
     data_path: Path,
     frame: pd.DataFrame,
     presets: dict[str, Preprocessing] = PRESETS,
@@ -422,12 +394,10 @@ def write_report(
             ],
             "",
             (
-                f"Recommended `surrogate_min_confidence`: **{threshold:.2f}** (the highest "
-                f"threshold answering ≥ {100 * TARGET_COVERAGE:.0f}% with ≥ "
-                f"{100 * TARGET_AGREEMENT:.0f}% agreement, else the lowest reaching that "
-                "agreement)."
-                if threshold is not None
-                else f"No threshold reaches {100 * TARGET_AGREEMENT:.0f}% agreement."
+                f"Recommended `surrogate_min_confidence`: **{recommendation.threshold:.2f}** "
+                f"— {recommendation.summary}."
+                if recommendation.threshold is not None
+                else f"**No threshold is recommended** — {recommendation.summary}."
             ),
             "",
         ]
@@ -489,10 +459,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--model", choices=(*MODELS, "all"), default="all")
     p.add_argument(
         "--preprocessing",
-        default="thesis",
+        default=None,
         help="comma list of presets: thesis (all steps: one-hot, drop constant, scale, SMOTE, "
         "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA); "
-        "FEATURES:PRESET applies one to one feature set only, e.g. raw:thesis,scene:scene",
+        "FEATURES:PRESET applies one to one feature set only. Default: the preset that suits "
+        f"each feature set, {DEFAULT_PREPROCESSING}",
     )
     p.add_argument("--resample", choices=("none", "down", "smote"), default=None,
                    help="override the presets' resampling")  # fmt: skip
@@ -529,7 +500,8 @@ def main(argv: list[str] | None = None) -> int:
 def _main(args: argparse.Namespace) -> int:
     # "thesis,scene" applies each preset to every feature set; "raw:thesis,scene:scene" pairs.
     pairs: list[tuple[str | None, str]] = []
-    for item in (part.strip() for part in args.preprocessing.split(",")):
+    spec = DEFAULT_PREPROCESSING if args.preprocessing is None else args.preprocessing
+    for item in (part.strip() for part in spec.split(",")):
         if item:
             only, _, name = item.rpartition(":")
             pairs.append((only or None, name))
@@ -609,17 +581,19 @@ def _main(args: argparse.Namespace) -> int:
     ]  # fmt: skip
     served = max(candidates, key=lambda f: f.scores["macro_f1"], default=None)
     coverage: list[dict[str, float]] = []
-    threshold = None
+    recommendation = Recommendation(None, "no model to recommend a threshold for")
     if served is not None:
         coverage = coverage_table(served.proba, served.y_true, served.classes)
-        threshold = pick_threshold(coverage)
+        recommendation = recommend(coverage)
+        print(f"{served.model} on {served.features} features: {recommendation.summary}")
+    threshold = recommendation.threshold
     if args.report:
         if args.tsne_rows > 0:
             plot_tsne(matrices, y, args.report / "tsne.png", args.tsne_rows, args.seed)
         if served is not None:
             plot_reliability(served, args.report / "reliability.png")
         write_report(
-            args.report, fits, splits, served, coverage, threshold, args.data, frame, presets
+            args.report, fits, splits, served, coverage, recommendation, args.data, frame, presets
         )
         (args.report / "coverage.json").write_text(json.dumps(coverage, indent=1))
     if args.out:
@@ -641,13 +615,18 @@ def _main(args: argparse.Namespace) -> int:
             "scores": served.scores,
             "coverage": coverage,
             "recommended_min_confidence": threshold,
+            "coverage_summary": recommendation.summary,
         }
         path = surrogate_model.save(args.out, served.pipeline, meta)
         size = path.stat().st_size / 1e6
         print(
             f"saved {served.model} on {served.features} features -> {path} ({size:.1f} MB); "
-            f"held-out macro-F1 {served.scores['macro_f1']:.3f}; recommended "
-            f"surrogate_min_confidence {threshold}"
+            f"held-out macro-F1 {served.scores['macro_f1']:.3f}; "
+            + (
+                f"recommended surrogate_min_confidence {threshold:.2f}"
+                if threshold is not None
+                else "no surrogate_min_confidence recommended (coverage target not reached)"
+            )
         )
     if args.report:
         print(f"report -> {args.report / 'report.md'}")

@@ -97,7 +97,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", type=Path, required=True, help="the new model file")
     p.add_argument("--model", default="xgb", help="as surrogate.fit --model (default xgb)")
     p.add_argument("--features", default="scene", choices=("raw", "scene"))
-    p.add_argument("--preprocessing", default="scene")
+    p.add_argument(
+        "--preprocessing",
+        default=None,
+        help="as surrogate.fit --preprocessing (default: the preset that suits --features)",
+    )
     p.add_argument("--report", type=Path, default=None)
     p.add_argument("--oracle-url", default=None, help="swap the model into this oracle")
     p.add_argument("--admin-key", default=os.environ.get("ORACLE_ADMIN_KEY"))
@@ -141,9 +145,11 @@ def main(argv: list[str] | None = None) -> int:
     merged.to_parquet(data_path, index=False)
     fit_args = [
         "--data", str(data_path), "--features", args.features, "--model", args.model,
-        "--preprocessing", args.preprocessing, "--no-density-split", "--tsne-rows", "0",
+        "--no-density-split", "--tsne-rows", "0",
         "--out", str(args.out), "--serve-features", args.features, "--seed", str(args.seed),
     ]  # fmt: skip
+    if args.preprocessing is not None:
+        fit_args += ["--preprocessing", args.preprocessing]
     if args.report is not None:
         fit_args += ["--report", str(args.report)]
     code = fit.main(fit_args)

@@ -6,6 +6,7 @@ import csv
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from oracle_service.surrogate_model import load
@@ -38,7 +39,7 @@ def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -
     # 2 feature sets x 2 preprocessings x 1 model x 2 splits, plus the thesis comparison.
     assert text.count("| rf | episodes |") == 4 and text.count("| rf | density |") == 4
     assert "53.78" in text and "macro-F1 0.332" in text
-    assert "Recommended `surrogate_min_confidence`" in text or "No threshold reaches" in text
+    assert "Recommended `surrogate_min_confidence`" in text or "No threshold is recommended" in text
     with (report / "results.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 8 and all(0 <= float(r["macro_f1"]) <= 1 for r in rows)
@@ -97,3 +98,49 @@ def test_presets_per_feature_set(labeled_frame, tmp_path: Path) -> None:
     with (report / "results.csv").open() as f:
         rows = {(r["features"], r["preprocessing"]) for r in csv.DictReader(f)}
     assert rows == {("raw", "thesis"), ("scene", "scene")}
+
+
+@pytest.mark.parametrize(("features", "preset"), [("scene", "scene"), ("raw", "thesis")])
+def test_the_default_preset_follows_the_features(
+    labeled_frame, tmp_path: Path, features: str, preset: str
+) -> None:
+    """Without --preprocessing, scene features get the scene preset (the thesis's scaling,
+    SMOTE and PCA cost them 0.18 accuracy in the issue's run) and raw ones the thesis's."""
+    data = tmp_path / "small.parquet"
+    labeled_frame.iloc[:300].to_parquet(data)
+    report = tmp_path / "report"
+    code = main(
+        ["--data", str(data), "--features", features, "--model", "rf", "--no-density-split",
+         "--tsne-rows", "0", "--report", str(report)]
+    )  # fmt: skip
+    assert code == 0
+    with (report / "results.csv").open() as f:
+        assert {r["preprocessing"] for r in csv.DictReader(f)} == {preset}
+
+
+def test_default_preset_is_in_the_help(capsys) -> None:
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    assert "raw:thesis,scene:scene" in " ".join(capsys.readouterr().out.split())
+
+
+def test_a_fit_missing_the_coverage_target_says_so(labeled_frame, tmp_path: Path, capsys) -> None:
+    """Labels that the features cannot predict (shuffled): no threshold answers 90 % with
+    97 % agreement, and neither the output, the report nor the model file recommends one."""
+    frame = labeled_frame.iloc[:400].copy()
+    frame["action"] = np.random.default_rng(1).permutation(frame["action"].to_numpy())
+    data, report, out = tmp_path / "noise.parquet", tmp_path / "report", tmp_path / "m.skops"
+    frame.to_parquet(data)
+    code = main(
+        ["--data", str(data), "--features", "scene", "--model", "rf", "--no-density-split",
+         "--tsne-rows", "0", "--report", str(report), "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert "coverage target NOT reached" in printed
+    assert "no surrogate_min_confidence recommended (coverage target not reached)" in printed
+    text = (report / "report.md").read_text()
+    assert "**No threshold is recommended** — coverage target NOT reached" in text
+    meta = load(out).meta
+    assert meta["recommended_min_confidence"] is None
+    assert "NOT reached" in meta["coverage_summary"]

@@ -129,18 +129,3 @@ def test_the_thesis_confusion_matrix_scores() -> None:
 def test_encode_maps_labels_to_a_range() -> None:
     y, classes = encode([4, 1, 4, 3])
     assert classes == [1, 3, 4] and y.tolist() == [2, 0, 2, 1]
-
-
-def test_recommended_threshold() -> None:
-    from surrogate.fit import pick_threshold
-
-    rows = [
-        {"threshold": 0.0, "answered": 1.0, "agreement": 0.975},
-        {"threshold": 0.9, "answered": 0.95, "agreement": 0.99},
-        {"threshold": 0.97, "answered": 0.91, "agreement": 0.995},
-        {"threshold": 0.99, "answered": 0.80, "agreement": 1.0},
-    ]
-    assert pick_threshold(rows) == 0.97  # most agreement that still answers 90 %
-    weak = [dict(r, answered=r["answered"] * 0.5) for r in rows]
-    assert pick_threshold(weak) == 0.0  # no threshold answers 90 %: the lowest at 97 %
-    assert pick_threshold([dict(r, agreement=0.5) for r in rows]) is None
