@@ -41,6 +41,7 @@ from tqdm import tqdm
 from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
 from oracle_service.schemas import Action, Observation
+from surrogate.errors import DatasetMismatch, LabelingFailed, SurrogateError
 from trainer.client import OracleClient, OracleError
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver
@@ -172,7 +173,7 @@ class Parts:
         if self.state_path.exists():
             self.state = json.loads(self.state_path.read_text())
             if self.state.get("fingerprint") != fingerprint:
-                raise SystemExit(
+                raise DatasetMismatch(
                     f"{self.dir} holds a dataset made with other settings "
                     f"({self.state.get('config')}); rerun with the same arguments to continue, "
                     "or pass --fresh to start over, or choose another --out"
@@ -242,11 +243,11 @@ def label_chunk(
                 break
             time.sleep(poll)
         if status["state"] == "failed":
-            raise OracleError(f"label job {job_id} failed: {status.get('error')}")
+            raise LabelingFailed(f"label job {job_id} failed: {status.get('error')}")
         results = sorted(client.label_results(job_id), key=lambda r: r["index"])
         labels.extend(results)
     if len(labels) != len(rows):
-        raise OracleError(
+        raise LabelingFailed(
             f"chunk {chunk}: {len(rows) - len(labels)} of {len(rows)} observations came back "
             "unlabeled (see the oracle's log); rerun to retry them"
         )
@@ -423,7 +424,10 @@ def main(argv: list[str] | None = None) -> int:
             cache_dir = args.cache_dir or args.out.with_name(args.out.name + ".oracle")
             with local_oracle(cache_dir) as url, OracleClient(url, timeout=30.0) as client:
                 data = build(config, args.out, client, args.fresh, args.quiet, args.workers)
-    except OracleError as exc:
+    except DatasetMismatch as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except (OracleError, SurrogateError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     counts = data["label"].value_counts().to_dict()

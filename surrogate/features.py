@@ -13,6 +13,7 @@ import numpy as np
 import pandas as pd
 
 from oracle_service.features import FEATURE_NAMES, FEATURE_SETS, LANE_COLUMN, Batch, features
+from surrogate.errors import DatasetUnreadable
 
 __all__ = ["FEATURE_NAMES", "FEATURE_SETS", "LANE_COLUMN", "batch_of", "load", "matrix"]
 
@@ -23,15 +24,20 @@ def load(path: Path | str) -> pd.DataFrame:
     """A dataset written by ``surrogate.dataset``, checked for the columns the fit needs."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(
+        raise DatasetUnreadable(
             f"no dataset at {path} (make one with `python -m surrogate.dataset`)"
         )
-    frame = pd.read_parquet(path)
+    try:
+        frame = pd.read_parquet(path)
+    except (OSError, ValueError) as exc:  # pyarrow's errors derive from these
+        raise DatasetUnreadable(f"{path} is not a Parquet dataset: {exc}") from exc
     missing = [c for c in REQUIRED if c not in frame.columns]
     if missing:
-        raise ValueError(f"{path} lacks the column(s) {missing}; was it made by surrogate.dataset?")
+        raise DatasetUnreadable(
+            f"{path} lacks the column(s) {missing}; was it made by surrogate.dataset?"
+        )
     if frame.empty:
-        raise ValueError(f"{path} holds no rows")
+        raise DatasetUnreadable(f"{path} holds no rows")
     return frame
 
 

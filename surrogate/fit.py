@@ -50,6 +50,7 @@ from oracle_service import surrogate_model
 from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, coverage_table, recommend
+from surrogate.errors import SurrogateError
 from surrogate.pipeline import MODELS, SCENE, THESIS, Preprocessing, build_pipeline, encode
 
 ACTIONS = [a.name for a in Action]
@@ -525,7 +526,7 @@ def _main(args: argparse.Namespace) -> int:
             presets[name] = Preprocessing(**{**presets[name].__dict__, **overrides})
     try:
         frame = sf.load(args.data)
-    except (FileNotFoundError, ValueError) as exc:
+    except SurrogateError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     feature_sets = ["raw", "scene"] if args.features == "both" else [args.features]

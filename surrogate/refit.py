@@ -31,6 +31,7 @@ from oracle_service.distill import DistillationLog
 from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate import fit
+from surrogate.errors import SurrogateError
 from trainer.client import OracleClient, OracleError
 
 ACTIONS = [a.name for a in Action]
@@ -124,7 +125,11 @@ def main(argv: list[str] | None = None) -> int:
     if not distill_path.is_file():
         print(f"error: no distillation log at {distill_path}", file=sys.stderr)
         return 2
-    dataset = sf.load(args.data) if args.data is not None else None
+    try:
+        dataset = sf.load(args.data) if args.data is not None else None
+    except SurrogateError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     distilled = distilled_rows(distill_path, args.teacher)
     merged = merge(dataset, distilled)
     if merged.empty:

@@ -9,6 +9,7 @@ import pandas as pd
 import pytest
 
 from surrogate.dataset import COLUMNS, DatasetConfig, Parts, build, main, simulate_chunk
+from surrogate.errors import DatasetMismatch, LabelingFailed, SurrogateError
 from trainer.client import OracleClient
 
 pytestmark = pytest.mark.integration
@@ -47,7 +48,7 @@ def test_labels_through_the_oracle_and_resumes(oracle_server, tmp_path: Path) ->
     assert pd.read_parquet(out).shape[0] == 30
 
     # Other settings on the same output: refused with a clear message, nothing touched.
-    with pytest.raises(SystemExit, match="other settings"):
+    with pytest.raises(DatasetMismatch, match="other settings"):
         Parts(out, DatasetConfig(samples=30, epsilon=0.5, **SMALL))
 
 
@@ -77,3 +78,29 @@ def test_bad_arguments_are_named(capsys) -> None:
     assert "--epsilon must be in [0, 1]" in capsys.readouterr().err
     assert main(["--density", "0,1", "--out", "/tmp/x.parquet"]) == 2
     assert "vehicles_density must be > 0" in capsys.readouterr().err
+
+
+def test_another_settings_run_is_refused_by_main(oracle_server, tmp_path, capsys) -> None:
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    out = tmp_path / "labels.parquet"
+    Parts(out, DatasetConfig(samples=5, **SMALL))
+    argv = ["--oracle-url", server.url, "--out", str(out), "--samples", "5", "--duration", "6",
+            "--chunk-episodes", "2", "--epsilon", "0.5", "--quiet"]  # fmt: skip
+    assert main(argv) == 2
+    assert "holds a dataset made with other settings" in capsys.readouterr().err
+
+
+def test_a_failed_job_is_the_surrogates_error(oracle_server, tmp_path) -> None:
+    """A job the oracle ends ``failed`` raises LabelingFailed, not the trainer's client error."""
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    out = tmp_path / "labels.parquet"
+    config = DatasetConfig(samples=5, **SMALL)
+
+    class FailingJobs(OracleClient):
+        def label_status(self, job_id: str):  # type: ignore[no-untyped-def]
+            return {**super().label_status(job_id), "state": "failed", "error": "disk full"}
+
+    with FailingJobs(server.url, timeout=30) as client, pytest.raises(LabelingFailed) as failed:
+        build(config, out, client, quiet=True)
+    assert "failed: disk full" in str(failed.value)
+    assert isinstance(failed.value, SurrogateError)

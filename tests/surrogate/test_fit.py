@@ -80,6 +80,10 @@ def test_xgboost_on_encoded_labels(labeled_parquet: Path, tmp_path: Path) -> Non
 def test_bad_input_is_named(tmp_path: Path, labeled_parquet: Path, capsys) -> None:
     assert main(["--data", str(tmp_path / "none.parquet")]) == 2
     assert "no dataset at" in capsys.readouterr().err
+    text = tmp_path / "labels.parquet"
+    text.write_text("episode,observation\n")
+    assert main(["--data", str(text)]) == 2
+    assert "is not a Parquet dataset" in capsys.readouterr().err
     assert main(["--data", str(labeled_parquet), "--preprocessing", "magic"]) == 2
     assert "unknown preprocessing preset(s) ['magic']" in capsys.readouterr().err
     assert main(["--data", str(labeled_parquet), "--preprocessing", "pixels:thesis"]) == 2

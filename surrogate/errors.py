@@ -1,0 +1,31 @@
+"""Exceptions of the surrogate package (dataset, fit, refit).
+
+::
+
+    SurrogateError              base of every error surrogate/ raises on purpose
+    ├── DatasetUnreadable       a dataset file is missing, not Parquet, lacks columns, or is empty
+    ├── DatasetMismatch         ``<out>.parts/`` was made with other settings than this run's
+    └── LabelingFailed          a ``/label`` job failed, or observations came back unlabeled
+
+Errors of the oracle's HTTP client (``trainer.client``) pass through as the trainer raises
+them; input checks of the configuration dataclasses raise ``ValueError`` naming the bad value.
+The ``main()`` of each command turns these into a message and an exit status.
+"""
+
+from __future__ import annotations
+
+
+class SurrogateError(Exception):
+    """Base class of every error the surrogate package raises on purpose."""
+
+
+class DatasetUnreadable(SurrogateError):
+    """The dataset file is missing, lacks required columns, or holds no rows."""
+
+
+class DatasetMismatch(SurrogateError):
+    """The parts folder of ``--out`` belongs to a dataset made with other settings."""
+
+
+class LabelingFailed(SurrogateError):
+    """The oracle's label jobs did not label every observation of a chunk."""
