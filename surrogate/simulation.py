@@ -1,0 +1,135 @@
+"""Simulating the dataset's episodes: the settings that determine them, and one chunk's rows.
+
+Every episode draws the thesis's four knobs (vehicles density, initial spacing, initial lane,
+ego spacing) at random; the ego moves by ``--policy``: ``mixed`` (default) follows the heuristic
+driver but takes a random action with probability ``--epsilon``, so that the data holds both the
+states a careful driver reaches and the odd ones a learning agent visits. A chunk's rows are a
+pure function of the settings and the chunk number, which is what makes a rerun resume.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from oracle_service.heuristic import decide
+from oracle_service.scene import analyse
+from oracle_service.schemas import Action, Observation
+from trainer.envs import EnvConfig, make_env
+from trainer.observation import OracleObserver
+
+POLICIES = ("mixed", "heuristic", "random")
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What determines the data: a rerun continues only with the same values."""
+
+    samples: int = 20_000
+    seed: int = 0
+    backend: str | None = "heuristic"  # None: the oracle's current chain
+    policy: str = "mixed"
+    epsilon: float = 0.3  # probability of a random action under the mixed policy
+    vehicles_density: tuple[float, float] = (0.5, 2.5)
+    initial_spacing: tuple[float, float] = (0.5, 2.0)
+    ego_spacing: tuple[float, float] = (1.0, 3.0)
+    initial_lane: tuple[int, int] = (0, 3)
+    lanes_count: int = 4
+    duration: int = 40  # [s] per episode (one decision per second)
+    chunk_episodes: int = 25
+
+    def __post_init__(self) -> None:
+        if self.samples < 1:
+            raise ValueError(f"--samples must be >= 1, got {self.samples}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"--policy must be one of {POLICIES}, got {self.policy!r}")
+        if not 0.0 <= self.epsilon <= 1.0:
+            raise ValueError(f"--epsilon must be in [0, 1], got {self.epsilon}")
+        if self.chunk_episodes < 1:
+            raise ValueError(f"--chunk-episodes must be >= 1, got {self.chunk_episodes}")
+        # EnvConfig validates the knob ranges and the lanes.
+        self.env_config()
+
+    def env_config(self) -> EnvConfig:
+        return EnvConfig(
+            env="highway",
+            fast=True,
+            vehicles_density=self.vehicles_density,
+            initial_spacing=self.initial_spacing,
+            ego_spacing=self.ego_spacing,
+            initial_lane=self.initial_lane,
+            lanes_count=self.lanes_count,
+            duration=self.duration,
+        )
+
+    def fingerprint(self) -> str:
+        """Of everything but ``samples`` (asking for more continues the same sequence)."""
+        data = {k: v for k, v in asdict(self).items() if k != "samples"}
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def simulate_chunk(config: DatasetConfig, chunk: int) -> list[dict[str, Any]]:
+    """The rows (without labels) of the episodes of ``chunk``; a pure function of its inputs."""
+    env = make_env(config.env_config())
+    observer = OracleObserver(env)
+    _skip_agent_observation(env)
+    rows: list[dict[str, Any]] = []
+    try:
+        for episode in range(chunk * config.chunk_episodes, (chunk + 1) * config.chunk_episodes):
+            env_seed = config.seed * 1_000_003 + episode
+            rng = np.random.default_rng(env_seed)
+            _, info = env.reset(seed=env_seed)
+            knobs = info["knobs"]
+            last: int | None = None
+            for step in range(config.duration):
+                body = observer.observe(last)
+                action = _policy_action(config, body, rng)
+                rows.append(
+                    {
+                        "episode": episode,
+                        "step": step,
+                        "env_seed": env_seed,
+                        "vehicles_density": float(knobs["vehicles_density"]),
+                        "initial_spacing": float(knobs["initial_spacing"]),
+                        "ego_spacing": float(knobs["ego_spacing"]),
+                        "initial_lane": int(knobs["initial_lane_id"]),
+                        "observation": json.dumps(body, separators=(",", ":")),
+                        "policy_action": action,
+                    }
+                )
+                _, _, terminated, truncated, _ = env.step(action)
+                last = action
+                if terminated or truncated:
+                    break
+    finally:
+        env.close()
+    return rows
+
+
+def _skip_agent_observation(env: Any) -> None:
+    """Nothing here reads the agent's normalized observation, which highway-env builds through
+    pandas at every step (a third of the simulation time): return zeros of its shape instead."""
+    observation_type = env.unwrapped.observation_type
+    zeros = np.zeros(observation_type.space().shape, dtype=np.float32)
+    observation_type.observe = lambda: zeros
+
+
+def _policy_action(config: DatasetConfig, body: dict[str, Any], rng: np.random.Generator) -> int:
+    explore = config.policy == "random" or (
+        config.policy == "mixed" and rng.random() < config.epsilon
+    )
+    if explore:
+        return int(rng.integers(len(Action)))
+    return int(decide(analyse(Observation.model_validate(body))).action)
+
+
+def simulate_in_worker(config: DatasetConfig, chunk: int) -> list[dict[str, Any]]:
+    """:func:`simulate_chunk` in a pool process, on one torch thread."""
+    import torch
+
+    torch.set_num_threads(1)
+    return simulate_chunk(config, chunk)
