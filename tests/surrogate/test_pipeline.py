@@ -11,8 +11,9 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 from oracle_service.features import FEATURE_NAMES
 from oracle_service.surrogate_model import LaneOneHot
 from surrogate import features as sf
-from surrogate.fit import THESIS_RF_CONFUSION, confusion_scores, make_splits
+from surrogate.fitting import make_splits
 from surrogate.pipeline import THESIS, Preprocessing, build_pipeline, encode
+from surrogate.report import THESIS_RF_CONFUSION, confusion_scores
 
 
 class Recorder(ClassifierMixin, BaseEstimator):
