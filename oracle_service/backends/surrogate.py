@@ -12,8 +12,9 @@ The model comes from ``ORACLE_SURROGATE_PATH`` at start or from ``PUT /backend``
 flight finish on the model they started with). A file the oracle refuses (see
 :mod:`oracle_service.surrogate_model`) leaves the link as it was and says why.
 
-numpy and scikit-learn are imported on the first load, not before, so an oracle without a
-surrogate starts without them.
+numpy, scikit-learn and skops are imported on the first load, not before, so an oracle without
+a surrogate starts without them. Loading a file never runs code from it (skops with a list of
+trusted types; see :mod:`oracle_service.surrogate_model`), and a refusal never quotes it.
 """
 
 from __future__ import annotations
@@ -80,8 +81,8 @@ class SurrogateLink(Link):
             from oracle_service.surrogate_model import load
         except ImportError as exc:
             self._error = (
-                f"the surrogate needs numpy and scikit-learn ({exc}); install the "
-                "`surrogate-serve` extra"
+                f"the surrogate needs numpy, scikit-learn and skops ({exc}); install the "
+                "`serve` extra"
             )
             raise ModelRefused(self._error) from exc
         try:

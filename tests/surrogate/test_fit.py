@@ -88,6 +88,8 @@ def test_bad_input_is_named(tmp_path: Path, labeled_parquet: Path, capsys) -> No
     assert "unknown preprocessing preset(s) ['magic']" in capsys.readouterr().err
     assert main(["--data", str(labeled_parquet), "--preprocessing", "pixels:thesis"]) == 2
     assert "['pixels']" in capsys.readouterr().err
+    assert main(["--data", str(labeled_parquet), "--pca", "2"]) == 2
+    assert "pca must be a share of variance in (0, 1], got 2.0" in capsys.readouterr().err
 
 
 def test_presets_per_feature_set(labeled_frame, tmp_path: Path) -> None:
