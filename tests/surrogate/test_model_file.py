@@ -12,8 +12,9 @@ import skops.io as sio
 
 from oracle_service import features as F
 from oracle_service.errors import ModelRefused
-from oracle_service.surrogate_model import library_versions, load, trusted_types
+from oracle_service.surrogate_model import library_versions, load, save, trusted_types
 from surrogate.features import batch_of
+from surrogate.pipeline import MODELS, build_pipeline
 
 
 def read(model_file: Path) -> dict:
@@ -124,3 +125,42 @@ def test_convert_resaves_a_trusted_old_file(
     batch = batch_of(labeled_frame["observation"][:50])
     np.testing.assert_array_equal(converted.predict(batch)[0], original.predict(batch)[0])
     assert convert.main([str(model_file), str(tmp_path / "again.skops")]) == 2  # not joblib
+
+
+@pytest.mark.parametrize("model", MODELS)
+@pytest.mark.parametrize("preset", ["thesis", "scene"])
+def test_every_model_the_writer_makes_loads(tmp_path: Path, model: str, preset: str) -> None:
+    """Each model × preset that surrogate.fit can save holds only types the oracle trusts, and
+    predicts the same after loading."""
+    import warnings
+
+    from surrogate.fitting import PRESETS
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(200, len(F.FEATURE_NAMES["scene"])))
+    y = rng.integers(0, 3, 200)
+    pipeline = build_pipeline(model, "scene", PRESETS[preset])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # SVC's probability deprecation, MLP convergence
+        pipeline.fit(X, y)
+    meta = {"feature_set": "scene", "classes": [1, 3, 4], "data_sha256": "sha256:0", "model": model}
+    loaded = load(save(tmp_path / "m.skops", pipeline, meta))
+    np.testing.assert_allclose(loaded.pipeline.predict_proba(X), pipeline.predict_proba(X))
+
+
+def doubled(X: np.ndarray) -> np.ndarray:
+    return 2 * X
+
+
+def test_the_writer_refuses_a_pipeline_the_oracle_would_refuse(tmp_path: Path) -> None:
+    from sklearn.preprocessing import FunctionTransformer
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(100, len(F.FEATURE_NAMES["scene"])))
+    pipeline = build_pipeline("rf", "scene")
+    pipeline.steps.insert(0, ("custom", FunctionTransformer(doubled)))  # our own: untrusted
+    pipeline.fit(X, rng.integers(0, 3, 100))
+    meta = {"feature_set": "scene", "classes": [1, 3, 4], "data_sha256": "sha256:0"}
+    with pytest.raises(TypeError, match="types the oracle would refuse"):
+        save(tmp_path / "m.skops", pipeline, meta)
+    assert not (tmp_path / "m.skops").exists()
