@@ -3,7 +3,7 @@
 ::
 
     SurrogateError              base of every error surrogate/ raises on purpose
-    ├── DatasetUnreadable       a dataset file is missing, not Parquet, lacks columns, or is empty
+    ├── DatasetUnreadable       a dataset or distillation log is missing, unreadable or empty
     ├── DatasetMismatch         ``<out>.parts/`` was made with other settings than this run's
     └── LabelingFailed          a ``/label`` job failed, or observations came back unlabeled
 
@@ -20,7 +20,8 @@ class SurrogateError(Exception):
 
 
 class DatasetUnreadable(SurrogateError):
-    """The dataset file is missing, lacks required columns, or holds no rows."""
+    """A dataset (or refit's distillation log) is missing, not Parquet, lacks required
+    columns, or holds no rows to fit."""
 
 
 class DatasetMismatch(SurrogateError):

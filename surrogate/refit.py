@@ -31,7 +31,7 @@ from oracle_service.distill import DistillationLog
 from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate import fit
-from surrogate.errors import SurrogateError
+from surrogate.errors import DatasetUnreadable, SurrogateError
 from trainer.client import OracleClient, OracleError
 
 ACTIONS = [a.name for a in Action]
@@ -119,35 +119,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    distill_path = args.distill
-    if distill_path.is_dir():
-        distill_path = distill_path / DistillationLog.RELATIVE_PATH
-    if not distill_path.is_file():
-        print(f"error: no distillation log at {distill_path}", file=sys.stderr)
-        return 2
     try:
-        dataset = sf.load(args.data) if args.data is not None else None
+        data_path = write_rows(args.data, args.distill, args.teacher, args.out)
     except SurrogateError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    distilled = distilled_rows(distill_path, args.teacher)
-    merged = merge(dataset, distilled)
-    if merged.empty:
-        print(
-            "error: nothing to fit: the dataset and the log hold no highway rows", file=sys.stderr
-        )
-        return 2
-    print(
-        f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}"
-        + (
-            f" + {len(merged) - len(distilled)} dataset rows from {args.data}"
-            if dataset is not None
-            else ""
-        )
-    )
-    data_path = args.out.with_name(args.out.stem + ".data.parquet")
-    data_path.parent.mkdir(parents=True, exist_ok=True)
-    merged.to_parquet(data_path, index=False)
     fit_args = [
         "--data", str(data_path), "--features", args.features, "--model", args.model,
         "--no-density-split", "--tsne-rows", "0",
@@ -158,15 +134,40 @@ def main(argv: list[str] | None = None) -> int:
     if args.report is not None:
         fit_args += ["--report", str(args.report)]
     code = fit.main(fit_args)
-    if code != 0:
+    if code != 0 or args.oracle_url is None:
         return code
-    if args.oracle_url is None:
-        return 0
+    return _swap(args)
+
+
+def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path) -> Path:
+    """Merge the dataset and the log's answers and write them beside ``out``
+    (``<out>.data.parquet``); raises :class:`DatasetUnreadable` when there is nothing to fit."""
+    distill_path = distill / DistillationLog.RELATIVE_PATH if distill.is_dir() else distill
+    if not distill_path.is_file():
+        raise DatasetUnreadable(f"no distillation log at {distill_path}")
+    dataset = sf.load(data) if data is not None else None
+    distilled = distilled_rows(distill_path, teacher)
+    merged = merge(dataset, distilled)
+    if merged.empty:
+        raise DatasetUnreadable("nothing to fit: the dataset and the log hold no highway rows")
+    from_data = f" + {len(merged) - len(distilled)} dataset rows from {data}" if data else ""
+    print(
+        f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}{from_data}"
+    )
+    data_path = out.with_name(out.stem + ".data.parquet")
+    data_path.parent.mkdir(parents=True, exist_ok=True)
+    merged.to_parquet(data_path, index=False)
+    return data_path
+
+
+def _swap(args: argparse.Namespace) -> int:
+    """Swap the new model into the oracle at ``--oracle-url``, keeping its chain."""
     threshold: float | None = None
     if args.min_confidence == "auto":
         threshold = surrogate_model.load(args.out).meta.get("recommended_min_confidence")
         if threshold is None:
-            print("no threshold reaches the agreement target; keeping the oracle's")
+            print("the new model recommends no threshold (coverage target not reached); "
+                  "keeping the oracle's")  # fmt: skip
     elif args.min_confidence is not None:
         threshold = float(args.min_confidence)
     try:

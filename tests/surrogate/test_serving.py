@@ -153,3 +153,10 @@ def test_refit_from_the_distillation_log_swaps_in(
 def test_refit_needs_a_log(tmp_path: Path, capsys) -> None:
     assert refit.main(["--distill", str(tmp_path), "--out", str(tmp_path / "m.skops")]) == 2
     assert "no distillation log" in capsys.readouterr().err
+    log = tmp_path / "llm-answers.jsonl"
+    log.write_text(json.dumps({"observation": {"env": "roundabout"}, "action": 1}) + "\n")
+    assert refit.main(["--distill", str(log), "--out", str(tmp_path / "m.skops")]) == 2
+    assert "nothing to fit: the dataset and the log hold no highway rows" in capsys.readouterr().err
+    missing = ["--distill", str(log), "--data", str(tmp_path / "none.parquet"), "--out", "m.skops"]
+    assert refit.main(missing) == 2
+    assert "no dataset at" in capsys.readouterr().err
