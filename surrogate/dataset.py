@@ -24,7 +24,8 @@ from typing import Any
 from surrogate.errors import DatasetMismatch, SurrogateError
 from surrogate.labeling import COLUMNS, JOB_ITEMS, Parts, build, label_chunk
 from surrogate.simulation import POLICIES, DatasetConfig, simulate_chunk
-from trainer.client import OracleClient, OracleError
+from trainer.client import OracleClient
+from trainer.errors import OracleRequestFailed
 
 __all__ = [
     "COLUMNS", "JOB_ITEMS", "POLICIES", "DatasetConfig", "Parts", "build", "label_chunk",
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     except DatasetMismatch as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    except (OracleError, SurrogateError) as exc:
+    except (OracleRequestFailed, SurrogateError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     counts = data["label"].value_counts().to_dict()

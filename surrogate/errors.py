@@ -8,8 +8,9 @@
     └── LabelingFailed          a ``/label`` job failed, or observations came back unlabeled
 
 Errors of the oracle's HTTP client (``trainer.client``) pass through as the trainer raises
-them; input checks of the configuration dataclasses raise ``ValueError`` naming the bad value.
-The ``main()`` of each command turns these into a message and an exit status.
+them (``trainer.errors.OracleRequestFailed`` and its subclasses); input checks of the
+configuration dataclasses raise ``ValueError`` naming the bad value. The ``main()`` of each
+command turns these into a message and an exit status.
 """
 
 from __future__ import annotations

@@ -27,7 +27,8 @@ from tqdm import tqdm
 
 from surrogate.errors import DatasetMismatch, LabelingFailed
 from surrogate.simulation import DatasetConfig, simulate_in_worker
-from trainer.client import OracleClient, OracleError
+from trainer.client import OracleClient
+from trainer.errors import OracleRequestFailed
 
 log = logging.getLogger("surrogate.dataset")
 
@@ -143,7 +144,7 @@ def _jobs_known(client: OracleClient, job_ids: list[str]) -> bool:
     for job_id in job_ids:
         try:
             client.label_status(job_id)
-        except OracleError:
+        except OracleRequestFailed:
             return False
     return True
 

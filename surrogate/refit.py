@@ -32,7 +32,8 @@ from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError
-from trainer.client import OracleClient, OracleError
+from trainer.client import OracleClient
+from trainer.errors import OracleRequestFailed
 
 ACTIONS = [a.name for a in Action]
 
@@ -182,7 +183,7 @@ def _swap(args: argparse.Namespace) -> int:
                 ),
                 surrogate_path=str(args.out.resolve()),
             )
-    except OracleError as exc:
+    except OracleRequestFailed as exc:
         print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
         return 1
     print(

@@ -17,13 +17,9 @@ from typing import Any
 
 import httpx
 
-from trainer.errors import OracleRejected, OracleRequestFailed, OracleUnavailable
+from trainer.errors import OracleRejected, OracleUnavailable
 
 log = logging.getLogger(__name__)
-
-
-# The name surrogate/ still imports; the trainer's own code says OracleRequestFailed.
-OracleError = OracleRequestFailed
 
 
 class OracleClient:
