@@ -12,7 +12,7 @@ two chains of that same server, one after the other, in the same run:
 It also reports the model file's size (target <= 50 MB) and its load time in a fresh process
 (target <= 1 s), with and without the one-time import of the libraries.
 
-    .venv/bin/python -m benchmarks.surrogate_throughput --model MODEL.joblib
+    .venv/bin/python -m benchmarks.surrogate_throughput --model MODEL.skops
     .venv/bin/python -m benchmarks.surrogate_throughput --data labels.parquet   # fits one
     .venv/bin/python -m benchmarks.surrogate_throughput                        # labels 3000 first
 """
@@ -63,7 +63,7 @@ def make_model(args: argparse.Namespace, work: Path) -> Path:
              "--out", str(data), "--quiet"],
             cwd=ROOT, check=True,
         )  # fmt: skip
-    model = work / "model.joblib"
+    model = work / "model.skops"
     subprocess.run(
         [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
          "--model", "xgb", "--preprocessing", "scene", "--no-density-split",

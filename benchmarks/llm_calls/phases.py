@@ -109,7 +109,7 @@ def run(
     pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
     log = work / "refit.log"
     # The first fit: the bootstrap alone (the distillation log holds the same answers).
-    refit_seconds = [refit(data, cache_dir, work / "model-0.joblib", url, args.min_confidence, log)]
+    refit_seconds = [refit(data, cache_dir, work / "model-0.skops", url, args.min_confidence, log)]
     bootstrap_calls = fake.calls
     bootstrap_seconds = time.perf_counter() - start
     print(f"bootstrap: {bootstrap_calls} LLM calls, {bootstrap_seconds:.0f} s", file=sys.stderr)
@@ -134,7 +134,7 @@ def run(
             tally.windows.append(window(last, now))
             last = now
             admin.set_budget(limit_calls=round(args.bootstrap + per_window * (done + 1)))
-            model = work / f"model-{done}.joblib"
+            model = work / f"model-{done}.skops"
             refit_seconds.append(refit(data, cache_dir, model, url, args.min_confidence, log))
             print(
                 f"  {tally.steps} steps, {fake.calls} LLM calls, refit {done} in "
