@@ -18,9 +18,10 @@ import logging
 import os
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
+from oracle_service.cli import add_arguments, from_args, option
 from surrogate.errors import DatasetMismatch, SurrogateError
 from surrogate.labeling import COLUMNS, JOB_ITEMS, Parts, build, label_chunk
 from surrogate.simulation import POLICIES, DatasetConfig, simulate_chunk
@@ -28,85 +29,63 @@ from trainer.client import OracleClient
 from trainer.errors import OracleRequestFailed
 
 __all__ = [
-    "COLUMNS", "JOB_ITEMS", "POLICIES", "DatasetConfig", "Parts", "build", "label_chunk",
-    "main", "parse_args", "simulate_chunk",
+    "COLUMNS", "JOB_ITEMS", "POLICIES", "DatasetConfig", "DatasetOptions", "Parts", "build",
+    "build_parser", "label_chunk", "main", "parse_args", "simulate_chunk",
 ]  # fmt: skip
 
 
-def _pair(kind: type) -> Any:
-    def parse(text: str) -> tuple[Any, Any]:
-        values = [kind(v) for v in text.replace(",", " ").split()]
-        if len(values) == 1:
-            values *= 2
-        if len(values) != 2:
-            raise argparse.ArgumentTypeError(f"expected LOW,HIGH or one value, got {text!r}")
-        return values[0], values[1]
+@dataclass(frozen=True)
+class DatasetOptions:
+    """The options of ``python -m surrogate.dataset`` that do not change the data."""
 
-    return parse
+    out: Path = Path("data/labels.parquet")  # the Parquet file to write (parts beside it)
+    oracle_url: str | None = field(
+        default=None,
+        metadata=option(
+            "a running oracle to label with",
+            show=lambda _: "start a local one with the heuristic driver",
+        ),
+    )
+    api_key: str | None = field(
+        default=None, metadata=option("the oracle's API key", env="ORACLE_API_KEY")
+    )
+    cache_dir: Path | None = field(
+        default=None, metadata=option("of the local oracle", show=lambda _: "<out>.oracle")
+    )
+    workers: int = field(
+        default_factory=lambda: os.cpu_count() or 1,
+        metadata=option("simulation processes", show=lambda n: f"the number of CPUs, {n}"),
+    )
+    fresh: bool = False  # discard the parts of an earlier run
+    quiet: bool = False  # no progress bar
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    d = DatasetConfig()
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: the fields of :class:`DatasetOptions` and :class:`DatasetConfig`."""
     p = argparse.ArgumentParser(
         prog="python -m surrogate.dataset",
         description="Simulate highway episodes with the thesis's knobs drawn at random, label "
         "every observation through the oracle's /label jobs, save Parquet (resumable).",
     )
-    p.add_argument("--out", type=Path, default=Path("data/labels.parquet"))
-    p.add_argument("--samples", type=int, default=d.samples)
-    p.add_argument(
-        "--backend",
-        default=d.backend,
-        help="link to label with: heuristic, claude, openai, surrogate, or 'chain' for the "
-        "oracle's current answer chain (default: heuristic)",
-    )
-    p.add_argument(
-        "--oracle-url",
-        default=None,
-        help="a running oracle; default: start a local one with the heuristic driver",
-    )
-    p.add_argument("--api-key", default=os.environ.get("ORACLE_API_KEY"))
-    p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--policy", choices=POLICIES, default=d.policy)
-    p.add_argument("--epsilon", type=float, default=d.epsilon)
-    p.add_argument("--density", type=_pair(float), default=d.vehicles_density, metavar="LOW,HIGH")
-    p.add_argument(
-        "--initial-spacing", type=_pair(float), default=d.initial_spacing, metavar="LOW,HIGH"
-    )
-    p.add_argument("--ego-spacing", type=_pair(float), default=d.ego_spacing, metavar="LOW,HIGH")
-    p.add_argument("--initial-lane", type=_pair(int), default=d.initial_lane, metavar="LOW,HIGH")
-    p.add_argument("--lanes", type=int, default=d.lanes_count)
-    p.add_argument("--duration", type=int, default=d.duration, help="[s] per episode")
-    p.add_argument("--chunk-episodes", type=int, default=d.chunk_episodes)
-    p.add_argument("--cache-dir", type=Path, default=None, help="of the local oracle")
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="simulation processes")
-    p.add_argument("--fresh", action="store_true", help="discard the parts of an earlier run")
-    p.add_argument("--quiet", action="store_true")
-    return p.parse_args(argv)
+    add_arguments(p, DatasetOptions)
+    add_arguments(p, DatasetConfig)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[DatasetConfig, DatasetOptions]:
+    """The data's settings and the run's options; ``ValueError`` names a bad setting."""
+    namespace = build_parser().parse_args(argv)
+    return from_args(DatasetConfig, namespace), from_args(DatasetOptions, namespace)
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    logging.getLogger("httpx").setLevel(logging.WARNING)
     try:
-        config = DatasetConfig(
-            samples=args.samples,
-            seed=args.seed,
-            backend=None if args.backend == "chain" else args.backend,
-            policy=args.policy,
-            epsilon=args.epsilon,
-            vehicles_density=args.density,
-            initial_spacing=args.initial_spacing,
-            ego_spacing=args.ego_spacing,
-            initial_lane=args.initial_lane,
-            lanes_count=args.lanes,
-            duration=args.duration,
-            chunk_episodes=args.chunk_episodes,
-        )
+        config, args = parse_args(argv)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    logging.getLogger("httpx").setLevel(logging.WARNING)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     from trainer.oracle_process import local_oracle

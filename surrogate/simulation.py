@@ -9,38 +9,88 @@ pure function of the settings and the chunk number, which is what makes a rerun 
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
-from dataclasses import asdict, dataclass
-from typing import Any
+import typing
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any, Literal
 
 import numpy as np
 
+from oracle_service.cli import option
 from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
 from oracle_service.schemas import Action, Observation
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver
 
-POLICIES = ("mixed", "heuristic", "random")
+Policy = Literal["mixed", "heuristic", "random"]
+POLICIES: tuple[str, ...] = typing.get_args(Policy)
+
+
+def low_high(kind: type) -> Callable[[str], tuple[Any, Any]]:
+    """The parser of a ``LOW,HIGH`` range (``"1.5"`` is ``(1.5, 1.5)``)."""
+
+    def parse(text: str) -> tuple[Any, Any]:
+        values = [kind(v) for v in text.replace(",", " ").split()]
+        if len(values) == 1:
+            values *= 2
+        if len(values) != 2:
+            raise argparse.ArgumentTypeError(f"expected LOW,HIGH or one value, got {text!r}")
+        return values[0], values[1]
+
+    return parse
+
+
+def _show_range(value: tuple[Any, Any]) -> str:
+    return f"{value[0]},{value[1]}"
+
+
+def _range(help: str, kind: type, flag: str | None = None) -> dict[str, Any]:
+    return option(help, flag=flag, parse=low_high(kind), show=_show_range, metavar="LOW,HIGH")
+
+
+def _backend(text: str) -> str | None:
+    return None if text == "chain" else text
 
 
 @dataclass(frozen=True)
 class DatasetConfig:
-    """What determines the data: a rerun continues only with the same values."""
+    """What determines the data: a rerun continues only with the same values.
 
-    samples: int = 20_000
-    seed: int = 0
-    backend: str | None = "heuristic"  # None: the oracle's current chain
-    policy: str = "mixed"
+    The fields are the options of ``python -m surrogate.dataset`` (:mod:`oracle_service.cli`).
+    """
+
+    samples: int = 20_000  # labeled observations to collect
+    seed: int = 0  # of the episodes and of the mixed policy's random actions
+    backend: str | None = field(
+        default="heuristic",
+        metadata=option(
+            "link to label with: heuristic, claude, openai, surrogate, or 'chain' for the "
+            "oracle's current answer chain",
+            parse=_backend,
+            show=lambda value: value or "chain",
+        ),
+    )  # None: the oracle's current chain
+    policy: Policy = "mixed"  # how the ego drives (mixed: the heuristic, random w.p. --epsilon)
     epsilon: float = 0.3  # probability of a random action under the mixed policy
-    vehicles_density: tuple[float, float] = (0.5, 2.5)
-    initial_spacing: tuple[float, float] = (0.5, 2.0)
-    ego_spacing: tuple[float, float] = (1.0, 3.0)
-    initial_lane: tuple[int, int] = (0, 3)
-    lanes_count: int = 4
+    vehicles_density: tuple[float, float] = field(
+        default=(0.5, 2.5), metadata=_range("traffic density drawn per episode", float, "--density")
+    )
+    initial_spacing: tuple[float, float] = field(
+        default=(0.5, 2.0), metadata=_range("initial spacing drawn per episode", float)
+    )
+    ego_spacing: tuple[float, float] = field(
+        default=(1.0, 3.0), metadata=_range("the ego's spacing drawn per episode", float)
+    )
+    initial_lane: tuple[int, int] = field(
+        default=(0, 3), metadata=_range("the ego's first lane drawn per episode", int)
+    )
+    lanes_count: int = field(default=4, metadata=option("lanes of the highway", flag="--lanes"))
     duration: int = 40  # [s] per episode (one decision per second)
-    chunk_episodes: int = 25
+    chunk_episodes: int = 25  # episodes per chunk: the unit that a rerun resumes from
 
     def __post_init__(self) -> None:
         if self.samples < 1:
