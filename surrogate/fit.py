@@ -26,20 +26,21 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
 from oracle_service import surrogate_model
+from oracle_service.cli import add_arguments, from_args, option
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, Row, coverage_table, recommend
 from surrogate.errors import SurrogateError
 from surrogate.fitting import PRESETS, Fit, Split, fit_one, make_splits
-from surrogate.pipeline import MODELS, Preprocessing
+from surrogate.pipeline import MODELS, Model, Preprocessing, Resampler
 from surrogate.plots import plot_confusion, plot_reliability, plot_tsne
 from surrogate.report import write_report
 
@@ -47,47 +48,97 @@ from surrogate.report import write_report
 DEFAULT_PREPROCESSING = "raw:thesis,scene:scene"
 
 
+FeatureSet = Literal["raw", "scene"]
+
+
 def _density(text: str) -> tuple[float, float]:
     low, high = (float(v) for v in text.replace(",", " ").split())
     return low, high
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+def _shown(text: str) -> dict[str, Any]:
+    """How the default of an option that is unset by default reads in ``--help``."""
+    return {"show": lambda _: text}
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """The options of ``python -m surrogate.fit``."""
+
+    data: Path = field(
+        metadata=option("the labeled Parquet of surrogate.dataset; required", **_shown("none"))
+    )
+    features: Literal[FeatureSet, "both"] = "both"  # the feature sets to fit on
+    model: Literal[Model, "all"] = "all"  # the model to fit, or all of them
+    preprocessing: str | None = field(
+        default=None,
+        metadata=option(
+            "comma list of presets: thesis (all steps: one-hot, drop constant, scale, SMOTE, "
+            "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA); "
+            "FEATURES:PRESET applies one to one feature set only",
+            **_shown(f"the preset that suits each feature set, {DEFAULT_PREPROCESSING}"),
+        ),
+    )
+    resample: Resampler | None = field(
+        default=None, metadata=option("override the presets' resampling", **_shown("theirs"))
+    )
+    pca: str | None = field(
+        default=None,
+        metadata=option(
+            "override the presets' PCA: a variance share or 'none'", **_shown("theirs")
+        ),
+    )
+    out: Path | None = field(
+        default=None,
+        metadata=option("save the served model here (a .skops file)", **_shown("not saved")),
+    )
+    report: Path | None = field(
+        default=None, metadata=option("directory for the report", **_shown("no report"))
+    )
+    serve_features: FeatureSet = "scene"  # the feature set of the model to save
+    serve_model: Model | None = field(
+        default=None,
+        metadata=option("the model to save", **_shown("the best by held-out macro-F1")),
+    )
+    test_size: float = 0.2  # the share of the episodes held out
+    holdout_density: tuple[float, float] | None = field(
+        default=None,
+        metadata=option(
+            "the traffic densities held out (fitted on the others)",
+            parse=_density,
+            metavar="LOW,HIGH",
+            **_shown("the densest fifth of the range in the data"),
+        ),
+    )
+    density_split: bool = True  # also score on the held-out densities
+    svc_max_rows: int = 6000  # the SVC fits on at most this many training rows
+    tsne_rows: int = 2000  # rows in the t-SNE plot; 0: no t-SNE plot
+    seed: int = 0  # of the splits, the resampling and the models
+    n_jobs: int = 1  # parallel jobs (and threads) of the fits
+
+
+def require(parser: argparse.ArgumentParser, namespace: argparse.Namespace, *flags: str) -> None:
+    """Exit with argparse's own usage error when one of ``flags`` was not given."""
+    missing = [f for f in flags if getattr(namespace, f[2:].replace("-", "_")) is None]
+    if missing:
+        parser.error(f"the following arguments are required: {', '.join(missing)}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: the fields of :class:`FitOptions`."""
     p = argparse.ArgumentParser(
         prog="python -m surrogate.fit",
         description="Fit the thesis's models on a labeled dataset, report, save the best.",
     )
-    p.add_argument("--data", type=Path, required=True, help="Parquet from surrogate.dataset")
-    p.add_argument("--features", choices=("raw", "scene", "both"), default="both")
-    p.add_argument("--model", choices=(*MODELS, "all"), default="all")
-    p.add_argument(
-        "--preprocessing",
-        default=None,
-        help="comma list of presets: thesis (all steps: one-hot, drop constant, scale, SMOTE, "
-        "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA); "
-        "FEATURES:PRESET applies one to one feature set only. Default: the preset that suits "
-        f"each feature set, {DEFAULT_PREPROCESSING}",
-    )
-    p.add_argument("--resample", choices=("none", "down", "smote"), default=None,
-                   help="override the presets' resampling")  # fmt: skip
-    p.add_argument(
-        "--pca", default=None, help="override the presets' PCA: a variance share or 'none'"
-    )
-    p.add_argument(
-        "--out", type=Path, default=None, help="save the served model here (a .skops file)"
-    )
-    p.add_argument("--report", type=Path, default=None, help="directory for the report")
-    p.add_argument("--serve-features", choices=("raw", "scene"), default="scene")
-    p.add_argument("--serve-model", choices=MODELS, default=None,
-                   help="the model to save (default: the best by held-out macro-F1)")  # fmt: skip
-    p.add_argument("--test-size", type=float, default=0.2)
-    p.add_argument("--holdout-density", type=_density, default=None, metavar="LOW,HIGH")
-    p.add_argument("--no-density-split", action="store_true")
-    p.add_argument("--svc-max-rows", type=int, default=6000)
-    p.add_argument("--tsne-rows", type=int, default=2000, help="0: no t-SNE plot")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--n-jobs", type=int, default=1)
-    return p.parse_args(argv)
+    add_arguments(p, FitOptions)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> FitOptions:
+    parser = build_parser()
+    namespace = parser.parse_args(argv)
+    require(parser, namespace, "--data")
+    return from_args(FitOptions, namespace)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,7 +162,7 @@ class Data:
     splits: list[Split]
 
 
-def _main(args: argparse.Namespace) -> int:
+def _main(args: FitOptions) -> int:
     try:
         pairs, presets = _presets(args)
         frame = sf.load(args.data)
@@ -124,7 +175,7 @@ def _main(args: argparse.Namespace) -> int:
         frame=frame,
         y=frame["action"].to_numpy(dtype=np.int64),
         matrices={name: sf.matrix(frame, name) for name in feature_sets},
-        splits=splits[:1] if args.no_density_split else splits,
+        splits=splits if args.density_split else splits[:1],
     )
     if args.report:
         args.report.mkdir(parents=True, exist_ok=True)
@@ -153,14 +204,15 @@ def _main(args: argparse.Namespace) -> int:
         if served is None:
             print(f"error: no {args.serve_features} fit to save", file=sys.stderr)
             return 2
-        _save(args, data, served, presets[served.preprocessing], coverage, recommendation)
+        _save(args.out, args, data, served, presets[served.preprocessing], coverage,
+              recommendation)  # fmt: skip
     if args.report:
         print(f"report -> {args.report / 'report.md'}")
     return 0
 
 
 def _presets(
-    args: argparse.Namespace,
+    args: FitOptions,
 ) -> tuple[list[tuple[str | None, str]], dict[str, Preprocessing]]:
     """The (feature set or ``None`` for all, preset) pairs of ``--preprocessing`` and the
     presets with this run's ``--resample``/``--pca`` overrides. ``ValueError`` names a bad one.
@@ -194,7 +246,7 @@ def _presets(
 
 
 def _fit_all(
-    args: argparse.Namespace,
+    args: FitOptions,
     data: Data,
     pairs: list[tuple[str | None, str]],
     presets: dict[str, Preprocessing],
@@ -230,14 +282,15 @@ def _fit_all(
 
 
 def _save(
-    args: argparse.Namespace,
+    out: Path,
+    args: FitOptions,
     data: Data,
     served: Fit,
     preset: Preprocessing,
     coverage: list[Row],
     recommendation: Recommendation,
 ) -> None:
-    """Write the served model with its metadata to ``--out`` and say so."""
+    """Write the served model with its metadata to ``out`` (``--out``) and say so."""
     train = data.splits[0].train
     frame = data.frame
     meta = {
@@ -257,7 +310,7 @@ def _save(
         "recommended_min_confidence": recommendation.threshold,
         "coverage_summary": recommendation.summary,
     }
-    path = surrogate_model.save(args.out, served.pipeline, meta)
+    path = surrogate_model.save(out, served.pipeline, meta)
     threshold = recommendation.threshold
     print(
         f"saved {served.model} on {served.features} features -> {path} "

@@ -21,8 +21,9 @@ the model file maps them back to actions.
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from imblearn.over_sampling import SMOTE
@@ -39,8 +40,10 @@ from xgboost import XGBClassifier
 from oracle_service.features import FEATURE_NAMES, LANE_COLUMN
 from oracle_service.surrogate_model import LaneOneHot
 
-MODELS = ("rf", "xgb", "voting", "mlp", "svc")
-RESAMPLERS = ("none", "down", "smote")
+Model = Literal["rf", "xgb", "voting", "mlp", "svc"]
+Resampler = Literal["none", "down", "smote"]
+MODELS: tuple[str, ...] = typing.get_args(Model)
+RESAMPLERS: tuple[str, ...] = typing.get_args(Resampler)
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from surrogate import dataset
+from surrogate import dataset, fit
 from tests.conftest import ROOT
 
 EXAMPLES = json.loads((Path(__file__).parent / "data" / "cli_examples.json").read_text())
@@ -47,6 +47,11 @@ def test_dataset_command_lines_parse_as_before(example):
     assert _plain(dataclasses.asdict(options)) == expected
 
 
+@pytest.mark.parametrize("example", EXAMPLES["fit"], ids=_ids)
+def test_fit_command_lines_parse_as_before(example):
+    assert _plain(dataclasses.asdict(fit.parse_args(example["argv"]))) == example["options"]
+
+
 def test_every_readme_surrogate_command_is_among_the_examples():
     """The README's surrogate commands are recorded ones (so the tests above cover them)."""
     recorded = {kind: [e["argv"] for e in EXAMPLES[kind]] for kind in ("dataset", "fit", "refit")}
@@ -68,7 +73,7 @@ def _flags(help_text: str) -> set[str]:
     return set(re.findall(r"(--[a-z][a-z-]+)", help_text.split("options:")[1]))
 
 
-@pytest.mark.parametrize("module", [dataset], ids=lambda m: m.__name__)
+@pytest.mark.parametrize("module", [dataset, fit], ids=lambda m: m.__name__)
 def test_every_old_flag_is_kept_with_a_doc_and_its_default(module):
     parser = module.build_parser()
     documented = {
@@ -108,6 +113,21 @@ def test_dataset_help_shows_the_docs(capsys):
 def test_bad_dataset_options_exit_2_with_the_reason(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         dataset.parse_args(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        ([], "the following arguments are required: --data"),
+        (["--data", "d", "--model", "nope"], "invalid choice: 'nope'"),
+        (["--data", "d", "--serve-model", "all"], "invalid choice: 'all'"),
+        (["--data", "d", "--holdout-density", "2"], "invalid _density value: '2'"),
+    ],
+)
+def test_bad_fit_options_exit_2_with_the_reason(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        fit.parse_args(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
 
 
