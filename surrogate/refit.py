@@ -19,19 +19,21 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from oracle_service import surrogate_model
+from oracle_service.cli import add_arguments, from_args, option
 from oracle_service.distill import DistillationLog
 from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError
+from surrogate.fit import FeatureSet
 from trainer.client import OracleClient
 from trainer.errors import OracleRequestFailed
 
@@ -81,41 +83,78 @@ def _canonical(observation: str) -> str:
     return json.dumps(json.loads(observation), sort_keys=True, separators=(",", ":"))
 
 
-def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+def _shown(text: str) -> dict[str, Any]:
+    """How the default of an option that is unset by default reads in ``--help``."""
+    return {"show": lambda _: text}
+
+
+@dataclass(frozen=True, kw_only=True)
+class RefitOptions:
+    """The options of ``python -m surrogate.refit``."""
+
+    data: Path | None = field(
+        default=None, metadata=option("labeled dataset (Parquet)", **_shown("the log alone"))
+    )
+    distill: Path = field(
+        metadata=option(
+            "the oracle's distillation log: <cache dir>/distill/llm-answers.jsonl, or the cache "
+            "dir itself; required",
+            **_shown("none"),
+        )
+    )
+    teacher: str | None = field(
+        default=None,
+        metadata=option("keep only this model's answers", **_shown("every model in the log")),
+    )
+    out: Path = field(metadata=option("the new model file; required", **_shown("none")))
+    model: str = "xgb"  # as surrogate.fit --model
+    features: FeatureSet = "scene"  # the feature set to fit on and serve
+    preprocessing: str | None = field(
+        default=None,
+        metadata=option(
+            "as surrogate.fit --preprocessing", **_shown("the preset that suits --features")
+        ),
+    )
+    report: Path | None = field(
+        default=None, metadata=option("directory for the report", **_shown("no report"))
+    )
+    oracle_url: str | None = field(
+        default=None, metadata=option("swap the model into this oracle", **_shown("no swap"))
+    )
+    admin_key: str | None = field(
+        default=None,
+        metadata=option("the oracle's admin key, for the swap", env="ORACLE_ADMIN_KEY"),
+    )
+    api_key: str | None = field(
+        default=None, metadata=option("the oracle's API key", env="ORACLE_API_KEY")
+    )
+    min_confidence: str | None = field(
+        default=None,
+        metadata=option(
+            "threshold to set with the swap: a number, or 'auto' for the new model's "
+            "recommendation",
+            **_shown("keep the oracle's"),
+        ),
+    )
+    seed: int = 0  # as surrogate.fit --seed
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: the fields of :class:`RefitOptions`."""
     p = argparse.ArgumentParser(
         prog="python -m surrogate.refit",
         description="Retrain the surrogate on the dataset plus the oracle's distillation log "
         "of LLM answers, then hot-swap it into a running oracle.",
     )
-    p.add_argument("--data", type=Path, default=None, help="labeled dataset (Parquet)")
-    p.add_argument(
-        "--distill",
-        type=Path,
-        required=True,
-        help="the oracle's distillation log: <cache dir>/distill/llm-answers.jsonl, or the "
-        "cache dir itself",
-    )
-    p.add_argument("--teacher", default=None, help="keep only this model's answers")
-    p.add_argument("--out", type=Path, required=True, help="the new model file")
-    p.add_argument("--model", default="xgb", help="as surrogate.fit --model (default xgb)")
-    p.add_argument("--features", default="scene", choices=("raw", "scene"))
-    p.add_argument(
-        "--preprocessing",
-        default=None,
-        help="as surrogate.fit --preprocessing (default: the preset that suits --features)",
-    )
-    p.add_argument("--report", type=Path, default=None)
-    p.add_argument("--oracle-url", default=None, help="swap the model into this oracle")
-    p.add_argument("--admin-key", default=os.environ.get("ORACLE_ADMIN_KEY"))
-    p.add_argument("--api-key", default=os.environ.get("ORACLE_API_KEY"))
-    p.add_argument(
-        "--min-confidence",
-        default=None,
-        help="threshold to set with the swap: a number, or 'auto' for the new model's "
-        "recommendation (default: keep the oracle's)",
-    )
-    p.add_argument("--seed", type=int, default=0)
-    return p.parse_args(argv)
+    add_arguments(p, RefitOptions)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> RefitOptions:
+    parser = build_parser()
+    namespace = parser.parse_args(argv)
+    fit.require(parser, namespace, "--distill", "--out")
+    return from_args(RefitOptions, namespace)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     code = fit.main(fit_args)
     if code != 0 or args.oracle_url is None:
         return code
-    return _swap(args)
+    return _swap(args.oracle_url, args)
 
 
 def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path) -> Path:
@@ -161,8 +200,8 @@ def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path)
     return data_path
 
 
-def _swap(args: argparse.Namespace) -> int:
-    """Swap the new model into the oracle at ``--oracle-url``, keeping its chain."""
+def _swap(url: str, args: RefitOptions) -> int:
+    """Swap the new model into the oracle at ``url`` (``--oracle-url``), keeping its chain."""
     threshold: float | None = None
     if args.min_confidence == "auto":
         threshold = surrogate_model.load(args.out).meta.get("recommended_min_confidence")
@@ -172,9 +211,7 @@ def _swap(args: argparse.Namespace) -> int:
     elif args.min_confidence is not None:
         threshold = float(args.min_confidence)
     try:
-        with OracleClient(
-            args.oracle_url, api_key=args.api_key, admin_key=args.admin_key
-        ) as client:
+        with OracleClient(url, api_key=args.api_key, admin_key=args.admin_key) as client:
             current = client.backend()
             state = client.set_backend(
                 current["chain"],
@@ -187,7 +224,7 @@ def _swap(args: argparse.Namespace) -> int:
         print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
         return 1
     print(
-        f"swapped into {args.oracle_url}: {state['links']['surrogate']['detail']}; chain "
+        f"swapped into {url}: {state['links']['surrogate']['detail']}; chain "
         f"{','.join(state['chain'])}, surrogate_min_confidence {state['surrogate_min_confidence']}"
     )
     return 0

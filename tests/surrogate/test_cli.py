@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from surrogate import dataset, fit
+from surrogate import dataset, fit, refit
 from tests.conftest import ROOT
 
 EXAMPLES = json.loads((Path(__file__).parent / "data" / "cli_examples.json").read_text())
@@ -52,6 +52,11 @@ def test_fit_command_lines_parse_as_before(example):
     assert _plain(dataclasses.asdict(fit.parse_args(example["argv"]))) == example["options"]
 
 
+@pytest.mark.parametrize("example", EXAMPLES["refit"], ids=_ids)
+def test_refit_command_lines_parse_as_before(example):
+    assert _plain(dataclasses.asdict(refit.parse_args(example["argv"]))) == example["options"]
+
+
 def test_every_readme_surrogate_command_is_among_the_examples():
     """The README's surrogate commands are recorded ones (so the tests above cover them)."""
     recorded = {kind: [e["argv"] for e in EXAMPLES[kind]] for kind in ("dataset", "fit", "refit")}
@@ -65,15 +70,20 @@ def test_every_readme_surrogate_command_is_among_the_examples():
 
 def test_the_environment_gives_the_key_defaults(monkeypatch):
     monkeypatch.setenv("ORACLE_API_KEY", "k")
+    monkeypatch.setenv("ORACLE_ADMIN_KEY", "a")
     assert dataset.parse_args([])[1].api_key == "k"
     assert dataset.parse_args(["--api-key", "other"])[1].api_key == "other"
+    options = refit.parse_args(["--distill", "c", "--out", "m.skops"])
+    assert (options.api_key, options.admin_key) == ("k", "a")
+    options = refit.parse_args(["--distill", "c", "--out", "m.skops", "--admin-key", "b"])
+    assert options.admin_key == "b"
 
 
 def _flags(help_text: str) -> set[str]:
     return set(re.findall(r"(--[a-z][a-z-]+)", help_text.split("options:")[1]))
 
 
-@pytest.mark.parametrize("module", [dataset, fit], ids=lambda m: m.__name__)
+@pytest.mark.parametrize("module", [dataset, fit, refit], ids=lambda m: m.__name__)
 def test_every_old_flag_is_kept_with_a_doc_and_its_default(module):
     parser = module.build_parser()
     documented = {
@@ -142,3 +152,17 @@ def test_bad_fit_options_exit_2_with_the_reason(argv, message, capsys):
 def test_bad_dataset_settings_make_main_exit_2_with_the_reason(argv, message, capsys):
     assert dataset.main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--out", "m.skops"], "the following arguments are required: --distill"),
+        ([], "the following arguments are required: --distill, --out"),
+        (["--distill", "c", "--out", "m", "--features", "both"], "invalid choice: 'both'"),
+    ],
+)
+def test_bad_refit_options_exit_2_with_the_reason(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        refit.parse_args(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
