@@ -56,7 +56,7 @@ def _density(text: str) -> tuple[float, float]:
     return low, high
 
 
-def _shown(text: str) -> dict[str, Any]:
+def shown(text: str) -> dict[str, Any]:
     """How the default of an option that is unset by default reads in ``--help``."""
     return {"show": lambda _: text}
 
@@ -66,7 +66,7 @@ class FitOptions:
     """The options of ``python -m surrogate.fit``."""
 
     data: Path = field(
-        metadata=option("the labeled Parquet of surrogate.dataset; required", **_shown("none"))
+        metadata=option("the labeled Parquet of surrogate.dataset; required", **shown("none"))
     )
     features: Literal[FeatureSet, "both"] = "both"  # the feature sets to fit on
     model: Literal[Model, "all"] = "all"  # the model to fit, or all of them
@@ -76,29 +76,27 @@ class FitOptions:
             "comma list of presets: thesis (all steps: one-hot, drop constant, scale, SMOTE, "
             "PCA 0.98) and scene (one-hot, drop constant; no scaling, resampling or PCA); "
             "FEATURES:PRESET applies one to one feature set only",
-            **_shown(f"the preset that suits each feature set, {DEFAULT_PREPROCESSING}"),
+            **shown(f"the preset that suits each feature set, {DEFAULT_PREPROCESSING}"),
         ),
     )
     resample: Resampler | None = field(
-        default=None, metadata=option("override the presets' resampling", **_shown("theirs"))
+        default=None, metadata=option("override the presets' resampling", **shown("theirs"))
     )
     pca: str | None = field(
         default=None,
-        metadata=option(
-            "override the presets' PCA: a variance share or 'none'", **_shown("theirs")
-        ),
+        metadata=option("override the presets' PCA: a variance share or 'none'", **shown("theirs")),
     )
     out: Path | None = field(
         default=None,
-        metadata=option("save the served model here (a .skops file)", **_shown("not saved")),
+        metadata=option("save the served model here (a .skops file)", **shown("not saved")),
     )
     report: Path | None = field(
-        default=None, metadata=option("directory for the report", **_shown("no report"))
+        default=None, metadata=option("directory for the report", **shown("no report"))
     )
     serve_features: FeatureSet = "scene"  # the feature set of the model to save
     serve_model: Model | None = field(
         default=None,
-        metadata=option("the model to save", **_shown("the best by held-out macro-F1")),
+        metadata=option("the model to save", **shown("the best by held-out macro-F1")),
     )
     test_size: float = 0.2  # the share of the episodes held out
     holdout_density: tuple[float, float] | None = field(
@@ -107,7 +105,7 @@ class FitOptions:
             "the traffic densities held out (fitted on the others)",
             parse=_density,
             metavar="LOW,HIGH",
-            **_shown("the densest fifth of the range in the data"),
+            **shown("the densest fifth of the range in the data"),
         ),
     )
     density_split: bool = True  # also score on the held-out densities

@@ -33,7 +33,7 @@ from oracle_service.schemas import Action
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError
-from surrogate.fit import FeatureSet
+from surrogate.fit import FeatureSet, require, shown
 from trainer.client import OracleClient
 from trainer.errors import OracleRequestFailed
 
@@ -83,43 +83,38 @@ def _canonical(observation: str) -> str:
     return json.dumps(json.loads(observation), sort_keys=True, separators=(",", ":"))
 
 
-def _shown(text: str) -> dict[str, Any]:
-    """How the default of an option that is unset by default reads in ``--help``."""
-    return {"show": lambda _: text}
-
-
 @dataclass(frozen=True, kw_only=True)
 class RefitOptions:
     """The options of ``python -m surrogate.refit``."""
 
     data: Path | None = field(
-        default=None, metadata=option("labeled dataset (Parquet)", **_shown("the log alone"))
+        default=None, metadata=option("labeled dataset (Parquet)", **shown("the log alone"))
     )
     distill: Path = field(
         metadata=option(
             "the oracle's distillation log: <cache dir>/distill/llm-answers.jsonl, or the cache "
             "dir itself; required",
-            **_shown("none"),
+            **shown("none"),
         )
     )
     teacher: str | None = field(
         default=None,
-        metadata=option("keep only this model's answers", **_shown("every model in the log")),
+        metadata=option("keep only this model's answers", **shown("every model in the log")),
     )
-    out: Path = field(metadata=option("the new model file; required", **_shown("none")))
+    out: Path = field(metadata=option("the new model file; required", **shown("none")))
     model: str = "xgb"  # as surrogate.fit --model
     features: FeatureSet = "scene"  # the feature set to fit on and serve
     preprocessing: str | None = field(
         default=None,
         metadata=option(
-            "as surrogate.fit --preprocessing", **_shown("the preset that suits --features")
+            "as surrogate.fit --preprocessing", **shown("the preset that suits --features")
         ),
     )
     report: Path | None = field(
-        default=None, metadata=option("directory for the report", **_shown("no report"))
+        default=None, metadata=option("directory for the report", **shown("no report"))
     )
     oracle_url: str | None = field(
-        default=None, metadata=option("swap the model into this oracle", **_shown("no swap"))
+        default=None, metadata=option("swap the model into this oracle", **shown("no swap"))
     )
     admin_key: str | None = field(
         default=None,
@@ -133,7 +128,7 @@ class RefitOptions:
         metadata=option(
             "threshold to set with the swap: a number, or 'auto' for the new model's "
             "recommendation",
-            **_shown("keep the oracle's"),
+            **shown("keep the oracle's"),
         ),
     )
     seed: int = 0  # as surrogate.fit --seed
@@ -153,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
 def parse_args(argv: list[str] | None = None) -> RefitOptions:
     parser = build_parser()
     namespace = parser.parse_args(argv)
-    fit.require(parser, namespace, "--distill", "--out")
+    require(parser, namespace, "--distill", "--out")
     return from_args(RefitOptions, namespace)
 
 
