@@ -11,9 +11,11 @@ Items already done are never asked again; an item whose LLM answer arrived just 
 crash is answered from the cache on resume (the chain writes every LLM answer to the cache
 before it returns), so nothing is paid twice and no result is lost or written twice.
 
-With ``"mode": "batch"`` and the ``claude`` backend, the pending items that the cache cannot
-answer are sent as one Anthropic Message Batch (half price, answered within a day); the batch id
-is stored with the job, so a restart polls the same batch instead of sending a new one.
+With ``"mode": "batch"`` the job's backend must be a link that offers a batch API
+(:class:`~oracle_service.backends.batch.BatchLabeler`: ``claude``, the Message Batches API);
+the runner hands it the pending items and the job's store as the sink of the batch's progress.
+The batch id is stored with the job, so a restart polls the same batch instead of sending a new
+one.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from oracle_service.backends.base import Answer
+from oracle_service.backends.batch import BatchLabeler, BatchSink
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.schemas import Observation
 
@@ -220,9 +224,21 @@ class JobRunner:
             self.start(job_id)
         return jobs
 
+    def _batch_labeler(self, backend: str | None) -> BatchLabeler:
+        link = self.chain.links.get(backend or "")
+        if not isinstance(link, BatchLabeler):
+            able = [
+                name for name, other in self.chain.links.items() if isinstance(other, BatchLabeler)
+            ]
+            raise ConfigError(
+                f"mode 'batch' needs a backend that offers a batch API ({', '.join(able) or 'none'}"
+                f" in this service), not {backend!r}"
+            )
+        return link
+
     def submit(self, observations: list[Observation], backend: str | None, mode: str) -> str:
-        if mode == "batch" and backend != "claude":
-            raise ConfigError("mode 'batch' needs backend 'claude' (the Message Batches API)")
+        if mode == "batch":
+            self._batch_labeler(backend)
         job_id = self.store.create(observations, backend, mode)
         self.start(job_id)
         return job_id
@@ -237,13 +253,10 @@ class JobRunner:
         if job is None:
             return
         try:
-            config = self._config_for(job["backend"])
             if job["mode"] == "batch":
-                from oracle_service.batches import run_batch_job
-
-                await run_batch_job(self, job_id, job, config)
+                await self._run_batch(job_id, job)
             else:
-                await self._run_online(job_id, config)
+                await self._run_online(job_id, self._config_for(job["backend"]))
         except asyncio.CancelledError:
             raise  # shutting down: the job stays "running" and resumes at the next start
         except Exception as exc:
@@ -263,6 +276,18 @@ class JobRunner:
             return current
         # The cache serves the backend's own earlier answers; nothing else stands in for it.
         return ChainConfig(("cache", backend), current.surrogate_min_confidence)
+
+    async def _run_batch(self, job_id: str, job: dict[str, Any]) -> None:
+        labeler = self._batch_labeler(job["backend"])
+        items = [
+            (idx, Observation.model_validate_json(raw)) for idx, raw in self.store.pending(job_id)
+        ]
+        await labeler.label_batch(
+            items,
+            _JobBatch(self.store, job_id, job["batch_id"]),
+            cache=self.chain.cache,
+            poll_interval=self.batch_poll_interval,
+        )
 
     async def _run_online(self, job_id: str, config: Any) -> None:
         limit = asyncio.Semaphore(self.concurrency)
@@ -287,6 +312,27 @@ class JobRunner:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         self.store.close()
+
+
+class _JobBatch(BatchSink):
+    """A job's store as the sink of its batch."""
+
+    def __init__(self, store: JobStore, job_id: str, batch_id: str | None) -> None:
+        self.store, self.job_id, self.batch_id = store, job_id, batch_id
+
+    async def sent(self, batch_id: str) -> None:
+        self.store.set_batch(self.job_id, batch_id)
+        self.batch_id = batch_id
+
+    async def done(self, items: list[tuple[int, Answer]]) -> None:
+        for idx, answer in items:
+            self.store.mark_done(
+                self.job_id, idx, int(answer.action), answer.action.name, answer.source
+            )
+
+    async def failed(self, items: list[tuple[int, str]]) -> None:
+        for idx, reason in items:
+            self.store.mark_failed(self.job_id, idx, reason)
 
 
 def dump_results(store: JobStore, job_id: str) -> Iterator[bytes]:

@@ -10,18 +10,50 @@ Repeatability comes from the answer cache instead: one prompt, one answer, asked
 ``ANTHROPIC_BASE_URL`` and ``ANTHROPIC_API_KEY`` are honoured as the SDK does. The SDK's own
 retries are off (``max_retries=0``): :mod:`oracle_service.backends.llm` retries, so that every
 request that reaches the provider passes through the budget ledger.
+
+The link also labels through Anthropic's Message Batches API (:meth:`ClaudeLink.label_batch`,
+half price, answered within a day): one batch per ``/label`` job in ``"mode": "batch"``, each
+distinct prompt once (``custom_id`` = the prompt id's hex), the protocol of
+:mod:`oracle_service.backends.batch`.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import asyncio
+import dataclasses
+import logging
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
+from oracle_service.backends.base import Answer, Query
+from oracle_service.backends.batch import BatchLabeler, BatchSink
 from oracle_service.backends.llm import Completion, LLMLink, retry_after_seconds
-from oracle_service.budget import Usage
-from oracle_service.errors import LLMError, LLMRateLimited, LLMRejected, LLMTimeout
+from oracle_service.budget import Reservation, Usage
+from oracle_service.errors import (
+    ConfigError,
+    LLMError,
+    LLMRateLimited,
+    LLMRejected,
+    LLMTimeout,
+    UnparsableAnswer,
+)
+from oracle_service.parsing import extract_rationale, parse_action
+from oracle_service.prompts import build_prompt, prompt_id
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
+
+if TYPE_CHECKING:
+    from oracle_service.backends.cache import AnswerCache
+
+log = logging.getLogger(__name__)
+
+BATCH_DISCOUNT = 0.5  # the Message Batches API's price, relative to the Messages API
+
+#: distinct prompt (custom_id) -> the caller's items that asked it, and the query sent
+_Waiting = dict[str, tuple[list[int], Query]]
 
 
-class ClaudeLink(LLMLink):
+class ClaudeLink(LLMLink, BatchLabeler):
     name = "claude"
 
     @property
@@ -67,6 +99,139 @@ class ClaudeLink(LLMLink):
         except anthropic.APIConnectionError as exc:
             raise LLMError(f"connection failed: {exc}") from exc
         return completion_of(message)
+
+    # -- BatchLabeler ---------------------------------------------------------------------------
+    async def label_batch(
+        self,
+        items: Sequence[tuple[int, Observation]],
+        sink: BatchSink,
+        *,
+        cache: AnswerCache | None,
+        poll_interval: float,
+    ) -> None:
+        why = self.why_unavailable
+        if why is not None:
+            raise ConfigError(f"the claude link cannot answer: {why}")
+        waiting = await self._uncached(items, sink, cache)
+        if not waiting:
+            return
+        batch_id, reservation = sink.batch_id, None
+        if batch_id is None:
+            sent = await self._send(waiting, sink)
+            if sent is None:
+                return
+            batch_id, reservation = sent
+        try:
+            while True:
+                batch = await self.client().messages.batches.retrieve(batch_id)
+                if batch.processing_status == "ended":
+                    break
+                await asyncio.sleep(poll_interval)
+        except asyncio.CancelledError:
+            # Shutting down with the batch still running: the job resumes at the next start and
+            # charges the real cost then, so this process's reservation must not linger.
+            if reservation is not None and self.ledger is not None:
+                self.ledger.release(reservation)
+            raise
+        usage, answered = await self._collect(batch_id, waiting, sink, cache)
+        if self.ledger is not None:
+            cost = self.price.cost(usage, BATCH_DISCOUNT)
+            if reservation is not None:
+                self.ledger.settle(reservation, cost, usage, calls=answered)
+            else:  # the reservation went with the process that sent the batch
+                self.ledger.charge(cost, usage, calls=answered)
+
+    async def _uncached(
+        self, items: Sequence[tuple[int, Observation]], sink: BatchSink, cache: AnswerCache | None
+    ) -> _Waiting:
+        """Report the items the cache answers; the others, grouped by distinct prompt."""
+        waiting: _Waiting = {}
+        hits: list[tuple[int, Answer]] = []
+        for key, observation in items:
+            scene = analyse(observation)
+            prompt = build_prompt(scene, observation.prompt)
+            pid = prompt_id(self.model, prompt)
+            cached = cache.get(pid) if cache is not None else None
+            if cached is not None:
+                hits.append((key, dataclasses.replace(cached, source="cache")))
+                continue
+            custom_id = pid.removeprefix("sha256:")
+            if custom_id not in waiting:
+                waiting[custom_id] = ([], Query(observation, scene, prompt, self.model, pid))
+            waiting[custom_id][0].append(key)
+        if hits:
+            await sink.done(hits)
+        return waiting
+
+    async def _send(
+        self, waiting: _Waiting, sink: BatchSink
+    ) -> tuple[str, Reservation | None] | None:
+        """Reserve the batch's worst case and send it; None when the budget cannot cover it."""
+        requests = []
+        worst = 0.0
+        for custom_id, (_, query) in waiting.items():
+            prompt = query.prompt
+            messages = [{"role": "user", "content": prompt.user}]
+            params = self.request_params(prompt.system, messages)
+            requests.append({"custom_id": custom_id, "params": params})
+            size = len(prompt.system.encode()) + len(prompt.user.encode())
+            worst += self.price.worst_case(size, self.options.max_tokens, BATCH_DISCOUNT)
+        reservation = None
+        if self.ledger is not None:
+            reservation = self.ledger.reserve(worst, calls=len(requests))
+            if reservation is None:
+                reason = "the LLM budget cannot cover the batch"
+                await sink.failed([(key, reason) for keys, _ in waiting.values() for key in keys])
+                return None
+        try:
+            batch = await self.client().messages.batches.create(requests=requests)
+        except BaseException:
+            if reservation is not None and self.ledger is not None:
+                self.ledger.release(reservation)
+            raise
+        try:
+            await sink.sent(batch.id)
+        except BaseException:  # the batch runs (and bills) whether or not we remember it
+            if reservation is not None and self.ledger is not None:
+                self.ledger.settle(reservation, 0.0, uncertain=True)
+            raise
+        log.info("message batch %s with %d prompts", batch.id, len(requests))
+        return batch.id, reservation
+
+    async def _collect(
+        self, batch_id: str, waiting: _Waiting, sink: BatchSink, cache: AnswerCache | None
+    ) -> tuple[Usage, int]:
+        """Read an ended batch's results into the sink, the cache and the distillation log;
+        the usage they report and how many prompts were answered."""
+        usage = Usage()
+        answered = 0
+        async for item in await self.client().messages.batches.results(batch_id):
+            entry = waiting.pop(item.custom_id, None)
+            if entry is None:
+                continue  # an item done before a restart
+            keys, query = entry
+            result = item.result
+            if result.type != "succeeded":
+                await sink.failed([(key, f"batch result {result.type}") for key in keys])
+                continue
+            completion = completion_of(result.message)
+            usage = usage + completion.usage
+            answered += 1
+            try:
+                action = parse_action(completion.text)
+            except UnparsableAnswer as exc:
+                await sink.failed([(key, str(exc)) for key in keys])
+                continue
+            rationale = extract_rationale(completion.text)
+            answer = Answer(action=action, rationale=rationale, source="claude", model=self.model)
+            if cache is not None:
+                cache.set(query.prompt_id, answer)
+            self._log(query, answer, completion)
+            await sink.done([(key, answer) for key in keys])
+        missing = [key for keys, _ in waiting.values() for key in keys]
+        if missing:  # asked but absent from the results
+            await sink.failed([(key, "no result in the message batch") for key in missing])
+        return usage, answered
 
 
 def completion_of(message: Any) -> Completion:
