@@ -1,15 +1,26 @@
-"""``/label`` jobs: persisted, resumable dataset labeling.
+"""``/label`` jobs: persisted, resumable dataset labeling, run beside the hot routes.
 
-A job is a list of observations to label with one backend (or the current chain). It lives in
-``<cache dir>/jobs.sqlite3``: one row per job, one per item, each item ``pending``, ``done``
-(with its action, label and source) or ``failed``. ``POST /label`` writes the job and returns;
-a background task answers the pending items, at most ``ORACLE_LABEL_CONCURRENCY`` at a time,
-and marks each one done as soon as it is answered, in its own transaction.
+A job is a list of observations to label with one backend (or the current chain), kept in a
+:class:`~oracle_service.job_store.JobStore`. ``POST /label`` writes the job (off the event
+loop) and returns; a background task answers the pending items, at most
+``ORACLE_LABEL_CONCURRENCY`` at a time.
+
+A job never stalls the hot routes. Its items are read from the store in pages and their
+results written in transactions of up to :data:`FLUSH_ITEMS` items (or every
+:data:`FLUSH_SECONDS`), both in a thread; and the answering itself, which runs in the event loop
+(the chain is async), gives the loop back whenever the label work of one loop turn has taken
+:data:`TURN_BUDGET` (a :class:`Pacer` shared by all jobs), so a request waits at most about
+that long for label work. After a start, running jobs resume :data:`RESUME_DELAY` later, once
+the server is serving.
 
 After a crash (SIGKILL included) the service resumes every job that was running when it starts.
-Items already done are never asked again; an item whose LLM answer arrived just before the
-crash is answered from the cache on resume (the chain writes every LLM answer to the cache
-before it returns), so nothing is paid twice and no result is lost or written twice.
+Items already written are never asked again; an item answered but not yet written is answered
+again on resume, from the cache when an LLM answered it (the chain writes every LLM answer to
+the cache before it returns), so nothing is paid twice and no result is lost or written twice.
+
+A full disk ends a running job ``failed`` with the reason (kept in memory when the store cannot
+write even that); ``POST /label/{job_id}/resume`` (:meth:`JobRunner.resume_job`) sets it going
+again once there is space, with its done items kept.
 
 With ``"mode": "batch"`` the job's backend must be a link that offers a batch API
 (:class:`~oracle_service.backends.batch.BatchLabeler`: ``claude``, the Message Batches API);
@@ -21,184 +32,90 @@ one.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import logging
-import sqlite3
-import threading
 import time
-import uuid
 from collections.abc import Iterator
-from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from oracle_service.backends.base import Answer
 from oracle_service.backends.batch import BatchLabeler, BatchSink
-from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
+from oracle_service.job_store import Done, Failed, JobStatus, JobStore
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
-    from oracle_service.chain import AnswerChain
+    from oracle_service.chain import AnswerChain, ChainConfig
+
+__all__ = ["JobRunner", "JobStatus", "JobStore", "Pacer", "dump_results"]
 
 log = logging.getLogger(__name__)
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY, state TEXT NOT NULL, total INTEGER NOT NULL, backend TEXT,
-    mode TEXT NOT NULL, created REAL NOT NULL, finished REAL, error TEXT, batch_id TEXT
-);
-CREATE TABLE IF NOT EXISTS items (
-    job_id TEXT NOT NULL, idx INTEGER NOT NULL, observation TEXT NOT NULL,
-    state TEXT NOT NULL DEFAULT 'pending', action INTEGER, label TEXT, source TEXT, detail TEXT,
-    PRIMARY KEY (job_id, idx)
-);
-"""
+TURN_BUDGET = 0.001  # [s] of label work per event-loop turn, for all jobs together
+PAGE = 256  # items read from the store at once
+FLUSH_ITEMS = 256  # results written in one transaction...
+FLUSH_SECONDS = 0.25  # [s] ...or at least this often
+RESUME_DELAY = 1.0  # [s] after the start before running jobs resume
 
 
-@dataclass(frozen=True, slots=True)
-class JobStatus:
-    job_id: str
-    state: str  # running | done | failed
-    total: int
-    done: int
-    failed: int
-    backend: str | None
-    mode: str
-    created: float
-    finished: float | None
-    error: str | None
+class Pacer:
+    """Bounds the work that label jobs do in one event-loop turn.
+
+    Each job worker calls :meth:`tick` before each item: once the current turn's label work has
+    taken ``budget``, every worker gives the loop back (``sleep(0)``), and the budget starts
+    again at the next turn, after the requests waiting for the loop have had it.
+    """
+
+    def __init__(self, budget: float = TURN_BUDGET) -> None:
+        self.budget = budget  # [s]
+        self._turn_start = time.perf_counter()
+        self._reset_due = False
+        self.yields = 0
+
+    async def tick(self) -> None:
+        if time.perf_counter() - self._turn_start < self.budget:
+            return
+        if not self._reset_due:  # runs first at the next turn, before the workers resume
+            self._reset_due = True
+            asyncio.get_running_loop().call_soon(self._new_turn)
+        self.yields += 1
+        await asyncio.sleep(0)
+
+    def _new_turn(self) -> None:
+        self._turn_start = time.perf_counter()
+        self._reset_due = False
 
 
-class JobStore:
-    FILENAME = "jobs.sqlite3"
+class _Results:
+    """A job's results not yet written, written in batches from a thread."""
 
-    def __init__(self, directory: Path) -> None:
-        directory = Path(directory)
-        directory.mkdir(parents=True, exist_ok=True)
-        self.path = directory / self.FILENAME
-        self._lock = threading.Lock()
-        self._db = sqlite3.connect(
-            self.path, timeout=30.0, isolation_level=None, check_same_thread=False
-        )
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        self._db.executescript(_SCHEMA)
+    def __init__(self, store: JobStore, job_id: str) -> None:
+        self.store, self.job_id = store, job_id
+        self.done: list[Done] = []
+        self.failed: list[Failed] = []
+        self._last = time.monotonic()
 
-    def _write(self, sql: str, params: tuple[Any, ...] = ()) -> None:
-        with self._lock:
-            self._db.execute(sql, params)
+    def due(self) -> bool:
+        count = len(self.done) + len(self.failed)
+        return count >= FLUSH_ITEMS or (count > 0 and time.monotonic() - self._last > FLUSH_SECONDS)
 
-    def create(self, observations: list[Observation], backend: str | None, mode: str) -> str:
-        job_id = uuid.uuid4().hex
-        rows = [(job_id, i, o.model_dump_json()) for i, o in enumerate(observations)]
-        with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                self._db.execute(
-                    "INSERT INTO jobs (id, state, total, backend, mode, created) "
-                    "VALUES (?, 'running', ?, ?, ?, ?)",
-                    (job_id, len(rows), backend, mode, time.time()),
-                )
-                self._db.executemany(
-                    "INSERT INTO items (job_id, idx, observation) VALUES (?, ?, ?)", rows
-                )
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
-        return job_id
+    def _take(self) -> tuple[list[Done], list[Failed]]:
+        taken = self.done, self.failed
+        self.done, self.failed = [], []
+        self._last = time.monotonic()
+        return taken
 
-    def running(self) -> list[str]:
-        with self._lock:
-            rows = self._db.execute("SELECT id FROM jobs WHERE state = 'running'").fetchall()
-        return [r[0] for r in rows]
+    async def flush(self) -> None:
+        done, failed = self._take()
+        if done or failed:
+            await asyncio.to_thread(self.store.record, self.job_id, done, failed)
 
-    def job(self, job_id: str) -> dict[str, Any] | None:
-        with self._lock:
-            row = self._db.execute(
-                "SELECT id, state, total, backend, mode, created, finished, error, batch_id "
-                "FROM jobs WHERE id = ?",
-                (job_id,),
-            ).fetchone()
-        if row is None:
-            return None
-        keys = ("id", "state", "total", "backend", "mode", "created", "finished", "error")
-        return {**dict(zip(keys, row[:8], strict=True)), "batch_id": row[8]}
-
-    def status(self, job_id: str) -> JobStatus | None:
-        job = self.job(job_id)
-        if job is None:
-            return None
-        with self._lock:
-            counts = dict(
-                self._db.execute(
-                    "SELECT state, COUNT(*) FROM items WHERE job_id = ? GROUP BY state", (job_id,)
-                ).fetchall()
-            )
-        return JobStatus(
-            job_id=job_id,
-            state=job["state"],
-            total=job["total"],
-            done=counts.get("done", 0),
-            failed=counts.get("failed", 0),
-            backend=job["backend"],
-            mode=job["mode"],
-            created=job["created"],
-            finished=job["finished"],
-            error=job["error"],
-        )
-
-    def pending(self, job_id: str) -> list[tuple[int, str]]:
-        with self._lock:
-            return self._db.execute(
-                "SELECT idx, observation FROM items WHERE job_id = ? AND state = 'pending' "
-                "ORDER BY idx",
-                (job_id,),
-            ).fetchall()
-
-    def mark_done(self, job_id: str, idx: int, action: int, label: str, source: str) -> None:
-        # "AND state = 'pending'": an item is written once, whatever happens around it.
-        self._write(
-            "UPDATE items SET state = 'done', action = ?, label = ?, source = ? "
-            "WHERE job_id = ? AND idx = ? AND state = 'pending'",
-            (action, label, source, job_id, idx),
-        )
-
-    def mark_failed(self, job_id: str, idx: int, detail: str) -> None:
-        self._write(
-            "UPDATE items SET state = 'failed', detail = ? "
-            "WHERE job_id = ? AND idx = ? AND state = 'pending'",
-            (detail[:500], job_id, idx),
-        )
-
-    def set_batch(self, job_id: str, batch_id: str) -> None:
-        self._write("UPDATE jobs SET batch_id = ? WHERE id = ?", (batch_id, job_id))
-
-    def finish(self, job_id: str, state: str, error: str | None = None) -> None:
-        self._write(
-            "UPDATE jobs SET state = ?, finished = ?, error = ? WHERE id = ?",
-            (state, time.time(), error, job_id),
-        )
-
-    def results(self, job_id: str) -> Iterator[dict[str, Any]]:
-        """Labeled items in index order, read in pages (a job may be large)."""
-        last = -1
-        while True:
-            with self._lock:
-                rows = self._db.execute(
-                    "SELECT idx, action, label, source FROM items "
-                    "WHERE job_id = ? AND state = 'done' AND idx > ? ORDER BY idx LIMIT 1000",
-                    (job_id, last),
-                ).fetchall()
-            if not rows:
-                return
-            for idx, action, label, source in rows:
-                yield {"index": idx, "action": action, "label": label, "source": source}
-            last = rows[-1][0]
-
-    def close(self) -> None:
-        with self._lock:
-            self._db.close()
+    def flush_now(self) -> None:
+        """Write what is left from the loop itself (shutting down: no thread to wait for)."""
+        done, failed = self._take()
+        if done or failed:
+            self.store.record(self.job_id, done, failed)
 
 
 class JobRunner:
@@ -210,18 +127,24 @@ class JobRunner:
         chain: AnswerChain,
         concurrency: int,
         batch_poll_interval: float = 30.0,  # [s] between polls of a Message Batch
+        pacer: Pacer | None = None,
     ) -> None:
         self.store = store
         self.chain = chain
         self.concurrency = concurrency
         self.batch_poll_interval = batch_poll_interval
+        self.pacer = pacer or Pacer()
         self._tasks: dict[str, asyncio.Task[None]] = {}
+        #: jobs that ended while the store could not record it (a full disk): state, error
+        self._unrecorded: dict[str, tuple[str, str | None]] = {}
 
-    def resume(self) -> list[str]:
+    def resume(self, delay: float = RESUME_DELAY) -> list[str]:
+        """Resume every running job ``delay`` seconds from now (the server opens its port
+        first); returns their ids."""
         jobs = self.store.running()
         for job_id in jobs:
-            log.info("resuming label job %s", job_id)
-            self.start(job_id)
+            log.info("resuming label job %s in %.1fs", job_id, delay)
+            self.start(job_id, delay)
         return jobs
 
     def _batch_labeler(self, backend: str | None) -> BatchLabeler:
@@ -236,20 +159,49 @@ class JobRunner:
             )
         return link
 
-    def submit(self, observations: list[Observation], backend: str | None, mode: str) -> str:
+    async def submit(self, observations: list[Observation], backend: str | None, mode: str) -> str:
+        """Store a job (raises StorageFull when the disk is full) and start it."""
         if mode == "batch":
             self._batch_labeler(backend)
-        job_id = self.store.create(observations, backend, mode)
+        job_id = await asyncio.to_thread(self.store.create, observations, backend, mode)
         self.start(job_id)
         return job_id
 
-    def start(self, job_id: str) -> None:
-        task = asyncio.get_running_loop().create_task(self._run(job_id), name=f"label-{job_id}")
+    def status(self, job_id: str) -> JobStatus | None:
+        status = self.store.status(job_id)
+        unrecorded = self._unrecorded.get(job_id)
+        if status is None or unrecorded is None:
+            return status
+        state, error = unrecorded
+        return dataclasses.replace(status, state=state, error=error)
+
+    async def resume_job(self, job_id: str) -> JobStatus | None:
+        """Set a failed job going again (its done items stay done). None if there is no such
+        job; raises ConfigError if it is not failed, StorageFull if the disk is still full."""
+        status = self.status(job_id)
+        if status is None:
+            return None
+        if status.state != "failed" or job_id in self._tasks:
+            raise ConfigError(f"label job {job_id} is {status.state}; only a failed job resumes")
+        if job_id in self._unrecorded:  # the store never heard it ended: it is still running
+            self._unrecorded.pop(job_id)
+        elif not await asyncio.to_thread(self.store.reopen, job_id):
+            raise ConfigError(f"label job {job_id} is no longer failed")
+        log.info("label job %s resumed on request", job_id)
+        self.start(job_id)
+        return self.status(job_id)
+
+    def start(self, job_id: str, delay: float = 0.0) -> None:
+        task = asyncio.get_running_loop().create_task(
+            self._run(job_id, delay), name=f"label-{job_id}"
+        )
         self._tasks[job_id] = task
         task.add_done_callback(lambda _: self._tasks.pop(job_id, None))
 
-    async def _run(self, job_id: str) -> None:
-        job = self.store.job(job_id)
+    async def _run(self, job_id: str, delay: float) -> None:
+        if delay > 0:
+            await asyncio.sleep(delay)
+        job = await asyncio.to_thread(self.store.job, job_id)
         if job is None:
             return
         try:
@@ -259,16 +211,29 @@ class JobRunner:
                 await self._run_online(job_id, self._config_for(job["backend"]))
         except asyncio.CancelledError:
             raise  # shutting down: the job stays "running" and resumes at the next start
+        except StorageFull as exc:
+            log.error("label job %s failed: %s", job_id, exc)
+            await self._end(job_id, "failed", f"StorageFull: {exc}")
+            return
         except Exception as exc:
             log.exception("label job %s failed", job_id)
-            self.store.finish(job_id, "failed", f"{type(exc).__name__}: {exc}")
+            await self._end(job_id, "failed", f"{type(exc).__name__}: {exc}")
             return
-        self.store.finish(job_id, "done")
-        status = self.store.status(job_id)
+        await self._end(job_id, "done")
+        status = await asyncio.to_thread(self.store.status, job_id)
         if status is not None:
             log.info("label job %s done: %d labeled, %d failed", job_id, status.done, status.failed)
 
-    def _config_for(self, backend: str | None) -> Any:
+    async def _end(self, job_id: str, state: str, error: str | None = None) -> None:
+        try:
+            await asyncio.to_thread(self.store.finish, job_id, state, error)
+        except StorageFull as exc:  # GET /label says so; the store resumes it at the next start
+            log.error(
+                "label job %s ended %s but the store cannot record it: %s", job_id, state, exc
+            )
+            self._unrecorded[job_id] = (state, error)
+
+    def _config_for(self, backend: str | None) -> ChainConfig:
         from oracle_service.chain import ChainConfig
 
         current = self.chain.config
@@ -279,32 +244,57 @@ class JobRunner:
 
     async def _run_batch(self, job_id: str, job: dict[str, Any]) -> None:
         labeler = self._batch_labeler(job["backend"])
-        items = [
-            (idx, Observation.model_validate_json(raw)) for idx, raw in self.store.pending(job_id)
-        ]
+        pending = await asyncio.to_thread(self.store.pending, job_id)
         await labeler.label_batch(
-            items,
+            [(idx, Observation.model_validate_json(raw)) for idx, raw in pending],
             _JobBatch(self.store, job_id, job["batch_id"]),
             cache=self.chain.cache,
             poll_interval=self.batch_poll_interval,
         )
 
-    async def _run_online(self, job_id: str, config: Any) -> None:
-        limit = asyncio.Semaphore(self.concurrency)
+    async def _run_online(self, job_id: str, config: ChainConfig) -> None:
+        queue: asyncio.Queue[tuple[int, str] | None] = asyncio.Queue(maxsize=PAGE)
+        results = _Results(self.store, job_id)
 
-        async def one(idx: int, raw: str) -> None:
-            async with limit:
-                await self.label_one(job_id, idx, Observation.model_validate_json(raw), config)
+        async def feed() -> None:
+            last = -1
+            while page := await asyncio.to_thread(self.store.pending, job_id, last, PAGE):
+                for item in page:
+                    await queue.put(item)
+                last = page[-1][0]
+            for _ in range(self.concurrency):
+                await queue.put(None)
 
-        await asyncio.gather(*(one(idx, raw) for idx, raw in self.store.pending(job_id)))
+        async def work() -> None:
+            while True:
+                await self.pacer.tick()
+                item = await queue.get()
+                if item is None:
+                    return
+                idx, raw = item
+                try:
+                    rec = await self.chain.recommend(Observation.model_validate_json(raw), config)
+                except BackendUnavailable as exc:
+                    results.failed.append((idx, str(exc)))
+                else:
+                    results.done.append((idx, rec.action, rec.label, rec.source))
+                if results.due():
+                    await results.flush()
 
-    async def label_one(self, job_id: str, idx: int, observation: Observation, config: Any) -> None:
         try:
-            rec = await self.chain.recommend(observation, config)
-        except BackendUnavailable as exc:
-            self.store.mark_failed(job_id, idx, str(exc))
-            return
-        self.store.mark_done(job_id, idx, rec.action, rec.label, rec.source)
+            async with asyncio.TaskGroup() as group:
+                group.create_task(feed())
+                for _ in range(self.concurrency):
+                    group.create_task(work())
+        except asyncio.CancelledError:
+            try:
+                results.flush_now()  # keep what was answered
+            except StorageFull as exc:  # those items are asked again at the next start
+                log.error("label job %s: results lost at shutdown: %s", job_id, exc)
+            raise
+        except BaseExceptionGroup as group_error:  # the first fault is the job's
+            raise group_error.exceptions[0] from None
+        await results.flush()
 
     async def aclose(self) -> None:
         tasks = list(self._tasks.values())
@@ -321,18 +311,15 @@ class _JobBatch(BatchSink):
         self.store, self.job_id, self.batch_id = store, job_id, batch_id
 
     async def sent(self, batch_id: str) -> None:
-        self.store.set_batch(self.job_id, batch_id)
+        await asyncio.to_thread(self.store.set_batch, self.job_id, batch_id)
         self.batch_id = batch_id
 
     async def done(self, items: list[tuple[int, Answer]]) -> None:
-        for idx, answer in items:
-            self.store.mark_done(
-                self.job_id, idx, int(answer.action), answer.action.name, answer.source
-            )
+        rows = [(idx, int(a.action), a.action.name, a.source) for idx, a in items]
+        await asyncio.to_thread(self.store.record, self.job_id, rows)
 
     async def failed(self, items: list[tuple[int, str]]) -> None:
-        for idx, reason in items:
-            self.store.mark_failed(self.job_id, idx, reason)
+        await asyncio.to_thread(self.store.record, self.job_id, [], items)
 
 
 def dump_results(store: JobStore, job_id: str) -> Iterator[bytes]:

@@ -1,0 +1,205 @@
+"""Where ``/label`` jobs live: ``<cache dir>/jobs.sqlite3``.
+
+One row per job (``running``, ``done`` or ``failed``, with the error of a failed one and the id
+of its Message Batch, if any) and one per item: ``pending``, ``done`` (with its action, label
+and source) or ``failed`` (with why). Item results are written in transactions of many items
+(:meth:`JobStore.record`), each item at most once (``AND state = 'pending'``), whatever happens
+around it. Every write that fails for want of space raises
+:class:`~oracle_service.errors.StorageFull`, with nothing half-written kept.
+
+The store is one connection behind a lock, safe to use from the event loop and from threads
+(the job runner writes from a thread, off the loop).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+import time
+import uuid
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from oracle_service.schemas import Observation
+from oracle_service.storage import needs_space
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY, state TEXT NOT NULL, total INTEGER NOT NULL, backend TEXT,
+    mode TEXT NOT NULL, created REAL NOT NULL, finished REAL, error TEXT, batch_id TEXT
+);
+CREATE TABLE IF NOT EXISTS items (
+    job_id TEXT NOT NULL, idx INTEGER NOT NULL, observation TEXT NOT NULL,
+    state TEXT NOT NULL DEFAULT 'pending', action INTEGER, label TEXT, source TEXT, detail TEXT,
+    PRIMARY KEY (job_id, idx)
+);
+"""
+
+#: (index, action, label, source) of an item labeled
+Done = tuple[int, int, str, str]
+#: (index, why) of an item that got no answer
+Failed = tuple[int, str]
+
+
+@dataclass(frozen=True, slots=True)
+class JobStatus:
+    job_id: str
+    state: str  # running | done | failed
+    total: int
+    done: int
+    failed: int
+    backend: str | None
+    mode: str
+    created: float
+    finished: float | None
+    error: str | None
+
+
+class JobStore:
+    FILENAME = "jobs.sqlite3"
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = Path(directory)
+        self.directory.mkdir(parents=True, exist_ok=True)
+        self.path = self.directory / self.FILENAME
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(
+            self.path, timeout=30.0, isolation_level=None, check_same_thread=False
+        )
+        with needs_space("the label job store", self.directory):
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+
+    @contextmanager
+    def _transaction(self, what: str) -> Iterator[sqlite3.Connection]:
+        with self._lock, needs_space(what, self.directory):
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+                self._db.execute("COMMIT")
+            except BaseException:
+                if self._db.in_transaction:  # SQLite may have rolled back already
+                    self._db.execute("ROLLBACK")
+                raise
+
+    def create(self, observations: list[Observation], backend: str | None, mode: str) -> str:
+        job_id = uuid.uuid4().hex
+        rows = [(job_id, i, o.model_dump_json()) for i, o in enumerate(observations)]
+        with self._transaction(f"a label job of {len(rows)} items") as db:
+            db.execute(
+                "INSERT INTO jobs (id, state, total, backend, mode, created) "
+                "VALUES (?, 'running', ?, ?, ?, ?)",
+                (job_id, len(rows), backend, mode, time.time()),
+            )
+            db.executemany("INSERT INTO items (job_id, idx, observation) VALUES (?, ?, ?)", rows)
+        return job_id
+
+    def running(self) -> list[str]:
+        with self._lock:
+            rows = self._db.execute("SELECT id FROM jobs WHERE state = 'running'").fetchall()
+        return [r[0] for r in rows]
+
+    def job(self, job_id: str) -> dict[str, Any] | None:
+        with self._lock:
+            row = self._db.execute(
+                "SELECT id, state, total, backend, mode, created, finished, error, batch_id "
+                "FROM jobs WHERE id = ?",
+                (job_id,),
+            ).fetchone()
+        if row is None:
+            return None
+        keys = ("id", "state", "total", "backend", "mode", "created", "finished", "error")
+        return {**dict(zip(keys, row[:8], strict=True)), "batch_id": row[8]}
+
+    def status(self, job_id: str) -> JobStatus | None:
+        job = self.job(job_id)
+        if job is None:
+            return None
+        with self._lock:
+            counts = dict(
+                self._db.execute(
+                    "SELECT state, COUNT(*) FROM items WHERE job_id = ? GROUP BY state", (job_id,)
+                ).fetchall()
+            )
+        return JobStatus(
+            job_id=job_id,
+            state=job["state"],
+            total=job["total"],
+            done=counts.get("done", 0),
+            failed=counts.get("failed", 0),
+            backend=job["backend"],
+            mode=job["mode"],
+            created=job["created"],
+            finished=job["finished"],
+            error=job["error"],
+        )
+
+    def pending(self, job_id: str, after: int = -1, limit: int = -1) -> list[tuple[int, str]]:
+        """``(index, observation JSON)`` of pending items past index ``after``, in order; at
+        most ``limit`` of them (all when negative)."""
+        with self._lock:
+            return self._db.execute(
+                "SELECT idx, observation FROM items WHERE job_id = ? AND state = 'pending' "
+                "AND idx > ? ORDER BY idx LIMIT ?",
+                (job_id, after, limit),
+            ).fetchall()
+
+    def record(self, job_id: str, done: Sequence[Done] = (), failed: Sequence[Failed] = ()) -> None:
+        """Write the results of many items in one transaction; an item already written keeps
+        its first result."""
+        with self._transaction(f"the results of {len(done) + len(failed)} items") as db:
+            db.executemany(
+                "UPDATE items SET state = 'done', action = ?, label = ?, source = ? "
+                "WHERE job_id = ? AND idx = ? AND state = 'pending'",
+                [(action, label, source, job_id, idx) for idx, action, label, source in done],
+            )
+            db.executemany(
+                "UPDATE items SET state = 'failed', detail = ? "
+                "WHERE job_id = ? AND idx = ? AND state = 'pending'",
+                [(detail[:500], job_id, idx) for idx, detail in failed],
+            )
+
+    def set_batch(self, job_id: str, batch_id: str) -> None:
+        with self._transaction("the id of a message batch") as db:
+            db.execute("UPDATE jobs SET batch_id = ? WHERE id = ?", (batch_id, job_id))
+
+    def finish(self, job_id: str, state: str, error: str | None = None) -> None:
+        with self._transaction("the end of a label job") as db:
+            db.execute(
+                "UPDATE jobs SET state = ?, finished = ?, error = ? WHERE id = ?",
+                (state, time.time(), error, job_id),
+            )
+
+    def reopen(self, job_id: str) -> bool:
+        """Set a failed job running again (its done items stay done); False if not failed."""
+        with self._transaction("a resumed label job") as db:
+            cursor = db.execute(
+                "UPDATE jobs SET state = 'running', finished = NULL, error = NULL "
+                "WHERE id = ? AND state = 'failed'",
+                (job_id,),
+            )
+        return cursor.rowcount == 1
+
+    def results(self, job_id: str) -> Iterator[dict[str, Any]]:
+        """Labeled items in index order, read in pages (a job may be large)."""
+        last = -1
+        while True:
+            with self._lock:
+                rows = self._db.execute(
+                    "SELECT idx, action, label, source FROM items "
+                    "WHERE job_id = ? AND state = 'done' AND idx > ? ORDER BY idx LIMIT 1000",
+                    (job_id, last),
+                ).fetchall()
+            if not rows:
+                return
+            for idx, action, label, source in rows:
+                yield {"index": idx, "action": action, "label": label, "source": source}
+            last = rows[-1][0]
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()

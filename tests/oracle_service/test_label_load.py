@@ -1,0 +1,97 @@
+"""A large ``/label`` job never stalls the hot routes, nor the port's opening after a restart
+(real servers on loopback)."""
+
+from __future__ import annotations
+
+import random
+import time
+from typing import Any
+
+import httpx
+
+from tests.conftest import highway_obs
+
+BIG = 30_000  # items: a job that took the service away for about ten seconds
+ENV = {
+    "ORACLE_CHAIN": "cache,heuristic",
+    "ORACLE_MAX_BODY_BYTES": str(64 * 1024 * 1024),  # one job of BIG items
+}
+MAX_STALL = 1.0  # [s] slowest /health or cached /recommend allowed while a job runs
+
+
+def varied_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
+    """``n`` highway observations with four other vehicles placed at random on the road."""
+    rng = random.Random(seed)
+    items = []
+    for _ in range(n):
+        lane = rng.randint(0, 3)
+        others = [
+            [1.0, rng.uniform(-60, 60), 4.0 * (rng.randint(0, 3) - lane), rng.uniform(-8, 8), 0.0]
+            for _ in range(4)
+        ]
+        items.append(highway_obs(ego_y=4.0 * lane, speed=rng.uniform(20, 30), others=others))
+    return items
+
+
+def submit(http: httpx.Client, items: list[dict[str, Any]]) -> str:
+    response = http.post("/label", json={"items": items, "backend": "heuristic"})
+    assert response.status_code == 202, response.text
+    return str(response.json()["job_id"])
+
+
+def slowest_answer(http: httpx.Client, job_id: str, seconds: float) -> tuple[float, dict]:
+    """Probe /health and a cached /recommend for ``seconds``: the slowest answer, and the job's
+    status at the end."""
+    cached = highway_obs()  # answered once, then from the cache
+    slowest = 0.0
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        for method, path, body in (("GET", "/health", None), ("POST", "/recommend", cached)):
+            start = time.perf_counter()
+            response = http.request(method, path, json=body)
+            slowest = max(slowest, time.perf_counter() - start)
+            assert response.status_code == 200, response.text
+        time.sleep(0.02)
+    return slowest, http.get(f"/label/{job_id}").json()
+
+
+def wait_done(http: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
+    deadline = time.monotonic() + timeout
+    while (status := http.get(f"/label/{job_id}").json())["state"] == "running":
+        assert time.monotonic() < deadline, f"job still running after {timeout}s: {status}"
+        time.sleep(0.2)
+    return status
+
+
+def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
+    server = oracle_server(**ENV)
+    with httpx.Client(base_url=server.url, timeout=60) as http:
+        job_id = submit(http, varied_observations(BIG))
+        slowest, during = slowest_answer(http, job_id, seconds=3.0)
+        assert slowest < MAX_STALL, f"a hot route took {slowest:.2f}s while the job ran"
+        assert during["state"] == "running", "the job ended before the probe: make it bigger"
+        assert during["done"] > 0  # the job progresses meanwhile
+        status = wait_done(http, job_id)
+    assert (status["state"], status["done"], status["failed"]) == ("done", BIG, 0)
+
+
+def test_the_port_opens_before_a_resumed_big_job_runs(oracle_server):
+    first = oracle_server(**ENV)
+    with httpx.Client(base_url=first.url, timeout=60) as http:
+        job_id = submit(http, varied_observations(BIG, seed=1))
+    first.stop(sig="kill")
+
+    start = time.monotonic()
+    second = oracle_server(**ENV)  # returns once /ready answers
+    opened = time.monotonic() - start
+    with httpx.Client(base_url=second.url, timeout=60) as http:
+        at_open = http.get(f"/label/{job_id}").json()
+        slowest, during = slowest_answer(http, job_id, seconds=2.0)
+        status = wait_done(http, job_id)
+        indexes = [line for line in http.get(f"/label/{job_id}/results").text.splitlines()]
+    assert opened < 10.0, f"the port opened {opened:.1f}s after the start"
+    assert at_open["state"] == "running" and at_open["done"] < BIG  # it resumes after serving
+    assert slowest < MAX_STALL, f"a hot route took {slowest:.2f}s while the job resumed"
+    assert during["done"] > at_open["done"]
+    assert (status["state"], status["done"], status["failed"]) == ("done", BIG, 0)
+    assert len(indexes) == BIG
