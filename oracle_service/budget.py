@@ -15,7 +15,8 @@ The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN 
 transactions, so any number of oracle processes on one cache directory share one budget and
 can never together reserve past it. A reservation remembers its process id; reservations of
 processes that died (SIGKILL mid-call) become uncertain spend (the calls may have been billed)
-when the ledger is next opened or read.
+when the ledger is next opened or read. A write refused by a full disk raises
+:class:`~oracle_service.errors.StorageFull` (``PUT /budget`` answers 507; an LLM link passes).
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+
+from oracle_service.storage import needs_space
 
 log = logging.getLogger(__name__)
 
@@ -157,23 +160,25 @@ class BudgetLedger:
         self._db = sqlite3.connect(
             self.path, timeout=30.0, isolation_level=None, check_same_thread=False
         )
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")  # money: survive power loss, not just crashes
-        self._db.executescript(_SCHEMA)
+        with needs_space("the budget ledger", directory):
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")  # money: survive power loss, not crashes
+            self._db.executescript(_SCHEMA)
         self._apply_configured_limits(limit_usd, limit_calls)
         self._release_orphans()
 
     @contextmanager
     def _transaction(self) -> Iterator[sqlite3.Connection]:
-        with self._lock:
+        """One ``BEGIN IMMEDIATE`` transaction; a full disk raises StorageFull, nothing kept."""
+        with self._lock, needs_space("the budget ledger", self.path.parent):
             self._db.execute("BEGIN IMMEDIATE")
             try:
                 yield self._db
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            else:
                 self._db.execute("COMMIT")
+            except BaseException:
+                if self._db.in_transaction:  # SQLite may have rolled back already
+                    self._db.execute("ROLLBACK")
+                raise
 
     def _apply_configured_limits(self, limit_usd: float | None, limit_calls: int | None) -> None:
         """The environment's limits win when they changed since they were last applied; limits

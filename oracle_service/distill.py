@@ -8,7 +8,9 @@ File: ``<cache dir>/distill/llm-answers.jsonl``. One object per line::
      "cache_write_tokens": …, "cache_read_tokens": …}, "cost_usd": 0.0021}
 
 Appends take an exclusive ``flock`` and write one line with ``O_APPEND``, so several oracle
-processes on one cache directory never interleave lines. ``surrogate.refit`` reads it.
+processes on one cache directory never interleave lines. ``surrogate.refit`` reads it. A line
+refused by a full disk is lost (the answer still counts), counted and logged at most once a
+minute.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from oracle_service.storage import DiskFullNotice, is_disk_full
+
 log = logging.getLogger(__name__)
 
 
@@ -31,12 +35,16 @@ class DistillationLog:
     def __init__(self, cache_dir: Path) -> None:
         self.path = Path(cache_dir) / self.RELATIVE_PATH
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.full_disk = DiskFullNotice(f"lines of the distillation log {self.path}", log)
 
     @classmethod
     def reading(cls, path: Path) -> DistillationLog:
         """A log to read at ``path`` (the file itself), creating nothing."""
         log = cls.__new__(cls)
         log.path = Path(path)
+        log.full_disk = DiskFullNotice(
+            f"lines of the distillation log {path}", logging.getLogger(__name__)
+        )
         return log
 
     def append(self, record: dict[str, Any]) -> None:
@@ -50,7 +58,10 @@ class DistillationLog:
             finally:
                 os.close(fd)  # closing releases the lock
         except OSError as exc:  # the answer still counts; only the log line is lost
-            log.error("could not append to the distillation log %s: %s", self.path, exc)
+            if is_disk_full(exc):
+                self.full_disk.lost_write(exc)
+            else:
+                log.error("could not append to the distillation log %s: %s", self.path, exc)
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         """Every complete record; a torn last line (a crash mid-write) is skipped."""

@@ -72,6 +72,9 @@ class JobStore:
         with needs_space("the label job store", self.directory):
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
+            # The write-ahead log goes back to empty after each checkpoint instead of keeping
+            # the size of the largest job ever submitted.
+            self._db.execute("PRAGMA journal_size_limit=0")
             self._db.executescript(_SCHEMA)
 
     @contextmanager

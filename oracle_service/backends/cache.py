@@ -8,6 +8,8 @@ once written (one prompt, one answer), so the copy cannot go stale.
 
 A cache directory that cannot be opened (missing and not creatable, read-only, corrupt) is
 logged and the link reports itself unavailable: the service still starts and answers without it.
+Writes are best effort: one refused by a full disk is counted (``AnswerCache.full_disk``) and
+logged at most once a minute, and the answer is still given.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.schemas import Action, LinkStatus
+from oracle_service.storage import DiskFullNotice, is_disk_full
 
 log = logging.getLogger(__name__)
 
@@ -35,6 +38,7 @@ class AnswerCache:
         self.error: str | None = None
         self.hits = 0
         self.misses = 0
+        self.full_disk = DiskFullNotice("answers to the cache", log)
         try:
             import diskcache
 
@@ -99,7 +103,10 @@ class AnswerCache:
         try:
             self._disk.set(key, record)
         except Exception as exc:
-            log.warning("cache write failed for %s: %s", key, exc)
+            if is_disk_full(exc):  # every request would say it again: say it once a minute
+                self.full_disk.lost_write(exc)
+            else:
+                log.warning("cache write failed for %s: %s", key, exc)
 
     def _remember(self, key: str, answer: Answer) -> None:
         if self.memory_entries <= 0:

@@ -6,7 +6,8 @@ For one query a link
    identical concurrent observations make one LLM call);
 2. otherwise, for each attempt: waits for a slot among ``ORACLE_LLM_CONCURRENCY``, reserves the
    call's worst case in the budget ledger (the link passes with ``budget`` when it does not
-   fit), sends the request with a timeout, settles the real cost;
+   fit, with ``storage`` when the ledger's disk is full), sends the request with a timeout,
+   settles the real cost;
 3. retries 429 / 529 / 5xx / timeouts with exponential backoff, honouring ``retry-after``;
 4. parses ``Final decision: <action>``; an unparsable answer is asked once more with a reminder
    of the format (a second turn of the same conversation), then the link passes;
@@ -29,7 +30,13 @@ from typing import Any
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.budget import BudgetLedger, Price, Usage
 from oracle_service.distill import DistillationLog
-from oracle_service.errors import LLMError, LLMRateLimited, LLMTimeout, UnparsableAnswer
+from oracle_service.errors import (
+    LLMError,
+    LLMRateLimited,
+    LLMTimeout,
+    StorageFull,
+    UnparsableAnswer,
+)
 from oracle_service.parsing import extract_rationale, parse_action
 from oracle_service.prompts import prompt_id
 from oracle_service.schemas import LinkStatus
@@ -202,7 +209,10 @@ class LLMLink(Link):
             async with self.limiter:
                 reservation = None
                 if self.ledger is not None:
-                    reservation = self.ledger.reserve(worst)
+                    try:
+                        reservation = self.ledger.reserve(worst)
+                    except StorageFull as exc:  # no record of the spend, no call
+                        return Pass(reason="storage", failed=True, detail=str(exc))
                     if reservation is None:
                         return Pass(reason="budget", failed=True, detail="the LLM budget is spent")
                 try:
