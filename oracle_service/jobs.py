@@ -10,8 +10,11 @@ results written in transactions of up to :data:`FLUSH_ITEMS` items (or every
 :data:`FLUSH_SECONDS`), both in a thread; and the answering itself, which runs in the event loop
 (the chain is async), gives the loop back whenever the label work of one loop turn has taken
 :data:`TURN_BUDGET` (a :class:`Pacer` shared by all jobs), so a request waits at most about
-that long for label work. After a start, running jobs resume :data:`RESUME_DELAY` later, once
-the server is serving.
+that long for label work. Inside the workers the cache writes the heuristic's answers from a
+background thread, many to a transaction
+(:func:`~oracle_service.backends.cache.deferring_writes`), and a job's progress is counted in a
+thread too. After a start, running jobs resume :data:`RESUME_DELAY` later, once the server is
+serving.
 
 After a crash (SIGKILL included) the service resumes every job that was running when it starts.
 Items already written are never asked again; an item answered but not yet written is answered
@@ -41,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 from oracle_service.backends.base import Answer
 from oracle_service.backends.batch import BatchLabeler, BatchSink
+from oracle_service.backends.cache import deferring_writes
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.job_store import Done, Failed, JobStatus, JobStore
 from oracle_service.schemas import Observation
@@ -167,8 +171,9 @@ class JobRunner:
         self.start(job_id)
         return job_id
 
-    def status(self, job_id: str) -> JobStatus | None:
-        status = self.store.status(job_id)
+    async def status(self, job_id: str) -> JobStatus | None:
+        """The job's progress (counted in a thread: a job may have many items)."""
+        status = await asyncio.to_thread(self.store.status, job_id)
         unrecorded = self._unrecorded.get(job_id)
         if status is None or unrecorded is None:
             return status
@@ -178,7 +183,7 @@ class JobRunner:
     async def resume_job(self, job_id: str) -> JobStatus | None:
         """Set a failed job going again (its done items stay done). None if there is no such
         job; raises ConfigError if it is not failed, StorageFull if the disk is still full."""
-        status = self.status(job_id)
+        status = await self.status(job_id)
         if status is None:
             return None
         if status.state != "failed" or job_id in self._tasks:
@@ -189,7 +194,7 @@ class JobRunner:
             raise ConfigError(f"label job {job_id} is no longer failed")
         log.info("label job %s resumed on request", job_id)
         self.start(job_id)
-        return self.status(job_id)
+        return await self.status(job_id)
 
     def start(self, job_id: str, delay: float = 0.0) -> None:
         task = asyncio.get_running_loop().create_task(
@@ -266,6 +271,10 @@ class JobRunner:
                 await queue.put(None)
 
         async def work() -> None:
+            with deferring_writes():
+                await answer_items()
+
+        async def answer_items() -> None:
             while True:
                 await self.pacer.tick()
                 item = await queue.get()

@@ -10,13 +10,25 @@ A cache directory that cannot be opened (missing and not creatable, read-only, c
 logged and the link reports itself unavailable: the service still starts and answers without it.
 Writes are best effort: one refused by a full disk is counted (``AnswerCache.full_disk``) and
 logged at most once a minute, and the answer is still given.
+
+Deferred writes. A write is one SQLite transaction, now and then with a checkpoint that waits
+for the disk: fine for a request, not for a ``/label`` job that answers thousands of items in
+the event loop. Code that runs inside :func:`deferring_writes` (a label job's workers) has its
+heuristic answers written by a background thread, many to a transaction; they are in the
+in-memory front at once, on disk a moment later (a crash may lose the last of them: the
+heuristic gives them again). LLM answers are always written at once: they cost money.
 """
 
 from __future__ import annotations
 
+import contextvars
 import logging
+import queue
+import threading
 import time
 from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +37,22 @@ from oracle_service.schemas import Action, LinkStatus
 from oracle_service.storage import DiskFullNotice, is_disk_full
 
 log = logging.getLogger(__name__)
+
+#: Sources whose answers cost nothing to give again: their writes may be deferred.
+RECOMPUTABLE_SOURCES = frozenset({"heuristic"})
+WRITE_BATCH = 512  # deferred writes per transaction, at most
+
+_deferring: contextvars.ContextVar[bool] = contextvars.ContextVar("deferring", default=False)
+
+
+@contextmanager
+def deferring_writes() -> Iterator[None]:
+    """Within the block (and the tasks it starts), recomputable answers are written later."""
+    token = _deferring.set(True)
+    try:
+        yield
+    finally:
+        _deferring.reset(token)
 
 
 class AnswerCache:
@@ -39,6 +67,8 @@ class AnswerCache:
         self.hits = 0
         self.misses = 0
         self.full_disk = DiskFullNotice("answers to the cache", log)
+        self._queue: queue.SimpleQueue[tuple[str, dict[str, Any]] | None] = queue.SimpleQueue()
+        self._writer: threading.Thread | None = None
         try:
             import diskcache
 
@@ -100,13 +130,45 @@ class AnswerCache:
             "model": answer.model,
             "created": time.time(),
         }
+        if _deferring.get() and answer.source in RECOMPUTABLE_SOURCES:
+            if self._writer is None:
+                self._writer = threading.Thread(
+                    target=self._write_behind, name="cache-writer", daemon=True
+                )
+                self._writer.start()
+            self._queue.put((key, record))
+            return
         try:
             self._disk.set(key, record)
         except Exception as exc:
-            if is_disk_full(exc):  # every request would say it again: say it once a minute
-                self.full_disk.lost_write(exc)
-            else:
-                log.warning("cache write failed for %s: %s", key, exc)
+            self._lost(key, exc)
+
+    def _lost(self, key: str, exc: Exception) -> None:
+        if is_disk_full(exc):  # every request would say it again: say it once a minute
+            self.full_disk.lost_write(exc)
+        else:
+            log.warning("cache write failed for %s: %s", key, exc)
+
+    def _write_behind(self) -> None:
+        """The background writer: what is queued, up to WRITE_BATCH to a transaction."""
+        while True:
+            first = self._queue.get()
+            batch = [first]
+            while first is not None and len(batch) < WRITE_BATCH:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            entries = [entry for entry in batch if entry is not None]
+            if entries:
+                try:
+                    with self._disk.transact():
+                        for key, record in entries:
+                            self._disk.set(key, record)
+                except Exception as exc:
+                    self._lost(entries[0][0], exc)
+            if len(entries) < len(batch):  # the close() sentinel: all before it is written
+                return
 
     def _remember(self, key: str, answer: Answer) -> None:
         if self.memory_entries <= 0:
@@ -117,6 +179,10 @@ class AnswerCache:
             self._memory.popitem(last=False)
 
     def close(self) -> None:
+        if self._writer is not None:
+            self._queue.put(None)
+            self._writer.join()
+            self._writer = None
         if self._disk is not None:
             self._disk.close()
 

@@ -44,7 +44,7 @@ async def create_job(body: LabelRequest, request: Request) -> LabelAccepted:
 @router.get("/label/{job_id}", response_model=LabelStatus, responses={404: {}})
 async def job_status(job_id: str, request: Request) -> LabelStatus:
     """Progress of a job: how many items are labeled, how many failed."""
-    status = _runner(request).status(job_id)
+    status = await _runner(request).status(job_id)
     if status is None:
         raise HTTPException(404, f"no label job {job_id!r}")
     return _status(status)
