@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-train bench-surrogate bench-macbf compose-tool wrk-tool clean help
+.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-train bench-surrogate bench-macbf bench-label compose-tool wrk-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
@@ -47,7 +47,7 @@ lint: $(STAMP)
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-label
 	$(MAKE) bench-summary
 
 bench-summary: $(STAMP)
@@ -66,6 +66,11 @@ bench-recommend: $(STAMP) wrk-tool
 
 bench-llm: $(STAMP)
 	$(BIN)/python -m benchmarks.llm_budget
+
+# About 3 min: cached /recommend latency while 100,000 items are labeled (smoke run:
+# --items 20000 --duration 10).
+bench-label: $(STAMP)
+	$(BIN)/python -m benchmarks.label_latency
 
 # About 70 min: 100,000 DQN steps against a fake Claude answering after 1.5 s.
 bench-calls: $(STAMP)

@@ -209,6 +209,26 @@ def _heuristic(r: dict[str, Any], source: str) -> Iterator[Row]:
         )
 
 
+def _label_latency(r: dict[str, Any]) -> Iterator[Row]:
+    idle, labeling = r["idle"]["p99_ms"], r["labeling"]["p99_ms"]
+    yield Row(
+        f"cached `/recommend` p99 at 200 req/s while {r['items']:,} heuristic items are labeled",
+        f"{labeling:.1f} ms ({r['p99_ratio']:.2f}× idle; {r['errors']} errors)",
+        f"idle, same load: {idle:.1f} ms",
+        "≤ 3× idle",
+        r["p99_ratio"] <= 3.0 and r["errors"] == 0,
+        "label_latency",
+    )
+    yield Row(
+        "`/label` jobs' rate under that load ÷ standalone",
+        f"{r['rate_ratio']:.2f} ({r['loaded_items_per_s']:,} items/s)",
+        f"standalone: {r['standalone_items_per_s']:,} items/s",
+        "≥ 0.50",
+        r["rate_ratio"] >= 0.5,
+        "label_latency",
+    )
+
+
 def _macbf(r: dict[str, Any]) -> Iterator[Row]:
     ev = r["eval"]
     best = "macbf+refine" if "macbf+refine" in ev else "macbf"
@@ -229,6 +249,7 @@ SINGLE: dict[str, Figures] = {
     "surrogate_throughput": _surrogate,
     "llm_calls": _llm_calls,
     "llm_budget": _llm_budget,
+    "label_latency": _label_latency,
     "macbf_bench": _macbf,
 }
 ORDER = (
@@ -237,6 +258,7 @@ ORDER = (
     "training_throughput",
     "llm_calls",
     "llm_budget",
+    "label_latency",
     "heuristic_driver",
     "macbf_bench",
 )

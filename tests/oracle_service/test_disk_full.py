@@ -16,8 +16,9 @@ from pathlib import Path
 import httpx
 import pytest
 
+from benchmarks.label_latency import random_scenes
 from tests.conftest import distinct_observations, highway_obs
-from tests.oracle_service.test_label_load import submit, varied_observations, wait_done
+from tests.oracle_service.test_label_load import submit, wait_done
 
 ITEMS = 20_000
 CACHE_NOTICE = "disk full: answers to the cache not written"
@@ -68,7 +69,7 @@ def test_a_full_disk_is_507_fails_the_running_job_and_the_job_resumes(tiny_disk,
     with httpx.Client(base_url=server.url, timeout=60) as http:
         cached = highway_obs()
         assert http.post("/recommend", json=cached).status_code == 200
-        job_id = submit(http, varied_observations(ITEMS, seed=2))
+        job_id = submit(http, random_scenes(ITEMS, seed=2))
         while (status := http.get(f"/label/{job_id}").json())["done"] < 500:
             assert status["state"] == "running", status
             time.sleep(0.02)
@@ -89,7 +90,7 @@ def test_a_full_disk_is_507_fails_the_running_job_and_the_job_resumes(tiny_disk,
         for body in [cached, *distinct_observations(20)]:  # cache misses go down the chain
             answer = http.post("/recommend", json=body)
             assert answer.status_code == 200, answer.text
-        misses = varied_observations(3000, seed=3)  # enough to outgrow what SQLite had spare
+        misses = random_scenes(3000, seed=3)  # enough to outgrow what SQLite had spare
         for start in range(0, len(misses), 1000):
             batch = http.post("/recommend/batch", json={"items": misses[start : start + 1000]})
             assert batch.status_code == 200, batch.text

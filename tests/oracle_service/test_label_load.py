@@ -3,12 +3,12 @@
 
 from __future__ import annotations
 
-import random
 import time
 from typing import Any
 
 import httpx
 
+from benchmarks.label_latency import random_scenes
 from tests.conftest import highway_obs
 
 BIG = 30_000  # items: a job that took the service away for about ten seconds
@@ -17,20 +17,6 @@ ENV = {
     "ORACLE_MAX_BODY_BYTES": str(64 * 1024 * 1024),  # one job of BIG items
 }
 MAX_STALL = 1.0  # [s] slowest /health or cached /recommend allowed while a job runs
-
-
-def varied_observations(n: int, seed: int = 0) -> list[dict[str, Any]]:
-    """``n`` highway observations with four other vehicles placed at random on the road."""
-    rng = random.Random(seed)
-    items = []
-    for _ in range(n):
-        lane = rng.randint(0, 3)
-        others = [
-            [1.0, rng.uniform(-60, 60), 4.0 * (rng.randint(0, 3) - lane), rng.uniform(-8, 8), 0.0]
-            for _ in range(4)
-        ]
-        items.append(highway_obs(ego_y=4.0 * lane, speed=rng.uniform(20, 30), others=others))
-    return items
 
 
 def submit(http: httpx.Client, items: list[dict[str, Any]]) -> str:
@@ -66,7 +52,7 @@ def wait_done(http: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
 def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
     server = oracle_server(**ENV)
     with httpx.Client(base_url=server.url, timeout=60) as http:
-        job_id = submit(http, varied_observations(BIG))
+        job_id = submit(http, random_scenes(BIG, seed=0))
         slowest, during = slowest_answer(http, job_id, seconds=3.0)
         assert slowest < MAX_STALL, f"a hot route took {slowest:.2f}s while the job ran"
         assert during["state"] == "running", "the job ended before the probe: make it bigger"
@@ -78,7 +64,7 @@ def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
 def test_the_port_opens_before_a_resumed_big_job_runs(oracle_server):
     first = oracle_server(**ENV)
     with httpx.Client(base_url=first.url, timeout=60) as http:
-        job_id = submit(http, varied_observations(BIG, seed=1))
+        job_id = submit(http, random_scenes(BIG, seed=1))
     first.stop(sig="kill")
 
     start = time.monotonic()
