@@ -67,8 +67,9 @@ class Pacer:
     """Bounds the work that label jobs do in one event-loop turn.
 
     Each job worker calls :meth:`tick` before each item: once the current turn's label work has
-    taken ``budget``, every worker gives the loop back (``sleep(0)``), and the budget starts
-    again at the next turn, after the requests waiting for the loop have had it.
+    taken ``budget``, every worker gives the loop back (``sleep(0)``) and the budget starts
+    again at the next turn: each turn the loop also serves whatever else is waiting (requests,
+    I/O), after at most one slice of label work.
     """
 
     def __init__(self, budget: float = TURN_BUDGET) -> None:
