@@ -1,4 +1,5 @@
-"""``POST /label``, ``GET /label/{job_id}``, ``GET /label/{job_id}/results``."""
+"""``POST /label``, ``GET /label/{job_id}``, ``GET /label/{job_id}/results``,
+``POST /label/{job_id}/resume``."""
 
 from __future__ import annotations
 
@@ -6,40 +7,19 @@ from fastapi import HTTPException, Request
 from fastapi.responses import StreamingResponse
 
 from oracle_service.deps import JobsDep
-from oracle_service.jobs import dump_results
+from oracle_service.errors import ConfigError
+from oracle_service.jobs import JobStatus, dump_results
 from oracle_service.routers._route import body_schema, oracle_router, read_body
 from oracle_service.schemas import ErrorDetail, LabelAccepted, LabelRequest, LabelStatus
 
 router = oracle_router("label")
 
-
-@router.post(
-    "/label",
-    status_code=202,
-    response_model=LabelAccepted,
-    openapi_extra=body_schema(LabelRequest),
-    responses={
-        422: {
-            "description": "malformed items, or a backend that cannot label",
-            "model": ErrorDetail,
-        },
-        503: {"description": "no usable cache directory", "model": ErrorDetail},
-        507: {"description": "the disk under the cache directory is full", "model": ErrorDetail},
-    },
-)
-async def create_job(request: Request, runner: JobsDep) -> LabelAccepted:
-    """Persist a labeling job and start it; answers at once with its id."""
-    body = await read_body(request, LabelRequest)
-    job_id = runner.submit(body.items, body.backend, body.mode)
-    return LabelAccepted(job_id=job_id, total=len(body.items))
+_NO_STORE = {503: {"description": "no usable cache directory", "model": ErrorDetail}}
+_FULL = {507: {"description": "the disk under the cache directory is full", "model": ErrorDetail}}
+_NO_JOB = {404: {"description": "no such job", "model": ErrorDetail}}
 
 
-@router.get("/label/{job_id}", response_model=LabelStatus, responses={404: {}})
-async def job_status(job_id: str, runner: JobsDep) -> LabelStatus:
-    """Progress of a job: how many items are labeled, how many failed."""
-    status = runner.store.status(job_id)
-    if status is None:
-        raise HTTPException(404, f"no label job {job_id!r}")
+def _status(status: JobStatus) -> LabelStatus:
     return LabelStatus(
         job_id=status.job_id,
         state=status.state,  # type: ignore[arg-type]
@@ -52,10 +32,64 @@ async def job_status(job_id: str, runner: JobsDep) -> LabelStatus:
     )
 
 
+@router.post(
+    "/label",
+    status_code=202,
+    response_model=LabelAccepted,
+    openapi_extra=body_schema(LabelRequest),
+    responses={
+        422: {
+            "description": "malformed items, or a backend that cannot label",
+            "model": ErrorDetail,
+        },
+        **_NO_STORE,
+        **_FULL,
+    },
+)
+async def create_job(request: Request, runner: JobsDep) -> LabelAccepted:
+    """Persist a labeling job and start it; answers at once with its id (507 when the disk
+    under the cache directory is full)."""
+    body = await read_body(request, LabelRequest)
+    job_id = await runner.submit(body.items, body.backend, body.mode)
+    return LabelAccepted(job_id=job_id, total=len(body.items))
+
+
+@router.get("/label/{job_id}", response_model=LabelStatus, responses={**_NO_JOB, **_NO_STORE})
+async def job_status(job_id: str, runner: JobsDep) -> LabelStatus:
+    """Progress of a job: how many items are labeled, how many failed."""
+    status = await runner.status(job_id)
+    if status is None:
+        raise HTTPException(404, f"no label job {job_id!r}")
+    return _status(status)
+
+
+@router.post(
+    "/label/{job_id}/resume",
+    status_code=202,
+    response_model=LabelStatus,
+    responses={
+        **_NO_JOB,
+        409: {"description": "the job is not failed", "model": ErrorDetail},
+        **_NO_STORE,
+        **_FULL,
+    },
+)
+async def resume_job(job_id: str, runner: JobsDep) -> LabelStatus:
+    """Set a failed job (a full disk, say) going again; its labeled items stay labeled.
+    409 when the job is not failed, 507 while the disk is still full."""
+    try:
+        status = await runner.resume_job(job_id)
+    except ConfigError as exc:
+        raise HTTPException(409, str(exc)) from exc
+    if status is None:
+        raise HTTPException(404, f"no label job {job_id!r}")
+    return _status(status)
+
+
 @router.get(
     "/label/{job_id}/results",
     response_class=StreamingResponse,
-    responses={200: {"content": {"application/x-ndjson": {}}}, 404: {}},
+    responses={200: {"content": {"application/x-ndjson": {}}}, **_NO_JOB, **_NO_STORE},
 )
 async def job_results(job_id: str, runner: JobsDep) -> StreamingResponse:
     """NDJSON, one ``{"index", "action", "label", "source"}`` per labeled item, by index."""
