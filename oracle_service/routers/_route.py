@@ -21,6 +21,7 @@ a string; an integer where a float is expected is fine); a repeated key is last-
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar
 
@@ -95,11 +96,23 @@ def oracle_router(tag: str, *, open: bool = False) -> APIRouter:
     )
 
 
+#: [bytes] Bodies larger than this are validated in a worker thread, so that the event loop
+#: keeps answering the hot routes while a big /label body is parsed (the loop gets the GIL back
+#: at least every ``sys.getswitchinterval()``).
+OFF_LOOP_BYTES = 256 * 1024
+
+
 async def read_body(request: Request, model: type[M]) -> M:
     """The request's JSON body as ``model``, by the rules in this module's docstring."""
     body = await request.body()
     if body.startswith(_BOM):
         body = body[3:]
+    if len(body) > OFF_LOOP_BYTES:
+        return await asyncio.to_thread(_validate, body, model)
+    return _validate(body, model)
+
+
+def _validate(body: bytes, model: type[M]) -> M:
     try:
         return model.model_validate_json(body, strict=True)
     except ValidationError as exc:
