@@ -199,6 +199,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         + health.router.routes
         + health.open_router.routes
     )
+    _keys_required_together(app)
     app.add_middleware(
         ServiceMiddleware,
         max_body_bytes=settings.max_body_bytes,
@@ -265,6 +266,26 @@ def _json_safe(value: Any) -> Any:
     if isinstance(value, int | bool) or value is None:
         return value
     return _json_safe(str(value))
+
+
+def _keys_required_together(app: FastAPI) -> None:
+    """FastAPI writes an operation's security dependencies as alternatives (a list of one-key
+    requirements); every key this service declares on a route is required, so the schema says
+    so with one requirement naming them all (the admin routes need X-API-Key and X-Admin-Key)."""
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = default_openapi()
+            for operations in schema.get("paths", {}).values():
+                for operation in operations.values():
+                    alternatives = operation.get("security", [])
+                    if len(alternatives) > 1:
+                        merged = {name: s for r in alternatives for name, s in r.items()}
+                        operation["security"] = [merged]
+        return app.openapi_schema  # type: ignore[return-value]
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
 
 def _uvicorn_factory() -> Any:

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import HTTPException, Request
 from fastapi.responses import StreamingResponse
 
@@ -14,9 +16,12 @@ from oracle_service.schemas import ErrorDetail, LabelAccepted, LabelRequest, Lab
 
 router = oracle_router("label")
 
-_NO_STORE = {503: {"description": "no usable cache directory", "model": ErrorDetail}}
-_FULL = {507: {"description": "the disk under the cache directory is full", "model": ErrorDetail}}
-_NO_JOB = {404: {"description": "no such job", "model": ErrorDetail}}
+Responses = dict[int | str, dict[str, Any]]
+_NO_STORE: Responses = {503: {"description": "no usable cache directory", "model": ErrorDetail}}
+_FULL: Responses = {
+    507: {"description": "the disk under the cache directory is full", "model": ErrorDetail}
+}
+_NO_JOB: Responses = {404: {"description": "no such job", "model": ErrorDetail}}
 
 
 def _status(status: JobStatus) -> LabelStatus:

@@ -211,6 +211,8 @@ def test_api_key_guards_everything_but_health(make_client):
     assert schema["components"]["securitySchemes"]["ApiKey"]["name"] == "X-API-Key"
     assert "security" not in schema["paths"]["/health"]["get"]
     assert schema["paths"]["/recommend"]["post"]["security"] == [{"ApiKey": []}]
+    for path in ("/backend", "/budget"):  # both keys, not either one
+        assert schema["paths"][path]["put"]["security"] == [{"ApiKey": [], "AdminKey": []}], path
 
 
 def test_metrics_count_sources_and_cache(client):
