@@ -43,6 +43,7 @@ from oracle_service.errors import (
     StorageFull,
 )
 from oracle_service.jobs import JobRunner, JobStore
+from oracle_service.label_worker import LabelWorker
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
@@ -154,6 +155,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     chain,
                     settings.label_concurrency,
                     batch_poll_interval=settings.batch_poll_seconds,
+                    worker=LabelWorker(settings.cache_dir, settings.memory_cache_entries),
                 )
             except Exception as exc:
                 log.error("label jobs are off: %s", exc)

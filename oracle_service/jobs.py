@@ -39,6 +39,7 @@ import dataclasses
 import json
 import logging
 import time
+from collections import Counter
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
@@ -47,6 +48,7 @@ from oracle_service.backends.batch import BatchLabeler, BatchSink
 from oracle_service.backends.cache import deferring_writes
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.job_store import Done, Failed, JobStatus, JobStore
+from oracle_service.label_worker import LabelWorker, runs_in_worker
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
@@ -133,12 +135,14 @@ class JobRunner:
         concurrency: int,
         batch_poll_interval: float = 30.0,  # [s] between polls of a Message Batch
         pacer: Pacer | None = None,
+        worker: LabelWorker | None = None,
     ) -> None:
         self.store = store
         self.chain = chain
         self.concurrency = concurrency
         self.batch_poll_interval = batch_poll_interval
         self.pacer = pacer or Pacer()
+        self.worker = worker  # answers the jobs whose links need only the CPU
         self._tasks: dict[str, asyncio.Task[None]] = {}
         #: jobs that ended while the store could not record it (a full disk): state, error
         self._unrecorded: dict[str, tuple[str, str | None]] = {}
@@ -259,6 +263,9 @@ class JobRunner:
         )
 
     async def _run_online(self, job_id: str, config: ChainConfig) -> None:
+        if self.worker is not None and runs_in_worker(config):
+            await self._run_in_worker(job_id, config, self.worker)
+            return
         queue: asyncio.Queue[tuple[int, str] | None] = asyncio.Queue(maxsize=PAGE)
         results = _Results(self.store, job_id)
 
@@ -306,11 +313,31 @@ class JobRunner:
             raise group_error.exceptions[0] from None
         await results.flush()
 
+    async def _run_in_worker(self, job_id: str, config: ChainConfig, worker: LabelWorker) -> None:
+        """Pages answered by the worker process; each page's results are written (in a thread)
+        while the worker answers the next one."""
+        writing: asyncio.Future[None] | None = None
+        last = -1
+        try:
+            while page := await asyncio.to_thread(self.store.pending, job_id, last, PAGE):
+                rows = await worker.answer(config, page)
+                if writing is not None:
+                    await writing
+                writing = asyncio.ensure_future(asyncio.to_thread(self.store.record, job_id, rows))
+                for source, count in Counter(row[3] for row in rows).items():
+                    self.chain.metrics.answers.labels(source, "false").inc(count)
+                last = page[-1][0]
+        finally:
+            if writing is not None:
+                await writing
+
     async def aclose(self) -> None:
         tasks = list(self._tasks.values())
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
+        if self.worker is not None:
+            self.worker.close()
         self.store.close()
 
 

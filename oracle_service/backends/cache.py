@@ -24,6 +24,7 @@ from __future__ import annotations
 import contextvars
 import logging
 import queue
+import sqlite3
 import threading
 import time
 from collections import OrderedDict
@@ -142,6 +143,19 @@ class AnswerCache:
             self._disk.set(key, record)
         except Exception as exc:
             self._lost(key, exc)
+
+    @contextmanager
+    def transaction(self) -> Iterator[None]:
+        """The writes made within the block reach the disk in one transaction, at its end (a
+        commit the disk cannot take is a lost write like any other)."""
+        if self._disk is None:
+            yield
+            return
+        try:
+            with self._disk.transact():
+                yield
+        except sqlite3.Error as exc:  # only the commit: set() keeps its own errors
+            self._lost("a transaction", exc)
 
     def _lost(self, key: str, exc: Exception) -> None:
         if is_disk_full(exc):  # every request would say it again: say it once a minute

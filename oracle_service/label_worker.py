@@ -1,0 +1,100 @@
+"""Pages of a label job answered in a worker process, when the job's links need only the CPU.
+
+The cache and the heuristic answer an item in a fraction of a millisecond, all of it Python:
+in the service's event loop (or in a thread, which holds the GIL while it works) that competes
+with every request of the hot routes. A job whose chain is the cache and the heuristic alone
+therefore hands its items, a page at a time, to one worker process, which answers them on
+another core with the same chain code: its own :class:`~oracle_service.chain.AnswerChain` over
+the same cache directory (diskcache is process-safe; answers never change, so the service's
+in-memory front stays valid; an item is in the cache before its page's results come back) and
+the heuristic. The service's loop only sends pages and
+receives their results, which the job writes as before.
+
+The worker is started (``spawn``: the service has threads) when the first such page comes, and
+ends with the service; if it dies, the job in hand ends ``failed`` with the reason and resumes
+like any other.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from oracle_service.backends.base import Link
+from oracle_service.backends.cache import AnswerCache, CacheLink
+from oracle_service.backends.heuristic import HeuristicLink
+from oracle_service.backends.unavailable import UnavailableLink
+from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.metrics import Metrics
+from oracle_service.schemas import LINK_NAMES, Observation
+
+#: The links a worker process can run: those that need neither the network nor the budget.
+CPU_LINKS = frozenset({"cache", "heuristic"})
+
+#: How much lower the worker's CPU priority is than the service's (``nice``).
+NICENESS = 10
+
+#: An answered item (index, action, label, source).
+Row = tuple[int, int, str, str]
+
+_chain: AnswerChain | None = None  # the worker's own, built by _start
+_cache: AnswerCache | None = None
+
+
+def runs_in_worker(config: ChainConfig) -> bool:
+    """Whether a job with this chain is answered in the worker (the heuristic answers every
+    item, so no item can fail there)."""
+    return "heuristic" in config.chain and set(config.chain) <= CPU_LINKS
+
+
+class LabelWorker:
+    """One worker process answering pages of items; started on first use."""
+
+    def __init__(self, cache_dir: Path, memory_entries: int) -> None:
+        self.cache_dir, self.memory_entries = Path(cache_dir), memory_entries
+        self._pool: ProcessPoolExecutor | None = None
+
+    async def answer(self, config: ChainConfig, rows: list[tuple[int, str]]) -> list[Row]:
+        """Answer ``rows`` (index, observation JSON) with ``config``'s links."""
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_start,
+                initargs=(str(self.cache_dir), self.memory_entries),
+            )
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._pool, _answer_page, config.chain, rows)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+
+def _start(cache_dir: str, memory_entries: int) -> None:
+    """The worker process's chain: the cache and the heuristic; every other link passes. It
+    runs at a lower CPU priority: where cores are short, the hot routes come first."""
+    global _chain, _cache
+    if hasattr(os, "nice"):
+        os.nice(NICENESS)
+    _cache = cache = AnswerCache(Path(cache_dir), memory_entries=memory_entries)
+    links: dict[str, Link] = {
+        name: UnavailableLink(name, "not run in a label worker") for name in LINK_NAMES
+    }
+    links["cache"], links["heuristic"] = CacheLink(cache), HeuristicLink()
+    _chain = AnswerChain(links, ChainConfig(("cache", "heuristic")), Metrics(), cache=cache)
+
+
+def _answer_page(chain: tuple[str, ...], rows: list[tuple[int, str]]) -> list[Row]:
+    if _chain is None or _cache is None:  # pragma: no cover - the initializer always ran
+        raise RuntimeError("label worker not started")
+    observations = [Observation.model_validate_json(raw) for _, raw in rows]
+    # The page's answers reach the cache in one transaction before its results go back: an
+    # item the job records as done is in the cache.
+    with _cache.transaction():
+        recs = asyncio.run(_chain.recommend_many(observations, ChainConfig(chain)))
+    return [(idx, r.action, r.label, r.source) for (idx, _), r in zip(rows, recs, strict=True)]

@@ -1,0 +1,49 @@
+"""Label jobs whose links need only the CPU are answered in a worker process, with the answers
+(and the cache entries) that the service's own chain gives."""
+
+from __future__ import annotations
+
+import pytest
+
+from oracle_service.chain import ChainConfig
+from oracle_service.label_worker import runs_in_worker
+from tests.conftest import distinct_observations
+from tests.oracle_service.test_label import results, wait_done
+from tests.oracle_service.test_llm import oracle
+
+pytestmark = pytest.mark.anyio
+
+
+@pytest.mark.parametrize(
+    ("chain", "in_worker"),
+    [
+        (("cache", "heuristic"), True),
+        (("heuristic",), True),
+        (("cache",), False),  # nothing there always answers: items may fail, in the loop
+        (("cache", "surrogate", "heuristic"), False),
+        (("cache", "claude", "heuristic"), False),
+    ],
+)
+def test_which_jobs_run_in_the_worker(chain, in_worker):
+    assert runs_in_worker(ChainConfig(chain)) is in_worker
+
+
+async def test_a_worker_job_answers_as_the_chain_does_and_fills_the_cache(tmp_path):
+    items = distinct_observations(40)
+    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+        job = (await http.post("/label", json={"items": items})).json()
+        status = await wait_done(http, job["job_id"])
+        labeled = await results(http, job["job_id"])
+        assert app.state.jobs.worker._pool is not None  # the worker process answered
+        assert (status["state"], status["done"], status["failed"]) == ("done", 40, 0)
+        assert {r["source"] for r in labeled} == {"heuristic"}
+        asked = [(await http.post("/recommend", json=item)).json() for item in items]
+        # The same actions as the service's own chain, which finds them in the cache the
+        # worker wrote (a recommendation from the cache is what the job's heuristic said).
+        assert [a["action"] for a in asked] == [r["action"] for r in labeled]
+        assert {a["source"] for a in asked} == {"cache"}
+        metrics = (await http.get("/metrics")).text
+        assert 'oracle_answers_total{fallback="false",source="heuristic"} 40.0' in metrics
+        again = (await http.post("/label", json={"items": items})).json()
+        await wait_done(http, again["job_id"])
+        assert {r["source"] for r in await results(http, again["job_id"])} == {"cache"}
