@@ -116,9 +116,19 @@ class Load:
         self._stop = asyncio.Event()
 
     async def _one(self, idle: list[_Connection], request: bytes, scheduled: float) -> None:
+        reused = bool(idle)
         connection = idle.pop() if idle else await _Connection.open(self.host, self.port)
         try:
-            ok, body = await connection.post(request)
+            try:
+                ok, body = await connection.post(request)
+            except asyncio.IncompleteReadError as exc:
+                if not reused or exc.partial:
+                    raise
+                # The server closed a connection left idle past its keep-alive timeout before
+                # it saw the request: ask again on a new one, as HTTP clients do.
+                connection.close()
+                connection = await _Connection.open(self.host, self.port)
+                ok, body = await connection.post(request)
         except (OSError, asyncio.IncompleteReadError, ValueError) as exc:
             connection.close()
             self._error(type(exc).__name__)

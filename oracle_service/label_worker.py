@@ -11,7 +11,8 @@ the heuristic. The service's loop only sends pages and
 receives their results, which the job writes as before.
 
 The worker is started (``spawn``: the service has threads) when the first such page comes, and
-ends with the service; if it dies, the job in hand ends ``failed`` with the reason and resumes
+ends with the service (a thread of its own watches the service's process, so a killed service
+leaves no worker behind); if it dies, the job in hand ends ``failed`` with the reason and resumes
 like any other.
 """
 
@@ -19,7 +20,9 @@ from __future__ import annotations
 
 import asyncio
 import multiprocessing
+import multiprocessing.connection
 import os
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -81,12 +84,22 @@ def _start(cache_dir: str, memory_entries: int) -> None:
     global _chain, _cache
     if hasattr(os, "nice"):
         os.nice(NICENESS)
+    threading.Thread(target=_end_with_the_service, name="service-watch", daemon=True).start()
     _cache = cache = AnswerCache(Path(cache_dir), memory_entries=memory_entries)
     links: dict[str, Link] = {
         name: UnavailableLink(name, "not run in a label worker") for name in LINK_NAMES
     }
     links["cache"], links["heuristic"] = CacheLink(cache), HeuristicLink()
     _chain = AnswerChain(links, ChainConfig(("cache", "heuristic")), Metrics(), cache=cache)
+
+
+def _end_with_the_service() -> None:
+    """Exit as soon as the service's process is gone, however it ended (SIGKILL included):
+    nothing else would tell a worker waiting for its next page."""
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        multiprocessing.connection.wait([parent.sentinel])
+        os._exit(0)
 
 
 def _answer_page(chain: tuple[str, ...], rows: list[tuple[int, str]]) -> list[Row]:

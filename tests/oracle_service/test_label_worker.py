@@ -3,6 +3,10 @@
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
+import httpx
 import pytest
 
 from oracle_service.chain import ChainConfig
@@ -47,3 +51,35 @@ async def test_a_worker_job_answers_as_the_chain_does_and_fills_the_cache(tmp_pa
         again = (await http.post("/label", json={"items": items})).json()
         await wait_done(http, again["job_id"])
         assert {r["source"] for r in await results(http, again["job_id"])} == {"cache"}
+
+
+def _children(pid: int) -> set[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return {int(p) for p in path.read_text().split()} if path.exists() else set()
+
+
+def _alive(pid: int) -> bool:
+    """Running (a zombie waiting for a reaper has ended)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+    return "\nState:\tZ" not in status
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="needs Linux's /proc")
+def test_a_killed_service_leaves_no_worker_behind(oracle_server):
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    before = _children(server.proc.pid)
+    job = httpx.post(server.url + "/label", json={"items": distinct_observations(20)}).json()
+    deadline = time.monotonic() + 30
+    while httpx.get(f"{server.url}/label/{job['job_id']}").json()["state"] == "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    workers = {pid for pid in _children(server.proc.pid) - before if _alive(pid)}
+    assert workers, "the job was not answered by a worker process"
+    server.stop(sig="kill")
+    deadline = time.monotonic() + 10
+    while any(_alive(pid) for pid in workers):
+        assert time.monotonic() < deadline, f"worker(s) {workers} outlived the killed service"
+        time.sleep(0.05)
