@@ -26,12 +26,11 @@ import os
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 
-from oracle_service.storage import needs_space
+from oracle_service.storage import immediate_transaction, needs_space
 
 log = logging.getLogger(__name__)
 
@@ -167,18 +166,9 @@ class BudgetLedger:
         self._apply_configured_limits(limit_usd, limit_calls)
         self._release_orphans()
 
-    @contextmanager
-    def _transaction(self) -> Iterator[sqlite3.Connection]:
+    def _transaction(self) -> AbstractContextManager[sqlite3.Connection]:
         """One ``BEGIN IMMEDIATE`` transaction; a full disk raises StorageFull, nothing kept."""
-        with self._lock, needs_space("the budget ledger", self.path.parent):
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._db
-                self._db.execute("COMMIT")
-            except BaseException:
-                if self._db.in_transaction:  # SQLite may have rolled back already
-                    self._db.execute("ROLLBACK")
-                raise
+        return immediate_transaction(self._db, self._lock, "the budget ledger", self.path.parent)
 
     def _apply_configured_limits(self, limit_usd: float | None, limit_calls: int | None) -> None:
         """The environment's limits win when they changed since they were last applied; limits

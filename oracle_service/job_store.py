@@ -18,13 +18,13 @@ import threading
 import time
 import uuid
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from oracle_service.schemas import Observation
-from oracle_service.storage import needs_space
+from oracle_service.storage import immediate_transaction, needs_space
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -77,17 +77,8 @@ class JobStore:
             self._db.execute("PRAGMA journal_size_limit=0")
             self._db.executescript(_SCHEMA)
 
-    @contextmanager
-    def _transaction(self, what: str) -> Iterator[sqlite3.Connection]:
-        with self._lock, needs_space(what, self.directory):
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                yield self._db
-                self._db.execute("COMMIT")
-            except BaseException:
-                if self._db.in_transaction:  # SQLite may have rolled back already
-                    self._db.execute("ROLLBACK")
-                raise
+    def _transaction(self, what: str) -> AbstractContextManager[sqlite3.Connection]:
+        return immediate_transaction(self._db, self._lock, what, self.directory)
 
     def create(self, observations: list[Observation], backend: str | None, mode: str) -> str:
         job_id = uuid.uuid4().hex

@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import logging
 import sqlite3
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -41,6 +42,24 @@ def needs_space(what: str, directory: Path) -> Iterator[None]:
             f"the disk under {directory} is full: could not write {what} ({exc}); "
             "free space there and retry"
         ) from exc
+
+
+@contextmanager
+def immediate_transaction(
+    db: sqlite3.Connection, lock: threading.Lock, what: str, directory: Path
+) -> Iterator[sqlite3.Connection]:
+    """One ``BEGIN IMMEDIATE`` transaction on ``db`` (opened with ``isolation_level=None``),
+    under ``lock``: committed at the end of the block, rolled back on any error; a full disk
+    raises StorageFull naming ``what``, and nothing of the block is kept."""
+    with lock, needs_space(what, directory):
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            yield db
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:  # SQLite may have rolled back already
+                db.execute("ROLLBACK")
+            raise
 
 
 class DiskFullNotice:
