@@ -81,13 +81,22 @@ class ModelRefused(OracleError):
 
 
 class RequestRefused(OracleError):
-    """A request body refused as a whole (its size or encoding), before it is validated."""
+    """A request body refused as a whole (its size or encoding), before it is validated.
+
+    Each one pickles as its constructor's arguments: a big ``POST /label`` body is validated in
+    the label worker's process, whose refusals are raised again in the service."""
+
+    _args: tuple[object, ...] = ()
+
+    def __reduce__(self) -> tuple[type[RequestRefused], tuple[object, ...]]:
+        return type(self), self._args
 
 
 class BodyTooLarge(RequestRefused):
     def __init__(self, limit: int) -> None:
         super().__init__(f"request body exceeds the limit of {limit} bytes")
         self.limit = limit
+        self._args = (limit,)
 
 
 class BatchTooLarge(RequestRefused):
@@ -100,8 +109,10 @@ class BatchTooLarge(RequestRefused):
         )
         self.count = count
         self.limit = limit
+        self._args = (count, limit)
 
 
 class BodyNotUTF8(RequestRefused):
     def __init__(self, reason: str) -> None:
         super().__init__(f"the request body is not UTF-8 text (JSON must be): {reason}")
+        self._args = (reason,)

@@ -23,7 +23,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oracle_service.schemas import Observation
 from oracle_service.storage import immediate_transaction, needs_space
 
 _SCHEMA = """
@@ -80,9 +79,10 @@ class JobStore:
     def _transaction(self, what: str) -> AbstractContextManager[sqlite3.Connection]:
         return immediate_transaction(self._db, self._lock, what, self.directory)
 
-    def create(self, observations: list[Observation], backend: str | None, mode: str) -> str:
+    def create(self, items: Sequence[str], backend: str | None, mode: str) -> str:
+        """Store a job of ``items`` (validated observations as JSON text); its id."""
         job_id = uuid.uuid4().hex
-        rows = [(job_id, i, o.model_dump_json()) for i, o in enumerate(observations)]
+        rows = [(job_id, i, text) for i, text in enumerate(items)]
         with self._transaction(f"a label job of {len(rows)} items") as db:
             db.execute(
                 "INSERT INTO jobs (id, state, total, backend, mode, created) "

@@ -46,9 +46,10 @@ from typing import TYPE_CHECKING, Any
 from oracle_service.backends.base import Answer
 from oracle_service.backends.batch import BatchLabeler, BatchSink
 from oracle_service.backends.cache import deferring_writes
+from oracle_service.body import OFF_LOOP_BYTES
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.job_store import Done, Failed, JobStatus, JobStore
-from oracle_service.label_worker import LabelWorker, runs_in_worker
+from oracle_service.label_worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
@@ -168,11 +169,20 @@ class JobRunner:
             )
         return link
 
-    async def submit(self, observations: list[Observation], backend: str | None, mode: str) -> str:
+    async def parse(self, body: bytes) -> ParsedLabel:
+        """A ``POST /label`` body, validated off the event loop when it is big: in the label
+        worker's process where there is one, else in a thread."""
+        if len(body) <= OFF_LOOP_BYTES:
+            return parse_label(body)
+        if self.worker is not None:
+            return await self.worker.parse(body)
+        return await asyncio.to_thread(parse_label, body)
+
+    async def submit(self, job: ParsedLabel) -> str:
         """Store a job (raises StorageFull when the disk is full) and start it."""
-        if mode == "batch":
-            self._batch_labeler(backend)
-        job_id = await asyncio.to_thread(self.store.create, observations, backend, mode)
+        if job.mode == "batch":
+            self._batch_labeler(job.backend)
+        job_id = await asyncio.to_thread(self.store.create, job.items, job.backend, job.mode)
         self.start(job_id)
         return job_id
 

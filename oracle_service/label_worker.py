@@ -24,15 +24,17 @@ import multiprocessing.connection
 import os
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 from oracle_service.backends.base import Link
 from oracle_service.backends.cache import AnswerCache, CacheLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.unavailable import UnavailableLink
+from oracle_service.body import validate_body
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import LINK_NAMES, Observation
+from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation
 
 #: The links a worker process can run: those that need neither the network nor the budget.
 CPU_LINKS = frozenset({"cache", "heuristic"})
@@ -42,6 +44,22 @@ NICENESS = 10
 
 #: An answered item (index, action, label, source).
 Row = tuple[int, int, str, str]
+
+
+@dataclass(frozen=True, slots=True)
+class ParsedLabel:
+    """A validated ``POST /label`` body: each item's observation as JSON text, ready to store."""
+
+    items: list[str]
+    backend: str | None
+    mode: str
+
+
+def parse_label(body: bytes) -> ParsedLabel:
+    """Validate a ``POST /label`` body (in whichever process calls it)."""
+    request = validate_body(body, LabelRequest)
+    return ParsedLabel([o.model_dump_json() for o in request.items], request.backend, request.mode)
+
 
 _chain: AnswerChain | None = None  # the worker's own, built by _start
 _cache: AnswerCache | None = None
@@ -60,8 +78,7 @@ class LabelWorker:
         self.cache_dir, self.memory_entries = Path(cache_dir), memory_entries
         self._pool: ProcessPoolExecutor | None = None
 
-    async def answer(self, config: ChainConfig, rows: list[tuple[int, str]]) -> list[Row]:
-        """Answer ``rows`` (index, observation JSON) with ``config``'s links."""
+    def _executor(self) -> ProcessPoolExecutor:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
                 max_workers=1,
@@ -69,8 +86,18 @@ class LabelWorker:
                 initializer=_start,
                 initargs=(str(self.cache_dir), self.memory_entries),
             )
+        return self._pool
+
+    async def answer(self, config: ChainConfig, rows: list[tuple[int, str]]) -> list[Row]:
+        """Answer ``rows`` (index, observation JSON) with ``config``'s links."""
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._pool, _answer_page, config.chain, rows)
+        return await loop.run_in_executor(self._executor(), _answer_page, config.chain, rows)
+
+    async def parse(self, body: bytes) -> ParsedLabel:
+        """A ``POST /label`` body validated in the worker (by the routes' own rules; its
+        refusals raise here as they would in the service)."""
+        loop = asyncio.get_running_loop()
+        return await loop.run_in_executor(self._executor(), parse_label, body)
 
     def close(self) -> None:
         if self._pool is not None:

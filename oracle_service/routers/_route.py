@@ -26,17 +26,15 @@ from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar
 
 from fastapi import APIRouter, Request, Response
-from fastapi.exceptions import RequestValidationError
 from fastapi.routing import APIRoute
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel
 from starlette.routing import request_response
 
+from oracle_service.body import OFF_LOOP_BYTES, validate_body
 from oracle_service.deps import ApiKey, api_key_header
-from oracle_service.errors import BodyNotUTF8
-from oracle_service.schemas import ErrorDetail, batch_too_large
+from oracle_service.schemas import ErrorDetail
 
 M = TypeVar("M", bound=BaseModel)
-_BOM = b"\xef\xbb\xbf"
 
 
 class OracleRoute(APIRoute):
@@ -96,39 +94,12 @@ def oracle_router(tag: str, *, open: bool = False) -> APIRouter:
     )
 
 
-#: [bytes] Bodies larger than this are validated in a worker thread, so that the event loop
-#: keeps answering the hot routes while a big /label body is parsed (the loop gets the GIL back
-#: at least every ``sys.getswitchinterval()``).
-OFF_LOOP_BYTES = 256 * 1024
-
-
 async def read_body(request: Request, model: type[M]) -> M:
     """The request's JSON body as ``model``, by the rules in this module's docstring."""
     body = await request.body()
-    if body.startswith(_BOM):
-        body = body[3:]
     if len(body) > OFF_LOOP_BYTES:
-        return await asyncio.to_thread(_validate, body, model)
-    return _validate(body, model)
-
-
-def _validate(body: bytes, model: type[M]) -> M:
-    try:
-        return model.model_validate_json(body, strict=True)
-    except ValidationError as exc:
-        errors = exc.errors(include_url=False)
-        too_large = batch_too_large(errors)
-        if too_large is not None:
-            raise too_large from None
-        if errors[0]["type"] == "json_invalid":
-            try:
-                body.decode()
-            except UnicodeDecodeError as bad:
-                raise BodyNotUTF8(
-                    f"byte {bad.start} is {body[bad.start : bad.start + 1]!r}"
-                ) from None
-        located = [{**error, "loc": ("body", *error["loc"])} for error in errors]
-        raise RequestValidationError(located) from None
+        return await asyncio.to_thread(validate_body, body, model)
+    return validate_body(body, model)
 
 
 def body_schema(model: type[BaseModel]) -> dict[str, Any]:

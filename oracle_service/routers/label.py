@@ -11,7 +11,7 @@ from fastapi.responses import StreamingResponse
 from oracle_service.deps import JobsDep
 from oracle_service.errors import ConfigError
 from oracle_service.jobs import JobStatus, dump_results
-from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.routers._route import body_schema, oracle_router
 from oracle_service.schemas import ErrorDetail, LabelAccepted, LabelRequest, LabelStatus
 
 router = oracle_router("label")
@@ -54,9 +54,10 @@ def _status(status: JobStatus) -> LabelStatus:
 async def create_job(request: Request, runner: JobsDep) -> LabelAccepted:
     """Persist a labeling job and start it; answers at once with its id (507 when the disk
     under the cache directory is full)."""
-    body = await read_body(request, LabelRequest)
-    job_id = await runner.submit(body.items, body.backend, body.mode)
-    return LabelAccepted(job_id=job_id, total=len(body.items))
+    # A big body is validated in the label worker's process (the body rules are the same).
+    job = await runner.parse(await request.body())
+    job_id = await runner.submit(job)
+    return LabelAccepted(job_id=job_id, total=len(job.items))
 
 
 @router.get("/label/{job_id}", response_model=LabelStatus, responses={**_NO_JOB, **_NO_STORE})

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 
@@ -83,3 +84,35 @@ def test_a_killed_service_leaves_no_worker_behind(oracle_server):
     while any(_alive(pid) for pid in workers):
         assert time.monotonic() < deadline, f"worker(s) {workers} outlived the killed service"
         time.sleep(0.05)
+
+
+async def test_a_big_label_body_is_read_by_the_same_rules_in_the_worker(tmp_path):
+    """Over OFF_LOOP_BYTES a /label body is validated in the worker process: the same answers
+    as a small body, refusals included."""
+    from oracle_service.body import OFF_LOOP_BYTES
+
+    items = distinct_observations(1)
+    small = json.dumps({"items": items}).encode()
+    n = OFF_LOOP_BYTES // len(json.dumps(items[0])) + 10
+    big_items = items * n
+    big = json.dumps({"items": big_items}).encode()
+    assert len(big) > OFF_LOOP_BYTES > len(small)
+    bad = json.loads(big)
+    bad["items"][n - 1]["kinematics"][0][1] = "1"  # a string for a number: strict
+    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+        post = lambda body: http.post("/label", content=body)  # noqa: E731
+        accepted = await post(b"\xef\xbb\xbf" + big)  # a BOM, skipped
+        assert accepted.status_code == 202 and accepted.json()["total"] == n
+        assert app.state.jobs.worker._pool is not None
+        status = await wait_done(http, accepted.json()["job_id"])
+        assert (status["state"], status["done"]) == ("done", n)
+        refused_small = await post(json.dumps({"items": bad["items"][n - 1 :]}).encode())
+        refused_big = await post(json.dumps(bad).encode())
+        assert refused_big.status_code == refused_small.status_code == 422
+        [error] = refused_big.json()["detail"]
+        assert error["loc"] == ["body", "items", n - 1, "kinematics", 0, 1]
+        assert error["type"] == refused_small.json()["detail"][0]["type"]
+        not_utf8 = await post(big[:-20] + b"\xff" + big[-20:])
+        assert not_utf8.status_code == 400 and "UTF-8" in not_utf8.json()["detail"]
+        cache = json.dumps({"items": big_items, "backend": "cache"}).encode()
+        assert (await post(cache)).status_code == 422

@@ -1,0 +1,44 @@
+"""The body rules of every route, as one function of the body's bytes (see
+:mod:`oracle_service.routers._route` for the rules): what the routes call, and what the label
+worker process calls on a big ``POST /label`` body."""
+
+from __future__ import annotations
+
+from typing import TypeVar
+
+from fastapi.exceptions import RequestValidationError
+from pydantic import BaseModel, ValidationError
+
+from oracle_service.errors import BodyNotUTF8
+from oracle_service.schemas import batch_too_large
+
+M = TypeVar("M", bound=BaseModel)
+_BOM = b"\xef\xbb\xbf"
+
+#: [bytes] Bodies larger than this are validated off the event loop (a worker thread; a
+#: ``POST /label`` body, the label worker's process), so that the loop keeps answering the hot
+#: routes meanwhile.
+OFF_LOOP_BYTES = 256 * 1024
+
+
+def validate_body(body: bytes, model: type[M]) -> M:
+    """``body`` as ``model``: a leading BOM skipped, validated strictly; refusals raise
+    ``BatchTooLarge`` (413), ``BodyNotUTF8`` (400) or ``RequestValidationError`` (422)."""
+    if body.startswith(_BOM):
+        body = body[3:]
+    try:
+        return model.model_validate_json(body, strict=True)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False)
+        too_large = batch_too_large(errors)
+        if too_large is not None:
+            raise too_large from None
+        if errors[0]["type"] == "json_invalid":
+            try:
+                body.decode()
+            except UnicodeDecodeError as bad:
+                raise BodyNotUTF8(
+                    f"byte {bad.start} is {body[bad.start : bad.start + 1]!r}"
+                ) from None
+        located = [{**error, "loc": ("body", *error["loc"])} for error in errors]
+        raise RequestValidationError(located) from None
