@@ -43,7 +43,7 @@ from sklearn.base import BaseEstimator, TransformerMixin
 
 from oracle_service import features as F
 from oracle_service.errors import ModelRefused
-from oracle_service.schemas import Action
+from oracle_service.schemas import ENV_NAMES, Action
 
 __all__ = ["LaneOneHot", "ModelRefused", "SurrogateModel", "load", "save"]
 
@@ -335,6 +335,7 @@ def _check_meta(meta: dict[str, Any], where: str) -> None:
         raise ModelRefused(f"{where}: classes [{shown}] are not distinct action indices")
     if not isinstance(meta["versions"], dict):
         raise ModelRefused(f"{where}: its library versions are unreadable")
+    _check_shown_fields(meta, where)
     installed = library_versions()
     for name in CHECKED_LIBRARIES:
         trained = meta["versions"].get(name)
@@ -346,6 +347,29 @@ def _check_meta(meta: dict[str, Any], where: str) -> None:
                 f"{installed.get(name) or 'none'}; refit the model here or install "
                 f"that version of {name}"
             )
+
+
+def _check_shown_fields(meta: dict[str, Any], where: str) -> None:
+    """The fields that the service shows (``GET /backend``, logs, rationales) or reads per
+    request are of their type, and those shown are plain words: metadata is the file's
+    content too, and a field of another shape must not fail a request later."""
+    sha = meta["data_sha256"]
+    if not isinstance(sha, str) or not re.fullmatch(r"sha256:[0-9a-f]{1,64}", sha):
+        raise ModelRefused(f"{where}: its data_sha256 is not a sha256 digest")
+    model = meta.get("model")
+    if model is not None and (not isinstance(model, str) or _shown(model) != model):
+        raise ModelRefused(f"{where}: its model name is not a plain word")
+    envs = meta.get("envs", ["highway"])
+    if not isinstance(envs, list | tuple) or not envs or not set(envs) <= set(ENV_NAMES):
+        raise ModelRefused(f"{where}: its envs are not among {', '.join(ENV_NAMES)}")
+    threshold = meta.get("recommended_min_confidence")
+    if threshold is not None and not (type(threshold) in (int, float) and 0.0 <= threshold <= 1.0):
+        raise ModelRefused(f"{where}: its recommended_min_confidence is not in [0, 1] or null")
+    scores = meta.get("scores", {})
+    if not isinstance(scores, dict) or not all(
+        type(v) in (int, float) for k, v in scores.items() if k == "macro_f1"
+    ):
+        raise ModelRefused(f"{where}: its scores are unreadable")
 
 
 def _check_pipeline(meta: dict[str, Any], pipeline: Any, where: str) -> None:

@@ -91,10 +91,10 @@ class SurrogateLink(Link):
             self._error = str(exc)
             log.error("surrogate model refused: %s", exc)
             raise
-        self._model, self._error = model, None
         log.info(
             "surrogate model %s loaded from %s in %.2f s", model.model_id, path, model.load_seconds
         )
+        self._model, self._error = model, None
         return model
 
     async def answer(self, query: Query) -> Answer | Pass:

@@ -70,6 +70,15 @@ def test_round_trip_predicts_the_same(model_file: Path, labeled_frame: pd.DataFr
         (lambda p: p["meta"]["versions"].update({"scikit-learn": "0.1.0"}), "scikit-learn 0.1.0"),
         (lambda p: p["meta"].pop("data_sha256"), "lacks ['data_sha256']"),
         (lambda p: p.update(format=99), "not a surrogate model file of format 2"),
+        # Fields the service shows or reads per request (a probe made each one a 500 or a
+        # crash at start, or echoed it in GET /backend):
+        (lambda p: p["meta"].update(data_sha256=5), "data_sha256 is not a sha256 digest"),
+        (lambda p: p["meta"].update(model="<script>" * 9), "model name is not a plain word"),
+        (lambda p: p["meta"].update(envs="highway"), "envs are not among"),
+        (lambda p: p["meta"].update(envs=["mars"]), "envs are not among"),
+        (lambda p: p["meta"].update(recommended_min_confidence="0.9"), "not in [0, 1] or null"),
+        (lambda p: p["meta"].update(scores="x"), "scores are unreadable"),
+        (lambda p: p["meta"].update(scores={"macro_f1": "x"}), "scores are unreadable"),
     ],
 )
 def test_refused_with_the_reason(model_file: Path, tmp_path: Path, change, message: str) -> None:
