@@ -13,7 +13,8 @@ order, in one run:
 3. **loaded**: as many other items (other scenes: nothing comes from the cache) submitted the
    same way while the load runs: the p99 while they are labeled (after the last submission
    answered, until the last job is done), the p99 while they are submitted (the server parses
-   their bodies), and the jobs' rate.
+   their bodies), the p99 of the whole window (first submission to last job done), and the
+   jobs' rate.
 
 Targets (issue 13, A2): loaded p99 <= 3x idle p99; loaded rate >= 50% of standalone.
 
@@ -241,6 +242,8 @@ async def measure(url: str, args: argparse.Namespace, cached: list[bytes]) -> di
         "idle": idle_p,
         "labeling": labeling_p,
         "submitting": percentiles(load.between(first, submitted)),
+        "whole": (whole := percentiles(load.between(first, end))),
+        "whole_p99_ratio": round(whole["p99_ms"] / idle_p["p99_ms"], 2),
         "errors": sum(load.errors.values()),
         "errors_by_kind": load.errors,
         "p99_ratio": round(labeling_p["p99_ms"] / idle_p["p99_ms"], 2),
@@ -278,7 +281,9 @@ def main(argv: list[str] | None = None) -> int:
         f"\ncached /recommend p99 {report['labeling']['p99_ms']} ms while {args.items:,} items are"
         f" labeled vs {report['idle']['p99_ms']} ms idle: {report['p99_ratio']}x (target <= 3);"
         f" jobs at {report['loaded_items_per_s']:,} items/s vs {report['standalone_items_per_s']:,}"
-        f" standalone: {report['rate_ratio']:.0%} (target >= 50%); {report['errors']} errors"
+        f" standalone: {report['rate_ratio']:.0%} (target >= 50%); {report['errors']} errors;"
+        f" from the first submission to the last job done: p99 {report['whole']['p99_ms']} ms,"
+        f" {report['whole_p99_ratio']}x"
     )
     save_result("label_latency", report, args.json)
     return 0

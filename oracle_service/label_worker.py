@@ -12,8 +12,9 @@ receives their results, which the job writes as before.
 
 The worker is started (``spawn``: the service has threads) when the first such page comes, and
 ends with the service (a thread of its own watches the service's process, so a killed service
-leaves no worker behind); if it dies, the job in hand ends ``failed`` with the reason and resumes
-like any other.
+leaves no worker behind). If it dies, the job in hand ends ``failed`` with the reason (and a big
+``POST /label`` then is a 503), the next call starts a new worker, and the failed job resumes
+like any other (``POST /label/{job_id}/resume``).
 """
 
 from __future__ import annotations
@@ -23,9 +24,12 @@ import multiprocessing
 import multiprocessing.connection
 import os
 import threading
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, TypeVar
 
 from oracle_service.backends.base import Link
 from oracle_service.backends.cache import AnswerCache, CacheLink
@@ -33,6 +37,7 @@ from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.body import validate_body
 from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.errors import BackendUnavailable
 from oracle_service.metrics import Metrics
 from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation
 
@@ -41,6 +46,8 @@ CPU_LINKS = frozenset({"cache", "heuristic"})
 
 #: How much lower the worker's CPU priority is than the service's (``nice``).
 NICENESS = 10
+
+T = TypeVar("T")
 
 #: An answered item (index, action, label, source).
 Row = tuple[int, int, str, str]
@@ -88,16 +95,26 @@ class LabelWorker:
             )
         return self._pool
 
+    async def _call(self, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)`` in the worker. A worker that died (killed, out of memory) fails that
+        call, with the reason; the next call starts a new one."""
+        pool = self._executor()
+        try:
+            return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+        except BrokenProcessPool as exc:
+            if self._pool is pool:
+                self._pool = None
+                pool.shutdown(wait=False, cancel_futures=True)
+            raise BackendUnavailable(f"the label worker process died: {exc}") from exc
+
     async def answer(self, config: ChainConfig, rows: list[tuple[int, str]]) -> list[Row]:
         """Answer ``rows`` (index, observation JSON) with ``config``'s links."""
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor(), _answer_page, config.chain, rows)
+        return await self._call(_answer_page, config.chain, rows)
 
     async def parse(self, body: bytes) -> ParsedLabel:
         """A ``POST /label`` body validated in the worker (by the routes' own rules; its
         refusals raise here as they would in the service)."""
-        loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor(), parse_label, body)
+        return await self._call(parse_label, body)
 
     def close(self) -> None:
         if self._pool is not None:

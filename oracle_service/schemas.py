@@ -215,7 +215,8 @@ def batch_too_large(errors: list[Any]) -> BatchTooLarge | None:
     """The :class:`BatchTooLarge` behind a batch's validation errors, if that is what they say."""
     for error in errors:
         if error.get("type") == "too_long" and tuple(error.get("loc", ())) == ("items",):
-            return BatchTooLarge(error.get("ctx", {}).get("actual_length"), MAX_BATCH)
+            ctx = error.get("ctx", {})
+            return BatchTooLarge(ctx.get("actual_length"), ctx.get("max_length", MAX_BATCH))
     return None
 
 

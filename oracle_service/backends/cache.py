@@ -168,7 +168,7 @@ class AnswerCache:
         while True:
             first = self._queue.get()
             batch = [first]
-            while first is not None and len(batch) < WRITE_BATCH:
+            while batch[-1] is not None and len(batch) < WRITE_BATCH:
                 try:
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:

@@ -127,9 +127,10 @@ class ClaudeLink(LLMLink, BatchLabeler):
                 if batch.processing_status == "ended":
                     break
                 await asyncio.sleep(poll_interval)
-        except asyncio.CancelledError:
-            # Shutting down with the batch still running: the job resumes at the next start and
-            # charges the real cost then, so this process's reservation must not linger.
+        except BaseException:
+            # Shutting down, or a poll that failed, with the batch still running: the job
+            # resumes (at the next start, or on request) and charges the real cost then, so this
+            # process's reservation must not linger and count the batch twice.
             if reservation is not None and self.ledger is not None:
                 self.ledger.release(reservation)
             raise

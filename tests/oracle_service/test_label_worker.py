@@ -116,3 +116,23 @@ async def test_a_big_label_body_is_read_by_the_same_rules_in_the_worker(tmp_path
         assert not_utf8.status_code == 400 and "UTF-8" in not_utf8.json()["detail"]
         cache = json.dumps({"items": big_items, "backend": "cache"}).encode()
         assert (await post(cache)).status_code == 422
+
+
+async def test_a_dead_worker_fails_one_job_and_the_next_call_starts_another(tmp_path):
+    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+        first = (await http.post("/label", json={"items": distinct_observations(5)})).json()
+        assert (await wait_done(http, first["job_id"]))["state"] == "done"
+        worker = app.state.jobs.worker
+        [process] = worker._pool._processes.values()
+        process.kill()
+        process.join(10)
+        items = distinct_observations(12)[5:]
+        job = (await http.post("/label", json={"items": items})).json()
+        status = await wait_done(http, job["job_id"])
+        if status["state"] == "failed":  # the pool learnt of the death on this job's page
+            assert "label worker process died" in status["error"]
+            resumed = await http.post(f"/label/{job['job_id']}/resume")
+            assert resumed.status_code == 202
+            status = await wait_done(http, job["job_id"])
+        assert (status["state"], status["done"]) == ("done", 7)
+        assert worker._pool is not None and process.pid not in worker._pool._processes
