@@ -150,8 +150,8 @@ def _answer_page(chain: tuple[str, ...], rows: list[tuple[int, str]]) -> list[Ro
     if _chain is None or _cache is None:  # pragma: no cover - the initializer always ran
         raise RuntimeError("label worker not started")
     observations = [Observation.model_validate_json(raw) for _, raw in rows]
-    # The page's answers reach the cache in one transaction before its results go back: an
-    # item the job records as done is in the cache.
-    with _cache.transaction():
+    # The page's answers reach the cache in one short transaction, after they are computed and
+    # before its results go back: an item the job records as done is in the cache.
+    with _cache.batched():
         recs = asyncio.run(_chain.recommend_many(observations, ChainConfig(chain)))
     return [(idx, r.action, r.label, r.source) for (idx, _), r in zip(rows, recs, strict=True)]

@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextvars
 import logging
 import queue
-import sqlite3
 import threading
 import time
 from collections import OrderedDict
@@ -44,6 +43,9 @@ RECOMPUTABLE_SOURCES = frozenset({"heuristic"})
 WRITE_BATCH = 512  # deferred writes per transaction, at most
 
 _deferring: contextvars.ContextVar[bool] = contextvars.ContextVar("deferring", default=False)
+_batch: contextvars.ContextVar[list[tuple[str, dict[str, Any]]] | None] = contextvars.ContextVar(
+    "batch", default=None
+)
 
 
 @contextmanager
@@ -131,6 +133,10 @@ class AnswerCache:
             "model": answer.model,
             "created": time.time(),
         }
+        batch = _batch.get()
+        if batch is not None:
+            batch.append((key, record))
+            return
         if _deferring.get() and answer.source in RECOMPUTABLE_SOURCES:
             if self._writer is None:
                 self._writer = threading.Thread(
@@ -145,17 +151,24 @@ class AnswerCache:
             self._lost(key, exc)
 
     @contextmanager
-    def transaction(self) -> Iterator[None]:
-        """The writes made within the block reach the disk in one transaction, at its end (a
-        commit the disk cannot take is a lost write like any other)."""
-        if self._disk is None:
+    def batched(self) -> Iterator[None]:
+        """The disk writes asked for within the block are made at its end, in one short
+        transaction: the block's own work holds no lock on the cache (a commit the disk cannot
+        take is a lost write like any other)."""
+        pending: list[tuple[str, dict[str, Any]]] = []
+        token = _batch.set(pending)
+        try:
             yield
+        finally:
+            _batch.reset(token)
+        if not pending or self._disk is None:
             return
         try:
             with self._disk.transact():
-                yield
-        except sqlite3.Error as exc:  # only the commit: set() keeps its own errors
-            self._lost("a transaction", exc)
+                for key, record in pending:
+                    self._disk.set(key, record)
+        except Exception as exc:
+            self._lost(pending[0][0], exc)
 
     def _lost(self, key: str, exc: Exception) -> None:
         if is_disk_full(exc):  # every request would say it again: say it once a minute

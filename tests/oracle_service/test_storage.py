@@ -52,3 +52,21 @@ def test_deferred_writes_reach_the_disk_and_llm_answers_never_wait(tmp_path):
     cache.close()  # flushes what is queued
     assert all(other.get(f"h{i}") == heuristic for i in range(300))
     other.close()
+
+
+def test_batched_writes_reach_the_disk_at_the_end_in_one_go(tmp_path):
+    """Within ``batched()`` nothing is written (no lock held while the block computes); at its
+    end every answer is on disk, where another process's cache finds it."""
+    cache = AnswerCache(tmp_path)
+    other = AnswerCache(tmp_path, memory_entries=0)  # reads the disk only, as another process
+    answers = {
+        f"sha256:{i:x}": Answer(Action.FASTER, source="heuristic", model="h") for i in range(5)
+    }
+    with cache.batched():
+        for key, answer in answers.items():
+            cache.set(key, answer)
+        assert cache.get("sha256:0") is not None  # the process's own memory has it at once
+        assert all(other.get(key) is None for key in answers)  # the disk does not, yet
+    assert all(other.get(key).action is Action.FASTER for key in answers)
+    cache.close()
+    other.close()
