@@ -103,16 +103,7 @@ class AnswerChain:
         return prompt, model, prompt_id(model, prompt)
 
     def _query(self, observation: Observation, config: ChainConfig, model: str) -> Query:
-        scene = analyse(observation)
-        prompt = build_prompt(scene, observation.prompt)
-        return Query(
-            observation=observation,
-            scene=scene,
-            prompt=prompt,
-            teacher_model=model,
-            prompt_id=prompt_id(model, prompt),
-            surrogate_min_confidence=config.surrogate_min_confidence,
-        )
+        return Query.of(observation, model, config.surrogate_min_confidence)
 
     def _record(self, name: str, result: Answer | Pass, reasons: list[str]) -> None:
         """Count one link's result (and say why it passed)."""

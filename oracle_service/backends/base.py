@@ -6,13 +6,11 @@ import asyncio
 import logging
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar
+from typing import ClassVar
 
+from oracle_service.prompts import Prompt, build_prompt, prompt_id
+from oracle_service.scene import Scene, analyse
 from oracle_service.schemas import Action, LinkStatus, Observation
-
-if TYPE_CHECKING:
-    from oracle_service.prompts import Prompt
-    from oracle_service.scene import Scene
 
 log = logging.getLogger(__name__)
 
@@ -27,6 +25,16 @@ class Query:
     teacher_model: str  # the model whose answers the cache serves for this chain
     prompt_id: str  # prompt_id(teacher_model, prompt)
     surrogate_min_confidence: float = 0.9
+
+    @classmethod
+    def of(
+        cls, observation: Observation, teacher_model: str, surrogate_min_confidence: float = 0.9
+    ) -> Query:
+        """The observation's scene, its prompt and the prompt's id under ``teacher_model``."""
+        scene = analyse(observation)
+        prompt = build_prompt(scene, observation.prompt)
+        pid = prompt_id(teacher_model, prompt)
+        return cls(observation, scene, prompt, teacher_model, pid, surrogate_min_confidence)
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,9 +37,6 @@ from oracle_service.errors import (
     LLMTimeout,
     UnparsableAnswer,
 )
-from oracle_service.parsing import extract_rationale, parse_action
-from oracle_service.prompts import build_prompt, prompt_id
-from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
@@ -149,17 +146,12 @@ class ClaudeLink(LLMLink, BatchLabeler):
         waiting: _Waiting = {}
         hits: list[tuple[int, Answer]] = []
         for key, observation in items:
-            scene = analyse(observation)
-            prompt = build_prompt(scene, observation.prompt)
-            pid = prompt_id(self.model, prompt)
-            cached = cache.get(pid) if cache is not None else None
+            query = Query.of(observation, self.model)
+            cached = cache.get(query.prompt_id) if cache is not None else None
             if cached is not None:
                 hits.append((key, dataclasses.replace(cached, source="cache")))
                 continue
-            custom_id = pid.removeprefix("sha256:")
-            if custom_id not in waiting:
-                waiting[custom_id] = ([], Query(observation, scene, prompt, self.model, pid))
-            waiting[custom_id][0].append(key)
+            waiting.setdefault(query.prompt_id.removeprefix("sha256:"), ([], query))[0].append(key)
         if hits:
             await sink.done(hits)
         return waiting
@@ -219,15 +211,12 @@ class ClaudeLink(LLMLink, BatchLabeler):
             usage = usage + completion.usage
             answered += 1
             try:
-                action = parse_action(completion.text)
+                answer = dataclasses.replace(self.answer_of(query, completion), source="claude")
             except UnparsableAnswer as exc:
                 await sink.failed([(key, str(exc)) for key in keys])
                 continue
-            rationale = extract_rationale(completion.text)
-            answer = Answer(action=action, rationale=rationale, source="claude", model=self.model)
             if cache is not None:
                 cache.set(query.prompt_id, answer)
-            self._log(query, answer, completion)
             await sink.done([(key, answer) for key in keys])
         missing = [key for keys, _ in waiting.values() for key in keys]
         if missing:  # asked but absent from the results

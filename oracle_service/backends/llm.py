@@ -179,7 +179,7 @@ class LLMLink(Link):
             if isinstance(outcome, Pass):
                 return outcome
             try:
-                action = parse_action(outcome.text)
+                return self.answer_of(query, outcome)
             except UnparsableAnswer as exc:
                 log.info("%s answer unparsable (turn %d): %s", self.name, turn + 1, exc)
                 if turn == 0:
@@ -190,10 +190,6 @@ class LLMLink(Link):
                     ]
                     continue
                 return Pass(reason="unparsable", failed=True, detail=str(exc))
-            rationale = extract_rationale(outcome.text)
-            answer = Answer(action=action, confidence=1.0, rationale=rationale, model=self.model)
-            self._log(query, answer, outcome)
-            return answer
         return Pass(reason="unparsable", failed=True)  # not reached
 
     async def _complete(self, system: str, messages: list[dict[str, str]]) -> Completion | Pass:
@@ -246,6 +242,15 @@ class LLMLink(Link):
                 await asyncio.sleep(wait)
                 wait = min(wait * 2, MAX_RETRY_WAIT)
         return Pass(reason="error", failed=True, detail=last)
+
+    def answer_of(self, query: Query, completion: Completion) -> Answer:
+        """The answer a completion gives (written to the distillation log); raises
+        ``UnparsableAnswer`` when its text names no action in the required format."""
+        action = parse_action(completion.text)
+        rationale = extract_rationale(completion.text)
+        answer = Answer(action=action, confidence=1.0, rationale=rationale, model=self.model)
+        self._log(query, answer, completion)
+        return answer
 
     def _log(self, query: Query, answer: Answer, completion: Completion) -> None:
         if self.distill is None:
