@@ -1,8 +1,9 @@
 """The HTTP application: ``create_app(settings) -> FastAPI``.
 
 Heavy resources (the cache, the links and their clients) are created in the lifespan and kept
-on ``app.state``; routes reach them through :mod:`oracle_service.deps`. Domain errors are mapped
-to status codes here and nowhere else.
+on ``app.state``; routes reach them through :mod:`oracle_service.deps`. The domain errors that
+reach HTTP (the tree of :mod:`oracle_service.errors`) are mapped to status codes here; a route
+answers its own 404 and 409 for a job, and 422 for a model file it refuses.
 """
 
 from __future__ import annotations

@@ -24,8 +24,9 @@ OFF_LOOP_BYTES = 256 * 1024
 def validate_body(body: bytes, model: type[M]) -> M:
     """``body`` as ``model``: a leading BOM skipped, validated strictly; refusals raise
     ``BatchTooLarge`` (413), ``BodyNotUTF8`` (400) or ``RequestValidationError`` (422)."""
+    skipped = 0
     if body.startswith(_BOM):
-        body = body[3:]
+        body, skipped = body[3:], len(_BOM)
     try:
         return model.model_validate_json(body, strict=True)
     except ValidationError as exc:
@@ -38,7 +39,7 @@ def validate_body(body: bytes, model: type[M]) -> M:
                 body.decode()
             except UnicodeDecodeError as bad:
                 raise BodyNotUTF8(
-                    f"byte {bad.start} is {body[bad.start : bad.start + 1]!r}"
+                    f"byte {bad.start + skipped} is {body[bad.start : bad.start + 1]!r}"
                 ) from None
         located = [{**error, "loc": ("body", *error["loc"])} for error in errors]
         raise RequestValidationError(located) from None

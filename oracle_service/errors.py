@@ -9,9 +9,9 @@
     ├── ModelRefused            a surrogate model file the oracle will not serve (HTTP 422 on
     │                           PUT /backend; the link stays unavailable at start)
     ├── StorageFull             the disk under the cache directory is full (HTTP 507)
-    ├── RequestRefused          a request body the HTTP layer refuses before any route code
+    ├── RequestRefused          a body refused as a whole, before its items are validated
     │   ├── BodyTooLarge        over ORACLE_MAX_BODY_BYTES (HTTP 413)
-    │   ├── BatchTooLarge       a /recommend/batch over MAX_BATCH items (HTTP 413)
+    │   ├── BatchTooLarge       more items than the body's model takes (HTTP 413)
     │   └── BodyNotUTF8         the body is not UTF-8 text, so not JSON (HTTP 400)
     └── LLMError                a failed LLM call; the link passes with ``fallback: true``
         ├── LLMTimeout          no answer within the per-call timeout (retried)

@@ -5,15 +5,17 @@ A job is a list of observations to label with one backend (or the current chain)
 loop) and returns; a background task answers the pending items, at most
 ``ORACLE_LABEL_CONCURRENCY`` at a time.
 
-A job never stalls the hot routes. Its items are read from the store in pages and their
-results written in transactions of up to :data:`FLUSH_ITEMS` items (or every
-:data:`FLUSH_SECONDS`), both in a thread; and the answering itself, which runs in the event loop
-(the chain is async), gives the loop back whenever the label work of one loop turn has taken
-:data:`TURN_BUDGET` (a :class:`Pacer` shared by all jobs), so a request waits at most about
-that long for label work. Inside the workers the cache writes the heuristic's answers from a
-background thread, many to a transaction
-(:func:`~oracle_service.backends.cache.deferring_writes`), and a job's progress is counted in a
-thread too. After a start, running jobs resume :data:`RESUME_DELAY` later, once the server is
+A job never stalls the hot routes. A job whose links are the cache and the heuristic alone is
+answered by the :class:`~oracle_service.label_worker.LabelWorker` process, a page at a time (a
+big ``POST /label`` body is validated there too); the loop only hands pages over and writes
+their results. Any other job is answered in the event loop (the chain is async): its items are
+read from the store in pages and their results written in transactions of up to
+:data:`FLUSH_ITEMS` items (or every :data:`FLUSH_SECONDS`), both in a thread, and the answering
+gives the loop back whenever the label work of one loop turn has taken :data:`TURN_BUDGET` (a
+:class:`Pacer` shared by all jobs), so a request waits at most about that long for label work;
+the cache writes the heuristic's answers from a background thread, many to a transaction
+(:func:`~oracle_service.backends.cache.deferring_writes`). A job's progress is counted in a
+thread. After a start, running jobs resume :data:`RESUME_DELAY` later, once the server is
 serving.
 
 After a crash (SIGKILL included) the service resumes every job that was running when it starts.
@@ -127,7 +129,8 @@ class _Results:
 
 
 class JobRunner:
-    """Runs the jobs of a :class:`JobStore` in the service's event loop."""
+    """Runs the jobs of a :class:`JobStore` from the service's event loop (cache-and-heuristic
+    jobs answered by ``worker``, the others in the loop)."""
 
     def __init__(
         self,

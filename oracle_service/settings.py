@@ -1,7 +1,9 @@
 """Service settings, read from the environment (see README "Settings").
 
-One pydantic-settings class; the app obtains it through :func:`get_settings`, a FastAPI
-dependency that tests override, and ``create_app(settings)`` takes one directly.
+One pydantic-settings class, every field read from ``ORACLE_<FIELD NAME>`` (the SDKs' own
+``ANTHROPIC_*`` and ``OPENAI_*`` keep their names). :func:`get_settings` reads the environment
+once; ``create_app(settings)`` takes one directly, and routes reach it through
+``oracle_service.deps``.
 """
 
 from __future__ import annotations

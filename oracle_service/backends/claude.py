@@ -182,13 +182,18 @@ class ClaudeLink(LLMLink, BatchLabeler):
             if reservation is not None and self.ledger is not None:
                 self.ledger.release(reservation)
             raise
+        log.info("message batch %s with %d prompts", batch.id, len(requests))
         try:
             await sink.sent(batch.id)
         except BaseException:  # the batch runs (and bills) whether or not we remember it
+            log.error(
+                "message batch %s was sent but its id could not be stored with the job: "
+                "poll or cancel it by that id (a resumed job would send a new batch)",
+                batch.id,
+            )
             if reservation is not None and self.ledger is not None:
                 self.ledger.settle(reservation, 0.0, uncertain=True)
             raise
-        log.info("message batch %s with %d prompts", batch.id, len(requests))
         return batch.id, reservation
 
     async def _collect(
@@ -211,7 +216,9 @@ class ClaudeLink(LLMLink, BatchLabeler):
             usage = usage + completion.usage
             answered += 1
             try:
-                answer = dataclasses.replace(self.answer_of(query, completion), source="claude")
+                answer = dataclasses.replace(
+                    self.answer_of(query, completion, BATCH_DISCOUNT), source="claude"
+                )
             except UnparsableAnswer as exc:
                 await sink.failed([(key, str(exc)) for key in keys])
                 continue

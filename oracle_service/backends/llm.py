@@ -243,16 +243,19 @@ class LLMLink(Link):
                 wait = min(wait * 2, MAX_RETRY_WAIT)
         return Pass(reason="error", failed=True, detail=last)
 
-    def answer_of(self, query: Query, completion: Completion) -> Answer:
-        """The answer a completion gives (written to the distillation log); raises
-        ``UnparsableAnswer`` when its text names no action in the required format."""
+    def answer_of(self, query: Query, completion: Completion, discount: float = 1.0) -> Answer:
+        """The answer a completion gives (written to the distillation log with its cost, at
+        ``discount`` of the list price); raises ``UnparsableAnswer`` when its text names no
+        action in the required format."""
         action = parse_action(completion.text)
         rationale = extract_rationale(completion.text)
         answer = Answer(action=action, confidence=1.0, rationale=rationale, model=self.model)
-        self._log(query, answer, completion)
+        self._log(query, answer, completion, discount)
         return answer
 
-    def _log(self, query: Query, answer: Answer, completion: Completion) -> None:
+    def _log(
+        self, query: Query, answer: Answer, completion: Completion, discount: float = 1.0
+    ) -> None:
         if self.distill is None:
             return
         usage = completion.usage
@@ -271,6 +274,6 @@ class LLMLink(Link):
                     "cache_write_tokens": usage.cache_write_tokens,
                     "cache_read_tokens": usage.cache_read_tokens,
                 },
-                "cost_usd": self.price.cost(usage),
+                "cost_usd": self.price.cost(usage, discount),
             }
         )

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 from fastapi import HTTPException, Request
@@ -100,6 +101,6 @@ async def resume_job(job_id: str, runner: JobsDep) -> LabelStatus:
 async def job_results(job_id: str, runner: JobsDep) -> StreamingResponse:
     """NDJSON, one ``{"index", "action", "label", "source"}`` per labeled item, by index."""
     store = runner.store
-    if store.job(job_id) is None:
+    if await asyncio.to_thread(store.job, job_id) is None:
         raise HTTPException(404, f"no label job {job_id!r}")
     return StreamingResponse(dump_results(store, job_id), media_type="application/x-ndjson")
