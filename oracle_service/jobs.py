@@ -81,7 +81,6 @@ class Pacer:
         self.budget = budget  # [s]
         self._turn_start = time.perf_counter()
         self._reset_due = False
-        self.yields = 0
 
     async def tick(self) -> None:
         if time.perf_counter() - self._turn_start < self.budget:
@@ -89,7 +88,6 @@ class Pacer:
         if not self._reset_due:  # runs first at the next turn, before the workers resume
             self._reset_due = True
             asyncio.get_running_loop().call_soon(self._new_turn)
-        self.yields += 1
         await asyncio.sleep(0)
 
     def _new_turn(self) -> None:
