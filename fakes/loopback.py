@@ -13,6 +13,7 @@ import logging
 import socket
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections.abc import AsyncIterator
 from types import TracebackType
 from typing import Self
@@ -40,7 +41,7 @@ class _Server(uvicorn.Server):
             await asyncio.sleep(0.01)
 
 
-class LoopbackServer:
+class LoopbackServer(ABC):
     """An app served on a free loopback port: :meth:`start` / :meth:`stop`, or ``with``.
 
     ``_closing`` is set when the server stops, so handlers sleeping on it (see
@@ -59,8 +60,8 @@ class LoopbackServer:
         self._closing: asyncio.Event | None = None
         self.port: int | None = None
 
-    def _build_app(self) -> FastAPI:
-        raise NotImplementedError
+    @abstractmethod
+    def _build_app(self) -> FastAPI: ...
 
     @contextlib.asynccontextmanager
     async def _lifespan(self, app: FastAPI) -> AsyncIterator[None]:

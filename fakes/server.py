@@ -13,6 +13,7 @@ import contextlib
 import json
 import logging
 import threading
+from abc import abstractmethod
 from collections import deque
 from collections.abc import Iterable, Iterator, Sequence
 from typing import Any
@@ -83,8 +84,8 @@ class FakeLLMServer(LoopbackServer):
         self._max_in_flight = 0
         self._usage: dict[str, int] = dict.fromkeys(self._usage_keys(), 0)
 
-    def _usage_keys(self) -> tuple[str, ...]:
-        raise NotImplementedError
+    @abstractmethod
+    def _usage_keys(self) -> tuple[str, ...]: ...
 
     def reset(self) -> None:
         """Zero every counter (the fault plan and any cache stay as they are)."""
@@ -232,17 +233,20 @@ class FakeLLMServer(LoopbackServer):
 
     # -------------------------------------------------------- completion calls
 
+    @abstractmethod
     def _reject(self, request: Request, body: Any) -> tuple[str, Response] | None:
         """``(outcome, error response)`` for a call that fails auth or validation, else None."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _fault_response(self, kind: str) -> Response:
         """The error response of a status fault (``"429"``, ``"500"``, ``"503"``, ``"529"``)."""
-        raise NotImplementedError
+        ...
 
+    @abstractmethod
     def _complete(self, body: dict[str, Any], *, garbage: bool) -> tuple[dict[str, Any], dict]:
         """``(response JSON, usage to add to the totals)`` for a validated request."""
-        raise NotImplementedError
+        ...
 
     def _success_headers(self, number: int) -> dict[str, str]:
         return {}
