@@ -336,7 +336,7 @@ class JobRunner:
                     await writing
                 writing = asyncio.ensure_future(asyncio.to_thread(self.store.record, job_id, rows))
                 for source, count in Counter(row[3] for row in rows).items():
-                    self.chain.metrics.answers.labels(source, "false").inc(count)
+                    self.chain.metrics.answered_elsewhere(source, count)
                 last = page[-1][0]
         finally:
             if writing is not None:

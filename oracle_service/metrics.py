@@ -72,6 +72,11 @@ class Metrics:
         children[0].inc()
         children[1].observe(seconds)
 
+    def answered_elsewhere(self, source: str, count: int) -> None:
+        """``count`` answers by ``source`` given by another process (the label worker), whose
+        latencies this process did not see."""
+        self.answers.labels(source, "false").inc(count)
+
     def cache_lookup(self, hit: bool) -> None:
         (self._hit if hit else self._miss).inc()
 
