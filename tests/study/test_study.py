@@ -233,3 +233,15 @@ def test_a_half_written_checkpoint_is_passed_over(tmp_path):
     model, buffer = usable_checkpoint(tmp_path)
     assert model.name == "dqn_100_steps.zip" and buffer is not None
     assert (folder / "dqn_200_steps.zip.corrupt").exists()
+
+
+def test_the_progress_line_counts_runs_finished_before_a_restart():
+    from trainer.study.runner import _status
+
+    study = load(SMOKE)
+    first, *rest = study.runs
+    render = _status(study, sum(r.timesteps for r in study.runs), [first])
+    rows = [(rest[0].name, {"timesteps": 10, "total": rest[0].timesteps, "steps_per_s": 5.0}, "running")]
+    line = render(rows).splitlines()[0]
+    assert f"1/{len(study.runs)} runs done, 1 running" in line
+    assert f"{first.timesteps + 10:,}/" in line

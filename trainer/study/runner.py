@@ -74,18 +74,20 @@ def check_same_config(run: RunSpec, run_dir: Path) -> None:
         )
 
 
-def _status(study: Study, total_steps: int) -> Any:
+def _status(study: Study, total_steps: int, finished: list[RunSpec]) -> Any:
+    """The study's progress line; ``finished`` are the runs done before this start (not jobs)."""
     started = time.monotonic()
+    before = sum(run.timesteps for run in finished)
 
     def render(rows: list[tuple[str, dict[str, Any], str]]) -> str:
-        done = sum(state == "done" for _, _, state in rows)
+        done = len(finished) + sum(state == "done" for _, _, state in rows)
         running = [(n, p) for n, p, state in rows if state == "running"]
-        steps = sum(min(p.get("timesteps", 0), p.get("total", 0)) for _, p, _ in rows)
+        steps = before + sum(min(p.get("timesteps", 0), p.get("total", 0)) for _, p, _ in rows)
         rate = sum(p.get("steps_per_s") or 0 for _, p in running)
         eta = (total_steps - steps) / rate if rate > 0 else None
         eta_text = f"{eta / 3600:.1f} h" if eta is not None else "-"
         lines = [
-            f"study {study.name}: {done}/{len(rows)} runs done, {len(running)} running, "
+            f"study {study.name}: {done}/{len(study.runs)} runs done, {len(running)} running, "
             f"{steps:,}/{total_steps:,} steps, {rate:.0f} steps/s, ETA {eta_text}, "
             f"{(time.monotonic() - started) / 60:.0f} min so far"
         ]
@@ -127,12 +129,13 @@ def train(study: Study, layout: Layout, parallel: int, refresh: float) -> list[s
                 cmd.append("--resume")
             jobs.append(Job(run.name, run_dir, cmd))
         total = sum(run.timesteps for run in study.runs)
+        todo_names = {run.name for run, _ in todo}
         resumed = sum("--resume" in job.cmd for job in jobs)
         return run_jobs(
             jobs,
             parallel,
             refresh=refresh,
-            render=_status(study, total),
+            render=_status(study, total, [r for r in study.runs if r.name not in todo_names]),
             announce=f"study {study.name}: {len(study.runs) - len(todo)} of {len(study.runs)} "
             f"runs already done; training {len(todo)} ({resumed} resumed from a checkpoint), "
             f"{parallel} at a time; logs in {layout.out / 'runs'}/<run>/train.log",
