@@ -50,6 +50,7 @@ from oracle_service.middleware import ServiceMiddleware
 from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.routers import backend, budget, health, label, prompt, recommend
 from oracle_service.settings import Settings, get_settings
+from oracle_service.teacher_queue import TeacherQueue
 
 log = logging.getLogger(__name__)
 
@@ -145,8 +146,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         config = ChainConfig(
             chain=tuple(settings.initial_chain),
             surrogate_min_confidence=settings.surrogate_min_confidence,
+            mode=settings.chain_mode,
         )
         chain = AnswerChain(links, config, metrics, cache=cache if cache.available else None)
+        chain.queue = TeacherQueue(
+            links,
+            metrics,
+            chain.store_teacher_answer,
+            capacity=settings.async_queue_size,
+            concurrency=settings.llm_concurrency,
+            calls_per_window=settings.async_calls_per_window,
+            window_s=settings.async_window_s,
+        )
+        teacher_worker = asyncio.create_task(chain.queue.run(), name="teacher-queue")
         app.state.chain = chain
         app.state.jobs = None
         if cache.available:
@@ -179,6 +191,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if app.state.jobs is not None:
                 await app.state.jobs.aclose()
+            teacher_worker.cancel()  # what still waits is lost (documented); asks in flight
+            await asyncio.gather(teacher_worker, return_exceptions=True)  # settle as maybe billed
             await chain.aclose()
             if ledger is not None:
                 ledger.close()

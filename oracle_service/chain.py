@@ -14,6 +14,13 @@ served later as if the LLM had said it.
 Last resort. When every link passes, a link that passed with a ``tentative`` answer (the
 surrogate below its threshold) answers after all, flagged ``fallback``: a guess the model was
 not sure of is worth more to a trainer than no answer. Without one the request fails (503).
+
+Asynchronous mode (``ChainConfig.mode == "async"``). An item that reaches an available LLM link
+is not sent to it on the request's path: it is offered to the
+:class:`~oracle_service.teacher_queue.TeacherQueue` (which asks the LLM in the background and
+writes its answer to the cache) and answered at once by a stand-in: the surrogate's tentative
+guess when it had one, else the heuristic's answer, flagged ``deferred`` (not ``fallback``:
+nothing failed). Stand-in answers are not cached: the teacher's own answer will be.
 """
 
 from __future__ import annotations
@@ -21,7 +28,8 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING, Literal
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.backends.cache import AnswerCache
@@ -31,8 +39,13 @@ from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import analyse
 from oracle_service.schemas import LINK_NAMES, Observation, Recommendation
 
+if TYPE_CHECKING:
+    from oracle_service.teacher_queue import TeacherQueue
+
 log = logging.getLogger(__name__)
 
+ChainMode = Literal["sync", "async"]
+CHAIN_MODES: tuple[str, ...] = ("sync", "async")
 FALLBACK_MODEL = "heuristic"  # cache key model when a chain names no teacher at all
 
 
@@ -40,8 +53,13 @@ FALLBACK_MODEL = "heuristic"  # cache key model when a chain names no teacher at
 class ChainConfig:
     chain: tuple[str, ...]
     surrogate_min_confidence: float = 0.9
+    #: ``sync``: an LLM link is asked while the request waits. ``async``: it is asked in the
+    #: background and a stand-in answers at once (see the module docstring).
+    mode: ChainMode = "sync"
 
     def __post_init__(self) -> None:
+        if self.mode not in CHAIN_MODES:
+            raise ConfigError(f"unknown chain mode {self.mode!r}; known: {', '.join(CHAIN_MODES)}")
         if not self.chain:
             raise ConfigError("the answer chain is empty; name at least one link")
         unknown = [name for name in self.chain if name not in LINK_NAMES]
@@ -64,6 +82,7 @@ class AnswerChain:
         config: ChainConfig,
         metrics: Metrics,
         cache: AnswerCache | None = None,
+        queue: TeacherQueue | None = None,
     ) -> None:
         missing = [name for name in LINK_NAMES if name not in links]
         if missing:
@@ -71,11 +90,23 @@ class AnswerChain:
         self.links = links
         self.metrics = metrics
         self.cache = cache
+        self.queue = queue  # None: the async mode answers as the sync one
         self._config = config
 
     @property
     def config(self) -> ChainConfig:
         return self._config
+
+    def synchronous(self, config: ChainConfig | None = None) -> ChainConfig:
+        """``config`` (default: the current one) in sync mode: what label jobs use, since a
+        label must be the teacher's own answer, never a stand-in."""
+        config = config or self._config
+        return config if config.mode == "sync" else replace(config, mode="sync")
+
+    def store_teacher_answer(self, key: str, answer: Answer, source: str, model: str) -> None:
+        """Write a teacher's answer under ``key`` (the teacher queue's store)."""
+        if self.cache is not None:
+            self.cache.set(key, _stamped(answer, source, model))
 
     def swap(self, config: ChainConfig) -> ChainConfig:
         """Install a new configuration atomically; returns the old one."""
@@ -114,15 +145,25 @@ class AnswerChain:
             reasons.append(f"{name}: {result.reason}")
 
     def _settle(
-        self, name: str, link: Link, query: Query, result: Answer, fallback: bool, start: float
+        self,
+        name: str,
+        link: Link,
+        query: Query,
+        result: Answer,
+        fallback: bool,
+        start: float,
+        deferred: bool = False,
     ) -> Recommendation:
-        """Cache a teacher's answer under its own model and build the recommendation."""
-        if link.teacher and self.cache is not None:
+        """Cache a teacher's answer under its own model and build the recommendation (a
+        ``deferred`` stand-in is not cached)."""
+        if link.teacher and not deferred and self.cache is not None:
             same = link.model == query.teacher_model
             key = query.prompt_id if same else prompt_id(link.model, query.prompt)
             self.cache.set(key, _stamped(result, name, link.model))
         elapsed = time.perf_counter() - start
         self.metrics.answered(name, fallback, elapsed)
+        if deferred:
+            self.metrics.deferred.labels(name).inc()
         return Recommendation.model_construct(
             action=int(result.action),
             label=result.action.name,
@@ -132,6 +173,7 @@ class AnswerChain:
             latency_ms=elapsed * 1000.0,
             rationale=result.rationale,
             fallback=fallback,
+            deferred=deferred,
         )
 
     @staticmethod
@@ -163,8 +205,12 @@ class AnswerChain:
         if not walks:
             return []
         pending = walks
+        queue = self.queue if config.mode == "async" else None
         for name in config.chain:
             link = self.links[name]
+            if queue is not None and link.waits_on_io and link.teacher and link.available:
+                await self._defer(queue, name, pending, start)
+                return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
             try:
                 if len(pending) == 1:  # one item (every /recommend): the link's plain call
                     results = [await link.answer(pending[0].query)]
@@ -193,6 +239,34 @@ class AnswerChain:
         if unanswered is not None:
             raise self._unavailable(config, unanswered.reasons)
         return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
+
+    async def _defer(
+        self, queue: TeacherQueue, name: str, walks: list[_Walk], start: float
+    ) -> None:
+        """Async mode at LLM link ``name``: queue every walk for it and answer each at once with
+        its stand-in (the surrogate's tentative guess, else the heuristic's answer)."""
+        need_heuristic = [walk for walk in walks if walk.tentative is None]
+        if need_heuristic:
+            heuristic = self.links["heuristic"]
+            queries = [walk.query for walk in need_heuristic]
+            guesses = (
+                await heuristic.answer_many(queries)
+                if len(queries) > 1
+                else [await heuristic.answer(queries[0])]
+            )
+            for walk, guess in zip(need_heuristic, guesses, strict=True):
+                if isinstance(guess, Answer):
+                    walk.tentative = ("heuristic", guess)
+        for walk in walks:
+            margin = walk.tentative[1].margin if walk.tentative is not None else None
+            # Most uncertain first: a small surrogate margin; without one, all alike (FIFO).
+            queue.offer(name, walk.query, 1.0 - margin if margin is not None else 0.0)
+            if walk.tentative is None:  # pragma: no cover - the heuristic always answers
+                raise self._unavailable(self._config, [*walk.reasons, "heuristic: no answer"])
+            source, guess = walk.tentative
+            walk.answer = self._settle(
+                source, self.links[source], walk.query, guess, walk.fallback, start, deferred=True
+            )
 
     async def aclose(self) -> None:
         for link in self.links.values():

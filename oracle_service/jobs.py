@@ -257,7 +257,7 @@ class JobRunner:
     def _config_for(self, backend: str | None) -> ChainConfig:
         from oracle_service.chain import ChainConfig
 
-        current = self.chain.config
+        current = self.chain.synchronous()  # a label is the teacher's answer, never a stand-in
         if backend is None:
             return current
         # The cache serves the backend's own earlier answers; nothing else stands in for it.

@@ -52,6 +52,30 @@ class Metrics:
         self.chain_swaps = Counter(
             "oracle_chain_swaps", "Answer chain changes through PUT /backend", registry=r
         )
+        # The asynchronous teacher (oracle_service.teacher_queue).
+        self.deferred = Counter(
+            "oracle_deferred_answers",
+            "Answers given at once by a stand-in while the teacher was asked in the background, "
+            "by source", ["source"], registry=r,
+        )  # fmt: skip
+        self.queue_depth = Gauge(
+            "oracle_teacher_queue_depth", "Observations waiting for the asynchronous teacher",
+            registry=r,
+        )  # fmt: skip
+        self.queue_events = Counter(
+            "oracle_teacher_queue_offers",
+            "Offers to the teacher queue by outcome (queued, duplicate, dropped, evicted)",
+            ["event"], registry=r,
+        )  # fmt: skip
+        self.queue_asks = Counter(
+            "oracle_teacher_queue_asks",
+            "Background asks of the teacher by result (answered, or the link's pass reason)",
+            ["result"], registry=r,
+        )  # fmt: skip
+        self.queue_calls_in_window = Gauge(
+            "oracle_teacher_queue_calls_in_window",
+            "Background asks started in the current pacing window", registry=r,
+        )  # fmt: skip
         self._children: dict[tuple[str, bool], tuple[Any, Any]] = {}
         self._hit = self.cache_lookups.labels("hit")
         self._miss = self.cache_lookups.labels("miss")

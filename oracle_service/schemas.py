@@ -198,6 +198,12 @@ class Recommendation(BaseModel):
     fallback: bool = Field(
         default=False, description="true when an earlier link failed and a later one answered"
     )
+    deferred: bool = Field(
+        default=False,
+        description="asynchronous mode: true when the teacher (LLM) was not waited for; the "
+        "answer is a stand-in (the surrogate's guess, or the heuristic's) and the observation "
+        "was offered to the background queue that asks the teacher (GET /budget: queue)",
+    )
 
 
 class BatchRequest(BaseModel):
@@ -251,6 +257,12 @@ class BackendConfig(BaseModel):
         description="a surrogate model file on the oracle's disk to load before the swap "
         "(PUT); the loaded model's file (GET)",
     )
+    mode: Literal["sync", "async"] | None = Field(
+        default=None,
+        description="sync: an LLM link is asked while the request waits; async: a stand-in "
+        "(the surrogate's guess, or the heuristic's) answers at once, flagged deferred, and the "
+        "LLM is asked in the background. PUT: omitted keeps the current mode",
+    )
 
     @field_validator("chain")
     @classmethod
@@ -264,6 +276,7 @@ class BackendConfig(BaseModel):
 
 
 class BackendState(BackendConfig):
+    mode: Literal["sync", "async"] = Field(description="the chain's mode (see PUT)")
     links: dict[str, LinkStatus] = Field(description="every known link and whether it can answer")
 
 
@@ -292,6 +305,26 @@ class Tokens(BaseModel):
     cache_read: int
 
 
+class TeacherQueueView(BaseModel):
+    """The asynchronous teacher's queue of this process (see ``PUT /backend`` mode ``async``).
+    Counters count since the process started; a crash loses what waits, never the ledger."""
+
+    mode: Literal["sync", "async"] = Field(description="the chain's mode now")
+    depth: int = Field(description="observations waiting for the teacher")
+    capacity: int
+    in_flight: int = Field(description="background asks being answered now")
+    queued: int = Field(description="offers accepted")
+    duplicates: int = Field(description="offers of a prompt already waiting or being asked")
+    dropped: int = Field(description="offers refused: the queue was full of more uncertain ones")
+    evicted: int = Field(description="waiting observations pushed out by more uncertain ones")
+    asked: int = Field(description="background asks sent to the LLM link")
+    answered: int = Field(description="background asks answered (now in the cache and the log)")
+    failed: dict[str, int] = Field(description="background asks the link passed on, by reason")
+    calls_in_window: int = Field(description="asks started in the last window_s seconds")
+    calls_per_window: int | None = Field(description="the pace; null: only the concurrency limit")
+    window_s: float
+
+
 class BudgetView(BaseModel):
     """The shared LLM budget (``GET /budget``)."""
 
@@ -308,6 +341,9 @@ class BudgetView(BaseModel):
     remaining_calls: int | None
     refused: int = Field(description="calls the budget refused")
     tokens: Tokens
+    queue: TeacherQueueView | None = Field(
+        default=None, description="the asynchronous teacher's queue of the process that answered"
+    )
 
 
 class BudgetUpdate(BaseModel):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AliasChoices, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
@@ -106,6 +106,30 @@ class Settings(BaseSettings):
         default=30.0,
         gt=0.0,
         description="[s] between polls of a Message Batch of a /label job in batch mode",
+    )
+    chain_mode: Literal["sync", "async"] = Field(
+        default="sync",
+        description="async: a request that reaches an LLM link is answered at once by a stand-in "
+        "(surrogate guess or heuristic, flagged deferred) and queued for the LLM in the background",
+    )
+    async_queue_size: int = Field(
+        default=10_000,
+        ge=1,
+        le=10_000_000,
+        description="observations the asynchronous teacher's queue holds (the most uncertain kept)",
+    )
+    async_calls_per_window: int | None = Field(
+        default=None,
+        ge=1,
+        le=10**9,
+        description="at most this many background LLM asks start per async_window_s (unset: only "
+        "the concurrency limit paces them)",
+    )
+    async_window_s: float = Field(
+        default=60.0,
+        gt=0.0,
+        le=86400.0,
+        description="[s] the pacing window of async_calls_per_window",
     )
     api_key: SecretStr | None = Field(default=None)
     admin_key: SecretStr | None = Field(default=None)

@@ -203,11 +203,25 @@ class SurrogateModel:
         return f"{self.meta.get('model', '?')}/{self.feature_set}@{self.meta['data_sha256'][7:15]}"
 
     def predict(self, batch: F.Batch) -> tuple[np.ndarray, np.ndarray]:
+        """The most probable action of every row and its probability."""
+        actions, confidences, _ = self.predict_with_margin(batch)
+        return actions, confidences
+
+    def predict_with_margin(self, batch: F.Batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`predict`, with the margin: the top probability minus the second (1 for a
+        model of one class). A small margin is a state the model hesitates between two actions
+        on, the first the asynchronous teacher asks about."""
         X = F.features(batch, self.feature_set)
         proba = self.pipeline.predict_proba(X)
+        rows = np.arange(len(proba))
         best = np.argmax(proba, axis=1)
         classes = np.asarray(self.meta["classes"], dtype=np.int64)
-        return classes[best], proba[np.arange(len(best)), best]
+        top = proba[rows, best]
+        if proba.shape[1] > 1:
+            second = np.partition(proba, -2, axis=1)[:, -2]
+        else:
+            second = np.zeros_like(top)
+        return classes[best], top, top - second
 
 
 def load(path: Path | str) -> SurrogateModel:

@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import json
+import math
 import os
 import signal
 import subprocess
@@ -31,6 +32,9 @@ from typing import Any
 # Loaded here, not in the forked child: a child must not import or load libraries before exec.
 _LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
 _PR_SET_PDEATHSIG = 1
+
+
+POLL_S = 0.5  # [s] how often the scheduler looks for ended jobs between table refreshes
 
 
 def die_with_parent() -> None:
@@ -125,6 +129,7 @@ def run_jobs(
     interactive = sys.stdout.isatty()
     if announce:
         print(announce, flush=True)
+    shown = -math.inf  # when the table was last printed
     try:
         while True:
             while waiting and len(running) < parallel:
@@ -139,10 +144,19 @@ def run_jobs(
                         start_new_session=True,
                         preexec_fn=_interruptible,
                     )
+            ended = False
             for name, proc in list(running.items()):
                 if (code := proc.poll()) is not None:
                     codes[name] = code
                     del running[name]
+                    ended = True
+            if ended and waiting:
+                continue  # start the next job now, not after the refresh interval
+            now = time.monotonic()
+            if now - shown < refresh and (running or waiting):
+                time.sleep(min(POLL_S, refresh))
+                continue
+            shown = now
             rows = []
             for job in jobs:
                 code = codes.get(job.name)
@@ -160,7 +174,6 @@ def run_jobs(
                 print(table, flush=True)
             if not running and not waiting:
                 break
-            time.sleep(refresh)
     except KeyboardInterrupt:
         print("\nstopping the running jobs (each saves its model) ...", flush=True)
         _stop(list(running.values()))

@@ -71,6 +71,7 @@ class _Asker:
         self.asked = 0
         self.matched = 0
         self.sources: Counter[str] = Counter()  # answers per link of the chain (cache, heuristic …)
+        self.deferred = 0  # answers a stand-in gave while the teacher was asked in the background
         self.wait_seconds = 0.0  # time the steps spent waiting for the oracle
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="oracle-prefetch")
         self._pending: Future[Any] | None = None
@@ -116,6 +117,7 @@ class _Asker:
         self.matched += llm_reward == 1.0
         if rec is not None:
             self.sources[str(rec.get("source", "unknown"))] += 1
+            self.deferred += bool(rec.get("deferred", False))
         return value, {
             "env_reward": float(env_reward),
             "llm_reward": llm_reward,
@@ -131,6 +133,7 @@ class _Asker:
             # The oracle's share of the critical path: time the env step waited for an answer.
             "oracle_wait_s": round(self.wait_seconds, 3),
             "oracle_sources": dict(self.sources),
+            "oracle_deferred": self.deferred,
         }
 
     def restore(self, stats: Mapping[str, Any]) -> None:
@@ -140,6 +143,7 @@ class _Asker:
         self.misses.count = int(stats.get("oracle_missed", 0))
         self.wait_seconds = float(stats.get("oracle_wait_s", 0.0))
         self.sources = Counter({str(k): int(v) for k, v in stats.get("oracle_sources", {}).items()})
+        self.deferred = int(stats.get("oracle_deferred", 0))
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)

@@ -44,6 +44,9 @@ class Answer:
     rationale: str | None = None
     source: str = ""  # set by the chain: the link that answered
     model: str = ""  # the model behind the answer (cached answers keep their origin's)
+    #: The surrogate's top probability minus its second (None for other links): how sure it is
+    #: between its two likeliest actions; the asynchronous teacher asks the smallest first.
+    margin: float | None = None
 
 
 @dataclass(slots=True)

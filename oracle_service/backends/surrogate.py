@@ -114,17 +114,18 @@ class SurrogateLink(Link):
         if not covered:
             return results
         batch = Batch.of([queries[i].observation for i in covered])
-        actions, confidences = model.predict(batch)
-        for i, action, confidence in zip(
-            covered, actions.tolist(), confidences.tolist(), strict=True
+        actions, confidences, margins = model.predict_with_margin(batch)
+        for i, action, confidence, margin in zip(
+            covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True
         ):
             threshold = queries[i].surrogate_min_confidence
+            guess = Answer(action=Action(action), confidence=float(confidence), margin=margin)
             if confidence >= threshold:
-                results[i] = Answer(action=Action(action), confidence=float(confidence))
+                results[i] = guess
             else:
                 results[i] = Pass(
                     reason="low_confidence",
                     detail=f"p={confidence:.2f} < {threshold:.2f}",
-                    tentative=Answer(action=Action(action), confidence=float(confidence)),
+                    tentative=guess,
                 )
         return results

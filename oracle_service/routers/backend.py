@@ -25,6 +25,7 @@ def _state(chain: ChainDep) -> BackendState:
             "chain": list(config.chain),
             "surrogate_min_confidence": config.surrogate_min_confidence,
             "surrogate_path": current.path if current is not None else None,
+            "mode": config.mode,
             "links": {name: link.status() for name, link in chain.links.items()},
         }
     )
@@ -57,7 +58,9 @@ async def put_backend(request: Request, chain: ChainDep) -> BackendState:
     if it is refused the answer is 422 with the reason and nothing changes."""
     config = await read_body(request, BackendConfig)
     new = ChainConfig(
-        chain=tuple(config.chain), surrogate_min_confidence=config.surrogate_min_confidence
+        chain=tuple(config.chain),
+        surrogate_min_confidence=config.surrogate_min_confidence,
+        mode=config.mode or chain.config.mode,
     )  # validated before anything is loaded
     if config.surrogate_path is not None:
         link = chain.links["surrogate"]

@@ -7,9 +7,10 @@ from typing import Any
 from fastapi import Request
 
 from oracle_service.budget import BudgetState
-from oracle_service.deps import AdminKey, LedgerDep
+from oracle_service.chain import AnswerChain
+from oracle_service.deps import AdminKey, ChainDep, LedgerDep
 from oracle_service.routers._route import body_schema, oracle_router, read_body
-from oracle_service.schemas import BudgetUpdate, BudgetView, ErrorDetail, Tokens
+from oracle_service.schemas import BudgetUpdate, BudgetView, ErrorDetail, TeacherQueueView, Tokens
 
 router = oracle_router("budget")
 _NO_LEDGER: dict[int | str, dict[str, Any]] = {
@@ -17,8 +18,11 @@ _NO_LEDGER: dict[int | str, dict[str, Any]] = {
 }
 
 
-def view(state: BudgetState) -> BudgetView:
+def view(state: BudgetState, chain: AnswerChain | None = None) -> BudgetView:
     u = state.usage
+    queue = None
+    if chain is not None and chain.queue is not None:
+        queue = TeacherQueueView(mode=chain.config.mode, **chain.queue.view())
     return BudgetView(
         limit_usd=state.limit_usd,
         limit_calls=state.limit_calls,
@@ -36,13 +40,15 @@ def view(state: BudgetState) -> BudgetView:
             cache_write=u.cache_write_tokens,
             cache_read=u.cache_read_tokens,
         ),
+        queue=queue,
     )
 
 
 @router.get("/budget", response_model=BudgetView, responses=_NO_LEDGER)
-async def get_budget(ledger: LedgerDep) -> BudgetView:
-    """Limit, spent, reserved, calls and tokens of the LLM budget shared by every process."""
-    return view(ledger.state())
+async def get_budget(ledger: LedgerDep, chain: ChainDep) -> BudgetView:
+    """Limit, spent, reserved, calls and tokens of the LLM budget shared by every process, and
+    this process's asynchronous teacher queue."""
+    return view(ledger.state(), chain)
 
 
 @router.put(
@@ -58,7 +64,7 @@ async def get_budget(ledger: LedgerDep) -> BudgetView:
         **_NO_LEDGER,
     },
 )
-async def put_budget(request: Request, ledger: LedgerDep) -> BudgetView:
+async def put_budget(request: Request, ledger: LedgerDep, chain: ChainDep) -> BudgetView:
     """Raise (or lower) the limits and/or reset the counters (needs ``X-Admin-Key``)."""
     update = await read_body(request, BudgetUpdate)
     changes: dict[str, Any] = {
@@ -66,4 +72,4 @@ async def put_budget(request: Request, ledger: LedgerDep) -> BudgetView:
         for name in ("limit_usd", "limit_calls")
         if name in update.model_fields_set
     }
-    return view(ledger.update(reset=update.reset, **changes))
+    return view(ledger.update(reset=update.reset, **changes), chain)

@@ -241,7 +241,8 @@ def test_the_progress_line_counts_runs_finished_before_a_restart():
     study = load(SMOKE)
     first, *rest = study.runs
     render = _status(study, sum(r.timesteps for r in study.runs), [first])
-    rows = [(rest[0].name, {"timesteps": 10, "total": rest[0].timesteps, "steps_per_s": 5.0}, "running")]
+    progress = {"timesteps": 10, "total": rest[0].timesteps, "steps_per_s": 5.0}
+    rows = [(rest[0].name, progress, "running")]
     line = render(rows).splitlines()[0]
     assert f"1/{len(study.runs)} runs done, 1 running" in line
     assert f"{first.timesteps + 10:,}/" in line

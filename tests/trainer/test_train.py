@@ -176,6 +176,7 @@ def test_both_wrappers_miss_and_require_alike(vectorized, caplog):
         "oracle_agreement": 0.0,
         "oracle_wait_s": pytest.approx(shaped_stats(lenient)["oracle_wait_s"]),
         "oracle_sources": {},  # a miss has no source
+        "oracle_deferred": 0,
     }
     lenient.close()
     assert "oracle down (test)" in caplog.text
@@ -304,3 +305,23 @@ def test_launch_stops_cleanly_on_ctrl_c(tmp_path, oracle_server):
     assert proc.returncode == 130, out[-2000:]
     for i in range(2):  # each worker saved its model on the way out
         assert (tmp_path / "sweep" / f"worker-{i}" / "model.zip").exists()
+
+
+def test_deferred_answers_are_counted_and_kept_across_a_resume():
+    class Deferring(RecordingClient):
+        def recommend(self, body):
+            return {**super().recommend(body), "deferred": True}
+
+    env = OracleShapedReward(make_env(SHORT), Deferring())
+    env.reset()
+    for _ in range(3):
+        env.step(1)
+    stats = shaped_stats(env)
+    assert stats["oracle_deferred"] == 3 and stats["oracle_sources"] == {"heuristic": 3}
+    env.close()
+    again = OracleShapedReward(make_env(SHORT), RecordingClient())
+    again.oracle.restore(stats)
+    again.reset()
+    again.step(1)
+    assert shaped_stats(again)["oracle_deferred"] == 3
+    again.close()

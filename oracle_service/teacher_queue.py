@@ -1,0 +1,294 @@
+"""The asynchronous teacher: observations the LLM is asked about in the background.
+
+In the chain's ``async`` mode (``ORACLE_CHAIN_MODE=async`` or ``PUT /backend`` with
+``"mode": "async"``) a request that reaches an LLM link is not sent to it while the trainer
+waits: it is answered at once by a stand-in (the surrogate's guess, or the heuristic's where no
+surrogate is loaded; the response says ``deferred: true``) and its query is offered to this
+queue. A worker task drains the queue into the LLM link, under the link's own budget ledger,
+concurrency limit, retries and single-flight, and writes every answer to the answer cache (so
+the next request for that prompt is a cache hit) and, through the link, to the distillation log.
+
+The queue is
+
+* **bounded** (``ORACLE_ASYNC_QUEUE_SIZE``): when it is full, an offer that is more uncertain
+  than the least uncertain item waiting evicts it; otherwise the offer is dropped;
+* **deduplicated** by the link and ``prompt_id``: a prompt waiting or being asked is not queued
+  twice (the offer counts as a duplicate);
+* **prioritised** by the stand-in's uncertainty, ``1 - margin`` of the surrogate (top class
+  probability minus the second), most uncertain first; without a surrogate every item has the
+  same priority and the oldest goes first;
+* **paced**: at most ``ORACLE_ASYNC_CALLS_PER_WINDOW`` asks start in any
+  ``ORACLE_ASYNC_WINDOW_S`` seconds (unset: no pacing beyond the concurrency limit). The oracle
+  cannot know how long the training runs are; whoever sets the budget sets the pace.
+
+What a crash loses: the items still waiting, at most the queue (they live in this process's
+memory). Never the ledger (every call is reserved in it before it goes out and settled after,
+as for inline calls; a call in flight when the process dies is counted as maybe billed), nor a
+line of the distillation log (each answer is appended as it arrives).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from oracle_service.backends.base import Answer, Link, Query
+from oracle_service.metrics import Metrics
+from oracle_service.prompts import prompt_id
+
+log = logging.getLogger(__name__)
+
+Store = Callable[[str, Answer, str, str], None]
+"""``(cache key, answer, link name, model)``: writes a teacher's answer to the answer cache."""
+
+
+@dataclass(slots=True)
+class _Item:
+    key: str  # "<link>|<prompt_id under the link's model>"
+    link: str
+    query: Query
+    uncertainty: float
+    seq: int
+    live: bool = True  # False once popped or evicted (the heaps drop dead entries lazily)
+
+
+@dataclass(slots=True)
+class QueueCounts:
+    """What happened to the offers and asks since the start (monotonic counters)."""
+
+    queued: int = 0  # offers accepted
+    duplicates: int = 0  # offers of a prompt already waiting or being asked
+    dropped: int = 0  # offers refused because the queue was full of more uncertain items
+    evicted: int = 0  # waiting items pushed out by a more uncertain offer
+    asked: int = 0  # items sent to the LLM link
+    answered: int = 0  # asks the LLM answered (written to the cache and the log)
+    failed: dict[str, int] = field(default_factory=dict)  # asks that passed, by reason
+
+
+class TeacherQueue:
+    """A bounded, deduplicated, prioritised and paced queue of queries for the LLM links.
+
+    :meth:`offer` is called on the event loop by the chain; :meth:`run` is the worker task
+    (started by the service's lifespan, cancelled at shutdown).
+    """
+
+    def __init__(
+        self,
+        links: dict[str, Link],
+        metrics: Metrics,
+        store: Store | None,
+        *,
+        capacity: int = 10_000,
+        concurrency: int = 8,
+        calls_per_window: int | None = None,
+        window_s: float = 60.0,
+    ) -> None:
+        if capacity < 1:
+            raise ValueError(f"the teacher queue needs room for at least 1 item, got {capacity}")
+        if concurrency < 1:
+            raise ValueError(f"concurrency must be at least 1, got {concurrency}")
+        if calls_per_window is not None and calls_per_window < 1:
+            raise ValueError(
+                f"calls_per_window must be at least 1 or unset, got {calls_per_window}"
+            )
+        if window_s <= 0:
+            raise ValueError(f"window_s must be positive, got {window_s}")
+        self.links = links
+        self.metrics = metrics
+        self.store = store
+        self.capacity = capacity
+        self.concurrency = concurrency
+        self.calls_per_window = calls_per_window
+        self.window_s = window_s
+        self.counts = QueueCounts()
+        self._items: dict[str, _Item] = {}  # waiting, by key
+        self._asking: set[str] = set()  # keys being asked
+        self._first: list[tuple[float, int, _Item]] = []  # most uncertain first, then oldest
+        self._last: list[tuple[float, int, _Item]] = []  # least uncertain first, then newest
+        self._seq = itertools.count()
+        self._starts: deque[float] = deque()  # monotonic start times of asks in the window
+        self._wake = asyncio.Event()
+        self._slots = asyncio.Semaphore(concurrency)
+        self._tasks: set[asyncio.Task[None]] = set()
+        metrics.queue_depth.set_function(lambda: len(self._items))
+        metrics.queue_calls_in_window.set_function(self.calls_in_window)
+
+    # ------------------------------------------------------------------ offers
+
+    @property
+    def depth(self) -> int:
+        return len(self._items)
+
+    @property
+    def in_flight(self) -> int:
+        return len(self._asking)
+
+    def offer(self, link: str, query: Query, uncertainty: float) -> str:
+        """Queue ``query`` for ``link``; returns ``queued``, ``duplicate`` or ``dropped``.
+
+        Never waits: called on a request's path."""
+        model = self.links[link].model
+        pid = query.prompt_id if model == query.teacher_model else prompt_id(model, query.prompt)
+        key = f"{link}|{pid}"
+        if key in self._items or key in self._asking:
+            return self._count("duplicate")
+        if len(self._items) >= self.capacity:
+            worst = self._least_uncertain()
+            if worst is None or worst.uncertainty >= uncertainty:
+                return self._count("dropped")
+            worst.live = False
+            del self._items[worst.key]
+            self._count("evicted")
+        item = _Item(key, link, query, uncertainty, next(self._seq))
+        self._items[key] = item
+        heapq.heappush(self._first, (-uncertainty, item.seq, item))
+        heapq.heappush(self._last, (uncertainty, -item.seq, item))
+        self._compact()
+        self._wake.set()
+        return self._count("queued")
+
+    def _count(self, event: str) -> str:
+        counts = self.counts
+        if event == "duplicate":
+            counts.duplicates += 1
+        elif event == "dropped":
+            counts.dropped += 1
+        elif event == "evicted":
+            counts.evicted += 1
+        else:
+            counts.queued += 1
+        self.metrics.queue_events.labels(event).inc()
+        return event
+
+    def _least_uncertain(self) -> _Item | None:
+        while self._last and not self._last[0][2].live:
+            heapq.heappop(self._last)
+        return self._last[0][2] if self._last else None
+
+    def _pop(self) -> _Item | None:
+        while self._first:
+            item = heapq.heappop(self._first)[2]
+            if item.live:
+                item.live = False
+                del self._items[item.key]
+                return item
+        return None
+
+    def _compact(self) -> None:
+        """Rebuild a heap that holds many more dead entries than live ones."""
+        for name in ("_first", "_last"):
+            heap = getattr(self, name)
+            if len(heap) > 4 * len(self._items) + 64:
+                alive = [entry for entry in heap if entry[2].live]
+                heapq.heapify(alive)
+                setattr(self, name, alive)
+
+    # ------------------------------------------------------------------ pacing
+
+    def calls_in_window(self) -> int:
+        """Asks started in the last ``window_s`` seconds."""
+        horizon = time.monotonic() - self.window_s
+        while self._starts and self._starts[0] <= horizon:
+            self._starts.popleft()
+        return len(self._starts)
+
+    def _pace_wait(self) -> float:
+        """[s] until another ask may start (0: now)."""
+        if self.calls_per_window is None or self.calls_in_window() < self.calls_per_window:
+            return 0.0
+        return max(self._starts[0] + self.window_s - time.monotonic(), 0.0)
+
+    # ------------------------------------------------------------------ worker
+
+    async def run(self) -> None:
+        """Drain the queue forever (until cancelled): wait for an item, a pacing slot and a
+        concurrency slot, then ask the most uncertain item waiting at that moment."""
+        try:
+            while True:
+                if not self._items:
+                    self._wake.clear()
+                    await self._wake.wait()
+                    continue
+                wait = self._pace_wait()
+                if wait > 0:
+                    await asyncio.sleep(wait)
+                    continue
+                await self._slots.acquire()
+                item = self._pop()
+                if item is None:
+                    self._slots.release()
+                    continue
+                self._starts.append(time.monotonic())
+                self._asking.add(item.key)
+                task = asyncio.create_task(self._ask(item))
+                self._tasks.add(task)
+                task.add_done_callback(self._tasks.discard)
+        finally:
+            for task in list(self._tasks):
+                task.cancel()
+            if self._tasks:
+                await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    async def _ask(self, item: _Item) -> None:
+        link = self.links[item.link]
+        try:
+            self.counts.asked += 1
+            result = await link.answer(item.query)
+            if isinstance(result, Answer):
+                self.counts.answered += 1
+                self.metrics.queue_asks.labels("answered").inc()
+                if self.store is not None:
+                    key = item.key.split("|", 1)[1]
+                    self.store(key, result, item.link, link.model)
+            else:
+                failed = self.counts.failed
+                failed[result.reason] = failed.get(result.reason, 0) + 1
+                self.metrics.queue_asks.labels(result.reason).inc()
+                if result.reason not in ("budget",):
+                    log.info(
+                        "queued ask of %s for %s passed: %s %s",
+                        item.link, item.query.prompt_id, result.reason, result.detail,
+                    )  # fmt: skip
+        except Exception:  # the worker must outlive any one ask
+            log.exception("queued ask of %s for %s failed", item.link, item.query.prompt_id)
+            self.counts.failed["error"] = self.counts.failed.get("error", 0) + 1
+            self.metrics.queue_asks.labels("error").inc()
+        finally:
+            self._asking.discard(item.key)
+            self._slots.release()
+
+    async def drained(self, timeout: float | None = None) -> bool:
+        """Wait until nothing waits and nothing is being asked (tests, shutdown); returns
+        whether that happened within ``timeout`` seconds."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self._items or self._asking:
+            if deadline is not None and time.monotonic() >= deadline:
+                return False
+            await asyncio.sleep(0.01)
+        return True
+
+    def view(self) -> dict[str, Any]:
+        """The queue's state for ``GET /budget``."""
+        c = self.counts
+        return {
+            "depth": self.depth,
+            "capacity": self.capacity,
+            "in_flight": self.in_flight,
+            "queued": c.queued,
+            "duplicates": c.duplicates,
+            "dropped": c.dropped,
+            "evicted": c.evicted,
+            "asked": c.asked,
+            "answered": c.answered,
+            "failed": dict(c.failed),
+            "calls_in_window": self.calls_in_window(),
+            "calls_per_window": self.calls_per_window,
+            "window_s": self.window_s,
+        }
