@@ -157,6 +157,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             concurrency=settings.llm_concurrency,
             calls_per_window=settings.async_calls_per_window,
             window_s=settings.async_window_s,
+            budget=ledger.state if ledger is not None else None,
         )
         teacher_worker = asyncio.create_task(chain.queue.run(), name="teacher-queue")
         app.state.chain = chain

@@ -310,6 +310,9 @@ class TeacherQueueView(BaseModel):
     Counters count since the process started; a crash loses what waits, never the ledger."""
 
     mode: Literal["sync", "async"] = Field(description="the chain's mode now")
+    held_for_budget: bool = Field(
+        description="true while the budget has nothing left: nothing is asked until it is raised"
+    )
     depth: int = Field(description="observations waiting for the teacher")
     capacity: int
     in_flight: int = Field(description="background asks being answered now")

@@ -19,7 +19,10 @@ The queue is
   same priority and the oldest goes first;
 * **paced**: at most ``ORACLE_ASYNC_CALLS_PER_WINDOW`` asks start in any
   ``ORACLE_ASYNC_WINDOW_S`` seconds (unset: no pacing beyond the concurrency limit). The oracle
-  cannot know how long the training runs are; whoever sets the budget sets the pace.
+  cannot know how long the training runs are; whoever sets the budget sets the pace;
+* **held while the budget is spent**: when the shared ledger has no call or dollar left, nothing
+  is popped (the queue keeps its most uncertain items, evicting as usual) until ``PUT /budget``
+  raises the limit; the ledger is read again every :data:`BUDGET_POLL_S` seconds.
 
 What a crash loses: the items still waiting, at most the queue (they live in this process's
 memory). Never the ledger (every call is reserved in it before it goes out and settled after,
@@ -40,10 +43,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from oracle_service.backends.base import Answer, Link, Query
+from oracle_service.budget import BudgetState
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import prompt_id
 
 log = logging.getLogger(__name__)
+
+BUDGET_POLL_S = 1.0  # [s] between looks at a spent budget
 
 Store = Callable[[str, Answer, str, str], None]
 """``(cache key, answer, link name, model)``: writes a teacher's answer to the answer cache."""
@@ -89,6 +95,7 @@ class TeacherQueue:
         concurrency: int = 8,
         calls_per_window: int | None = None,
         window_s: float = 60.0,
+        budget: Callable[[], BudgetState] | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"the teacher queue needs room for at least 1 item, got {capacity}")
@@ -107,6 +114,8 @@ class TeacherQueue:
         self.concurrency = concurrency
         self.calls_per_window = calls_per_window
         self.window_s = window_s
+        self.budget = budget  # the shared ledger's state; None: never held for the budget
+        self.held_for_budget = False
         self.counts = QueueCounts()
         self._items: dict[str, _Item] = {}  # waiting, by key
         self._asking: set[str] = set()  # keys being asked
@@ -221,6 +230,10 @@ class TeacherQueue:
                     await asyncio.sleep(wait)
                     continue
                 await self._slots.acquire()
+                if self._spent():
+                    self._slots.release()
+                    await asyncio.sleep(BUDGET_POLL_S)
+                    continue
                 item = self._pop()
                 if item is None:
                     self._slots.release()
@@ -235,6 +248,22 @@ class TeacherQueue:
                 task.cancel()
             if self._tasks:
                 await asyncio.gather(*self._tasks, return_exceptions=True)
+
+    def _spent(self) -> bool:
+        """Whether the shared budget has nothing left for another call (remembered for the
+        view). A ledger that cannot be read holds nothing back: the link's own reservation
+        decides, as for inline calls."""
+        if self.budget is None:
+            return False
+        try:
+            state = self.budget()
+        except Exception:
+            log.exception("the teacher queue could not read the budget ledger")
+            self.held_for_budget = False
+            return False
+        left_usd, left_calls = state.remaining_usd, state.remaining_calls
+        self.held_for_budget = left_calls == 0 or (left_usd is not None and left_usd <= 0.0)
+        return self.held_for_budget
 
     async def _ask(self, item: _Item) -> None:
         link = self.links[item.link]
@@ -278,6 +307,7 @@ class TeacherQueue:
         """The queue's state for ``GET /budget``."""
         c = self.counts
         return {
+            "held_for_budget": self.held_for_budget,
             "depth": self.depth,
             "capacity": self.capacity,
             "in_flight": self.in_flight,

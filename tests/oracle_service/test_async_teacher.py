@@ -125,18 +125,36 @@ async def test_the_queue_is_bounded_and_paced(tmp_path):
 async def test_the_budget_stays_exact_while_the_queue_drains_under_concurrency(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
         settings = async_settings(fake, budget_calls=10, llm_concurrency=4)
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with oracle(tmp_path, **settings) as (http, _app):
             bodies = distinct_observations(64)
             answers = await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
-            assert await app.state.chain.queue.drained(timeout=30)
+
+            async def held() -> bool:
+                queue = await queue_of(http)
+                return queue["held_for_budget"] and queue["in_flight"] == 0
+
+            await wait_for(held)
             budget = (await http.get("/budget")).json()
+            # Raising the budget lets the queue go on with what it kept.
+            await http.put("/budget", json={"limit_calls": 20}, headers=ADMIN)
+
+            async def twenty() -> bool:
+                return (await http.get("/budget")).json()["calls"] == 20
+
+            await wait_for(twenty)
+            await wait_for(held)
+            raised = (await http.get("/budget")).json()
     assert all(a.status_code == 200 and a.json()["deferred"] for a in answers)
-    assert fake.calls == 10 == budget["calls"]
-    assert budget["reserved_calls"] == 0 and budget["reserved_usd"] == 0
-    assert budget["spent_usd"] == pytest.approx(fake_cost(fake), abs=1e-12)
+    assert budget["calls"] == 10 and raised["calls"] == 20 == fake.calls
+    assert raised["reserved_calls"] == 0 and raised["reserved_usd"] == 0
+    assert raised["spent_usd"] == pytest.approx(fake_cost(fake), abs=1e-12)
     queue = budget["queue"]
-    assert queue["answered"] == 10 and queue["failed"] == {"budget": 54}
-    assert len(list(DistillationLog(tmp_path / "cache"))) == 10
+    # Once the budget was spent the queue kept its items instead of throwing them away (a
+    # few may have been refused by the ledger while other asks held the last reservations).
+    assert queue["answered"] == 10
+    assert queue["depth"] + queue["failed"].get("budget", 0) == 54
+    assert raised["queue"]["answered"] == 20
+    assert len(list(DistillationLog(tmp_path / "cache"))) == 20
 
 
 async def test_the_mode_is_swapped_with_the_chain_and_labels_still_ask_the_teacher(tmp_path):
