@@ -20,9 +20,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import pandas as pd
 
@@ -42,21 +43,31 @@ ACTIONS = [a.name for a in Action]
 
 def distilled_rows(path: Path, teacher: str | None = None) -> pd.DataFrame:
     """The highway answers of the distillation log as dataset rows."""
-    log = DistillationLog.reading(path)
+    return label_rows(r for r in DistillationLog.reading(path) if is_label(r, teacher))
+
+
+def is_label(record: dict[str, Any], teacher: str | None = None) -> bool:
+    """Whether a log record is a highway answer (of ``teacher``, when given) with an action."""
+    observation = record.get("observation")
+    if not isinstance(observation, dict) or observation.get("env", "highway") != "highway":
+        return False
+    if teacher is not None and record.get("model") != teacher:
+        return False
+    action = record.get("action")
+    return type(action) is int and 0 <= action < len(ACTIONS)
+
+
+def label_rows(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """Log records (those :func:`is_label` keeps) as dataset rows, each its own group."""
     rows: list[dict[str, Any]] = []
-    for record in log:
-        observation = record.get("observation")
-        if not isinstance(observation, dict) or observation.get("env", "highway") != "highway":
-            continue
-        if teacher is not None and record.get("model") != teacher:
-            continue
+    for record in records:
         action = int(record["action"])
         rows.append(
             {
                 "episode": -1 - len(rows),  # every answer its own group
                 "step": 0,
                 "vehicles_density": float("nan"),
-                "observation": json.dumps(observation, separators=(",", ":")),
+                "observation": json.dumps(record["observation"], separators=(",", ":")),
                 "action": action,
                 "label": ACTIONS[action],
                 "source": str(record.get("model", "llm")),
@@ -73,14 +84,16 @@ def merge(dataset: pd.DataFrame | None, distilled: pd.DataFrame) -> pd.DataFrame
         return distilled.reset_index(drop=True)
     if distilled.empty:
         return dataset.reset_index(drop=True)
-    key = [_canonical(o) for o in dataset["observation"]]
-    answered = {_canonical(o) for o in distilled["observation"]}
+    key = [canonical(o) for o in dataset["observation"]]
+    answered = {canonical(o) for o in distilled["observation"]}
     kept = dataset[[k not in answered for k in key]]
     return pd.concat([kept, distilled], ignore_index=True)
 
 
-def _canonical(observation: str) -> str:
-    return json.dumps(json.loads(observation), sort_keys=True, separators=(",", ":"))
+def canonical(observation: str | dict[str, Any]) -> str:
+    """One spelling of an observation (JSON text or the decoded body), to compare them by."""
+    body = json.loads(observation) if isinstance(observation, str) else observation
+    return json.dumps(body, sort_keys=True, separators=(",", ":"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -159,25 +172,58 @@ def main(argv: list[str] | None = None) -> int:
     except SurrogateError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    fit_args = [
-        "--data", str(data_path), "--features", args.features, "--model", args.model,
-        "--no-density-split", "--tsne-rows", "0",
-        "--out", str(args.out), "--serve-features", args.features, "--seed", str(args.seed),
-    ]  # fmt: skip
-    if args.preprocessing is not None:
-        fit_args += ["--preprocessing", args.preprocessing]
-    if args.report is not None:
-        fit_args += ["--report", str(args.report)]
-    code = fit.main(fit_args)
+    code = fit_model(data_path, args.out, args)
     if code != 0 or args.oracle_url is None:
         return code
-    return _swap(args.oracle_url, args)
+    try:
+        with OracleClient(
+            args.oracle_url, api_key=args.api_key, admin_key=args.admin_key
+        ) as client:
+            state = swap_in(client, args.out, args.min_confidence)
+    except OracleRequestFailed as exc:
+        print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
+        return 1
+    print(
+        f"swapped into {args.oracle_url}: {state['links']['surrogate']['detail']}; chain "
+        f"{','.join(state['chain'])}, surrogate_min_confidence {state['surrogate_min_confidence']}"
+    )
+    return 0
+
+
+class FitSettings(Protocol):
+    """The options of a fit that refit and the distiller share."""
+
+    @property
+    def model(self) -> str: ...
+    @property
+    def features(self) -> FeatureSet: ...
+    @property
+    def preprocessing(self) -> str | None: ...
+    @property
+    def report(self) -> Path | None: ...
+    @property
+    def seed(self) -> int: ...
+
+
+def fit_model(data_path: Path, out: Path, settings: FitSettings) -> int:
+    """``surrogate.fit`` on the rows at ``data_path``, saving the model to ``out``; its exit
+    status."""
+    fit_args = [
+        "--data", str(data_path), "--features", settings.features, "--model", settings.model,
+        "--no-density-split", "--tsne-rows", "0",
+        "--out", str(out), "--serve-features", settings.features, "--seed", str(settings.seed),
+    ]  # fmt: skip
+    if settings.preprocessing is not None:
+        fit_args += ["--preprocessing", settings.preprocessing]
+    if settings.report is not None:
+        fit_args += ["--report", str(settings.report)]
+    return fit.main(fit_args)
 
 
 def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path) -> Path:
     """Merge the dataset and the log's answers and write them beside ``out``
     (``<out>.data.parquet``); raises :class:`DatasetUnreadable` when there is nothing to fit."""
-    distill_path = distill / DistillationLog.RELATIVE_PATH if distill.is_dir() else distill
+    distill_path = log_path(distill)
     if not distill_path.is_file():
         raise DatasetUnreadable(f"no distillation log at {distill_path}")
     dataset = sf.load(data) if data is not None else None
@@ -189,40 +235,61 @@ def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path)
     print(
         f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}{from_data}"
     )
-    data_path = out.with_name(out.stem + ".data.parquet")
-    data_path.parent.mkdir(parents=True, exist_ok=True)
-    merged.to_parquet(data_path, index=False)
-    return data_path
+    return write_merged(merged, out)
 
 
-def _swap(url: str, args: RefitOptions) -> int:
-    """Swap the new model into the oracle at ``url`` (``--oracle-url``), keeping its chain."""
-    threshold: float | None = None
-    if args.min_confidence == "auto":
-        threshold = surrogate_model.load(args.out).meta.get("recommended_min_confidence")
+def log_path(distill: Path) -> Path:
+    """The log file itself, given it or the oracle's cache directory."""
+    return distill / DistillationLog.RELATIVE_PATH if distill.is_dir() else distill
+
+
+def data_path_of(out: Path) -> Path:
+    """Where the training rows of the model file ``out`` are written: ``<out>.data.parquet``."""
+    return out.with_name(out.stem + ".data.parquet")
+
+
+def write_merged(merged: pd.DataFrame, out: Path) -> Path:
+    """Write the training rows of the model ``out`` beside it (atomically); their path."""
+    path = data_path_of(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    merged.to_parquet(tmp, index=False)
+    tmp.replace(path)
+    return path
+
+
+def swap_in(
+    client: OracleClient,
+    model: Path,
+    min_confidence: str | None,
+    chain: list[str] | None = None,
+) -> dict[str, Any]:
+    """Swap the model file ``model`` into the oracle (``PUT /backend`` with its absolute
+    path), keeping the oracle's chain (unless ``chain`` is given) and its threshold unless
+    ``min_confidence`` is a number or ``auto`` (the model's recommendation). The new
+    ``GET /backend`` state; raises :class:`OracleRequestFailed` when the oracle is
+    unreachable or refuses the file."""
+    threshold = new_threshold(model, min_confidence)
+    current = client.backend()
+    return client.set_backend(
+        chain if chain is not None else current["chain"],
+        surrogate_min_confidence=(
+            threshold if threshold is not None else current["surrogate_min_confidence"]
+        ),
+        surrogate_path=str(model.resolve()),
+    )
+
+
+def new_threshold(model: Path, min_confidence: str | None) -> float | None:
+    """The threshold ``--min-confidence`` asks for with the model ``model``: ``None`` keeps
+    the oracle's (also when ``auto`` finds no recommendation in the model, said on stdout)."""
+    if min_confidence == "auto":
+        threshold = surrogate_model.load(model).meta.get("recommended_min_confidence")
         if threshold is None:
             print("the new model recommends no threshold (coverage target not reached); "
                   "keeping the oracle's")  # fmt: skip
-    elif args.min_confidence is not None:
-        threshold = float(args.min_confidence)
-    try:
-        with OracleClient(url, api_key=args.api_key, admin_key=args.admin_key) as client:
-            current = client.backend()
-            state = client.set_backend(
-                current["chain"],
-                surrogate_min_confidence=(
-                    threshold if threshold is not None else current["surrogate_min_confidence"]
-                ),
-                surrogate_path=str(args.out.resolve()),
-            )
-    except OracleRequestFailed as exc:
-        print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
-        return 1
-    print(
-        f"swapped into {url}: {state['links']['surrogate']['detail']}; chain "
-        f"{','.join(state['chain'])}, surrogate_min_confidence {state['surrogate_min_confidence']}"
-    )
-    return 0
+        return threshold
+    return None if min_confidence is None else float(min_confidence)
 
 
 if __name__ == "__main__":
