@@ -8,9 +8,10 @@ File: ``<cache dir>/distill/llm-answers.jsonl``. One object per line::
      "cache_write_tokens": …, "cache_read_tokens": …}, "cost_usd": 0.0021}
 
 Appends take an exclusive ``flock`` and write one line with ``O_APPEND``, so several oracle
-processes on one cache directory never interleave lines. ``surrogate.refit`` reads it. A line
-refused by a full disk is lost (the answer still counts), counted and logged at most once a
-minute.
+processes on one cache directory never interleave lines. ``surrogate.refit`` reads it, and so
+does the distiller (``surrogate.distill``), which follows it by byte offset
+(:meth:`DistillationLog.records`). A line refused by a full disk is lost (the answer still
+counts), counted and logged at most once a minute.
 """
 
 from __future__ import annotations
@@ -65,13 +66,27 @@ class DistillationLog:
 
     def __iter__(self) -> Iterator[dict[str, Any]]:
         """Every complete record; a torn last line (a crash mid-write) is skipped."""
+        for _, record in self.records():
+            yield record
+
+    def records(self, start: int = 0) -> Iterator[tuple[int, dict[str, Any]]]:
+        """``(end, record)`` for every complete record from byte ``start`` (a line boundary,
+        such as an ``end`` given before), ``end`` being the byte offset just past its line.
+        Reading stops before a torn last line, so ``end`` of the last record is where the
+        next read starts; a corrupt line in the middle is skipped with a warning."""
         if not self.path.exists():
             return
         with self.path.open("rb") as f:
+            f.seek(start)
+            end = start
             for raw in f:
                 if not raw.endswith(b"\n"):
                     break
+                end += len(raw)
                 try:
-                    yield json.loads(raw)
+                    record = json.loads(raw)
                 except json.JSONDecodeError:
-                    log.warning("skipping a corrupt line of %s", self.path)
+                    log.warning("skipping a corrupt line of %s (ending at byte %d)", self.path, end)
+                    continue
+                if isinstance(record, dict):
+                    yield end, record
