@@ -1,11 +1,12 @@
-"""Exceptions of the surrogate package (dataset, fit, refit).
+"""Exceptions of the surrogate package (dataset, fit, refit, distill).
 
 ::
 
     SurrogateError              base of every error surrogate/ raises on purpose
     ├── DatasetUnreadable       a dataset or distillation log is missing, unreadable or empty
     ├── DatasetMismatch         ``<out>.parts/`` was made with other settings than this run's
-    └── LabelingFailed          a ``/label`` job failed, or observations came back unlabeled
+    ├── LabelingFailed          a ``/label`` job failed, or observations came back unlabeled
+    └── DistillerStateMismatch  the distiller's state is unreadable or follows another log
 
 Errors of the oracle's HTTP client (``trainer.client``) pass through as the trainer raises
 them (``trainer.errors.OracleRequestFailed`` and its subclasses); input checks of the
@@ -31,3 +32,8 @@ class DatasetMismatch(SurrogateError):
 
 class LabelingFailed(SurrogateError):
     """The oracle's label jobs did not label every observation of a chunk."""
+
+
+class DistillerStateMismatch(SurrogateError):
+    """The distiller's state file is unreadable, or was written following another
+    distillation log than the one it is given."""

@@ -23,7 +23,7 @@ import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 import pandas as pd
 
@@ -172,14 +172,18 @@ def main(argv: list[str] | None = None) -> int:
     except SurrogateError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    code = fit_model(data_path, args.out, args)
+    code = fit_model(
+        data_path, args.out, model=args.model, features=args.features,
+        preprocessing=args.preprocessing, seed=args.seed, report=args.report,
+    )  # fmt: skip
     if code != 0 or args.oracle_url is None:
         return code
+    threshold = new_threshold(args.out, args.min_confidence)
     try:
         with OracleClient(
             args.oracle_url, api_key=args.api_key, admin_key=args.admin_key
         ) as client:
-            state = swap_in(client, args.out, args.min_confidence)
+            state = swap_in(client, args.out, threshold)
     except OracleRequestFailed as exc:
         print(f"error: the oracle did not take the new model: {exc}", file=sys.stderr)
         return 1
@@ -190,33 +194,27 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-class FitSettings(Protocol):
-    """The options of a fit that refit and the distiller share."""
-
-    @property
-    def model(self) -> str: ...
-    @property
-    def features(self) -> FeatureSet: ...
-    @property
-    def preprocessing(self) -> str | None: ...
-    @property
-    def report(self) -> Path | None: ...
-    @property
-    def seed(self) -> int: ...
-
-
-def fit_model(data_path: Path, out: Path, settings: FitSettings) -> int:
-    """``surrogate.fit`` on the rows at ``data_path``, saving the model to ``out``; its exit
-    status."""
+def fit_model(
+    data_path: Path,
+    out: Path,
+    *,
+    model: str,
+    features: FeatureSet,
+    preprocessing: str | None = None,
+    seed: int = 0,
+    report: Path | None = None,
+) -> int:
+    """``surrogate.fit`` of one ``model`` on the rows at ``data_path``, saving it to ``out``
+    (atomically); its exit status."""
     fit_args = [
-        "--data", str(data_path), "--features", settings.features, "--model", settings.model,
+        "--data", str(data_path), "--features", features, "--model", model,
         "--no-density-split", "--tsne-rows", "0",
-        "--out", str(out), "--serve-features", settings.features, "--seed", str(settings.seed),
+        "--out", str(out), "--serve-features", features, "--seed", str(seed),
     ]  # fmt: skip
-    if settings.preprocessing is not None:
-        fit_args += ["--preprocessing", settings.preprocessing]
-    if settings.report is not None:
-        fit_args += ["--report", str(settings.report)]
+    if preprocessing is not None:
+        fit_args += ["--preprocessing", preprocessing]
+    if report is not None:
+        fit_args += ["--report", str(report)]
     return fit.main(fit_args)
 
 
@@ -261,15 +259,13 @@ def write_merged(merged: pd.DataFrame, out: Path) -> Path:
 def swap_in(
     client: OracleClient,
     model: Path,
-    min_confidence: str | None,
+    threshold: float | None = None,
     chain: list[str] | None = None,
 ) -> dict[str, Any]:
     """Swap the model file ``model`` into the oracle (``PUT /backend`` with its absolute
-    path), keeping the oracle's chain (unless ``chain`` is given) and its threshold unless
-    ``min_confidence`` is a number or ``auto`` (the model's recommendation). The new
-    ``GET /backend`` state; raises :class:`OracleRequestFailed` when the oracle is
-    unreachable or refuses the file."""
-    threshold = new_threshold(model, min_confidence)
+    path), keeping the oracle's chain unless ``chain`` is given and its threshold unless
+    ``threshold`` is. The new ``GET /backend`` state; raises :class:`OracleRequestFailed`
+    when the oracle is unreachable or refuses the file."""
     current = client.backend()
     return client.set_backend(
         chain if chain is not None else current["chain"],

@@ -1,0 +1,256 @@
+"""``python -m surrogate.distill``: refit the surrogate as LLM labels arrive, swap in the not worse.
+
+A worker beside the oracle (never inside it: it reads the oracle's files and talks to it over
+HTTP). It follows the distillation log (``<cache dir>/distill/llm-answers.jsonl``, see
+:mod:`oracle_service.distill`) and, once ``--every`` new labels of the teacher (``--teacher``;
+default every model in the log) have arrived since its last fit, runs a **round**:
+
+1. ``GET /backend``: which model the oracle serves (none when the chain lacks the ``surrogate``
+   link or the link has no model);
+2. picks the **holdout**, the newest labels that neither the serving model nor the candidate
+   has seen (``--holdout``, default a fifth of the new labels; :mod:`surrogate.holdout`);
+3. fits the **candidate** on the warm-start dataset (``--data``, any teacher) plus every label
+   of the log but the holdout, as ``surrogate.refit`` does (the log's answer replaces the
+   dataset's label of the same observation), into a new versioned file;
+4. loads it as the oracle would (:mod:`oracle_service.surrogate_model`) and scores it and the
+   serving model on the holdout: agreement with the teacher (coverage at the threshold beside
+   it, informative). A candidate that fails to load or to predict is never swapped;
+5. swaps it in (``PUT /backend`` with ``surrogate_path``, keeping the chain — adding the
+   ``surrogate`` link after ``cache`` when it is missing, unless ``--no-add-to-chain`` — and the
+   threshold unless ``--min-confidence`` says otherwise) only when it is **not worse**: its
+   score is at least the serving model's, or, with no model served, at least the best constant
+   answer's on the holdout (the share of its most common label);
+6. writes the decision with both scores to ``decisions.jsonl`` and one line to stdout, then its
+   state (:mod:`surrogate.distill_state`).
+
+Without ``--watch``: one round if enough labels have arrived, then exit. With ``--watch``: look
+at the log every ``--poll`` seconds until SIGTERM or SIGINT, which end it after the current step.
+An unreachable oracle is retried (said once, and again when it is back); a restart resumes from
+``state.json`` without refitting on the labels its rounds used. Exit status: 0, 1 when the oracle
+could not be reached (one round) or refused the keys, 2 for bad options or a state that belongs
+to another log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from oracle_service.cli import add_arguments, from_args, option
+from oracle_service.distill import DistillationLog
+from surrogate import refit
+from surrogate.distiller import Distiller
+from surrogate.errors import SurrogateError
+from surrogate.fit import FeatureSet, require, shown
+from surrogate.pipeline import Model
+from trainer.client import OracleClient
+from trainer.errors import OracleRejected, OracleUnavailable
+
+
+def _threshold(text: str) -> str:
+    if text != "auto":
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not 0.0 <= value <= 1.0:
+            raise argparse.ArgumentTypeError(f"expected 'auto' or a number in [0, 1], got {text!r}")
+    return text
+
+
+@dataclass(frozen=True, kw_only=True)
+class DistillOptions:
+    """The options of ``python -m surrogate.distill``."""
+
+    oracle_url: str | None = field(
+        default=None,
+        metadata=option("the oracle to follow and swap models into; required", **shown("none")),
+    )
+    admin_key: str | None = field(
+        default=None,
+        metadata=option("the oracle's admin key, for the swaps; required", env="ORACLE_ADMIN_KEY"),
+    )
+    api_key: str | None = field(
+        default=None, metadata=option("the oracle's API key", env="ORACLE_API_KEY")
+    )
+    cache_dir: Path | None = field(
+        default=None,
+        metadata=option(
+            "the oracle's cache directory, whose distill/llm-answers.jsonl is the log",
+            **shown("unset: give it or --distill"),
+        ),
+    )
+    distill: Path | None = field(
+        default=None,
+        metadata=option(
+            "the distillation log itself", **shown("<cache dir>/distill/llm-answers.jsonl")
+        ),
+    )
+    out_dir: Path | None = field(
+        default=None,
+        metadata=option(
+            "the distiller's directory: state.json, decisions.jsonl, fits.log, models/ (the "
+            "oracle loads models/ at the same path); required",
+            **shown("none"),
+        ),
+    )
+    data: Path | None = field(
+        default=None,
+        metadata=option(
+            "labeled dataset (Parquet, any teacher) every fit starts from", **shown("none")
+        ),
+    )
+    teacher: str | None = field(
+        default=None,
+        metadata=option(
+            "fit on and score against this model's answers only", **shown("every model in the log")
+        ),
+    )
+    every: int = 200  # [labels] refit once this many new labels of the teacher have arrived
+    holdout: int | None = field(
+        default=None,
+        metadata=option(
+            "[labels] the newest labels held out to score both models; below --every",
+            **shown("a fifth of the new labels"),
+        ),
+    )
+    min_confidence: str | None = field(
+        default=None,
+        metadata=option(
+            "threshold to set with a swap: a number in [0, 1], or 'auto' for the new model's "
+            "recommendation",
+            parse=_threshold,
+            **shown("keep the oracle's"),
+        ),
+    )
+    add_to_chain: bool = True  # a swap adds the surrogate link (after cache) to a chain without it
+    model: Model = "xgb"  # as surrogate.fit --model
+    features: FeatureSet = "scene"  # the feature set to fit on and serve
+    preprocessing: str | None = field(
+        default=None,
+        metadata=option(
+            "as surrogate.fit --preprocessing", **shown("the preset that suits --features")
+        ),
+    )
+    seed: int = 0  # as surrogate.fit --seed
+    watch: bool = False  # keep following the log; without it, one round and exit
+    poll: float = 5.0  # [s] between two looks at the log with --watch
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ValueError(f"--every must be >= 1, got {self.every}")
+        if self.holdout is not None and not 1 <= self.holdout < self.every:
+            raise ValueError(
+                f"--holdout must be at least 1 and below --every ({self.every}), so that new "
+                f"labels are left to train the candidate; got {self.holdout}"
+            )
+        if not self.poll > 0:
+            raise ValueError(f"--poll must be > 0 seconds, got {self.poll}")
+
+    @property
+    def log_path(self) -> Path:
+        if self.distill is not None:
+            return refit.log_path(self.distill)
+        return Path(str(self.cache_dir)) / DistillationLog.RELATIVE_PATH
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The command line: the fields of :class:`DistillOptions`."""
+    p = argparse.ArgumentParser(
+        prog="python -m surrogate.distill",
+        description="Refit the surrogate whenever enough new LLM labels are in the oracle's "
+        "distillation log; swap it into the oracle only when it is not worse on the newest "
+        "labels, which neither model has seen.",
+    )
+    add_arguments(p, DistillOptions)
+    return p
+
+
+def parse_args(argv: list[str] | None = None) -> DistillOptions:
+    parser = build_parser()
+    namespace = parser.parse_args(argv)
+    require(parser, namespace, "--oracle-url", "--out-dir")
+    if namespace.cache_dir is None and namespace.distill is None:
+        parser.error("give the oracle's --cache-dir, or the log itself with --distill")
+    if not namespace.admin_key:
+        parser.error("the swaps need the oracle's admin key: --admin-key or $ORACLE_ADMIN_KEY")
+    try:
+        return from_args(DistillOptions, namespace)
+    except ValueError as exc:
+        parser.error(str(exc))
+
+
+def watch(distiller: Distiller, poll: float, stop: threading.Event) -> None:
+    """Rounds until ``stop`` is set, looking at the log every ``poll`` seconds."""
+    every = distiller.options.every
+    print(f"following {distiller.log}: a round every {every} new labels", flush=True)
+    unreachable = False
+    shown_pending, shown_at = -1, 0.0
+    while not stop.is_set():
+        try:
+            decision = distiller.round()
+        except OracleUnavailable as exc:
+            if not unreachable:
+                print(f"oracle unreachable, retrying every {poll:g} s: {exc}", flush=True)
+            unreachable = True
+        else:
+            if unreachable:
+                print("oracle reachable again", flush=True)
+            unreachable = decision is not None and decision["decision"] == "unreachable"
+            pending = distiller.pending_count
+            if decision is None and pending != shown_pending and time.monotonic() - shown_at > 30:
+                print(f"waiting: {pending} of {every} new labels", flush=True)
+                shown_pending, shown_at = pending, time.monotonic()
+        stop.wait(poll)
+    print(f"stopped; state in {distiller.dir.state_path}", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    options = parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    stop = threading.Event()
+    previous: dict[signal.Signals, Any] = {}
+    if options.watch:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    try:
+        with OracleClient(
+            str(options.oracle_url), api_key=options.api_key, admin_key=options.admin_key,
+            timeout=30.0,  # [s] a swap loads the model before it answers
+        ) as client:  # fmt: skip
+            distiller = Distiller(options, client)
+            if options.watch:
+                watch(distiller, options.poll, stop)
+                return 0
+            try:
+                decision = distiller.round()
+            except OracleUnavailable as exc:
+                print(f"error: the oracle is unreachable: {exc}", file=sys.stderr)
+                return 1
+            if decision is None:
+                print(
+                    f"{distiller.pending_count} new labels in {distiller.log} since the last "
+                    f"fit, fewer than --every {options.every}: no round"
+                )
+                return 0
+            return 1 if decision["decision"] == "unreachable" else 0
+    except SurrogateError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OracleRejected as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
