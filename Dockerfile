@@ -1,4 +1,5 @@
-# The reward oracle service (small: it needs no torch, SB3 or highway-env) and the trainer.
+# The reward oracle service (small: it needs no torch, SB3 or highway-env), the distiller and the
+# trainer.
 # The oracle serves a surrogate model from /models (ORACLE_SURROGATE_PATH=/models/<file>.skops).
 #   docker build --target oracle -t llm-reward-oracle .       docker compose up oracle
 #   docker compose up --scale trainer=4                         four trainers, one oracle
@@ -30,6 +31,15 @@ EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=10s --retries=3 \
   CMD ["python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8000/health', timeout=2).status != 200)"]
 CMD ["python", "-m", "oracle_service", "--host", "0.0.0.0", "--port", "8000"]
+
+# The distiller (`python -m surrogate.distill --watch`, beside the oracle): the oracle image plus
+# the surrogate's fitting tools (pandas, pyarrow; no torch, SB3 or highway-env).
+FROM oracle AS distiller
+USER root
+RUN sh scripts/install.sh /opt/venv llm,surrogate
+USER oracle
+HEALTHCHECK NONE
+CMD ["python", "-m", "surrogate.distill", "--help"]
 
 # The trainer: the oracle image plus torch, SB3, highway-env, and the surrogate's tools
 # (dataset, fit, refit) and MACBF. torch==2.13.0 from PyPI is a CUDA

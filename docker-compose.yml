@@ -6,6 +6,10 @@
 #   docker compose run --rm trainer python -m surrogate.refit --distill /data/cache \
 #     --out /models/v2.skops --oracle-url http://oracle:8000 --admin-key "$ORACLE_ADMIN_KEY"
 # and ORACLE_SURROGATE_PATH=/models/<file> loads one at start.
+# docker compose up oracle distiller        → the oracle and the distiller, which refits the
+#   surrogate from the oracle's distillation log and swaps it in when it is not worse (needs
+#   ORACLE_ADMIN_KEY in your shell; DISTILL_ARGS are more `python -m surrogate.distill` options,
+#   e.g. "--every 500 --data /models/labels.parquet"); its files are in /models/distiller.
 services:
   oracle:
     build:
@@ -52,6 +56,30 @@ services:
       timeout: 3s
       start_period: 10s
       retries: 3
+    restart: unless-stopped
+
+  distiller:
+    build:
+      context: .
+      target: distiller
+    image: llm-reward-oracle-distiller:latest
+    depends_on:
+      oracle:
+        condition: service_healthy
+    environment:
+      - ORACLE_ADMIN_KEY
+      - ORACLE_API_KEY
+      - DISTILL_ARGS=${DISTILL_ARGS:-}
+    command:
+      - sh
+      - -c
+      - >-
+        exec python -m surrogate.distill --watch --oracle-url http://oracle:8000
+        --cache-dir /data/cache --out-dir /models/distiller $$DISTILL_ARGS
+    volumes:
+      - oracle-cache:/data/cache:ro  # the distillation log, read only
+      - models:/models  # writes /models/distiller/models/*.skops, which the oracle loads
+    stop_grace_period: 2m  # SIGTERM ends it after the round in progress (fit, swap, state)
     restart: unless-stopped
 
   trainer:

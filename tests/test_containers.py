@@ -110,3 +110,34 @@ def test_the_service_image_ships_no_testing_tools():
     assert not [p for p in copied if p.split("/")[0] in tools], f"Dockerfile copies {copied}"
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert set(tools) <= set(ignored), f".dockerignore lacks {set(tools) - set(ignored)}"
+
+
+def test_distiller_service_runs_beside_the_oracle_on_its_files(compose_config):
+    """The distiller watches the oracle's log (read only) and writes models where the oracle
+    reads them, at the same paths: the path it sends with a swap is valid in the oracle."""
+    import shlex
+
+    from surrogate import distill
+
+    distiller = compose_config["services"]["distiller"]
+    oracle = compose_config["services"]["oracle"]
+    assert distiller["build"]["target"] == "distiller"
+    assert distiller["depends_on"]["oracle"]["condition"] == "service_healthy"
+    assert "ports" not in distiller
+    assert "ORACLE_ADMIN_KEY" in distiller["environment"]  # the key comes from the shell
+    volumes = distiller["volumes"]
+    assert any(v.startswith("oracle-cache:/data/cache") and v.endswith(":ro") for v in volumes)
+    assert any(v.startswith("models:/models") for v in volumes)
+    assert any(v.startswith("oracle-cache:/data/cache") for v in oracle["volumes"])
+    assert any(v.startswith("models:/models") for v in oracle["volumes"])
+    command = " ".join(distiller["command"])
+    words = shlex.split(command.split("exec python -m surrogate.distill", 1)[1])
+    assert words[-1] == "$$DISTILL_ARGS"  # more options from the shell
+    options = distill.parse_args([*words[:-1], "--admin-key", "k"])
+    assert options.watch and options.oracle_url == "http://oracle:8000"
+    assert str(options.log_path) == "/data/cache/distill/llm-answers.jsonl"
+    assert str(options.out_dir).startswith("/models/")
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM oracle AS distiller$", dockerfile, re.M)
+    # Fitting needs the surrogate extra (pandas, pyarrow), not the trainer's torch.
+    assert "scripts/install.sh /opt/venv llm,surrogate\n" in dockerfile
