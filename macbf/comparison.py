@@ -8,9 +8,13 @@ refinement (``macbf+refine``). :func:`policy_vs_lqr` puts the three controllers 
 * ``policy_safer``: the policy's pooled safety ratio is strictly above LQR's;
 * ``policy_minus_lqr``: the difference of the pooled safety ratios;
 * ``episodes_policy_safer``: on how many of the seeds its episode was strictly safer (paired,
-  since both ran the same scenarios), a check that the pooled difference is not one episode's.
+  since both ran the same scenarios), a check that the pooled difference is not one episode's;
+* ``policy_safer_at_reach``: safer *and* reaching its goals as often as LQR, within
+  :data:`REACH_TOLERANCE` (a controller that stands still is safe; safety bought with goals is
+  not the same answer).
 
-:func:`verdict` states the answer in one sentence.
+:func:`verdict` states the answer in one sentence, naming the cases where the policy is safer
+but reaches fewer goals.
 """
 
 from __future__ import annotations
@@ -34,7 +38,9 @@ COLUMNS = (
     "policy_minus_lqr",
     "policy_safer",
     "episodes_policy_safer",
+    "policy_safer_at_reach",
 )
+REACH_TOLERANCE = 0.01  # goal reach the policy may lose to LQR and still count as safer "at reach"
 _SUFFIX = {"lqr": "lqr", "macbf": "policy", "macbf+refine": "refine"}
 
 
@@ -59,6 +65,9 @@ def policy_vs_lqr(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         paired = list(zip(mine, theirs, strict=True)) if mine and theirs else []
         wins = sum(p > q for p, q in paired)
         item["episodes_policy_safer"] = f"{wins}/{len(paired)}" if paired else None
+        item["policy_safer_at_reach"] = item["policy_safer"] and (
+            item["goal_reach_policy"] >= item["goal_reach_lqr"] - REACH_TOLERANCE
+        )
         out.append(item)
     return out
 
@@ -75,15 +84,21 @@ def verdict(comparison: Sequence[dict[str, Any]]) -> str:
             f"The learned policy alone is never safer than LQR ({cases}; N = {ns}): "
             "what safety the controller gains comes from the test-time refinement."
         )
-    where = "; ".join(
-        f"{c['scenario']} N = {c['N']} ({c['safety_policy']:.4f} vs {c['safety_lqr']:.4f}"
-        + (f", {c['episodes_policy_safer']} episodes" if c["episodes_policy_safer"] else "")
-        + ")"
-        for c in safer
-    )
+    def case(c: dict[str, Any]) -> str:
+        text = f"{c['scenario']} N = {c['N']} ({c['safety_policy']:.4f} vs {c['safety_lqr']:.4f}"
+        if c["episodes_policy_safer"]:
+            text += f", {c['episodes_policy_safer']} episodes"
+        if not c["policy_safer_at_reach"]:
+            text += (
+                f"; but goal reach {c['goal_reach_policy']:.3f} vs {c['goal_reach_lqr']:.3f}"
+            )
+        return text + ")"
+
+    at_reach = sum(c["policy_safer_at_reach"] for c in safer)
     return (
         f"The learned policy alone is safer than LQR in {len(safer)} of {len(comparison)} "
-        f"(scenario, N): {where}; in the others it is not."
+        f"(scenario, N), {at_reach} of them at LQR's goal reach (within "
+        f"{REACH_TOLERANCE:.2f}): {'; '.join(case(c) for c in safer)}; in the others it is not."
     )
 
 

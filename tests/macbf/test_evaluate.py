@@ -65,9 +65,11 @@ def test_evaluate_writes_table_and_figures(tmp_path: Path) -> None:
     assert (out / "policy_vs_lqr.md").read_text().startswith("The learned policy alone is ")
 
 
-def _row(kind: str, n: int, policy: str, safety: float, episodes: tuple[float, ...]) -> dict:
+def _row(
+    kind: str, n: int, policy: str, safety: float, episodes: tuple[float, ...], reach: float = 1.0
+) -> dict:
     return {"scenario": kind, "N": n, "policy": policy, "episodes": len(episodes),
-            "safety_ratio": safety, "goal_reach": 1.0, "episode_safety": episodes}  # fmt: skip
+            "safety_ratio": safety, "goal_reach": reach, "episode_safety": episodes}  # fmt: skip
 
 
 def test_policy_vs_lqr_per_n_and_its_verdict() -> None:
@@ -91,6 +93,18 @@ def test_policy_vs_lqr_per_n_and_its_verdict() -> None:
     never = comparison.verdict(table[1:])
     assert never.startswith("The learned policy alone is never safer than LQR (random; N = 32)")
     assert "nothing to compare" in comparison.verdict([])
+    assert table[0]["policy_safer_at_reach"] and "1 of them at LQR's goal reach" in text
+
+
+def test_safety_bought_with_goals_is_named_in_the_verdict() -> None:
+    rows = [
+        _row("swap", 64, "lqr", 0.90, (0.90,), reach=1.0),
+        _row("swap", 64, "macbf", 0.99, (0.99,), reach=0.44),  # safer, but stands still
+    ]
+    table = comparison.policy_vs_lqr(rows)
+    assert table[0]["policy_safer"] and not table[0]["policy_safer_at_reach"]
+    text = comparison.verdict(table)
+    assert "0 of them at LQR's goal reach" in text and "goal reach 0.440 vs 1.000" in text
 
 
 def test_shipped_checkpoint_is_small_and_loads() -> None:
