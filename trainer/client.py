@@ -109,10 +109,14 @@ class OracleClient:
         chain: list[str],
         surrogate_min_confidence: float | None = None,
         surrogate_path: str | None = None,
+        mode: str | None = None,
     ) -> dict[str, Any]:
         """``PUT /backend`` (needs the admin key). ``surrogate_path``: a model file, on the
-        oracle's own disk, to load into the ``surrogate`` link first."""
+        oracle's own disk, to load into the ``surrogate`` link first; ``mode``: ``sync`` or
+        ``async`` (None keeps the oracle's)."""
         body: dict[str, Any] = {"chain": chain}
+        if mode is not None:
+            body["mode"] = mode
         if surrogate_min_confidence is not None:
             body["surrogate_min_confidence"] = surrogate_min_confidence
         if surrogate_path is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import time
+from collections import Counter
 
 import httpx
 import pytest
@@ -142,9 +143,14 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
     assert (status["state"], status["done"], status["failed"]) == ("done", 30, 0)
     assert [r["index"] for r in labeled] == list(range(30))  # nothing lost, nothing twice
     assert done_at_kill >= 8
-    # Every prompt was answered exactly once: what the first process was answered is not asked
-    # again; calls cut off by the kill were never answered.
-    assert fake.ok_calls == 30
+    # What the first process recorded is not asked again. The only prompts the fake may have
+    # answered twice are those in flight at the kill (at most ORACLE_LABEL_CONCURRENCY = 2):
+    # the fake may have sent the answer just before the process died, unrecorded, so the
+    # restarted job asks for it once more.
+    asked = Counter(r["messages"][0]["content"] for r in fake.requests if r.get("messages"))
+    twice = [n for n in asked.values() if n > 1]
+    assert len(asked) == 30 and len(twice) <= 2 and all(n == 2 for n in twice)
+    assert 30 <= fake.ok_calls <= 30 + len(twice)
 
 
 async def test_batch_job_resumes_the_same_batch_after_a_restart(tmp_path):
