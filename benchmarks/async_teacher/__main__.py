@@ -1,0 +1,195 @@
+"""``python -m benchmarks.async_teacher``: the command (see the package docstring)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks._util import save_result
+from benchmarks.async_teacher import __doc__ as DESCRIPTION
+from benchmarks.async_teacher import phases, record, score
+from fakes import FakeAnthropic
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def parse(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.async_teacher", description=DESCRIPTION.split("\n\n")[0]
+    )
+    p.add_argument("--profile", default="assertive", help="the prompt-reading teacher's style")
+    p.add_argument("--timesteps", type=int, default=100_000)
+    p.add_argument("--calls", type=int, default=1000, help="LLM call budget, bootstrap included")
+    p.add_argument("--bootstrap", type=int, default=300, help="of the budget, labeled first")
+    p.add_argument("--tranche-every", type=int, default=1000, help="[steps] budget pacing")
+    p.add_argument("--latency", type=float, default=1.5, help="[s] of the fake Claude")
+    p.add_argument("--mode", choices=("async", "sync"), default="async")
+    p.add_argument(
+        "--min-confidence", type=float, default=1.0,
+        help="the surrogate's threshold: below it a step is offered to the teacher's queue",
+    )  # fmt: skip
+    p.add_argument("--distill-every", type=int, default=100, help="[labels] per distiller round")
+    p.add_argument("--model", default="xgb", help="the distiller's surrogate.fit --model")
+    p.add_argument("--no-distiller", action="store_true", help="train on the first model only")
+    p.add_argument("--free-labels", type=int, default=3000, help="heuristic labels, baseline 1")
+    p.add_argument("--no-replay", action="store_true", help="skip baseline 2 (a replay)")
+    p.add_argument("--checkpoint-every", type=int, default=10_000, help="[steps]")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--workdir", type=Path, default=ROOT / "runs" / "bench" / "async_teacher",
+        help="work directory; a rerun with the same one resumes",
+    )  # fmt: skip
+    p.add_argument("--json", type=Path, default=None, help="also write the result here")
+    args = p.parse_args(argv)
+    if not 0 < args.bootstrap < args.calls:
+        p.error("--bootstrap must be positive and below --calls")
+    if args.timesteps < args.tranche_every:
+        p.error("--timesteps must be at least --tranche-every")
+    if not 0.0 <= args.min_confidence <= 1.0:
+        p.error(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
+    from fakes.teacher import PROFILES
+
+    if args.profile not in PROFILES:
+        p.error(f"--profile: choose among {', '.join(PROFILES)}, got {args.profile!r}")
+    return args
+
+
+def timed(work: Path, name: str, seconds: float) -> dict[str, float]:
+    """Add ``seconds`` to phase ``name`` in ``timing.json`` (kept across resumes)."""
+    path = work / "timing.json"
+    timing = json.loads(path.read_text()) if path.exists() else {}
+    timing[name] = round(timing.get(name, 0.0) + seconds, 1)
+    path.write_text(json.dumps(timing, indent=2))
+    return timing
+
+
+def fit_free(work: Path, args: argparse.Namespace) -> Path:
+    """Baseline 1: a surrogate fitted on ``--free-labels`` heuristic labels (no LLM call)."""
+    import pandas as pd
+
+    from benchmarks.llm_calls.phases import bootstrap_rows
+    from oracle_service.heuristic import decide
+    from oracle_service.scene import analyse
+    from oracle_service.schemas import ACTION_NAMES, Observation
+    from surrogate.dataset import COLUMNS
+
+    model = work / "free-labels.skops"
+    if model.exists():
+        return model
+    rows = bootstrap_rows(args.free_labels, args.seed + 1)
+    for row in rows:
+        action = int(decide(analyse(Observation.model_validate_json(row["observation"]))).action)
+        row.update(action=action, label=ACTION_NAMES[action], source="heuristic",
+                   backend="heuristic")  # fmt: skip
+    data = work / "free-labels.parquet"
+    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
+    with (work / "free-labels.log").open("ab") as log:
+        subprocess.run(
+            [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
+             "--preprocessing", "scene", "--model", args.model, "--tsne-rows", "0",
+             "--seed", str(args.seed), "--out", str(model)],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True,
+        )  # fmt: skip
+    return model
+
+
+def distiller_rounds(work: Path) -> dict[str, Any]:
+    path = work / "distiller" / "decisions.jsonl"
+    rounds = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    fits = [r["fit_seconds"] for r in rounds if r.get("fit_seconds") is not None]
+    return {
+        "rounds": len(rounds),
+        "swaps": sum(r.get("decision") == "swapped" for r in rounds),
+        "fit_seconds_total": round(sum(fits), 1),
+        "last": rounds[-1] if rounds else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(argv)
+    from fakes.teacher import PromptTeacher
+
+    work = args.workdir
+    work.mkdir(parents=True, exist_ok=True)
+    (work / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}))
+    cache_dir = work / "cache"
+    fake = FakeAnthropic(answer=PromptTeacher(args.profile), latency=args.latency, seed=args.seed)
+    with fake:
+        with phases.oracle(work, cache_dir, fake, args, "main") as url:
+            started = time.monotonic()
+            marker = work / "bootstrap.json"
+            if not marker.exists():
+                phases.bootstrap(work, url, args)
+                calls = phases.admin(url).budget()["calls"]
+                marker.write_text(json.dumps({"calls": calls}))
+                timed(work, "bootstrap_s", time.monotonic() - started)
+            bootstrap_calls = int(json.loads(marker.read_text())["calls"])
+            started = time.monotonic()
+            had_model = (work / "distiller" / "state.json").exists()
+            first = phases.first_model(url, cache_dir, work, args)
+            if not had_model:
+                timed(work, "first_model_s", time.monotonic() - started)
+            started = time.monotonic()
+            progress = phases.train(work, url, cache_dir, args, bootstrap_calls)
+            timing = timed(work, "training_s", time.monotonic() - started)
+            budget = phases.admin(url).budget()
+        frame = record.read(work / "steps")
+        print(f"scoring {len(frame):,} steps against the teacher ...", file=sys.stderr)
+        truth = score.teacher_actions(frame["observation"], score.prompt_teacher(args.profile))
+        result: dict[str, Any] = {
+            "args": {k: str(v) for k, v in vars(args).items()},
+            "teacher": f"PromptTeacher({args.profile!r}) behind the fake Claude, "
+            f"{args.latency} s latency",
+            "main": score.breakdown(frame, truth),
+            "llm_calls": budget["calls"],
+            "bootstrap_calls": bootstrap_calls,
+            "budget": budget,
+            "progress": progress,
+            "distiller": distiller_rounds(work),
+            "timing_s": timing,
+        }
+        result["total_wall_s"] = round(sum(timing.values()), 1)
+        free = fit_free(work, args)
+        observations = frame["observation"].tolist()
+        result["baseline_free_labels"] = {
+            "labels": args.free_labels,
+            "agreement": score.model_agreement(free, observations, truth),
+        }
+        result["baseline_first_model_offline"] = {
+            "model": first.name,
+            "agreement": score.model_agreement(first, observations, truth),
+        }
+        if not args.no_replay:
+            replayed = phases.replay(work, fake, frame, first, args, bootstrap_calls)
+            served = replayed["action"].astype(int).tolist()[: len(truth)]
+            result["baseline_no_distiller"] = score.breakdown(replayed.iloc[: len(truth)], truth)
+            result["baseline_no_distiller"]["agreement"] = score.agreement(served, truth)
+    report(result)
+    save_result("async_teacher", result, args.json)
+    return 0
+
+
+def report(r: dict[str, Any]) -> None:
+    main_ = r["main"]
+    print(f"\n{r['teacher']}; {main_['steps']:,} training steps, {r['llm_calls']} LLM calls")
+    print(f"agreement with the teacher, as served: {main_['agreement']:.3f}")
+    for source, s in main_["by_source"].items():
+        print(f"  {source:<22} {s['steps']:>7} steps  agreement {s['agreement']:.3f}")
+    print(f"baseline, surrogate on {r['baseline_free_labels']['labels']} free heuristic labels: "
+          f"{r['baseline_free_labels']['agreement']:.3f}")  # fmt: skip
+    print(f"the first model alone (offline): {r['baseline_first_model_offline']['agreement']:.3f}")
+    if "baseline_no_distiller" in r:
+        print(f"baseline, the chain without the distiller (replayed): "
+              f"{r['baseline_no_distiller']['agreement']:.3f}")  # fmt: skip
+    print(f"distiller: {r['distiller']['rounds']} rounds, {r['distiller']['swaps']} swaps")
+    print(f"wall time, bootstrap, first model and training: {r['total_wall_s']:,.0f} s "
+          f"({r['timing_s']})")  # fmt: skip
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,251 @@
+"""The phases of the benchmark, each resumable from the work directory.
+
+``bootstrap`` → ``first model`` → ``training`` (with the distiller and the budget pacer) →
+``baselines`` (the free-labels surrogate, scored offline; the chain without the distiller,
+replayed) → scores. A phase whose output is in the work directory is not run again; training
+resumes from its last checkpoint, and the recorded steps after it are dropped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from benchmarks._util import free_port, wait_ready
+from benchmarks.async_teacher import record
+from fakes import FakeAnthropic
+from trainer.client import OracleClient
+from trainer.oracle_process import spawn, stop
+
+ROOT = Path(__file__).resolve().parents[2]
+ADMIN_KEY = "bench-admin"
+MODEL = "claude-sonnet-5-5"
+CHAIN = "cache,surrogate,claude,heuristic"
+
+
+@contextlib.contextmanager
+def oracle(
+    work: Path, cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace, name: str
+) -> Iterator[str]:
+    """A real oracle process in async mode on the fake Claude; yields its URL."""
+    port = free_port()
+    url = f"http://127.0.0.1:{port}"
+    log = (work / f"oracle-{name}.log").open("ab")
+    server = spawn(
+        port, cache_dir, log, CHAIN,
+        ORACLE_CHAIN_MODE=args.mode, ORACLE_ADMIN_KEY=ADMIN_KEY, ANTHROPIC_API_KEY="sk-bench",
+        ANTHROPIC_BASE_URL=fake.url, ORACLE_CLAUDE_MODEL=MODEL, ORACLE_LLM_CONCURRENCY="8",
+        ORACLE_SURROGATE_MIN_CONFIDENCE=str(args.min_confidence),
+        ORACLE_LLM_TIMEOUT=str(max(30.0, 10 * args.latency)),
+    )  # fmt: skip
+    try:
+        wait_ready(url, timeout=60.0)
+        yield url
+    finally:
+        stop(server, timeout=30.0)
+        log.close()
+
+
+def admin(url: str) -> OracleClient:
+    return OracleClient(url, admin_key=ADMIN_KEY, timeout=120.0)
+
+
+def bootstrap(work: Path, url: str, args: argparse.Namespace) -> Path:
+    """``--bootstrap`` observations of mixed driving labeled by the teacher (``POST /label``
+    with ``backend: claude``), as a dataset file; skipped when it exists."""
+    import pandas as pd
+
+    from benchmarks.llm_calls.phases import bootstrap_rows, label
+    from surrogate.dataset import COLUMNS
+
+    data = work / "bootstrap.parquet"
+    if data.exists():
+        return data
+    client = admin(url)
+    client.set_budget(limit_calls=args.bootstrap)
+    print(f"bootstrap: {args.bootstrap} observations labeled by the teacher ...", file=sys.stderr)
+    rows = bootstrap_rows(args.bootstrap, args.seed)
+    labels = label(client, [json.loads(r["observation"]) for r in rows])
+    for row, lab in zip(rows, sorted(labels, key=lambda r: r["index"]), strict=True):
+        row.update(action=lab["action"], label=lab["label"], source=lab["source"], backend="claude")
+    tmp = data.with_suffix(".tmp")
+    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(tmp, index=False)
+    tmp.replace(data)
+    return data
+
+
+def distiller_command(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> list[str]:
+    return [
+        sys.executable, "-m", "surrogate.distill", "--oracle-url", url, "--admin-key", ADMIN_KEY,
+        "--cache-dir", str(cache_dir), "--out-dir", str(work / "distiller"),
+        "--data", str(work / "bootstrap.parquet"), "--every", str(args.distill_every),
+        "--model", args.model, "--seed", str(args.seed),
+    ]  # fmt: skip
+
+
+def first_model(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> Path:
+    """The distiller's first round (its first model, from the bootstrap labels): the model the
+    chain without the distiller keeps for the whole run. On a resume, the distiller's current
+    model is put back into the new oracle process."""
+    state_path = work / "distiller" / "state.json"
+    if not state_path.exists():
+        with (work / "distiller.log").open("ab") as log:
+            subprocess.run(
+                distiller_command(url, cache_dir, work, args),
+                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True,
+            )  # fmt: skip
+    state = json.loads(state_path.read_text())
+    if state.get("serving") is None:
+        raise RuntimeError(f"the distiller's first round swapped no model in: see {state_path}")
+    serving = Path(state["serving"]["path"])
+    client = admin(url)
+    if client.backend().get("surrogate_path") != str(serving):
+        client.set_backend(CHAIN.split(","), args.min_confidence, surrogate_path=str(serving))
+    first = sorted((work / "distiller" / "models").glob("model-*.skops"))[0]
+    return first
+
+
+class Pacer:
+    """Raises the call budget by an equal share every ``every`` recorded steps, so that the
+    training's calls spread over the run (the oracle cannot know its length)."""
+
+    def __init__(
+        self, client: OracleClient, log: record.StepLog, start_calls: int, total: int,
+        timesteps: int, every: int,
+    ) -> None:  # fmt: skip
+        self.client, self.log = client, log
+        self.start_calls, self.total = start_calls, total
+        self.per = (total - start_calls) / max(timesteps // every, 1)
+        self.every = every
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True, name="budget-pacer")
+
+    def limit(self, step: int) -> int:
+        return min(round(self.start_calls + self.per * (step // self.every + 1)), self.total)
+
+    def _run(self) -> None:
+        current = -1
+        while not self.stop.is_set():
+            wanted = self.limit(self.log.step)
+            if wanted != current:
+                try:
+                    self.client.set_budget(limit_calls=wanted)
+                    current = wanted
+                except Exception as exc:  # the next look tries again
+                    print(f"  pacer: PUT /budget failed: {exc}", file=sys.stderr)
+            self.stop.wait(0.5)
+
+    def __enter__(self) -> Pacer:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join(timeout=10)
+
+
+def train(
+    work: Path, url: str, cache_dir: Path, args: argparse.Namespace, bootstrap_calls: int
+) -> dict[str, Any]:
+    """The 100,000-step DQN run on the async chain, the distiller beside it; resumable."""
+    from trainer.checkpoints import checkpoint_steps, usable_checkpoint
+    from trainer.train import TrainConfig
+    from trainer.train import train as run_training
+
+    out = work / "run"
+    done = out / "progress.json"
+    if done.exists() and json.loads(done.read_text()).get("done"):
+        return json.loads(done.read_text())
+    checkpoint = usable_checkpoint(out) if out.exists() else None
+    first_step = checkpoint_steps(checkpoint[0]) if checkpoint is not None else 0
+    steps_dir = work / "steps"
+    record.resume(steps_dir, first_step)
+    log = record.StepLog(steps_dir, first_step, flush_every=args.checkpoint_every)
+    client = record.RecordingClient(url, log=log, timeout=30.0)
+    config = TrainConfig(
+        shaping="oracle", timesteps=args.timesteps, seed=args.seed, out=out, oracle_url=url,
+        oracle_timeout=30.0, progress_bar=False, checkpoint_every=args.checkpoint_every,
+    )  # fmt: skip
+    distiller = None
+    if not args.no_distiller:
+        dlog = (work / "distiller.log").open("ab")
+        distiller = subprocess.Popen(
+            [*distiller_command(url, cache_dir, work, args), "--watch", "--poll", "5"],
+            cwd=ROOT, stdout=dlog, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    pacer = Pacer(admin(url), log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
+    print(
+        f"training {args.timesteps:,} steps on {CHAIN} ({args.mode}) from step {first_step:,}"
+        f"{'' if distiller is None else ', distiller watching'} ...",
+        file=sys.stderr,
+    )
+    try:
+        with pacer:
+            run_training(config, resume=checkpoint is not None, client=client)
+    finally:
+        log.close()
+        if distiller is not None:
+            distiller.send_signal(signal.SIGTERM)
+            try:
+                distiller.wait(timeout=300)
+            except subprocess.TimeoutExpired:
+                distiller.kill()
+    return json.loads(done.read_text())
+
+
+def replay(
+    work: Path, fake: FakeAnthropic, frame: Any, model: Path, args: argparse.Namespace,
+    bootstrap_calls: int,
+) -> Any:  # fmt: skip
+    """The chain without the distiller on the same steps: a fresh oracle (its own cache, the
+    bootstrap labels in it, the first model kept all run), asked for the recorded requests at
+    their recorded times, with the same budget pace. Returns the served actions, one per step;
+    resumable by chunks of ``--checkpoint-every`` steps."""
+    import pandas as pd
+
+    folder = work / "replay"
+    folder.mkdir(exist_ok=True)
+    cache_dir = folder / "cache"
+    done_rows = record.read(folder / "steps")
+    if len(done_rows) >= len(frame):
+        return done_rows
+    with oracle(folder, cache_dir, fake, args, "replay") as url:
+        client = admin(url)
+        if not (folder / "bootstrapped").exists():
+            data = pd.read_parquet(work / "bootstrap.parquet")
+            client.set_budget(limit_calls=bootstrap_calls)
+            from benchmarks.llm_calls.phases import label
+
+            label(client, [json.loads(o) for o in data["observation"]])
+            (folder / "bootstrapped").write_text("")
+        client.set_backend(CHAIN.split(","), args.min_confidence, surrogate_path=str(model))
+        start = len(done_rows)
+        log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
+        asker = OracleClient(url, timeout=30.0)
+        pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
+        times = frame["t"].to_numpy()
+        offset = time.monotonic() - float(times[start])
+        print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
+        with pacer:
+            for i in range(start, len(frame)):
+                wait = times[i] + offset - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                body = json.loads(frame["observation"].iloc[i])
+                try:
+                    log.add(body, asker.recommend(body))
+                except Exception:
+                    log.add(body, None)
+                if i % 10_000 == 0:
+                    print(f"  replay: step {i:,}", file=sys.stderr)
+        log.close()
+    return record.read(folder / "steps")

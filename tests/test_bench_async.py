@@ -1,0 +1,54 @@
+"""``benchmarks.async_teacher``'s own parts: the step record across a resume, the budget pace,
+the agreement and its breakdown."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks._util import observations
+from benchmarks.async_teacher import record, score
+from benchmarks.async_teacher.phases import Pacer
+
+
+def test_recorded_steps_survive_a_resume_from_a_checkpoint(tmp_path):
+    bodies = observations(25, seed=3)
+    log = record.StepLog(tmp_path, flush_every=10)
+    for i, body in enumerate(bodies):
+        log.add(body, {"action": i % 5, "source": "surrogate", "deferred": i % 2 == 0})
+    # A crash after step 24: the 5 rows since the last flush are lost, 20 are on disk.
+    assert len(record.read(tmp_path)) == 20
+    record.resume(tmp_path, 15)  # the trainer's checkpoint was at 15: drop 15..19
+    kept = record.read(tmp_path)
+    assert kept["step"].tolist() == list(range(15))
+    again = record.StepLog(tmp_path, first_step=15, flush_every=10)
+    again.add(bodies[0], None)  # a miss: trained on the env reward alone
+    again.close()
+    frame = record.read(tmp_path)
+    assert frame["step"].tolist() == list(range(16))
+    assert frame["action"].iloc[-1] == -1 and frame["source"].iloc[-1] == "miss"
+    assert frame["t"].is_monotonic_increasing  # the clock goes on across the resume
+
+
+def test_the_pacer_spreads_the_calls_over_the_run():
+    pacer = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000)  # type: ignore[arg-type]
+    assert pacer.limit(0) == 307 and pacer.limit(999) == 307 and pacer.limit(1000) == 314
+    assert pacer.limit(99_999) == 1000 and pacer.limit(10**6) == 1000
+
+
+def test_agreement_counts_every_step_and_a_miss_disagrees():
+    import pandas as pd
+
+    frame = pd.DataFrame(
+        {
+            "step": range(4),
+            "action": [1, 3, -1, 4],
+            "source": ["cache", "surrogate", "miss", "surrogate"],
+            "deferred": [False, True, False, True],
+        }
+    )
+    out = score.breakdown(frame, [1, 3, 1, 0])
+    assert out["agreement"] == 0.5 and out["steps"] == 4
+    assert out["by_source"]["surrogate (deferred)"] == {"steps": 2, "agreement": 0.5}
+    assert out["by_source"]["miss"]["agreement"] == 0.0
+    with pytest.raises(ValueError, match="3 served answers for 2"):
+        score.agreement([1, 2, 3], [1, 2])
