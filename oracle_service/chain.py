@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
@@ -92,6 +93,9 @@ class AnswerChain:
         self.cache = cache
         self.queue = queue  # None: the async mode answers as the sync one
         self._config = config
+        # Answers given since the start, by source, and those of them that were stand-ins.
+        self.answer_counts: Counter[str] = Counter()
+        self.deferred_counts: Counter[str] = Counter()
 
     @property
     def config(self) -> ChainConfig:
@@ -162,7 +166,9 @@ class AnswerChain:
             self.cache.set(key, _stamped(result, name, link.model))
         elapsed = time.perf_counter() - start
         self.metrics.answered(name, fallback, elapsed)
+        self.answer_counts[name] += 1
         if deferred:
+            self.deferred_counts[name] += 1
             self.metrics.deferred.labels(name).inc()
         return Recommendation.model_construct(
             action=int(result.action),

@@ -326,6 +326,12 @@ class TeacherQueueView(BaseModel):
     calls_in_window: int = Field(description="asks started in the last window_s seconds")
     calls_per_window: int | None = Field(description="the pace; null: only the concurrency limit")
     window_s: float
+    answers: dict[str, int] = Field(
+        description="answers this process gave since it started, by source (cache, surrogate, ...)"
+    )
+    deferred: dict[str, int] = Field(
+        description="of those, the stand-ins given while the teacher was asked in the background"
+    )
 
 
 class BudgetView(BaseModel):

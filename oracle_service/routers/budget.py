@@ -22,7 +22,12 @@ def view(state: BudgetState, chain: AnswerChain | None = None) -> BudgetView:
     u = state.usage
     queue = None
     if chain is not None and chain.queue is not None:
-        queue = TeacherQueueView(mode=chain.config.mode, **chain.queue.view())
+        queue = TeacherQueueView(
+            mode=chain.config.mode,
+            answers=dict(chain.answer_counts),
+            deferred=dict(chain.deferred_counts),
+            **chain.queue.view(),
+        )
     return BudgetView(
         limit_usd=state.limit_usd,
         limit_calls=state.limit_calls,
