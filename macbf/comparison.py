@@ -84,14 +84,13 @@ def verdict(comparison: Sequence[dict[str, Any]]) -> str:
             f"The learned policy alone is never safer than LQR ({cases}; N = {ns}): "
             "what safety the controller gains comes from the test-time refinement."
         )
+
     def case(c: dict[str, Any]) -> str:
         text = f"{c['scenario']} N = {c['N']} ({c['safety_policy']:.4f} vs {c['safety_lqr']:.4f}"
         if c["episodes_policy_safer"]:
             text += f", {c['episodes_policy_safer']} episodes"
         if not c["policy_safer_at_reach"]:
-            text += (
-                f"; but goal reach {c['goal_reach_policy']:.3f} vs {c['goal_reach_lqr']:.3f}"
-            )
+            text += f"; but goal reach {c['goal_reach_policy']:.3f} vs {c['goal_reach_lqr']:.3f}"
         return text + ")"
 
     at_reach = sum(c["policy_safer_at_reach"] for c in safer)

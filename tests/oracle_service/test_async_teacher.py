@@ -75,7 +75,8 @@ async def test_the_llm_answer_lands_in_the_cache_and_the_log(tmp_path):
     assert (second["source"], second["label"], second["deferred"]) == ("cache", "SLOWER", False)
     assert second["prompt_id"] == first["prompt_id"]
     assert fake.calls == 1 and queue["asked"] == 1 and queue["answered"] == 1
-    assert queue["answers"] == {"heuristic": 1, "cache": 1} and queue["deferred"] == {"heuristic": 1}
+    assert queue["answers"] == {"heuristic": 1, "cache": 1}
+    assert queue["deferred"] == {"heuristic": 1}
     records = list(DistillationLog(tmp_path / "cache"))
     assert len(records) == 1 and records[0]["label"] == "SLOWER"
     assert 'oracle_deferred_answers_total{source="heuristic"} 1.0' in metrics
