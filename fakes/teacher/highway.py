@@ -1,0 +1,186 @@
+"""The teacher's highway rules, on the scene the prompt describes (:class:`HighwayScene`).
+
+What a driver reading the prompt can do with it: per lane one vehicle ahead and one behind,
+with the gap and relative speed as printed (1 m, 0.5 m/s). The rules, in order:
+
+1. **Change lanes** when the own lane is blocked (a slow leader: the speed the lane allows over
+   the next seconds is well under the cruise speed; or the leader is too close), not right after
+   a lane change unless the front is critical, and only into a neighbouring lane that is faster
+   by ``lane_gain`` (any gain when critical) with a safe gap to its leader and to its follower.
+   The faster of the two wins; the left one on a tie.
+2. **Slow down** when the leader is too close to keep the speed one more decision period (time
+   gap, time to collision, room to brake down to its speed), unless a close, faster follower
+   makes braking the greater danger and the front is not critical: then hold the speed.
+3. **Speed up** below the cruise speed when the leader leaves room at the higher speed.
+4. Otherwise **keep the speed**.
+
+Every check looks one decision period ahead: FASTER and SLOWER move the target speed by one
+step, and the next decision comes ``period`` seconds later.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from fakes.teacher.parse import INF, HighwayLane, HighwayScene, Neighbour
+from fakes.teacher.profiles import HighwayRules
+
+LANE_CHANGES = ("LANE_LEFT", "LANE_RIGHT")
+
+
+class Decision(NamedTuple):
+    """The teacher's answer: an action name and the sentence it gives as its reasoning."""
+
+    action: str
+    reason: str
+
+
+class _Ahead(NamedTuple):
+    """A vehicle ahead as the rules weigh it."""
+
+    gap: float  # [m]
+    speed: float  # [m/s] its own speed
+    ttc: float  # [s]
+
+
+def _ahead(n: Neighbour, v: float) -> _Ahead:
+    return _Ahead(n.gap, v + n.relative_speed, n.ttc)
+
+
+def _brake_room(v: float, other_speed: float, r: HighwayRules) -> float:
+    """[m] distance given up while braking from ``v`` down to ``other_speed`` at ``r.brake``."""
+    excess = max(v - other_speed, 0.0)
+    return excess * excess / (2.0 * r.brake)
+
+
+def _front_problem(leader: _Ahead | None, v: float, headway: float, r: HighwayRules) -> str:
+    """Why keeping ``v`` for one more period behind ``leader`` is unsafe, "" when it is safe."""
+    if leader is None:
+        return ""
+    if leader.ttc < r.min_ttc:
+        return (
+            f"the car ahead is {leader.gap:.0f} m away with a time to collision of "
+            f"{leader.ttc:.1f} s"
+        )
+    after = leader.gap - (v - leader.speed) * r.period
+    wanted = r.min_gap + _brake_room(v, leader.speed, r) + v * headway
+    if after < wanted:
+        return (
+            f"the car ahead is {leader.gap:.0f} m away at {leader.speed:.1f} m/s while I drive "
+            f"{v:.1f} m/s (I want {wanted:.0f} m)"
+        )
+    return ""
+
+
+def _lane_speed(leader: _Ahead | None, v: float, r: HighwayRules) -> float:
+    """[m/s] the speed a lane lets the ego hold over the next ``lane_horizon`` seconds."""
+    if leader is None:
+        return r.cruise_speed
+    room = max(leader.gap - (r.min_gap + v * r.safe_headway), 0.0)
+    return min(r.cruise_speed, leader.speed + room / r.lane_horizon)
+
+
+def _change_problem(lane: HighwayLane, v: float, r: HighwayRules) -> str:
+    """Why moving into ``lane`` now is unsafe, "" when both its gaps are."""
+    leader = _ahead(lane.ahead, v) if lane.ahead is not None else None
+    front = _front_problem(leader, v, r.lc_front_headway, r)
+    if front:
+        return front
+    if leader is not None and leader.ttc < r.lc_min_ttc:
+        return f"its car ahead is {leader.gap:.0f} m away (time to collision {leader.ttc:.1f} s)"
+    follower = lane.behind
+    if follower is not None:
+        speed = v + follower.relative_speed
+        excess = max(speed - v, 0.0)
+        wanted = r.min_gap + speed * r.lc_rear_headway + excess * excess / (2 * r.follower_brake)
+        if follower.gap < wanted or follower.ttc < r.lc_min_ttc:
+            return f"its car behind is {follower.gap:.0f} m away (I want {wanted:.0f} m)"
+    return ""
+
+
+def _lane_change(
+    scene: HighwayScene, v: float, own_speed: float, critical: bool, r: HighwayRules
+) -> tuple[str, int, float] | None:
+    """``(action, target lane, gain [m/s])`` of the best safe lane change, or None."""
+    best: tuple[str, int, float] | None = None
+    for action, step in (("LANE_LEFT", -1), ("LANE_RIGHT", 1)):
+        target = scene.ego_lane + step
+        if not 0 <= target < scene.lanes_count:
+            continue
+        lane = scene.lanes[target]
+        leader = _ahead(lane.ahead, v) if lane.ahead is not None else None
+        gain = _lane_speed(leader, v, r) - own_speed
+        if gain < (0.0 if critical else r.lane_gain) or _change_problem(lane, v, r):
+            continue
+        if best is None or gain > best[2]:
+            best = (action, target, gain)
+    return best
+
+
+def decide(scene: HighwayScene, r: HighwayRules) -> Decision:
+    """The action for a highway scene under the thresholds ``r``, with its reason."""
+    v = scene.ego_speed
+    here = scene.current
+    leader = _ahead(here.ahead, v) if here.ahead is not None else None
+    follower = here.behind
+
+    danger = _front_problem(leader, v, r.min_headway, r)
+    critical = leader is not None and (
+        leader.ttc < r.critical_ttc
+        or leader.gap < r.min_gap
+        or leader.gap < _brake_room(v, leader.speed, r) + r.escape_gap
+    )
+    rear_threat = follower is not None and (
+        follower.ttc < r.rear_min_ttc
+        or (follower.gap < r.rear_min_gap and follower.relative_speed > 0)
+    )
+
+    own_speed = _lane_speed(leader, v, r)
+    blocked = bool(danger) or own_speed < r.cruise_speed - r.lane_gain / 2
+    can_leave = leader is None or leader.gap - (v - leader.speed) * r.escape_time >= r.escape_gap
+    just_changed = scene.last_action in LANE_CHANGES
+    if blocked and can_leave and (critical or not just_changed):
+        change = _lane_change(scene, v, own_speed, critical, r)
+        if change is not None:
+            action, target, gain = change
+            why = danger or f"my lane only allows about {own_speed:.0f} m/s"
+            return Decision(
+                action,
+                f"{why}; Lane-{target} is about {gain:.0f} m/s faster with safe gaps ahead and "
+                f"behind, so I change to it.",
+            )
+
+    if danger:
+        if rear_threat and not critical and follower is not None:
+            return Decision(
+                "IDLE",
+                f"{danger}, but the car behind is {follower.gap:.0f} m away and closing, so I "
+                f"hold my speed rather than brake.",
+            )
+        return Decision("SLOWER", f"{danger}, so I slow down.")
+
+    if v < r.cruise_speed:
+        if leader is None:
+            return Decision("FASTER", "my lane is free ahead, so I speed up.")
+        faster = v + r.speed_step
+        # Most of the step is covered before the next decision: check the gap as if driving
+        # at the higher speed already.
+        closing = faster - leader.speed
+        shifted = _Ahead(
+            leader.gap - (v + 0.6 * r.speed_step - faster) * r.period,
+            leader.speed,
+            leader.gap / closing if closing > 1e-6 else INF,
+        )
+        problem = _front_problem(shifted, faster, r.safe_headway, r)
+        if not problem and closing <= r.max_closing:
+            return Decision(
+                "FASTER",
+                f"the car ahead is {leader.gap:.0f} m away at {leader.speed:.1f} m/s, room to "
+                f"drive {faster:.1f} m/s, so I speed up.",
+            )
+        return Decision(
+            "IDLE",
+            f"the car ahead is {leader.gap:.0f} m away at {leader.speed:.1f} m/s, so I keep my "
+            f"distance.",
+        )
+    return Decision("IDLE", f"I cruise at {v:.1f} m/s with a safe gap, so I keep my speed.")

@@ -1,0 +1,391 @@
+"""Prompt text → a typed scene: what a reader of the oracle's prompt can know, and no more.
+
+:func:`read_scene` takes the *user* part of a prompt the oracle wrote (highway or roundabout,
+variant ``full``, ``no_verification`` or ``minimal``) and returns a :class:`HighwayScene` or a
+:class:`RoundaboutScene` holding the numbers exactly as the text shows them: the lanes and which
+of them lie left and right, the ego lane and speed, for every lane the number of vehicles ahead
+and behind and the closest one's gap, relative speed, time gap and time to collision (highway)
+or centre distance and closing speed (roundabout), and the last action.
+
+It reads text only: nothing here knows the observation the prompt was written from. Text it
+cannot read raises ``ValueError`` naming the line or the part that is missing or malformed.
+
+Units: distances in metres, speeds in m/s, times in seconds. ``math.inf`` stands for "not
+closing" (TTC) and "n/a (standing still)" (time gap); a TTC printed as "over 30 s" reads as
+30.0, the lower bound the text gives (:data:`TTC_OVER`).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+from typing import Literal, TypeVar
+
+from oracle_service.schemas import ACTION_NAMES
+
+TTC_OVER = 30.0  # [s] what "time to collision over 30 s" / "TTC over 30 s" reads as
+INF = math.inf
+_T = TypeVar("_T")
+
+Variant = Literal["full", "no_verification", "minimal"]
+
+
+@dataclass(frozen=True, slots=True)
+class Neighbour:
+    """The closest vehicle ahead of or behind the ego in one highway lane, as the text shows it."""
+
+    count: int  # vehicles on this side of the ego in the lane
+    gap: float  # [m] bumper to bumper; negative: alongside, overlapping by that much
+    relative_speed: float  # [m/s] its speed minus the ego's
+    time_gap: float  # [s] gap over the speed of whoever is behind; inf at standstill
+    ttc: float  # [s] time to collision; inf when not closing, TTC_OVER for "over 30 s"
+
+
+@dataclass(frozen=True, slots=True)
+class HighwayLane:
+    index: int
+    ahead: Neighbour | None
+    behind: Neighbour | None
+
+
+@dataclass(frozen=True, slots=True)
+class RingNeighbour:
+    """The closest vehicle ahead of or behind the ego in one roundabout lane."""
+
+    count: int  # vehicles on this side of the ego in the lane
+    distance: float  # [m] between vehicle centres
+    closing: float | None  # [m/s] speed at which it closes in, 0.0 when the text says none;
+    # None in the minimal variant, which never says
+
+
+@dataclass(frozen=True, slots=True)
+class RingLane:
+    index: int
+    ahead: RingNeighbour | None
+    behind: RingNeighbour | None
+
+
+@dataclass(frozen=True, slots=True)
+class HighwayScene:
+    variant: Variant
+    lanes_count: int
+    ego_lane: int  # 0 is the leftmost lane
+    ego_speed: float  # [m/s]
+    has_left: bool  # the text says a lane lies on the ego's left (LANE_LEFT possible)
+    has_right: bool
+    lanes: tuple[HighwayLane, ...]  # one per lane, in index order
+    last_action: str | None  # None: the first decision
+    env: Literal["highway"] = "highway"
+
+    @property
+    def current(self) -> HighwayLane:
+        return self.lanes[self.ego_lane]
+
+
+@dataclass(frozen=True, slots=True)
+class RoundaboutScene:
+    variant: Variant
+    lanes_count: int
+    ego_lane: int  # 0 is the inner lane
+    ego_speed: float  # [m/s]
+    lanes: tuple[RingLane, ...]
+    last_action: str | None
+    env: Literal["roundabout"] = "roundabout"
+
+    @property
+    def current(self) -> RingLane:
+        return self.lanes[self.ego_lane]
+
+
+Scene = HighwayScene | RoundaboutScene
+
+# ------------------------------------------------------------------------------ the pieces
+
+_NUM = r"\d+(?:\.\d+)?"
+_SIGNED = r"[+-]?\d+(?:\.\d+)?"
+_ACTIONS = "|".join(ACTION_NAMES)
+_FLAGS = re.IGNORECASE
+
+_HW_ROAD = re.compile(r"^The road has (\d+) lanes?: (.*)\.$", _FLAGS)
+_HW_EGO = re.compile(rf"^Ego vehicle: you are in Lane-(\d+), driving at ({_NUM}) m/s\.$", _FLAGS)
+_HW_EGO_MIN = re.compile(
+    rf"^Ego: Lane-(\d+), ({_NUM}) m/s; road Lane-0 \(leftmost\) to Lane-(\d+) \(rightmost\); "
+    r"left (Lane-\d+|none \(no lane\)); right (Lane-\d+|none \(no lane\))\.$",
+    _FLAGS,
+)
+_HW_HEADING = re.compile(r"^Lane-(\d+) \((?:your lane|on your (?:left|right)|\d+ lanes to your "
+                         r"(?:left|right))\):(.*)$", _FLAGS)  # fmt: skip
+_HW_SIDE = re.compile(
+    rf"^(ahead|behind): (?:none|(\d+) vehicle\(s\), (?:the closest is alongside you "
+    rf"\(overlapping by ({_NUM}) m\)|the closest ({_NUM}) m (?:ahead|behind)), relative speed "
+    rf"({_SIGNED}) m/s, time gap (n/a \(standing still\)|{_NUM} s), (not closing|closing slowly, "
+    rf"time to collision over {_NUM} s|closing, time to collision ({_NUM}) s))$",
+    _FLAGS,
+)
+_HW_SIDE_MIN = re.compile(
+    rf"^(ahead|behind) (?:none|(\d+), closest ({_SIGNED}) m, ({_SIGNED}) m/s, time gap "
+    rf"(n/a \(standing still\)|{_NUM} s), (not closing|TTC over {_NUM} s|TTC ({_NUM}) s))$",
+    _FLAGS,
+)
+
+_RB_ROAD = re.compile(r"^There (?:are|is) (\d+) lanes? on the roundabout: .*\.$", _FLAGS)
+_RB_LANE = re.compile(r"^Current lane: Lane-(\d+)(?: \((?:inner|outer)\))?$", _FLAGS)
+_RB_SPEED = re.compile(rf"^Current speed: ({_NUM}) m/s$", _FLAGS)
+_RB_EGO_MIN = re.compile(
+    rf"^Ego: Lane-(\d+), ({_NUM}) m/s; lanes Lane-0 \(inner\) to Lane-(\d+)\.$", _FLAGS
+)
+_RB_INFO = re.compile(r"^Lane-(\d+): (.*)$", _FLAGS)
+_RB_SIDE = re.compile(
+    rf"(?:No vehicles (ahead|behind)\.|(\d+) vehicle\(s\) (ahead|behind), closest ({_NUM}) m "
+    rf"away(?:, closing in at ({_NUM}) m/s)?\.)",
+    _FLAGS,
+)
+_RB_SIDE_MIN = re.compile(rf"^(ahead|behind) (?:none|(\d+), closest ({_NUM}) m)$", _FLAGS)
+
+_LAST_FULL = re.compile(
+    rf"Your last action was (?:none \(this is the first decision\)|'({_ACTIONS})')", _FLAGS
+)
+_LAST_MIN = re.compile(rf"^Last action: (?:none \(first decision\)|({_ACTIONS}))\.", _FLAGS)
+
+
+def _lines(text: str) -> list[str]:
+    return [line.strip() for line in text.splitlines() if line.strip()]
+
+
+def _quote(line: str, limit: int = 100) -> str:
+    return repr(line if len(line) <= limit else line[:limit] + "...")
+
+
+def _find(lines: list[str], pattern: re.Pattern[str], what: str) -> re.Match[str]:
+    for line in lines:
+        match = pattern.match(line)
+        if match:
+            return match
+    raise ValueError(f"prompt has no {what} line")
+
+
+def _last_action(text: str, minimal: bool) -> str | None:
+    if minimal:
+        match = next((m for line in _lines(text) if (m := _LAST_MIN.match(line))), None)
+    else:
+        match = _LAST_FULL.search(text)
+    if match is None:
+        raise ValueError("prompt does not say the last action ('Your last action was ...')")
+    return match.group(1).upper() if match.group(1) else None
+
+
+def _variant(text: str, minimal: bool) -> Variant:
+    if minimal:
+        return "minimal"
+    return "full" if "Attention points:" in text else "no_verification"
+
+
+def _time(text: str) -> float:
+    """``"1.2 s"`` → 1.2; ``"n/a (standing still)"`` → inf."""
+    return INF if text.lower().startswith("n/a") else float(text.split()[0])
+
+
+def _lane_count(n: int, ego: int) -> None:
+    if n < 1:
+        raise ValueError(f"prompt says the road has {n} lanes")
+    if not 0 <= ego < n:
+        raise ValueError(f"prompt puts the ego in Lane-{ego} of a {n}-lane road")
+
+
+def _collect(found: dict[int, _T], n: int, where: str) -> list[_T]:
+    """The per-lane parts in lane order; ``ValueError`` for a lane missing or beyond the road."""
+    missing = [i for i in range(n) if i not in found]
+    if missing:
+        raise ValueError(f"prompt has no lane info for {where} Lane-{missing[0]}")
+    extra = sorted(set(found) - set(range(n)))
+    if extra:
+        raise ValueError(f"prompt has lane info for Lane-{extra[0]} beyond its {n} lanes")
+    return [found[i] for i in range(n)]
+
+
+# ----------------------------------------------------------------------------- the highway
+
+
+def _highway_side(match: re.Match[str], minimal: bool) -> Neighbour | None:
+    if match.group(2) is None:
+        return None
+    if minimal:
+        _, count, gap, rel, headway, closing, ttc = match.groups()
+        gap_m = float(gap)
+    else:
+        _, count, overlap, gap, rel, headway, closing, ttc = match.groups()
+        gap_m = -float(overlap) if overlap is not None else float(gap)
+    if ttc is not None:
+        collision = float(ttc)
+    elif closing.lower() == "not closing":
+        collision = INF
+    else:
+        collision = TTC_OVER
+    return Neighbour(int(count), gap_m, float(rel), _time(headway), collision)
+
+
+def _highway_sides(
+    text: str, lane: int, minimal: bool
+) -> tuple[Neighbour | None, Neighbour | None]:
+    """The ahead and behind parts of one lane's text (two lines, or one ``;``-joined line)."""
+    parts = [p.strip() for p in text.split(";")] if minimal else _lines(text)
+    pattern = _HW_SIDE_MIN if minimal else _HW_SIDE
+    sides: dict[str, Neighbour | None] = {}
+    for part in parts:
+        match = pattern.match(part)
+        if match is None:
+            raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(part)}")
+        sides[match.group(1).lower()] = _highway_side(match, minimal)
+    for where in ("ahead", "behind"):
+        if where not in sides:
+            raise ValueError(f"lane info of Lane-{lane} does not say what is {where}")
+    return sides["ahead"], sides["behind"]
+
+
+_HW_LEFT = re.compile(r"\bLane-(\d+) is on your left\b", _FLAGS)
+_HW_RIGHT = re.compile(r"\bLane-(\d+) is on your right\b", _FLAGS)
+
+
+def _highway_neighbours(lines: list[str], ego: int) -> tuple[bool, bool]:
+    """Whether the sentence after the ego line puts a lane on the ego's left and right."""
+    at = next((i for i, line in enumerate(lines) if _HW_EGO.match(line)), None)
+    sentence = lines[at + 1] if at is not None and at + 1 < len(lines) else ""
+    lowered = sentence.lower()
+    neither = "no lane on your left or on your right" in lowered
+    result = []
+    for side, pattern in (("left", _HW_LEFT), ("right", _HW_RIGHT)):
+        named = pattern.search(sentence)
+        absent = neither or f"no lane on your {side}" in lowered
+        if (named is None) == (not absent):
+            raise ValueError(
+                f"prompt does not say whether a lane lies on the ego's {side}: {_quote(sentence)}"
+            )
+        if named is not None and int(named.group(1)) != ego + (1 if side == "right" else -1):
+            raise ValueError(f"prompt puts {named.group(0)!r} next to the ego in Lane-{ego}")
+        result.append(named is not None)
+    return result[0], result[1]
+
+
+def _read_highway(text: str) -> HighwayScene:
+    lines = _lines(text)
+    minimal = lines[0].lower().startswith("ego:")
+    if minimal:
+        ego_match = _find(lines, _HW_EGO_MIN, "ego ('Ego: Lane-N, S m/s; road ...')")
+        ego, speed = int(ego_match.group(1)), float(ego_match.group(2))
+        lanes_count = int(ego_match.group(3)) + 1
+        has_left = not ego_match.group(4).lower().startswith("none")
+        has_right = not ego_match.group(5).lower().startswith("none")
+    else:
+        road = _find(lines, _HW_ROAD, "road ('The road has N lanes: ...')")
+        ego_match = _find(lines, _HW_EGO, "ego ('Ego vehicle: you are in Lane-N, ...')")
+        lanes_count = int(road.group(1))
+        ego, speed = int(ego_match.group(1)), float(ego_match.group(2))
+        has_left, has_right = _highway_neighbours(lines, ego)
+    _lane_count(lanes_count, ego)
+    if has_left != (ego > 0) or has_right != (ego + 1 < lanes_count):
+        raise ValueError(
+            f"prompt's left/right lanes (left: {has_left}, right: {has_right}) disagree with "
+            f"Lane-{ego} of {lanes_count}"
+        )
+    found: dict[int, tuple[Neighbour | None, Neighbour | None]] = {}
+    current: int | None = None
+    body: dict[int, list[str]] = {}
+    for line in lines:
+        heading = _HW_HEADING.match(line)
+        if heading:
+            current = int(heading.group(1))
+            body[current] = [heading.group(2).strip()] if heading.group(2).strip() else []
+        elif current is not None and line.lower().startswith(("ahead", "behind")):
+            body[current].append(line)
+        else:
+            current = None
+    for index, parts in body.items():
+        found[index] = _highway_sides("\n".join(parts), index, minimal)
+    sides_by_lane = _collect(found, lanes_count, "highway")
+    lanes = tuple(HighwayLane(i, ahead, behind) for i, (ahead, behind) in enumerate(sides_by_lane))
+    return HighwayScene(
+        _variant(text, minimal), lanes_count, ego, speed, has_left, has_right, lanes,
+        _last_action(text, minimal),
+    )  # fmt: skip
+
+
+# -------------------------------------------------------------------------- the roundabout
+
+
+def _ring_sides(
+    text: str, lane: int, minimal: bool
+) -> tuple[RingNeighbour | None, RingNeighbour | None]:
+    sides: dict[str, RingNeighbour | None] = {}
+    if minimal:
+        for part in (p.strip() for p in text.split(";")):
+            match = _RB_SIDE_MIN.match(part)
+            if match is None:
+                raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(part)}")
+            where, count, distance = match.groups()
+            sides[where.lower()] = (
+                None if count is None else RingNeighbour(int(count), float(distance), None)
+            )
+    else:
+        rest = text.strip()
+        while rest:
+            match = _RB_SIDE.match(rest)
+            if match is None:
+                raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(rest)}")
+            empty, count, where, distance, closing = match.groups()
+            if empty is not None:
+                sides[empty.lower()] = None
+            else:
+                speed = float(closing) if closing is not None else 0.0
+                sides[where.lower()] = RingNeighbour(int(count), float(distance), speed)
+            rest = rest[match.end() :].strip()
+    for where in ("ahead", "behind"):
+        if where not in sides:
+            raise ValueError(f"lane info of Lane-{lane} does not say what is {where}")
+    return sides["ahead"], sides["behind"]
+
+
+def _read_roundabout(text: str) -> RoundaboutScene:
+    lines = _lines(text)
+    minimal = lines[0].lower().startswith("ego:")
+    if minimal:
+        ego_match = _find(lines, _RB_EGO_MIN, "ego ('Ego: Lane-N, S m/s; lanes ...')")
+        ego, speed = int(ego_match.group(1)), float(ego_match.group(2))
+        lanes_count = int(ego_match.group(3)) + 1
+    else:
+        lanes_count = int(_find(lines, _RB_ROAD, "roundabout lanes").group(1))
+        ego = int(_find(lines, _RB_LANE, "current lane ('Current lane: Lane-N')").group(1))
+        speed = float(_find(lines, _RB_SPEED, "current speed ('Current speed: S m/s')").group(1))
+    _lane_count(lanes_count, ego)
+    found: dict[int, tuple[RingNeighbour | None, RingNeighbour | None]] = {}
+    for line in lines:
+        match = _RB_INFO.match(line)
+        if match:
+            index = int(match.group(1))
+            found[index] = _ring_sides(match.group(2), index, minimal)
+    sides_by_lane = _collect(found, lanes_count, "roundabout")
+    lanes = tuple(RingLane(i, ahead, behind) for i, (ahead, behind) in enumerate(sides_by_lane))
+    return RoundaboutScene(
+        _variant(text, minimal), lanes_count, ego, speed, lanes, _last_action(text, minimal)
+    )
+
+
+def read_scene(user_text: str) -> Scene:
+    """The scene a prompt's user part describes; ``ValueError`` says what could not be read.
+
+    The env is told by the text itself: the highway's "The road has ..." / "road Lane-0
+    (leftmost) ..." against the roundabout's "... on the roundabout" / "lanes Lane-0 (inner)".
+    """
+    if not isinstance(user_text, str):
+        raise TypeError(f"prompt text must be str, got {type(user_text).__name__}")
+    lines = _lines(user_text)
+    if not lines:
+        raise ValueError("prompt text is empty")
+    head = " ".join(lines[:3]).lower()
+    if "the road has" in head or "; road lane-0 (leftmost)" in head:
+        return _read_highway(user_text)
+    if "on the roundabout" in head or "; lanes lane-0 (inner)" in head:
+        return _read_roundabout(user_text)
+    raise ValueError(
+        f"prompt describes neither a highway nor a roundabout scene: it begins {_quote(lines[0])}"
+    )

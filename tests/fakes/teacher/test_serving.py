@@ -1,0 +1,87 @@
+"""The teacher behind the fake Claude: through the SDK, and through the oracle's ``claude`` link."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import AsyncIterator
+from pathlib import Path
+from typing import Any
+
+import anthropic
+import httpx
+import pytest
+
+from fakes import FakeAnthropic
+from fakes.teacher import PromptTeacher
+from oracle_service.app import create_app
+from oracle_service.settings import Settings
+from tests.conftest import highway_obs
+
+ROUNDABOUT = {
+    "env": "roundabout",
+    "kinematics": [[1.0, 20.0, -30.0, 0.0, 8.0], [1.0, 6.0, 9.0, 1.0, -6.0]],
+    "ego_lane": 1,
+    "vehicle_lanes": [1, 1],
+    "last_action": "FASTER",
+}
+
+
+@contextlib.asynccontextmanager
+async def oracle_on(fake: FakeAnthropic, tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
+    """The oracle app in-process with the chain ``claude`` alone, pointed at ``fake``."""
+    settings = Settings(
+        chain="claude",
+        cache_dir=tmp_path / "cache",
+        anthropic_api_key="sk-test",
+        anthropic_base_url=fake.url,
+        llm_retries=0,
+    )
+    app = create_app(settings)
+    async with app.router.lifespan_context(app):
+        transport = httpx.ASGITransport(app=app)
+        async with httpx.AsyncClient(transport=transport, base_url="http://oracle") as http:
+            yield http
+
+
+@pytest.mark.anyio
+@pytest.mark.parametrize("profile", ["careful", "assertive"])
+@pytest.mark.parametrize(
+    "body",
+    [
+        highway_obs(last_action="IDLE"),  # a slower car 25 m ahead
+        highway_obs(others=[[1.0, 80.0, 0.0, 2.0, 0.0]], prompt="minimal"),
+        ROUNDABOUT,
+    ],
+    ids=["highway-close", "highway-free-minimal", "roundabout"],
+)
+async def test_the_oracle_answers_the_teachers_decision_on_its_own_prompt(
+    tmp_path: Path, profile: str, body: dict[str, Any]
+) -> None:
+    teacher = PromptTeacher(profile)
+    with FakeAnthropic(answer=teacher) as fake:
+        async with oracle_on(fake, tmp_path) as http:
+            prompt = (await http.post("/prompt", json=body)).json()
+            answer = (await http.post("/recommend", json=body)).json()
+    expected = teacher.decide(prompt["user"])
+    assert (answer["source"], answer["fallback"]) == ("claude", False)
+    assert answer["label"] == expected.action
+    assert answer["prompt_id"] == prompt["prompt_id"]
+    assert answer["rationale"].lower().rstrip(".") == expected.reason.lower().rstrip(".")
+    assert fake.outcomes == ["ok"]
+    # What the fake was sent is the prompt's user part, read by the teacher unaided.
+    assert fake.requests[0]["messages"][-1]["content"] == prompt["user"]
+
+
+def test_an_unreadable_prompt_is_a_500_error_outcome() -> None:
+    """The teacher raises ValueError on text it cannot read; the fake answers 500 and records
+    the call as an ``error`` with the exception (the oracle's link then falls through)."""
+    with FakeAnthropic(answer=PromptTeacher("careful")) as fake:
+        client = anthropic.Anthropic(api_key="test", base_url=fake.url, max_retries=0)
+        with pytest.raises(anthropic.InternalServerError):
+            client.messages.create(
+                model="claude-fake", max_tokens=64,
+                messages=[{"role": "user", "content": "Is the road clear?"}],
+            )  # fmt: skip
+    assert fake.outcomes == ["error"]
+    (error,) = fake.errors
+    assert isinstance(error, ValueError) and "neither a highway nor a roundabout" in str(error)
