@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from oracle_service.schemas import Observation, lane_of_y
+from oracle_service.schemas import LANE_WIDTH, Observation, lane_of_y
 
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
 CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
@@ -34,6 +34,11 @@ CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach
 CORRIDOR_HALF_WIDTH = 2.4  # [m] half of two vehicle widths (1 + 1) plus a margin
 LATERAL_LOOKAHEAD = 1.0  # [s] how far lateral motion is extrapolated
 LANE_HORIZON = 5.0  # [s] horizon over which a lane's free gap ahead counts as speed
+# When the highway ego counts as settled in its lane rather than in the middle of a lane change:
+# nearer than this to the lane's centre line and slower than this sideways. One definition for
+# the heuristic's rules and the highway prompt's text.
+SETTLED_OFFSET = 0.8  # [m]
+SETTLED_LATERAL_SPEED = 1.0  # [m/s]
 INF = math.inf
 # Built with tuple.__new__ directly: a NamedTuple's own __new__ is a Python function whose call
 # was a tenth of a batch request's time here.
@@ -115,6 +120,20 @@ class Scene:
 
     def lane(self, index: int) -> LaneView | None:
         return self.lanes[index] if 0 <= index < self.lanes_count else None
+
+
+def lane_change_target(scene: Scene) -> int | None:
+    """The highway lane the ego is moving into while it is not settled in its own (off the
+    centre line by :data:`SETTLED_OFFSET` or more, or sideways at :data:`SETTLED_LATERAL_SPEED`
+    or more): the lane nearest to where its lateral motion takes it within
+    :data:`LATERAL_LOOKAHEAD`, which is ``scene.ego_lane`` while it completes a change. None
+    when it is settled."""
+    y = scene.ego_position[1]
+    vy = scene.ego_speed * math.sin(scene.ego_heading)  # [m/s]
+    if abs(y - scene.ego_lane * LANE_WIDTH) < SETTLED_OFFSET and abs(vy) < SETTLED_LATERAL_SPEED:
+        return None
+    target = round((y + vy * LATERAL_LOOKAHEAD) / LANE_WIDTH)
+    return min(max(target, 0), scene.lanes_count - 1)
 
 
 def _gap(vehicle: Vehicle, ego_speed: float, ahead: bool) -> Gap:

@@ -3,9 +3,10 @@
 :func:`read_scene` takes the *user* part of a prompt the oracle wrote (highway or roundabout,
 variant ``full``, ``no_verification`` or ``minimal``) and returns a :class:`HighwayScene` or a
 :class:`RoundaboutScene` holding the numbers exactly as the text shows them: the lanes and which
-of them lie left and right, the ego lane and speed, for every lane the number of vehicles ahead
-and behind and the closest one's gap, relative speed, time gap and time to collision (highway)
-or centre distance and closing speed (roundabout), and the last action.
+of them lie left and right, the ego lane and speed and a lane change under way, for every lane
+the number of vehicles ahead and behind and the closest one's gap, relative speed, time gap and
+time to collision (highway) or centre distance and closing speed (roundabout), and the last
+action.
 
 It reads text only: nothing here knows the observation the prompt was written from. Text it
 cannot read raises ``ValueError`` naming the line or the part that is missing or malformed.
@@ -76,6 +77,9 @@ class HighwayScene:
     has_right: bool
     lanes: tuple[HighwayLane, ...]  # one per lane, in index order
     last_action: str | None  # None: the first decision
+    # The lane the ego is moving into while a lane change is under way (its own lane while it
+    # completes one); None when the text says none is (it is settled in its lane).
+    lane_change: int | None = None
     env: Literal["highway"] = "highway"
 
     @property
@@ -111,9 +115,12 @@ _HW_ROAD = re.compile(r"^The road has (\d+) lanes?: (.*)\.$", _FLAGS)
 _HW_EGO = re.compile(rf"^Ego vehicle: you are in Lane-(\d+), driving at ({_NUM}) m/s\.$", _FLAGS)
 _HW_EGO_MIN = re.compile(
     rf"^Ego: Lane-(\d+), ({_NUM}) m/s; road Lane-0 \(leftmost\) to Lane-(\d+) \(rightmost\); "
-    r"left (Lane-\d+|none \(no lane\)); right (Lane-\d+|none \(no lane\))\.$",
+    r"left (Lane-\d+|none \(no lane\)); right (Lane-\d+|none \(no lane\))"
+    r"(?:; changing lanes to Lane-(\d+)|; completing a lane change into Lane-(\d+))?\.$",
     _FLAGS,
 )
+_HW_CHANGING = re.compile(r"^You are changing lanes from Lane-(\d+) to Lane-(\d+)\.$", _FLAGS)
+_HW_COMPLETING = re.compile(r"^You are completing a lane change into Lane-(\d+)\.$", _FLAGS)
 _HW_HEADING = re.compile(r"^Lane-(\d+) \((?:your lane|on your (?:left|right)|\d+ lanes to your "
                          r"(?:left|right))\):(.*)$", _FLAGS)  # fmt: skip
 _HW_SIDE = re.compile(
@@ -267,6 +274,27 @@ def _highway_neighbours(lines: list[str], ego: int) -> tuple[bool, bool]:
     return result[0], result[1]
 
 
+def _lane_change(
+    changing: str | None, completing: str | None, ego: int, lanes_count: int
+) -> int | None:
+    """The lane a lane change under way leads into, checked against the road."""
+    if changing is not None:
+        target = int(changing)
+        if target == ego:
+            raise ValueError(f"prompt says the ego changes lanes from Lane-{ego} to its own lane")
+    elif completing is not None:
+        target = int(completing)
+        if target != ego:
+            raise ValueError(
+                f"prompt says the ego in Lane-{ego} completes a lane change into Lane-{target}"
+            )
+    else:
+        return None
+    if not 0 <= target < lanes_count:
+        raise ValueError(f"prompt's lane change leads to Lane-{target}, off the road")
+    return target
+
+
 def _read_highway(text: str) -> HighwayScene:
     lines = _lines(text)
     minimal = lines[0].lower().startswith("ego:")
@@ -276,12 +304,21 @@ def _read_highway(text: str) -> HighwayScene:
         lanes_count = int(ego_match.group(3)) + 1
         has_left = not ego_match.group(4).lower().startswith("none")
         has_right = not ego_match.group(5).lower().startswith("none")
+        changing, completing = ego_match.group(6), ego_match.group(7)
     else:
         road = _find(lines, _HW_ROAD, "road ('The road has N lanes: ...')")
         ego_match = _find(lines, _HW_EGO, "ego ('Ego vehicle: you are in Lane-N, ...')")
         lanes_count = int(road.group(1))
         ego, speed = int(ego_match.group(1)), float(ego_match.group(2))
         has_left, has_right = _highway_neighbours(lines, ego)
+        change = next((m for line in lines if (m := _HW_CHANGING.match(line))), None)
+        done = next((m for line in lines if (m := _HW_COMPLETING.match(line))), None)
+        if change is not None and int(change.group(1)) != ego:
+            raise ValueError(
+                f"prompt's lane change starts in Lane-{change.group(1)}, not Lane-{ego}"
+            )
+        changing = change.group(2) if change else None
+        completing = done.group(1) if done else None
     _lane_count(lanes_count, ego)
     if has_left != (ego > 0) or has_right != (ego + 1 < lanes_count):
         raise ValueError(
@@ -306,7 +343,7 @@ def _read_highway(text: str) -> HighwayScene:
     lanes = tuple(HighwayLane(i, ahead, behind) for i, (ahead, behind) in enumerate(sides_by_lane))
     return HighwayScene(
         _variant(text, minimal), lanes_count, ego, speed, has_left, has_right, lanes,
-        _last_action(text, minimal),
+        _last_action(text, minimal), _lane_change(changing, completing, ego, lanes_count),
     )  # fmt: skip
 
 

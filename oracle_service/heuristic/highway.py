@@ -16,6 +16,8 @@ from oracle_service.scene import (
     CORRIDOR_HALF_WIDTH,
     LANE_HORIZON,
     LATERAL_LOOKAHEAD,
+    SETTLED_LATERAL_SPEED,
+    SETTLED_OFFSET,
     VEHICLE_LENGTH,
     Scene,
     Vehicle,
@@ -54,8 +56,8 @@ class HighwayParams:
     follower_brake: float = 2.0  # [m/s²] braking a lane change may impose on the new follower
     escape_gap: float = 0.5  # [m] gap to the current leader that must remain while moving out
     escape_time: float = 0.6  # [s] time the ego needs to move its body out of the lane
-    settled_offset: float = 0.8  # [m] off the lane centre the ego counts as mid lane change
-    settled_lateral_speed: float = 1.0  # [m/s] lateral speed above which it is mid change
+    settled_offset: float = SETTLED_OFFSET  # [m] off the lane centre the ego counts as mid change
+    settled_lateral_speed: float = SETTLED_LATERAL_SPEED  # [m/s] sideways, it is mid change
     # Lateral geometry.
     corridor_half_width: float = CORRIDOR_HALF_WIDTH  # [m] half vehicle widths plus a margin
     lateral_lookahead: float = LATERAL_LOOKAHEAD  # [s] how far lateral motion is extrapolated

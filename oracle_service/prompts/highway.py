@@ -5,8 +5,9 @@
   numbers of the scene.
 * Part 2, the scene description (Listing 2, whose body the report leaves out), is built from the
   :class:`~oracle_service.scene.Scene`: the lanes that exist and which are left / right of the
-  ego, the ego lane and speed, then for every lane the vehicles ahead and behind with the closest
-  one's gap, relative speed, time gap and time to collision.
+  ego, the ego lane and speed, whether the ego is still in the middle of a lane change (and into
+  which lane), then for every lane the vehicles ahead and behind with the closest one's gap,
+  relative speed, time gap and time to collision.
 * Part 3, the safety verification (Listing 3), is the attention points, the last action and the
   answer format.
 
@@ -26,7 +27,7 @@ import math
 from functools import lru_cache
 
 from oracle_service.prompts._format import signed_half, time_gap, ttc
-from oracle_service.scene import Gap, Scene
+from oracle_service.scene import Gap, Scene, lane_change_target
 from oracle_service.schemas import ACTION_NAMES
 
 ACTIONS_TEXT = """Your available actions are:
@@ -121,8 +122,8 @@ def _relation(offset: int) -> str:
 def _layout(lanes: int, ego: int) -> tuple[str, str, tuple[str, ...], str]:
     """The speed-independent text of a road layout, for the full and the minimal scene.
 
-    Returns the full header before and after the ego speed, the per-lane headings and the
-    minimal header after the speed.
+    Returns the full header before and after the ego speed (up to the left / right sentence),
+    the per-lane headings and the minimal header after the speed (without its full stop).
     """
     names = [f"Lane-{i}" for i in range(lanes)]
     if lanes == 1:
@@ -152,13 +153,36 @@ def _layout(lanes: int, ego: int) -> tuple[str, str, tuple[str, ...], str]:
     before = (
         f"Here is the current scenario:\n{road}\nEgo vehicle: you are in Lane-{ego}, driving at "
     )
-    after = f" m/s.\n{sides}\nLane info:"
+    after = f" m/s.\n{sides}"
     headings = tuple(f"{names[i]} ({_relation(i - ego)}):" for i in range(lanes))
     minimal_after = (
         f" m/s; road Lane-0 (leftmost) to Lane-{lanes - 1} (rightmost); "
-        f"left {left or 'none (no lane)'}; right {right or 'none (no lane)'}."
+        f"left {left or 'none (no lane)'}; right {right or 'none (no lane)'}"
     )
     return before, after, headings, minimal_after
+
+
+def _lane_change(scene: Scene, minimal: bool) -> str:
+    """What the ego is doing sideways: "" when it is settled in its lane, else the lane it is
+    moving into (its own while it completes a change; see ``scene.lane_change_target``).
+
+    Without it a reader cannot tell an ego that has just started a lane change, or not yet
+    finished one, from one driving on its lane's centre line, and would start another.
+    """
+    target = lane_change_target(scene)
+    if target is None:
+        return ""
+    if target == scene.ego_lane:
+        return (
+            f"; completing a lane change into Lane-{target}"
+            if minimal
+            else f"\nYou are completing a lane change into Lane-{target}."
+        )
+    return (
+        f"; changing lanes to Lane-{target}"
+        if minimal
+        else f"\nYou are changing lanes from Lane-{scene.ego_lane} to Lane-{target}."
+    )
 
 
 def _numbers(gap: Gap, ahead: bool, ego_speed: float) -> tuple[int, float, float, float]:
@@ -209,7 +233,8 @@ def build_user(scene: Scene, variant: str) -> str:
     tail = _TAILS.get((variant, scene.last_action)) or _tail(variant, scene.last_action)
     speed = round(scene.ego_speed * 2) / 2  # [m/s] as printed; the times derive from it
     if variant == "minimal":
-        parts = [f"Ego: Lane-{scene.ego_lane}, {speed:.1f}{minimal_after}"]
+        changing = _lane_change(scene, minimal=True)
+        parts = [f"Ego: Lane-{scene.ego_lane}, {speed:.1f}{minimal_after}{changing}."]
         for view in scene.lanes:
             parts.append(
                 f"{headings[view.index]} {_side_short(view.ahead, view.leader, 'ahead', speed)}; "
@@ -217,7 +242,7 @@ def build_user(scene: Scene, variant: str) -> str:
             )
         parts.append(tail)
         return "\n".join(parts)
-    parts = [f"{before}{speed:.1f}{after}"]
+    parts = [f"{before}{speed:.1f}{after}{_lane_change(scene, minimal=False)}\nLane info:"]
     for view in scene.lanes:
         parts.append(headings[view.index])
         parts.append(_side(view.ahead, view.leader, "ahead", speed))

@@ -299,6 +299,33 @@ def test_absent_lanes_at_the_edges(ego_lane: int, present: str, absent: str) -> 
     assert f"{'left' if ego_lane == 0 else 'right'} none (no lane)" in minimal
 
 
+@pytest.mark.parametrize(
+    ("y", "vy", "full", "minimal"),
+    [
+        (8.0, 0.0, None, None),  # on the centre line of Lane-2: settled, nothing said
+        (8.7, 0.9, None, None),  # 0.7 m off, 0.9 m/s sideways: still settled
+        (7.0, -1.5, "You are changing lanes from Lane-2 to Lane-1.", "; changing lanes to Lane-1."),
+        (9.0, 0.5, "You are completing a lane change into Lane-2.",
+         "; completing a lane change into Lane-2."),  # 1 m off the centre, moving back to it
+    ],
+)  # fmt: skip
+def test_a_lane_change_under_way_is_said(
+    y: float, vy: float, full: str | None, minimal: str | None
+) -> None:
+    rows = [[1.0, 100.0, y, 25.0, vy], [1.0, 30.0, 8.0 - y, -2.0, -vy]]
+    scene = analyse(Observation(env="highway", kinematics=rows, lanes_count=4))
+    assert scene.ego_lane == 2
+    text, short = build_prompt(scene).user, build_prompt(scene, "minimal").user
+    ego_line = short.splitlines()[0]
+    if full is None:
+        assert "You are changing lanes" not in text and "a lane change into" not in text
+        assert ego_line.endswith("right Lane-3.")
+    else:
+        sides = "Lane-1 is on your left and Lane-3 is on your right."
+        assert f"{sides}\n{full}\nLane info:" in text
+        assert ego_line.endswith(f"right Lane-3{minimal}")
+
+
 def test_single_lane_road() -> None:
     user = build_prompt(highway(lanes=1, ego_lane=0)).user
     assert "The road has 1 lane: Lane-0." in user

@@ -12,7 +12,7 @@ from fakes.teacher import HighwayScene, PromptTeacher, RoundaboutScene, read_sce
 from fakes.teacher.parse import TTC_OVER
 from oracle_service.parsing import parse_action
 from oracle_service.prompts import build_prompt
-from oracle_service.scene import Scene, analyse
+from oracle_service.scene import Scene, analyse, lane_change_target
 from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, Observation
 from tests.fakes.teacher.scenes import highway_bodies, roundabout_bodies
 
@@ -34,6 +34,7 @@ def check_highway(parsed: HighwayScene, scene: Scene, variant: str) -> None:
     assert parsed.has_left == (scene.left is not None)
     assert parsed.has_right == (scene.right is not None)
     assert parsed.last_action == scene.last_action
+    assert parsed.lane_change == lane_change_target(scene)
     for lane, view in zip(parsed.lanes, scene.lanes, strict=True):
         assert lane.index == view.index
         for side, gap, count in ((lane.ahead, view.leader, view.ahead),
@@ -124,6 +125,14 @@ def test_roundabout_prompts_read_back_in_every_variant(body: dict[str, Any]) -> 
 HIGHWAY = build_prompt(
     scene_of({"env": "highway", "kinematics": [[1, 0, 4, 25, 0], [1, 30, 0, -2, 0]]})
 ).user
+CHANGING = build_prompt(scene_of({"env": "highway", "kinematics": [[1, 0, 3, 25, -1.5]]})).user
+
+
+def test_a_lane_change_under_way_is_read() -> None:
+    assert "You are changing lanes from Lane-1 to Lane-0." in CHANGING
+    parsed = read_scene(CHANGING)
+    assert isinstance(parsed, HighwayScene) and parsed.lane_change == 0
+    assert read_scene(HIGHWAY).lane_change is None  # type: ignore[union-attr]
 
 
 @pytest.mark.parametrize(
@@ -139,6 +148,9 @@ HIGHWAY = build_prompt(
         (HIGHWAY.replace("Lane-0 is on your left and ", ""), "on the ego's left"),
         (HIGHWAY.replace("Your last action was none", "Your last action was odd"), "last action"),
         (HIGHWAY.replace("you are in Lane-1", "you are in Lane-7"), "Lane-7"),
+        (CHANGING.replace("to Lane-0.", "to Lane-1."), "from Lane-1 to its own lane"),
+        (CHANGING.replace("from Lane-1", "from Lane-2"), "starts in Lane-2"),
+        (CHANGING.replace("to Lane-0.", "to Lane-9."), "Lane-9, off the road"),
     ],
 )
 def test_unreadable_text_is_a_value_error_saying_what(text: str, says: str) -> None:
