@@ -22,7 +22,8 @@ starting episodes after that long) and the last part reports them all::
     .venv/bin/python -m benchmarks.prompt_teacher --states 600 --episodes 25 \\
         --settings dilu,train --record runs/prompt_teacher.jsonl --minutes 14
 
-Writes ``benchmarks/results/prompt_teacher.json`` (and ``--json`` when given).
+Writes ``benchmarks/results/prompt_teacher.json`` (``prompt_teacher-TAG.json`` with ``--tag``; and
+``--json`` when given).
 """
 
 from __future__ import annotations
@@ -210,6 +211,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument("--record", type=Path, default=None, help="JSON lines of the episodes")
     parser.add_argument("--minutes", type=float, default=1e9, help="start no episode after")
     parser.add_argument("--json", type=Path, default=None, help="also write the report here")
+    parser.add_argument("--tag", default="", help="save as prompt_teacher-TAG.json")
     args = parser.parse_args(argv)
     args.settings = [s.strip() for s in args.settings.split(",") if s.strip()]
     args.drivers = [d.strip() for d in args.drivers.split(",") if d.strip()]
@@ -246,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
         result["driving"] = driving_report(args, done)
     print(json.dumps(result, indent=2))
     print(headline(result))
-    save_result("prompt_teacher", result, args.json)
+    save_result(f"prompt_teacher-{args.tag}" if args.tag else "prompt_teacher", result, args.json)
     return 0
 
 
