@@ -1,9 +1,10 @@
 """The teacher's highway rules, on the scene the prompt describes (:class:`HighwayScene`).
 
-What a driver reading the prompt can do with it: per lane one vehicle ahead and one behind,
-with the gap and relative speed as printed (1 m, 0.5 m/s), and whether the ego is still
-changing lanes. The ego's path is its lane, and while it changes lanes also the lane it moves
-into. The rules, in order:
+What a driver reading the prompt can do with it: per lane one vehicle ahead and one behind (the
+nearer of the lane's own closest and a vehicle reaching in from another lane), with the gap and
+relative speed as printed (1 m, 0.5 m/s), and whether the ego is still changing lanes. The
+ego's path is its lane, and while it changes lanes also the lane it moves into. The rules, in
+order:
 
 1. **Change lanes** when the own lane is blocked (a slow leader: the speed the lane allows over
    the next seconds is well under the cruise speed; or the leader is too close), never while a
@@ -50,6 +51,19 @@ def _ahead(n: Neighbour, v: float) -> _Ahead:
     return _Ahead(n.gap, v + n.relative_speed, n.ttc)
 
 
+def _nearest(*vehicles: Neighbour | None) -> Neighbour | None:
+    """The nearest of a lane's vehicles on one side (its own closest, one reaching in)."""
+    return min((n for n in vehicles if n is not None), key=lambda n: n.gap, default=None)
+
+
+def _leader(lane: HighwayLane) -> Neighbour | None:
+    return _nearest(lane.ahead, lane.ahead_in)
+
+
+def _follower(lane: HighwayLane) -> Neighbour | None:
+    return _nearest(lane.behind, lane.behind_in)
+
+
 def _brake_room(v: float, other_speed: float, r: HighwayRules) -> float:
     """[m] distance given up while braking from ``v`` down to ``other_speed`` at ``r.brake``."""
     excess = max(v - other_speed, 0.0)
@@ -89,13 +103,14 @@ def _lane_speed(ahead: list[_Ahead], v: float, r: HighwayRules) -> float:
 
 def _change_problem(lane: HighwayLane, v: float, r: HighwayRules) -> str:
     """Why moving into ``lane`` now is unsafe, "" when both its gaps are."""
-    leader = _ahead(lane.ahead, v) if lane.ahead is not None else None
+    ahead = _leader(lane)
+    leader = _ahead(ahead, v) if ahead is not None else None
     front = _front_problem([leader] if leader else [], v, r.lc_front_headway, r)
     if front:
         return front
     if leader is not None and leader.ttc < r.lc_min_ttc:
         return f"its car ahead is {leader.gap:.0f} m away (time to collision {leader.ttc:.1f} s)"
-    follower = lane.behind
+    follower = _follower(lane)
     if follower is not None:
         speed = v + follower.relative_speed
         excess = max(speed - v, 0.0)
@@ -115,7 +130,8 @@ def _lane_change(
         if not 0 <= target < scene.lanes_count:
             continue
         lane = scene.lanes[target]
-        gain = _lane_speed([_ahead(lane.ahead, v)] if lane.ahead else [], v, r) - own_speed
+        ahead = _leader(lane)
+        gain = _lane_speed([_ahead(ahead, v)] if ahead else [], v, r) - own_speed
         if gain < (0.0 if critical else r.lane_gain) or _change_problem(lane, v, r):
             continue
         if best is None or gain > best[2]:
@@ -132,9 +148,8 @@ def _path(scene: HighwayScene, v: float) -> tuple[list[_Ahead], Neighbour | None
     lanes = [scene.current]
     if scene.lane_change is not None and scene.lane_change != scene.ego_lane:
         lanes.append(scene.lanes[scene.lane_change])
-    ahead = sorted((_ahead(n, v) for lane in lanes if (n := lane.ahead)), key=lambda a: a.gap)
-    behind = [n for lane in lanes if (n := lane.behind)]
-    return ahead, min(behind, key=lambda n: n.gap, default=None)
+    ahead = sorted((_ahead(n, v) for lane in lanes if (n := _leader(lane))), key=lambda a: a.gap)
+    return ahead, _nearest(*(_follower(lane) for lane in lanes))
 
 
 def decide(scene: HighwayScene, r: HighwayRules) -> Decision:

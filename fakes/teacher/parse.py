@@ -41,6 +41,7 @@ class Neighbour:
     relative_speed: float  # [m/s] its speed minus the ego's
     time_gap: float  # [s] gap over the speed of whoever is behind; inf at standstill
     ttc: float  # [s] time to collision; inf when not closing, TTC_OVER for "over 30 s"
+    from_lane: int | None = None  # the lane of a vehicle reaching in from another one
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +49,10 @@ class HighwayLane:
     index: int
     ahead: Neighbour | None
     behind: Neighbour | None
+    # A vehicle of another lane reaching into this one (over the line or moving across it),
+    # shown when it is nearer than the lane's own closest on that side; its count is 1.
+    ahead_in: Neighbour | None = None
+    behind_in: Neighbour | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -128,6 +133,18 @@ _HW_SIDE = re.compile(
     rf"\(overlapping by ({_NUM}) m\)|the closest ({_NUM}) m (?:ahead|behind)), relative speed "
     rf"({_SIGNED}) m/s, time gap (n/a \(standing still\)|{_NUM} s), (not closing|closing slowly, "
     rf"time to collision over {_NUM} s|closing, time to collision ({_NUM}) s))$",
+    _FLAGS,
+)
+_HW_IN = re.compile(
+    rf"^(ahead|behind), reaching in from Lane-(\d+): (?:alongside you \(overlapping by ({_NUM}) "
+    rf"m\)|({_NUM}) m (?:ahead|behind)), relative speed ({_SIGNED}) m/s, time gap (n/a \(standing "
+    rf"still\)|{_NUM} s), (not closing|closing slowly, time to collision over {_NUM} s|closing, "
+    rf"time to collision ({_NUM}) s)$",
+    _FLAGS,
+)
+_HW_IN_MIN = re.compile(
+    rf"^(ahead|behind) reaching in from Lane-(\d+): ({_SIGNED}) m, ({_SIGNED}) m/s, time gap "
+    rf"(n/a \(standing still\)|{_NUM} s), (not closing|TTC over {_NUM} s|TTC ({_NUM}) s)$",
     _FLAGS,
 )
 _HW_SIDE_MIN = re.compile(
@@ -214,7 +231,8 @@ def _collect(found: dict[int, _T], n: int, where: str) -> list[_T]:
 # ----------------------------------------------------------------------------- the highway
 
 
-def _highway_side(match: re.Match[str], minimal: bool) -> Neighbour | None:
+def _highway_side(match: re.Match[str], minimal: bool, reaching_in: bool) -> Neighbour | None:
+    """The vehicle a side's match describes (``reaching_in``: its group 2 is its lane)."""
     if match.group(2) is None:
         return None
     if minimal:
@@ -229,25 +247,33 @@ def _highway_side(match: re.Match[str], minimal: bool) -> Neighbour | None:
         collision = INF
     else:
         collision = TTC_OVER
+    if reaching_in:
+        return Neighbour(1, gap_m, float(rel), _time(headway), collision, int(count))
     return Neighbour(int(count), gap_m, float(rel), _time(headway), collision)
 
 
-def _highway_sides(
-    text: str, lane: int, minimal: bool
-) -> tuple[Neighbour | None, Neighbour | None]:
-    """The ahead and behind parts of one lane's text (two lines, or one ``;``-joined line)."""
+def _highway_sides(text: str, lane: int, minimal: bool) -> dict[str, Neighbour | None]:
+    """The parts of one lane's text (lines, or one ``;``-joined line): ``"ahead"``,
+    ``"behind"`` and, when shown, ``"ahead_in"`` / ``"behind_in"`` (vehicles reaching in)."""
     parts = [p.strip() for p in text.split(";")] if minimal else _lines(text)
-    pattern = _HW_SIDE_MIN if minimal else _HW_SIDE
+    side, reaching_in = (_HW_SIDE_MIN, _HW_IN_MIN) if minimal else (_HW_SIDE, _HW_IN)
     sides: dict[str, Neighbour | None] = {}
     for part in parts:
-        match = pattern.match(part)
-        if match is None:
-            raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(part)}")
-        sides[match.group(1).lower()] = _highway_side(match, minimal)
+        match = reaching_in.match(part)
+        if match is not None:
+            key = f"{match.group(1).lower()}_in"
+            if int(match.group(2)) == lane:
+                raise ValueError(f"prompt says a vehicle of Lane-{lane} reaches into its own lane")
+        else:
+            match = side.match(part)
+            if match is None:
+                raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(part)}")
+            key = match.group(1).lower()
+        sides[key] = _highway_side(match, minimal, key.endswith("_in"))
     for where in ("ahead", "behind"):
         if where not in sides:
             raise ValueError(f"lane info of Lane-{lane} does not say what is {where}")
-    return sides["ahead"], sides["behind"]
+    return sides
 
 
 _HW_LEFT = re.compile(r"\bLane-(\d+) is on your left\b", _FLAGS)
@@ -325,7 +351,7 @@ def _read_highway(text: str) -> HighwayScene:
             f"prompt's left/right lanes (left: {has_left}, right: {has_right}) disagree with "
             f"Lane-{ego} of {lanes_count}"
         )
-    found: dict[int, tuple[Neighbour | None, Neighbour | None]] = {}
+    found: dict[int, dict[str, Neighbour | None]] = {}
     current: int | None = None
     body: dict[int, list[str]] = {}
     for line in lines:
@@ -340,7 +366,15 @@ def _read_highway(text: str) -> HighwayScene:
     for index, parts in body.items():
         found[index] = _highway_sides("\n".join(parts), index, minimal)
     sides_by_lane = _collect(found, lanes_count, "highway")
-    lanes = tuple(HighwayLane(i, ahead, behind) for i, (ahead, behind) in enumerate(sides_by_lane))
+    for parts in sides_by_lane:
+        for n in parts.values():
+            if n is not None and n.from_lane is not None and not 0 <= n.from_lane < lanes_count:
+                raise ValueError(f"prompt has a vehicle reaching in from Lane-{n.from_lane}, "
+                                 f"off the {lanes_count}-lane road")  # fmt: skip
+    lanes = tuple(
+        HighwayLane(i, p["ahead"], p["behind"], p.get("ahead_in"), p.get("behind_in"))
+        for i, p in enumerate(sides_by_lane)
+    )
     return HighwayScene(
         _variant(text, minimal), lanes_count, ego, speed, has_left, has_right, lanes,
         _last_action(text, minimal), _lane_change(changing, completing, ego, lanes_count),

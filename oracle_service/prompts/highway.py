@@ -7,7 +7,9 @@
   :class:`~oracle_service.scene.Scene`: the lanes that exist and which are left / right of the
   ego, the ego lane and speed, whether the ego is still in the middle of a lane change (and into
   which lane), then for every lane the vehicles ahead and behind with the closest one's gap,
-  relative speed, time gap and time to collision.
+  relative speed, time gap and time to collision, and a vehicle of another lane reaching into
+  the lane (over the lane line or moving across it) where it is nearer than the lane's own
+  closest on that side.
 * Part 3, the safety verification (Listing 3), is the attention points, the last action and the
   answer format.
 
@@ -27,8 +29,16 @@ import math
 from functools import lru_cache
 
 from oracle_service.prompts._format import signed_half, time_gap, ttc
-from oracle_service.scene import Gap, Scene, lane_change_target
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.scene import (
+    CORRIDOR_HALF_WIDTH,
+    LATERAL_LOOKAHEAD,
+    VEHICLE_LENGTH,
+    Gap,
+    Scene,
+    Vehicle,
+    lane_change_target,
+)
+from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH
 
 ACTIONS_TEXT = """Your available actions are:
 - LANE_LEFT: change to the lane on your left
@@ -185,6 +195,41 @@ def _lane_change(scene: Scene, minimal: bool) -> str:
     )
 
 
+def _reaching_in(scene: Scene) -> dict[tuple[int, str], Vehicle]:
+    """Per ``(lane, "ahead" | "behind")``: the nearest vehicle of another lane that reaches into
+    the lane, when it is nearer than the lane's own closest on that side.
+
+    A vehicle reaches into a lane when its lateral sweep, from where it is to where its lateral
+    speed takes it within ``LATERAL_LOOKAHEAD``, comes within ``CORRIDOR_HALF_WIDTH`` of the
+    lane's centre line: its body is over the lane line, or it is moving across it (the
+    heuristic's corridor). Without it a reader cannot tell a car cutting in from one keeping to
+    its lane.
+    """
+    ego_y = scene.ego_position[1]
+    ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
+    nearest: dict[tuple[int, str], Vehicle] = {}
+    for v in scene.vehicles:
+        y0 = ego_y + v.dy
+        y1 = y0 + (ego_vy + v.dvy) * LATERAL_LOOKAHEAD
+        # The lanes whose centre line the sweep [y0, y1] comes within the half width of.
+        first = max(math.ceil((min(y0, y1) - CORRIDOR_HALF_WIDTH) / LANE_WIDTH), 0)
+        last = min(
+            math.floor((max(y0, y1) + CORRIDOR_HALF_WIDTH) / LANE_WIDTH), scene.lanes_count - 1
+        )
+        side = "ahead" if v.dx >= 0.0 else "behind"
+        for lane in range(first, last + 1):
+            best = nearest.get((lane, side))
+            if lane != v.lane and (best is None or abs(v.dx) < abs(best.dx)):
+                nearest[(lane, side)] = v
+    shown: dict[tuple[int, str], Vehicle] = {}
+    for (lane, side), v in nearest.items():
+        view = scene.lanes[lane]
+        own = view.leader if side == "ahead" else view.follower
+        if own is None or abs(v.dx) - VEHICLE_LENGTH < own.gap:
+            shown[(lane, side)] = v
+    return shown
+
+
 def _numbers(gap: Gap, ahead: bool, ego_speed: float) -> tuple[int, float, float, float]:
     """The rounded gap and relative speed, and the time gap and TTC computed from them.
 
@@ -217,6 +262,22 @@ def _side(count: int, gap: Gap | None, where: str, ego_speed: float) -> str:
     )
 
 
+def _intruder(v: Vehicle, where: str, ego_speed: float, short: bool) -> str:
+    """A vehicle of another lane reaching into this one (see :func:`_reaching_in`)."""
+    gap = Gap(v.row, abs(v.dx) - VEHICLE_LENGTH, v.dvx, 0.0, 0.0)  # only gap and speed are read
+    gap_m, relative, headway, collision = _numbers(gap, where == "ahead", ego_speed)
+    if short:
+        return (
+            f"{where} reaching in from Lane-{v.lane}: {gap_m} m, {signed_half(relative)} m/s, "
+            f"time gap {time_gap(headway)}, {ttc(collision, short=True)}"
+        )
+    closest = f"alongside you (overlapping by {-gap_m} m)" if gap_m < 0 else f"{gap_m} m {where}"
+    return (
+        f"  {where}, reaching in from Lane-{v.lane}: {closest}, relative speed "
+        f"{signed_half(relative)} m/s, time gap {time_gap(headway)}, {ttc(collision)}"
+    )
+
+
 def _side_short(count: int, gap: Gap | None, where: str, ego_speed: float) -> str:
     if gap is None:
         return f"{where} none"
@@ -232,19 +293,26 @@ def build_user(scene: Scene, variant: str) -> str:
     before, after, headings, minimal_after = _layout(scene.lanes_count, scene.ego_lane)
     tail = _TAILS.get((variant, scene.last_action)) or _tail(variant, scene.last_action)
     speed = round(scene.ego_speed * 2) / 2  # [m/s] as printed; the times derive from it
+    cutting = _reaching_in(scene)
     if variant == "minimal":
         changing = _lane_change(scene, minimal=True)
         parts = [f"Ego: Lane-{scene.ego_lane}, {speed:.1f}{minimal_after}{changing}."]
         for view in scene.lanes:
-            parts.append(
-                f"{headings[view.index]} {_side_short(view.ahead, view.leader, 'ahead', speed)}; "
-                f"{_side_short(view.behind, view.follower, 'behind', speed)}"
-            )
+            sides = []
+            for where, count, gap in (("ahead", view.ahead, view.leader),
+                                      ("behind", view.behind, view.follower)):  # fmt: skip
+                sides.append(_side_short(count, gap, where, speed))
+                if (view.index, where) in cutting:
+                    sides.append(_intruder(cutting[(view.index, where)], where, speed, True))
+            parts.append(f"{headings[view.index]} {'; '.join(sides)}")
         parts.append(tail)
         return "\n".join(parts)
     parts = [f"{before}{speed:.1f}{after}{_lane_change(scene, minimal=False)}\nLane info:"]
     for view in scene.lanes:
         parts.append(headings[view.index])
-        parts.append(_side(view.ahead, view.leader, "ahead", speed))
-        parts.append(_side(view.behind, view.follower, "behind", speed))
+        for where, count, gap in (("ahead", view.ahead, view.leader),
+                                  ("behind", view.behind, view.follower)):  # fmt: skip
+            parts.append(_side(count, gap, where, speed))
+            if (view.index, where) in cutting:
+                parts.append(_intruder(cutting[(view.index, where)], where, speed, False))
     return "\n".join(parts) + "\n\n" + tail

@@ -326,6 +326,41 @@ def test_a_lane_change_under_way_is_said(
         assert ego_line.endswith(f"right Lane-3{minimal}")
 
 
+def test_a_vehicle_reaching_into_a_lane_is_shown_where_it_is_nearer() -> None:
+    """A Lane-1 car over the line into the ego's Lane-2 (1.8 m off its centre) and a Lane-3 car
+    moving across towards it are shown in Lane-2 too, where each is nearer than Lane-2's own
+    closest on its side; a car on Lane-3's centre line keeping to it is not."""
+    rows = [
+        [1.0, 100.0, 8.0, 25.0, 0.0],
+        [1.0, 20.0, -2.2, -3.0, 0.0],  # Lane-1, over the line: reaches into Lane-2
+        [1.0, 40.0, 0.0, -1.0, 0.0],  # Lane-2's own leader, farther
+        [1.0, -12.0, 3.0, 2.0, -1.5],  # Lane-3, moving left at 1.5 m/s
+        [1.0, 60.0, 4.0, 0.0, 0.0],  # Lane-3, on its centre line
+    ]
+    scene = analyse(Observation(env="highway", kinematics=rows, lanes_count=4))
+    lane_2 = build_prompt(scene).user.split("Lane-2 (your lane):\n")[1].split("\nLane-3")[0]
+    assert lane_2.splitlines() == [
+        "  ahead: 1 vehicle(s), the closest 35 m ahead, relative speed -1.0 m/s, time gap 1.4 s, "
+        "closing slowly, time to collision over 30 s",
+        "  ahead, reaching in from Lane-1: 15 m ahead, relative speed -3.0 m/s, time gap 0.6 s, "
+        "closing, time to collision 5.0 s",
+        "  behind: none",
+        "  behind, reaching in from Lane-3: 7 m behind, relative speed +2.0 m/s, time gap 0.3 s, "
+        "closing, time to collision 3.5 s",
+    ]
+    minimal = build_prompt(scene, "minimal").user
+    assert (
+        "Lane-2 (your lane): ahead 1, closest 35 m, -1.0 m/s, time gap 1.4 s, TTC over 30 s; "
+        "ahead reaching in from Lane-1: 15 m, -3.0 m/s, time gap 0.6 s, TTC 5.0 s; behind none; "
+        "behind reaching in from Lane-3: 7 m, +2.0 m/s, time gap 0.3 s, TTC 3.5 s"
+    ) in minimal
+    assert minimal.count("reaching in") == 2  # not the Lane-3 car keeping to its lane
+    # Nearer than the lane's own closest only: with Lane-2's leader at 10 m, nothing is added.
+    rows[2][1] = 12.0
+    closer = build_prompt(analyse(Observation(env="highway", kinematics=rows))).user
+    assert "ahead, reaching in" not in closer
+
+
 def test_single_lane_road() -> None:
     user = build_prompt(highway(lanes=1, ego_lane=0)).user
     assert "The road has 1 lane: Lane-0." in user

@@ -12,6 +12,7 @@ from fakes.teacher import HighwayScene, PromptTeacher, RoundaboutScene, read_sce
 from fakes.teacher.parse import TTC_OVER
 from oracle_service.parsing import parse_action
 from oracle_service.prompts import build_prompt
+from oracle_service.prompts.highway import _reaching_in
 from oracle_service.scene import Scene, analyse, lane_change_target
 from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, Observation
 from tests.fakes.teacher.scenes import highway_bodies, roundabout_bodies
@@ -35,6 +36,17 @@ def check_highway(parsed: HighwayScene, scene: Scene, variant: str) -> None:
     assert parsed.has_right == (scene.right is not None)
     assert parsed.last_action == scene.last_action
     assert parsed.lane_change == lane_change_target(scene)
+    # The vehicles reaching in from another lane: the ones the prompt module picked.
+    reaching = _reaching_in(scene)
+    for lane in parsed.lanes:
+        for where, side in (("ahead", lane.ahead_in), ("behind", lane.behind_in)):
+            other = reaching.get((lane.index, where))
+            if other is None:
+                assert side is None
+                continue
+            assert side is not None and (side.from_lane, side.count) == (other.lane, 1)
+            assert side.gap == round(abs(other.dx) - 5.0)
+            assert side.relative_speed == half(other.dvx)
     for lane, view in zip(parsed.lanes, scene.lanes, strict=True):
         assert lane.index == view.index
         for side, gap, count in ((lane.ahead, view.leader, view.ahead),
@@ -126,6 +138,15 @@ HIGHWAY = build_prompt(
     scene_of({"env": "highway", "kinematics": [[1, 0, 4, 25, 0], [1, 30, 0, -2, 0]]})
 ).user
 CHANGING = build_prompt(scene_of({"env": "highway", "kinematics": [[1, 0, 3, 25, -1.5]]})).user
+REACHING = build_prompt(
+    scene_of({"env": "highway", "kinematics": [[1, 0, 8, 25, 0], [1, 20, -2.2, -3, 0]]})
+).user
+
+
+def test_a_vehicle_reaching_in_is_read() -> None:
+    lane = read_scene(REACHING).lanes[2]
+    assert lane.ahead is None and lane.ahead_in is not None
+    assert (lane.ahead_in.from_lane, lane.ahead_in.gap, lane.ahead_in.relative_speed) == (1, 15, -3)
 
 
 def test_a_lane_change_under_way_is_read() -> None:
@@ -151,6 +172,9 @@ def test_a_lane_change_under_way_is_read() -> None:
         (CHANGING.replace("to Lane-0.", "to Lane-1."), "from Lane-1 to its own lane"),
         (CHANGING.replace("from Lane-1", "from Lane-2"), "starts in Lane-2"),
         (CHANGING.replace("to Lane-0.", "to Lane-9."), "Lane-9, off the road"),
+        (REACHING.replace("in from Lane-1:", "in from Lane-2:"), "reaches into its own lane"),
+        (REACHING.replace("in from Lane-1:", "in from Lane-6:"), "from Lane-6, off the"),
+        (REACHING.replace("in from Lane-1: 15 m", "in from Lane-1: near"), "Lane-2"),
     ],
 )
 def test_unreadable_text_is_a_value_error_saying_what(text: str, says: str) -> None:

@@ -23,10 +23,11 @@ from oracle_service.schemas import Observation
 from tests.conftest import highway_obs
 
 TEACHER_DIR = Path(__file__).resolve().parents[3] / "fakes" / "teacher"
-# Measured on the 400 states: careful matched the heuristic on 392 (98.0 %; 391 before the
-# highway prompt said when the ego is mid lane change), assertive disagreed on 71 (17.75 %).
-# The bars leave room for a state or two, not for a different driver.
-CAREFUL_MIN_MATCH = 0.97
+# Measured on the 400 states: careful matched the heuristic on 397 (99.25 %; 391 with the prompt
+# before it said when the ego is mid lane change, 392 before it showed vehicles reaching into a
+# lane), assertive disagreed on 66 (16.5 %). The bars leave room for a few states, not for a
+# different driver.
+CAREFUL_MIN_MATCH = 0.98
 ASSERTIVE_DISAGREEMENT = (0.10, 0.40)
 
 
