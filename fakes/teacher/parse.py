@@ -366,8 +366,8 @@ def _read_highway(text: str) -> HighwayScene:
     for index, parts in body.items():
         found[index] = _highway_sides("\n".join(parts), index, minimal)
     sides_by_lane = _collect(found, lanes_count, "highway")
-    for parts in sides_by_lane:
-        for n in parts.values():
+    for sides in sides_by_lane:
+        for n in sides.values():
             if n is not None and n.from_lane is not None and not 0 <= n.from_lane < lanes_count:
                 raise ValueError(f"prompt has a vehicle reaching in from Lane-{n.from_lane}, "
                                  f"off the {lanes_count}-lane road")  # fmt: skip
