@@ -86,7 +86,7 @@ def oracle_drivers(variant: str, sources: Counter[str]) -> Iterator[dict[str, Dr
             return ask
 
         yield {p: driver(p) for p in PROFILES}
-        sources["fake errors"] += len(fake.errors)
+        sources["fake errors"] = len(fake.errors)
 
 
 def direct_drivers(variant: str) -> dict[str, Driver]:
@@ -149,8 +149,10 @@ def drive_all(args: argparse.Namespace, done: list[Episode]) -> dict[str, Any]:
             road = roads.get(setting) or roads.setdefault(setting, Road(setting))
             seen = tallies(args.variant)
             label = _label(name, args.via)
+            before = Counter(sources)
             episode = road.episode(label, drivers[name], seed, _visitor(seen, name == "heuristic"))
             episode.visited = {p: t.counts() for p, t in seen.items()}
+            episode.sources = dict(Counter(sources) - before)
             done.append(episode)
             if args.record is not None:
                 with args.record.open("a") as f:
@@ -175,7 +177,11 @@ def driving_report(args: argparse.Namespace, done: list[Episode]) -> list[dict[s
             visited = {
                 p: report((e.visited[p] for e in mine), diagnose=p == "careful") for p in PROFILES
             }
-            out.append({"setting": setting, "driver": label, **summarize(mine), "visited": visited})
+            answered = sum((Counter(e.sources) for e in mine), Counter())
+            out.append(
+                {"setting": setting, "driver": label, **summarize(mine),
+                 "oracle_answers": dict(answered), "visited": visited}
+            )  # fmt: skip
     return out
 
 
@@ -244,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
         done = load(args.record)
         sources = drive_all(args, done)
         result |= {"episodes": args.episodes, "seed0": args.seed0, "via": args.via}
-        result["oracle_answer_sources"] = sources  # this invocation's; all "claude" when via oracle
+        result["fake_errors"] = sources.get("fake errors", 0)  # this invocation's
         result["driving"] = driving_report(args, done)
     print(json.dumps(result, indent=2))
     print(headline(result))

@@ -42,6 +42,7 @@ class Episode:
     speed_sum: float  # [m/s] sum of the ego's speed after every decision
     lane_changes: int
     visited: dict[str, Any] = field(default_factory=dict)  # tallies on the visited states
+    sources: dict[str, int] = field(default_factory=dict)  # oracle answers by source
 
 
 def env_config(setting: str) -> EnvConfig:
