@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-train bench-surrogate bench-macbf bench-label compose-tool wrk-tool clean help
+.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-teacher bench-train bench-surrogate bench-macbf bench-label compose-tool wrk-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
@@ -47,7 +47,7 @@ lint: $(STAMP)
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-label
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-teacher bench-label
 	$(MAKE) bench-summary
 
 bench-summary: $(STAMP)
@@ -75,6 +75,12 @@ bench-label: $(STAMP)
 # About 70 min: 100,000 DQN steps against a fake Claude answering after 1.5 s.
 bench-calls: $(STAMP)
 	$(BIN)/python -m benchmarks.llm_calls
+
+# About 50 min on two busy cores: the prompt-reading fake Claude (fakes.teacher) against the
+# heuristic, on the LLM benchmark's training states and driving 25 episodes per driver of DiLu's
+# setting, the training setting and the roundabout (resumable with --record).
+bench-teacher: $(STAMP)
+	$(BIN)/python -m benchmarks.prompt_teacher --episodes 25 --settings dilu,train,roundabout
 
 bench-train: $(STAMP)
 	$(BIN)/python -m benchmarks.training_throughput

@@ -16,7 +16,9 @@ pytest fixtures. The layout, one concept a module:
 * :mod:`fakes.faults` — fault kinds, the schedule-then-coin :class:`~fakes.faults.FaultPlan`;
 * :mod:`fakes.answers` — default answers and the deterministic token count;
 * :mod:`fakes.anthropic` — the Anthropic wire protocol (request, messages, batches, server);
-* :mod:`fakes.openai` — the OpenAI-compatible wire protocol.
+* :mod:`fakes.openai` — the OpenAI-compatible wire protocol;
+* :mod:`fakes.teacher` — an answer function that decides from the prompt text alone
+  (``FakeAnthropic(answer=PromptTeacher("assertive"))``).
 """
 
 from fakes.answers import DEFAULT_ANSWER, GARBAGE_ANSWER, count_tokens
