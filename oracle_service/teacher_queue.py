@@ -262,7 +262,12 @@ class TeacherQueue:
             self.held_for_budget = False
             return False
         left_usd, left_calls = state.remaining_usd, state.remaining_calls
-        self.held_for_budget = left_calls == 0 or (left_usd is not None and left_usd <= 0.0)
+        # Asks this queue started whose reservation the ledger does not show yet would take
+        # calls the ledger still counts as left: start no more than what remains after them.
+        unreserved = max(len(self._asking) - state.reserved_calls, 0)
+        self.held_for_budget = (left_calls is not None and left_calls <= unreserved) or (
+            left_usd is not None and left_usd <= 0.0
+        )
         return self.held_for_budget
 
     async def _ask(self, item: _Item) -> None:

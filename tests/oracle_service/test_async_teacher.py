@@ -151,10 +151,9 @@ async def test_the_budget_stays_exact_while_the_queue_drains_under_concurrency(t
     assert raised["reserved_calls"] == 0 and raised["reserved_usd"] == 0
     assert raised["spent_usd"] == pytest.approx(fake_cost(fake), abs=1e-12)
     queue = budget["queue"]
-    # Once the budget was spent the queue kept its items instead of throwing them away (a
-    # few may have been refused by the ledger while other asks held the last reservations).
-    assert queue["answered"] == 10
-    assert queue["depth"] + queue["failed"].get("budget", 0) == 54
+    # Once the budget was spent the queue kept its items instead of throwing them away: it
+    # started no more asks than the calls left, so the ledger refused none.
+    assert queue["answered"] == 10 and queue["depth"] == 54 and queue["failed"] == {}
     assert raised["queue"]["answered"] == 20
     assert len(list(DistillationLog(tmp_path / "cache"))) == 20
 
