@@ -5,7 +5,10 @@ An arm's oracle must not be warmed by another arm's questions, and the evaluatio
 warm a trained arm's cache (nor be answered from one), so each gets its own
 ``<out>/oracles/<name>/`` directory: ``rl+llm`` (``cache,<teacher>``), ``rl+surrogate``
 (``cache,surrogate,<teacher>``), ``labels`` (the surrogate's teacher labels) and ``eval``
-(``cache,<teacher>``: the reference driver and the agreement of every policy).
+(``cache,<teacher>``: the reference driver and the agreement of every policy). Every
+``rl+async`` run has its own, started by its driver (:mod:`trainer.study.async_run`), in
+``<out>/oracles/<run>/``. With a fake teacher (:mod:`trainer.study.teachers`) ``<teacher>`` is
+the ``claude`` link, pointed at the fake's server.
 """
 
 from __future__ import annotations
@@ -31,19 +34,25 @@ class OracleSpec:
     env: dict[str, str] = field(default_factory=dict)  # ORACLE_* settings
 
 
-def chains(study: Study, surrogate: Surrogate | None) -> dict[str, OracleSpec]:
-    """The oracle each trained arm needs (name -> spec)."""
+def chains(
+    study: Study, surrogate: Surrogate | None, teacher: Mapping[str, str] | None = None
+) -> dict[str, OracleSpec]:
+    """The oracle each trained arm but ``rl+async`` needs (name -> spec); ``teacher``: the
+    settings that reach the study's teacher (a fake teacher's URL and key). The ``rl+async``
+    runs start their own (:mod:`trainer.study.async_run`)."""
     specs = {}
+    link, env = study.teacher_link, dict(teacher or {})
     if any(run.arm == "rl+llm" for run in study.runs):
-        specs["rl+llm"] = OracleSpec(f"cache,{study.teacher}")
+        specs["rl+llm"] = OracleSpec(f"cache,{link}", env)
     if any(run.arm == "rl+surrogate" for run in study.runs):
         if surrogate is None:
             raise StudyError("the rl+surrogate arm needs its surrogate prepared first")
         specs["rl+surrogate"] = OracleSpec(
-            f"cache,surrogate,{study.teacher}",
+            f"cache,surrogate,{link}",
             {
                 "ORACLE_SURROGATE_PATH": str(surrogate.path.resolve()),
                 "ORACLE_SURROGATE_MIN_CONFIDENCE": f"{surrogate.min_confidence:g}",
+                **env,
             },
         )
     return specs
@@ -79,16 +88,19 @@ def _run(cmd: list[str], log_path: Path, what: str) -> None:
         raise StudyError(f"{what} failed (exit {code}); end of {log_path}:\n{tail}")
 
 
-def prepare_surrogate(study: Study, out: Path) -> Surrogate:
+def prepare_surrogate(
+    study: Study, out: Path, teacher: Mapping[str, str] | None = None
+) -> Surrogate:
     """Label ``study.surrogate.labels`` observations with the teacher (``surrogate.dataset``,
-    resumable), fit the surrogate (``surrogate.fit``) and read its served threshold. Each step
-    is skipped when its output exists."""
+    resumable; ``teacher``: the settings that reach it), fit the surrogate (``surrogate.fit``)
+    and read its served threshold. Each step is skipped when its output exists."""
     spec = study.surrogate
     folder = out / "surrogate"
     folder.mkdir(parents=True, exist_ok=True)
     data, model = folder / "labels.parquet", folder / "model.skops"
     if not data.exists():
-        with started({"labels": OracleSpec(f"cache,{study.teacher}")}, out / "oracles") as urls:
+        labels = OracleSpec(f"cache,{study.teacher_link}", dict(teacher or {}))
+        with started({"labels": labels}, out / "oracles") as urls:
             _run(
                 [
                     sys.executable,
@@ -99,7 +111,7 @@ def prepare_surrogate(study: Study, out: Path) -> Surrogate:
                     "--seed",
                     str(spec.seed),
                     "--backend",
-                    study.teacher,
+                    study.teacher_link,
                     "--out",
                     str(data),
                     "--oracle-url",

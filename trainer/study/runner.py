@@ -1,7 +1,9 @@
 """Running a study: the training runs on :func:`trainer.launch.run_jobs` (resumable: finished
 runs are skipped, unfinished ones continue from their newest checkpoint), then the held-out
 evaluations of every run in every setting (``python -m trainer.evaluate``, one job each,
-skipped when done), each against the oracle it needs."""
+skipped when done), each against the oracle it needs. An ``rl+async`` run's job is its driver
+(:mod:`trainer.study.async_run`: its own oracle, bootstrap, distiller and budget pace); with a
+fake teacher its servers run for the length of each phase (:mod:`trainer.study.teachers`)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,9 @@ from typing import Any
 from trainer.checkpoints import latest_checkpoint
 from trainer.launch import Job, read_progress, run_jobs
 from trainer.study import oracles
+from trainer.study.asynchronous import ASYNC_JSON, TEACHER_CALLS, AsyncRun
 from trainer.study.spec import RunSpec, Study, StudyError
+from trainer.study.teachers import teacher_env
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +45,10 @@ class Layout:
     def oracles(self) -> Path:
         return self.out / "oracles"
 
+    def async_dir(self, run: RunSpec) -> Path:
+        """An ``rl+async`` run's own oracle cache, bootstrap and distiller."""
+        return self.oracles / run.name
+
 
 def is_done(run_dir: Path) -> bool:
     """A run whose training reached its total (``progress.json`` says done) and saved it."""
@@ -50,6 +58,12 @@ def is_done(run_dir: Path) -> bool:
         and progress.get("timesteps", 0) >= progress.get("total", 1)
         and (run_dir / "model.zip").is_file()
     )
+
+
+def run_done(run: RunSpec, run_dir: Path) -> bool:
+    """A finished run: trained, and for ``rl+async`` its ledger written (``teacher_calls.json``,
+    the driver's last step)."""
+    return is_done(run_dir) and (run.arm != "rl+async" or (run_dir / TEACHER_CALLS).is_file())
 
 
 def check_same_config(run: RunSpec, run_dir: Path) -> None:
@@ -107,39 +121,75 @@ def train(study: Study, layout: Layout, parallel: int, refresh: float) -> list[s
     for run in study.runs:
         run_dir = layout.run_dir(run)
         check_same_config(run, run_dir)
-        if not is_done(run_dir):
+        if not run_done(run, run_dir):
             todo.append((run, run_dir))
     if not todo:
         log.info("all %d training runs are done", len(study.runs))
         return []
-    surrogate = None
-    if any(run.arm == "rl+surrogate" for run, _ in todo):
-        surrogate = oracles.prepare_surrogate(study, layout.out)
-    specs = oracles.chains(study, surrogate)
-    needed = {run.arm for run, _ in todo if run.arm in specs}
-    with oracles.started({k: v for k, v in specs.items() if k in needed}, layout.oracles) as urls:
-        jobs = []
-        for run, run_dir in todo:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            planned = run_dir / "planned.json"
-            config = run.config(run_dir, urls.get(run.arm))
-            planned.write_text(json.dumps(config.to_dict(), indent=2, default=str))
-            cmd = [sys.executable, "-m", "trainer.train", "--config", str(planned)]
-            if latest_checkpoint(run_dir) is not None:
-                cmd.append("--resume")
-            jobs.append(Job(run.name, run_dir, cmd))
-        total = sum(run.timesteps for run in study.runs)
-        todo_names = {run.name for run, _ in todo}
-        resumed = sum("--resume" in job.cmd for job in jobs)
-        return run_jobs(
-            jobs,
-            parallel,
-            refresh=refresh,
-            render=_status(study, total, [r for r in study.runs if r.name not in todo_names]),
-            announce=f"study {study.name}: {len(study.runs) - len(todo)} of {len(study.runs)} "
-            f"runs already done; training {len(todo)} ({resumed} resumed from a checkpoint), "
-            f"{parallel} at a time; logs in {layout.out / 'runs'}/<run>/train.log",
+    arms = {run.arm for run, _ in todo}
+    latency, async_latency = study.teacher_latency_s, study.async_spec.latency_s
+    latencies = set()  # the fake teacher's servers this start needs
+    if arms & {"rl+llm", "rl+surrogate"}:
+        latencies.add(latency)
+    if "rl+async" in arms:
+        latencies.add(async_latency)
+    with teacher_env(study.fake_profile, latencies, layout.oracles) as teachers:
+        surrogate = None
+        if "rl+surrogate" in arms:
+            surrogate = oracles.prepare_surrogate(study, layout.out, teachers.get(latency))
+        specs = oracles.chains(study, surrogate, teachers.get(latency))
+        needed = {k: v for k, v in specs.items() if k in arms}
+        with oracles.started(needed, layout.oracles) as urls:
+            jobs = [
+                _job(study, layout, run, run_dir, urls, teachers.get(async_latency, {}))
+                for run, run_dir in todo
+            ]
+            total = sum(run.timesteps for run in study.runs)
+            todo_names = {run.name for run, _ in todo}
+            resumed = sum(latest_checkpoint(job.out) is not None for job in jobs)
+            return run_jobs(
+                jobs,
+                parallel,
+                refresh=refresh,
+                render=_status(study, total, [r for r in study.runs if r.name not in todo_names]),
+                announce=f"study {study.name}: {len(study.runs) - len(todo)} of "
+                f"{len(study.runs)} runs already done; training {len(todo)} ({resumed} resumed "
+                f"from a checkpoint), {parallel} at a time; logs in "
+                f"{layout.out / 'runs'}/<run>/train.log",
+            )
+
+
+def _job(
+    study: Study,
+    layout: Layout,
+    run: RunSpec,
+    run_dir: Path,
+    urls: dict[str, str],
+    teacher: dict[str, str],
+) -> Job:
+    """The job of one run: ``trainer.train`` on the arm's oracle, or for ``rl+async`` its
+    driver (:mod:`trainer.study.async_run`), which starts the run's own oracle."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    planned = run_dir / "planned.json"
+    config = run.config(run_dir, urls.get(run.arm))
+    planned.write_text(json.dumps(config.to_dict(), indent=2, default=str))
+    if run.arm == "rl+async":
+        job = AsyncRun(
+            spec=study.async_spec,
+            work=layout.async_dir(run).resolve(),
+            link=study.teacher_link,
+            teacher=study.teacher,
+            seed=run.seed,
+            teacher_env=teacher,
         )
+        (run_dir / ASYNC_JSON).write_text(job.to_json())
+        cmd = [sys.executable, "-m", "trainer.study.async_run", "--config", str(planned),
+               "--async", str(run_dir / ASYNC_JSON)]  # fmt: skip
+        return Job(run.name, run_dir, cmd)
+    cmd = [sys.executable, "-m", "trainer.train", "--config", str(planned)]
+    if latest_checkpoint(run_dir) is not None:
+        cmd.append("--resume")
+    return Job(run.name, run_dir, cmd)
 
 
 @dataclass(frozen=True)
@@ -200,16 +250,23 @@ def _eval_command(study: Study, layout: Layout, ev: Evaluation, url: str) -> lis
 
 def evaluate(study: Study, layout: Layout, parallel: int, refresh: float) -> list[str]:
     """Evaluate every finished run (and the reference) that has not been; returns failures."""
+    runs = {run.name: run for run in study.runs}
     todo = [
         ev for ev in evaluations(study)
         if not eval_done(layout.eval_dir(ev.setting, ev.name))
-        and (ev.seed is None or is_done(layout.out / "runs" / ev.name))
+        and (ev.seed is None or run_done(runs[ev.name], layout.run_dir(runs[ev.name])))
     ]  # fmt: skip
     if not todo:
         return []
     # The evaluation's own oracle: the reference driver and every policy's agreement.
-    spec = {"eval": oracles.OracleSpec(f"cache,{study.teacher}")}
-    with oracles.started(spec, layout.oracles) as urls:
+    latency = study.teacher_latency_s
+    with (
+        teacher_env(study.fake_profile, [latency], layout.oracles) as teachers,
+        oracles.started(
+            {"eval": oracles.OracleSpec(f"cache,{study.teacher_link}", teachers[latency])},
+            layout.oracles,
+        ) as urls,
+    ):
         jobs = [
             Job(f"{ev.setting}/{ev.name}", layout.eval_dir(ev.setting, ev.name),
                 _eval_command(study, layout, ev, urls["eval"]))

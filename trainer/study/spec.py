@@ -4,8 +4,10 @@ the training runs, evaluations and oracles it needs.
 A study file::
 
     name = "thesis"
-    teacher = "heuristic"          # the oracle link that teaches (claude with a key)
-    arms = ["rl", "rl+llm", "rl+surrogate"]
+    teacher = "heuristic"          # the oracle link that teaches: heuristic, claude, openai, or
+                                   # fake:assertive / fake:careful (the offline stand-in for an LLM)
+    # teacher_latency_s = 0.0      # [s] a fake teacher's latency for every oracle but rl+async's
+    arms = ["rl", "rl+llm", "rl+surrogate"]   # also "rl+async" (an LLM teacher, highway only)
     reference = true               # also evaluate the teacher driving itself (arm "llm")
     # prompts = ["full", "minimal"]  # optional: every shaped arm (and the reference) per variant
 
@@ -28,8 +30,26 @@ A study file::
     preprocessing = "scene"
     min_confidence = "recommended" # or a number
 
+    [async]                        # the rl+async arm: each run its own oracle in async mode
+    latency_s = 1.5                # [s] of the fake teacher its oracle asks (fake teachers only)
+    bootstrap = 300                # teacher labels (POST /label) before training, of `calls`
+    calls = 1000                   # teacher calls per run in all (its oracle's budget)
+    tranche_every = 1000           # [steps] the budget grows by an equal share this often
+    distill_every = 100            # [labels] a distiller round per this many new teacher labels
+    min_confidence = 1.0           # the surrogate answers at or above; below, the step is queued
+    model = "xgb"                  # the distiller's surrogate.fit --model
+
     [cost]                         # the counterfactual teacher (trainer.study.cost)
     latency_s = 1.5                # [s] per call; also model, max_tokens, samples
+
+    [report]                       # success-rate non-inferiority lines: arm = [reference, margin]
+    noninferiority = { "rl+async" = ["rl+llm", 0.05] }
+
+A **fake teacher** (``teacher = "fake:<profile>"``) is the offline stand-in for a real LLM: the
+study starts ``python -m fakes.teacher --profile <profile>`` servers (a fake Anthropic Messages
+API on loopback that decides from the prompt text alone; one per latency needed) and points the
+oracles' ``claude`` link at them. ``rl+llm`` asks it at ``teacher_latency_s``, every
+``rl+async`` run at ``[async] latency_s``.
 
 Every key can be overridden on the command line: ``--set env.highway.timesteps=300``
 (the value is TOML; a bare word is taken as a string).
@@ -45,18 +65,20 @@ from typing import Any
 
 from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS
 from trainer.envs import EnvConfig, preset
+from trainer.study.asynchronous import AsyncSpec
+from trainer.study.errors import StudyError
+from trainer.study.teachers import FAKE, FAKE_PROFILES, LLM_LINKS
 from trainer.train import TrainConfig
 
-ARMS = ("rl", "rl+llm", "rl+surrogate")  # the trained arms; "llm" is the reference
-SHAPING = {"rl": "none", "rl+llm": "oracle", "rl+surrogate": "oracle"}
+__all__ = ["ARMS", "AsyncSpec", "RunSpec", "Study", "StudyError", "SurrogateSpec", "load"]
+
+ARMS = ("rl", "rl+llm", "rl+surrogate", "rl+async")  # the trained arms; "llm" is the reference
+DEFAULT_ARMS = ARMS[:3]  # a study file without ``arms``
+SHAPING = {"rl": "none", "rl+llm": "oracle", "rl+surrogate": "oracle", "rl+async": "oracle"}
 SETTINGS = ("train", "dilu")  # "train": the runs' training EnvConfig; "dilu": the preset
 SETTING_STRIDE = 100_000  # episode seeds of setting i start at seed0 + i * SETTING_STRIDE
 # Fields a study sets itself; a study file may not.
 OWN_TRAIN_FIELDS = {"env", "shaping", "timesteps", "seed", "out", "oracle_url", "progress_bar"}
-
-
-class StudyError(ValueError):
-    """A study file or override that cannot be run, with the reason."""
 
 
 def slug(arm: str) -> str:
@@ -125,6 +147,20 @@ class Study:
     cost: dict[str, Any]
     source: dict[str, Any] = field(repr=False)  # the resolved TOML, for study.json
     prompts: tuple[str, ...] | None = None  # the prompt variants compared (None: one)
+    teacher_latency_s: float = 0.0  # [s] a fake teacher's latency but for rl+async
+    async_spec: AsyncSpec = field(default_factory=AsyncSpec)
+    # success-rate non-inferiority: arm -> (the arm it is compared with, margin in [0, 1])
+    noninferiority: dict[str, tuple[str, float]] = field(default_factory=dict)
+
+    @property
+    def teacher_link(self) -> str:
+        """The oracle link that teaches: ``claude`` for a fake teacher."""
+        return "claude" if self.fake_profile is not None else self.teacher
+
+    @property
+    def fake_profile(self) -> str | None:
+        """The fake teacher's profile (``assertive`` of ``fake:assertive``); None otherwise."""
+        return self.teacher.removeprefix(FAKE) if self.teacher.startswith(FAKE) else None
 
     @property
     def prompt(self) -> str:
@@ -149,6 +185,10 @@ class Study:
     @property
     def uses_surrogate(self) -> bool:
         return any(run.arm == "rl+surrogate" for run in self.runs)
+
+    @property
+    def uses_async(self) -> bool:
+        return any(run.arm == "rl+async" for run in self.runs)
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
@@ -204,13 +244,14 @@ def _ints(where: str, value: Any) -> list[int]:
 def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     """The :class:`Study` of a parsed study file; raises StudyError naming what is wrong."""
     top = {"name", "teacher", "arms", "reference", "train", "env", "evaluation", "surrogate"}
-    top |= {"prompts"}
+    top |= {"prompts", "teacher_latency_s", "async", "report"}
     _check_keys("study", data, top | {"cost"})
     _check_keys("[cost]", data.get("cost", {}), {"model", "latency_s", "max_tokens", "samples"})
-    arms = tuple(data.get("arms", ARMS))
+    arms = tuple(data.get("arms", DEFAULT_ARMS))
     bad = [a for a in arms if a not in ARMS]
     if bad or not arms:
         raise StudyError(f"arms {list(arms)}: choose among {list(ARMS)}")
+    teacher, latency, async_spec = _teacher(data, arms)
     train = dict(data.get("train", {}))
     train_fields = {f.name for f in dataclasses.fields(TrainConfig)} - OWN_TRAIN_FIELDS
     _check_keys("[train]", train, train_fields)
@@ -251,9 +292,11 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     names = [run.name for run in runs]
     if len(set(names)) != len(names):
         raise StudyError("two runs of the grid have the same name")
+    report = dict(data.get("report", {}))
+    _check_keys("[report]", report, {"noninferiority"})
     return Study(
         name=str(data.get("name", default_name)),
-        teacher=str(data.get("teacher", "heuristic")),
+        teacher=teacher,
         arms=arms,
         reference=bool(data.get("reference", True)),
         runs=tuple(runs),
@@ -263,7 +306,57 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         cost=dict(data.get("cost", {})),
         source=data,
         prompts=prompts,
+        teacher_latency_s=float(latency),
+        async_spec=async_spec,
+        noninferiority=_noninferiority(report.get("noninferiority", {}), arms),
     )
+
+
+def _teacher(data: dict[str, Any], arms: tuple[str, ...]) -> tuple[str, float, AsyncSpec]:
+    """The teacher, a fake teacher's latency and the ``[async]`` settings, checked."""
+    teacher = data.get("teacher", "heuristic")
+    llms = [*LLM_LINKS, *(FAKE + p for p in FAKE_PROFILES)]
+    if teacher not in ("heuristic", *llms):
+        raise StudyError(f"teacher {teacher!r}: choose among {['heuristic', *llms]}")
+    fake = teacher.startswith(FAKE)
+    latency = data.get("teacher_latency_s", 0.0)
+    if "teacher_latency_s" in data and not fake:
+        raise StudyError(f"teacher_latency_s is a fake teacher's latency; teacher is {teacher!r}")
+    if not isinstance(latency, int | float) or isinstance(latency, bool) or not 0 <= latency < 600:
+        raise StudyError(f"teacher_latency_s must be seconds in [0, 600), got {latency!r}")
+    table = data.get("async", {})
+    if not isinstance(table, dict):
+        raise StudyError(f"[async] must be a table, got {table!r}")
+    _check_keys("[async]", table, {f.name for f in dataclasses.fields(AsyncSpec)})
+    if "latency_s" in table and not fake:
+        raise StudyError(f"[async] latency_s is a fake teacher's latency; teacher is {teacher!r}")
+    if "rl+async" in arms and teacher not in llms:
+        raise StudyError(
+            f"arm rl+async needs an LLM teacher (its oracle asks it in the background), not "
+            f"teacher {teacher!r}: choose among {llms}"
+        )
+    return teacher, float(latency), AsyncSpec(**table)
+
+
+def _noninferiority(table: Any, arms: tuple[str, ...]) -> dict[str, tuple[str, float]]:
+    """``{"rl+async" = ["rl+llm", 0.05]}``: arm -> (the arm it must not be worse than, margin)."""
+    where = "[report] noninferiority"
+    if not isinstance(table, dict):
+        raise StudyError(f'{where} must be a table, e.g. {{ "rl+async" = ["rl+llm", 0.05] }}')
+    out = {}
+    for arm, value in table.items():
+        if not (isinstance(value, list) and len(value) == 2 and isinstance(value[0], str)):
+            raise StudyError(f'{where}."{arm}" must be [reference arm, margin], got {value!r}')
+        reference, margin = value
+        for name in (arm, reference):
+            if name not in arms:
+                raise StudyError(f"{where}: arm {name!r} is not an arm of the study {list(arms)}")
+        if arm == reference:
+            raise StudyError(f'{where}."{arm}": an arm is compared with another arm')
+        if not isinstance(margin, int | float) or isinstance(margin, bool) or not 0 < margin < 1:
+            raise StudyError(f'{where}."{arm}": margin must be in (0, 1), got {margin!r}')
+        out[arm] = (reference, float(margin))
+    return out
 
 
 def _env_runs(
@@ -299,6 +392,9 @@ def _env_runs(
     _check_keys(f"{where} arm", per_arm, set(ARMS))
     runs = []
     for arm in (a for a in arms if a in env_arms):
+        if arm == "rl+async" and env != "highway":
+            # Its bootstrap observations come from surrogate.dataset, which drives the highway.
+            raise StudyError(f"{where}: rl+async is a highway arm; leave it out of {env}'s arms")
         own = per_arm.get(arm, {})
         _check_keys(f'{where} arm."{arm}"', own, {"seeds", "timesteps"})
         seeds = _ints(f"{where} seeds", own.get("seeds", table.get("seeds", [0])))
