@@ -30,6 +30,7 @@ COLORS = {
     "llm": "tab:orange",
     "rl+llm": "tab:green",
     "rl+surrogate": "tab:purple",
+    "rl+async": "tab:red",
 }
 GRID_POINTS = 200  # x positions the runs of one policy are interpolated onto
 

@@ -4,6 +4,7 @@ run (with its teacher calls and their counterfactual cost), and the CSVs of both
 from __future__ import annotations
 
 import csv
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -11,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from trainer.launch import read_progress
+from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.cost import (
     PromptTokens,
     TeacherModel,
@@ -18,7 +20,7 @@ from trainer.study.cost import (
     measure,
     sample_observations,
 )
-from trainer.study.runner import Layout, eval_done, evaluations, is_done
+from trainer.study.runner import Layout, eval_done, evaluations, run_done
 from trainer.study.spec import Study
 
 EPISODE_COLUMNS = (  # the study's episodes.csv: who, where, then trainer.evaluate's columns
@@ -88,26 +90,49 @@ def pricing(study: Study) -> Pricing:
 RUN_COLUMNS = (
     "env", "arm", "prompt", "seed", "run", "done", "timesteps", "total", "steps_per_s", "episodes",
     "oracle_asked", "oracle_missed", "oracle_agreement", "teacher_calls", "cache_answers",
-    "surrogate_answers", "teacher_time_s", "teacher_cost_usd",
+    "surrogate_answers", "deferred_answers", "bootstrap_calls", "ledger_spent_usd",
+    "distiller_rounds", "distiller_swaps", "teacher_time_s", "teacher_cost_usd",
 )  # fmt: skip
+
+
+def ledger(folder: Path) -> dict[str, Any]:
+    """An ``rl+async`` run's ``teacher_calls.json`` (its oracle's ledger); {} before it ends."""
+    try:
+        return json.loads((folder / TEACHER_CALLS).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
 
 
 def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str, Any]]:
     """One row per training run: progress, the shaping's answers by source, and the teacher
-    calls priced as LLM calls (``prices``; None: not priced)."""
+    calls priced as LLM calls (``prices``; None: not priced). A run's teacher calls are the
+    answers its trainer got from the teacher's link, but for ``rl+async``: its oracle's ledger
+    (``teacher_calls.json``), the bootstrap's labels and the background asks, since the trainer
+    got its answers from the stand-ins and the cache."""
     rows = []
     for run in study.runs:
         folder = layout.run_dir(run)
         progress = read_progress(folder)
         sources = progress.get("oracle_sources", {}) or {}
-        calls = int(sources.get(study.teacher, 0))
+        calls = int(sources.get(study.teacher_link, 0))
+        extra: dict[str, Any] = {}
+        if run.arm == "rl+async":
+            own = ledger(folder)
+            calls = int(own.get("calls", 0))
+            distiller = own.get("distiller") or {}
+            extra = {
+                "bootstrap_calls": own.get("bootstrap_calls"),
+                "ledger_spent_usd": own.get("spent_usd"),
+                "distiller_rounds": distiller.get("rounds"),
+                "distiller_swaps": (distiller.get("decisions") or {}).get("swapped", 0),
+            }
         row: dict[str, Any] = {
             "env": run.env,
             "arm": run.label,
             "prompt": run.prompt or study.prompt,
             "seed": run.seed,
             "run": run.name,
-            "done": is_done(folder),
+            "done": run_done(run, folder),
             "timesteps": progress.get("timesteps", 0),
             "total": run.timesteps,
             "steps_per_s": progress.get("steps_per_s"),
@@ -118,6 +143,8 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
             "teacher_calls": calls if run.arm != "rl" else 0,
             "cache_answers": int(sources.get("cache", 0)),
             "surrogate_answers": int(sources.get("surrogate", 0)),
+            "deferred_answers": int(progress.get("oracle_deferred", 0)),
+            **extra,
         }
         if prices is not None and run.arm != "rl":
             tokens = prices.tokens[run.env, run.prompt or study.prompt]
@@ -131,7 +158,8 @@ def arm_costs(
     study: Study, run_rows: Sequence[Mapping[str, Any]], prices: Pricing
 ) -> list[dict[str, Any]]:
     """Per env and shaped arm: teacher calls and their counterfactual time and cost, per run
-    (mean over its finished runs) and in all; the surrogate's fitting labels count once."""
+    (mean over its finished runs) and in all; the surrogate's fitting labels count once (an
+    ``rl+async`` run's bootstrap is in its own calls: every run pays its own)."""
     out = []
     for env in study.envs():
         shaped = [run for run in study.runs if run.env == env and run.arm != "rl"]

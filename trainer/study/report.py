@@ -16,7 +16,7 @@ from typing import Any
 from trainer.study import collect
 from trainer.study.cost import describe
 from trainer.study.figures import learning_curves, metric_panels
-from trainer.study.runner import Layout, eval_done, evaluations, is_done
+from trainer.study.runner import Layout, eval_done, evaluations, run_done
 from trainer.study.spec import Study
 from trainer.study.stats import (
     METHOD,
@@ -32,18 +32,52 @@ from trainer.study.stats import (
 
 
 def comparisons(arms: Sequence[str]) -> list[tuple[str, str]]:
-    """The differences a report shows: ``rl+llm − rl``, ``rl+surrogate − rl+llm`` and
-    ``rl+surrogate − rl`` (per prompt variant: ``rl+llm/minimal − rl``, ...), where both
-    arms are there."""
+    """The differences a report shows: ``rl+llm − rl``, ``rl+surrogate − rl+llm``,
+    ``rl+surrogate − rl``, ``rl+async − rl+llm`` and ``rl+async − rl`` (per prompt variant:
+    ``rl+llm/minimal − rl``, ...), where both arms are there."""
     pairs = []
     for arm in arms:
         base, _, variant = arm.partition("/")
         suffix = f"/{variant}" if variant else ""
         if base == "rl+llm":
             pairs.append((arm, "rl"))
-        elif base == "rl+surrogate":
+        elif base in ("rl+surrogate", "rl+async"):
             pairs += [(arm, f"rl+llm{suffix}"), (arm, "rl")]
     return [(a, b) for a, b in pairs if b in arms]
+
+
+def noninferiority_lines(
+    rows: Sequence[Mapping[str, Any]],
+    arms: Sequence[str],
+    margins: Mapping[str, tuple[str, float]],
+    metric: str = "success",
+) -> list[str]:
+    """One line per ``arm: (reference, margin)`` of ``margins`` whose arms both have episodes:
+    the difference ``arm − reference`` of ``metric`` with its 95% interval, and whether its
+    lower end is above ``−margin`` (non-inferiority shown) or not."""
+    lines = []
+    for label in arms:
+        base, _, variant = label.partition("/")
+        if base not in margins:
+            continue
+        reference, margin = margins[base]
+        reference += f"/{variant}" if variant else ""
+        if reference not in arms:
+            continue
+        diff = difference(by_seed(rows, label, metric), by_seed(rows, reference, metric))
+        if math.isnan(diff.low):
+            continue
+        shown = diff.low > -margin
+        verdict = (
+            "**non-inferior** at this margin" if shown else "non-inferiority **not shown**"
+        )  # fmt: skip
+        lines.append(
+            f"- Non-inferiority of {METRICS[metric][0]}, margin {margin * 100:g} points: "
+            f"{label} − {reference} = {_interval(diff, metric, True)}; the lower end of the 95% "
+            f"interval, {diff.low:+.1%}, is {'above' if shown else 'not above'} "
+            f"{-margin:+.0%}: {verdict}."
+        )
+    return lines
 
 
 SHARES = {"success", "crashed", "agreement"}  # metrics shown as percentages
@@ -91,9 +125,13 @@ def _label(arm: str) -> str:
 
 
 def setting_section(
-    rows: Sequence[Mapping[str, Any]], stats: Mapping[str, list[ArmStat]], heading: str
+    rows: Sequence[Mapping[str, Any]],
+    stats: Mapping[str, list[ArmStat]],
+    heading: str,
+    noninferiority: Mapping[str, tuple[str, float]] | None = None,
 ) -> list[str]:
-    """The tables of one env and setting: per-seed values, means, differences."""
+    """The tables of one env and setting: per-seed values, means, differences, and the
+    non-inferiority lines of ``noninferiority`` (arm -> (reference, margin))."""
     metrics = list(stats)
     labels = [METRICS[m][0] for m in metrics]
     arms = [s.arm for s in stats[metrics[0]]]
@@ -143,6 +181,9 @@ def setting_section(
             body.append([f"{a} − {b}", *diff])
             body.append([f"P({a} better than {b})", *prob])
         lines += _table(["comparison", *labels], body)
+    checks = noninferiority_lines(rows, arms, noninferiority or {})
+    if checks:
+        lines += ["", *checks]
     return lines
 
 
@@ -165,8 +206,16 @@ def _cost_lines(costs: Sequence[Mapping[str, Any]], prices: collect.Pricing) -> 
          "teacher time per run", "cost per run", "calls in all", "time in all", "cost in all"],
         body,
     )  # fmt: skip
-    lines += ["", describe(prices.teacher, tokens=prices.tokens.values()), ""]
-    return lines
+    lines += ["", describe(prices.teacher, tokens=prices.tokens.values())]
+    if any(c["arm"].split("/")[0] == "rl+async" for c in costs):
+        lines[-1] += (
+            " An rl+async run's teacher calls are its own oracle's ledger (`teacher_calls.json`"
+            ": its bootstrap labels and the background asks, each run paying its own "
+            "bootstrap), not its trainer's answers, which came from the stand-ins and the "
+            "cache; of its teacher time only the bootstrap's is on the training's path, the "
+            "rest runs in the background while it trains."
+        )
+    return [*lines, ""]
 
 
 def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -193,6 +242,24 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
         lines.append(
             f"- `{env}`: {arms}; {runs[0].timesteps:,} steps per run; env "
             f"`{runs[0].env_config.to_json()}`; episodes per run: {episodes}"
+        )
+    if study.fake_profile is not None:
+        lines.append(
+            f"- the teacher is a fake: `fakes.teacher`'s `{study.fake_profile}` profile behind "
+            "a fake Anthropic Messages API on loopback, the offline stand-in for a real LLM "
+            "(it decides from the prompt text alone); latency "
+            f"{study.teacher_latency_s:g} s for every oracle but the rl+async runs'"
+        )
+    if study.uses_async:
+        a = study.async_spec
+        latency = f"{a.latency_s:g} s teacher, " if study.fake_profile is not None else ""
+        lines.append(
+            f"- rl+async: each run its own oracle, chain `cache,surrogate,{study.teacher_link},"
+            f"heuristic` in async mode ({latency}stand-ins answer at once, the teacher labels "
+            f"in the background); {a.bootstrap:,} bootstrap labels of a budget of {a.calls:,} "
+            f"calls per run, raised by equal shares every {a.tranche_every:,} steps; "
+            f"surrogate served at min_confidence {a.min_confidence:g}, refitted by the "
+            f"distiller (`{a.model}`) every {a.distill_every:,} new labels"
         )
     if study.uses_surrogate:
         s = study.surrogate
@@ -236,7 +303,7 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
                 lines += [heading, "", "Not evaluated yet.", ""]
                 continue
             stats = {m: arm_stats(rows, m) for m in METRICS}
-            lines += setting_section(rows, stats, heading)
+            lines += setting_section(rows, stats, heading, study.noninferiority)
             panels = [s for per in stats.values() for s in per]
             name = figures / f"{env}-{setting}.png"
             path = metric_panels(panels, name, title=f"{env}, {setting}")
@@ -275,7 +342,7 @@ def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
         copied.append(target)
     for run in study.runs:
         source = layout.run_dir(run)
-        if run.env != "highway" or not is_done(source):
+        if run.env != "highway" or not run_done(run, source):
             continue
         target = dest / "models" / run.name
         target.mkdir(parents=True, exist_ok=True)
