@@ -127,8 +127,11 @@ def bootstrap(job: AsyncRun, admin: OracleClient, prompt: str) -> int:
     job.boot.mkdir(parents=True, exist_ok=True)
     observations = job.boot / "observations.parquet"
     if not observations.exists():
+        # Chunks of about n/20 episodes (each up to 40 decisions): a small bootstrap simulates
+        # a few episodes, not the default chunk of 25.
         _call([sys.executable, "-m", "surrogate.dataset", "--samples", str(n), "--seed",
-               str(job.seed), "--out", str(observations), "--workers", "1", "--quiet"],
+               str(job.seed), "--out", str(observations), "--workers", "1", "--quiet",
+               "--chunk-episodes", str(max(1, -(-n // 20)))],
               job.boot / "dataset.log", "bootstrap observations")  # fmt: skip
     frame = pd.read_parquet(observations).iloc[:n].reset_index(drop=True)
     bodies = [{**json.loads(text), "prompt": prompt} for text in frame["observation"]]
@@ -176,14 +179,17 @@ def distiller_command(job: AsyncRun, url: str, admin_key: str, every: int) -> li
     ]  # fmt: skip
 
 
-def first_model(job: AsyncRun, url: str, admin_key: str, labels: int) -> None:
+def first_model(job: AsyncRun, url: str, admin_key: str) -> None:
     """One distiller round on the bootstrap's labels (skipped when ``first_model.json`` says
     done). It swaps its model in only if it is not worse than the best constant answer; without
     one the heuristic stands in until a later round swaps one in."""
     marker = job.work / "first_model.json"
     if marker.exists():
         return
-    every = max(2, min(job.spec.distill_every, labels))
+    # A round on every label the teacher has logged (the bootstrap's; its holdout a fifth).
+    logged = job.cache / "distill" / "llm-answers.jsonl"
+    lines = logged.read_bytes().count(b"\n") if logged.exists() else 0
+    every = max(2, lines)
     _call(distiller_command(job, url, admin_key, every), job.work / "distiller.log",
           "the distiller's first round")  # fmt: skip
     serving = served_model(job)
@@ -315,8 +321,7 @@ def run(config: TrainConfig, job: AsyncRun, planned: Path) -> int:
         log.info("run %s: its oracle %s (%s, async; cache %s)", run_dir.name, url,
                  chain(job.link), job.cache)  # fmt: skip
         start = bootstrap(job, admin, config.prompt)
-        labels = int((_read_json(job.boot / "bootstrap.json") or {}).get("labels", start))
-        first_model(job, url, admin_key, labels)
+        first_model(job, url, admin_key)
         if not is_done(run_dir):
             config.oracle_url = url
             _write_json(planned, config.to_dict())
