@@ -1,8 +1,8 @@
 """What a run's teacher calls would cost, and how long they would take, with Claude as teacher.
 
-Offline the teacher is the heuristic, free and instant, so a run's wall time and spend say
-nothing about an LLM. This module prices the teacher calls a run made as if each had been a
-request of the oracle's ``claude`` link (:mod:`oracle_service.backends.claude`):
+Offline the teacher is free (the heuristic, instant; or a fake LLM), so a run's wall time and
+spend say nothing about an LLM. This module prices the teacher calls a run made as if each had
+been a request of the oracle's ``claude`` link (:mod:`oracle_service.backends.claude`):
 
 * **Prompts**: the real requests. Observations sampled from the env (:func:`sample_observations`)
   go through the oracle's own path, :meth:`Query.of <oracle_service.backends.base.Query.of>`
@@ -288,8 +288,9 @@ def describe(
         )
     )
     return (
-        "Cost and time are counterfactual: offline the teacher is the heuristic, free and "
-        "instant, so each teacher call a run made is priced as the Claude request the oracle's "
+        "Cost and time are counterfactual: offline the teacher is free (the heuristic, "
+        "instant; or a fake LLM on loopback, at a latency the study sets), so each teacher "
+        "call a run made is priced as the Claude request the oracle's "
         f"claude link would send for it, to {teacher.model} ({rates} per million tokens, from "
         "oracle_service/pricing.py). Input tokens are counted on the real prompts of sampled "
         f"observations, built by the oracle's own prompt code; {TOKEN_METHOD}. The static "
