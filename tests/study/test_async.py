@@ -201,3 +201,19 @@ def test_the_noninferiority_line_reads_the_lower_end_of_the_interval():
     assert "is not above -5%: non-inferiority **not shown**" in line
     # Nothing to say without the reference's episodes.
     assert noninferiority_lines(_episodes("rl+async", [0], 0.8), arms, margins) == []
+
+
+def test_a_changed_async_setting_is_refused_for_a_started_run(tmp_path):
+    from trainer.study.asynchronous import ASYNC_JSON
+    from trainer.study.runner import async_job, check_same_async
+
+    study = load(SMOKE, [*ASYNC, "env.highway.seeds=[0]"])
+    layout, run = Layout(tmp_path), study.runs[1]
+    folder = layout.run_dir(run)
+    folder.mkdir(parents=True)
+    started = async_job(study, layout, run, {"ANTHROPIC_BASE_URL": "http://127.0.0.1:1"})
+    (folder / ASYNC_JSON).write_text(started.to_json())
+    check_same_async(async_job(study, layout, run, {}), folder)  # another URL is no change
+    again = load(SMOKE, [*ASYNC, "env.highway.seeds=[0]", "async.calls=2000"])
+    with pytest.raises(StudyError, match=r"other settings \(spec: .*calls=1000"):
+        check_same_async(async_job(again, layout, again.runs[1], {}), folder)

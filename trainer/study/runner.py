@@ -88,6 +88,29 @@ def check_same_config(run: RunSpec, run_dir: Path) -> None:
         )
 
 
+def check_same_async(job: AsyncRun, run_dir: Path) -> None:
+    """Raise StudyError if the ``rl+async`` run in ``run_dir`` was started with other
+    ``[async]`` settings or another teacher than ``job`` (its teacher's URL may change)."""
+    path = run_dir / ASYNC_JSON
+    if not path.is_file():
+        return
+    try:
+        existing = AsyncRun.from_json(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise StudyError(f"{path} is unreadable: {exc}") from exc
+    differ = [
+        name
+        for name in ("spec", "link", "teacher", "seed")
+        if getattr(existing, name) != getattr(job, name)
+    ]
+    if differ:
+        raise StudyError(
+            f"run {run_dir} was started with other settings ({', '.join(differ)}: "
+            f"{[getattr(existing, n) for n in differ]}) than the study now asks: give another "
+            "--out, or remove that run directory and its oracle folder to redo it"
+        )
+
+
 def _status(study: Study, total_steps: int, finished: list[RunSpec]) -> Any:
     """The study's progress line; ``finished`` are the runs done before this start (not jobs)."""
     started = time.monotonic()
@@ -121,6 +144,8 @@ def train(study: Study, layout: Layout, parallel: int, refresh: float) -> list[s
     for run in study.runs:
         run_dir = layout.run_dir(run)
         check_same_config(run, run_dir)
+        if run.arm == "rl+async":
+            check_same_async(async_job(study, layout, run, {}), run_dir)
         if not run_done(run, run_dir):
             todo.append((run, run_dir))
     if not todo:
@@ -159,6 +184,18 @@ def train(study: Study, layout: Layout, parallel: int, refresh: float) -> list[s
             )
 
 
+def async_job(study: Study, layout: Layout, run: RunSpec, teacher: dict[str, str]) -> AsyncRun:
+    """What the driver of ``rl+async`` run ``run`` is told (its ``async.json``)."""
+    return AsyncRun(
+        spec=study.async_spec,
+        work=layout.async_dir(run).resolve(),
+        link=study.teacher_link,
+        teacher=study.teacher,
+        seed=run.seed,
+        teacher_env=teacher,
+    )
+
+
 def _job(
     study: Study,
     layout: Layout,
@@ -174,14 +211,7 @@ def _job(
     config = run.config(run_dir, urls.get(run.arm))
     planned.write_text(json.dumps(config.to_dict(), indent=2, default=str))
     if run.arm == "rl+async":
-        job = AsyncRun(
-            spec=study.async_spec,
-            work=layout.async_dir(run).resolve(),
-            link=study.teacher_link,
-            teacher=study.teacher,
-            seed=run.seed,
-            teacher_env=teacher,
-        )
+        job = async_job(study, layout, run, teacher)
         (run_dir / ASYNC_JSON).write_text(job.to_json())
         cmd = [sys.executable, "-m", "trainer.study.async_run", "--config", str(planned),
                "--async", str(run_dir / ASYNC_JSON)]  # fmt: skip
