@@ -6,7 +6,8 @@
     python -m trainer.study studies/thesis.toml --phase report     # the report of what is done
 
 Phases, in order: ``train`` (every run of the grid, ``--parallel`` at a time; finished runs
-are skipped, unfinished ones resume from their newest checkpoint), ``evaluate`` (every
+are skipped, unfinished ones resume from their newest checkpoint; an ``rl+async`` run is its
+driver, ``trainer.study.async_run``, with its own oracle and distiller), ``evaluate`` (every
 finished run on held-out episodes of each setting, and the teacher itself as the ``llm``
 reference), ``report`` (``report.md``, ``runs.csv``, ``episodes.csv``, ``figures/``). Run the
 same command again after a crash or a stop: nothing finished is redone. Ctrl-C stops cleanly.
