@@ -49,7 +49,7 @@ from typing import Any
 
 from trainer.checkpoints import latest_checkpoint
 from trainer.client import OracleClient
-from trainer.errors import OracleRejected
+from trainer.errors import OracleRejected, TrainerError
 from trainer.launch import die_with_parent, read_progress
 from trainer.oracle_process import local_oracle
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
@@ -361,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
         return run(config, job, args.config)
     except KeyboardInterrupt:
         return 130
-    except StudyError as exc:
+    except (StudyError, TrainerError, RuntimeError) as exc:  # RuntimeError: an oracle's start
         print(f"error: {exc}", file=sys.stderr)
         return 1
 
