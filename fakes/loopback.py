@@ -86,8 +86,8 @@ class LoopbackServer(ABC):
             raise RuntimeError(f"{type(self).__name__} is not running; call start() first")
         return f"http://{self.host}:{self.port}"
 
-    def start(self, timeout: float = 10.0) -> Self:
-        """Serve on a free port and return once the port answers."""
+    def start(self, timeout: float = 10.0, port: int = 0) -> Self:
+        """Serve on ``port`` (0: a free one) and return once the port answers."""
         if self._thread is not None:
             raise RuntimeError(f"{type(self).__name__} is already running on {self.url}")
         # proto=IPPROTO_TCP, not 0: asyncio turns Nagle off (TCP_NODELAY) only on sockets that
@@ -95,7 +95,7 @@ class LoopbackServer(ABC):
         # client's delayed ACK between its header and body writes.
         sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM, socket.IPPROTO_TCP)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        sock.bind((self.host, 0))
+        sock.bind((self.host, port))
         sock.listen(128)
         self._socket = sock
         self.port = int(sock.getsockname()[1])

@@ -85,3 +85,42 @@ def test_an_unreadable_prompt_is_a_500_error_outcome() -> None:
     assert fake.outcomes == ["error"]
     (error,) = fake.errors
     assert isinstance(error, ValueError) and "neither a highway nor a roundabout" in str(error)
+
+
+def test_the_command_serves_the_teacher_until_sigterm() -> None:
+    import signal
+    import subprocess
+    import sys
+
+    from oracle_service.prompts import build_prompt
+    from oracle_service.scene import analyse
+    from oracle_service.schemas import Observation
+    from tests.conftest import free_port
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "fakes.teacher", "--profile", "assertive", "--port", str(port)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith(f"listening on http://127.0.0.1:{port}")
+        prompt = build_prompt(analyse(Observation.model_validate(highway_obs())), "full")
+        client = anthropic.Anthropic(api_key="sk-test", base_url=f"http://127.0.0.1:{port}")
+        reply = client.messages.create(
+            model="claude-sonnet-5-5",
+            max_tokens=300,
+            system=prompt.system,
+            messages=[{"role": "user", "content": prompt.user}],
+        )
+        expected = PromptTeacher("assertive")(prompt.system, prompt.user)
+        assert reply.content[0].text == expected  # type: ignore[union-attr]
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=30)
+    assert proc.returncode == 0 and "answered 1 of 1 calls" in out
+    bad = subprocess.run(
+        [sys.executable, "-m", "fakes.teacher", "--latency", "-1"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "--latency must be >= 0" in bad.stderr
