@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,dev
 
-.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-teacher bench-train bench-surrogate bench-macbf bench-label compose-tool wrk-tool clean help
+.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label compose-tool wrk-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
@@ -47,7 +47,7 @@ lint: $(STAMP)
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-teacher bench-label
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-calls-noisy bench-async bench-teacher bench-label
 	$(MAKE) bench-summary
 
 bench-summary: $(STAMP)
@@ -72,9 +72,22 @@ bench-llm: $(STAMP)
 bench-label: $(STAMP)
 	$(BIN)/python -m benchmarks.label_latency
 
-# About 70 min: 100,000 DQN steps against a fake Claude answering after 1.5 s.
+# Issue 15's headline, a few hours (resumable: rerun to continue): 100,000 DQN steps in async
+# mode, the assertive prompt-reading fake Claude at 1.5 s, 1,000 calls, the distiller watching;
+# agreement on every step, beside the free-labels surrogate and the chain without the distiller.
 bench-calls: $(STAMP)
+	$(BIN)/python -m benchmarks.async_teacher
+
+# The first round's variant, reported with its ceiling: about 70 min, 100,000 DQN steps against
+# a fake Claude answering as the heuristic with 10% hashed noise (sync mode, refits by
+# surrogate.refit).
+bench-calls-noisy: $(STAMP)
 	$(BIN)/python -m benchmarks.llm_calls
+
+# About 10 min: DQN steps/s in async mode with the fake Claude at 1.5 s against the in-process
+# heuristic chain, interleaved pairs, 3 rounds.
+bench-async: $(STAMP)
+	$(BIN)/python -m benchmarks.async_throughput
 
 # About 50 min on two busy cores: the prompt-reading fake Claude (fakes.teacher) against the
 # heuristic, on the LLM benchmark's training states and driving 25 episodes per driver of DiLu's
