@@ -22,8 +22,9 @@ from __future__ import annotations
 
 from fakes.teacher import highway, roundabout
 from fakes.teacher.highway import Decision
-from fakes.teacher.parse import HighwayScene, RoundaboutScene, Scene, read_scene
+from fakes.teacher.parse import read_scene
 from fakes.teacher.profiles import ASSERTIVE, CAREFUL, PROFILES, Profile, profile
+from fakes.teacher.scene import HighwayScene, RoundaboutScene, Scene
 
 
 def decide(scene: Scene, style: Profile) -> Decision:

@@ -26,8 +26,8 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from fakes.teacher.parse import INF, HighwayLane, HighwayScene, Neighbour
 from fakes.teacher.profiles import HighwayRules
+from fakes.teacher.scene import INF, HighwayLane, HighwayScene, Neighbour
 
 LANE_CHANGES = ("LANE_LEFT", "LANE_RIGHT")
 

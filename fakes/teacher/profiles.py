@@ -68,7 +68,10 @@ class Profile:
 
 CAREFUL = Profile("careful", HighwayRules(), RoundaboutRules())
 
-# Frozen with tests/fakes/teacher/test_rules.py::test_assertive_disagrees_with_the_heuristic.
+# Frozen with tests/fakes/teacher/test_rules.py::test_assertive_disagrees_with_the_heuristic
+# (and the rules of fakes.teacher.highway as they read the prompt): it disagrees with the
+# heuristic on 16.5 % of the test's 400 training states and 18.7 % of bootstrap_rows(600, seed=0)
+# (benchmarks/results/prompt_teacher.json).
 ASSERTIVE = Profile(
     "assertive",
     HighwayRules(

@@ -16,8 +16,8 @@ in. The rules, in order:
 from __future__ import annotations
 
 from fakes.teacher.highway import Decision
-from fakes.teacher.parse import RingNeighbour, RoundaboutScene
 from fakes.teacher.profiles import RoundaboutRules
+from fakes.teacher.scene import RingNeighbour, RoundaboutScene
 
 
 def _conflict(ahead: RingNeighbour, v: float, r: RoundaboutRules) -> bool:

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 
 from fakes.teacher import HighwayScene, PromptTeacher, RoundaboutScene, read_scene
-from fakes.teacher.parse import TTC_OVER
+from fakes.teacher.scene import TTC_OVER
 from oracle_service.parsing import parse_action
 from oracle_service.prompts import build_prompt
 from oracle_service.prompts.highway import _reaching_in

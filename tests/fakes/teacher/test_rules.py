@@ -16,10 +16,11 @@ import pytest
 
 from benchmarks.prompt_teacher.states import DEFAULT_OUT, read
 from fakes.teacher import ASSERTIVE, CAREFUL, PromptTeacher
+from fakes.teacher import scene as teacher_scene
 from oracle_service.heuristic import HIGHWAY, ROUNDABOUT, decide
 from oracle_service.prompts import build_prompt
 from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
+from oracle_service.schemas import ACTION_NAMES, Observation
 from tests.conftest import highway_obs
 
 TEACHER_DIR = Path(__file__).resolve().parents[3] / "fakes" / "teacher"
@@ -97,8 +98,9 @@ def test_teachers_differ_where_the_gap_is_short() -> None:
 
 
 def test_the_teacher_reads_text_only() -> None:
-    """No module of fakes.teacher imports the oracle's scene analysis, heuristic or prompts:
-    of the service it uses the action names of the wire contract alone."""
+    """No module of fakes.teacher imports anything of the project (the oracle's scene analysis,
+    heuristic and prompts included): it knows the prompt's text and nothing else. Its action
+    names are its own copy of the wire contract's."""
     for path in sorted(TEACHER_DIR.glob("*.py")):
         tree = ast.parse(path.read_text())
         imported = {
@@ -107,5 +109,7 @@ def test_the_teacher_reads_text_only() -> None:
             if isinstance(node, ast.ImportFrom)
         } | {alias.name for node in ast.walk(tree) if isinstance(node, ast.Import)
              for alias in node.names}  # fmt: skip
-        service = {m for m in imported if m.split(".")[0] == "oracle_service"}
-        assert service <= {"oracle_service.schemas"}, f"{path.name} imports {sorted(service)}"
+        project = {m for m in imported if m.split(".")[0] in {"oracle_service", "benchmarks",
+                                                              "trainer", "surrogate"}}  # fmt: skip
+        assert not project, f"{path.name} imports {sorted(project)}"
+    assert teacher_scene.ACTION_NAMES == ACTION_NAMES
