@@ -210,6 +210,53 @@ def _heuristic(r: dict[str, Any], source: str) -> Iterator[Row]:
         )
 
 
+def _prompt_teacher(r: dict[str, Any], source: str) -> Iterator[Row]:
+    """The prompt-reading teacher: careful's match and assertive's disagreement with the
+    heuristic on the training states, and each teacher's DiLu driving against the heuristic's."""
+    states = r["training_states"]
+    n = states["careful"]["states"]
+    when = " (before the prompt changes)" if "before" in source else ""
+    yield Row(
+        f"careful prompt teacher = heuristic, {n} training states{when}",
+        f"{states['careful']['match_rate']:.1%}",
+        "",
+        "≥ 95%",
+        states["careful"]["match_rate"] >= 0.95,
+        source,
+    )
+    yield Row(
+        f"assertive prompt teacher ≠ heuristic, {n} training states{when}",
+        f"{states['assertive']['disagreement_rate']:.1%}",
+        "",
+        "≥ 10%",
+        states["assertive"]["disagreement_rate"] >= 0.10,
+        source,
+    )
+    by = {(d["setting"], d["driver"].split()[0]): d for d in r.get("driving", [])}
+    base = by.get(("dilu", "heuristic"))
+    for profile in ("careful", "assertive"):
+        mine = by.get(("dilu", profile))
+        if mine is None:
+            continue
+        baseline = ""
+        if base is not None:
+            baseline = (
+                f"heuristic, same seeds: {base['success_rate']:.0%} at "
+                f"{base['mean_speed']:.1f} m/s ({base['episodes']} episodes)"
+            )
+        careful = profile == "careful" and base is not None
+        yield Row(
+            f"{profile} prompt teacher driving DiLu's setting via the oracle (success, speed)"
+            f"{when}",
+            f"{mine['success_rate']:.0%} at {mine['mean_speed']:.1f} m/s "
+            f"({mine['episodes']} episodes)",
+            baseline,
+            "success ≥ heuristic's" if careful else "",
+            mine["success_rate"] >= base["success_rate"] if careful and base else None,
+            source,
+        )
+
+
 def _label_latency(r: dict[str, Any]) -> Iterator[Row]:
     idle, labeling = r["idle"]["p99_ms"], r["labeling"]["p99_ms"]
     yield Row(
@@ -261,6 +308,7 @@ ORDER = (
     "llm_budget",
     "label_latency",
     "heuristic_driver",
+    "prompt_teacher",
     "macbf_bench",
 )
 
@@ -288,6 +336,8 @@ def rows(results: Path) -> tuple[list[Row], dict[str, dict[str, Any]]]:
             try:
                 if bench == "heuristic_driver":
                     out.extend(_heuristic(data, name))
+                elif bench == "prompt_teacher":
+                    out.extend(_prompt_teacher(data, name))
                 else:
                     out.extend(SINGLE[bench](data))
             except (KeyError, TypeError) as exc:
