@@ -11,18 +11,18 @@ action.
 It reads text only: nothing here knows the observation the prompt was written from. Text it
 cannot read raises ``ValueError`` naming the line or the part that is missing or malformed.
 
-Units: distances in metres, speeds in m/s, times in seconds. ``math.inf`` stands for "not
-closing" (TTC) and "n/a (standing still)" (time gap); a TTC printed as "over 30 s" reads as
-30.0, the lower bound the text gives (:data:`TTC_OVER`).
+The types and their units are in :mod:`fakes.teacher.scene`.
 """
 
 from __future__ import annotations
 
-import math
 import re
 from typing import TypeVar
 
 from fakes.teacher.scene import (
+    ACTION_NAMES,
+    INF,
+    TTC_OVER,
     HighwayLane,
     HighwayScene,
     Neighbour,
@@ -32,24 +32,9 @@ from fakes.teacher.scene import (
     Scene,
     Variant,
 )
-from oracle_service.schemas import ACTION_NAMES
 
-__all__ = [
-    "TTC_OVER",
-    "HighwayLane",
-    "HighwayScene",
-    "Neighbour",
-    "RingLane",
-    "RingNeighbour",
-    "RoundaboutScene",
-    "Scene",
-    "Variant",
-    "read_scene",
-]
-
-TTC_OVER = 30.0  # [s] what "time to collision over 30 s" / "TTC over 30 s" reads as
-INF = math.inf
 _T = TypeVar("_T")
+
 
 # ------------------------------------------------------------------------------ the pieces
 

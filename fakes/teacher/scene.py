@@ -1,14 +1,24 @@
-"""What a reader of the oracle's prompt knows: the typed scenes :mod:`fakes.teacher.parse` reads.
+"""The scene a prompt describes, as the teacher reads it: typed, in the text's own numbers.
 
-The numbers are exactly as the text shows them (rounded as the prompt rounds them). Units:
-distances in metres, speeds in m/s, times in seconds; ``math.inf`` stands for "not closing"
-and "n/a (standing still)".
+:class:`HighwayScene` and :class:`RoundaboutScene` hold what the prompt's user text shows
+(:mod:`fakes.teacher.parse` builds them), nothing more. Units: distances in metres, speeds in
+m/s, times in seconds; ``math.inf`` stands for "not closing" (TTC) and "n/a (standing still)"
+(time gap); a TTC printed as "over 30 s" reads as :data:`TTC_OVER`, the lower bound the text
+gives.
+
+The teacher is a testing tool and imports nothing of the project (``tests/fakes/test_fakes.py``):
+the action names are its own, and a test keeps them equal to the wire contract's.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
+
+ACTION_NAMES = ("LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER")  # the wire contract's
+TTC_OVER = 30.0  # [s] what "time to collision over 30 s" / "TTC over 30 s" reads as
+INF = math.inf
 
 Variant = Literal["full", "no_verification", "minimal"]
 
