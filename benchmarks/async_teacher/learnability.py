@@ -54,7 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     result: dict[str, Any] = {
         "profile": args.profile,
         "held_out": len(test),
-        "teacher_classes": {ACTION_NAMES[k]: int(v) for k, v in frame["action"].value_counts().items()},
+        "teacher_classes": {
+            ACTION_NAMES[k]: int(v) for k, v in frame["action"].value_counts().items()
+        },
         "agreement_by_labels": {},
     }
     for n in sizes:
