@@ -33,8 +33,20 @@ from fakes.teacher.scene import (
     Variant,
 )
 
-_T = TypeVar("_T")
+__all__ = [  # the scene types too, for callers that took them from here
+    "TTC_OVER",
+    "HighwayLane",
+    "HighwayScene",
+    "Neighbour",
+    "RingLane",
+    "RingNeighbour",
+    "RoundaboutScene",
+    "Scene",
+    "Variant",
+    "read_scene",
+]
 
+_T = TypeVar("_T")
 
 # ------------------------------------------------------------------------------ the pieces
 
