@@ -47,9 +47,11 @@ def test_interleaved_rates_count_only_each_runs_own_running_time(tmp_path: Path)
     wall = time.perf_counter() - start
     # Never together: the wall time is about the sum of both runs (3 s each), not the longer.
     assert wall > 5.0
-    # Stopped time is not counted: each rate is its own, although each run waited half the time.
-    assert rates["fast"] == pytest.approx(100, rel=0.2)
-    assert rates["slow"] == pytest.approx(50, rel=0.2)
+    # Stopped time is not counted: each rate is its own, although each run waited half the time
+    # (counting it would give about half: 50 and 25). The sleeps overrun on a busy box, so the
+    # bounds allow a slower run (73.8 for "fast" was seen with four processes on two cores).
+    assert 65 < rates["fast"] < 120
+    assert 32 < rates["slow"] < 60
     for out in outs.values():
         assert json.loads((out / "progress.json").read_text())["done"] is True
 

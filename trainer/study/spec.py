@@ -4,8 +4,7 @@ the training runs, evaluations and oracles it needs.
 A study file::
 
     name = "thesis"
-    teacher = "heuristic"          # the oracle link that teaches: heuristic, claude, openai, or
-                                   # fake:assertive / fake:careful (the offline stand-in for an LLM)
+    teacher = "heuristic"          # heuristic, claude, openai, fake:assertive or fake:careful
     # teacher_latency_s = 0.0      # [s] a fake teacher's latency for every oracle but rl+async's
     arms = ["rl", "rl+llm", "rl+surrogate"]   # also "rl+async" (an LLM teacher, highway only)
     reference = true               # also evaluate the teacher driving itself (arm "llm")
@@ -30,14 +29,8 @@ A study file::
     preprocessing = "scene"
     min_confidence = "recommended" # or a number
 
-    [async]                        # the rl+async arm: each run its own oracle in async mode
-    latency_s = 1.5                # [s] of the fake teacher its oracle asks (fake teachers only)
-    bootstrap = 300                # teacher labels (POST /label) before training, of `calls`
-    calls = 1000                   # teacher calls per run in all (its oracle's budget)
-    tranche_every = 1000           # [steps] the budget grows by an equal share this often
-    distill_every = 100            # [labels] a distiller round per this many new teacher labels
-    min_confidence = 1.0           # the surrogate answers at or above; below, the step is queued
-    model = "xgb"                  # the distiller's surrogate.fit --model
+    [async]                        # the rl+async arm (keys: trainer.study.asynchronous)
+    latency_s = 1.5                # [s] of the fake teacher its own oracle asks
 
     [cost]                         # the counterfactual teacher (trainer.study.cost)
     latency_s = 1.5                # [s] per call; also model, max_tokens, samples
@@ -45,14 +38,10 @@ A study file::
     [report]                       # success-rate non-inferiority lines: arm = [reference, margin]
     noninferiority = { "rl+async" = ["rl+llm", 0.05] }
 
-A **fake teacher** (``teacher = "fake:<profile>"``) is the offline stand-in for a real LLM: the
-study starts ``python -m fakes.teacher --profile <profile>`` servers (a fake Anthropic Messages
-API on loopback that decides from the prompt text alone; one per latency needed) and points the
-oracles' ``claude`` link at them. ``rl+llm`` asks it at ``teacher_latency_s``, every
-``rl+async`` run at ``[async] latency_s``.
+A **fake teacher** (``teacher = "fake:<profile>"``) is the offline stand-in for a real LLM
+(:mod:`trainer.study.teachers`: ``python -m fakes.teacher`` servers behind the ``claude`` link).
 
-Every key can be overridden on the command line: ``--set env.highway.timesteps=300``
-(the value is TOML; a bare word is taken as a string).
+Every key can be overridden: ``--set env.highway.timesteps=300`` (TOML; a bare word: a string).
 """
 
 from __future__ import annotations
