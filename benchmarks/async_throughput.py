@@ -22,59 +22,17 @@ ratio async / heuristic and its median over ``--rounds`` (at least 3)::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import statistics
 import sys
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from benchmarks._util import free_port, publish, wait_ready
+from benchmarks._util import publish
+from benchmarks.async_teacher.phases import heuristic_model
 from benchmarks.training_throughput import _command, interleaved
 from fakes import FakeAnthropic
-from trainer.oracle_process import spawn, stop
-
-
-@contextlib.contextmanager
-def oracle(work: Path, name: str, chain: str, **env: str) -> Iterator[str]:
-    port = free_port()
-    log = (work / f"oracle-{name}.log").open("ab")
-    server = spawn(port, work / f"cache-{name}", log, chain, **env)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        wait_ready(url, timeout=60.0)
-        yield url
-    finally:
-        stop(server, timeout=30.0)
-        log.close()
-
-
-def free_model(work: Path, labels: int, seed: int) -> Path:
-    """A surrogate on ``labels`` heuristic labels (the async side's stand-in)."""
-    import subprocess
-
-    import pandas as pd
-
-    from benchmarks.llm_calls.phases import bootstrap_rows
-    from oracle_service.heuristic import decide
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import ACTION_NAMES, Observation
-    from surrogate.dataset import COLUMNS
-
-    rows = bootstrap_rows(labels, seed)
-    for row in rows:
-        action = int(decide(analyse(Observation.model_validate_json(row["observation"]))).action)
-        row.update(action=action, label=ACTION_NAMES[action], source="heuristic",
-                   backend="heuristic")  # fmt: skip
-    data, model = work / "labels.parquet", work / "model.skops"
-    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
-    subprocess.run(
-        [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
-         "--preprocessing", "scene", "--model", "xgb", "--tsne-rows", "0", "--out", str(model)],
-        check=True, capture_output=True,
-    )  # fmt: skip
-    return model
+from trainer.oracle_process import local_oracle
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,17 +51,17 @@ def main(argv: list[str] | None = None) -> int:
 
     work = args.workdir or Path(tempfile.mkdtemp(prefix="bench-async-"))
     work.mkdir(parents=True, exist_ok=True)
-    model = free_model(work, args.labels, seed=100)
+    model = heuristic_model(work / "model.skops", args.labels, seed=100)
     ratios: list[float] = []
     rates: dict[str, list[float]] = {"async": [], "heuristic": []}
     with FakeAnthropic(answer=PromptTeacher(args.profile), latency=args.latency) as fake:
         with (
-            oracle(
-                work, "async", "cache,surrogate,claude,heuristic", ORACLE_CHAIN_MODE="async",
+            local_oracle(
+                work / "cache-async", "cache,surrogate,claude,heuristic", ORACLE_CHAIN_MODE="async",
                 ANTHROPIC_API_KEY="sk-bench", ANTHROPIC_BASE_URL=fake.url,
                 ORACLE_SURROGATE_PATH=str(model), ORACLE_SURROGATE_MIN_CONFIDENCE="1.0",
             ) as async_url,
-            oracle(work, "heuristic", "cache,heuristic") as heuristic_url,
+            local_oracle(work / "cache-heuristic", "cache,heuristic") as heuristic_url,
         ):  # fmt: skip
             urls = {"async": async_url, "heuristic": heuristic_url}
             for r in range(args.rounds):

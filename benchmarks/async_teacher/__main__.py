@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -68,36 +67,6 @@ def timed(work: Path, name: str, seconds: float) -> dict[str, float]:
     return timing
 
 
-def fit_free(work: Path, args: argparse.Namespace) -> Path:
-    """Baseline 1: a surrogate fitted on ``--free-labels`` heuristic labels (no LLM call)."""
-    import pandas as pd
-
-    from benchmarks.llm_calls.phases import bootstrap_rows
-    from oracle_service.heuristic import decide
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import ACTION_NAMES, Observation
-    from surrogate.dataset import COLUMNS
-
-    model = work / "free-labels.skops"
-    if model.exists():
-        return model
-    rows = bootstrap_rows(args.free_labels, args.seed + 1)
-    for row in rows:
-        action = int(decide(analyse(Observation.model_validate_json(row["observation"]))).action)
-        row.update(action=action, label=ACTION_NAMES[action], source="heuristic",
-                   backend="heuristic")  # fmt: skip
-    data = work / "free-labels.parquet"
-    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
-    with (work / "free-labels.log").open("ab") as log:
-        subprocess.run(
-            [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
-             "--preprocessing", "scene", "--model", args.model, "--tsne-rows", "0",
-             "--seed", str(args.seed), "--out", str(model)],
-            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True,
-        )  # fmt: skip
-    return model
-
-
 def distiller_rounds(work: Path) -> dict[str, Any]:
     path = work / "distiller" / "decisions.jsonl"
     rounds = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
@@ -120,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     cache_dir = work / "cache"
     fake = FakeAnthropic(answer=PromptTeacher(args.profile), latency=args.latency, seed=args.seed)
     with fake:
-        with phases.oracle(work, cache_dir, fake, args, "main") as url:
+        with phases.oracle(cache_dir, fake, args) as url:
             started = time.monotonic()
             marker = work / "bootstrap.json"
             if not marker.exists():
@@ -154,7 +123,10 @@ def main(argv: list[str] | None = None) -> int:
             "timing_s": timing,
         }
         result["total_wall_s"] = round(sum(timing.values()), 1)
-        free = fit_free(work, args)
+        # Baseline 1: a surrogate on free heuristic labels, no LLM call (seed + 1: other states).
+        free = phases.heuristic_model(
+            work / "free-labels.skops", args.free_labels, args.seed + 1, args.model
+        )
         observations = frame["observation"].tolist()
         result["baseline_free_labels"] = {
             "labels": args.free_labels,

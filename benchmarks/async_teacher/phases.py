@@ -20,11 +20,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from benchmarks._util import free_port, wait_ready
 from benchmarks.async_teacher import record
 from fakes import FakeAnthropic
 from trainer.client import OracleClient
-from trainer.oracle_process import spawn, stop
+from trainer.oracle_process import local_oracle
 
 ROOT = Path(__file__).resolve().parents[2]
 ADMIN_KEY = "bench-admin"
@@ -33,26 +32,48 @@ CHAIN = "cache,surrogate,claude,heuristic"
 
 
 @contextlib.contextmanager
-def oracle(
-    work: Path, cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace, name: str
-) -> Iterator[str]:
-    """A real oracle process in async mode on the fake Claude; yields its URL."""
-    port = free_port()
-    url = f"http://127.0.0.1:{port}"
-    log = (work / f"oracle-{name}.log").open("ab")
-    server = spawn(
-        port, cache_dir, log, CHAIN,
+def oracle(cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace) -> Iterator[str]:
+    """A real oracle process in ``--mode`` on the fake Claude (its log in ``cache_dir``);
+    yields its URL."""
+    with local_oracle(
+        cache_dir, CHAIN,
         ORACLE_CHAIN_MODE=args.mode, ORACLE_ADMIN_KEY=ADMIN_KEY, ANTHROPIC_API_KEY="sk-bench",
         ANTHROPIC_BASE_URL=fake.url, ORACLE_CLAUDE_MODEL=MODEL, ORACLE_LLM_CONCURRENCY="8",
         ORACLE_SURROGATE_MIN_CONFIDENCE=str(args.min_confidence),
         ORACLE_LLM_TIMEOUT=str(max(30.0, 10 * args.latency)),
-    )  # fmt: skip
-    try:
-        wait_ready(url, timeout=60.0)
+    ) as url:  # fmt: skip
         yield url
-    finally:
-        stop(server, timeout=30.0)
-        log.close()
+
+
+def heuristic_model(out: Path, labels: int, seed: int, model: str = "xgb") -> Path:
+    """A surrogate (``surrogate.fit``, scene features) on ``labels`` states of the bootstrap
+    recipe labeled by the heuristic in-process: free labels, no LLM call. Kept when ``out``
+    exists."""
+    import pandas as pd
+
+    from benchmarks.llm_calls.phases import bootstrap_rows
+    from oracle_service.heuristic import decide
+    from oracle_service.scene import analyse
+    from oracle_service.schemas import ACTION_NAMES, Observation
+    from surrogate.dataset import COLUMNS
+
+    if out.exists():
+        return out
+    rows = bootstrap_rows(labels, seed)
+    for row in rows:
+        action = int(decide(analyse(Observation.model_validate_json(row["observation"]))).action)
+        row.update(action=action, label=ACTION_NAMES[action], source="heuristic",
+                   backend="heuristic")  # fmt: skip
+    data = out.with_suffix(".parquet")
+    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
+    with out.with_suffix(".log").open("ab") as log:
+        subprocess.run(
+            [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
+             "--preprocessing", "scene", "--model", model, "--tsne-rows", "0",
+             "--seed", str(seed), "--out", str(out)],
+            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True,
+        )  # fmt: skip
+    return out
 
 
 def admin(url: str) -> OracleClient:
@@ -218,7 +239,7 @@ def replay(
     done_rows = record.read(folder / "steps")
     if len(done_rows) >= len(frame):
         return done_rows
-    with oracle(folder, cache_dir, fake, args, "replay") as url:
+    with oracle(cache_dir, fake, args) as url:
         client = admin(url)
         if not (folder / "bootstrapped").exists():
             data = pd.read_parquet(work / "bootstrap.parquet")
