@@ -246,3 +246,16 @@ def test_the_progress_line_counts_runs_finished_before_a_restart():
     line = render(rows).splitlines()[0]
     assert f"1/{len(study.runs)} runs done, 1 running" in line
     assert f"{first.timesteps + 10:,}/" in line
+
+
+def test_a_resume_with_the_surrogate_runs_done_needs_no_surrogate():
+    """Session 7 found it: once every rl+surrogate run was done, a resume asked for the
+    surrogate anyway (the oracles were chosen from all runs, not the runs left)."""
+    from trainer.study import oracles
+
+    study = load(ROOT / "studies" / "thesis.toml")
+    left = {"rl", "rl+llm"}
+    assert set(oracles.chains(study, None, arms=left)) == {"rl+llm"}
+    assert oracles.chains(study, None, arms={"rl"}) == {}
+    with pytest.raises(StudyError, match="surrogate prepared first"):
+        oracles.chains(study, None)

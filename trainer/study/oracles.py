@@ -35,16 +35,21 @@ class OracleSpec:
 
 
 def chains(
-    study: Study, surrogate: Surrogate | None, teacher: Mapping[str, str] | None = None
+    study: Study,
+    surrogate: Surrogate | None,
+    teacher: Mapping[str, str] | None = None,
+    arms: set[str] | None = None,
 ) -> dict[str, OracleSpec]:
     """The oracle each trained arm but ``rl+async`` needs (name -> spec); ``teacher``: the
-    settings that reach the study's teacher (a fake teacher's URL and key). The ``rl+async``
-    runs start their own (:mod:`trainer.study.async_run`)."""
+    settings that reach the study's teacher (a fake teacher's URL and key); ``arms``: only
+    these (the arms of the runs still to train; None: every arm of the study). The
+    ``rl+async`` runs start their own (:mod:`trainer.study.async_run`)."""
     specs = {}
     link, env = study.teacher_link, dict(teacher or {})
-    if any(run.arm == "rl+llm" for run in study.runs):
+    wanted = {run.arm for run in study.runs} if arms is None else arms
+    if "rl+llm" in wanted:
         specs["rl+llm"] = OracleSpec(f"cache,{link}", env)
-    if any(run.arm == "rl+surrogate" for run in study.runs):
+    if "rl+surrogate" in wanted:
         if surrogate is None:
             raise StudyError("the rl+surrogate arm needs its surrogate prepared first")
         specs["rl+surrogate"] = OracleSpec(

@@ -161,9 +161,8 @@ def train(
         surrogate = None
         if "rl+surrogate" in arms:
             surrogate = oracles.prepare_surrogate(study, layout.out, teachers.get(latency))
-        specs = oracles.chains(study, surrogate, teachers.get(latency))
-        needed = {k: v for k, v in specs.items() if k in arms}
-        with oracles.started(needed, layout.oracles) as urls:
+        specs = oracles.chains(study, surrogate, teachers.get(latency), arms)
+        with oracles.started(specs, layout.oracles) as urls:
             jobs = [
                 _job(study, layout, run, run_dir, urls, teachers.get(async_latency, {}))
                 for run, run_dir in todo
