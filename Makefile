@@ -43,8 +43,10 @@ servers-tool:
 	      echo "could not install$$missing; the tests that need them will say so"; \
 	    else echo "$$missing missing and cannot be installed here; the tests that need them will say so"; fi; fi
 
+# Two pytest-xdist workers (the CI machine's two cores); the Ray tests share one (xdist_group).
+TEST_WORKERS ?= 2
 test: $(STAMP) compose-tool servers-tool
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 # The schema fuzzing of tests/test_fuzz.py with 500 examples per operation (CI runs 25).
 fuzz: $(STAMP)

@@ -15,6 +15,26 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 
+# The suite's longest tests (minutes each on two cores), started first: ``make test`` spreads
+# the suite over two pytest-xdist workers, and a long test collected last would run alone.
+LONGEST_FIRST = (
+    "tests/study/test_study.py::test_a_study_killed_mid_training_resumes_and_reports",
+    "tests/trainer/test_demo.py",
+    "tests/trainer/test_sweep.py",
+    "tests/study/test_async_study.py",
+    "tests/study/test_async_run.py",
+    "tests/trainer/test_resilience.py",
+    "tests/trainer/test_overlap.py",
+)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    def rank(item: pytest.Item) -> int:
+        found = [i for i, prefix in enumerate(LONGEST_FIRST) if item.nodeid.startswith(prefix)]
+        return found[0] if found else len(LONGEST_FIRST)
+
+    items.sort(key=rank)  # stable: the rest keep their order
+
 
 def highway_obs(
     ego_y: float = 4.0, speed: float = 25.0, others: list[list[float]] | None = None, **kw: Any

@@ -19,7 +19,8 @@ from trainer.study.spec import StudyError, load
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "studies" / "smoke.toml"
-SMALL = [  # smaller than the file: the test's budget
+SMALL = [  # smaller than the file: the test's budget (one seed: three runs)
+    "env.highway.seeds=[0]",
     "train.checkpoint_every=100",
     "env.highway.timesteps=200",
     "env.highway.evaluate={train = 2, dilu = 1}",
@@ -87,7 +88,7 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     proc = _study(out)
     output, _ = proc.communicate(timeout=1700)
     assert proc.returncode == 0, output[-3000:]
-    assert "1 of 5 runs already done; training 4 (1 resumed from a checkpoint)" in output
+    assert "1 of 3 runs already done; training 2 (1 resumed from a checkpoint)" in output
     # The finished run was not trained again; the killed one continued from its checkpoint.
     assert (first / "model.zip").stat().st_mtime_ns == finished_at
     log = (second / "train.log").read_text()
@@ -107,7 +108,7 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
         for arm in ("rl", "rl+llm", "rl+surrogate", "llm"):
             assert (setting, arm) in per
     train_rows = [r for r in episodes if r["setting"] == "train"]
-    assert len(train_rows) == 5 * 2 + 2  # 5 runs x 2 episodes + the reference
+    assert len(train_rows) == 3 * 2 + 2  # 3 runs x 2 episodes + the reference
     assert {int(r["episode_seed"]) for r in train_rows} == {1_000_000, 1_000_001}
     assert {int(r["episode_seed"]) for r in episodes if r["setting"] == "dilu"} == {1_100_000}
     reference = [r for r in episodes if r["arm"] == "llm"]
@@ -137,7 +138,7 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     # A rerun has nothing left to do.
     proc = _study(out, "--phase", "train")
     output, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 0 and "training" not in output.split("all 5")[0][-200:]
+    assert proc.returncode == 0 and "training" not in output.split("all 3")[0][-200:]
     assert (first / "model.zip").stat().st_mtime_ns == finished_at
 
 

@@ -28,6 +28,9 @@ from tests.conftest import ROOT, free_port
 
 pytest.importorskip("ray.tune", reason="the sweep extra: pip install 'llm-reward-oracle[sweep]'")
 
+# One Ray cluster at a time: under pytest-xdist (``make test``) these tests share one worker.
+pytestmark = pytest.mark.xdist_group("ray")
+
 # A few hundred steps, a checkpoint every 50, progress.json every 0.3 s.
 TINY = ["--checkpoint-every", "50", "--progress-every", "0.3", "--learning-starts", "50",
         "--net-arch", "32,32", "--buffer-size", "2000"]  # fmt: skip
