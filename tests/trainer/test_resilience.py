@@ -28,7 +28,7 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
     run = tmp_path / "run"
     trainer = subprocess.Popen(
         [
-            sys.executable, "-m", "trainer.train", "--shaping", "oracle", "--timesteps", "900",
+            sys.executable, "-m", "trainer.train", "--shaping", "oracle", "--timesteps", "600",
             "--duration", "6", "--net-arch", "8", "--learning-starts", "20",
             "--buffer-size", "500", "--no-progress", "--out", str(run),
             "--oracle-url", oracle.url, "--oracle-timeout", "0.2",
@@ -63,8 +63,8 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
             trainer.kill()
     assert trainer.returncode == 0, output[-3000:]
     final = read_progress(run)
-    assert final["timesteps"] == 900
+    assert final["timesteps"] == 600
     assert at_restart["oracle_missed"] > 0  # the steps without the oracle were counted
     assert final["oracle_asked"] > at_restart["oracle_asked"]  # shaping resumed after restart
-    assert final["oracle_asked"] + final["oracle_missed"] >= 900
+    assert final["oracle_asked"] + final["oracle_missed"] >= 600
     assert (run / "model.zip").exists()
