@@ -22,7 +22,7 @@ from typing import Any
 
 from benchmarks import summary_scale
 from benchmarks._util import RESULTS
-from benchmarks.summary_row import Row
+from benchmarks.summary_row import Row, spread
 from oracle_service.schemas import ENV_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -37,12 +37,10 @@ def _recommend(r: dict[str, Any]) -> Iterator[Row]:
     rps = r["req_per_s"]
     ratio = r["ratio_vs_trivial"]
     rounds = r.get("ratio_vs_trivial_by_round")
-    spread = (
-        f"median of {len(rounds)} rounds, {min(rounds):.2f}–{max(rounds):.2f}; " if rounds else ""
-    )
+    varied = f"{spread(rounds)}; " if rounds else ""
     yield Row(
         "`/recommend` from the cache vs a trivial FastAPI endpoint (req/s ratio)",
-        f"{ratio:.2f} ({spread}best {rps['oracle']:,} req/s)",
+        f"{ratio:.2f} ({varied}best {rps['oracle']:,} req/s)",
         f"trivial endpoint, same body: {rps['trivial']:,} req/s",
         "≥ 0.70",
         ratio >= 0.70,

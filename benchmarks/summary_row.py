@@ -13,3 +13,8 @@ class Row:
     target: str
     met: bool | None  # None: no target, or not measured
     source: str  # the result file's name, or "" when not run
+
+
+def spread(rounds: list[float]) -> str:
+    """``median of 3 rounds, 0.73–0.86``: how a figure measured in rounds varied."""
+    return f"median of {len(rounds)} rounds, {min(rounds):.2f}–{max(rounds):.2f}"

@@ -7,11 +7,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Any
 
-from benchmarks.summary_row import Row
-
-
-def _spread(values: list[float]) -> str:
-    return f"median of {len(values)} rounds, {min(values):.2f}–{max(values):.2f}"
+from benchmarks.summary_row import Row, spread
 
 
 def replicas(r: dict[str, Any]) -> Iterator[Row]:
@@ -20,7 +16,7 @@ def replicas(r: dict[str, Any]) -> Iterator[Row]:
         files = max(s["req_per_s_by_round"]["files"])
         yield Row(
             "`/recommend` from the Redis store ÷ the embedded disk cache, memory cache off",
-            f"{s['ratio_redis_vs_files']:.2f} ({_spread(s['ratio_by_round'])})",
+            f"{s['ratio_redis_vs_files']:.2f} ({spread(s['ratio_by_round'])})",
             f"disk cache, same run: best {files:,} req/s",
             f"≥ {s['target']:.2f}",
             s["ratio_redis_vs_files"] >= s["target"],
@@ -31,7 +27,7 @@ def replicas(r: dict[str, Any]) -> Iterator[Row]:
         direct = max(b["req_per_s_by_round"]["direct-1"])
         yield Row(
             "three replicas on one Redis behind nginx ÷ one replica direct (2 cores)",
-            f"{b['ratio_nginx3_vs_direct1']:.2f} ({_spread(b['ratio_nginx3_vs_direct1_by_round'])};"
+            f"{b['ratio_nginx3_vs_direct1']:.2f} ({spread(b['ratio_nginx3_vs_direct1_by_round'])};"
             f" one behind nginx: {b['ratio_nginx1_vs_direct1']:.2f})",
             f"one replica direct: best {direct:,} req/s",
             "",
@@ -56,7 +52,7 @@ def async_throughput(r: dict[str, Any]) -> Iterator[Row]:
     rates = r["steps_per_s_by_round"]["heuristic"]
     yield Row(
         f"DQN steps/s, async mode with a {r['latency_s']} s LLM ÷ the in-process heuristic chain",
-        f"{ratio:.3f} ({_spread(r['async_over_heuristic_by_round'])};"
+        f"{ratio:.3f} ({spread(r['async_over_heuristic_by_round'])};"
         f" {r['llm_calls_during_the_async_runs']:,} LLM calls meanwhile)",
         f"heuristic chain: {min(rates):.1f}–{max(rates):.1f} steps/s",
         "≥ 0.90",

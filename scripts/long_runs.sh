@@ -15,13 +15,11 @@ py=.venv/bin/python
 step() { echo "== $(date -u '+%Y-%m-%d %H:%M:%S UTC') $*"; }
 
 step "thesis study"
-"$py" -m trainer.study studies/thesis.toml --refresh 300
-"$py" -m trainer.study studies/thesis.toml --phase report --export results/
+"$py" -m trainer.study studies/thesis.toml --refresh 300 --export results/
 
 step "bench-calls"
 "$py" -m benchmarks.async_teacher
 
 step "async-teacher study"
-"$py" -m trainer.study studies/async_teacher.toml --refresh 300
-"$py" -m trainer.study studies/async_teacher.toml --phase report --export results/
+"$py" -m trainer.study studies/async_teacher.toml --refresh 300 --export results/
 step "done"

@@ -30,8 +30,8 @@ LONGEST_FIRST = (
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     def rank(item: pytest.Item) -> int:
-        found = [i for i, prefix in enumerate(LONGEST_FIRST) if item.nodeid.startswith(prefix)]
-        return found[0] if found else len(LONGEST_FIRST)
+        starts = (i for i, prefix in enumerate(LONGEST_FIRST) if item.nodeid.startswith(prefix))
+        return next(starts, len(LONGEST_FIRST))
 
     items.sort(key=rank)  # stable: the rest keep their order
 
