@@ -43,10 +43,13 @@ servers-tool:
 	      echo "could not install$$missing; the tests that need them will say so"; \
 	    else echo "$$missing missing and cannot be installed here; the tests that need them will say so"; fi; fi
 
-# Two pytest-xdist workers (the CI machine's two cores); the Ray tests share one (xdist_group).
-TEST_WORKERS ?= 2
+# The suite on TEST_WORKERS pytest-xdist workers (three on CI's two cores: much of it waits on
+# subprocesses and sockets; the Ray tests share one worker, xdist_group), then the tests bounded
+# by wall time (marker serial: a latency, a rate) alone, so that no other test slows them.
+TEST_WORKERS ?= 3
 test: $(STAMP) compose-tool servers-tool
-	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
+	$(BIN)/python -m pytest -m serial
 
 # The schema fuzzing of tests/test_fuzz.py with 500 examples per operation (CI runs 25).
 fuzz: $(STAMP)

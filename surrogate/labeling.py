@@ -159,13 +159,22 @@ def build(
 ) -> pd.DataFrame:
     """Simulate and label until ``config.samples`` rows exist, then write ``out``.
 
-    ``workers`` processes simulate the next chunks while the current one is being labeled."""
+    ``workers`` processes simulate the next chunks while the current one is being labeled,
+    but no more chunks are started than the rows still missing need (by the rows per chunk
+    seen so far; at first, a chunk's most): a pool cannot stop a chunk it has started, so a
+    speculative chunk would be simulated, and waited for, in vain."""
     parts = Parts(out, config, fresh=fresh)
     have = 0
     bar = tqdm(total=config.samples, desc="labeled", unit="obs", disable=quiet, file=sys.stderr)
     chunks = _chunks()
     pending: deque[tuple[int, Future[list[dict[str, Any]]] | None]] = deque()
     used: list[int] = []
+    seen: list[int] = []  # rows of the chunks done so far
+
+    def expected() -> float:  # the rows the pending chunks will probably give
+        per_chunk = sum(seen) / len(seen) if seen else config.chunk_episodes * config.duration
+        return len(pending) * per_chunk
+
     with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
 
         def queue_next() -> None:
@@ -177,12 +186,16 @@ def build(
                 )
             )
 
-        try:
-            for _ in range(max(workers, 1) + 1):
+        def top_up() -> None:
+            while not pending or (
+                len(pending) <= max(workers, 1) and have + expected() < config.samples
+            ):
                 queue_next()
+
+        try:
+            top_up()
             while have < config.samples:
                 chunk, future = pending.popleft()
-                queue_next()
                 if future is None:
                     rows_done = parts.rows(chunk)
                 else:
@@ -190,8 +203,11 @@ def build(
                     parts.save(chunk, frame)
                     rows_done = len(frame)
                 used.append(chunk)
+                seen.append(rows_done)
                 have += rows_done
                 bar.update(min(rows_done, config.samples - bar.n))
+                if have < config.samples:
+                    top_up()
         finally:
             for _, future in pending:
                 if future is not None:

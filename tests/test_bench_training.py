@@ -34,6 +34,7 @@ FAKE_TRAINER = textwrap.dedent(
 )
 
 
+@pytest.mark.serial
 def test_interleaved_rates_count_only_each_runs_own_running_time(tmp_path: Path) -> None:
     script = tmp_path / "fake_trainer.py"
     script.write_text(FAKE_TRAINER)

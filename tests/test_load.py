@@ -14,7 +14,7 @@ import pytest
 
 from tests.conftest import distinct_observations
 
-pytestmark = [pytest.mark.integration, pytest.mark.anyio]
+pytestmark = [pytest.mark.integration, pytest.mark.anyio, pytest.mark.serial]
 CLIENTS = int(os.environ.get("LOAD_CLIENTS", "64"))
 SECONDS = float(os.environ.get("LOAD_SECONDS", "20"))
 

@@ -213,7 +213,8 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
     started = time.perf_counter()
     _run(
         [sys.executable, "-m", "surrogate.dataset", "--samples", str(args.surrogate_samples),
-         "--oracle-url", url, "--out", str(data), "--duration", "30", "--quiet"],
+         "--oracle-url", url, "--out", str(data), "--duration", "30", "--chunk-episodes", "4",
+         "--quiet"],
         "labeling the dataset",
     )  # fmt: skip
     print(f"  labeled in {time.perf_counter() - started:.0f} s; fitting the thesis's pipeline on")

@@ -135,6 +135,7 @@ def test_anthropic_answer_cut_at_max_tokens_and_stop_sequence() -> None:
     assert stopped.stop_reason == "stop_sequence" and stopped.stop_sequence == "four"
 
 
+@pytest.mark.serial
 def test_anthropic_429_retried_by_sdk_using_retry_after() -> None:
     with FakeAnthropic(faults=["429", "429"], retry_after=0.01) as fake:
         start = time.monotonic()

@@ -38,6 +38,7 @@ async def queue_of(http) -> dict:
     return (await http.get("/budget")).json()["queue"]
 
 
+@pytest.mark.serial
 async def test_the_answer_never_waits_for_a_slow_llm(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=5.0) as fake:
         async with oracle(tmp_path, **async_settings(fake)) as (http, _app):

@@ -7,6 +7,7 @@ import time
 from typing import Any
 
 import httpx
+import pytest
 
 from benchmarks.label_latency import random_scenes
 from tests.conftest import highway_obs
@@ -49,6 +50,7 @@ def wait_done(http: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
     return status
 
 
+@pytest.mark.serial
 def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
     server = oracle_server(**ENV)
     with httpx.Client(base_url=server.url, timeout=60) as http:
@@ -61,6 +63,7 @@ def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
     assert (status["state"], status["done"], status["failed"]) == ("done", BIG, 0)
 
 
+@pytest.mark.serial
 def test_the_port_opens_before_a_resumed_big_job_runs(oracle_server):
     first = oracle_server(**ENV)
     with httpx.Client(base_url=first.url, timeout=60) as http:

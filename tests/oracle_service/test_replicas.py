@@ -161,6 +161,7 @@ def test_32_identical_asks_over_three_replicas_make_one_call(cluster):
     assert fake.calls == 1
 
 
+@pytest.mark.serial
 def test_a_backend_put_on_one_replica_is_served_by_all_three_within_a_second(cluster):
     urls, fake = cluster
     fresh(urls, fake, limit_calls=100)

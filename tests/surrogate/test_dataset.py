@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import ClassVar
 
 import pandas as pd
 import pytest
 
+from surrogate import labeling
 from surrogate.dataset import COLUMNS, DatasetConfig, Parts, build, main, simulate_chunk
 from surrogate.errors import DatasetMismatch, LabelingFailed, SurrogateError
 from trainer.client import OracleClient
@@ -65,6 +68,37 @@ def test_a_job_submitted_before_a_crash_is_polled_not_resent(oracle_server, tmp_
         data = build(config, out, client, quiet=True)
         assert client.labels == 0  # chunk 0 came from the job already submitted
     assert len(data) == 5
+
+
+class RecordingPool(ThreadPoolExecutor):
+    """The pool ``build`` uses, in threads, recording which chunks it was asked to simulate."""
+
+    chunks: ClassVar[list[int]] = []
+
+    def submit(self, fn, /, *args, **kwargs):  # type: ignore[no-untyped-def, override]
+        RecordingPool.chunks.append(args[1])
+        return super().submit(fn, *args, **kwargs)
+
+
+def test_no_chunk_is_simulated_beyond_what_the_samples_need(
+    oracle_server, tmp_path, monkeypatch
+) -> None:
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    monkeypatch.setattr(labeling, "ProcessPoolExecutor", RecordingPool)
+    RecordingPool.chunks = []
+    with OracleClient(server.url, timeout=30) as client:
+        # A chunk holds at most 2 x 6 rows: 5 samples need one chunk, even with 3 workers.
+        build(DatasetConfig(samples=5, **SMALL), tmp_path / "a.parquet", client, True, True, 3)
+        assert RecordingPool.chunks == [0]
+        # 40 need at least 4; the pool keeps workers + 1 chunks ahead while more are needed.
+        RecordingPool.chunks = []
+        data = build(DatasetConfig(samples=40, **SMALL), tmp_path / "b.parquet", client,
+                     True, True, 2)  # fmt: skip
+    assert len(data) == 40
+    assert RecordingPool.chunks[:3] == [0, 1, 2]  # the first ahead, before any was labeled
+    parts = sorted(p.name for p in (tmp_path / "b.parquet.parts").glob("part-*"))
+    # The chunks that were simulated and not needed: at most the workers' lookahead.
+    assert len(RecordingPool.chunks) - len(parts) <= 2
 
 
 def test_simulation_is_deterministic() -> None:

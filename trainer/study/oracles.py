@@ -123,6 +123,10 @@ def prepare_surrogate(
                     urls["labels"],
                     "--workers",
                     "1",
+                    # Chunks of 5 episodes (up to 200 observations): the labeling stops within
+                    # one small chunk of the labels asked for (the data is the same).
+                    "--chunk-episodes",
+                    "5",
                     "--quiet",
                 ],
                 folder / "dataset.log",
