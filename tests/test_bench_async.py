@@ -27,6 +27,24 @@ def test_recorded_steps_survive_a_resume_from_a_checkpoint(tmp_path):
     assert frame["step"].tolist() == list(range(16))
     assert frame["action"].iloc[-1] == -1 and frame["source"].iloc[-1] == "miss"
     assert frame["t"].is_monotonic_increasing  # the clock goes on across the resume
+    assert record.elapsed(tmp_path) == frame["t"].max() > 0  # what the run's wall time counts
+
+
+def test_the_training_time_counts_every_start_of_a_resumed_run(tmp_path, monkeypatch):
+    from benchmarks.async_teacher.__main__ import timed, training_time
+
+    clock = iter([0.0, 1800.0, 5000.0, 6800.0])
+    monkeypatch.setattr(record.time, "monotonic", lambda: next(clock))
+    first = record.StepLog(tmp_path / "steps", flush_every=1)  # started at 0
+    first.add(observations(1, seed=1)[0], None)  # step 0 at 1,800 s; then a stop
+    again = record.StepLog(tmp_path / "steps", first_step=1, flush_every=1)  # at 5,000 s
+    again.add(observations(1, seed=2)[0], None)  # step 1, 1,800 s after the resume
+    assert record.elapsed(tmp_path / "steps") == 3600.0
+    assert timed(tmp_path, "bootstrap_s", 10.0) == {"bootstrap_s": 10.0}
+    assert timed(tmp_path, "bootstrap_s", 5.0)["bootstrap_s"] == 15.0  # added across starts
+    # The last start took 1,850 s of wall time; the training as a whole, both starts: 3,600.
+    assert training_time(tmp_path, 1850.0) == {"bootstrap_s": 15.0, "training_s": 3600.0}
+    assert training_time(tmp_path, 4000.0)["training_s"] == 4000.0  # set, not added
 
 
 def test_the_pacer_spreads_the_calls_over_the_run():

@@ -58,13 +58,22 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     return args
 
 
-def timed(work: Path, name: str, seconds: float) -> dict[str, float]:
-    """Add ``seconds`` to phase ``name`` in ``timing.json`` (kept across resumes)."""
+def timed(work: Path, name: str, seconds: float, add: bool = True) -> dict[str, float]:
+    """Add ``seconds`` to phase ``name`` in ``timing.json`` (kept across resumes), or with
+    ``add=False`` set it."""
     path = work / "timing.json"
     timing = json.loads(path.read_text()) if path.exists() else {}
-    timing[name] = round(timing.get(name, 0.0) + seconds, 1)
+    timing[name] = round((timing.get(name, 0.0) if add else 0.0) + seconds, 1)
     path.write_text(json.dumps(timing, indent=2))
     return timing
+
+
+def training_time(work: Path, this_start_s: float) -> dict[str, float]:
+    """Set ``training_s``: the step log's clock (:func:`record.elapsed`), which runs on across
+    a stop and a resume that this start's time alone would not count; this start's where
+    longer (a start that recorded nothing)."""
+    spent = max(this_start_s, record.elapsed(work / "steps"))
+    return timed(work, "training_s", spent, add=False)
 
 
 def distiller_rounds(work: Path) -> dict[str, Any]:
@@ -105,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                 timed(work, "first_model_s", time.monotonic() - started)
             started = time.monotonic()
             progress = phases.train(work, url, cache_dir, args, bootstrap_calls)
-            timing = timed(work, "training_s", time.monotonic() - started)
+            timing = training_time(work, time.monotonic() - started)
             budget = phases.admin(url).budget()
         frame = record.read(work / "steps")
         print(f"scoring {len(frame):,} steps against the teacher ...", file=sys.stderr)

@@ -29,7 +29,7 @@ class StepLog:
         self.folder.mkdir(parents=True, exist_ok=True)
         self.step = first_step
         self.flush_every = flush_every
-        self.started = time.monotonic() - _elapsed_before(self.folder)
+        self.started = time.monotonic() - elapsed(self.folder)
         self._rows: list[tuple[Any, ...]] = []
         self._lock = threading.Lock()
 
@@ -65,8 +65,9 @@ class StepLog:
         self._rows = []
 
 
-def _elapsed_before(folder: Path) -> float:
-    """[s] of recorded time already on disk (a resumed run's clock continues from it)."""
+def elapsed(folder: Path) -> float:
+    """[s] of recorded time on disk: the training's clock at its last saved step, across every
+    resume (a resumed run's clock continues from it)."""
     frame = read(folder)
     return float(frame["t"].max()) if len(frame) else 0.0
 
