@@ -3,6 +3,7 @@ the agreement and its breakdown."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from benchmarks._util import observations
@@ -45,6 +46,21 @@ def test_the_training_time_counts_every_start_of_a_resumed_run(tmp_path, monkeyp
     # The last start took 1,850 s of wall time; the training as a whole, both starts: 3,600.
     assert training_time(tmp_path, 1850.0) == {"bootstrap_s": 15.0, "training_s": 3600.0}
     assert training_time(tmp_path, 4000.0)["training_s"] == 4000.0  # set, not added
+
+
+def test_the_replays_lateness_adds_up_across_a_resume(tmp_path):
+    from benchmarks.async_teacher.phases import Lateness
+
+    path = tmp_path / "lateness.json"
+    first = Lateness(path)
+    for late in (-0.5, 0.02, 0.3):  # early (it slept), on time, late
+        first.add(late)
+    assert first.save() == {"steps": 3, "over_100ms": 1, "max_s": 0.3}
+    first.add(0.05)
+    assert first.save()["steps"] == 4  # saved again: counted once
+    again = Lateness(path)  # a resume
+    again.add(np.float64(1.25))  # as the replay's recorded times give it
+    assert again.save() == {"steps": 5, "over_100ms": 2, "max_s": 1.25}
 
 
 def test_the_pacer_spreads_the_calls_over_the_run():

@@ -150,6 +150,9 @@ def main(argv: list[str] | None = None) -> int:
             served = replayed["action"].astype(int).tolist()[: len(truth)]
             result["baseline_no_distiller"] = score.breakdown(replayed.iloc[: len(truth)], truth)
             result["baseline_no_distiller"]["agreement"] = score.agreement(served, truth)
+            lateness = args.workdir / "replay" / "lateness.json"
+            if lateness.exists():  # how late its requests went against their recorded times
+                result["baseline_no_distiller"]["lateness"] = json.loads(lateness.read_text())
     report(result)
     save_result("async_teacher", result, args.json)
     return 0
@@ -167,6 +170,9 @@ def report(r: dict[str, Any]) -> None:
     if "baseline_no_distiller" in r:
         print(f"baseline, the chain without the distiller (replayed): "
               f"{r['baseline_no_distiller']['agreement']:.3f}")  # fmt: skip
+        if (late := r["baseline_no_distiller"].get("lateness")) is not None:
+            print(f"  replayed requests over 0.1 s late: {late['over_100ms']} of {late['steps']}"
+                  f" (the latest {late['max_s']:.2f} s)")  # fmt: skip
     print(f"distiller: {r['distiller']['rounds']} rounds, {r['distiller']['swaps']} swaps")
     print(f"wall time, bootstrap, first model and training: {r['total_wall_s']:,.0f} s "
           f"({r['timing_s']})")  # fmt: skip

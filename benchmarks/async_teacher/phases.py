@@ -256,11 +256,13 @@ def replay(
         times = frame["t"].to_numpy()
         offset = time.monotonic() - float(times[start])
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
+        late = Lateness(folder / "lateness.json")
         with pacer:
             for i in range(start, len(frame)):
                 wait = times[i] + offset - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
+                late.add(-wait)
                 body = json.loads(frame["observation"].iloc[i])
                 try:
                     log.add(body, asker.recommend(body))
@@ -268,5 +270,33 @@ def replay(
                     log.add(body, None)
                 if i % 10_000 == 0:
                     print(f"  replay: step {i:,}", file=sys.stderr)
+                    late.save()
         log.close()
+        late.save()
     return record.read(folder / "steps")
+
+
+class Lateness:
+    """How late the replay sent each request against its recorded time (the replay is a
+    controlled comparison only while this stays small beside the teacher's latency), kept in
+    ``path`` across resumes: steps, steps over 0.1 s late, the most."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.saved = json.loads(path.read_text()) if path.exists() else {}
+        self.steps, self.over_100ms, self.max_s = 0, 0, float(self.saved.get("max_s", 0.0))
+
+    def add(self, late_s: float) -> None:
+        late_s = float(late_s)  # a numpy float from the recorded times
+        self.steps += 1
+        self.over_100ms += int(late_s > 0.1)
+        self.max_s = max(self.max_s, late_s)
+
+    def save(self) -> dict[str, float]:
+        data = {
+            "steps": self.saved.get("steps", 0) + self.steps,
+            "over_100ms": self.saved.get("over_100ms", 0) + self.over_100ms,
+            "max_s": round(self.max_s, 3),
+        }
+        self.path.write_text(json.dumps(data))
+        return data
