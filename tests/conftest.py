@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 # The suite's longest tests (minutes each on two cores), started first: ``make test`` spreads
-# the suite over two pytest-xdist workers, and a long test collected last would run alone.
+# the suite over pytest-xdist workers, and a long test collected last would run alone.
 LONGEST_FIRST = (
     "tests/study/test_study.py::test_a_study_killed_mid_training_resumes_and_reports",
     "tests/trainer/test_demo.py",
