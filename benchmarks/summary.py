@@ -290,6 +290,7 @@ SINGLE: dict[str, Figures] = {
     "macbf_bench": _macbf,
     "replicas": summary_scale.replicas,
     "async_throughput": summary_scale.async_throughput,
+    "async_teacher": summary_scale.async_teacher,
 }
 ORDER = (
     "recommend_throughput",
@@ -298,6 +299,7 @@ ORDER = (
     "llm_calls",
     "llm_budget",
     "label_latency",
+    "async_teacher",
     "async_throughput",
     "replicas",
     "heuristic_driver",

@@ -1,6 +1,6 @@
-"""Summary rows of the second round's benchmarks: the replicas on one Redis (issue 16) and the
-asynchronous teacher's training rate (issue 15). Kept apart from :mod:`benchmarks.summary`,
-which lists them with the others."""
+"""Summary rows of the second round's benchmarks: the replicas on one Redis (issue 16), the
+asynchronous teacher's training rate and its agreement with a prompt-reading teacher (issue 15).
+Kept apart from :mod:`benchmarks.summary`, which lists them with the others."""
 
 from __future__ import annotations
 
@@ -58,4 +58,29 @@ def async_throughput(r: dict[str, Any]) -> Iterator[Row]:
         "≥ 0.90",
         ratio >= 0.90,
         "async_throughput",
+    )
+
+
+def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
+    main, steps = r["main"], r["main"]["steps"]
+    baselines = [f"free heuristic labels ({r['baseline_free_labels']['labels']:,}): "
+                 f"{r['baseline_free_labels']['agreement']:.3f}"]  # fmt: skip
+    if "baseline_no_distiller" in r:
+        baselines.append(f"no distiller (replayed): {r['baseline_no_distiller']['agreement']:.3f}")
+    yield Row(
+        f"agreement with the prompt-reading teacher on all {steps:,} training steps, async mode, "
+        f"{r['llm_calls']:,} LLM calls",
+        f"{main['agreement']:.3f}",
+        "; ".join(baselines),
+        "≥ 0.95",
+        main["agreement"] >= 0.95,
+        "async_teacher",
+    )
+    yield Row(
+        f"wall time of that {steps:,}-step run, bootstrap and refits included",
+        f"{r['total_wall_s']:,.0f} s ({r['total_wall_s'] / 3600:.1f} h)",
+        "",
+        "",
+        None,
+        "async_teacher",
     )

@@ -71,3 +71,28 @@ def test_an_old_result_file_is_named_in_the_error(tmp_path: Path, capsys) -> Non
     result(res, "llm_budget", requests=10)
     assert summary.main(["--results", str(res), "--out", str(tmp_path / "B.md")]) == 2
     assert "llm_budget.json lacks" in capsys.readouterr().err
+
+
+def test_the_async_teachers_agreement_is_judged_with_its_baselines(tmp_path: Path) -> None:
+    res = tmp_path / "results"
+    result(res, "async_teacher", main={"steps": 100_000, "agreement": 0.931}, llm_calls=1000,
+           baseline_free_labels={"labels": 3000, "agreement": 0.802},
+           baseline_no_distiller={"agreement": 0.874}, total_wall_s=5400.0)  # fmt: skip
+    found, _ = summary.rows(res)
+    agreement, wall = [r for r in found if r.source == "async_teacher"]
+    assert agreement.figure.startswith("agreement with the prompt-reading teacher on all 100,000")
+    assert (agreement.measured, agreement.met) == ("0.931", False)  # under 0.95
+    assert agreement.baseline == (
+        "free heuristic labels (3,000): 0.802; no distiller (replayed): 0.874"
+    )
+    assert wall.measured == "5,400 s (1.5 h)" and wall.met is None
+    result(
+        res,
+        "async_teacher",
+        main={"steps": 100_000, "agreement": 0.951},
+        llm_calls=1000,
+        baseline_free_labels={"labels": 3000, "agreement": 0.802},
+        total_wall_s=5400.0,
+    )
+    (met,) = [r for r in summary.rows(res)[0] if r.source == "async_teacher" and r.target]
+    assert met.met is True and "no distiller" not in met.baseline  # --no-replay: left out
