@@ -8,7 +8,8 @@
 #    prompt-reading fake Claude at 1.5 s, 1,000 calls), its JSON in benchmarks/results/;
 # 3. RESULTS.md, issue 15's rows: the async-teacher study (6 runs), its report into results/,
 #    started beside bench-calls's last phase (its replay, on little CPU).
-# No timing benchmark should be taken while this runs: it keeps both cores busy.
+# No timing benchmark should be taken while this runs: it keeps both cores busy (pause it with
+# sh scripts/pause_long_runs.sh STOP, continue with CONT).
 set -eu
 cd "$(dirname "$0")/.."
 py=.venv/bin/python
