@@ -268,9 +268,10 @@ def replay(
                     log.add(body, asker.recommend(body))
                 except Exception:
                     log.add(body, None)
+                if (i + 1) % args.checkpoint_every == 0:  # as the step log flushes its rows
+                    late.save()
                 if i % 10_000 == 0:
                     print(f"  replay: step {i:,}", file=sys.stderr)
-                    late.save()
         log.close()
         late.save()
     return record.read(folder / "steps")
