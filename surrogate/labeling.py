@@ -171,9 +171,9 @@ def build(
     used: list[int] = []
     seen: list[int] = []  # rows of the chunks done so far
 
-    def expected() -> float:  # the rows the pending chunks will probably give
+    def expected() -> float:  # the rows the pending chunks will give (saved ones: known)
         per_chunk = sum(seen) / len(seen) if seen else config.chunk_episodes * config.duration
-        return len(pending) * per_chunk
+        return sum(per_chunk if future is not None else parts.rows(k) for k, future in pending)
 
     with ProcessPoolExecutor(max_workers=max(workers, 1)) as pool:
 
