@@ -86,6 +86,9 @@ class _Endpoint:
         self.skip_until = 0.0  # time.monotonic() before which other URLs go first
 
 
+MODEL_LOAD_TIMEOUT = 120.0  # [s] a PUT /backend that loads a model file, per attempt
+
+
 class OracleClient:
     def __init__(
         self,
@@ -251,9 +254,15 @@ class OracleClient:
             body["mode"] = mode
         if surrogate_min_confidence is not None:
             body["surrogate_min_confidence"] = surrogate_min_confidence
+        extra: dict[str, Any] = {}
         if surrogate_path is not None:
             body["surrogate_path"] = surrogate_path
-        return self._request("PUT", "/backend", json=body, headers=self._admin_headers()).json()
+            # The oracle loads and checks the file before it answers: seconds for a forest on
+            # a busy machine, past the per-attempt timeout meant for recommendations.
+            extra["timeout"] = httpx.Timeout(MODEL_LOAD_TIMEOUT, connect=5.0)
+        return self._request(
+            "PUT", "/backend", json=body, headers=self._admin_headers(), **extra
+        ).json()
 
     def budget(self) -> dict[str, Any]:
         """``GET /budget``: the shared LLM budget's limits, spend and calls."""

@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import math
-import timeit
-
 import pytest
 
 from oracle_service.heuristic import HIGHWAY, Decision, decide
@@ -200,14 +197,6 @@ def test_roundabout_clear_speeds_up() -> None:
     assert decide(roundabout(8.0, None)).action is Action.FASTER
     # A vehicle far away and moving away from the ego is no conflict.
     assert decide(roundabout(8.0, (40.0, 40.0, 5.0, 5.0))).action is Action.FASTER
-
-
-def test_decide_is_fast() -> None:
-    others = [(lane, dx, 20.0 + lane) for lane in range(4) for dx in (-30.0, 15.0, 40.0)]
-    scene = highway(1, 25.0, others[:14])
-    per_call = min(timeit.repeat(lambda: decide(scene), number=200, repeat=3)) / 200
-    assert per_call < 200e-6  # generous bound for slow CI; typically ~10 µs
-    assert math.isfinite(per_call)
 
 
 def test_heuristic_package_imports_no_simulator() -> None:

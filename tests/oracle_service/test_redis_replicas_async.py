@@ -52,7 +52,9 @@ def wait_until(predicate, timeout: float = 60.0) -> None:
 def test_three_replicas_ask_once_per_prompt_and_no_faster_than_one(
     oracle_server, redis_server, tmp_path
 ):
-    with FakeAnthropic(answer=DECIDE, latency=0.2) as fake:
+    # The first ask is held 5 s: all nine copies below are in before its answer (on a slow
+    # machine a 0.2 s answer could reach the cache first and serve a late copy from it).
+    with FakeAnthropic(answer=DECIDE, latency=5.0) as fake:
         env = env_for(
             fake,
             redis_server.url,
@@ -69,16 +71,20 @@ def test_three_replicas_ask_once_per_prompt_and_no_faster_than_one(
         # One observation sent to every replica, three times each, at once: asked once.
         same = highway_obs(others=[[1.0, 12.0, 0.0, -6.0, 0.0]], last_action="FASTER")
 
+        answers: list[dict] = []
+
         def send(url: str) -> None:
             for _ in range(3):
-                answer = httpx.post(f"{url}/recommend", json=same, timeout=30).json()
-                assert answer["deferred"] and answer["source"] == "heuristic"
+                answers.append(httpx.post(f"{url}/recommend", json=same, timeout=30).json())
 
         threads = [threading.Thread(target=send, args=(url,)) for url in urls]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
+        assert len(answers) == 9
+        assert all(a["deferred"] and a["source"] == "heuristic" for a in answers), answers
+        fake.latency = 0.2
         wait_until(lambda: queue_of(urls[0])["answered"] == 1)
         view = queue_of(urls[1])
         assert fake.calls == 1

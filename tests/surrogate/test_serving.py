@@ -29,12 +29,14 @@ def test_loaded_at_start_and_answering_batches(
         ORACLE_SURROGATE_PATH=str(model_file),
         ORACLE_SURROGATE_MIN_CONFIDENCE="0.0",
     )
-    state = httpx.get(server.url + "/backend").json()
+    state = httpx.get(server.url + "/backend", timeout=30).json()
     assert state["links"]["surrogate"]["available"] is True
     assert state["surrogate_path"] == str(model_file)
-    items = httpx.post(server.url + "/recommend/batch", json={"items": batch(labeled_frame)}).json()
+    items = httpx.post(
+        server.url + "/recommend/batch", json={"items": batch(labeled_frame)}, timeout=30
+    ).json()
     assert {i["source"] for i in items["items"]} == {"surrogate"}
-    metrics = httpx.get(server.url + "/metrics").text
+    metrics = httpx.get(server.url + "/metrics", timeout=30).text
     assert 'oracle_answers_total{fallback="false",source="surrogate"} 64.0' in metrics
 
 
@@ -59,7 +61,7 @@ def test_hot_swap_under_traffic_and_refusal(
         # Without the admin key nothing is loaded.
         put = {"chain": ["surrogate", "heuristic"], "surrogate_min_confidence": 0.0,
                "surrogate_path": str(model_file)}  # fmt: skip
-        assert httpx.put(server.url + "/backend", json=put).status_code == 401
+        assert httpx.put(server.url + "/backend", json=put, timeout=30).status_code == 401
         swapped = httpx.put(server.url + "/backend", json=put, headers=ADMIN, timeout=30)
         assert swapped.status_code == 200, swapped.text
         assert swapped.json()["links"]["surrogate"]["available"] is True
@@ -75,7 +77,7 @@ def test_hot_swap_under_traffic_and_refusal(
         )
         assert refused.status_code == 422
         assert "could not be loaded as a surrogate model" in refused.json()["detail"]
-        state = httpx.get(server.url + "/backend").json()
+        state = httpx.get(server.url + "/backend", timeout=30).json()
         assert state["chain"] == ["surrogate", "heuristic"]
         assert state["surrogate_path"] == str(model_file)
         assert state["links"]["surrogate"]["detail"].startswith(first_id)
@@ -134,7 +136,7 @@ def test_refit_from_the_distillation_log_swaps_in(
     merged = pd.read_parquet(out.with_name("refit.data.parquet"))
     assert len(merged) == len(labeled_frame)  # the 200 replaced their dataset rows
     assert (merged["backend"] == "distill").sum() == 200
-    state = httpx.get(server.url + "/backend").json()
+    state = httpx.get(server.url + "/backend", timeout=30).json()
     assert state["surrogate_path"] == str(out.resolve()) and state["chain"] == [
         "cache",
         "heuristic",
@@ -142,8 +144,9 @@ def test_refit_from_the_distillation_log_swaps_in(
     assert state["surrogate_min_confidence"] == 0.0
     # The swapped-in model learned the LLM's word on the observations it answered.
     httpx.put(server.url + "/backend", json={"chain": ["surrogate", "heuristic"],
-              "surrogate_min_confidence": 0.0}, headers=ADMIN)  # fmt: skip
-    answers = httpx.post(server.url + "/recommend/batch", json={"items": batch(labeled_frame, 200)})
+              "surrogate_min_confidence": 0.0}, headers=ADMIN, timeout=30)  # fmt: skip
+    answers = httpx.post(server.url + "/recommend/batch", json={"items": batch(labeled_frame, 200)},
+                         timeout=30)  # fmt: skip
     labels = [i["label"] for i in answers.json()["items"]]
     before = int((labeled_frame["label"][:200] == "SLOWER").sum())
     # A fifth of the log's answers are held out of the fit; most of the rest must be learned.

@@ -102,3 +102,23 @@ def test_budget_read_and_set_with_the_admin_key():
     assert [(r.method, r.url.path) for r in seen] == [("GET", "/budget"), ("PUT", "/budget")]
     assert "X-Admin-Key" not in seen[0].headers and seen[1].headers["X-Admin-Key"] == "adm"
     assert __import__("json").loads(seen[1].content) == {"limit_calls": 7}
+
+
+def test_a_put_backend_that_loads_a_model_waits_longer_than_a_recommendation():
+    """Loading a forest takes the oracle seconds on a busy machine: the PUT that names a model
+    file gets MODEL_LOAD_TIMEOUT per attempt, a plain chain change the client's own timeout."""
+    from trainer.client import MODEL_LOAD_TIMEOUT
+
+    seen = []
+
+    def handler(request):
+        seen.append(request.extensions["timeout"]["read"])
+        return httpx.Response(200, json={"chain": ["heuristic"]})
+
+    http = httpx.Client(
+        base_url="http://oracle", transport=httpx.MockTransport(handler), timeout=5.0
+    )
+    with OracleClient(client=http, admin_key="a") as oracle:
+        oracle.set_backend(["surrogate", "heuristic"], surrogate_path="/m.skops")
+        oracle.set_backend(["heuristic"])
+    assert seen == [MODEL_LOAD_TIMEOUT, 5.0]
