@@ -11,16 +11,29 @@ action.
 It reads text only: nothing here knows the observation the prompt was written from. Text it
 cannot read raises ``ValueError`` naming the line or the part that is missing or malformed.
 
-The types and their units are in :mod:`fakes.teacher.scene`.
+The types and their units are in :mod:`fakes.teacher.scene`; the roundabout's reader is
+:mod:`fakes.teacher.parse_roundabout`, the pieces both use :mod:`fakes.teacher._text`.
 """
 
 from __future__ import annotations
 
 import re
-from typing import TypeVar
 
+from fakes.teacher._text import (
+    _FLAGS,
+    _NUM,
+    _SIGNED,
+    _collect,
+    _find,
+    _lane_count,
+    _last_action,
+    _lines,
+    _quote,
+    _time,
+    _variant,
+)
+from fakes.teacher.parse_roundabout import read_roundabout
 from fakes.teacher.scene import (
-    ACTION_NAMES,
     INF,
     TTC_OVER,
     HighwayLane,
@@ -46,14 +59,7 @@ __all__ = [  # the scene types too, for callers that took them from here
     "read_scene",
 ]
 
-_T = TypeVar("_T")
-
-# ------------------------------------------------------------------------------ the pieces
-
-_NUM = r"\d+(?:\.\d+)?"
-_SIGNED = r"[+-]?\d+(?:\.\d+)?"
-_ACTIONS = "|".join(ACTION_NAMES)
-_FLAGS = re.IGNORECASE
+# ------------------------------------------------------------------- the highway patterns
 
 _HW_ROAD = re.compile(r"^The road has (\d+) lanes?: (.*)\.$", _FLAGS)
 _HW_EGO = re.compile(rf"^Ego vehicle: you are in Lane-(\d+), driving at ({_NUM}) m/s\.$", _FLAGS)
@@ -91,80 +97,6 @@ _HW_SIDE_MIN = re.compile(
     rf"(n/a \(standing still\)|{_NUM} s), (not closing|TTC over {_NUM} s|TTC ({_NUM}) s))$",
     _FLAGS,
 )
-
-_RB_ROAD = re.compile(r"^There (?:are|is) (\d+) lanes? on the roundabout: .*\.$", _FLAGS)
-_RB_LANE = re.compile(r"^Current lane: Lane-(\d+)(?: \((?:inner|outer)\))?$", _FLAGS)
-_RB_SPEED = re.compile(rf"^Current speed: ({_NUM}) m/s$", _FLAGS)
-_RB_EGO_MIN = re.compile(
-    rf"^Ego: Lane-(\d+), ({_NUM}) m/s; lanes Lane-0 \(inner\) to Lane-(\d+)\.$", _FLAGS
-)
-_RB_INFO = re.compile(r"^Lane-(\d+): (.*)$", _FLAGS)
-_RB_SIDE = re.compile(
-    rf"(?:No vehicles (ahead|behind)\.|(\d+) vehicle\(s\) (ahead|behind), closest ({_NUM}) m "
-    rf"away(?:, closing in at ({_NUM}) m/s)?\.)",
-    _FLAGS,
-)
-_RB_SIDE_MIN = re.compile(rf"^(ahead|behind) (?:none|(\d+), closest ({_NUM}) m)$", _FLAGS)
-
-_LAST_FULL = re.compile(
-    rf"Your last action was (?:none \(this is the first decision\)|'({_ACTIONS})')", _FLAGS
-)
-_LAST_MIN = re.compile(rf"^Last action: (?:none \(first decision\)|({_ACTIONS}))\.", _FLAGS)
-
-
-def _lines(text: str) -> list[str]:
-    return [line.strip() for line in text.splitlines() if line.strip()]
-
-
-def _quote(line: str, limit: int = 100) -> str:
-    return repr(line if len(line) <= limit else line[:limit] + "...")
-
-
-def _find(lines: list[str], pattern: re.Pattern[str], what: str) -> re.Match[str]:
-    for line in lines:
-        match = pattern.match(line)
-        if match:
-            return match
-    raise ValueError(f"prompt has no {what} line")
-
-
-def _last_action(text: str, minimal: bool) -> str | None:
-    if minimal:
-        match = next((m for line in _lines(text) if (m := _LAST_MIN.match(line))), None)
-    else:
-        match = _LAST_FULL.search(text)
-    if match is None:
-        raise ValueError("prompt does not say the last action ('Your last action was ...')")
-    return match.group(1).upper() if match.group(1) else None
-
-
-def _variant(text: str, minimal: bool) -> Variant:
-    if minimal:
-        return "minimal"
-    return "full" if "Attention points:" in text else "no_verification"
-
-
-def _time(text: str) -> float:
-    """``"1.2 s"`` → 1.2; ``"n/a (standing still)"`` → inf."""
-    return INF if text.lower().startswith("n/a") else float(text.split()[0])
-
-
-def _lane_count(n: int, ego: int) -> None:
-    if n < 1:
-        raise ValueError(f"prompt says the road has {n} lanes")
-    if not 0 <= ego < n:
-        raise ValueError(f"prompt puts the ego in Lane-{ego} of a {n}-lane road")
-
-
-def _collect(found: dict[int, _T], n: int, where: str) -> list[_T]:
-    """The per-lane parts in lane order; ``ValueError`` for a lane missing or beyond the road."""
-    missing = [i for i in range(n) if i not in found]
-    if missing:
-        raise ValueError(f"prompt has no lane info for {where} Lane-{missing[0]}")
-    extra = sorted(set(found) - set(range(n)))
-    if extra:
-        raise ValueError(f"prompt has lane info for Lane-{extra[0]} beyond its {n} lanes")
-    return [found[i] for i in range(n)]
 
 
 # ----------------------------------------------------------------------------- the highway
@@ -320,66 +252,6 @@ def _read_highway(text: str) -> HighwayScene:
     )  # fmt: skip
 
 
-# -------------------------------------------------------------------------- the roundabout
-
-
-def _ring_sides(
-    text: str, lane: int, minimal: bool
-) -> tuple[RingNeighbour | None, RingNeighbour | None]:
-    sides: dict[str, RingNeighbour | None] = {}
-    if minimal:
-        for part in (p.strip() for p in text.split(";")):
-            match = _RB_SIDE_MIN.match(part)
-            if match is None:
-                raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(part)}")
-            where, count, distance = match.groups()
-            sides[where.lower()] = (
-                None if count is None else RingNeighbour(int(count), float(distance), None)
-            )
-    else:
-        rest = text.strip()
-        while rest:
-            match = _RB_SIDE.match(rest)
-            if match is None:
-                raise ValueError(f"cannot read the lane info of Lane-{lane}: {_quote(rest)}")
-            empty, count, where, distance, closing = match.groups()
-            if empty is not None:
-                sides[empty.lower()] = None
-            else:
-                speed = float(closing) if closing is not None else 0.0
-                sides[where.lower()] = RingNeighbour(int(count), float(distance), speed)
-            rest = rest[match.end() :].strip()
-    for where in ("ahead", "behind"):
-        if where not in sides:
-            raise ValueError(f"lane info of Lane-{lane} does not say what is {where}")
-    return sides["ahead"], sides["behind"]
-
-
-def _read_roundabout(text: str) -> RoundaboutScene:
-    lines = _lines(text)
-    minimal = lines[0].lower().startswith("ego:")
-    if minimal:
-        ego_match = _find(lines, _RB_EGO_MIN, "ego ('Ego: Lane-N, S m/s; lanes ...')")
-        ego, speed = int(ego_match.group(1)), float(ego_match.group(2))
-        lanes_count = int(ego_match.group(3)) + 1
-    else:
-        lanes_count = int(_find(lines, _RB_ROAD, "roundabout lanes").group(1))
-        ego = int(_find(lines, _RB_LANE, "current lane ('Current lane: Lane-N')").group(1))
-        speed = float(_find(lines, _RB_SPEED, "current speed ('Current speed: S m/s')").group(1))
-    _lane_count(lanes_count, ego)
-    found: dict[int, tuple[RingNeighbour | None, RingNeighbour | None]] = {}
-    for line in lines:
-        match = _RB_INFO.match(line)
-        if match:
-            index = int(match.group(1))
-            found[index] = _ring_sides(match.group(2), index, minimal)
-    sides_by_lane = _collect(found, lanes_count, "roundabout")
-    lanes = tuple(RingLane(i, ahead, behind) for i, (ahead, behind) in enumerate(sides_by_lane))
-    return RoundaboutScene(
-        _variant(text, minimal), lanes_count, ego, speed, lanes, _last_action(text, minimal)
-    )
-
-
 def read_scene(user_text: str) -> Scene:
     """The scene a prompt's user part describes; ``ValueError`` says what could not be read.
 
@@ -395,7 +267,7 @@ def read_scene(user_text: str) -> Scene:
     if "the road has" in head or "; road lane-0 (leftmost)" in head:
         return _read_highway(user_text)
     if "on the roundabout" in head or "; lanes lane-0 (inner)" in head:
-        return _read_roundabout(user_text)
+        return read_roundabout(user_text)
     raise ValueError(
         f"prompt describes neither a highway nor a roundabout scene: it begins {_quote(lines[0])}"
     )
