@@ -29,7 +29,7 @@ from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.llm import LLMOptions
 from oracle_service.backends.openai_compat import OpenAICompatLink
-from oracle_service.backends.surrogate import SurrogateLink
+from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
@@ -110,6 +110,8 @@ def _surrogate(settings: Settings) -> SurrogateLink:
     """The surrogate link, with ``ORACLE_SURROGATE_PATH`` loaded when set. A file it refuses
     is logged and leaves the link unavailable (the rest of the chain still answers)."""
     link = SurrogateLink()
+    if "surrogate" in settings.initial_chain or settings.surrogate_path is not None:
+        import_libraries()  # at start, before any request: not later beside a busy loop
     if settings.surrogate_path is not None:
         try:
             link.load(settings.surrogate_path)

@@ -23,7 +23,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from oracle_service.backends.surrogate import SurrogateLink
+from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ConfigError, ModelRefused, StoreUnavailable
 from oracle_service.redis_store import RedisStore, key
@@ -133,6 +133,7 @@ class SharedChain:
             path = record.get("surrogate_path")
             link = self.chain.links.get("surrogate")
             if path and isinstance(link, SurrogateLink) and path != self._surrogate_path():
+                import_libraries()  # on the loop, once (see oracle_service.backends.surrogate)
                 try:
                     await asyncio.to_thread(link.load, Path(path))
                 except ModelRefused as exc:  # logged by the link; the chain still changes

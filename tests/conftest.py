@@ -63,7 +63,7 @@ class OracleProcess:
         self.log_path = log_path
         self.proc: subprocess.Popen[bytes] | None = None
 
-    def start(self, timeout: float = 30.0) -> OracleProcess:
+    def start(self, timeout: float = 120.0) -> OracleProcess:
         full_env = {**os.environ, **self.env}
         for name in ("ORACLE_API_KEY", "ORACLE_ADMIN_KEY", "ANTHROPIC_API_KEY", "ORACLE_CHAIN"):
             if name not in self.env:

@@ -22,7 +22,7 @@ ALLOWED = {
     "fakes": {"oracle_service"},
     "benchmarks": {"oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks"},
 }
-MAX_LINES = 420  # "no module over about 400 lines"
+MAX_LINES = 400  # "no module over about 400 lines"
 
 
 def _modules() -> Iterator[tuple[str, Path]]:

@@ -12,14 +12,22 @@ The model comes from ``ORACLE_SURROGATE_PATH`` at start or from ``PUT /backend``
 flight finish on the model they started with). A file the oracle refuses (see
 :mod:`oracle_service.surrogate_model`) leaves the link as it was and says why.
 
-numpy, scikit-learn and skops are imported on the first load, not before, so an oracle without
-a surrogate starts without them. Loading a file never runs code from it (skops with a list of
-trusted types; see :mod:`oracle_service.surrogate_model`), and a refusal never quotes it.
+numpy, scikit-learn and skops (and XGBoost and imbalanced-learn where installed) are imported
+by :func:`import_libraries`: at start when the chain names the surrogate, else on the first load,
+so an oracle without a surrogate starts without them. They are never imported on a thread beside
+a busy event loop: an import makes thousands of small file-system calls, each of which gives up
+the GIL and waits for it again behind the loop (measured: 7 s alone, 4 minutes beside a spinning
+thread), so ``PUT /backend`` runs the first import on the event loop itself, once (seconds during
+which requests wait), and only the file's load on a thread. Loading a file never runs code from
+it (skops with a list of trusted types; see :mod:`oracle_service.surrogate_model`), and a
+refusal never quotes it.
 """
 
 from __future__ import annotations
 
 import logging
+import sys
+import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -36,6 +44,30 @@ NO_MODEL = (
     "no surrogate model loaded (set ORACLE_SURROGATE_PATH, or PUT /backend with surrogate_path; "
     "make one with `python -m surrogate.fit`)"
 )
+
+
+def libraries_imported() -> bool:
+    """Whether :func:`import_libraries` has run in this process."""
+    return "oracle_service.surrogate_model" in sys.modules and "skops.io" in sys.modules
+
+
+def import_libraries() -> float:
+    """Import what loading a model needs, in the calling thread: the seconds it took (0.0 when
+    done before). Without the ``serve`` extra it imports nothing; the load says why."""
+    if libraries_imported():
+        return 0.0
+    started = time.perf_counter()
+    try:
+        import skops.io  # noqa: F401
+
+        from oracle_service.surrogate_model import trusted_types
+
+        trusted_types()  # imports XGBoost and imbalanced-learn where installed
+    except ImportError:
+        return 0.0
+    seconds = time.perf_counter() - started
+    log.info("imported the surrogate's libraries in %.2f s", seconds)
+    return seconds
 
 
 class SurrogateLink(Link):

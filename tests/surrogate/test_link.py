@@ -136,3 +136,61 @@ def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:
         [sys.executable, "-c", "import json; " + code], capture_output=True, text=True, check=True
     )
     assert json.loads(out.stdout) == []
+
+
+def test_a_chain_naming_the_surrogate_imports_its_libraries_at_start(tmp_path: Path) -> None:
+    """Before any request: later, on a thread beside a busy event loop, the import would wait
+    for the GIL at each of its file-system calls (minutes)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import json, sys; from fastapi.testclient import TestClient\n"
+        "from oracle_service.app import create_app\n"
+        "from oracle_service.settings import Settings\n"
+        f"s = Settings(chain='cache,surrogate,heuristic', cache_dir={str(tmp_path / 'c')!r})\n"
+        "with TestClient(create_app(s)) as c:\n"
+        "    before = 'skops.io' in sys.modules and 'sklearn' in sys.modules\n"
+        "print(json.dumps(before))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout.splitlines()[-1]) is True
+
+
+def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thread(
+    tmp_path: Path, model_file: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import asyncio
+    import threading
+
+    from fastapi.testclient import TestClient
+
+    from oracle_service.app import create_app
+    from oracle_service.backends import surrogate
+    from oracle_service.routers import backend
+
+    seen: dict[str, object] = {}
+    real_import, real_load = surrogate.import_libraries, surrogate.SurrogateLink.load
+
+    def recording_import() -> float:
+        try:
+            asyncio.get_running_loop()
+            seen["import"] = "loop"
+        except RuntimeError:
+            seen["import"] = "no loop"
+        seen["import_thread"] = threading.get_ident()
+        return real_import()
+
+    def recording_load(self, path):  # type: ignore[no-untyped-def]
+        seen["load_thread"] = threading.get_ident()
+        return real_load(self, path)
+
+    monkeypatch.setattr(backend, "import_libraries", recording_import)
+    monkeypatch.setattr(surrogate.SurrogateLink, "load", recording_load)
+    settings = Settings(chain="cache,heuristic", cache_dir=tmp_path / "c", admin_key="k")
+    with TestClient(create_app(settings)) as client:
+        put = {"chain": ["surrogate", "heuristic"], "surrogate_path": str(model_file)}
+        r = client.put("/backend", json=put, headers={"X-Admin-Key": "k"})
+    assert r.status_code == 200, r.text
+    assert r.json()["links"]["surrogate"]["available"] is True
+    assert seen["import"] == "loop" and seen["import_thread"] != seen["load_thread"]

@@ -1,0 +1,109 @@
+"""The episode ``make demo`` drives (:mod:`trainer.demo`, steps 2 and 3): one seeded
+``highway-v0`` episode in which every decision is the oracle's ``POST /recommend`` answer,
+printed as a step table, and the picture strip of its frames."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import highway_env  # noqa: F401  (registers the envs)
+import numpy as np
+
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
+from trainer.client import OracleClient
+from trainer.observation import OracleObserver
+
+# The heuristic benchmark's setting (see BENCHMARKS.md): dense 4-lane traffic, target speeds
+# widened to 5…32 m/s so a careful driver can slow down behind slower traffic.
+DEMO_CONFIG: dict[str, Any] = {
+    "lanes_count": 4,
+    "vehicles_density": 1.5,
+    "duration": 30,  # [s] = decisions at policy_frequency 1
+    "ego_spacing": 2,
+    "action": {"type": "DiscreteMetaAction", "target_speeds": np.linspace(5, 32, 9).tolist()},
+}
+
+
+FRAME_EVERY = 5  # [decisions] between the frames of the picture strip
+
+
+def drive(
+    client: OracleClient, seed: int, show: bool, steps: int, frames: list[Any] | None = None
+) -> list[dict[str, Any]]:
+    """One episode driven by the oracle; appends (frame, caption) pairs to ``frames``."""
+    config = {**DEMO_CONFIG, "offscreen_rendering": True}
+    env = gym.make(
+        "highway-v0", config=config, render_mode="rgb_array" if frames is not None else None
+    )
+    env.reset(seed=seed)
+    observer = OracleObserver(env)
+    rows: list[dict[str, Any]] = []
+    last: str | None = None
+    if show:
+        print(
+            f"{'t[s]':>4} {'lane':>4} {'speed':>6} {'gap ahead':>9} {'TTC':>6}  "
+            f"{'action':<10} {'source':<9} {'ms':>6}  why"
+        )
+    for t in range(steps):
+        body = observer.observe(last)
+        scene = analyse(Observation(**body))
+        rec = client.recommend(body)
+        leader = scene.current.leader
+        row = {
+            "t": t,
+            "lane": scene.ego_lane,
+            "speed": round(scene.ego_speed, 2),
+            "gap_ahead": None if leader is None else round(leader.gap, 1),
+            "ttc": None if leader is None or leader.ttc == float("inf") else round(leader.ttc, 1),
+            "action": rec["label"],
+            "source": rec["source"],
+            "latency_ms": round(rec["latency_ms"], 3),
+            "rationale": rec.get("rationale") or "",
+        }
+        if frames is not None and t % FRAME_EVERY == 0:
+            caption = (
+                f"t = {t} s   lane {scene.ego_lane}   {scene.ego_speed:.1f} m/s   -> {rec['label']}"
+            )
+            frames.append((env.render(), caption))
+        _, _, terminated, truncated, info = env.step(rec["action"])
+        row["crashed"] = bool(info.get("crashed", False))
+        rows.append(row)
+        last = rec["label"]
+        if show:
+            gap = "-" if row["gap_ahead"] is None else f"{row['gap_ahead']:.0f} m"
+            ttc = "-" if row["ttc"] is None else f"{row['ttc']:.1f}s"
+            why = row["rationale"][:60]
+            print(
+                f"{t:>4} {row['lane']:>4} {row['speed']:>6.1f} {gap:>9} {ttc:>6}  "
+                f"{row['action']:<10} {row['source']:<9} {row['latency_ms']:>6.2f}  {why}"
+            )
+        if terminated or truncated:
+            break
+    env.close()
+    return rows
+
+
+def save_strip(frames: list[Any], path: Path) -> bool:
+    """Stack the frames with their captions into one PNG; False when pygame cannot."""
+    try:
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+        import pygame
+
+        pygame.font.init()
+        font = pygame.font.Font(None, 22)
+        height, width = frames[0][0].shape[:2]
+        strip = pygame.Surface((width, (height + 4) * len(frames)))
+        strip.fill((255, 255, 255))
+        for i, (frame, caption) in enumerate(frames):
+            surface = pygame.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2)))
+            surface.blit(font.render(caption, True, (0, 0, 0), (255, 255, 255)), (6, 6))
+            strip.blit(surface, (0, i * (height + 4)))
+        pygame.image.save(strip, str(path))
+        return True
+    except Exception as exc:  # a picture is a bonus; never fail the demo for it
+        print(f"  (no picture: {type(exc).__name__}: {exc})")
+        return False
