@@ -86,3 +86,14 @@ def test_agreement_counts_every_step_and_a_miss_disagrees():
     assert out["by_source"]["miss"]["agreement"] == 0.0
     with pytest.raises(ValueError, match="3 served answers for 2"):
         score.agreement([1, 2, 3], [1, 2])
+
+
+def test_a_pause_of_the_recorded_run_is_cut_from_the_replays_clock_and_counted_apart():
+    """A run stopped for 91 minutes (SIGSTOP of all its processes) asked nothing meanwhile: the
+    replay does not wait those minutes, and the wall time says them apart."""
+    times = [0.0, 0.05, 0.1, 5481.1, 5481.15, 5481.2]
+    assert record.paused(times) == pytest.approx(5481.0)
+    assert record.without_pauses(times).tolist() == pytest.approx([0.0, 0.05, 0.1, 0.1, 0.15, 0.2])
+    assert record.paused([0.0, 1.0, 30.0]) == 0.0  # a long step (a checkpoint) is work
+    assert record.without_pauses([0.0, 1.0, 30.0]).tolist() == [0.0, 1.0, 30.0]
+    assert len(record.without_pauses([])) == 0

@@ -132,6 +132,11 @@ def main(argv: list[str] | None = None) -> int:
             "timing_s": timing,
         }
         result["total_wall_s"] = round(sum(timing.values()), 1)
+        # A pause of the run (SIGSTOP, for a quiet box) is on the step log's clock: said apart.
+        result["paused_s"] = round(record.paused(frame["t"]), 1)
+        result["total_wall_s_without_pauses"] = round(
+            result["total_wall_s"] - result["paused_s"], 1
+        )
         # Baseline 1: a surrogate on free heuristic labels, no LLM call (seed + 1: other states).
         free = phases.heuristic_model(
             work / "free-labels.skops", args.free_labels, args.seed + 1, args.model
@@ -176,6 +181,9 @@ def report(r: dict[str, Any]) -> None:
     print(f"distiller: {r['distiller']['rounds']} rounds, {r['distiller']['swaps']} swaps")
     print(f"wall time, bootstrap, first model and training: {r['total_wall_s']:,.0f} s "
           f"({r['timing_s']})")  # fmt: skip
+    if r.get("paused_s"):
+        print(f"  of which paused: {r['paused_s']:,.0f} s; without the pauses "
+              f"{r['total_wall_s_without_pauses']:,.0f} s")  # fmt: skip
 
 
 if __name__ == "__main__":

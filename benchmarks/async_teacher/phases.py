@@ -229,8 +229,9 @@ def replay(
 ) -> Any:  # fmt: skip
     """The chain without the distiller on the same steps: a fresh oracle (its own cache, the
     bootstrap labels in it, the first model kept all run), asked for the recorded requests at
-    their recorded times, with the same budget pace. Returns the served actions, one per step;
-    resumable by chunks of ``--checkpoint-every`` steps."""
+    their recorded times (pauses of the recorded run cut out), with the same budget pace.
+    Returns the served actions, one per step; resumable by chunks of ``--checkpoint-every``
+    steps."""
     import pandas as pd
 
     folder = work / "replay"
@@ -253,7 +254,7 @@ def replay(
         log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
         asker = OracleClient(url, timeout=30.0)
         pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
-        times = frame["t"].to_numpy()
+        times = record.without_pauses(frame["t"].to_numpy())
         offset = time.monotonic() - float(times[start])
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")

@@ -65,6 +65,33 @@ class StepLog:
         self._rows = []
 
 
+#: [s] a gap this long between two recorded steps is a pause of the whole run (its processes
+#: stopped with SIGSTOP, ``scripts/pause_long_runs.sh``), not work: no DQN step, checkpoint or
+#: model swap of this benchmark takes a minute.
+PAUSE_S = 60.0
+
+
+def paused(times: Any) -> float:
+    """[s] spent in pauses (gaps over :data:`PAUSE_S`) between the recorded steps' ``times``."""
+    import numpy as np
+
+    gaps = np.diff(np.asarray(times, dtype=float))
+    return float(gaps[gaps > PAUSE_S].sum())
+
+
+def without_pauses(times: Any) -> Any:
+    """``times`` with every pause (a gap over :data:`PAUSE_S`) cut out: the clock of the run as
+    if it had never been stopped, which the replay follows (a stopped run asked nothing)."""
+    import numpy as np
+
+    t = np.asarray(times, dtype=float)
+    if len(t) == 0:
+        return t
+    gaps = np.diff(t, prepend=t[0])
+    gaps[gaps > PAUSE_S] = 0.0
+    return t[0] + np.cumsum(gaps)
+
+
 def elapsed(folder: Path) -> float:
     """[s] of recorded time on disk: the training's clock at its last saved step, across every
     resume (a resumed run's clock continues from it)."""
