@@ -3,8 +3,9 @@
 # process they started: trainers, oracles, fake teachers, the distiller), for a quiet box while a
 # timing measurement or a fresh-clone `make test` runs:
 #   sh scripts/pause_long_runs.sh STOP     ...     sh scripts/pause_long_runs.sh CONT
-# A paused run loses nothing; the clocks of the measurements it makes run on while it is paused
-# (bench-calls's wall time, the replay's lateness), so say so beside any figure taken across one.
+# A paused run loses nothing; the clocks of the measurements it makes run on while it is paused:
+# bench-calls reports a pause apart from its wall time (paused_s) and its replay cuts it out;
+# say so beside any other figure taken across one.
 set -u
 case "${1:-}" in STOP|CONT) ;; *) echo "usage: $0 STOP|CONT" >&2; exit 2 ;; esac
 roots=$(pgrep -f "scripts/long_runs.sh|trainer.study studies/|benchmarks.async_teacher" | grep -vx "$$")
