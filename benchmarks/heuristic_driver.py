@@ -218,14 +218,15 @@ def format_table(summaries: list[Summary]) -> str:
 
 
 def decide_time_us() -> float:
-    """The heuristic's own cost: one decision on a busy highway scene (14 vehicles on 4 lanes),
-    the best of three repeats of 200 calls, in microseconds (a benchmark, not a test bound)."""
+    """The heuristic's own cost: one decision on a busy highway scene (the ego and 12 others on
+    4 lanes), the best of three repeats of 200 calls, in microseconds (a benchmark, not a test
+    bound)."""
     lane_width, ego_lane, speed = 4.0, 1, 25.0
     rows = [[1.0, 100.0, ego_lane * lane_width, speed, 0.0]]
     for lane in range(4):
         for dx in (-30.0, 15.0, 40.0):
             rows.append([1.0, dx, (lane - ego_lane) * lane_width, 20.0 + lane - speed, 0.0])
-    scene = analyse(Observation(env="highway", kinematics=rows[:15], lanes_count=4))
+    scene = analyse(Observation(env="highway", kinematics=rows, lanes_count=4))
     return min(timeit.repeat(lambda: decide(scene), number=200, repeat=3)) / 200 * 1e6
 
 
@@ -263,7 +264,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"Seeds {args.seed0}..{args.seed0 + args.episodes - 1}; success = no collision.")
     print(format_table(summaries))
     decide_us = decide_time_us()
-    print(f"decide() on a 14-vehicle highway scene: {decide_us:.1f} µs a call (best of 3 × 200)")
+    print(f"decide() on a 13-vehicle highway scene: {decide_us:.1f} µs a call (best of 3 × 200)")
     payload = {
         "decide_us": decide_us,
         "seed0": args.seed0,

@@ -153,12 +153,15 @@ class OracleClient:
             log.info("oracle %s failed (%s); skipped for %gs", endpoint.url, why, self.cooldown)
         endpoint.skip_until = time.monotonic() + self.cooldown
 
-    def _request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+    def _request(
+        self, method: str, path: str, *, retries: int | None = None, **kwargs: Any
+    ) -> httpx.Response:
         idempotent = _idempotent(method, path)
+        retries = self.retries if retries is None else retries
         wait = self.backoff
         errors: dict[str, str] = {}
         tries = 0
-        for attempt in range(self.retries + 1):
+        for attempt in range(retries + 1):
             for endpoint in self._order():
                 tries += 1
                 try:
@@ -187,7 +190,7 @@ class OracleClient:
                         wait = min(float(retry_after), self.max_retry_after)
                     except ValueError:
                         pass
-            if attempt < self.retries:
+            if attempt < retries:
                 log.debug("oracle %s %s failed (%s); retry in %.2fs", method, path, errors, wait)
                 time.sleep(wait)
                 wait *= 2
@@ -259,7 +262,10 @@ class OracleClient:
             body["surrogate_path"] = surrogate_path
             # The oracle loads and checks the file before it answers: seconds for a forest on
             # a busy machine, past the per-attempt timeout meant for recommendations.
+            # One round over the URLs, no retry: after a timeout the oracle is still loading the
+            # file, and the same request again would start a second load beside it.
             extra["timeout"] = httpx.Timeout(MODEL_LOAD_TIMEOUT, connect=5.0)
+            extra["retries"] = 0
         return self._request(
             "PUT", "/backend", json=body, headers=self._admin_headers(), **extra
         ).json()

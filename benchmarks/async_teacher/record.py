@@ -67,7 +67,8 @@ class StepLog:
 
 #: [s] a gap this long between two recorded steps is a pause of the whole run (its processes
 #: stopped with SIGSTOP, ``scripts/pause_long_runs.sh``), not work: no DQN step, checkpoint or
-#: model swap of this benchmark takes a minute.
+#: model swap of this benchmark takes a minute. (A resume whose start-up, before its first step,
+#: takes over a minute is counted as a pause as well.)
 PAUSE_S = 60.0
 
 

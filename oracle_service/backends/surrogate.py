@@ -25,8 +25,8 @@ refusal never quotes it.
 
 from __future__ import annotations
 
+import importlib
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -46,15 +46,33 @@ NO_MODEL = (
 )
 
 
+_imported = False  # set once import_libraries() has imported everything a model file needs
+
+#: The modules of the estimators a model written by ``surrogate.fit`` holds, beyond those of
+#: :func:`oracle_service.surrogate_model.trusted_types` (skops trusts them by itself).
+MODEL_MODULES = (
+    "sklearn.pipeline",
+    "sklearn.preprocessing",
+    "sklearn.feature_selection",
+    "sklearn.ensemble",
+    "sklearn.tree",
+    "sklearn.linear_model",
+    "sklearn.svm",
+    "sklearn.neural_network",
+    "sklearn.neighbors",
+)
+
+
 def libraries_imported() -> bool:
-    """Whether :func:`import_libraries` has run in this process."""
-    return "oracle_service.surrogate_model" in sys.modules and "skops.io" in sys.modules
+    """Whether :func:`import_libraries` has imported them all in this process."""
+    return _imported
 
 
 def import_libraries() -> float:
     """Import what loading a model needs, in the calling thread: the seconds it took (0.0 when
-    done before). Without the ``serve`` extra it imports nothing; the load says why."""
-    if libraries_imported():
+    done before, or when it cannot be done: the load then says why, as a refusal)."""
+    global _imported
+    if _imported:
         return 0.0
     started = time.perf_counter()
     try:
@@ -62,9 +80,12 @@ def import_libraries() -> float:
 
         from oracle_service.surrogate_model import trusted_types
 
-        trusted_types()  # imports XGBoost and imbalanced-learn where installed
-    except ImportError:
+        for name in (*MODEL_MODULES, *{t.rsplit(".", 1)[0] for t in trusted_types()}):
+            importlib.import_module(name)  # XGBoost, imbalanced-learn where installed
+    except Exception as exc:  # not installed, or broken (XGBoost without its runtime, ...)
+        log.warning("the surrogate's libraries could not all be imported: %s", exc)
         return 0.0
+    _imported = True
     seconds = time.perf_counter() - started
     log.info("imported the surrogate's libraries in %.2f s", seconds)
     return seconds

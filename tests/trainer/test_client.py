@@ -122,3 +122,20 @@ def test_a_put_backend_that_loads_a_model_waits_longer_than_a_recommendation():
         oracle.set_backend(["surrogate", "heuristic"], surrogate_path="/m.skops")
         oracle.set_backend(["heuristic"])
     assert seen == [MODEL_LOAD_TIMEOUT, 5.0]
+
+
+def test_a_put_backend_that_loads_a_model_is_not_sent_again_after_a_timeout():
+    """The oracle is still loading the file: a second PUT would start a second load."""
+    calls = []
+
+    def handler(request):
+        calls.append(request.url.path)
+        raise httpx.ReadTimeout("still loading", request=request)
+
+    with client_with(handler, admin_key="a", retries=2) as oracle:
+        with pytest.raises(OracleUnavailable):
+            oracle.set_backend(["surrogate"], surrogate_path="/m.skops")
+        assert calls == ["/backend"]
+        with pytest.raises(OracleUnavailable):
+            oracle.set_backend(["heuristic"])  # a plain chain change is retried as before
+        assert calls == ["/backend"] * 4
