@@ -154,14 +154,13 @@ class OracleClient:
         endpoint.skip_until = time.monotonic() + self.cooldown
 
     def _request(
-        self, method: str, path: str, *, retries: int | None = None, **kwargs: Any
+        self, method: str, path: str, *, idempotent: bool | None = None, **kwargs: Any
     ) -> httpx.Response:
-        idempotent = _idempotent(method, path)
-        retries = self.retries if retries is None else retries
+        idempotent = _idempotent(method, path) if idempotent is None else idempotent
         wait = self.backoff
         errors: dict[str, str] = {}
         tries = 0
-        for attempt in range(retries + 1):
+        for attempt in range(self.retries + 1):
             for endpoint in self._order():
                 tries += 1
                 try:
@@ -190,7 +189,7 @@ class OracleClient:
                         wait = min(float(retry_after), self.max_retry_after)
                     except ValueError:
                         pass
-            if attempt < retries:
+            if attempt < self.retries:
                 log.debug("oracle %s %s failed (%s); retry in %.2fs", method, path, errors, wait)
                 time.sleep(wait)
                 wait *= 2
@@ -262,10 +261,11 @@ class OracleClient:
             body["surrogate_path"] = surrogate_path
             # The oracle loads and checks the file before it answers: seconds for a forest on
             # a busy machine, past the per-attempt timeout meant for recommendations.
-            # One round over the URLs, no retry: after a timeout the oracle is still loading the
-            # file, and the same request again would start a second load beside it.
+            # Not sent again once it reached the oracle and timed out (the oracle is still
+            # loading the file; the same request again would start a second load beside it);
+            # sent again when it never got there, or was answered 503 (nothing was loaded).
             extra["timeout"] = httpx.Timeout(MODEL_LOAD_TIMEOUT, connect=5.0)
-            extra["retries"] = 0
+            extra["idempotent"] = False
         return self._request(
             "PUT", "/backend", json=body, headers=self._admin_headers(), **extra
         ).json()

@@ -133,7 +133,7 @@ def test_a_put_backend_that_loads_a_model_is_not_sent_again_after_a_timeout():
         raise httpx.ReadTimeout("still loading", request=request)
 
     with client_with(handler, admin_key="a", retries=2) as oracle:
-        with pytest.raises(OracleUnavailable):
+        with pytest.raises(OracleUnavailable, match="not sent again"):
             oracle.set_backend(["surrogate"], surrogate_path="/m.skops")
         assert calls == ["/backend"]
         with pytest.raises(OracleUnavailable):
