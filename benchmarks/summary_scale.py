@@ -76,9 +76,11 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
         main["agreement"] >= 0.95,
         "async_teacher",
     )
+    wall, paused = r.get("total_wall_s_without_pauses", r["total_wall_s"]), r.get("paused_s", 0)
     yield Row(
-        f"wall time of that {steps:,}-step run, bootstrap and refits included",
-        f"{r['total_wall_s']:,.0f} s ({r['total_wall_s'] / 3600:.1f} h)",
+        f"wall time of that {steps:,}-step run, bootstrap and refits included"
+        + (f" ({paused:,.0f} s of pauses left out)" if paused else ""),
+        f"{wall:,.0f} s ({wall / 3600:.1f} h)",
         "",
         "",
         None,

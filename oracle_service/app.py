@@ -110,7 +110,7 @@ def _surrogate(settings: Settings) -> SurrogateLink:
     """The surrogate link, with ``ORACLE_SURROGATE_PATH`` loaded when set. A file it refuses
     is logged and leaves the link unavailable (the rest of the chain still answers)."""
     link = SurrogateLink()
-    if "surrogate" in settings.initial_chain or settings.surrogate_path is not None:
+    if "surrogate" in settings.initial_chain:
         import_libraries()  # at start, before any request: not later beside a busy loop
     if settings.surrogate_path is not None:
         try:

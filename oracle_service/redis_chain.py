@@ -23,7 +23,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from oracle_service.backends.surrogate import SurrogateLink, import_libraries
+from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ConfigError, ModelRefused, StoreUnavailable
 from oracle_service.redis_store import RedisStore, key
@@ -133,9 +133,8 @@ class SharedChain:
             path = record.get("surrogate_path")
             link = self.chain.links.get("surrogate")
             if path and isinstance(link, SurrogateLink) and path != self._surrogate_path():
-                import_libraries()  # on the loop, once (see oracle_service.backends.surrogate)
                 try:
-                    await asyncio.to_thread(link.load, Path(path))
+                    await link.load_off_loop(Path(path))
                 except ModelRefused as exc:  # logged by the link; the chain still changes
                     log.error(
                         "stored chain %d names a model this replica refuses: %s", version, exc

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import subprocess
 import threading
 import time
 from collections.abc import Sequence
@@ -299,12 +300,18 @@ class OracleClient:
         text = self._request("GET", f"/label/{job_id}/results").text
         return [json.loads(line) for line in text.splitlines() if line.strip()]
 
-    def wait_ready(self, timeout: float = 10.0) -> None:
-        """Block until ``/ready`` answers 200, or raise :class:`OracleUnavailable`."""
+    def wait_ready(
+        self, timeout: float = 10.0, process: subprocess.Popen[bytes] | None = None
+    ) -> None:
+        """Block until ``/ready`` answers 200, or raise :class:`OracleUnavailable` after
+        ``timeout`` seconds, or at once when ``process`` (the oracle's, if the caller started
+        it) has exited."""
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if self.ready():
                 return
+            if process is not None and process.poll() is not None:
+                raise OracleUnavailable(f"the oracle exited with code {process.returncode}")
             time.sleep(0.05)
         raise OracleUnavailable(f"oracle not ready after {timeout:g}s at {', '.join(self.urls)}")
 

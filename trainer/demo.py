@@ -36,7 +36,7 @@ import highway_env  # noqa: F401  (registers the envs)
 from trainer.client import OracleClient
 from trainer.demo_episode import DEMO_CONFIG, FRAME_EVERY, drive, save_strip
 from trainer.errors import DemoStepFailed
-from trainer.oracle_process import free_port, spawn, stop, wait_started
+from trainer.oracle_process import STARTUP_TIMEOUT, free_port, spawn, stop
 
 ADMIN_KEY = secrets.token_hex(16)  # this demo's own oracle, for the surrogate swap
 
@@ -226,12 +226,12 @@ def run_demo(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     proc = start_oracle(port, cache_dir, out / "oracle.log")
     try:
-        try:
-            wait_started(url, proc)
-        except Exception:
-            print((out / "oracle.log").read_text()[-3000:], file=sys.stderr)
-            raise
         with OracleClient(url, timeout=10.0) as client:
+            try:
+                client.wait_ready(STARTUP_TIMEOUT, proc)
+            except Exception:
+                print((out / "oracle.log").read_text()[-3000:], file=sys.stderr)
+                raise
             print(f"oracle ready in {time.perf_counter() - started:.2f} s\n")
             print(f"episode 1: highway-v0, seed {args.seed}, the oracle drives")
             frames: list[Any] = []

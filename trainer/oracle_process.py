@@ -9,7 +9,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import IO
@@ -47,22 +46,6 @@ def spawn(
 STARTUP_TIMEOUT = 120.0
 
 
-def wait_started(
-    url: str, process: subprocess.Popen[bytes], timeout: float = STARTUP_TIMEOUT
-) -> float:
-    """Block until the oracle ``process`` serving ``url`` answers ``/ready`` (the seconds it
-    took); ``RuntimeError`` at once when it exits, or after ``timeout`` seconds."""
-    started = time.monotonic()
-    with OracleClient(url, timeout=5.0) as client:
-        while not client.ready():
-            if process.poll() is not None:
-                raise RuntimeError(f"the oracle exited with code {process.returncode}")
-            if time.monotonic() - started > timeout:
-                raise RuntimeError(f"the oracle was not ready after {timeout:g} s at {url}")
-            time.sleep(0.05)
-    return time.monotonic() - started
-
-
 def stop(process: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
     """SIGTERM (uvicorn shuts down cleanly), then SIGKILL after ``timeout`` seconds."""
     process.terminate()
@@ -91,7 +74,8 @@ def local_oracle(
         url = f"http://127.0.0.1:{port}"
         try:
             try:
-                wait_started(url, process)
+                with OracleClient(url) as client:
+                    client.wait_ready(STARTUP_TIMEOUT, process)
             except Exception as exc:
                 tail = log_path.read_text(errors="replace")[-2000:]
                 raise RuntimeError(f"the local oracle did not start:\n{tail}") from exc

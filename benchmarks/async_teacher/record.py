@@ -72,14 +72,6 @@ class StepLog:
 PAUSE_S = 60.0
 
 
-def paused(times: Any) -> float:
-    """[s] spent in pauses (gaps over :data:`PAUSE_S`) between the recorded steps' ``times``."""
-    import numpy as np
-
-    gaps = np.diff(np.asarray(times, dtype=float))
-    return float(gaps[gaps > PAUSE_S].sum())
-
-
 def without_pauses(times: Any) -> Any:
     """``times`` with every pause (a gap over :data:`PAUSE_S`) cut out: the clock of the run as
     if it had never been stopped, which the replay follows (a stopped run asked nothing)."""
@@ -91,6 +83,12 @@ def without_pauses(times: Any) -> Any:
     gaps = np.diff(t, prepend=t[0])
     gaps[gaps > PAUSE_S] = 0.0
     return t[0] + np.cumsum(gaps)
+
+
+def paused(times: Any) -> float:
+    """[s] spent in pauses (what :func:`without_pauses` cuts) between the recorded ``times``."""
+    kept = without_pauses(times)
+    return float(times[-1] - kept[-1]) if len(kept) else 0.0
 
 
 def elapsed(folder: Path) -> float:

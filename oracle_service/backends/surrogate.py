@@ -17,14 +17,16 @@ by :func:`import_libraries`: at start when the chain names the surrogate, else o
 so an oracle without a surrogate starts without them. They are never imported on a thread beside
 a busy event loop: an import makes thousands of small file-system calls, each of which gives up
 the GIL and waits for it again behind the loop (measured: 7 s alone, 4 minutes beside a spinning
-thread), so ``PUT /backend`` runs the first import on the event loop itself, once (seconds during
-which requests wait), and only the file's load on a thread. Loading a file never runs code from
+thread), so :meth:`SurrogateLink.load_off_loop` (``PUT /backend``, the replicas' shared chain) runs
+the first import on the event loop itself, once (seconds during which requests wait), and only
+the file's load on a thread. Loading a file never runs code from
 it (skops with a list of trusted types; see :mod:`oracle_service.surrogate_model`), and a
 refusal never quotes it.
 """
 
 from __future__ import annotations
 
+import asyncio
 import importlib
 import logging
 import time
@@ -61,11 +63,6 @@ MODEL_MODULES = (
     "sklearn.neural_network",
     "sklearn.neighbors",
 )
-
-
-def libraries_imported() -> bool:
-    """Whether :func:`import_libraries` has imported them all in this process."""
-    return _imported
 
 
 def import_libraries() -> float:
@@ -126,6 +123,12 @@ class SurrogateLink(Link):
         if self._error:
             detail += f"; last load refused: {self._error}"
         return LinkStatus(available=True, detail=detail)
+
+    async def load_off_loop(self, path: Path | str) -> SurrogateModel:
+        """:meth:`load` from the event loop: the libraries imported on the loop (once), the file
+        read on a thread, so that requests go on meanwhile."""
+        import_libraries()
+        return await asyncio.to_thread(self.load, path)
 
     def load(self, path: Path | str) -> SurrogateModel:
         """Load and check ``path``, then swap it in. Raises ``ModelRefused`` (the link keeps

@@ -6,7 +6,7 @@ import asyncio
 
 from fastapi import HTTPException, Request
 
-from oracle_service.backends.surrogate import SurrogateLink, import_libraries
+from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import ChainConfig
 from oracle_service.deps import AdminKey, ChainDep
 from oracle_service.errors import ModelRefused
@@ -78,10 +78,8 @@ async def put_backend(request: Request, chain: ChainDep) -> BackendState:
         link = chain.links["surrogate"]
         if not isinstance(link, SurrogateLink):  # pragma: no cover - tests may replace links
             raise HTTPException(422, "this oracle's surrogate link cannot load models")
-        # On the loop, once: a thread importing scikit-learn beside the loop takes minutes.
-        import_libraries()
         try:
-            await asyncio.to_thread(link.load, config.surrogate_path)
+            await link.load_off_loop(config.surrogate_path)
         except ModelRefused as exc:
             raise HTTPException(422, str(exc)) from exc
     if shared is not None and shared.chain is not None:

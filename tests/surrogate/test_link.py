@@ -167,7 +167,6 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
 
     from oracle_service.app import create_app
     from oracle_service.backends import surrogate
-    from oracle_service.routers import backend
 
     seen: dict[str, object] = {}
     real_import, real_load = surrogate.import_libraries, surrogate.SurrogateLink.load
@@ -185,7 +184,7 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
         seen["load_thread"] = threading.get_ident()
         return real_load(self, path)
 
-    monkeypatch.setattr(backend, "import_libraries", recording_import)
+    monkeypatch.setattr(surrogate, "import_libraries", recording_import)
     monkeypatch.setattr(surrogate.SurrogateLink, "load", recording_load)
     settings = Settings(chain="cache,heuristic", cache_dir=tmp_path / "c", admin_key="k")
     with TestClient(create_app(settings)) as client:
