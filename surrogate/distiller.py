@@ -108,7 +108,10 @@ class Distiller:
         holdout = choose_holdout(pool, size, self._seen(labels, served))
         d["holdout"] = len(holdout)
         if not holdout:
-            return "skipped", "no new label is unseen by the serving model: nothing to score on"
+            return "skipped", (
+                "no new label is unseen by the serving model and the warm-start dataset: "
+                "nothing to score on"
+            )
         d["holdout_ends"] = [holdout[0].end, holdout[-1].end]
         version, candidate = self.dir.next_model(self.state)
         d["candidate"] = str(candidate.resolve())

@@ -15,10 +15,13 @@ threshold, the share of held-out requests it answers and its agreement with the 
 (:mod:`surrogate.report`, :mod:`surrogate.plots`).
 
 The saved model (``--out``) is the best of the ``--serve-features`` fits by macro-F1 on held-out
-episodes; its file carries the metadata the oracle checks (see
-:mod:`oracle_service.surrogate_model`) and the threshold the coverage table recommends, if any
-(see :mod:`surrogate.coverage`: none when no threshold meets the coverage target, and the output
-and the report say so).
+episodes, fitted again on every row (the held-out episodes too) once it is chosen, as
+scikit-learn's searches refit their best estimator (``--no-refit`` saves the fit that was
+scored). Its scores, coverage table and threshold are the held-out ones of the scored fit: an
+estimate for the refitted model, which has seen a quarter more rows. Its file carries the
+metadata the oracle checks (see :mod:`oracle_service.surrogate_model`) and the threshold the
+coverage table recommends, if any (see :mod:`surrogate.coverage`: none when no threshold meets
+the coverage target, and the output and the report say so).
 """
 
 from __future__ import annotations
@@ -109,6 +112,7 @@ class FitOptions:
         ),
     )
     density_split: bool = True  # also score on the held-out densities
+    refit: bool = True  # save the chosen fit fitted again on every row, held-out episodes too
     svc_max_rows: int = 6000  # the SVC fits on at most this many training rows
     tsne_rows: int = 2000  # rows in the t-SNE plot; 0: no t-SNE plot
     seed: int = 0  # of the splits, the resampling and the models
@@ -288,30 +292,42 @@ def _save(
     coverage: list[Row],
     recommendation: Recommendation,
 ) -> None:
-    """Write the served model with its metadata to ``out`` (``--out``) and say so."""
+    """Write the served model with its metadata to ``out`` (``--out``) and say so: with
+    ``--refit``, fitted again on every row (its scores stay those of ``served``, held out)."""
     train = data.splits[0].train
     frame = data.frame
+    pipeline, classes = served.pipeline, served.classes
+    if args.refit:
+        train = np.arange(len(frame))
+        every = Split("all", train, data.splits[0].test, "every row")
+        X = data.matrices[served.features]
+        presets = {served.preprocessing: preset}
+        refitted = fit_one(X, data.y, every, served.features, served.preprocessing, served.model,
+                           args.seed, args.n_jobs, args.svc_max_rows, presets)  # fmt: skip
+        pipeline, classes = refitted.pipeline, refitted.classes
     meta = {
         "feature_set": served.features,
         "model": served.model,
         "preprocessing": preset.describe(),
-        "classes": served.classes,
+        "classes": classes,
         "envs": ["highway"],
         "data_sha256": surrogate_model.data_hash(
             frame["observation"].iloc[train].tolist(), data.y[train].tolist()
         ),
         "data_path": str(args.data),
         "train_rows": len(train),
+        "refit": bool(args.refit),  # fitted on every row; "scores" are the held-out fit's
         "teacher": sorted(frame["source"].unique().tolist()) if "source" in frame else None,
         "scores": served.scores,
         "coverage": coverage,
         "recommended_min_confidence": recommendation.threshold,
         "coverage_summary": recommendation.summary,
     }
-    path = surrogate_model.save(out, served.pipeline, meta)
+    path = surrogate_model.save(out, pipeline, meta)
     threshold = recommendation.threshold
     print(
-        f"saved {served.model} on {served.features} features -> {path} "
+        f"saved {served.model} on {served.features} features, fitted on "
+        f"{'every row' if args.refit else 'the training episodes'} ({len(train)}) -> {path} "
         f"({path.stat().st_size / 1e6:.1f} MB); held-out macro-F1 "
         f"{served.scores['macro_f1']:.3f}; "
         + (

@@ -26,11 +26,12 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+from pydantic import ValidationError
 
 from oracle_service import surrogate_model
 from oracle_service.cli import add_arguments, from_args, option
 from oracle_service.distill import DistillationLog
-from oracle_service.schemas import Action
+from oracle_service.schemas import Action, Observation
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError
@@ -91,8 +92,16 @@ def merge(dataset: pd.DataFrame | None, distilled: pd.DataFrame) -> pd.DataFrame
 
 
 def canonical(observation: str | dict[str, Any]) -> str:
-    """One spelling of an observation (JSON text or the decoded body), to compare them by."""
+    """One spelling of an observation (JSON text or the decoded body), to compare them by: the
+    request as the oracle reads it, its defaults filled in. A dataset row that leaves out
+    ``prompt`` and the log's record of the same request (which the oracle writes with
+    ``"prompt": "full"``) are one observation. A body the contract refuses is compared as
+    written."""
     body = json.loads(observation) if isinstance(observation, str) else observation
+    try:
+        body = Observation.model_validate(body).model_dump(mode="json")
+    except ValidationError:
+        pass
     return json.dumps(body, sort_keys=True, separators=(",", ":"))
 
 
@@ -203,9 +212,10 @@ def fit_model(
     preprocessing: str | None = None,
     seed: int = 0,
     report: Path | None = None,
+    refit: bool = True,
 ) -> int:
     """``surrogate.fit`` of one ``model`` on the rows at ``data_path``, saving it to ``out``
-    (atomically); its exit status."""
+    (atomically; fitted again on every row unless ``refit`` is false); its exit status."""
     fit_args = [
         "--data", str(data_path), "--features", features, "--model", model,
         "--no-density-split", "--tsne-rows", "0",
@@ -215,6 +225,8 @@ def fit_model(
         fit_args += ["--preprocessing", preprocessing]
     if report is not None:
         fit_args += ["--report", str(report)]
+    if not refit:
+        fit_args.append("--no-refit")
     return fit.main(fit_args)
 
 

@@ -105,10 +105,13 @@ def bootstrap(work: Path, url: str, args: argparse.Namespace) -> Path:
 
 
 def distiller_command(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> list[str]:
+    # No --data: the bootstrap's labels are in the distillation log already (the teacher was
+    # asked through this oracle). As a warm-start dataset too they would hold out nothing in
+    # the first round: a label whose observation the dataset holds is never held out.
     return [
         sys.executable, "-m", "surrogate.distill", "--oracle-url", url, "--admin-key", ADMIN_KEY,
         "--cache-dir", str(cache_dir), "--out-dir", str(work / "distiller"),
-        "--data", str(work / "bootstrap.parquet"), "--every", str(args.distill_every),
+        "--every", str(args.distill_every),
         "--model", args.model, "--seed", str(args.seed),
     ]  # fmt: skip
 

@@ -26,6 +26,24 @@ def bases() -> list[type]:
     return [*found, HttpToolsProtocol]
 
 
+def response(sock: socket.socket) -> tuple[bytes, bytes]:
+    """One whole HTTP response, head and body: the server may send them in two segments, so a
+    single ``recv`` can end after the head (and the next one start with this body)."""
+    data = b""
+    while b"\r\n\r\n" not in data:
+        chunk = sock.recv(4096)
+        assert chunk, f"the connection closed mid-response: {data!r}"
+        data += chunk
+    head, body = data.split(b"\r\n\r\n", 1)
+    length = next(int(line.split(b":", 1)[1]) for line in head.split(b"\r\n")
+                  if line.lower().startswith(b"content-length:"))  # fmt: skip
+    while len(body) < length:
+        chunk = sock.recv(4096)
+        assert chunk, f"the connection closed mid-body: {body!r}"
+        body += chunk
+    return head, body
+
+
 @pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
 def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
     app = FastAPI()
@@ -57,7 +75,8 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
             sock.settimeout(5)
             for _ in range(2):  # idle between requests longer than the deadline: kept alive
                 sock.sendall(b"GET /ping HTTP/1.1\r\nHost: x\r\n\r\n")
-                assert sock.recv(4096).startswith(b"HTTP/1.1 200")
+                head, body = response(sock)
+                assert head.startswith(b"HTTP/1.1 200") and body == b'{"ok":true}'
                 time.sleep(TIMEOUT * 1.5)
     finally:
         server.should_exit = True

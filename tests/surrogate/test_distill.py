@@ -29,10 +29,11 @@ from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from surrogate import distill, refit
 from surrogate.distill_state import State, Workdir
+from surrogate.distiller import Distiller
 from surrogate.holdout import Score, choose_holdout, judge, unseen_by
 from surrogate.teacher_log import Label, read_labels
 from tests.conftest import ROOT, OracleProcess
-from tests.surrogate.conftest import random_observation
+from tests.surrogate.conftest import random_observation, synthetic_frame
 
 ADMIN_KEY = "admin-secret"
 TEACHER = "claude:test"
@@ -122,6 +123,42 @@ def test_the_not_worse_rule() -> None:
     assert not kept.swap and kept.reason == "worse: 0.790 < 0.800"
     assert judge(at(0.50), None, floor=0.5).swap  # nothing served: the majority floor
     assert not judge(at(0.49), None, floor=0.5).swap
+
+
+def test_a_dataset_row_and_the_logs_record_of_one_request_are_one_observation(
+    tmp_path: Path,
+) -> None:
+    """A warm-start dataset made by surrogate.dataset leaves the request's defaults out; the
+    oracle logs the request as it read it (``"prompt": "full"`` filled in). They are one
+    observation: the log's answer replaces the dataset's label, and a label whose observation
+    the dataset holds is never held out (the candidate would have been fitted on it)."""
+    frame = synthetic_frame(rows=40, seed=11)
+    logged = [
+        Observation.model_validate_json(o).model_dump(mode="json") for o in frame["observation"]
+    ]
+    assert "prompt" not in json.loads(frame["observation"][0]) and logged[0]["prompt"] == "full"
+    assert refit.canonical(frame["observation"][0]) == refit.canonical(logged[0])
+    assert refit.canonical(logged[0]) != refit.canonical(logged[1])
+    # The log answers the dataset's first 30 observations, and 10 new ones.
+    records = [{"ts": 1.0, "prompt_id": "sha256:x", "model": TEACHER, "variant": "full",
+                "observation": body, "action": (int(a) + 1) % 5}
+               for body, a in zip(logged[:30], frame["action"][:30], strict=True)]  # fmt: skip
+    records += heuristic_records(10, seed=12)
+    merged = refit.merge(frame, refit.label_rows(records))
+    assert len(merged) == 40 - 30 + 40  # each answered observation once, with the log's label
+    data, log = tmp_path / "warm.parquet", tmp_path / "llm-answers.jsonl"
+    frame.to_parquet(data, index=False)
+    append(log, records)
+    options = distill.DistillOptions(oracle_url="http://127.0.0.1:1", admin_key=ADMIN_KEY,
+                                     distill=log, out_dir=tmp_path / "out", data=data)  # fmt: skip
+    distiller = Distiller(options, client=None)  # type: ignore[arg-type]
+    labels, _ = read_labels(log, None)
+    holdout = choose_holdout(labels, 15, distiller._seen(labels, None))
+    assert len(holdout) == 10 and [x.end for x in holdout] == [x.end for x in labels[30:]]
+    # The dataset's rows of the held-out observations are left out of the training rows too.
+    rows = distiller._training_rows(labels, labels[25:30])
+    held = {refit.canonical(o) for o in logged[25:30]}
+    assert len(rows) == 40 + 10 - 5 and not held & {refit.canonical(o) for o in rows["observation"]}
 
 
 def test_labels_are_read_from_an_offset_and_a_torn_line_waits(tmp_path: Path) -> None:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from oracle_service.surrogate_model import load
+from surrogate.features import batch_of
 from surrogate.fit import main
 
 
@@ -75,6 +76,28 @@ def test_xgboost_on_encoded_labels(labeled_parquet: Path, tmp_path: Path) -> Non
     model = load(out)
     assert model.meta["model"] == "xgb" and "xgboost" in model.meta["versions"]
     assert model.meta["scores"]["macro_f1"] > 0.5
+
+
+def test_the_saved_model_is_refitted_on_every_row_unless_told_not_to(
+    labeled_parquet: Path, labeled_frame, tmp_path: Path, capsys
+) -> None:
+    """The chosen fit is fitted again on the held-out episodes too (a label costs money: none
+    is left out of the model that serves); its scores are the held-out fit's."""
+    common = ["--data", str(labeled_parquet), "--features", "scene", "--model", "xgb",
+              "--preprocessing", "scene", "--no-density-split", "--tsne-rows", "0"]  # fmt: skip
+    assert main([*common, "--out", str(tmp_path / "all.skops")]) == 0
+    assert f"fitted on every row ({len(labeled_frame)})" in capsys.readouterr().out
+    assert main([*common, "--no-refit", "--out", str(tmp_path / "scored.skops")]) == 0
+    assert "fitted on the training episodes" in capsys.readouterr().out
+    refitted, scored = load(tmp_path / "all.skops"), load(tmp_path / "scored.skops")
+    assert refitted.meta["train_rows"] == len(labeled_frame) and refitted.meta["refit"] is True
+    assert scored.meta["train_rows"] < len(labeled_frame) and scored.meta["refit"] is False
+    assert refitted.meta["scores"] == scored.meta["scores"]  # the held-out estimate, both
+    assert refitted.meta["data_sha256"] != scored.meta["data_sha256"]
+    # The held-out episodes' rows are in the refitted model's training: it fits them better.
+    batch = batch_of(labeled_frame["observation"])
+    truth = labeled_frame["action"].to_numpy()
+    assert (refitted.predict(batch)[0] == truth).mean() > (scored.predict(batch)[0] == truth).mean()
 
 
 def test_bad_input_is_named(tmp_path: Path, labeled_parquet: Path, capsys) -> None:

@@ -170,10 +170,13 @@ def bootstrap(job: AsyncRun, admin: OracleClient, prompt: str) -> int:
 
 
 def distiller_command(job: AsyncRun, url: str, admin_key: str, every: int) -> list[str]:
+    # No --data: the bootstrap's labels are in the distillation log already (its label job asked
+    # the teacher through the run's oracle). As a warm-start dataset too they would hold out
+    # nothing in the first round: a label whose observation the dataset holds is never held out.
     return [
         sys.executable, "-m", "surrogate.distill", "--oracle-url", url, "--admin-key", admin_key,
         "--cache-dir", str(job.cache), "--out-dir", str(job.distiller),
-        "--data", str(job.boot / "bootstrap.parquet"), "--every", str(every),
+        "--every", str(every),
         "--model", job.spec.model, "--seed", str(job.seed),
     ]  # fmt: skip
 

@@ -1,0 +1,406 @@
+"""What would meet the agreement target: bench-calls's asynchronous teacher simulated offline on
+the states its training visited, under other budgets, paces and fits.
+
+bench-calls measures one setting. Its teacher is a pure function of the prompt, so its answer
+at every recorded step is known, and the loop around it (which prompts the queue asks, when the
+distiller refits, what the chain serves at each step) can be run again without the oracle, the
+trainer or the latency, in minutes. The states stay those of the recorded run: a policy trained
+on other answers would visit slightly other ones. The loop, per scenario (:data:`SCENARIOS`):
+
+* **start**: the run's own bootstrap (``bootstrap.parquet``: the teacher's labels of mixed
+  driving), with ``warm`` free heuristic labels as a warm-start dataset if asked; a first round
+  fits a model on them (its newest fifth held out and scored against the majority floor);
+* **queue**: every step is offered with the serving model's margin (the chain's async mode at
+  threshold 1.0, as bench-calls runs it): one entry per prompt, the :data:`QUEUE` most uncertain
+  kept (``ORACLE_ASYNC_QUEUE_SIZE``'s default), a prompt asked once;
+* **pace**: every ``tranche`` steps the budget grows by an equal share of the calls left, over the
+  first ``pace`` of the run (1.0: all of it, bench-calls's pacer); the most uncertain waiting
+  prompts are asked up to it, and their answers cached (a later step of one is served it);
+* **rounds**: every ``every`` new labels, the distiller's round: the newest fifth held out, the
+  candidate fitted on the rest (``surrogate.fit`` as the distiller runs it, refitted on every row
+  or not as the scenario says) and swapped in, :data:`SWAP_LAG` steps later, when it is not worse
+  than the serving model on that holdout;
+* **served**: the cached answer, else the serving model's top class; the figure is the share of
+  steps whose served answer is the teacher's, as bench-calls scores it.
+
+Scenario ``as run`` is bench-calls's own setting: its figure beside the measured one says how
+far the simulation can be trusted. The command (after bench-calls's training)::
+
+    .venv/bin/python -m benchmarks.async_teacher.what_if [--workdir runs/bench/async_teacher]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import heapq
+import json
+import sys
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks._util import publish
+
+QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE
+SWAP_LAG = 200  # [steps] from a round's labels to its model serving (the fit, the PUT)
+HOLDOUT_SHARE = 0.2  # of a round's new labels, as the distiller's default
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    calls: int = 1000  # the whole budget, the bootstrap's calls included
+    refit: bool = True  # surrogate.fit's --refit (the served model on every row)
+    pace: float = 1.0  # the share of the run the calls after the bootstrap are spread over
+    warm: int = 0  # free heuristic labels as the distiller's --data
+    every: int = 100  # new labels per round
+    tranche: int = 1000  # [steps] between two raises of the budget
+    #: the swap's model is the candidate fitted again with its holdout (the holdout only decides)
+    with_holdout: bool = False
+    #: bench-calls's distiller as it ran: the bootstrap was its --data as well as in the log, and
+    #: the two spellings of one request did not match (fixed since), so every fit had the
+    #: bootstrap twice and the first round held out rows that the dataset still held
+    as_ran: bool = False
+
+
+SCENARIOS = (
+    Scenario("as run", refit=False, as_ran=True),
+    Scenario("distiller fixed", refit=False),
+    Scenario("refit on every row", refit=True),
+    Scenario("refit + the swap fitted with its holdout", with_holdout=True),
+    Scenario("refit + the calls in the first quarter", pace=0.25),
+    Scenario("refit + warm start on 3000 free heuristic labels", warm=3000),
+    Scenario("refit + 2000 calls", calls=2000),
+    Scenario("refit + 3000 calls", calls=3000),
+)
+
+
+@dataclass
+class Steps:
+    """The recorded run, as the simulation needs it: per step, the observation (JSON), its
+    prompt (the key the cache and the queue use), the teacher's and the heuristic's answers and
+    the scene features."""
+
+    observations: list[str]
+    keys: list[str]
+    truth: np.ndarray
+    heuristic: np.ndarray
+    X: np.ndarray
+
+
+def prompt_key(text: str) -> str:
+    """The prompt the oracle writes for a request (JSON text): what the cache and the queue key
+    on (the oracle's ``prompt_id`` hashes it with the model and the variant, both fixed here)."""
+    from oracle_service.prompts import build_prompt
+    from oracle_service.scene import analyse
+    from oracle_service.schemas import Observation
+
+    observation = Observation.model_validate_json(text)
+    return build_prompt(analyse(observation), observation.prompt).user
+
+
+def load_steps(observations: Sequence[str], profile: str) -> Steps:
+    from benchmarks.async_teacher.score import prompt_teacher
+    from oracle_service.heuristic import decide
+    from oracle_service.prompts import build_prompt
+    from oracle_service.scene import analyse
+    from oracle_service.schemas import Observation
+    from surrogate.features import batch_of
+    from surrogate.features import features as feature_matrix
+
+    teacher = prompt_teacher(profile)
+    memo: dict[str, int] = {}
+    keys, truth, heuristic = [], [], []
+    for text in observations:
+        observation = Observation.model_validate_json(text)
+        scene = analyse(observation)
+        user = build_prompt(scene, observation.prompt).user
+        if user not in memo:
+            memo[user] = teacher(user)
+        keys.append(user)
+        truth.append(memo[user])
+        heuristic.append(int(decide(scene).action))
+    X = feature_matrix(batch_of(list(observations)), "scene")
+    return Steps(list(observations), keys, np.array(truth), np.array(heuristic), X)
+
+
+class Fitter:
+    """The distiller's fit (``surrogate.refit.fit_model``), its output in ``fits.log``."""
+
+    def __init__(self, folder: Path, seed: int = 0) -> None:
+        self.folder, self.seed, self.count = folder, seed, 0
+        folder.mkdir(parents=True, exist_ok=True)
+
+    def __call__(self, rows: Any, refit: bool) -> Any:
+        from oracle_service.surrogate_model import load
+        from surrogate.refit import fit_model, write_merged
+
+        self.count += 1
+        out = self.folder / f"model-{self.count:04d}.skops"
+        data = write_merged(rows, out)
+        with (self.folder / "fits.log").open("a") as log, contextlib.redirect_stdout(log), \
+                contextlib.redirect_stderr(log):  # fmt: skip
+            code = fit_model(data, out, model="xgb", features="scene", seed=self.seed, refit=refit)
+        if code != 0:
+            raise RuntimeError(f"the fit of {out} failed: see {self.folder / 'fits.log'}")
+        model = load(out)
+        out.unlink()
+        data.unlink()
+        return model
+
+
+def predict(model: Any, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model's top class and margin (top probability minus the second) per row."""
+    proba = model.pipeline.predict_proba(X)
+    classes = np.asarray(model.meta["classes"], dtype=np.int64)
+    order = np.sort(proba, axis=1)
+    margin = order[:, -1] - (order[:, -2] if proba.shape[1] > 1 else 0.0)
+    return classes[np.argmax(proba, axis=1)], margin
+
+
+def label_frame(observations: Sequence[str], actions: Sequence[int], source: str) -> Any:
+    """Dataset rows (``surrogate.dataset``'s columns), each label its own group, as
+    ``surrogate.refit.label_rows`` makes them of the log."""
+    import pandas as pd
+
+    from oracle_service.schemas import ACTION_NAMES
+
+    return pd.DataFrame({
+        "episode": [-1 - i for i in range(len(actions))], "step": 0,
+        "vehicles_density": float("nan"), "observation": list(observations),
+        "action": [int(a) for a in actions], "label": [ACTION_NAMES[int(a)] for a in actions],
+        "source": source, "backend": "distill",
+    })  # fmt: skip
+
+
+def simulate(
+    steps: Steps,
+    bootstrap: Any,
+    scenario: Scenario,
+    fitter: Any,
+    timesteps: int | None = None,
+    warm: Any = None,
+) -> dict[str, Any]:
+    """One scenario over the recorded ``steps`` (``bootstrap``: the teacher's first labels, a
+    dataset frame; ``warm``: the warm-start dataset, used when the scenario asks). ``fitter``
+    fits a model on dataset rows (see :class:`Fitter`)."""
+    from surrogate.refit import merge
+
+    n = len(steps.keys)
+    timesteps = timesteps or n
+    boot_obs = bootstrap["observation"].tolist()
+    boot_actions = bootstrap["action"].astype(int).tolist()
+    labels: list[tuple[str, int]] = list(zip(boot_obs, boot_actions, strict=True))
+    asked: dict[str, int] = {}  # prompt -> the teacher's answer (the cache)
+    index = {k: i for i, k in enumerate(steps.keys)}  # a prompt's (last) step
+    for obs, action in labels:  # the bootstrap's answers are in the cache too
+        asked[prompt_key(obs)] = action
+    dataset = warm if scenario.warm else None
+    decisions: list[dict[str, Any]] = []
+
+    def fit_round(new: int, serving: Any) -> tuple[Any, bool]:
+        """The distiller's round on every label so far: the candidate, and whether it swaps."""
+        held = labels[len(labels) - max(1, round(HOLDOUT_SHARE * new)) :]
+        trained = labels[: len(labels) - len(held)]
+        rows = rows_of(trained)
+        candidate = fitter(rows, scenario.refit)
+        X_held = _features([o for o, _ in held])
+        truth = np.array([a for _, a in held])
+        score = float((predict(candidate, X_held)[0] == truth).mean())
+        if serving is None:
+            floor = Counter(truth.tolist()).most_common(1)[0][1] / len(truth)
+            before = floor
+        else:
+            before = float((predict(serving, X_held)[0] == truth).mean())
+        swap = score >= before
+        decisions.append({"labels": len(labels), "score": round(score, 3),
+                          "serving": round(before, 3), "swapped": swap})  # fmt: skip
+        if swap and scenario.with_holdout:
+            candidate = fitter(rows_of(labels), scenario.refit)
+        return candidate, swap
+
+    def rows_of(trained: list[tuple[str, int]]) -> Any:
+        import pandas as pd
+
+        log = label_frame([o for o, _ in trained], [a for _, a in trained], "teacher")
+        if scenario.as_ran:  # the bootstrap's rows twice, none of them left out
+            return pd.concat([bootstrap, log], ignore_index=True)
+        return merge(dataset, log)
+
+    model, swapped = fit_round(len(labels), None)
+    if not swapped:
+        raise RuntimeError("the first model is worse than the best constant answer")
+    start_calls = len(labels)
+    spread = max(round(scenario.pace * timesteps) // scenario.tranche, 1)
+    per = (scenario.calls - start_calls) / spread
+    # The waiting prompts (prompt -> its entry's number), in two heaps: by margin, the most
+    # uncertain (smallest) first, to ask; by the opposite, the least uncertain first, to evict.
+    queue: list[tuple[float, int, str]] = []
+    least: list[tuple[float, int, str]] = []
+    waiting: dict[str, int] = {}
+    order_asked: list[str] = []  # the prompts asked during training, in order
+    served = np.empty(n, dtype=np.int64)
+    spent, since_fit, order = start_calls, 0, 0
+    pending: tuple[int, Any] | None = None  # (the step it serves from, the model)
+    offered = Counter[str]()
+    for start in range(0, n, scenario.tranche):
+        limit = min(round(start_calls + per * (start // scenario.tranche + 1)), scenario.calls)
+        while spent < limit and queue:
+            _, entry, key = heapq.heappop(queue)
+            if waiting.get(key) != entry:
+                continue  # evicted
+            del waiting[key]
+            answer = int(steps.truth[index[key]])
+            asked[key] = answer
+            order_asked.append(key)
+            labels.append((steps.observations[index[key]], answer))
+            spent += 1
+            since_fit += 1
+        if since_fit >= scenario.every:
+            candidate, swap = fit_round(since_fit, model)
+            since_fit = 0
+            if swap:
+                pending = (start + SWAP_LAG, candidate)
+        end = min(start + scenario.tranche, n)
+        cut = end
+        if pending is not None and start <= pending[0] < end:
+            cut = pending[0]
+        for lo, hi in ((start, cut), (cut, end)):
+            if lo >= hi:
+                continue
+            if pending is not None and lo == pending[0]:
+                model, pending = pending[1], None
+            actions, margins = predict(model, steps.X[lo:hi])
+            for i in range(lo, hi):
+                key = steps.keys[i]
+                cached = asked.get(key)
+                if cached is not None:
+                    served[i] = cached
+                    offered["cache"] += 1
+                    continue
+                served[i] = actions[i - lo]
+                if key in waiting:
+                    offered["duplicate"] += 1
+                    continue
+                m = float(margins[i - lo])
+                if len(waiting) >= QUEUE:
+                    while waiting.get(least[0][2]) != -least[0][1]:
+                        heapq.heappop(least)  # asked or evicted already
+                    if -least[0][0] <= m:  # no more uncertain than the least uncertain waiting
+                        offered["dropped"] += 1
+                        continue
+                    _, _, worst = heapq.heappop(least)
+                    del waiting[worst]
+                    offered["evicted"] += 1
+                waiting[key] = order
+                heapq.heappush(queue, (m, order, key))
+                heapq.heappush(least, (-m, -order, key))
+                order += 1
+                offered["queued"] += 1
+    hits = served == steps.truth
+    tenth = max(n // 10, 1)
+    return {
+        **asdict(scenario),
+        "agreement": round(float(hits.mean()), 4),
+        "windows": [round(float(hits[i : i + tenth].mean()), 3) for i in range(0, n, tenth)],
+        "calls": spent,
+        "labels": len(labels),
+        "rounds": len(decisions),
+        "swaps": sum(d["swapped"] for d in decisions),
+        "offers": dict(offered),
+        "decisions": decisions,
+        "_served": served,
+        "_asked": order_asked,
+    }
+
+
+def _features(observations: Sequence[str]) -> np.ndarray:
+    from surrogate.features import batch_of
+    from surrogate.features import features as feature_matrix
+
+    return feature_matrix(batch_of(list(observations)), "scene")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--workdir",
+        type=Path,
+        default=Path("runs/bench/async_teacher"),
+        help="bench-calls's work directory (its step log and bootstrap)",
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="the simulation's own files (default <workdir>-what-if)",
+    )
+    parser.add_argument("--only", default=None, help="comma list of scenario names to run")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)  # fmt: skip
+    import pandas as pd
+
+    from benchmarks.async_teacher import phases, record
+
+    work: Path = args.workdir
+    settings = json.loads((work / "args.json").read_text())
+    frame = record.read(work / "steps")
+    if frame.empty or not (work / "bootstrap.parquet").is_file():
+        parser.error(f"{work} holds no recorded steps or no bootstrap.parquet: run bench-calls")
+    timesteps = int(settings["timesteps"])
+    if len(frame) < timesteps:
+        print(f"note: {len(frame):,} of {timesteps:,} steps recorded so far", file=sys.stderr)
+    out = args.out or work.with_name(work.name + "-what-if")
+    chosen = SCENARIOS
+    if args.only:
+        names = [n.strip() for n in args.only.split(",")]
+        unknown = [n for n in names if n not in {s.name for s in SCENARIOS}]
+        if unknown:
+            parser.error(f"unknown scenario(s) {unknown}; known: {[s.name for s in SCENARIOS]}")
+        chosen = tuple(s for s in SCENARIOS if s.name in names)
+    print(f"scoring {len(frame):,} recorded steps against the teacher ...", file=sys.stderr)
+    steps = load_steps(frame["observation"].tolist(), settings["profile"])
+    bootstrap = pd.read_parquet(work / "bootstrap.parquet")
+    warm = None
+    if any(s.warm for s in chosen):
+        free = phases.heuristic_model(out / "free-labels.skops", max(s.warm for s in chosen),
+                                      int(settings["seed"]) + 1)  # fmt: skip
+        warm = pd.read_parquet(free.with_suffix(".parquet"))
+    measured = frame["action"].astype(int).to_numpy() == steps.truth
+    result: dict[str, Any] = {
+        "workdir": str(work),
+        "steps": len(frame),
+        "timesteps": timesteps,
+        "measured_agreement": round(float(measured.mean()), 4),
+        "heuristic_agreement": round(float((steps.heuristic == steps.truth).mean()), 4),
+        "scenarios": [],
+    }
+    for scenario in chosen:
+        print(f"scenario {scenario.name!r} ...", file=sys.stderr)
+        fitter = Fitter(out / "fits", int(settings["seed"]))
+        sim = simulate(steps, bootstrap, scenario, fitter, timesteps, warm)
+        sim.pop("_served"), sim.pop("_asked")
+        result["scenarios"].append(sim)
+        print(f"  agreement {sim['agreement']:.3f} ({sim['calls']} calls, {sim['swaps']} of "
+              f"{sim['rounds']} rounds swapped)", file=sys.stderr)  # fmt: skip
+    publish("async_teacher_what_if", result, headline(result), args.json)
+    return 0
+
+
+def headline(r: dict[str, Any]) -> str:
+    lines = [
+        f"agreement over {r['steps']:,} recorded steps: measured {r['measured_agreement']:.3f}; "
+        f"the heuristic alone {r['heuristic_agreement']:.3f}"
+    ]
+    lines += [f"  {s['name']:<50} {s['agreement']:.3f}  ({s['calls']} calls)"
+              for s in r["scenarios"]]  # fmt: skip
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,62 @@
+"""``benchmarks.async_teacher.what_if``: the asynchronous teacher's loop simulated offline, on
+a few hundred recorded steps with the real fit (``surrogate.fit`` as the distiller runs it)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from benchmarks.async_teacher.score import prompt_teacher
+from benchmarks.async_teacher.what_if import Fitter, Scenario, load_steps, prompt_key, simulate
+from tests.surrogate.conftest import random_observation, synthetic_frame
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    rng = np.random.default_rng(21)
+    bodies = [json.dumps(random_observation(rng)) for _ in range(400)]
+    bodies += bodies[:40]  # the run meets some states again
+    steps = load_steps(bodies, "assertive")
+    bootstrap = synthetic_frame(rows=60, seed=22)
+    teacher = prompt_teacher("assertive")
+    bootstrap["action"] = [teacher(prompt_key(o)) for o in bootstrap["observation"]]
+    return steps, bootstrap
+
+
+def test_the_budget_is_spent_on_new_prompts_once_each_and_rounds_refit(recorded, tmp_path):
+    steps, bootstrap = recorded
+    scenario = Scenario("test", calls=110, every=10, tranche=50)
+    sim = simulate(steps, bootstrap, scenario, Fitter(tmp_path), timesteps=400)
+    # Every call of the budget was spent (the queue always had prompts), no prompt twice.
+    assert sim["calls"] == 110 and len(sim["_asked"]) == 110 - 60
+    assert len(set(sim["_asked"])) == len(sim["_asked"])
+    assert sim["labels"] == 110
+    # After the first model's, a round once 10 new labels are in (a tranche brings 6 or 7).
+    grown = np.diff([d["labels"] for d in sim["decisions"]])
+    assert sim["decisions"][0]["labels"] == 60 and len(grown) >= 3 and (grown >= 10).all()
+    assert all(d["swapped"] == (d["score"] >= d["serving"]) for d in sim["decisions"])
+    # A prompt met again after it was asked is served the teacher's answer (the cache).
+    served = sim["_served"]
+    asked = set(sim["_asked"])
+    again = [i for i in range(400, 440) if steps.keys[i] in asked]
+    assert again and all(served[i] == steps.truth[i] for i in again)
+    assert sim["offers"]["cache"] >= len(again)
+    # The figure is the share of steps served the teacher's answer.
+    assert sim["agreement"] == round(float((served == steps.truth).mean()), 4)
+    assert len(sim["windows"]) == 10
+
+
+def test_a_pace_spends_the_calls_early_and_more_calls_buy_more_labels(recorded, tmp_path):
+    steps, bootstrap = recorded
+    scenario = Scenario("early", calls=110, every=25, tranche=50, pace=0.25)
+    early = simulate(steps, bootstrap, scenario, Fitter(tmp_path), timesteps=400)
+    # All 50 calls after the bootstrap are asked in the first quarter's two tranches (the
+    # first raise finds the queue empty: nothing was offered yet).
+    assert early["calls"] == 110
+    first_quarter = {steps.keys[i] for i in range(100)}
+    assert set(early["_asked"]) <= first_quarter
+    more = simulate(steps, bootstrap, Scenario("more", calls=160, every=25, tranche=50),
+                    Fitter(tmp_path), timesteps=400)  # fmt: skip
+    assert more["calls"] == 160 and more["rounds"] == 1 + 100 // 25
