@@ -260,3 +260,23 @@ def test_a_resume_with_the_surrogate_runs_done_needs_no_surrogate():
     assert oracles.chains(study, None, arms={"rl"}) == {}
     with pytest.raises(StudyError, match="surrogate prepared first"):
         oracles.chains(study, None)
+
+
+def test_an_export_leaves_a_report_that_differs_only_in_when_it_was_written(tmp_path):
+    from trainer.study.report import export
+
+    study = load(SMOKE, SMALL)
+    layout = Layout(tmp_path / "study")
+    layout.out.mkdir(parents=True)
+    report = layout.out / "report.md"
+    dest = tmp_path / "results"
+    report.write_text("# Study\n\n- written 2026-12-17 06:55 UTC on vm\n- 3 runs\n")
+    export(study, layout, dest)
+    exported = dest / f"{study.name}-report.md"
+    assert "06:55" in exported.read_text()
+    report.write_text("# Study\n\n- written 2026-12-17 11:31 UTC on vm\n- 3 runs\n")
+    export(study, layout, dest)
+    assert "06:55" in exported.read_text()  # only the date changed: left as it was
+    report.write_text("# Study\n\n- written 2026-12-17 11:40 UTC on vm\n- 4 runs\n")
+    export(study, layout, dest)
+    assert "11:40" in exported.read_text() and "4 runs" in exported.read_text()

@@ -333,7 +333,11 @@ def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
             target = dest / f"{study.name}-{name}"
             text = (layout.out / name).read_text(encoding="utf-8")
             # The figures are copied with the study's name in front.
-            target.write_text(text.replace("](figures/", f"](figures/{study.name}-"))
+            text = text.replace("](figures/", f"](figures/{study.name}-")
+            # A report that differs only in when it was written is left as it is (a rerun that
+            # changed nothing does not change a committed file).
+            if not (target.is_file() and _same_but_when(target.read_text(encoding="utf-8"), text)):
+                target.write_text(text)
             copied.append(target)
     for figure in sorted((layout.out / "figures").glob("*.png")):
         (dest / "figures").mkdir(exist_ok=True)
@@ -350,3 +354,12 @@ def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
             shutil.copyfile(source / name, target / name)
             copied.append(target / name)
     return copied
+
+
+def _same_but_when(old: str, new: str) -> bool:
+    """Whether two reports differ at most in their ``- written <when> on <where>`` line."""
+
+    def kept(text: str) -> list[str]:
+        return [line for line in text.splitlines() if not line.startswith("- written ")]
+
+    return kept(old) == kept(new)
