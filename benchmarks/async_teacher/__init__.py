@@ -33,5 +33,7 @@ training from its last checkpoint. The command::
         [--workdir runs/bench/async_teacher] [--json out.json]
 
 The throughput side (steps/s in async mode against the in-process heuristic chain) is
-``benchmarks/async_throughput.py``.
+``benchmarks/async_throughput.py``. What other budgets, paces and fits would have given on the
+same recorded steps, simulated offline, is :mod:`benchmarks.async_teacher.what_if`; how well a
+surrogate learns the teacher from N random labels, :mod:`benchmarks.async_teacher.learnability`.
 """
