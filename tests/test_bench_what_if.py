@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from benchmarks.async_teacher.score import prompt_teacher
+from benchmarks.async_teacher.score import prompt_teacher, teacher_actions
 from benchmarks.async_teacher.what_if import Fitter, Scenario, load_steps, prompt_key, simulate
 from tests.surrogate.conftest import random_observation, synthetic_frame
 
@@ -20,8 +20,7 @@ def recorded():
     bodies += bodies[:40]  # the run meets some states again
     steps = load_steps(bodies, "assertive")
     bootstrap = synthetic_frame(rows=60, seed=22)
-    teacher = prompt_teacher("assertive")
-    bootstrap["action"] = [teacher(prompt_key(o)) for o in bootstrap["observation"]]
+    bootstrap["action"] = load_steps(bootstrap["observation"].tolist(), "assertive").truth
     return steps, bootstrap
 
 
@@ -60,3 +59,20 @@ def test_a_pace_spends_the_calls_early_and_more_calls_buy_more_labels(recorded, 
     more = simulate(steps, bootstrap, Scenario("more", calls=160, every=25, tranche=50),
                     Fitter(tmp_path), timesteps=400)  # fmt: skip
     assert more["calls"] == 160 and more["rounds"] == 1 + 100 // 25
+
+
+def test_the_scored_steps_are_the_teachers_answers_and_are_kept_for_the_next_start(
+    recorded, tmp_path
+):
+    steps, _ = recorded
+    bodies = steps.observations[:50]
+    assert steps.truth[:50].tolist() == teacher_actions(bodies, prompt_teacher("assertive"))
+    assert steps.keys[400:440] == steps.keys[:40]  # one prompt, one key
+    assert steps.keys[0] == prompt_key(bodies[0]) and len(set(steps.keys[:400])) > 390
+    cache = tmp_path / "steps.npz"
+    first = load_steps(bodies, "assertive", cache)
+    again = load_steps(bodies, "assertive", cache)  # read back, not scored again
+    assert cache.is_file() and again.keys == first.keys
+    np.testing.assert_array_equal(again.X, first.X)
+    np.testing.assert_array_equal(again.truth, first.truth)
+    assert load_steps(bodies[:10], "assertive", cache).keys == first.keys[:10]  # other steps

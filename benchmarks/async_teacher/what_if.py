@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import heapq
 import json
 import sys
@@ -70,6 +71,7 @@ class Scenario:
 
 SCENARIOS = (
     Scenario("as run", refit=False, as_ran=True),
+    Scenario("as run without the distiller", refit=False, as_ran=True, every=10**9),
     Scenario("distiller fixed", refit=False),
     Scenario("refit on every row", refit=True),
     Scenario("refit + the swap fitted with its holdout", with_holdout=True),
@@ -101,10 +103,21 @@ def prompt_key(text: str) -> str:
     from oracle_service.schemas import Observation
 
     observation = Observation.model_validate_json(text)
-    return build_prompt(analyse(observation), observation.prompt).user
+    return _digest(build_prompt(analyse(observation), observation.prompt).user)
 
 
-def load_steps(observations: Sequence[str], profile: str) -> Steps:
+def _digest(prompt: str) -> str:
+    return hashlib.sha256(prompt.encode()).hexdigest()[:24]
+
+
+def load_steps(observations: Sequence[str], profile: str, cache: Path | None = None) -> Steps:
+    """The recorded steps scored (kept in ``cache``, an ``.npz``, for the next start: scoring
+    100,000 prompts takes minutes)."""
+    if cache is not None and cache.is_file():
+        held = np.load(cache)
+        if len(held["truth"]) == len(observations):
+            return Steps(list(observations), held["keys"].tolist(), held["truth"],
+                         held["heuristic"], held["X"])  # fmt: skip
     from benchmarks.async_teacher.score import prompt_teacher
     from oracle_service.heuristic import decide
     from oracle_service.prompts import build_prompt
@@ -122,11 +135,15 @@ def load_steps(observations: Sequence[str], profile: str) -> Steps:
         user = build_prompt(scene, observation.prompt).user
         if user not in memo:
             memo[user] = teacher(user)
-        keys.append(user)
+        keys.append(_digest(user))
         truth.append(memo[user])
         heuristic.append(int(decide(scene).action))
     X = feature_matrix(batch_of(list(observations)), "scene")
-    return Steps(list(observations), keys, np.array(truth), np.array(heuristic), X)
+    steps = Steps(list(observations), keys, np.array(truth), np.array(heuristic), X)
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, keys=np.array(keys), truth=steps.truth, heuristic=steps.heuristic, X=X)
+    return steps
 
 
 class Fitter:
@@ -364,7 +381,8 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"unknown scenario(s) {unknown}; known: {[s.name for s in SCENARIOS]}")
         chosen = tuple(s for s in SCENARIOS if s.name in names)
     print(f"scoring {len(frame):,} recorded steps against the teacher ...", file=sys.stderr)
-    steps = load_steps(frame["observation"].tolist(), settings["profile"])
+    profile = settings["profile"]
+    steps = load_steps(frame["observation"].tolist(), profile, out / f"steps-{profile}.npz")
     bootstrap = pd.read_parquet(work / "bootstrap.parquet")
     warm = None
     if any(s.warm for s in chosen):
