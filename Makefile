@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,dev
 
-.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool clean help
+.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool clean help
 
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
@@ -65,7 +65,7 @@ lint: $(STAMP)
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-calls-noisy bench-async bench-teacher bench-label bench-replicas
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-label bench-replicas
 	$(MAKE) bench-summary
 
 bench-summary: $(STAMP)
@@ -95,6 +95,11 @@ bench-label: $(STAMP)
 # agreement on every step, beside the free-labels surrogate and the chain without the distiller.
 bench-calls: $(STAMP)
 	$(BIN)/python -m benchmarks.async_teacher
+
+# About 15 min once bench-calls has trained: its async teacher simulated offline on the steps it
+# recorded (as it ran, to check the simulation, then other fits, paces, budgets, warm starts).
+bench-what-if: $(STAMP)
+	$(BIN)/python -m benchmarks.async_teacher.what_if
 
 # The first round's variant, reported with its ceiling: about 70 min, 100,000 DQN steps against
 # a fake Claude answering as the heuristic with 10% hashed noise (sync mode, refits by
