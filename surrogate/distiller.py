@@ -208,10 +208,11 @@ class Distiller:
         """The dataset and the log's labels, without any row of a holdout observation."""
         held = {label.key for label in holdout}
         distilled = refit.label_rows(label.record for label in labels if label.key not in held)
-        dataset = None
-        if self.dataset is not None:
-            dataset = self.dataset[[key not in held for key in self.dataset_keys]]
-        return refit.merge(dataset, distilled)
+        if self.dataset is None:
+            return refit.merge(None, distilled)
+        kept = [key not in held for key in self.dataset_keys]
+        keys = [key for key, keep in zip(self.dataset_keys, kept, strict=True) if keep]
+        return refit.merge(self.dataset[kept], distilled, keys)
 
     def _fit(self, rows: pd.DataFrame, candidate: Path, round_no: int) -> str | None:
         """Fit the candidate, with surrogate.fit's output in fits.log; why it failed, if so."""

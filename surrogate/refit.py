@@ -78,14 +78,16 @@ def label_rows(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def merge(dataset: pd.DataFrame | None, distilled: pd.DataFrame) -> pd.DataFrame:
+def merge(
+    dataset: pd.DataFrame | None, distilled: pd.DataFrame, keys: list[str] | None = None
+) -> pd.DataFrame:
     """Dataset rows and log rows; a log answer replaces the dataset's label of the same
-    observation."""
+    observation (``keys``: the dataset rows' :func:`canonical` spellings, if known)."""
     if dataset is None or dataset.empty:
         return distilled.reset_index(drop=True)
     if distilled.empty:
         return dataset.reset_index(drop=True)
-    key = [canonical(o) for o in dataset["observation"]]
+    key = keys if keys is not None else [canonical(o) for o in dataset["observation"]]
     answered = {canonical(o) for o in distilled["observation"]}
     kept = dataset[[k not in answered for k in key]]
     return pd.concat([kept, distilled], ignore_index=True)

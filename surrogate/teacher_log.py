@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +36,10 @@ class Label:
     def action(self) -> int:
         return int(self.record["action"])
 
-    @property
+    @cached_property
     def key(self) -> str:
-        """The observation in one spelling: two labels of one observation share it."""
+        """The observation in one spelling: two labels of one observation share it (computed
+        once: it validates the request)."""
         return canonical(self.record["observation"])
 
 

@@ -13,13 +13,14 @@ on other answers would visit slightly other ones. The loop, per scenario (:data:
 * **queue**: every step is offered with the serving model's margin (the chain's async mode at
   threshold 1.0, as bench-calls runs it): one entry per prompt, the :data:`QUEUE` most uncertain
   kept (``ORACLE_ASYNC_QUEUE_SIZE``'s default), a prompt asked once;
-* **pace**: every ``tranche`` steps the budget grows by an equal share of the calls left, over the
-  first ``pace`` of the run (1.0: all of it, bench-calls's pacer); the most uncertain waiting
-  prompts are asked up to it, and their answers cached (a later step of one is served it);
-* **rounds**: every ``every`` new labels, the distiller's round: the newest fifth held out, the
-  candidate fitted on the rest (``surrogate.fit`` as the distiller runs it, refitted on every row
-  or not as the scenario says) and swapped in, :data:`SWAP_LAG` steps later, when it is not worse
-  than the serving model on that holdout;
+* **pace**: every ``tranche`` steps the budget grows by a fixed share of the calls after the
+  bootstrap, spread over the first ``pace`` of the run (1.0: all of it, as bench-calls's pacer);
+  then the most uncertain waiting prompts are asked up to it, at once (the 1.5 s of a call is
+  a few steps), and their answers cached: a later step of one of them is served it;
+* **rounds**: once ``every`` new labels are in (and no swap is still on its way), the
+  distiller's round: the newest fifth held out, the candidate fitted on the rest (the distiller's
+  ``surrogate.fit``, refitted on every row or not as the scenario says) and swapped in,
+  ``swap_lag`` steps later, when it is not worse than the serving model on that holdout;
 * **served**: the cached answer, else the serving model's top class; the figure is the share of
   steps whose served answer is the teacher's, as bench-calls scores it.
 
@@ -48,7 +49,6 @@ import numpy as np
 from benchmarks._util import publish
 
 QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE
-SWAP_LAG = 200  # [steps] from a round's labels to its model serving (the fit, the PUT)
 HOLDOUT_SHARE = 0.2  # of a round's new labels, as the distiller's default
 
 
@@ -61,6 +61,7 @@ class Scenario:
     warm: int = 0  # free heuristic labels as the distiller's --data
     every: int = 100  # new labels per round
     tranche: int = 1000  # [steps] between two raises of the budget
+    swap_lag: int = 200  # [steps] from a round's labels to its model serving (the fit, the PUT)
     #: the swap's model is the candidate fitted again with its holdout (the holdout only decides)
     with_holdout: bool = False
     #: bench-calls's distiller as it ran: the bootstrap was its --data as well as in the log, and
@@ -112,10 +113,11 @@ def _digest(prompt: str) -> str:
 
 def load_steps(observations: Sequence[str], profile: str, cache: Path | None = None) -> Steps:
     """The recorded steps scored (kept in ``cache``, an ``.npz``, for the next start: scoring
-    100,000 prompts takes minutes)."""
+    100,000 prompts takes minutes; used only for the same observations and teacher)."""
+    digest = hashlib.sha256("\n".join([profile, *observations]).encode()).hexdigest()
     if cache is not None and cache.is_file():
         held = np.load(cache)
-        if len(held["truth"]) == len(observations):
+        if "digest" in held.files and str(held["digest"]) == digest:
             return Steps(list(observations), held["keys"].tolist(), held["truth"],
                          held["heuristic"], held["X"])  # fmt: skip
     from benchmarks.async_teacher.score import prompt_teacher
@@ -142,15 +144,16 @@ def load_steps(observations: Sequence[str], profile: str, cache: Path | None = N
     steps = Steps(list(observations), keys, np.array(truth), np.array(heuristic), X)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, keys=np.array(keys), truth=steps.truth, heuristic=steps.heuristic, X=X)
+        np.savez(cache, keys=np.array(keys), truth=steps.truth, heuristic=steps.heuristic, X=X,
+                 digest=np.array(digest))  # fmt: skip
     return steps
 
 
 class Fitter:
     """The distiller's fit (``surrogate.refit.fit_model``), its output in ``fits.log``."""
 
-    def __init__(self, folder: Path, seed: int = 0) -> None:
-        self.folder, self.seed, self.count = folder, seed, 0
+    def __init__(self, folder: Path, seed: int = 0, model: str = "xgb") -> None:
+        self.folder, self.seed, self.model, self.count = folder, seed, model, 0
         folder.mkdir(parents=True, exist_ok=True)
 
     def __call__(self, rows: Any, refit: bool) -> Any:
@@ -162,7 +165,8 @@ class Fitter:
         data = write_merged(rows, out)
         with (self.folder / "fits.log").open("a") as log, contextlib.redirect_stdout(log), \
                 contextlib.redirect_stderr(log):  # fmt: skip
-            code = fit_model(data, out, model="xgb", features="scene", seed=self.seed, refit=refit)
+            code = fit_model(data, out, model=self.model, features="scene", seed=self.seed,
+                             refit=refit)  # fmt: skip
         if code != 0:
             raise RuntimeError(f"the fit of {out} failed: see {self.folder / 'fits.log'}")
         model = load(out)
@@ -202,10 +206,12 @@ def simulate(
     fitter: Any,
     timesteps: int | None = None,
     warm: Any = None,
+    bootstrap_calls: int | None = None,
 ) -> dict[str, Any]:
     """One scenario over the recorded ``steps`` (``bootstrap``: the teacher's first labels, a
-    dataset frame; ``warm``: the warm-start dataset, used when the scenario asks). ``fitter``
-    fits a model on dataset rows (see :class:`Fitter`)."""
+    dataset frame, which took ``bootstrap_calls`` of the budget, by default one a row;
+    ``warm``: the warm-start dataset, used when the scenario asks). ``fitter`` fits a model on
+    dataset rows (see :class:`Fitter`)."""
     from surrogate.refit import merge
 
     n = len(steps.keys)
@@ -214,7 +220,6 @@ def simulate(
     boot_actions = bootstrap["action"].astype(int).tolist()
     labels: list[tuple[str, int]] = list(zip(boot_obs, boot_actions, strict=True))
     asked: dict[str, int] = {}  # prompt -> the teacher's answer (the cache)
-    index = {k: i for i, k in enumerate(steps.keys)}  # a prompt's (last) step
     for obs, action in labels:  # the bootstrap's answers are in the cache too
         asked[prompt_key(obs)] = action
     dataset = warm if scenario.warm else None
@@ -252,7 +257,7 @@ def simulate(
     model, swapped = fit_round(len(labels), None)
     if not swapped:
         raise RuntimeError("the first model is worse than the best constant answer")
-    start_calls = len(labels)
+    start_calls = len(labels) if bootstrap_calls is None else bootstrap_calls
     spread = max(round(scenario.pace * timesteps) // scenario.tranche, 1)
     per = (scenario.calls - start_calls) / spread
     # The waiting prompts (prompt -> its entry's number), in two heaps: by margin, the most
@@ -260,10 +265,12 @@ def simulate(
     queue: list[tuple[float, int, str]] = []
     least: list[tuple[float, int, str]] = []
     waiting: dict[str, int] = {}
+    offered_at: dict[str, int] = {}  # prompt -> the step whose request was queued (its labels)
     order_asked: list[str] = []  # the prompts asked during training, in order
     served = np.empty(n, dtype=np.int64)
     spent, since_fit, order = start_calls, 0, 0
     pending: tuple[int, Any] | None = None  # (the step it serves from, the model)
+    swaps_at: list[int] = []  # the steps a new model began serving at
     offered = Counter[str]()
     for start in range(0, n, scenario.tranche):
         limit = min(round(start_calls + per * (start // scenario.tranche + 1)), scenario.calls)
@@ -272,17 +279,18 @@ def simulate(
             if waiting.get(key) != entry:
                 continue  # evicted
             del waiting[key]
-            answer = int(steps.truth[index[key]])
+            step = offered_at.pop(key)
+            answer = int(steps.truth[step])
             asked[key] = answer
             order_asked.append(key)
-            labels.append((steps.observations[index[key]], answer))
+            labels.append((steps.observations[step], answer))
             spent += 1
             since_fit += 1
-        if since_fit >= scenario.every:
+        if since_fit >= scenario.every and pending is None:  # one round at a time
             candidate, swap = fit_round(since_fit, model)
             since_fit = 0
             if swap:
-                pending = (start + SWAP_LAG, candidate)
+                pending = (start + scenario.swap_lag, candidate)
         end = min(start + scenario.tranche, n)
         cut = end
         if pending is not None and start <= pending[0] < end:
@@ -292,6 +300,7 @@ def simulate(
                 continue
             if pending is not None and lo == pending[0]:
                 model, pending = pending[1], None
+                swaps_at.append(lo)
             actions, margins = predict(model, steps.X[lo:hi])
             for i in range(lo, hi):
                 key = steps.keys[i]
@@ -312,9 +321,10 @@ def simulate(
                         offered["dropped"] += 1
                         continue
                     _, _, worst = heapq.heappop(least)
-                    del waiting[worst]
+                    del waiting[worst], offered_at[worst]
                     offered["evicted"] += 1
                 waiting[key] = order
+                offered_at[key] = i
                 heapq.heappush(queue, (m, order, key))
                 heapq.heappush(least, (-m, -order, key))
                 order += 1
@@ -331,6 +341,7 @@ def simulate(
         "swaps": sum(d["swapped"] for d in decisions),
         "offers": dict(offered),
         "decisions": decisions,
+        "served_from": swaps_at,
         "_served": served,
         "_asked": order_asked,
     }
@@ -384,6 +395,8 @@ def main(argv: list[str] | None = None) -> int:
     profile = settings["profile"]
     steps = load_steps(frame["observation"].tolist(), profile, out / f"steps-{profile}.npz")
     bootstrap = pd.read_parquet(work / "bootstrap.parquet")
+    marker = work / "bootstrap.json"  # the ledger's calls after the bootstrap, as the pacer's
+    bootstrap_calls = json.loads(marker.read_text())["calls"] if marker.is_file() else None
     warm = None
     if any(s.warm for s in chosen):
         free = phases.heuristic_model(out / "free-labels.skops", max(s.warm for s in chosen),
@@ -400,8 +413,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     for scenario in chosen:
         print(f"scenario {scenario.name!r} ...", file=sys.stderr)
-        fitter = Fitter(out / "fits", int(settings["seed"]))
-        sim = simulate(steps, bootstrap, scenario, fitter, timesteps, warm)
+        fitter = Fitter(out / "fits", int(settings["seed"]), settings["model"])
+        sim = simulate(steps, bootstrap, scenario, fitter, timesteps, warm, bootstrap_calls)
         sim.pop("_served"), sim.pop("_asked")
         result["scenarios"].append(sim)
         print(f"  agreement {sim['agreement']:.3f} ({sim['calls']} calls, {sim['swaps']} of "

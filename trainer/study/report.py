@@ -357,7 +357,8 @@ def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
 
 
 def _same_but_when(old: str, new: str) -> bool:
-    """Whether two reports differ at most in their ``- written <when> on <where>`` line."""
+    """Whether two reports differ at most in their ``- written <when> on <where>`` line (so a
+    rerun elsewhere that changes nothing keeps the first machine's name, which wrote it all)."""
 
     def kept(text: str) -> list[str]:
         return [line for line in text.splitlines() if not line.startswith("- written ")]
