@@ -80,6 +80,8 @@ SCENARIOS = (
     Scenario("refit + warm start on 3000 free heuristic labels", warm=3000),
     Scenario("refit + 2000 calls", calls=2000),
     Scenario("refit + 3000 calls", calls=3000),
+    Scenario("refit + 3000 calls in the first quarter", calls=3000, pace=0.25),
+    Scenario("refit + 5000 calls", calls=5000),
 )
 
 
