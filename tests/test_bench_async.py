@@ -4,6 +4,7 @@ the agreement and its breakdown."""
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from benchmarks._util import observations
@@ -70,7 +71,6 @@ def test_the_pacer_spreads_the_calls_over_the_run():
 
 
 def test_agreement_counts_every_step_and_a_miss_disagrees():
-    import pandas as pd
 
     frame = pd.DataFrame(
         {
@@ -97,3 +97,7 @@ def test_a_pause_of_the_recorded_run_is_cut_from_the_replays_clock_and_counted_a
     assert record.paused([0.0, 1.0, 30.0]) == 0.0  # a long step (a checkpoint) is work
     assert record.without_pauses([0.0, 1.0, 30.0]).tolist() == [0.0, 1.0, 30.0]
     assert len(record.without_pauses([])) == 0
+    # As the benchmark reads them: the step log's column (a pandas Series).
+    column = pd.DataFrame({"t": times}).iloc[3:]["t"]  # an index that does not start at 0
+    assert record.paused(column) == 0.0 and record.paused(pd.Series(times)) == pytest.approx(5481)
+    assert record.without_pauses(column).tolist() == pytest.approx([5481.1, 5481.15, 5481.2])

@@ -87,8 +87,11 @@ def without_pauses(times: Any) -> Any:
 
 def paused(times: Any) -> float:
     """[s] spent in pauses (what :func:`without_pauses` cuts) between the recorded ``times``."""
-    kept = without_pauses(times)
-    return float(times[-1] - kept[-1]) if len(kept) else 0.0
+    import numpy as np
+
+    t = np.asarray(times, dtype=float)  # a list, an array or a column of the step log
+    kept = without_pauses(t)
+    return float(t[-1] - kept[-1]) if len(kept) else 0.0
 
 
 def elapsed(folder: Path) -> float:
