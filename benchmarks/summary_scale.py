@@ -67,6 +67,8 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
                  f"{r['baseline_free_labels']['agreement']:.3f}"]  # fmt: skip
     if "baseline_no_distiller" in r:
         baselines.append(f"no distiller (replayed): {r['baseline_no_distiller']['agreement']:.3f}")
+    elif r.get("replay") == "not finished":
+        baselines.append("no distiller: its replay not finished")
     yield Row(
         f"agreement with the prompt-reading teacher on all {steps:,} training steps, async mode, "
         f"{r['llm_calls']:,} LLM calls",

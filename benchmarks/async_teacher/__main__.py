@@ -151,6 +151,10 @@ def main(argv: list[str] | None = None) -> int:
             "agreement": score.model_agreement(first, observations, truth),
         }
         if not args.no_replay:
+            # The scores so far, saved before the replay (as long as the training, again): a
+            # stop during it loses none of them, and the summary has them meanwhile.
+            report(result)
+            save_result("async_teacher", {**result, "replay": "not finished"}, args.json)
             replayed = phases.replay(work, fake, frame, first, args, bootstrap_calls)
             served = replayed["action"].astype(int).tolist()[: len(truth)]
             result["baseline_no_distiller"] = score.breakdown(replayed.iloc[: len(truth)], truth)
