@@ -16,8 +16,14 @@ py=.venv/bin/python
 [ -x "$py" ] || { echo "no .venv: run make .venv/.installed first" >&2; exit 1; }
 step() { echo "== $(date -u '+%Y-%m-%d %H:%M:%S UTC') $*"; }
 
-step "thesis study"
-"$py" -m trainer.study studies/thesis.toml --refresh 300 --export results/
+if [ -f results/thesis-report.md ] && [ ! -d runs/studies/thesis ]; then
+    # A new checkout: the study's report is published (results/), its runs are not here, and
+    # running it again is 8 hours for the same figures. Delete results/thesis-report.md to redo it.
+    step "thesis study: published in results/, its runs not in this checkout: skipped"
+else
+    step "thesis study"
+    "$py" -m trainer.study studies/thesis.toml --refresh 300 --export results/
+fi
 
 step "bench-calls"
 "$py" -m benchmarks.async_teacher &

@@ -37,6 +37,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-distiller", action="store_true", help="train on the first model only")
     p.add_argument("--free-labels", type=int, default=3000, help="heuristic labels, baseline 1")
     p.add_argument("--no-replay", action="store_true", help="skip baseline 2 (a replay)")
+    p.add_argument(
+        "--replay-speed", type=float, default=3.0,
+        help="baseline 2 replays the recorded run this many times faster, against a teacher "
+        "as much faster (same requests per call; the pace is per step)",
+    )  # fmt: skip
     p.add_argument("--checkpoint-every", type=int, default=10_000, help="[steps]")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
@@ -49,6 +54,8 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error("--bootstrap must be positive and below --calls")
     if args.timesteps < args.tranche_every:
         p.error("--timesteps must be at least --tranche-every")
+    if args.replay_speed <= 0:
+        p.error(f"--replay-speed must be positive, got {args.replay_speed}")
     if not 0.0 <= args.min_confidence <= 1.0:
         p.error(f"--min-confidence must be in [0, 1], got {args.min_confidence}")
     from fakes.teacher import PROFILES
@@ -155,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
             # stop during it loses none of them, and the summary has them meanwhile.
             report(result)
             save_result("async_teacher", {**result, "replay": "not finished"}, args.json)
-            replayed = phases.replay(work, fake, frame, first, args, bootstrap_calls)
+            with phases.replay_fake(args) as quicker:
+                replayed = phases.replay(work, quicker, frame, first, args, bootstrap_calls)
             served = replayed["action"].astype(int).tolist()[: len(truth)]
             result["baseline_no_distiller"] = score.breakdown(replayed.iloc[: len(truth)], truth)
             result["baseline_no_distiller"]["agreement"] = score.agreement(served, truth)

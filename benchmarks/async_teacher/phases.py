@@ -226,6 +226,16 @@ def train(
     return json.loads(done.read_text())
 
 
+def replay_fake(args: argparse.Namespace) -> FakeAnthropic:
+    """The replay's teacher: the run's, ``--replay-speed`` times faster."""
+    from fakes.teacher import PromptTeacher
+
+    if args.replay_speed <= 0:
+        raise ValueError(f"--replay-speed must be positive, got {args.replay_speed}")
+    return FakeAnthropic(answer=PromptTeacher(args.profile),
+                         latency=args.latency / args.replay_speed, seed=args.seed)  # fmt: skip
+
+
 def replay(
     work: Path, fake: FakeAnthropic, frame: Any, model: Path, args: argparse.Namespace,
     bootstrap_calls: int,
@@ -234,7 +244,12 @@ def replay(
     bootstrap labels in it, the first model kept all run), asked for the recorded requests at
     their recorded times (pauses of the recorded run cut out), with the same budget pace.
     Returns the served actions, one per step; resumable by chunks of ``--checkpoint-every``
-    steps."""
+    steps.
+
+    ``--replay-speed`` > 1 replays that many times faster; ``fake`` must then answer as much
+    faster (its latency divided by it, see :func:`replay_fake`): the queue sees the same
+    requests per teacher call and the pace is per step, so only the clock is compressed (the
+    lateness, in the replay's seconds, says whether the oracle kept up)."""
     import pandas as pd
 
     folder = work / "replay"
@@ -257,7 +272,7 @@ def replay(
         log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
         asker = OracleClient(url, timeout=30.0)
         pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
-        times = record.without_pauses(frame["t"].to_numpy())
+        times = record.without_pauses(frame["t"].to_numpy()) / args.replay_speed
         offset = time.monotonic() - float(times[start])
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")

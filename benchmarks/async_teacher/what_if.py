@@ -64,24 +64,24 @@ class Scenario:
     swap_lag: int = 200  # [steps] from a round's labels to its model serving (the fit, the PUT)
     #: the swap's model is the candidate fitted again with its holdout (the holdout only decides)
     with_holdout: bool = False
-    #: bench-calls's distiller as it ran: the bootstrap was its --data as well as in the log, and
-    #: the two spellings of one request did not match (fixed since), so every fit had the
-    #: bootstrap twice and the first round held out rows that the dataset still held
+    #: the distiller before commit 342308f: the bootstrap was its --data as well as in the log,
+    #: and the two spellings of one request did not match, so every fit had the bootstrap twice
+    #: and the first round held out rows that the dataset still held (the 2026-12-17 run's)
     as_ran: bool = False
 
 
 SCENARIOS = (
-    Scenario("as run", refit=False, as_ran=True),
-    Scenario("as run without the distiller", refit=False, as_ran=True, every=10**9),
-    Scenario("distiller fixed", refit=False),
-    Scenario("refit on every row", refit=True),
-    Scenario("refit + the swap fitted with its holdout", with_holdout=True),
-    Scenario("refit + the calls in the first quarter", pace=0.25),
-    Scenario("refit + warm start on 3000 free heuristic labels", warm=3000),
-    Scenario("refit + 2000 calls", calls=2000),
-    Scenario("refit + 3000 calls", calls=3000),
-    Scenario("refit + 3000 calls in the first quarter", calls=3000, pace=0.25),
-    Scenario("refit + 5000 calls", calls=5000),
+    Scenario("as run"),
+    Scenario("as run without the distiller", every=10**9),
+    Scenario("the distiller before 342308f", refit=False, as_ran=True),
+    Scenario("no refit (the scored fit served)", refit=False),
+    Scenario("the swap fitted with its holdout", with_holdout=True),
+    Scenario("the calls in the first quarter", pace=0.25),
+    Scenario("warm start on 3000 free heuristic labels", warm=3000),
+    Scenario("2000 calls", calls=2000),
+    Scenario("3000 calls", calls=3000),
+    Scenario("3000 calls in the first quarter", calls=3000, pace=0.25),
+    Scenario("5000 calls", calls=5000),
 )
 
 
