@@ -101,3 +101,20 @@ def test_a_pause_of_the_recorded_run_is_cut_from_the_replays_clock_and_counted_a
     column = pd.DataFrame({"t": times}).iloc[3:]["t"]  # an index that does not start at 0
     assert record.paused(column) == 0.0 and record.paused(pd.Series(times)) == pytest.approx(5481)
     assert record.without_pauses(column).tolist() == pytest.approx([5481.1, 5481.15, 5481.2])
+
+
+def test_a_quicker_replay_compresses_the_clock_and_the_teachers_latency_alike():
+    """At --replay-speed 3 the requests go three times closer together and the teacher answers
+    three times sooner: as many requests arrive per teacher call as in the recorded run."""
+    from benchmarks.async_teacher.__main__ import parse
+    from benchmarks.async_teacher.phases import replay_clock, replay_fake
+
+    times = [0.0, 0.3, 0.6, 500.6, 500.9]  # a pause of 500 s after step 2
+    assert replay_clock(times, 3.0).tolist() == pytest.approx([0.0, 0.1, 0.2, 0.2, 0.3])
+    assert replay_clock(times, 1.0).tolist() == pytest.approx(record.without_pauses(times))
+    args = parse(["--latency", "1.5", "--replay-speed", "3"])
+    fake = replay_fake(args)
+    assert fake.latency == pytest.approx(0.5)
+    assert parse([]).replay_speed == 3.0
+    with pytest.raises(SystemExit):
+        parse(["--replay-speed", "0"])

@@ -236,6 +236,12 @@ def replay_fake(args: argparse.Namespace) -> FakeAnthropic:
                          latency=args.latency / args.replay_speed, seed=args.seed)  # fmt: skip
 
 
+def replay_clock(times: Any, speed: float) -> Any:
+    """When the replay sends each recorded request: the recorded clock with its pauses cut
+    (:func:`record.without_pauses`), ``speed`` times faster."""
+    return record.without_pauses(times) / speed
+
+
 def replay(
     work: Path, fake: FakeAnthropic, frame: Any, model: Path, args: argparse.Namespace,
     bootstrap_calls: int,
@@ -272,7 +278,7 @@ def replay(
         log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
         asker = OracleClient(url, timeout=30.0)
         pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
-        times = record.without_pauses(frame["t"].to_numpy()) / args.replay_speed
+        times = replay_clock(frame["t"].to_numpy(), args.replay_speed)
         offset = time.monotonic() - float(times[start])
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")
