@@ -4,7 +4,8 @@
 # timing measurement or a fresh-clone `make test` runs:
 #   sh scripts/pause_long_runs.sh STOP     ...     sh scripts/pause_long_runs.sh CONT
 # A paused run loses nothing; the clocks of the measurements it makes run on while it is paused:
-# bench-calls reports a pause apart from its wall time (paused_s) and its replay cuts it out;
+# bench-calls reports a pause apart from its wall time (paused_s) and its replay cuts it out (a
+# pause of the replay itself moves its clock on: lateness.json paused_s);
 # say so beside any other figure taken across one.
 set -u
 case "${1:-}" in STOP|CONT) ;; *) echo "usage: $0 STOP|CONT" >&2; exit 2 ;; esac

@@ -56,12 +56,34 @@ def test_the_replays_lateness_adds_up_across_a_resume(tmp_path):
     first = Lateness(path)
     for late in (-0.5, 0.02, 0.3):  # early (it slept), on time, late
         first.add(late)
-    assert first.save() == {"steps": 3, "over_100ms": 1, "max_s": 0.3}
+    assert first.save() == {"steps": 3, "over_100ms": 1, "max_s": 0.3, "paused_s": 0.0}
     first.add(0.05)
+    first.pause(120.0)
     assert first.save()["steps"] == 4  # saved again: counted once
     again = Lateness(path)  # a resume
     again.add(np.float64(1.25))  # as the replay's recorded times give it
-    assert again.save() == {"steps": 5, "over_100ms": 2, "max_s": 1.25}
+    again.pause(30.0)
+    assert again.save() == {"steps": 5, "over_100ms": 2, "max_s": 1.25, "paused_s": 150.0}
+
+
+def test_a_pause_of_the_replay_moves_its_clock_on_and_is_not_lateness(tmp_path, monkeypatch):
+    from benchmarks.async_teacher import phases
+
+    now = [100.0]
+    monkeypatch.setattr(phases.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(phases.time, "sleep", lambda s: now.__setitem__(0, now[0] + s))
+    late = phases.Lateness(tmp_path / "lateness.json")
+    clock = phases.ReplayClock([0.0, 1.0, 2.0, 3.0], 0, late)
+    clock.wait_for(0)
+    clock.wait_for(1)
+    assert now[0] == 101.0  # it slept until step 1's time
+    now[0] += 0.5  # the request took half a second
+    clock.wait_for(2)
+    assert now[0] == 102.0
+    now[0] += 600.0  # SIGSTOP for ten minutes
+    clock.wait_for(3)  # sent at once, and the next steps keep their spacing from here
+    assert late.save() == {"steps": 4, "over_100ms": 0, "max_s": 0.0, "paused_s": 599.0}
+    assert clock.offset == pytest.approx(100.0 + 599.0)
 
 
 def test_the_pacer_spreads_the_calls_over_the_run():

@@ -279,15 +279,12 @@ def replay(
         asker = OracleClient(url, timeout=30.0)
         pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
         times = replay_clock(frame["t"].to_numpy(), args.replay_speed)
-        offset = time.monotonic() - float(times[start])
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")
+        clock = ReplayClock(times, start, late)
         with pacer:
             for i in range(start, len(frame)):
-                wait = times[i] + offset - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
-                late.add(-wait)
+                clock.wait_for(i)
                 body = json.loads(frame["observation"].iloc[i])
                 try:
                     log.add(body, asker.recommend(body))
@@ -302,15 +299,42 @@ def replay(
     return record.read(folder / "steps")
 
 
+class ReplayClock:
+    """Sends step ``i`` at ``times[i]`` (seconds from the replay's ``start``), each request's
+    lateness into ``late``. Over :data:`record.PAUSE_S` late is a pause of the replay itself
+    (all its processes stopped, the teacher included): the clock moves on by it, as the
+    recorded run's did."""
+
+    def __init__(self, times: Any, start: int, late: Lateness) -> None:
+        self.times, self.late = times, late
+        self.offset = time.monotonic() - float(times[start])
+
+    def wait_for(self, i: int) -> None:
+        wait = float(self.times[i]) + self.offset - time.monotonic()
+        if wait < -record.PAUSE_S:
+            self.late.pause(-wait)
+            self.offset -= wait
+            wait = 0.0
+        if wait > 0:
+            time.sleep(wait)
+        self.late.add(-wait)
+
+
 class Lateness:
     """How late the replay sent each request against its recorded time (the replay is a
     controlled comparison only while this stays small beside the teacher's latency), kept in
-    ``path`` across resumes: steps, steps over 0.1 s late, the most."""
+    ``path`` across resumes: steps, steps over 0.1 s late, the most; and the pauses of the
+    replay itself (``scripts/pause_long_runs.sh``: over :data:`record.PAUSE_S` late), which
+    move its clock on rather than count as lateness."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
         self.saved = json.loads(path.read_text()) if path.exists() else {}
         self.steps, self.over_100ms, self.max_s = 0, 0, float(self.saved.get("max_s", 0.0))
+        self.paused_s = 0.0
+
+    def pause(self, seconds: float) -> None:
+        self.paused_s += float(seconds)
 
     def add(self, late_s: float) -> None:
         late_s = float(late_s)  # a numpy float from the recorded times
@@ -323,6 +347,7 @@ class Lateness:
             "steps": self.saved.get("steps", 0) + self.steps,
             "over_100ms": self.saved.get("over_100ms", 0) + self.over_100ms,
             "max_s": round(self.max_s, 3),
+            "paused_s": round(self.saved.get("paused_s", 0.0) + self.paused_s, 1),
         }
         self.path.write_text(json.dumps(data))
         return data
