@@ -140,3 +140,16 @@ def test_a_quicker_replay_compresses_the_clock_and_the_teachers_latency_alike():
     assert parse([]).replay_speed == 3.0
     with pytest.raises(SystemExit):
         parse(["--replay-speed", "0"])
+
+
+def test_the_heuristics_answers_on_the_recorded_states_set_the_teacher_apart():
+    import json
+
+    bodies = [json.dumps(b) for b in observations(60, seed=5)]
+    heuristic = score.heuristic_actions(bodies)
+    assert len(heuristic) == 60 and set(heuristic) <= set(range(5))
+    careful = score.teacher_actions(bodies, score.prompt_teacher("careful"))
+    assertive = score.teacher_actions(bodies, score.prompt_teacher("assertive"))
+    # The careful teacher has the heuristic's thresholds; the assertive one does not.
+    assert score.agreement(heuristic, careful) > score.agreement(heuristic, assertive)
+    assert score.agreement(heuristic, careful) >= 0.9

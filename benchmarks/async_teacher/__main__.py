@@ -153,6 +153,12 @@ def main(argv: list[str] | None = None) -> int:
             "labels": args.free_labels,
             "agreement": score.model_agreement(free, observations, truth),
         }
+        # The teacher against the heuristic on the run's own states (issue 15 asks ≥ 10% apart).
+        heuristic = score.agreement(score.heuristic_actions(observations), truth)
+        result["heuristic_on_the_same_states"] = {
+            "agreement": heuristic,
+            "teacher_disagrees": 1.0 - heuristic,
+        }
         result["baseline_first_model_offline"] = {
             "model": first.name,
             "agreement": score.model_agreement(first, observations, truth),
@@ -184,6 +190,9 @@ def report(r: dict[str, Any]) -> None:
     print(f"baseline, surrogate on {r['baseline_free_labels']['labels']} free heuristic labels: "
           f"{r['baseline_free_labels']['agreement']:.3f}")  # fmt: skip
     print(f"the first model alone (offline): {r['baseline_first_model_offline']['agreement']:.3f}")
+    if (h := r.get("heuristic_on_the_same_states")) is not None:
+        print(f"the heuristic on the same states: {h['agreement']:.3f} (the teacher disagrees "
+              f"with it on {100 * h['teacher_disagrees']:.1f}% of them)")  # fmt: skip
     if "baseline_no_distiller" in r:
         print(f"baseline, the chain without the distiller (replayed): "
               f"{r['baseline_no_distiller']['agreement']:.3f}")  # fmt: skip

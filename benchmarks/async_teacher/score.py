@@ -49,6 +49,16 @@ def teacher_actions(observations: Iterable[str], decide: Decide) -> list[int]:
     return out
 
 
+def heuristic_actions(observations: Iterable[str]) -> list[int]:
+    """The heuristic driver's action for each recorded request body (JSON text): how far the
+    teacher is from it on these states (the free labels' teacher)."""
+    from oracle_service.heuristic import decide
+
+    return [
+        int(decide(analyse(Observation.model_validate_json(text))).action) for text in observations
+    ]
+
+
 def agreement(served: Sequence[int], truth: Sequence[int]) -> float:
     if len(served) != len(truth):
         raise ValueError(f"{len(served)} served answers for {len(truth)} teacher answers")
