@@ -291,6 +291,7 @@ SINGLE: dict[str, Figures] = {
     "replicas": summary_scale.replicas,
     "async_throughput": summary_scale.async_throughput,
     "async_teacher": summary_scale.async_teacher,
+    "async_teacher_what_if": summary_scale.async_teacher_what_if,
 }
 ORDER = (
     "recommend_throughput",
@@ -300,6 +301,7 @@ ORDER = (
     "llm_budget",
     "label_latency",
     "async_teacher",
+    "async_teacher_what_if",
     "async_throughput",
     "replicas",
     "heuristic_driver",

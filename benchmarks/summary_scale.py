@@ -78,6 +78,15 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
         main["agreement"] >= 0.95,
         "async_teacher",
     )
+    if (h := r.get("heuristic_on_the_same_states")) is not None:
+        yield Row(
+            f"assertive prompt teacher ≠ heuristic on that run's own {steps:,} training states",
+            f"{100 * h['teacher_disagrees']:.1f}%",
+            "",
+            "≥ 10%",
+            h["teacher_disagrees"] >= 0.10,
+            "async_teacher",
+        )
     wall, paused = r.get("total_wall_s_without_pauses", r["total_wall_s"]), r.get("paused_s", 0)
     yield Row(
         f"wall time of that {steps:,}-step run, bootstrap and refits included"
@@ -87,4 +96,26 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
         "",
         None,
         "async_teacher",
+    )
+
+
+def async_teacher_what_if(r: dict[str, Any]) -> Iterator[Row]:
+    by_name = {s["name"]: s for s in r["scenarios"]}
+    as_run = by_name.get("as run")
+    best = max(r["scenarios"], key=lambda s: s["agreement"])
+    meeting = [s for s in r["scenarios"] if s["agreement"] >= 0.95]
+    cheapest = min(meeting, key=lambda s: s["calls"]) if meeting else None
+    if cheapest is None:
+        meets = "no scenario meets 0.95"
+    else:
+        meets = f"fewest calls that meet 0.95: {cheapest['calls']:,} ({cheapest['name']})"
+    measured = f"{as_run['agreement']:.3f} / " if as_run else ""
+    yield Row(
+        f"that agreement simulated offline on the run's {r['steps']:,} recorded steps: "
+        "as run / the best scenario",
+        measured + f"{best['agreement']:.3f} ({best['name']}, {best['calls']:,} calls)",
+        f"measured: {r['measured_agreement']:.3f}; {meets}",
+        "",
+        None,
+        "async_teacher_what_if",
     )

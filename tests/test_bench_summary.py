@@ -96,3 +96,34 @@ def test_the_async_teachers_agreement_is_judged_with_its_baselines(tmp_path: Pat
     )
     (met,) = [r for r in summary.rows(res)[0] if r.source == "async_teacher" and r.target]
     assert met.met is True and "no distiller" not in met.baseline  # --no-replay: left out
+
+
+def test_the_what_if_row_names_the_best_scenario_and_the_fewest_calls_that_meet_the_target(
+    tmp_path: Path,
+) -> None:
+    res = tmp_path / "results"
+    scenarios = [
+        {"name": "as run", "agreement": 0.912, "calls": 1000},
+        {"name": "3000 calls", "agreement": 0.953, "calls": 3000},
+        {"name": "5000 calls", "agreement": 0.961, "calls": 5000},
+    ]
+    result(res, "async_teacher_what_if", steps=100_000, measured_agreement=0.909,
+           scenarios=scenarios)  # fmt: skip
+    (row,) = [r for r in summary.rows(res)[0] if r.source == "async_teacher_what_if"]
+    assert row.measured == "0.912 / 0.961 (5000 calls, 5,000 calls)"
+    assert row.baseline == "measured: 0.909; fewest calls that meet 0.95: 3,000 (3000 calls)"
+    result(res, "async_teacher_what_if", steps=100_000, measured_agreement=0.909,
+           scenarios=scenarios[:1])  # fmt: skip
+    (row,) = [r for r in summary.rows(res)[0] if r.source == "async_teacher_what_if"]
+    assert row.baseline.endswith("no scenario meets 0.95")
+
+
+def test_the_teachers_distance_from_the_heuristic_on_the_runs_own_states_is_judged(
+    tmp_path: Path,
+) -> None:
+    res = tmp_path / "results"
+    result(res, "async_teacher", main={"steps": 100_000, "agreement": 0.931}, llm_calls=1000,
+           baseline_free_labels={"labels": 3000, "agreement": 0.802}, total_wall_s=5400.0,
+           heuristic_on_the_same_states={"agreement": 0.93, "teacher_disagrees": 0.07})  # fmt: skip
+    (row,) = [r for r in summary.rows(res)[0] if r.target == "≥ 10%"]
+    assert (row.measured, row.met) == ("7.0%", False)
