@@ -96,6 +96,7 @@ def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None
     path = RESULTS / f"{name}.json"
     path.write_text(text)
     if extra_path is not None:
+        Path(extra_path).parent.mkdir(parents=True, exist_ok=True)
         Path(extra_path).write_text(text)
     return path
 

@@ -5,9 +5,9 @@
 #   nohup sh scripts/long_runs.sh >> runs/long_runs.log 2>&1 &
 # 1. RESULTS.md Q1/Q2: the thesis study (19 runs), then its report copied into results/;
 # 2. BENCHMARKS.md: make bench-calls (100,000 DQN steps in async mode against the assertive
-#    prompt-reading fake Claude at 1.5 s, 1,000 calls), its JSON in benchmarks/results/;
-# 3. RESULTS.md, issue 15's rows: the async-teacher study (6 runs), its report into results/,
-#    started beside bench-calls's last phase (its replay, on little CPU).
+#    prompt-reading fake Claude at 1.5 s, 1,000 calls, then its replay at 3x), its JSON in
+#    benchmarks/results/; then make bench-what-if on its recorded steps;
+# 3. RESULTS.md, issue 15's rows: the async-teacher study (6 runs), its report into results/.
 # No timing benchmark should be taken while this runs: it keeps both cores busy (pause it with
 # sh scripts/pause_long_runs.sh STOP, continue with CONT).
 set -eu
@@ -26,18 +26,20 @@ else
 fi
 
 step "bench-calls"
-"$py" -m benchmarks.async_teacher &
-bench=$!
-# Its training has the cores to itself (its wall time is reported); its last phase, the replay
-# of the recorded requests at their recorded times against a fresh oracle (the chain without the
-# distiller), takes as long on little CPU, so the async-teacher study starts beside it.
-while kill -0 "$bench" 2>/dev/null && [ ! -d runs/bench/async_teacher/replay ]; do sleep 30; done
+failed=0
+# Its training has the cores to itself (its wall time is reported); so has its replay, which
+# runs 3x faster than recorded and must keep up with the recorded clock.
+"$py" -m benchmarks.async_teacher || { failed=1; echo "bench-calls failed: rerun this script"; }
+
+what_if=runs/bench/async_teacher-what-if/result.json  # there once it has run on these steps
+if [ "$failed" = 0 ] && [ ! -f "$what_if" ]; then
+    step "bench-what-if"
+    "$py" -m benchmarks.async_teacher.what_if --json "$what_if" ||
+        { failed=1; echo "what_if failed: rerun"; }
+fi
 
 step "async-teacher study"
-"$py" -m trainer.study studies/async_teacher.toml --refresh 300 --export results/ &
-study=$!
-failed=0
-wait "$bench" || { failed=1; echo "bench-calls failed: rerun this script to resume it"; }
-wait "$study" || { failed=1; echo "the async-teacher study failed: rerun to resume it"; }
+"$py" -m trainer.study studies/async_teacher.toml --refresh 300 --export results/ ||
+    { failed=1; echo "the async-teacher study failed: rerun to resume it"; }
 step "done"
 exit "$failed"
