@@ -35,9 +35,10 @@ compose-tool:
 servers-tool:
 	@missing=""; command -v redis-server >/dev/null 2>&1 || missing="$$missing redis-server"; \
 	  command -v nginx >/dev/null 2>&1 || [ -x /usr/sbin/nginx ] || missing="$$missing nginx"; \
+	  command -v wrk >/dev/null 2>&1 || missing="$$missing wrk"; \
 	  if [ -n "$$missing" ]; then \
 	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	      echo "installing Debian's$$missing for the store and balancer tests"; \
+	      echo "installing Debian's$$missing for the store, balancer and load tests"; \
 	      (apt-get install -y -qq --no-install-recommends $$missing >/dev/null 2>&1 || \
 	       (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends $$missing >/dev/null 2>&1)) || \
 	      echo "could not install$$missing; the tests that need them will say so"; \

@@ -288,10 +288,7 @@ SINGLE: dict[str, Figures] = {
     "llm_budget": _llm_budget,
     "label_latency": _label_latency,
     "macbf_bench": _macbf,
-    "replicas": summary_scale.replicas,
-    "async_throughput": summary_scale.async_throughput,
-    "async_teacher": summary_scale.async_teacher,
-    "async_teacher_what_if": summary_scale.async_teacher_what_if,
+    **summary_scale.FIGURES,
 }
 ORDER = (
     "recommend_throughput",

@@ -119,3 +119,12 @@ def async_teacher_what_if(r: dict[str, Any]) -> Iterator[Row]:
         None,
         "async_teacher_what_if",
     )
+
+
+FIGURES = {
+    "replicas": replicas,
+    "async_throughput": async_throughput,
+    "async_teacher": async_teacher,
+    "async_teacher_what_if": async_teacher_what_if,
+}
+"""The rows of each of these benchmarks' result files, by file name (for the summary)."""

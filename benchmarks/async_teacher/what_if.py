@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import heapq
 import json
 import sys
@@ -47,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks._util import publish
+from benchmarks.async_teacher.scored_steps import Steps, features_of, load_steps, prompt_key
 
 QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE
 HOLDOUT_SHARE = 0.2  # of a round's new labels, as the distiller's default
@@ -70,7 +70,7 @@ class Scenario:
     as_ran: bool = False
 
 
-SCENARIOS = (
+SCENARIOS: tuple[Scenario, ...] = (
     Scenario("as run"),
     Scenario("as run without the distiller", every=10**9),
     Scenario("the distiller before 342308f", refit=False, as_ran=True),
@@ -83,72 +83,6 @@ SCENARIOS = (
     Scenario("3000 calls in the first quarter", calls=3000, pace=0.25),
     Scenario("5000 calls", calls=5000),
 )
-
-
-@dataclass
-class Steps:
-    """The recorded run, as the simulation needs it: per step, the observation (JSON), its
-    prompt (the key the cache and the queue use), the teacher's and the heuristic's answers and
-    the scene features."""
-
-    observations: list[str]
-    keys: list[str]
-    truth: np.ndarray
-    heuristic: np.ndarray
-    X: np.ndarray
-
-
-def prompt_key(text: str) -> str:
-    """The prompt the oracle writes for a request (JSON text): what the cache and the queue key
-    on (the oracle's ``prompt_id`` hashes it with the model and the variant, both fixed here)."""
-    from oracle_service.prompts import build_prompt
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import Observation
-
-    observation = Observation.model_validate_json(text)
-    return _digest(build_prompt(analyse(observation), observation.prompt).user)
-
-
-def _digest(prompt: str) -> str:
-    return hashlib.sha256(prompt.encode()).hexdigest()[:24]
-
-
-def load_steps(observations: Sequence[str], profile: str, cache: Path | None = None) -> Steps:
-    """The recorded steps scored (kept in ``cache``, an ``.npz``, for the next start: scoring
-    100,000 prompts takes minutes; used only for the same observations and teacher)."""
-    digest = hashlib.sha256("\n".join([profile, *observations]).encode()).hexdigest()
-    if cache is not None and cache.is_file():
-        held = np.load(cache)
-        if "digest" in held.files and str(held["digest"]) == digest:
-            return Steps(list(observations), held["keys"].tolist(), held["truth"],
-                         held["heuristic"], held["X"])  # fmt: skip
-    from benchmarks.async_teacher.score import prompt_teacher
-    from oracle_service.heuristic import decide
-    from oracle_service.prompts import build_prompt
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import Observation
-    from surrogate.features import batch_of
-    from surrogate.features import features as feature_matrix
-
-    teacher = prompt_teacher(profile)
-    memo: dict[str, int] = {}
-    keys, truth, heuristic = [], [], []
-    for text in observations:
-        observation = Observation.model_validate_json(text)
-        scene = analyse(observation)
-        user = build_prompt(scene, observation.prompt).user
-        if user not in memo:
-            memo[user] = teacher(user)
-        keys.append(_digest(user))
-        truth.append(memo[user])
-        heuristic.append(int(decide(scene).action))
-    X = feature_matrix(batch_of(list(observations)), "scene")
-    steps = Steps(list(observations), keys, np.array(truth), np.array(heuristic), X)
-    if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, keys=np.array(keys), truth=steps.truth, heuristic=steps.heuristic, X=X,
-                 digest=np.array(digest))  # fmt: skip
-    return steps
 
 
 class Fitter:
@@ -233,7 +167,7 @@ def simulate(
         trained = labels[: len(labels) - len(held)]
         rows = rows_of(trained)
         candidate = fitter(rows, scenario.refit)
-        X_held = _features([o for o, _ in held])
+        X_held = features_of([o for o, _ in held])
         truth = np.array([a for _, a in held])
         score = float((predict(candidate, X_held)[0] == truth).mean())
         if serving is None:
@@ -347,13 +281,6 @@ def simulate(
         "_served": served,
         "_asked": order_asked,
     }
-
-
-def _features(observations: Sequence[str]) -> np.ndarray:
-    from surrogate.features import batch_of
-    from surrogate.features import features as feature_matrix
-
-    return feature_matrix(batch_of(list(observations)), "scene")
 
 
 def main(argv: list[str] | None = None) -> int:
