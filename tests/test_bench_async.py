@@ -153,3 +153,35 @@ def test_the_heuristics_answers_on_the_recorded_states_set_the_teacher_apart():
     # The careful teacher has the heuristic's thresholds; the assertive one does not.
     assert score.agreement(heuristic, careful) > score.agreement(heuristic, assertive)
     assert score.agreement(heuristic, careful) >= 0.9
+
+
+def test_the_queues_counters_add_up_over_the_starts_of_a_resumed_run(tmp_path, monkeypatch):
+    from benchmarks.async_teacher import phases
+
+    class Oracle:  # each start's oracle process counts from zero
+        def __init__(self, queue):
+            self.queue = queue
+
+        def budget(self):
+            return {"calls": 7, "queue": self.queue}
+
+    starts = iter([
+        Oracle({"asked": 5, "answered": 4, "dropped": 1, "answers": {"LANE_LEFT": 3, "IDLE": 1}}),
+        Oracle({"asked": 2, "answered": 2, "failed": {"timeout": 1}, "answers": {"IDLE": 2}}),
+    ])  # fmt: skip
+    monkeypatch.setattr(phases, "admin", lambda url: next(starts))
+    phases.keep_queue_counters(tmp_path, "http://oracle", first_step=0)
+    phases.keep_queue_counters(tmp_path, "http://oracle", first_step=5000)
+    total = phases.queue_counters(tmp_path)
+    assert total["starts"] == 2
+    assert (total["asked"], total["answered"], total["dropped"]) == (7, 6, 1)
+    assert total["answers"] == {"LANE_LEFT": 3, "IDLE": 3}
+    assert total["failed"] == {"timeout": 1}
+
+    def gone(url):
+        raise ConnectionError("the oracle is gone")
+
+    monkeypatch.setattr(phases, "admin", gone)
+    phases.keep_queue_counters(tmp_path, "http://oracle", first_step=9000)  # said, not raised
+    assert phases.queue_counters(tmp_path)["starts"] == 2
+    assert phases.queue_counters(tmp_path / "none")["asked"] == 0  # a run not started yet

@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
             "main": score.breakdown(frame, truth),
             "llm_calls": budget["calls"],
             "bootstrap_calls": bootstrap_calls,
-            "budget": budget,
+            "budget": budget,  # the ledger (exact); its "queue" is this process's alone
+            "queue": phases.queue_counters(work),  # summed over the training's starts
             "progress": progress,
             "distiller": distiller_rounds(work),
             "timing_s": timing,

@@ -217,6 +217,7 @@ def train(
             run_training(config, resume=checkpoint is not None, client=client)
     finally:
         log.close()
+        keep_queue_counters(work, url, first_step)
         if distiller is not None:
             distiller.send_signal(signal.SIGTERM)
             try:
@@ -224,6 +225,38 @@ def train(
             except subprocess.TimeoutExpired:
                 distiller.kill()
     return json.loads(done.read_text())
+
+
+QUEUE_COUNTS = ("queued", "duplicates", "dropped", "evicted", "asked", "answered")
+
+
+def keep_queue_counters(work: Path, url: str, first_step: int) -> None:
+    """Append this start's queue counters to ``queue-starts.jsonl``: they live in the oracle
+    process, which a resume restarts, so only the starts together say what the queue did."""
+    try:
+        queue = admin(url).budget().get("queue") or {}
+    except Exception as exc:  # the oracle gone with the run: its counters with it
+        print(f"  the queue's counters are lost with the oracle: {exc}", file=sys.stderr)
+        return
+    with (work / "queue-starts.jsonl").open("a") as f:
+        f.write(json.dumps({"first_step": first_step, "queue": queue}) + "\n")
+
+
+def queue_counters(work: Path) -> dict[str, Any]:
+    """The queue's counters summed over the training's starts (:func:`keep_queue_counters`)."""
+    path = work / "queue-starts.jsonl"
+    starts = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    total: dict[str, Any] = {name: 0 for name in QUEUE_COUNTS}
+    for name in ("failed", "answers", "deferred"):
+        total[name] = {}
+    for start in starts:
+        queue = start["queue"]
+        for name in QUEUE_COUNTS:
+            total[name] += int(queue.get(name) or 0)
+        for name in ("failed", "answers", "deferred"):
+            for key, n in (queue.get(name) or {}).items():
+                total[name][key] = total[name].get(key, 0) + int(n)
+    return {"starts": len(starts), **total}
 
 
 def replay_fake(args: argparse.Namespace) -> FakeAnthropic:
