@@ -14,6 +14,7 @@ pytest.importorskip("highway_env")
 
 
 @pytest.mark.integration
+@pytest.mark.timeout(600)  # above the demo's own 480 s bound, so that bound is the one that acts
 def test_demo_drives_and_replays_from_cache(tmp_path):
     out = tmp_path / "demo"
     run = subprocess.run(

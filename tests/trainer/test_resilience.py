@@ -22,6 +22,7 @@ def read_progress(run) -> dict:
         return {}
 
 
+@pytest.mark.timeout(600)  # an oracle start (up to 120 s) and the trainer's 240 s bound
 def test_training_rides_out_an_oracle_restart(tmp_path):
     cache = tmp_path / "cache"
     oracle = OracleProcess({"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-1.log").start()
