@@ -75,6 +75,15 @@ def machine() -> str:
     return f"{model}, {os.cpu_count()} cores, {platform.machine()}"
 
 
+def _module(name: str) -> str:
+    """The module this process runs as (``python -m benchmarks.async_teacher.what_if`` saves
+    ``async_teacher_what_if``), else the one ``name`` is called after."""
+    spec = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if spec is not None and spec.name.startswith("benchmarks."):
+        return spec.name.removesuffix(".__main__")
+    return f"benchmarks.{name.split('-')[0]}"
+
+
 def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None = None) -> Path:
     """Write ``report`` with when, where and how it was measured to ``benchmarks/results/<name>
     .json`` (what ``python -m benchmarks.summary`` puts into BENCHMARKS.md), and to
@@ -86,19 +95,24 @@ def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None
             "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
             "machine": machine(),
             "python": platform.python_version(),
-            "command": " ".join(
-                ["python -m", f"benchmarks.{name.split('-')[0]}", *map(shlex.quote, sys.argv[1:])]
-            ),
+            "command": " ".join(["python -m", _module(name), *map(shlex.quote, sys.argv[1:])]),
         },
     }
     text = json.dumps(payload, indent=2) + "\n"
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
-    path.write_text(text)
+    write_atomic(path, text)
     if extra_path is not None:
         Path(extra_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(extra_path).write_text(text)
+        write_atomic(Path(extra_path), text)
     return path
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """``path`` holds the old text or the new, never a torn one (a crash mid-write)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
 
 
 def publish(

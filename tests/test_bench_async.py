@@ -86,6 +86,22 @@ def test_a_pause_of_the_replay_moves_its_clock_on_and_is_not_lateness(tmp_path, 
     assert clock.offset == pytest.approx(100.0 + 599.0)
 
 
+def test_a_backlog_that_builds_up_request_by_request_is_lateness_not_a_pause(tmp_path, monkeypatch):
+    from benchmarks.async_teacher import phases
+
+    now = [0.0]
+    monkeypatch.setattr(phases.time, "monotonic", lambda: now[0])
+    monkeypatch.setattr(phases.time, "sleep", lambda s: now.__setitem__(0, now[0] + s))
+    late = phases.Lateness(tmp_path / "lateness.json")
+    clock = phases.ReplayClock([float(i) for i in range(100)], 0, late)
+    for i in range(100):  # every request takes 30 s against a 1 s spacing: 29 s later each time
+        clock.wait_for(i)
+        now[0] += 30.0
+    saved = late.save()
+    assert saved["paused_s"] == 0.0 and saved["over_100ms"] == 99
+    assert saved["max_s"] == pytest.approx(99 * 29.0)  # far past PAUSE_S, and reported
+
+
 def test_the_pacer_spreads_the_calls_over_the_run():
     pacer = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000)  # type: ignore[arg-type]
     assert pacer.limit(0) == 307 and pacer.limit(999) == 307 and pacer.limit(1000) == 314

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks._util import save_result
+from benchmarks._util import save_result, write_atomic
 from benchmarks.async_teacher import __doc__ as DESCRIPTION
 from benchmarks.async_teacher import phases, record, score
 from fakes import FakeAnthropic
@@ -179,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
                 result["baseline_no_distiller"]["lateness"] = json.loads(lateness.read_text())
     report(result)
     save_result("async_teacher", result, args.json)
+    if not args.no_replay:  # done: scripts/long_runs.sh does not score it again
+        write_atomic(work / "result.json", json.dumps(result, indent=2) + "\n")
     return 0
 
 

@@ -334,23 +334,29 @@ def replay(
 
 class ReplayClock:
     """Sends step ``i`` at ``times[i]`` (seconds from the replay's ``start``), each request's
-    lateness into ``late``. Over :data:`record.PAUSE_S` late is a pause of the replay itself
-    (all its processes stopped, the teacher included): the clock moves on by it, as the
-    recorded run's did."""
+    lateness into ``late``. A stall of over :data:`record.PAUSE_S` between two calls is a pause
+    of the replay itself (all its processes stopped, the teacher included): the clock moves on
+    by it, as the recorded run's did. A backlog that builds up request by request is lateness,
+    however large it grows."""
 
     def __init__(self, times: Any, start: int, late: Lateness) -> None:
         self.times, self.late = times, late
         self.offset = time.monotonic() - float(times[start])
+        self.returned = time.monotonic()  # when the last wait_for returned
 
     def wait_for(self, i: int) -> None:
-        wait = float(self.times[i]) + self.offset - time.monotonic()
-        if wait < -record.PAUSE_S:
-            self.late.pause(-wait)
-            self.offset -= wait
-            wait = 0.0
+        now = time.monotonic()
+        wait = float(self.times[i]) + self.offset - now
+        stalled = now - self.returned
+        if wait < 0 and stalled > record.PAUSE_S:
+            paused = min(-wait, stalled)
+            self.late.pause(paused)
+            self.offset += paused
+            wait += paused
         if wait > 0:
             time.sleep(wait)
         self.late.add(-wait)
+        self.returned = time.monotonic()
 
 
 class Lateness:

@@ -48,7 +48,7 @@ NO_MODEL = (
 )
 
 
-_imported = False  # set once import_libraries() has imported everything a model file needs
+_imported = False  # set once import_libraries() has tried (a failure is not tried again)
 
 #: The modules of the estimators a model written by ``surrogate.fit`` holds, beyond those of
 #: :func:`oracle_service.surrogate_model.trusted_types` (skops trusts them by itself).
@@ -67,10 +67,13 @@ MODEL_MODULES = (
 
 def import_libraries() -> float:
     """Import what loading a model needs, in the calling thread: the seconds it took (0.0 when
-    done before, or when it cannot be done: the load then says why, as a refusal)."""
+    tried before, or when it cannot be done: the load then says why, as a refusal). Tried once
+    a process: a library that failed to import is not retried on the event loop at every
+    ``PUT /backend`` (install it and restart the oracle)."""
     global _imported
     if _imported:
         return 0.0
+    _imported = True
     started = time.perf_counter()
     try:
         import skops.io  # noqa: F401
@@ -82,7 +85,6 @@ def import_libraries() -> float:
     except Exception as exc:  # not installed, or broken (XGBoost without its runtime, ...)
         log.warning("the surrogate's libraries could not all be imported: %s", exc)
         return 0.0
-    _imported = True
     seconds = time.perf_counter() - started
     log.info("imported the surrogate's libraries in %.2f s", seconds)
     return seconds

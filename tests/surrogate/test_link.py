@@ -193,3 +193,24 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
     assert r.status_code == 200, r.text
     assert r.json()["links"]["surrogate"]["available"] is True
     assert seen["import"] == "loop" and seen["import_thread"] != seen["load_thread"]
+
+
+def test_a_library_that_fails_to_import_is_logged_and_not_tried_again(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    from oracle_service.backends import surrogate
+
+    asked: list[str] = []
+
+    def broken(name: str) -> None:
+        asked.append(name)
+        raise OSError(f"{name}: libxgboost.so not found")
+
+    monkeypatch.setattr(surrogate, "_imported", False)  # a new process
+    monkeypatch.setattr(surrogate.importlib, "import_module", broken)
+    with caplog.at_level("WARNING"):
+        assert surrogate.import_libraries() == 0.0
+    assert asked == ["sklearn.pipeline"]
+    assert "could not all be imported: sklearn.pipeline: libxgboost.so not found" in caplog.text
+    assert surrogate.import_libraries() == 0.0  # a later PUT /backend: not tried again
+    assert asked == ["sklearn.pipeline"]
