@@ -98,21 +98,15 @@ def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None
             "command": " ".join(["python -m", _module(name), *map(shlex.quote, sys.argv[1:])]),
         },
     }
+    from surrogate.distill_state import write_atomically
+
     text = json.dumps(payload, indent=2) + "\n"
     RESULTS.mkdir(exist_ok=True)
     path = RESULTS / f"{name}.json"
-    write_atomic(path, text)
+    write_atomically(path, text)
     if extra_path is not None:
-        Path(extra_path).parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(Path(extra_path), text)
+        write_atomically(Path(extra_path), text)
     return path
-
-
-def write_atomic(path: Path, text: str) -> None:
-    """``path`` holds the old text or the new, never a torn one (a crash mid-write)."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
 
 
 def publish(

@@ -92,7 +92,7 @@ class Workdir:
 
     def save_state(self, state: State) -> None:
         state.updated = time.time()
-        _write_atomically(self.state_path, json.dumps(asdict(state), indent=1) + "\n")
+        write_atomically(self.state_path, json.dumps(asdict(state), indent=1) + "\n")
 
     def record(self, decision: dict[str, Any]) -> None:
         """Append one decision line and make it durable."""
@@ -126,7 +126,9 @@ class Workdir:
             path.with_name(path.name + ".tmp").unlink(missing_ok=True)
 
 
-def _write_atomically(path: Path, text: str) -> None:
+def write_atomically(path: Path, text: str) -> None:
+    """``path`` holds the old text or the new, never a torn one, and the new one survives a
+    power cut (file and folder synced)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     with tmp.open("w") as f:

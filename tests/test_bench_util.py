@@ -46,13 +46,11 @@ def test_a_failed_write_leaves_the_old_result_whole(
 ) -> None:
     monkeypatch.setattr(util, "RESULTS", tmp_path)
     path = util.save_result("x", {"old": True})
-    real = Path.write_text
 
-    def torn(self: Path, text: str, *args: object, **kwargs: object) -> int:
-        real(self, text[:10])
+    def full(self: Path, target: Path) -> Path:  # the new text written, the rename refused
         raise OSError("disk full")
 
-    monkeypatch.setattr(Path, "write_text", torn)
+    monkeypatch.setattr(Path, "replace", full)
     with pytest.raises(OSError, match="disk full"):
         util.save_result("x", {"new": True})
     monkeypatch.undo()

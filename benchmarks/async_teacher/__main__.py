@@ -9,10 +9,11 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks._util import save_result, write_atomic
+from benchmarks._util import save_result
 from benchmarks.async_teacher import __doc__ as DESCRIPTION
 from benchmarks.async_teacher import phases, record, score
 from fakes import FakeAnthropic
+from surrogate.distill_state import write_atomically
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -180,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     report(result)
     save_result("async_teacher", result, args.json)
     if not args.no_replay:  # done: scripts/long_runs.sh does not score it again
-        write_atomic(work / "result.json", json.dumps(result, indent=2) + "\n")
+        write_atomically(work / "result.json", json.dumps(result, indent=2) + "\n")
     return 0
 
 

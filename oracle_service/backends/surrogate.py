@@ -48,7 +48,7 @@ NO_MODEL = (
 )
 
 
-_imported = False  # set once import_libraries() has tried (a failure is not tried again)
+_tried = False  # set once import_libraries() has tried (a failure is not tried again)
 
 #: The modules of the estimators a model written by ``surrogate.fit`` holds, beyond those of
 #: :func:`oracle_service.surrogate_model.trusted_types` (skops trusts them by itself).
@@ -70,10 +70,10 @@ def import_libraries() -> float:
     tried before, or when it cannot be done: the load then says why, as a refusal). Tried once
     a process: a library that failed to import is not retried on the event loop at every
     ``PUT /backend`` (install it and restart the oracle)."""
-    global _imported
-    if _imported:
+    global _tried
+    if _tried:
         return 0.0
-    _imported = True
+    _tried = True
     started = time.perf_counter()
     try:
         import skops.io  # noqa: F401

@@ -206,7 +206,7 @@ def test_a_library_that_fails_to_import_is_logged_and_not_tried_again(
         asked.append(name)
         raise OSError(f"{name}: libxgboost.so not found")
 
-    monkeypatch.setattr(surrogate, "_imported", False)  # a new process
+    monkeypatch.setattr(surrogate, "_tried", False)  # a new process
     monkeypatch.setattr(surrogate.importlib, "import_module", broken)
     with caplog.at_level("WARNING"):
         assert surrogate.import_libraries() == 0.0
