@@ -299,6 +299,7 @@ ORDER = (
     "label_latency",
     "async_teacher",
     "async_teacher_what_if",
+    "async_teacher_what_if_proxy",
     "async_throughput",
     "replicas",
     "heuristic_driver",

@@ -109,12 +109,17 @@ def async_teacher_what_if(r: dict[str, Any]) -> Iterator[Row]:
         meets = "no scenario meets 0.95"
     else:
         meets = f"fewest calls that meet 0.95: {cheapest['calls']:,} ({cheapest['name']})"
-    measured = f"{as_run['agreement']:.3f} / " if as_run else ""
+    simulated = f"{as_run['agreement']:.3f} / " if as_run else ""
+    if r.get("measured_agreement") is None:  # a stand-in's states (benchmarks.async_teacher.proxy)
+        where = f"{r['steps']:,} stand-in training states (another run's, see its file)"
+        beside = f"the heuristic: {r['heuristic_agreement']:.3f}; {meets}"
+    else:
+        where = f"the run's {r['steps']:,} recorded steps"
+        beside = f"measured: {r['measured_agreement']:.3f}; {meets}"
     yield Row(
-        f"that agreement simulated offline on the run's {r['steps']:,} recorded steps: "
-        "as run / the best scenario",
-        measured + f"{best['agreement']:.3f} ({best['name']}, {best['calls']:,} calls)",
-        f"measured: {r['measured_agreement']:.3f}; {meets}",
+        f"that agreement simulated offline on {where}: as run / the best scenario",
+        simulated + f"{best['agreement']:.3f} ({best['name']}, {best['calls']:,} calls)",
+        beside,
         "",
         None,
         "async_teacher_what_if",
@@ -126,5 +131,6 @@ FIGURES = {
     "async_throughput": async_throughput,
     "async_teacher": async_teacher,
     "async_teacher_what_if": async_teacher_what_if,
+    "async_teacher_what_if_proxy": async_teacher_what_if,
 }
 """The rows of each of these benchmarks' result files, by file name (for the summary)."""

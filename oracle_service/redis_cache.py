@@ -65,6 +65,15 @@ class SharedAnswers:
             return [None] * len(prompt_ids)
         return [_record(p, raw) for p, raw in zip(prompt_ids, raws, strict=True)]
 
+    async def aget_many(self, prompt_ids: list[str]) -> list[dict[str, Any] | None]:
+        """:meth:`get_many` on the event loop (``redis.asyncio``): a Redis that is slow to
+        answer holds the requests that wait on it, not every request of the service."""
+        try:
+            raws = await self.store.arun("a cache lookup", lambda c: c.hmget(self.key, prompt_ids))
+        except StoreUnavailable:
+            return [None] * len(prompt_ids)
+        return [_record(p, raw) for p, raw in zip(prompt_ids, raws, strict=True)]
+
     def set(self, prompt_id: str, record: dict[str, Any]) -> None:
         pending = getattr(self._pending, "writes", None)
         if pending is not None:

@@ -108,8 +108,13 @@ class RedisStore:
     ``("replicas")``.
 
     Three clients share those options: :attr:`client` (bytes), :attr:`text` (strings, for the
-    label jobs) and :attr:`aio` (``redis.asyncio``, strings, for the teacher's queue); the last
-    two are opened at first use. :meth:`run` and :meth:`arun` share one breaker.
+    label jobs) and :attr:`aio` (``redis.asyncio``, strings, for the teacher's queue and the
+    cache's lookups); the last two are opened at first use. :meth:`run` and :meth:`arun` share
+    one breaker. What runs on the event loop: the cache's lookups and the teacher's queue with
+    :attr:`aio`, the chain's and label jobs' commands in a worker thread; the budget's and the
+    single-flight locks' commands of an LLM call still run synchronously (a reservation taken
+    in a thread that its request stopped waiting for would be lost to the ledger), each held to
+    :data:`SOCKET_TIMEOUT_S` and then, while Redis is away, refused at once by the breaker.
     """
 
     def __init__(

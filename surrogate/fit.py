@@ -42,7 +42,7 @@ from oracle_service.cli import add_arguments, from_args, option
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, Row, coverage_table, recommend
 from surrogate.errors import SurrogateError
-from surrogate.fitting import PRESETS, Fit, Split, fit_one, make_splits
+from surrogate.fitting import PRESETS, Fit, Split, fit_one, fit_pipeline, make_splits
 from surrogate.pipeline import MODELS, Model, Preprocessing, Resampler
 from surrogate.plots import plot_confusion, plot_reliability, plot_tsne
 from surrogate.report import write_report
@@ -294,17 +294,16 @@ def _save(
 ) -> None:
     """Write the served model with its metadata to ``out`` (``--out``) and say so: with
     ``--refit``, fitted again on every row (its scores stay those of ``served``, held out)."""
-    train = data.splits[0].train
     frame = data.frame
     pipeline, classes = served.pipeline, served.classes
-    if args.refit:
-        train = np.arange(len(frame))
-        every = Split("all", train, data.splits[0].test, "every row")
-        X = data.matrices[served.features]
-        presets = {served.preprocessing: preset}
-        refitted = fit_one(X, data.y, every, served.features, served.preprocessing, served.model,
-                           args.seed, args.n_jobs, args.svc_max_rows, presets)  # fmt: skip
-        pipeline, classes = refitted.pipeline, refitted.classes
+    # The rows the saved pipeline was fitted on (an SVC's subsample of them, if it took one).
+    train = served.fitted if served.fitted is not None else data.splits[0].train
+    if args.refit:  # not scored: its scores are the held-out fit's
+        pipeline, classes, train = fit_pipeline(
+            data.matrices[served.features], data.y, np.arange(len(frame)), served.features,
+            served.preprocessing, served.model, args.seed, args.n_jobs, args.svc_max_rows,
+            {served.preprocessing: preset},
+        )  # fmt: skip
     meta = {
         "feature_set": served.features,
         "model": served.model,
@@ -315,7 +314,7 @@ def _save(
             frame["observation"].iloc[train].tolist(), data.y[train].tolist()
         ),
         "data_path": str(args.data),
-        "train_rows": len(train),
+        "train_rows": len(train),  # the rows fitted on
         "refit": bool(args.refit),  # fitted on every row; "scores" are the held-out fit's
         "teacher": sorted(frame["source"].unique().tolist()) if "source" in frame else None,
         "scores": served.scores,

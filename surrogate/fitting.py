@@ -50,6 +50,7 @@ class Fit:
     y_true: np.ndarray  # held-out teacher labels
     classes: list[int] = field(default_factory=list)
     pipeline: Any = None
+    fitted: np.ndarray | None = None  # the rows fitted on (an SVC's subsample of the split's)
 
 
 def make_splits(
@@ -99,10 +100,10 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
     }
 
 
-def fit_one(
+def fit_pipeline(
     X: np.ndarray,
     y: np.ndarray,
-    split: Split,
+    train: np.ndarray,
     features: str,
     preset: str,
     model: str,
@@ -110,9 +111,9 @@ def fit_one(
     n_jobs: int,
     svc_max_rows: int,
     presets: dict[str, Preprocessing] = PRESETS,
-) -> Fit:
-    start = time.perf_counter()
-    train = split.train
+) -> tuple[Any, list[int], np.ndarray]:
+    """The pipeline fitted on the rows ``train`` of ``X``, its classes, and the rows it was
+    fitted on: all of ``train``, or for an SVC over ``svc_max_rows`` a random subsample."""
     if model == "svc" and len(train) > svc_max_rows:  # SVC fits in O(n²): a stratified-enough
         rng = np.random.default_rng(seed)  # random subsample keeps it to minutes
         train = np.sort(rng.choice(train, svc_max_rows, replace=False))
@@ -127,6 +128,26 @@ def fit_one(
         else:
             pipeline.set_params(resample__k_neighbors=min(5, smallest - 1))
     pipeline.fit(X[train], y_enc)
+    return pipeline, classes, train
+
+
+def fit_one(
+    X: np.ndarray,
+    y: np.ndarray,
+    split: Split,
+    features: str,
+    preset: str,
+    model: str,
+    seed: int,
+    n_jobs: int,
+    svc_max_rows: int,
+    presets: dict[str, Preprocessing] = PRESETS,
+) -> Fit:
+    """:func:`fit_pipeline` on ``split``'s training rows, scored on its test rows."""
+    start = time.perf_counter()
+    pipeline, classes, fitted = fit_pipeline(
+        X, y, split.train, features, preset, model, seed, n_jobs, svc_max_rows, presets
+    )
     proba = pipeline.predict_proba(X[split.test])
     y_pred = np.asarray(classes)[np.argmax(proba, axis=1)]
     result = scores(y[split.test], y_pred)
@@ -144,4 +165,5 @@ def fit_one(
         proba=proba,
         y_true=y[split.test],
         classes=classes,
+        fitted=fitted,
     )

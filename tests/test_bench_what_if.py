@@ -86,3 +86,112 @@ def test_the_scored_steps_are_the_teachers_answers_and_are_kept_for_the_next_sta
     assert load_steps(others, "assertive", cache).keys == steps.keys[50:100]
     careful = load_steps(others, "careful", cache)
     assert careful.truth.tolist() == teacher_actions(others, prompt_teacher("careful"))
+
+
+def _workdir(tmp_path, recorded, free_rows):
+    """A bench-calls work directory as what_if reads it: its settings, its step log (the answer
+    served at each step), its bootstrap, and its free heuristic labels of ``free_rows`` rows."""
+    from benchmarks.async_teacher import record
+
+    steps, bootstrap = recorded
+    work = tmp_path / "async_teacher"
+    log = record.StepLog(work / "steps", flush_every=150)
+    for i, body in enumerate(steps.observations[:400]):
+        served = steps.truth[i] if i % 4 else steps.heuristic[i]  # 3 in 4 steps the teacher's
+        log.add(json.loads(body), {"action": int(served), "source": "surrogate", "deferred": True})
+    log.close()
+    bootstrap.to_parquet(work / "bootstrap.parquet", index=False)
+    synthetic_frame(rows=free_rows, seed=23).to_parquet(work / "free-labels.parquet", index=False)
+    settings = {"timesteps": 400, "profile": "assertive", "seed": 0, "model": "xgb"}
+    (work / "args.json").write_text(json.dumps(settings))
+    return work
+
+
+def test_main_scores_the_recorded_run_and_warm_starts_on_bench_calls_free_labels(
+    recorded, tmp_path, monkeypatch
+):
+    import benchmarks._util
+    import benchmarks.llm_calls.phases
+    from benchmarks.async_teacher import what_if
+
+    steps, _ = recorded
+    work = _workdir(tmp_path, recorded, free_rows=3000)
+    monkeypatch.setattr(benchmarks._util, "RESULTS", tmp_path / "results")
+    # bench-calls's 3,000 free labels are the warm start's: none are made again.
+    monkeypatch.setattr(benchmarks.llm_calls.phases, "bootstrap_rows",
+                        lambda *a: pytest.fail("free labels made again"))  # fmt: skip
+    chosen = "as run,warm start on 3000 free heuristic labels"
+    assert what_if.main(["--workdir", str(work), "--only", chosen]) == 0
+    result = json.loads((tmp_path / "results" / "async_teacher_what_if.json").read_text())
+    served = np.where(np.arange(400) % 4, steps.truth[:400], steps.heuristic[:400])
+    assert result["steps"] == 400 and result["timesteps"] == 400
+    assert result["measured_agreement"] == round(float((served == steps.truth[:400]).mean()), 4)
+    heuristic = float((steps.heuristic[:400] == steps.truth[:400]).mean())
+    assert result["heuristic_agreement"] == round(heuristic, 4)
+    assert [s["name"] for s in result["scenarios"]] == chosen.split(",")
+    assert [s["warm"] for s in result["scenarios"]] == [0, 3000]
+    assert all(0.0 <= s["agreement"] <= 1.0 and s["rounds"] >= 1 for s in result["scenarios"])
+    assert (work.with_name("async_teacher-what-if") / "steps-assertive.npz").is_file()
+
+
+def test_main_refuses_an_unknown_scenario_and_a_run_with_no_recorded_steps(
+    recorded, tmp_path, capsys
+):
+    from benchmarks.async_teacher import what_if
+
+    work = _workdir(tmp_path, recorded, free_rows=20)
+    with pytest.raises(SystemExit) as exc:
+        what_if.main(["--workdir", str(work), "--only", "as run,10000 calls"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "unknown scenario(s) ['10000 calls']" in err and "'3000 calls'" in err
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "args.json").write_text((work / "args.json").read_text())
+    with pytest.raises(SystemExit):
+        what_if.main(["--workdir", str(empty)])
+    assert "holds no recorded steps or no bootstrap.parquet: run bench-calls" in (
+        capsys.readouterr().err
+    )
+
+
+def test_a_stand_in_from_a_distillation_log_is_simulated_and_published_as_one(
+    recorded, tmp_path, monkeypatch, capsys
+):
+    """``benchmarks.async_teacher.proxy`` makes a what_if work directory of another training's
+    distillation log: its steps in order, the teacher's answers; what_if publishes its figures
+    under their own name, with no "measured" figure, and the summary says whose states."""
+    import benchmarks._util
+    from benchmarks.async_teacher import proxy, record, what_if
+    from benchmarks.summary_scale import FIGURES
+
+    steps, bootstrap = recorded
+    log = tmp_path / "llm-answers.jsonl"
+    with log.open("w") as f:
+        for body, action in zip(steps.observations[:300], steps.truth[:300], strict=True):
+            f.write(json.dumps({"ts": 0.0, "observation": json.loads(body), "action": int(action),
+                                "label": "x"}) + "\n")  # fmt: skip
+    boot = tmp_path / "bootstrap.parquet"
+    bootstrap.to_parquet(boot, index=False)
+    work = tmp_path / "proxy"
+    assert proxy.main(["--log", str(log), "--bootstrap", str(boot), "--out", str(work),
+                       "--steps", "250"]) == 0  # fmt: skip
+    frame = record.read(work / "steps")
+    assert frame["step"].tolist() == list(range(250))
+    assert frame["observation"].map(json.loads).tolist() == [
+        json.loads(b) for b in steps.observations[:250]
+    ]
+    assert frame["action"].tolist() == steps.truth[:250].tolist()
+    monkeypatch.setattr(benchmarks._util, "RESULTS", tmp_path / "results")
+    assert what_if.main(["--workdir", str(work), "--only", "as run"]) == 0
+    result = json.loads((tmp_path / "results" / "async_teacher_what_if_proxy.json").read_text())
+    assert not (tmp_path / "results" / "async_teacher_what_if.json").exists()
+    assert result["measured_agreement"] is None and result["steps"] == 250
+    assert result["states"].startswith("a stand-in: the first 250 states of")
+    (row,) = FIGURES["async_teacher_what_if_proxy"](result)
+    assert "250 stand-in training states" in row.figure and "measured" not in row.baseline
+    # A log line that is not one is named.
+    log.write_text('{"observation": {}}\n')
+    with pytest.raises(SystemExit):
+        proxy.main(["--log", str(log), "--bootstrap", str(boot), "--out", str(work)])
+    assert f"{log}:1 is not a distillation log line" in capsys.readouterr().err

@@ -24,6 +24,7 @@ from benchmarks.async_teacher import record
 from fakes import FakeAnthropic
 from trainer.client import OracleClient
 from trainer.oracle_process import local_oracle
+from trainer.study import async_run
 
 ROOT = Path(__file__).resolve().parents[2]
 ADMIN_KEY = "bench-admin"
@@ -45,27 +46,37 @@ def oracle(cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace) -> It
         yield url
 
 
-def heuristic_model(out: Path, labels: int, seed: int, model: str = "xgb") -> Path:
-    """A surrogate (``surrogate.fit``, scene features) on ``labels`` states of the bootstrap
-    recipe labeled by the heuristic in-process: free labels, no LLM call. Kept when ``out``
-    exists."""
+def heuristic_labels(data: Path, labels: int, seed: int) -> Path:
+    """``labels`` states of the bootstrap recipe (seeded by ``seed``) labeled by the heuristic
+    in-process, a dataset at ``data``: free labels, no LLM call. Kept when ``data`` exists with
+    as many rows (bench-calls's are what_if's warm start)."""
     import pandas as pd
 
+    from benchmarks.async_teacher.score import heuristic_actions
     from benchmarks.llm_calls.phases import bootstrap_rows
-    from oracle_service.heuristic import decide
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import ACTION_NAMES, Observation
+    from oracle_service.schemas import ACTION_NAMES
     from surrogate.dataset import COLUMNS
 
-    if out.exists():
-        return out
+    if data.exists() and len(pd.read_parquet(data, columns=["action"])) == labels:
+        return data
     rows = bootstrap_rows(labels, seed)
-    for row in rows:
-        action = int(decide(analyse(Observation.model_validate_json(row["observation"]))).action)
+    actions = heuristic_actions([row["observation"] for row in rows])
+    for row, action in zip(rows, actions, strict=True):
         row.update(action=action, label=ACTION_NAMES[action], source="heuristic",
                    backend="heuristic")  # fmt: skip
-    data = out.with_suffix(".parquet")
-    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(data, index=False)
+    data.parent.mkdir(parents=True, exist_ok=True)
+    tmp = data.with_suffix(".tmp")
+    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(tmp, index=False)
+    tmp.replace(data)
+    return data
+
+
+def heuristic_model(out: Path, labels: int, seed: int, model: str = "xgb") -> Path:
+    """A surrogate (``surrogate.fit``, scene features) on :func:`heuristic_labels` (its dataset
+    beside it, ``out`` with suffix ``.parquet``). Kept when ``out`` exists."""
+    if out.exists():
+        return out
+    data = heuristic_labels(out.with_suffix(".parquet"), labels, seed)
     with out.with_suffix(".log").open("ab") as log:
         subprocess.run(
             [sys.executable, "-m", "surrogate.fit", "--data", str(data), "--features", "scene",
@@ -105,15 +116,9 @@ def bootstrap(work: Path, url: str, args: argparse.Namespace) -> Path:
 
 
 def distiller_command(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> list[str]:
-    # No --data: the bootstrap's labels are in the distillation log already (the teacher was
-    # asked through this oracle). As a warm-start dataset too they would hold out nothing in
-    # the first round: a label whose observation the dataset holds is never held out.
-    return [
-        sys.executable, "-m", "surrogate.distill", "--oracle-url", url, "--admin-key", ADMIN_KEY,
-        "--cache-dir", str(cache_dir), "--out-dir", str(work / "distiller"),
-        "--every", str(args.distill_every),
-        "--model", args.model, "--seed", str(args.seed),
-    ]  # fmt: skip
+    """The study's distiller command (no ``--data``: see there), with this run's settings."""
+    return async_run.distiller_command(url, ADMIN_KEY, cache_dir, work / "distiller",
+                                       args.distill_every, args.model, args.seed)  # fmt: skip
 
 
 def first_model(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> Path:

@@ -328,15 +328,22 @@ def main(argv: list[str] | None = None) -> int:
     bootstrap_calls = json.loads(marker.read_text())["calls"] if marker.is_file() else None
     warm = None
     if any(s.warm for s in chosen):
-        free = phases.heuristic_model(out / "free-labels.skops", max(s.warm for s in chosen),
-                                      int(settings["seed"]) + 1)  # fmt: skip
-        warm = pd.read_parquet(free.with_suffix(".parquet"))
+        # bench-calls's free labels (baseline 1: seed + 1) where they are as many, else new ones
+        labels = max(s.warm for s in chosen)
+        held = work / "free-labels.parquet"
+        data = out / "free-labels.parquet"
+        if held.is_file() and len(pd.read_parquet(held, columns=["action"])) == labels:
+            data = held
+        warm = pd.read_parquet(phases.heuristic_labels(data, labels, int(settings["seed"]) + 1))
     measured = frame["action"].astype(int).to_numpy() == steps.truth
+    proxy = bool(settings.get("proxy"))  # benchmarks.async_teacher.proxy's stand-in states
     result: dict[str, Any] = {
         "workdir": str(work),
+        "states": settings.get("states", "bench-calls's recorded run"),
         "steps": len(frame),
         "timesteps": timesteps,
-        "measured_agreement": round(float(measured.mean()), 4),
+        # what the run was served (a stand-in's were the teacher's own: nothing to measure)
+        "measured_agreement": None if proxy else round(float(measured.mean()), 4),
         "heuristic_agreement": round(float((steps.heuristic == steps.truth).mean()), 4),
         "scenarios": [],
     }
@@ -348,14 +355,17 @@ def main(argv: list[str] | None = None) -> int:
         result["scenarios"].append(sim)
         print(f"  agreement {sim['agreement']:.3f} ({sim['calls']} calls, {sim['swaps']} of "
               f"{sim['rounds']} rounds swapped)", file=sys.stderr)  # fmt: skip
-    publish("async_teacher_what_if", result, headline(result), args.json)
+    name = "async_teacher_what_if_proxy" if proxy else "async_teacher_what_if"
+    publish(name, result, headline(result), args.json)
     return 0
 
 
 def headline(r: dict[str, Any]) -> str:
+    measured = r["measured_agreement"]
     lines = [
-        f"agreement over {r['steps']:,} recorded steps: measured {r['measured_agreement']:.3f}; "
-        f"the heuristic alone {r['heuristic_agreement']:.3f}"
+        f"agreement over {r['steps']:,} recorded steps ({r.get('states', 'bench-calls')}): "
+        + (f"measured {measured:.3f}; " if measured is not None else "")
+        + f"the heuristic alone {r['heuristic_agreement']:.3f}"
     ]
     lines += [f"  {s['name']:<50} {s['agreement']:.3f}  ({s['calls']} calls)"
               for s in r["scenarios"]]  # fmt: skip

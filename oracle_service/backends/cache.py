@@ -123,11 +123,7 @@ class AnswerCache:
     def get_many(self, keys: list[str]) -> list[Answer | None]:
         """:meth:`get` of each key; what the memory front lacks is read from the store at once
         (one round trip to a shared store, however many keys)."""
-        found: list[Answer | None] = [self._memory.get(k) for k in keys]
-        missing = [i for i, answer in enumerate(found) if answer is None]
-        for i, answer in enumerate(found):
-            if answer is not None:
-                self._memory.move_to_end(keys[i])
+        found, missing = self._front(keys)
         if not missing or self._disk is None:
             return found
         if not hasattr(self._disk, "get_many"):
@@ -137,6 +133,35 @@ class AnswerCache:
         except Exception as exc:
             log.warning("cache read of %d keys failed: %s", len(missing), exc)
             return found
+        return self._fill(keys, found, missing, records)
+
+    async def aget_many(self, keys: list[str]) -> list[Answer | None]:
+        """:meth:`get_many` for the event loop: a shared store is read without blocking it
+        (its ``aget_many``); the diskcache, a local SQLite read, as :meth:`get_many` reads it."""
+        reader = getattr(self._disk, "aget_many", None)
+        if reader is None:
+            return self.get_many(keys)
+        found, missing = self._front(keys)
+        if not missing:
+            return found
+        try:
+            records = await reader([keys[i] for i in missing])
+        except Exception as exc:
+            log.warning("cache read of %d keys failed: %s", len(missing), exc)
+            return found
+        return self._fill(keys, found, missing, records)
+
+    def _front(self, keys: list[str]) -> tuple[list[Answer | None], list[int]]:
+        """What the memory front holds of ``keys``, and the places of those it lacks."""
+        found: list[Answer | None] = [self._memory.get(k) for k in keys]
+        for i, answer in enumerate(found):
+            if answer is not None:
+                self._memory.move_to_end(keys[i])
+        return found, [i for i, answer in enumerate(found) if answer is None]
+
+    def _fill(
+        self, keys: list[str], found: list[Answer | None], missing: list[int], records: list[Any]
+    ) -> list[Answer | None]:
         for i, record in zip(missing, records, strict=True):
             found[i] = self._answer(keys[i], record)
         return found
@@ -268,7 +293,7 @@ class CacheLink(Link):
         return LinkStatus(available=True, detail=f"{self.store.where}, {len(self.store)} entries")
 
     async def answer(self, query: Query) -> Answer | Pass:
-        answer = self.store.get(query.prompt_id)
+        (answer,) = await self.store.aget_many([query.prompt_id])
         if answer is None:
             self.store.misses += 1
             return Pass(reason="miss")
@@ -276,7 +301,7 @@ class CacheLink(Link):
         return answer
 
     async def answer_many(self, queries: list[Query]) -> list[Answer | Pass]:
-        answers = self.store.get_many([query.prompt_id for query in queries])
+        answers = await self.store.aget_many([query.prompt_id for query in queries])
         hits = sum(answer is not None for answer in answers)
         self.store.hits += hits
         self.store.misses += len(answers) - hits

@@ -74,6 +74,46 @@ def test_redis_away_lookups_miss_and_llm_answers_wait_for_it(tmp_path, redis_ser
     other.close()
 
 
+@pytest.mark.anyio
+async def test_a_shared_cache_that_does_not_answer_holds_its_lookup_not_the_event_loop(
+    tmp_path,
+):
+    """A Redis that accepts connections and never answers (a stopped or overloaded server):
+    the lookup waits out its socket timeout and misses, while the rest of the service's event
+    loop goes on (the cache link reads the shared store with ``redis.asyncio``)."""
+    import socket
+
+    from oracle_service.backends.base import Query
+    from oracle_service.backends.cache import CacheLink
+    from oracle_service.schemas import Observation
+
+    hole = socket.socket()  # the kernel completes the handshakes; nothing ever reads or replies
+    hole.bind(("127.0.0.1", 0))
+    hole.listen(8)
+    cache = _cache(tmp_path, f"redis://127.0.0.1:{hole.getsockname()[1]}/0")
+    link = CacheLink(cache)
+    query = Query.of(Observation.model_validate(highway_obs()), "claude:m")
+    ticks = 0
+
+    async def tick() -> None:
+        nonlocal ticks
+        while True:
+            await asyncio.sleep(0.01)
+            ticks += 1
+
+    ticker = asyncio.create_task(tick())
+    try:
+        start = time.monotonic()
+        assert await link.answer(query) == Pass(reason="miss")
+        waited = time.monotonic() - start
+    finally:
+        ticker.cancel()
+        hole.close()
+    assert waited >= 1.0  # it did wait on the silent server (its socket timeout)
+    assert ticks >= 20  # ...and the loop ran all the while (blocked, it would tick once)
+    assert "Timeout" in str(cache._disk.store.error)  # the breaker is open: it timed out
+
+
 async def _ask_counting(calls: list[str], who: str, delay: float) -> Answer | Pass:
     calls.append(who)
     await asyncio.sleep(delay)

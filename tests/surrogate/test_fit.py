@@ -173,3 +173,20 @@ def test_a_fit_missing_the_coverage_target_says_so(labeled_frame, tmp_path: Path
     meta = load(out).meta
     assert meta["recommended_min_confidence"] is None
     assert "NOT reached" in meta["coverage_summary"]
+
+
+def test_an_svc_over_its_row_cap_says_how_many_rows_it_was_fitted_on(
+    labeled_parquet: Path, labeled_frame, tmp_path: Path
+) -> None:
+    """An SVC fits on a random subsample of ``--svc-max-rows`` rows: the model file says so,
+    refitted or not, and its data hash is of those rows."""
+    common = ["--data", str(labeled_parquet), "--features", "scene", "--model", "svc",
+              "--preprocessing", "scene", "--no-density-split", "--tsne-rows", "0",
+              "--svc-max-rows", "150"]  # fmt: skip
+    assert len(labeled_frame) > 300
+    assert main([*common, "--out", str(tmp_path / "all.skops")]) == 0
+    assert main([*common, "--no-refit", "--out", str(tmp_path / "scored.skops")]) == 0
+    refitted, scored = load(tmp_path / "all.skops"), load(tmp_path / "scored.skops")
+    assert refitted.meta["train_rows"] == scored.meta["train_rows"] == 150
+    assert refitted.meta["refit"] is True and scored.meta["refit"] is False
+    assert refitted.meta["data_sha256"] != scored.meta["data_sha256"]  # other rows of 150

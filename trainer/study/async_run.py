@@ -169,16 +169,24 @@ def bootstrap(job: AsyncRun, admin: OracleClient, prompt: str) -> int:
     return calls
 
 
-def distiller_command(job: AsyncRun, url: str, admin_key: str, every: int) -> list[str]:
-    # No --data: the bootstrap's labels are in the distillation log already (its label job asked
-    # the teacher through the run's oracle). As a warm-start dataset too they would hold out
-    # nothing in the first round: a label whose observation the dataset holds is never held out.
+def distiller_command(
+    url: str, admin_key: str, cache_dir: Path, out_dir: Path, every: int, model: str, seed: int
+) -> list[str]:
+    """The distiller (``python -m surrogate.distill``) of the oracle at ``url``: one round, or,
+    with ``--watch`` added, the running worker. No ``--data``: the bootstrap's labels are in the
+    distillation log already (the teacher was asked through this oracle). As a warm-start dataset
+    too they would hold out nothing in the first round: a label whose observation the dataset
+    holds is never held out."""
     return [
         sys.executable, "-m", "surrogate.distill", "--oracle-url", url, "--admin-key", admin_key,
-        "--cache-dir", str(job.cache), "--out-dir", str(job.distiller),
-        "--every", str(every),
-        "--model", job.spec.model, "--seed", str(job.seed),
+        "--cache-dir", str(cache_dir), "--out-dir", str(out_dir), "--every", str(every),
+        "--model", model, "--seed", str(seed),
     ]  # fmt: skip
+
+
+def _distiller(job: AsyncRun, url: str, admin_key: str, every: int) -> list[str]:
+    return distiller_command(url, admin_key, job.cache, job.distiller, every, job.spec.model,
+                             job.seed)  # fmt: skip
 
 
 def first_model(job: AsyncRun, url: str, admin_key: str) -> None:
@@ -192,7 +200,7 @@ def first_model(job: AsyncRun, url: str, admin_key: str) -> None:
     logged = job.cache / "distill" / "llm-answers.jsonl"
     lines = logged.read_bytes().count(b"\n") if logged.exists() else 0
     every = max(2, lines)
-    _call(distiller_command(job, url, admin_key, every), job.work / "distiller.log",
+    _call(_distiller(job, url, admin_key, every), job.work / "distiller.log",
           "the distiller's first round")  # fmt: skip
     serving = served_model(job)
     log.info("first model: %s", serving or "none swapped in (the heuristic stands in)")
@@ -327,7 +335,7 @@ def run(config: TrainConfig, job: AsyncRun, planned: Path) -> int:
         if not is_done(run_dir):
             config.oracle_url = url
             _write_json(planned, config.to_dict())
-            watch = [*distiller_command(job, url, admin_key, job.spec.distill_every), "--watch",
+            watch = [*_distiller(job, url, admin_key, job.spec.distill_every), "--watch",
                      "--poll", "2"]  # fmt: skip
             stack.enter_context(process(watch, job.work / "distiller.log", signal.SIGTERM, STOP_S))
             with Pacer(admin, run_dir, job.spec, start, config.timesteps):
