@@ -106,6 +106,16 @@ def test_the_pacer_spreads_the_calls_over_the_run():
     pacer = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000)  # type: ignore[arg-type]
     assert pacer.limit(0) == 307 and pacer.limit(999) == 307 and pacer.limit(1000) == 314
     assert pacer.limit(99_999) == 1000 and pacer.limit(10**6) == 1000
+    early = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000, pace=0.25)  # type: ignore[arg-type]
+    assert early.limit(0) == 328 and early.limit(1000) == 356  # 700 calls over 25 tranches
+    assert early.limit(24_999) == 1000 and early.limit(25_000) == 1000
+    from benchmarks.async_teacher.__main__ import parse
+
+    for bad in ("0", "1.5", "-0.25"):
+        with pytest.raises(SystemExit):
+            parse(["--pace", bad])
+    with pytest.raises(SystemExit):  # 0.005 of 100,000 steps is under one tranche of 1,000
+        parse(["--pace", "0.005"])
 
 
 def test_agreement_counts_every_step_and_a_miss_disagrees():

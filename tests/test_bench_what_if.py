@@ -120,6 +120,8 @@ def test_main_scores_the_recorded_run_and_warm_starts_on_bench_calls_free_labels
     # bench-calls's 3,000 free labels are the warm start's: none are made again.
     monkeypatch.setattr(benchmarks.llm_calls.phases, "bootstrap_rows",
                         lambda *a: pytest.fail("free labels made again"))  # fmt: skip
+    settings = json.loads((work / "args.json").read_text())
+    (work / "args.json").write_text(json.dumps({**settings, "pace": "0.5"}))  # as bench-calls's
     chosen = "as run,warm start on 3000 free heuristic labels"
     assert what_if.main(["--workdir", str(work), "--only", chosen]) == 0
     result = json.loads((tmp_path / "results" / "async_teacher_what_if.json").read_text())
@@ -130,6 +132,7 @@ def test_main_scores_the_recorded_run_and_warm_starts_on_bench_calls_free_labels
     assert result["heuristic_agreement"] == round(heuristic, 4)
     assert [s["name"] for s in result["scenarios"]] == chosen.split(",")
     assert [s["warm"] for s in result["scenarios"]] == [0, 3000]
+    assert [s["pace"] for s in result["scenarios"]] == [0.5, 1.0]  # "as run" is the run's pace
     assert all(0.0 <= s["agreement"] <= 1.0 and s["rounds"] >= 1 for s in result["scenarios"])
     assert (work.with_name("async_teacher-what-if") / "steps-assertive.npz").is_file()
 
@@ -195,3 +198,11 @@ def test_a_stand_in_from_a_distillation_log_is_simulated_and_published_as_one(
     with pytest.raises(SystemExit):
         proxy.main(["--log", str(log), "--bootstrap", str(boot), "--out", str(work)])
     assert f"{log}:1 is not a distillation log line" in capsys.readouterr().err
+
+
+def test_every_scenario_can_be_named_in_only():
+    """``--only`` takes a comma list: no scenario's name holds a comma, and none is twice."""
+    from benchmarks.async_teacher.what_if import SCENARIOS
+
+    names = [s.name for s in SCENARIOS]
+    assert all("," not in n for n in names) and len(set(names)) == len(names)

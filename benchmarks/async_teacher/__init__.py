@@ -18,7 +18,9 @@ What runs, against one real oracle (``python -m oracle_service``, chain
    ``--distill-every`` new labels, swapping only a model that is not worse). Every step is
    answered at once (cache, or the surrogate; ``deferred`` when the teacher is asked in the
    background). The budget grows by an equal share every ``--tranche-every`` steps, so the
-   teacher's calls spread over the run. Every answer served is recorded with its request.
+   teacher's calls spread over the first ``--pace`` of the run (by default its first quarter:
+   the models of the first steps, fitted on few labels, cost the run's figure most, and what_if
+   found that pace the best for 1,000 calls). Every answer served is recorded with its request.
 4. **scores**: the agreement, the share of *all* training steps whose answer as served equals
    the teacher's answer for that step's prompt; beside it, on the same recorded steps, two
    baselines: a surrogate fitted on ``--free-labels`` heuristic labels (no LLM call; scored

@@ -27,6 +27,11 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--calls", type=int, default=1000, help="LLM call budget, bootstrap included")
     p.add_argument("--bootstrap", type=int, default=300, help="of the budget, labeled first")
     p.add_argument("--tranche-every", type=int, default=1000, help="[steps] budget pacing")
+    p.add_argument(
+        "--pace", type=float, default=0.25,
+        help="the calls after the bootstrap are spread over this share of the run, from its "
+        "start (1: all of it; 0.25, the first quarter: what_if's best pace at 1,000 calls)",
+    )  # fmt: skip
     p.add_argument("--latency", type=float, default=1.5, help="[s] of the fake Claude")
     p.add_argument("--mode", choices=("async", "sync"), default="async")
     p.add_argument(
@@ -55,6 +60,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
         p.error("--bootstrap must be positive and below --calls")
     if args.timesteps < args.tranche_every:
         p.error("--timesteps must be at least --tranche-every")
+    if not 0.0 < args.pace <= 1.0:
+        p.error(f"--pace must be in (0, 1], got {args.pace}")
+    if args.timesteps * args.pace < args.tranche_every:
+        p.error("--timesteps × --pace must be at least --tranche-every")
     if args.replay_speed <= 0:
         p.error(f"--replay-speed must be positive, got {args.replay_speed}")
     if not 0.0 <= args.min_confidence <= 1.0:

@@ -145,15 +145,16 @@ def first_model(url: str, cache_dir: Path, work: Path, args: argparse.Namespace)
 
 class Pacer:
     """Raises the call budget by an equal share every ``every`` recorded steps, so that the
-    training's calls spread over the run (the oracle cannot know its length)."""
+    training's calls spread over the first ``pace`` of the run (1.0: all of it; the oracle
+    cannot know a run's length, its trainer does)."""
 
     def __init__(
         self, client: OracleClient, log: record.StepLog, start_calls: int, total: int,
-        timesteps: int, every: int,
+        timesteps: int, every: int, pace: float = 1.0,
     ) -> None:  # fmt: skip
         self.client, self.log = client, log
         self.start_calls, self.total = start_calls, total
-        self.per = (total - start_calls) / max(timesteps // every, 1)
+        self.per = (total - start_calls) / max(round(pace * timesteps) // every, 1)
         self.every = every
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True, name="budget-pacer")
@@ -211,7 +212,8 @@ def train(
             [*distiller_command(url, cache_dir, work, args), "--watch", "--poll", "5"],
             cwd=ROOT, stdout=dlog, stderr=subprocess.STDOUT,
         )  # fmt: skip
-    pacer = Pacer(admin(url), log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
+    pacer = Pacer(admin(url), log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every,
+                  args.pace)  # fmt: skip
     print(
         f"training {args.timesteps:,} steps on {CHAIN} ({args.mode}) from step {first_step:,}"
         f"{'' if distiller is None else ', distiller watching'} ...",
@@ -315,7 +317,8 @@ def replay(
         start = len(done_rows)
         log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
         asker = OracleClient(url, timeout=30.0)
-        pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every)
+        pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps,
+                      args.tranche_every, args.pace)  # fmt: skip
         times = replay_clock(frame["t"].to_numpy(), args.replay_speed)
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")

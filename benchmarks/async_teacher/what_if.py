@@ -39,7 +39,7 @@ import json
 import sys
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +76,10 @@ SCENARIOS: tuple[Scenario, ...] = (
     Scenario("the distiller before 342308f", refit=False, as_ran=True),
     Scenario("no refit (the scored fit served)", refit=False),
     Scenario("the swap fitted with its holdout", with_holdout=True),
+    Scenario("the calls in the first tenth", pace=0.1),
     Scenario("the calls in the first quarter", pace=0.25),
+    Scenario("the calls in the first half", pace=0.5),
+    Scenario("the calls in the first quarter after a warm start", pace=0.25, warm=3000),
     Scenario("warm start on 3000 free heuristic labels", warm=3000),
     Scenario("2000 calls", calls=2000),
     Scenario("3000 calls", calls=3000),
@@ -266,11 +269,10 @@ def simulate(
                 order += 1
                 offered["queued"] += 1
     hits = served == steps.truth
-    tenth = max(n // 10, 1)
     return {
         **asdict(scenario),
         "agreement": round(float(hits.mean()), 4),
-        "windows": [round(float(hits[i : i + tenth].mean()), 3) for i in range(0, n, tenth)],
+        "windows": [round(float(w.mean()), 3) for w in np.array_split(hits, 10) if len(w)],
         "calls": spent,
         "labels": len(labels),
         "rounds": len(decisions),
@@ -320,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             parser.error(f"unknown scenario(s) {unknown}; known: {[s.name for s in SCENARIOS]}")
         chosen = tuple(s for s in SCENARIOS if s.name in names)
+    pace = float(settings.get("pace", 1.0))  # the run's own pace is what "as run" simulates
+    chosen = tuple(replace(s, pace=pace) if s.name.startswith("as run") else s for s in chosen)
     print(f"scoring {len(frame):,} recorded steps against the teacher ...", file=sys.stderr)
     profile = settings["profile"]
     steps = load_steps(frame["observation"].tolist(), profile, out / f"steps-{profile}.npz")
