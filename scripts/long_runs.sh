@@ -31,9 +31,11 @@ calls=runs/bench/async_teacher  # bench-calls's run: its steps, and result.json 
 if [ -f "$calls/result.json" ]; then
     step "bench-calls: done in this checkout ($calls/result.json): skipped"
 elif [ ! -d "$calls" ] && [ -f benchmarks/results/async_teacher.json ] &&
-    ! grep -q '"replay": "not finished"' benchmarks/results/async_teacher.json; then
+    ! grep -q '"replay": "not finished"' benchmarks/results/async_teacher.json &&
+    grep -q '"pace"' benchmarks/results/async_teacher.json; then
     # A new checkout: the result is published, its run is not here (1.5 h for the same kind of
-    # figure). make bench-calls redoes it, and then what_if has recorded steps to run on.
+    # figure). make bench-calls redoes it, and then what_if has recorded steps to run on. (A
+    # result without "pace" is from before --pace, on the even pace: it is redone.)
     step "bench-calls: published in benchmarks/results/, its run not in this checkout: skipped"
 else
     step "bench-calls"

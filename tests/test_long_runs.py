@@ -38,8 +38,9 @@ def asked(checkout: Path) -> list[str]:
     return [line.split()[1] for line in log.read_text().splitlines()] if log.exists() else []
 
 
-def publish_calls(checkout: Path, finished: bool = True) -> None:
-    text = '{"main": {}}' if finished else '{"main": {}, "replay": "not finished"}'
+def publish_calls(checkout: Path, finished: bool = True, paced: bool = True) -> None:
+    args = '"args": {"pace": "0.25"}, ' if paced else '"args": {}, '
+    text = "{" + args + ('"main": {}}' if finished else '"main": {}, "replay": "not finished"}')
     (checkout / "benchmarks" / "results" / "async_teacher.json").write_text(text)
 
 
@@ -48,12 +49,15 @@ def test_a_new_checkout_with_everything_published_runs_only_the_async_study(chec
     assert asked(checkout) == ["trainer.study"]  # studies resume or skip on their own
 
 
-def test_bench_calls_runs_when_unpublished_or_its_replay_unfinished_or_its_run_is_here(
+def test_bench_calls_runs_when_unpublished_or_unfinished_or_unpaced_or_its_run_is_here(
     checkout: Path,
 ) -> None:
     assert asked(checkout) == ["benchmarks.async_teacher", "trainer.study"]
     (checkout / "asked.log").unlink()
     publish_calls(checkout, finished=False)
+    assert asked(checkout) == ["benchmarks.async_teacher", "trainer.study"]
+    (checkout / "asked.log").unlink()
+    publish_calls(checkout, paced=False)  # from before --pace: the even pace, redone
     assert asked(checkout) == ["benchmarks.async_teacher", "trainer.study"]
     (checkout / "asked.log").unlink()
     publish_calls(checkout)
