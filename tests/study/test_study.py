@@ -280,3 +280,31 @@ def test_an_export_leaves_a_report_that_differs_only_in_when_it_was_written(tmp_
     report.write_text("# Study\n\n- written 2026-12-17 11:40 UTC on vm\n- 4 runs\n")
     export(study, layout, dest)
     assert "11:40" in exported.read_text() and "4 runs" in exported.read_text()
+
+
+def test_an_export_keeps_each_studys_models_apart(tmp_path):
+    """Two studies may name their runs alike (``highway-rl-llm-s0``): each study's models go
+    under its own name, and one's export leaves the other's models as they were."""
+    from dataclasses import replace
+
+    from trainer.study.report import export
+
+    study = load(SMOKE, SMALL)
+    highway = [run for run in study.runs if run.env == "highway"]
+    assert highway
+    dest = tmp_path / "results"
+    written = {}
+    for name in ("first", "second"):
+        named = replace(study, name=name)
+        layout = Layout(tmp_path / name)
+        for run in highway:
+            source = layout.run_dir(run)
+            source.mkdir(parents=True)
+            (source / "model.zip").write_text(f"{name} {run.name}")
+            (source / "config.json").write_text("{}")
+            (source / "progress.json").write_text('{"done": true, "timesteps": 1, "total": 1}')
+        layout.out.mkdir(parents=True, exist_ok=True)
+        export(named, layout, dest)
+        written[name] = dest / "models" / name / highway[0].name / "model.zip"
+    assert written["first"].read_text() == f"first {highway[0].name}"
+    assert written["second"].read_text() == f"second {highway[0].name}"

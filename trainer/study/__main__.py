@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         metavar="DIR",
         help="after the report, copy it, its figures and the finished highway runs' "
-        "model.zip and config.json (models/<run>/) into DIR (RESULTS.md uses results/)",
+        "model.zip and config.json (models/<study>/<run>/) into DIR (RESULTS.md uses results/)",
     )
     return parser
 

@@ -322,8 +322,9 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
 def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
     """Copy what a results page commits into ``dest``: ``report.md`` (as
     ``<study>-report.md``), the CSVs, the figures, and every finished highway run's
-    ``model.zip`` and ``config.json`` as ``models/<run>/`` (the layout ``trainer.evaluate``
-    reads, about 1 MB a run)."""
+    ``model.zip`` and ``config.json`` as ``models/<study>/<run>/`` (the layout
+    ``trainer.evaluate`` reads, about 1 MB a run; under the study's name, as two studies may
+    name their runs alike)."""
     import shutil
 
     dest.mkdir(parents=True, exist_ok=True)
@@ -348,7 +349,7 @@ def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
         source = layout.run_dir(run)
         if run.env != "highway" or not run_done(run, source):
             continue
-        target = dest / "models" / run.name
+        target = dest / "models" / study.name / run.name
         target.mkdir(parents=True, exist_ok=True)
         for name in ("model.zip", "config.json"):
             shutil.copyfile(source / name, target / name)
