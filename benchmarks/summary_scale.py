@@ -69,9 +69,11 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
         baselines.append(f"no distiller (replayed): {r['baseline_no_distiller']['agreement']:.3f}")
     elif r.get("replay") == "not finished":
         baselines.append("no distiller: its replay not finished")
+    pace = float(r.get("args", {}).get("pace", 1.0))  # a run from before --pace: even pace
+    spread = "over the whole run" if pace >= 1.0 else f"over its first {pace:.0%}"
     yield Row(
         f"agreement with the prompt-reading teacher on all {steps:,} training steps, async mode, "
-        f"{r['llm_calls']:,} LLM calls",
+        f"{r['llm_calls']:,} LLM calls spread {spread}",
         f"{main['agreement']:.3f}",
         "; ".join(baselines),
         "≥ 0.95",
