@@ -17,6 +17,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable, Iterator
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -334,7 +335,7 @@ def rows(results: Path) -> tuple[list[Row], dict[str, dict[str, Any]]]:
                 elif bench == "prompt_teacher":
                     out.extend(_prompt_teacher(data, name))
                 else:
-                    out.extend(SINGLE[bench](data))
+                    out.extend(replace(r, source=name) for r in SINGLE[bench](data))
             except (KeyError, TypeError) as exc:
                 raise ValueError(f"{results / name}.json lacks {exc} (an older format?)") from exc
     return out, metas
