@@ -3,7 +3,9 @@
 A worker beside the oracle (never inside it: it reads the oracle's files and talks to it over
 HTTP). It follows the distillation log (``<cache dir>/distill/llm-answers.jsonl``, see
 :mod:`oracle_service.distill`) and, once ``--every`` new labels of the teacher (``--teacher``;
-default every model in the log) have arrived since its last fit, runs a **round**:
+default every model in the log) have arrived since its last fit — or at least a fifth of that
+many while ``GET /budget`` says the LLM budget is spent with no call in flight, since no more
+come until it is raised (``--no-round-when-spent`` waits for ``--every``) — runs a **round**:
 
 1. ``GET /backend``: which model the oracle serves (none when the chain lacks the ``surrogate``
    link or the link has no model);
@@ -140,6 +142,14 @@ class DistillOptions:
         ),
     )
     seed: int = 0  # as surrogate.fit --seed
+    round_when_spent: bool = field(
+        default=True,
+        metadata=option(
+            "run a round on fewer than --every new labels (at least a fifth of --every) when "
+            "GET /budget says the LLM budget is spent and no call is in flight: no label comes "
+            "until it is raised"
+        ),
+    )
     watch: bool = False  # keep following the log; without it, one round and exit
     poll: float = 5.0  # [s] between two looks at the log with --watch
 

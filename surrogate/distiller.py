@@ -33,6 +33,20 @@ if TYPE_CHECKING:
     from surrogate.distill import DistillOptions
 
 HOLDOUT_SHARE = 0.2  # of the new labels, when --holdout is not given
+SPENT_SHARE = 5  # a round on a spent budget needs at least --every // SPENT_SHARE new labels
+
+
+def budget_spent(view: dict[str, Any]) -> bool:
+    """Whether ``GET /budget``'s ``view`` says that no LLM call can go out until the budget is
+    raised, with none in flight (whose label would still come)."""
+    queue = view.get("queue") or {}
+    left_calls, left_usd = view.get("remaining_calls"), view.get("remaining_usd")
+    held = (
+        bool(queue.get("held_for_budget"))
+        or (left_calls is not None and left_calls <= 0)
+        or (left_usd is not None and left_usd <= 0.0)
+    )
+    return held and not view.get("reserved_calls") and not queue.get("in_flight")
 
 
 class Distiller:
@@ -65,17 +79,35 @@ class Distiller:
         self._pending += len(labels)
         return self._pending
 
+    @property
+    def spent_minimum(self) -> int:
+        """The fewest new labels a round on a spent budget is run on: a fifth of ``--every``,
+        at least two, and more than ``--holdout``, so that some of them train the candidate."""
+        return max(2, self.options.every // SPENT_SHARE, (self.options.holdout or 0) + 1)
+
+    def _trigger(self, pending: int) -> str | None:
+        """Why a round runs now: ``every`` (``--every`` new labels), ``spent`` (fewer, but the
+        budget lets no more come: ``--round-when-spent``), or ``None``."""
+        if pending >= self.options.every:
+            return "every"
+        if not self.options.round_when_spent or pending < self.spent_minimum:
+            return None
+        return "spent" if budget_spent(self.client.budget()) else None
+
     def round(self) -> dict[str, Any] | None:
-        """A round when ``--every`` new labels have arrived: its decision; else ``None``.
-        Raises :class:`OracleUnavailable` (nothing done) when the oracle cannot be asked, and
+        """A round when ``--every`` new labels have arrived, or (``--round-when-spent``) fewer
+        while the LLM budget has nothing left: its decision; else ``None``. Raises
+        :class:`OracleUnavailable` (nothing done) when the oracle cannot be asked, and
         :class:`OracleRejected` when it refuses the keys."""
-        if self.pending() < self.options.every:
+        trigger = self._trigger(self.pending())
+        if trigger is None:
             return None
         backend = self.client.backend()
         labels, end = read_labels(self.log, self.options.teacher)
         decision: dict[str, Any] = {
             "ts": time.time(),
             "round": self.state.rounds + 1,
+            "trigger": trigger,
             "log_end": end,  # [bytes] the labels of this round end here
             "labels": len(labels),
             "new": sum(label.end > self.state.fitted_end for label in labels),
@@ -268,6 +300,8 @@ class Distiller:
 def round_line(d: dict[str, Any]) -> str:
     """One round's line: labels seen and new, the fit, both scores, the decision."""
     text = f"round {d['round']}: {d['labels']} labels, {d['new']} new, holdout {d['holdout']}"
+    if d.get("trigger") == "spent":
+        text += " (the budget is spent)"
     if d["fit_seconds"] is not None:
         text += f"; fit {d['fit_seconds']:.1f} s on {d['train_rows']} rows"
     if d["candidate_score"] is not None:

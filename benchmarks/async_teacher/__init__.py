@@ -15,7 +15,9 @@ What runs, against one real oracle (``python -m oracle_service``, chain
    surrogate on them and swaps it in;
 3. **training**: a real DQN (``trainer.train``, thesis defaults, one env) for ``--timesteps``
    steps, with the distiller watching the distillation log (``--watch``, a round every
-   ``--distill-every`` new labels, swapping only a model that is not worse). Every step is
+   ``--distill-every`` new labels, or on at least a fifth of that many while the budget is
+   spent: here, once each tranche's calls are answered and after the last; swapping only a
+   model that is not worse). Every step is
    answered at once (cache, or the surrogate; ``deferred`` when the teacher is asked in the
    background). The budget grows by an equal share every ``--tranche-every`` steps, so the
    teacher's calls spread over the first ``--pace`` of the run (by default its first quarter:

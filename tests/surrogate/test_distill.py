@@ -311,6 +311,67 @@ def test_a_broken_candidate_is_never_swapped(
     assert model_files(out) == []
 
 
+@pytest.mark.integration
+def test_a_spent_budget_runs_a_round_on_fewer_labels_than_every(
+    oracle_server, tmp_path: Path, capsys
+) -> None:
+    """With the budget spent no label comes until it is raised: the labels that wait are used
+    (at least a fifth of --every), not left unused; with budget left they wait for --every."""
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_ADMIN_KEY=ADMIN_KEY)
+    log, out = tmp_path / "llm-answers.jsonl", tmp_path / "distiller"
+    append(log, heuristic_records(15, seed=12))
+    every = ["--every", "100"]
+    assert distill.main(argv(server.url, log, out, *every)) == 0  # unlimited budget: waits
+    assert "15 new labels" in capsys.readouterr().out and Workdir(out).decisions() == []
+    put = httpx.put(server.url + "/budget", json={"limit_calls": 0},
+                    headers={"X-Admin-Key": ADMIN_KEY})  # fmt: skip
+    assert put.status_code == 200 and put.json()["remaining_calls"] == 0
+    assert distill.main(argv(server.url, log, out, *every)) == 0  # spent, but 15 < 100 // 5
+    assert "15 new labels" in capsys.readouterr().out and Workdir(out).decisions() == []
+    append(log, heuristic_records(15, seed=13))
+    assert distill.main(argv(server.url, log, out, *every, "--no-round-when-spent")) == 0
+    assert "30 new labels" in capsys.readouterr().out and Workdir(out).decisions() == []
+    assert distill.main(argv(server.url, log, out, *every)) == 0
+    assert "round 1: 30 labels, 30 new, holdout 6 (the budget is spent)" in capsys.readouterr().out
+    (decision,) = Workdir(out).decisions()
+    assert decision["trigger"] == "spent" and decision["decision"] == "swapped"
+    assert backend(server)["surrogate_path"] == decision["candidate"]
+
+
+@pytest.mark.parametrize(
+    ("view", "spent"),
+    [
+        ({"remaining_calls": 0, "reserved_calls": 0, "remaining_usd": None}, True),
+        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": 0.0}, True),
+        (
+            {
+                "remaining_calls": 5,
+                "reserved_calls": 0,
+                "remaining_usd": None,
+                "queue": {"held_for_budget": True, "in_flight": 0},
+            },
+            True,
+        ),
+        ({"remaining_calls": 0, "reserved_calls": 1, "remaining_usd": None}, False),  # in flight
+        (
+            {
+                "remaining_calls": 0,
+                "reserved_calls": 0,
+                "remaining_usd": None,
+                "queue": {"held_for_budget": True, "in_flight": 2},
+            },
+            False,
+        ),
+        ({"remaining_calls": 3, "reserved_calls": 0, "remaining_usd": 1.0}, False),
+        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": None}, False),
+    ],
+)
+def test_a_budget_is_spent_only_with_nothing_left_and_nothing_in_flight(view, spent) -> None:
+    from surrogate.distiller import budget_spent
+
+    assert budget_spent(view) is spent
+
+
 class _Lines:
     """The output lines of a process, read in a thread, waited for by pattern."""
 
