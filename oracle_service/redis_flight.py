@@ -2,11 +2,12 @@
 
 Within a process the LLM link already shares one call among identical prompts in flight. With
 ``ORACLE_STORE`` the first replica to ask also takes a lock in Redis (``flight:<model|prompt>``,
-``SET NX PX``) whose expiry is longer than one LLM request and which the owner renews while it
-works; a replica that finds the lock taken waits, polling every :data:`POLL_S`, for the owner's
-result (kept :data:`RESULT_TTL_S` under ``flight:<...>:result``, a pass included, exactly what a
-joiner in the same process would get). Only when the lock is gone without a result (its owner
-was killed, or cut off from Redis) does a waiter take the lock and ask itself.
+``SET NX PX``, ``ORACLE_FLIGHT_LOCK_S``) which the owner renews every third of its life while it
+asks, however long the LLM takes; a replica that finds the lock taken waits, polling every
+:data:`POLL_S`, for the owner's result (kept :data:`RESULT_TTL_S` under ``flight:<...>:result``,
+a pass included, exactly what a joiner in the same process would get). Only when the lock is
+gone without a result (its owner was killed, or cut off from Redis) does a waiter take the lock
+and ask itself.
 
 With Redis unreachable a replica asks alone: the budget ledger, which fails closed, decides
 whether the call may go out, so the worst case is one call per replica, never a spend unrecorded.
@@ -29,7 +30,6 @@ log = logging.getLogger(__name__)
 
 POLL_S = 0.05  # [s] between two looks of a waiting replica
 RESULT_TTL_S = 30.0  # [s] an owner's result is kept for its waiters
-LOCK_MARGIN_S = 10.0  # [s] of lock expiry beyond one LLM request
 
 # KEYS: lock, result. ARGV: token, lock ms. Returns the result, or 1 (the lock is ours), or 0.
 _TAKE = """
@@ -86,8 +86,9 @@ class Flights:
     """The store's single-flight locks, for one process's LLM links."""
 
     def __init__(self, store: RedisStore, lock_s: float) -> None:
-        """``lock_s``: [s] a lock lives unless renewed (the LLM timeout plus
-        :data:`LOCK_MARGIN_S`); only a waiter whose owner died waits that long."""
+        """``lock_s``: [s] a lock lives unless renewed (``ORACLE_FLIGHT_LOCK_S``; its owner
+        renews it every third of that while it asks, however long the call); only a waiter
+        whose owner died waits that long."""
         self.store = store
         self.lock_ms = str(int(lock_s * 1000))
         self.result_ms = str(int(RESULT_TTL_S * 1000))

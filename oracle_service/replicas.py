@@ -20,7 +20,7 @@ from oracle_service.chain import AnswerChain
 from oracle_service.redis_budget import RedisBudgetLedger
 from oracle_service.redis_cache import SharedAnswers
 from oracle_service.redis_chain import SharedChain
-from oracle_service.redis_flight import LOCK_MARGIN_S, Flights
+from oracle_service.redis_flight import Flights
 from oracle_service.redis_store import RedisStore
 from oracle_service.settings import Settings
 
@@ -57,5 +57,5 @@ def open_shared(settings: Settings) -> Shared | None:
     return Shared(
         store=store,
         answers=SharedAnswers(store),
-        flights=Flights(store, lock_s=settings.llm_timeout + LOCK_MARGIN_S),
+        flights=Flights(store, lock_s=settings.flight_lock_s),
     )

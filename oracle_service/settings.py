@@ -122,6 +122,14 @@ class Settings(BaseSettings):
         description="[s] with ORACLE_STORE: the lease under which one replica runs a /label job "
         "(renewed every third of it); a killed replica's jobs are taken over once it expires",
     )
+    flight_lock_s: float = Field(
+        default=10.0,
+        ge=0.3,
+        le=3600.0,
+        description="[s] with ORACLE_STORE: how long a single-flight lock lives unless its owner "
+        "renews it (every third of it, while the LLM call lasts); a prompt whose replica died "
+        "is asked by another at most this long later",
+    )
     batch_poll_seconds: float = Field(
         default=30.0,
         gt=0.0,

@@ -160,6 +160,25 @@ async def test_a_lock_whose_owner_died_is_taken_over(redis_server):
 
 
 @pytest.mark.anyio
+async def test_a_lock_is_renewed_while_its_call_outlasts_it(redis_server):
+    # A short lock (a dead owner's prompt waits little) and an LLM call three times as long:
+    # the owner renews the lock, so the other replica waits for its result instead of asking.
+    a = Flights(RedisStore(redis_server.url, replica="a"), lock_s=0.6)
+    b = Flights(RedisStore(redis_server.url, replica="b"), lock_s=0.6)
+    calls: list[str] = []
+
+    async def later() -> Answer | Pass:
+        await asyncio.sleep(0.1)  # a has the lock by now
+        return await b.run("m|long", lambda: _ask_counting(calls, "b", 0))
+
+    first, second = await asyncio.gather(
+        a.run("m|long", lambda: _ask_counting(calls, "a", 1.8)), later()
+    )
+    assert calls == ["a"] and b.joined == 1 and b.taken_over == 0
+    assert second == first
+
+
+@pytest.mark.anyio
 async def test_a_replica_started_while_redis_is_away_answers_and_catches_up(
     tmp_path, redis_server, fake_anthropic
 ):

@@ -43,6 +43,8 @@ def replica_env(redis_url: str, **more: str) -> dict[str, str]:
 def claude_env(fake: FakeAnthropic) -> dict[str, str]:
     return {
         "ORACLE_CHAIN": "cache,claude,heuristic",
+        # A prompt a killed replica was asking is asked by another 3 s later, not 10.
+        "ORACLE_FLIGHT_LOCK_S": "3",
         "ANTHROPIC_API_KEY": "sk-test",
         "ANTHROPIC_BASE_URL": fake.url,
         "ORACLE_CLAUDE_MODEL": MODEL,
@@ -59,6 +61,12 @@ def results(url: str, job_id: str) -> list[dict]:
     response = httpx.get(f"{url}/label/{job_id}/results", timeout=30)
     assert response.status_code == 200, response.text
     return [json.loads(line) for line in response.text.splitlines()]
+
+
+def lease_takes(servers: list, job_id: str) -> int:
+    """How many times a replica took the job's lease, from the replicas' logs."""
+    taken = f"label job {job_id}: lease taken by"
+    return sum(s.log_path.read_text(errors="replace").count(taken) for s in servers)
 
 
 def wait_done(urls: list[str], job_id: str, timeout: float = 90.0) -> dict:
@@ -131,15 +139,20 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
         labeled = [results(url, job_id) for url in survivors]
         time.sleep(0.3)  # calls the killed replica left on the fake finish there
         redis.close()
+    handovers = lease_takes(three, job_id) - 1  # the kill's, and any lease lost to a stall
     assert (final["state"], final["done"], final["failed"]) == ("done", n, 0)
     assert 8 <= done_at_kill < n and successor is None
     for rows in labeled:  # nothing lost, nothing twice, the same on every replica
         assert [r["index"] for r in rows] == list(range(n))
         assert rows == labeled[0] and {r["label"] for r in rows} == {"SLOWER"}
     # What was recorded before the kill is never asked again; the only prompts asked twice
-    # are those in flight at the kill (at most the label concurrency): the fake may have
-    # answered them just before the replica died, unrecorded, so the successor asks again.
+    # are those in flight when the job changed hands (at most the label concurrency each
+    # time): the fake may have answered them just before the replica died, unrecorded, so the
+    # successor asks again. The job changes hands at the kill, and again whenever a replica
+    # lost its lease to a stall longer than the lease (a loaded machine).
+    assert handovers >= 1
     asked = Counter(r["messages"][0]["content"] for r in fake.requests if r.get("messages"))
     twice = [count for count in asked.values() if count > 1]
-    assert len(asked) == n and len(twice) <= CONCURRENCY and all(c == 2 for c in twice)
+    assert len(asked) == n and len(twice) <= CONCURRENCY * handovers
+    assert all(c <= 1 + handovers for c in twice)
     assert n <= fake.ok_calls <= n + len(twice)

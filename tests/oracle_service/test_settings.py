@@ -39,6 +39,7 @@ VALUES: dict[str, tuple[str, str]] = {
     "ORACLE_LLM_MAX_TOKENS": ("64", "llm_max_tokens"),
     "ORACLE_LABEL_CONCURRENCY": ("2", "label_concurrency"),
     "ORACLE_JOB_LEASE_S": ("2.5", "job_lease_s"),
+    "ORACLE_FLIGHT_LOCK_S": ("3", "flight_lock_s"),
     "ORACLE_BATCH_POLL_SECONDS": ("0.5", "batch_poll_seconds"),
     "ORACLE_API_KEY": ("k", "api_key"),
     "ORACLE_ADMIN_KEY": ("a", "admin_key"),
