@@ -27,7 +27,7 @@ from oracle_service.backends.base import Link
 from oracle_service.backends.cache import AnswerCache, CacheLink
 from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
-from oracle_service.backends.llm import LLMOptions
+from oracle_service.backends.llm import LLMLink, LLMOptions
 from oracle_service.backends.openai_compat import OpenAICompatLink
 from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.backends.unavailable import UnavailableLink
@@ -177,6 +177,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.chain = chain
         if shared is not None:
             await shared.follow(chain)  # PUT /backend on any replica reaches this one
+        await asyncio.gather(  # the SDKs of the chain's LLM links, imported off the loop
+            *(links[name].warm() for name in config.chain if isinstance(links[name], LLMLink))
+        )
         app.state.jobs = None
         # The embedded jobs live in the cache directory; with a store nothing in them needs it.
         if shared is not None or cache.available:

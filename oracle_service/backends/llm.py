@@ -136,6 +136,22 @@ class LLMLink(Link):
     async def request(self, system: str, messages: list[dict[str, str]]) -> Completion:
         """One request; raises LLMTimeout / LLMRateLimited / LLMError / LLMRejected."""
 
+    @abstractmethod
+    def client(self) -> Any:
+        """The SDK's client, made (and the SDK imported) on first use."""
+
+    async def warm(self) -> None:
+        """Import the SDK and make the client in a thread, when the link is configured: the
+        first call would otherwise hold the event loop for the import (a second or more on a
+        busy machine), every request waiting and, with ``ORACLE_STORE``, a label job's lease
+        left unrenewed."""
+        if not self.available:
+            return
+        try:
+            await asyncio.to_thread(self.client)
+        except Exception as exc:  # the SDK missing or broken: its calls say so, as before
+            log.warning("link %s: its SDK could not be loaded: %s", self.model, exc)
+
     async def aclose(self) -> None:
         if self._client is not None:
             await self._client.close()

@@ -97,6 +97,18 @@ async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
     )
 
 
+async def test_the_sdk_client_is_made_at_start_not_on_the_loop_at_the_first_call(tmp_path):
+    # The import of the SDK would otherwise hold the event loop at the first call.
+    with FakeAnthropic(answer=DECIDE) as fake:
+        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+            claude = app.state.chain.links["claude"]
+            assert claude._client is not None and fake.calls == 0
+            rec = (await http.post("/recommend", json=highway_obs())).json()
+            assert rec["source"] == "claude" and claude.client() is claude._client
+    async with oracle(tmp_path / "nokey", chain="cache,claude,heuristic") as (http, app):
+        assert app.state.chain.links["claude"]._client is None  # unconfigured: not imported
+
+
 async def test_default_chain_with_a_key_answers_from_claude_without_fallback(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
         settings = claude_settings(fake)
