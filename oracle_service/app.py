@@ -177,9 +177,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.chain = chain
         if shared is not None:
             await shared.follow(chain)  # PUT /backend on any replica reaches this one
-        await asyncio.gather(  # the SDKs of the chain's LLM links, imported off the loop
-            *(links[name].warm() for name in config.chain if isinstance(links[name], LLMLink))
-        )
+        llms = [link for name in config.chain if isinstance(link := links[name], LLMLink)]
+        await asyncio.gather(*(link.warm() for link in llms))  # their SDKs, off the loop
         app.state.jobs = None
         # The embedded jobs live in the cache directory; with a store nothing in them needs it.
         if shared is not None or cache.available:
