@@ -193,11 +193,13 @@ def test_a_stand_in_from_a_distillation_log_is_simulated_and_published_as_one(
     assert result["states"].startswith("a stand-in: the first 250 states of")
     (row,) = FIGURES["async_teacher_what_if_proxy"](result)
     assert "250 stand-in training states" in row.figure and "measured" not in row.baseline
-    # A log line that is not one is named.
+    # A log line that is not one is named, and the work directory made before stays whole.
     log.write_text('{"observation": {}}\n')
     with pytest.raises(SystemExit):
         proxy.main(["--log", str(log), "--bootstrap", str(boot), "--out", str(work)])
     assert f"{log}:1 is not a distillation log line" in capsys.readouterr().err
+    assert record.read(work / "steps")["step"].tolist() == list(range(250))
+    assert not (tmp_path / "proxy.partial").exists()
 
 
 def test_every_scenario_can_be_named_in_only():

@@ -47,11 +47,27 @@ def main(argv: list[str] | None = None) -> int:
     for path in (args.log, args.bootstrap):
         if not path.is_file():
             parser.error(f"no file at {path}")
-    from benchmarks.async_teacher import record
-
+    # Made beside --out and put in its place only when whole: a bad log keeps the old one.
+    partial = args.out.with_name(f"{args.out.name}.partial")
+    if partial.exists():
+        shutil.rmtree(partial)
+    try:
+        steps = _write(args, partial, parser)
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
     if args.out.exists():
         shutil.rmtree(args.out)
-    log = record.StepLog(args.out / "steps", flush_every=10_000)
+    partial.rename(args.out)
+    print(f"{steps:,} steps of {args.log} -> {args.out}")
+    return 0
+
+
+def _write(args: argparse.Namespace, out: Path, parser: argparse.ArgumentParser) -> int:
+    """The work directory at ``out``; how many steps it holds."""
+    from benchmarks.async_teacher import record
+
+    log = record.StepLog(out / "steps", flush_every=10_000)
     with args.log.open(encoding="utf-8") as lines:
         for number, line in enumerate(lines, 1):
             if log.step >= args.steps:
@@ -66,14 +82,13 @@ def main(argv: list[str] | None = None) -> int:
     if log.step < args.steps:
         print(f"note: {args.log} holds {log.step:,} steps, fewer than --steps {args.steps:,}",
               file=sys.stderr)  # fmt: skip
-    shutil.copyfile(args.bootstrap, args.out / "bootstrap.parquet")
+    shutil.copyfile(args.bootstrap, out / "bootstrap.parquet")
     states = (f"a stand-in: the first {log.step:,} states of {args.log} (another training's, "
               "shaped by the teacher at every step)")  # fmt: skip
     settings = {**DEFAULTS, "timesteps": log.step, "profile": args.profile, "proxy": True,
                 "states": states}  # fmt: skip
-    (args.out / "args.json").write_text(json.dumps(settings, indent=2))
-    print(f"{log.step:,} steps of {args.log} -> {args.out}")
-    return 0
+    (out / "args.json").write_text(json.dumps(settings, indent=2))
+    return log.step
 
 
 if __name__ == "__main__":
