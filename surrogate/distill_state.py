@@ -27,6 +27,7 @@ from typing import Any
 
 from surrogate.errors import DistillerStateMismatch
 from surrogate.refit import data_path_of
+from trainer.files import write_atomically
 
 STATE = "state.json"
 DECISIONS = "decisions.jsonl"
@@ -124,20 +125,3 @@ class Workdir:
         for path in paths:
             path.unlink(missing_ok=True)
             path.with_name(path.name + ".tmp").unlink(missing_ok=True)
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """``path`` holds the old text or the new, never a torn one, and the new one survives a
-    power cut (file and folder synced)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)  # the rename itself survives a power cut
-    finally:
-        os.close(fd)

@@ -10,6 +10,8 @@ import re
 import zipfile
 from pathlib import Path
 
+from trainer.files import write_atomically
+
 log = logging.getLogger(__name__)
 
 
@@ -95,7 +97,5 @@ def trim_monitor(path: Path, env_steps: int) -> int:
         if steps > env_steps:
             break
         kept.append(line)
-    tmp = Path(path).with_suffix(".tmp")
-    tmp.write_text("".join(kept), encoding="utf-8")
-    tmp.replace(path)
+    write_atomically(Path(path), "".join(kept))
     return len(kept) - len(head)

@@ -13,7 +13,7 @@ from benchmarks._util import save_result
 from benchmarks.async_teacher import __doc__ as DESCRIPTION
 from benchmarks.async_teacher import phases, record, score
 from fakes import FakeAnthropic
-from surrogate.distill_state import write_atomically
+from trainer.files import write_atomically
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -50,6 +50,7 @@ from typing import Any
 from trainer.checkpoints import latest_checkpoint
 from trainer.client import OracleClient
 from trainer.errors import OracleRejected, TrainerError
+from trainer.files import write_atomically
 from trainer.launch import die_with_parent, is_done, read_progress
 from trainer.oracle_process import local_oracle
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
@@ -75,9 +76,7 @@ def _read_json(path: Path) -> dict[str, Any] | None:
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str), encoding="utf-8")
-    tmp.replace(path)
+    write_atomically(path, json.dumps(data, indent=2, default=str))
 
 
 def _call(cmd: list[str], log_path: Path, what: str) -> None:

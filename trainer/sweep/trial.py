@@ -28,6 +28,7 @@ from typing import Any
 from urllib.parse import urlsplit
 
 from trainer.checkpoints import latest_checkpoint
+from trainer.files import write_atomically
 from trainer.launch import die_with_parent, is_done, read_progress, stop_processes
 from trainer.sweep.grid import Trial, trial_name
 
@@ -200,6 +201,4 @@ def _watch(
 
 
 def _write_pid(run_dir: Path, pid: int) -> None:
-    tmp = run_dir / f"{PID}.tmp"
-    tmp.write_text(json.dumps({"pid": pid, "host": socket.gethostname()}))
-    tmp.replace(run_dir / PID)
+    write_atomically(run_dir / PID, json.dumps({"pid": pid, "host": socket.gethostname()}))
