@@ -42,7 +42,7 @@ from oracle_service.cli import add_arguments, from_args, option
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, Row, coverage_table, recommend
 from surrogate.errors import SurrogateError
-from surrogate.fitting import PRESETS, Fit, Split, fit_one, fit_pipeline, make_splits
+from surrogate.fitting import PRESETS, Fit, FitSpec, Split, fit_one, fit_pipeline, make_splits
 from surrogate.pipeline import MODELS, Model, Preprocessing, Resampler
 from surrogate.plots import plot_confusion, plot_reliability, plot_tsne
 from surrogate.report import write_report
@@ -267,8 +267,8 @@ def _fit_all(
     bar = tqdm(jobs, desc="fits", unit="fit", file=sys.stderr)
     for features, preset, model, split in bar:
         bar.set_postfix_str(f"{model}·{features}·{preset}·{split.name}")
-        fit = fit_one(data.matrices[features], data.y, split, features, preset, model,
-                      args.seed, args.n_jobs, args.svc_max_rows, presets)  # fmt: skip
+        spec = FitSpec(features, preset, model, args.seed, args.n_jobs, args.svc_max_rows, presets)
+        fit = fit_one(data.matrices[features], data.y, split, spec)
         fits.append(fit)
         tqdm.write(
             f"{features:5s} {preset:6s} {model:6s} {split.name:8s} "
@@ -299,11 +299,11 @@ def _save(
     # The rows the saved pipeline was fitted on (an SVC's subsample of them, if it took one).
     train = served.fitted if served.fitted is not None else data.splits[0].train
     if args.refit:  # not scored: its scores are the held-out fit's
+        spec = FitSpec(served.features, served.preprocessing, served.model, args.seed,
+                       args.n_jobs, args.svc_max_rows, {served.preprocessing: preset})  # fmt: skip
         pipeline, classes, train = fit_pipeline(
-            data.matrices[served.features], data.y, np.arange(len(frame)), served.features,
-            served.preprocessing, served.model, args.seed, args.n_jobs, args.svc_max_rows,
-            {served.preprocessing: preset},
-        )  # fmt: skip
+            data.matrices[served.features], data.y, np.arange(len(frame)), spec
+        )
     meta = {
         "feature_set": served.features,
         "model": served.model,

@@ -100,26 +100,32 @@ def scores(y_true: np.ndarray, y_pred: np.ndarray) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class FitSpec:
+    """What one fit is: the feature set, the preprocessing preset (a name in ``presets``), the
+    model, and how to fit it."""
+
+    features: str
+    preset: str
+    model: str
+    seed: int
+    n_jobs: int
+    svc_max_rows: int  # [rows] an SVC fits on a random subsample of at most this many
+    presets: dict[str, Preprocessing] = field(default_factory=lambda: dict(PRESETS))
+
+
 def fit_pipeline(
-    X: np.ndarray,
-    y: np.ndarray,
-    train: np.ndarray,
-    features: str,
-    preset: str,
-    model: str,
-    seed: int,
-    n_jobs: int,
-    svc_max_rows: int,
-    presets: dict[str, Preprocessing] = PRESETS,
+    X: np.ndarray, y: np.ndarray, train: np.ndarray, spec: FitSpec
 ) -> tuple[Any, list[int], np.ndarray]:
     """The pipeline fitted on the rows ``train`` of ``X``, its classes, and the rows it was
-    fitted on: all of ``train``, or for an SVC over ``svc_max_rows`` a random subsample."""
-    if model == "svc" and len(train) > svc_max_rows:  # SVC fits in O(n²): a stratified-enough
-        rng = np.random.default_rng(seed)  # random subsample keeps it to minutes
-        train = np.sort(rng.choice(train, svc_max_rows, replace=False))
+    fitted on: all of ``train``, or for an SVC over ``spec.svc_max_rows`` a random subsample."""
+    seed, preset = spec.seed, spec.presets[spec.preset]
+    if spec.model == "svc" and len(train) > spec.svc_max_rows:  # SVC fits in O(n²): a
+        rng = np.random.default_rng(seed)  # stratified-enough random subsample keeps it short
+        train = np.sort(rng.choice(train, spec.svc_max_rows, replace=False))
     y_enc, classes = encode(y[train])
-    pipeline = build_pipeline(model, features, presets[preset], seed=seed, n_jobs=n_jobs)
-    if "resample" in pipeline.named_steps and presets[preset].resample == "smote":
+    pipeline = build_pipeline(spec.model, spec.features, preset, seed=seed, n_jobs=spec.n_jobs)
+    if "resample" in pipeline.named_steps and preset.resample == "smote":
         smallest = int(np.bincount(y_enc).min())
         if smallest < 2:  # SMOTE interpolates between two samples of a class at least
             from imblearn.over_sampling import RandomOverSampler
@@ -131,23 +137,10 @@ def fit_pipeline(
     return pipeline, classes, train
 
 
-def fit_one(
-    X: np.ndarray,
-    y: np.ndarray,
-    split: Split,
-    features: str,
-    preset: str,
-    model: str,
-    seed: int,
-    n_jobs: int,
-    svc_max_rows: int,
-    presets: dict[str, Preprocessing] = PRESETS,
-) -> Fit:
+def fit_one(X: np.ndarray, y: np.ndarray, split: Split, spec: FitSpec) -> Fit:
     """:func:`fit_pipeline` on ``split``'s training rows, scored on its test rows."""
     start = time.perf_counter()
-    pipeline, classes, fitted = fit_pipeline(
-        X, y, split.train, features, preset, model, seed, n_jobs, svc_max_rows, presets
-    )
+    pipeline, classes, fitted = fit_pipeline(X, y, split.train, spec)
     proba = pipeline.predict_proba(X[split.test])
     y_pred = np.asarray(classes)[np.argmax(proba, axis=1)]
     result = scores(y[split.test], y_pred)
@@ -155,9 +148,9 @@ def fit_one(
         result["pca_components"] = int(pipeline.named_steps["pca"].n_components_)
         result["pca_variance"] = float(pipeline.named_steps["pca"].explained_variance_ratio_.sum())
     return Fit(
-        features=features,
-        preprocessing=preset,
-        model=model,
+        features=spec.features,
+        preprocessing=spec.preset,
+        model=spec.model,
         split=split.name,
         scores=result,
         seconds=time.perf_counter() - start,
