@@ -46,6 +46,13 @@ def oracle(cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace) -> It
         yield url
 
 
+def has_labels(data: Path, labels: int) -> bool:
+    """Whether ``data`` is a dataset of exactly ``labels`` rows."""
+    import pandas as pd
+
+    return data.is_file() and len(pd.read_parquet(data, columns=["action"])) == labels
+
+
 def heuristic_labels(data: Path, labels: int, seed: int) -> Path:
     """``labels`` states of the bootstrap recipe (seeded by ``seed``) labeled by the heuristic
     in-process, a dataset at ``data``: free labels, no LLM call. Kept when ``data`` exists with
@@ -57,7 +64,7 @@ def heuristic_labels(data: Path, labels: int, seed: int) -> Path:
     from oracle_service.schemas import ACTION_NAMES
     from surrogate.dataset import COLUMNS
 
-    if data.exists() and len(pd.read_parquet(data, columns=["action"])) == labels:
+    if has_labels(data, labels):
         return data
     rows = bootstrap_rows(labels, seed)
     actions = heuristic_actions([row["observation"] for row in rows])

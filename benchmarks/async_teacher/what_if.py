@@ -334,10 +334,8 @@ def main(argv: list[str] | None = None) -> int:
     if any(s.warm for s in chosen):
         # bench-calls's free labels (baseline 1: seed + 1) where they are as many, else new ones
         labels = max(s.warm for s in chosen)
-        held = work / "free-labels.parquet"
-        data = out / "free-labels.parquet"
-        if held.is_file() and len(pd.read_parquet(held, columns=["action"])) == labels:
-            data = held
+        held = work / "free-labels.parquet"  # read only: a count that differs makes new ones
+        data = held if phases.has_labels(held, labels) else out / "free-labels.parquet"
         warm = pd.read_parquet(phases.heuristic_labels(data, labels, int(settings["seed"]) + 1))
     measured = frame["action"].astype(int).to_numpy() == steps.truth
     proxy = bool(settings.get("proxy"))  # benchmarks.async_teacher.proxy's stand-in states
