@@ -4,6 +4,7 @@ a few hundred recorded steps with the real fit (``surrogate.fit`` as the distill
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -27,7 +28,7 @@ def recorded():
 
 def test_the_budget_is_spent_on_new_prompts_once_each_and_rounds_refit(recorded, tmp_path):
     steps, bootstrap = recorded
-    scenario = Scenario("test", calls=110, every=10, tranche=50, swap_lag=10)
+    scenario = Scenario("test", calls=110, every=10, tranche=50, swap_lag=10, when_spent=False)
     sim = simulate(steps, bootstrap, scenario, Fitter(tmp_path), timesteps=400)
     # Every call of the budget was spent (the queue always had prompts), no prompt twice.
     assert sim["calls"] == 110 and len(sim["_asked"]) == 110 - 60
@@ -49,6 +50,13 @@ def test_the_budget_is_spent_on_new_prompts_once_each_and_rounds_refit(recorded,
     # The figure is the share of steps served the teacher's answer.
     assert sim["agreement"] == round(float((served == steps.truth).mean()), 4)
     assert len(sim["windows"]) == 10
+    # With a round on a spent budget (the distiller's default), each tranche's 6 or 7 labels
+    # (at least 10 // 5 = 2) make a round once its budget is spent.
+    spent = simulate(steps, bootstrap, replace(scenario, when_spent=True), Fitter(tmp_path),
+                     timesteps=400)  # fmt: skip
+    grown = np.diff([d["labels"] for d in spent["decisions"]])
+    assert spent["calls"] == 110 and spent["rounds"] > sim["rounds"]
+    assert (grown >= 2).all() and (grown < 10).any()
 
 
 def test_a_pace_spends_the_calls_early_and_more_calls_buy_more_labels(recorded, tmp_path):
@@ -60,7 +68,7 @@ def test_a_pace_spends_the_calls_early_and_more_calls_buy_more_labels(recorded, 
     assert early["calls"] == 110
     first_quarter = {steps.keys[i] for i in range(100)}
     assert set(early["_asked"]) <= first_quarter
-    scenario = Scenario("more", calls=160, every=25, tranche=50, swap_lag=10)
+    scenario = Scenario("more", calls=160, every=25, tranche=50, swap_lag=10, when_spent=False)
     more = simulate(steps, bootstrap, scenario, Fitter(tmp_path), timesteps=400)
     assert more["calls"] == 160 and more["rounds"] == 1 + 100 // 25
 

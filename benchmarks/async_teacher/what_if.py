@@ -17,10 +17,12 @@ on other answers would visit slightly other ones. The loop, per scenario (:data:
   bootstrap, spread over the first ``pace`` of the run (1.0: all of it, as bench-calls's pacer);
   then the most uncertain waiting prompts are asked up to it, at once (the 1.5 s of a call is
   a few steps), and their answers cached: a later step of one of them is served it;
-* **rounds**: once ``every`` new labels are in (and no swap is still on its way), the
-  distiller's round: the newest fifth held out, the candidate fitted on the rest (the distiller's
-  ``surrogate.fit``, refitted on every row or not as the scenario says) and swapped in,
-  ``swap_lag`` steps later, when it is not worse than the serving model on that holdout;
+* **rounds**: once ``every`` new labels are in, or (``when_spent``, the distiller's default since
+  2026-12-24) at least a fifth of that many when the tranche's budget is spent (and no swap is
+  still on its way), the distiller's round: the newest fifth held out, the candidate fitted on
+  the rest (the distiller's ``surrogate.fit``, refitted on every row or not as the scenario
+  says) and swapped in, ``swap_lag`` steps later, when it is not worse than the serving model
+  on that holdout;
 * **served**: the cached answer, else the serving model's top class; the figure is the share of
   steps whose served answer is the teacher's, as bench-calls scores it.
 
@@ -64,6 +66,8 @@ class Scenario:
     swap_lag: int = 200  # [steps] from a round's labels to its model serving (the fit, the PUT)
     #: the swap's model is the candidate fitted again with its holdout (the holdout only decides)
     with_holdout: bool = False
+    #: a round on at least every // 5 new labels when the budget is spent (--round-when-spent)
+    when_spent: bool = True
     #: the distiller before commit 342308f: the bootstrap was its --data as well as in the log,
     #: and the two spellings of one request did not match, so every fit had the bootstrap twice
     #: and the first round held out rows that the dataset still held (the 2026-12-17 run's)
@@ -73,6 +77,7 @@ class Scenario:
 SCENARIOS: tuple[Scenario, ...] = (
     Scenario("as run"),
     Scenario("as run without the distiller", every=10**9),
+    Scenario("as run with a round only every 100 labels", when_spent=False),
     Scenario("the distiller before 342308f", refit=False, as_ran=True),
     Scenario("no refit (the scored fit served)", refit=False),
     Scenario("the swap fitted with its holdout", with_holdout=True),
@@ -151,6 +156,7 @@ def simulate(
     dataset frame, which took ``bootstrap_calls`` of the budget, by default one a row;
     ``warm``: the warm-start dataset, used when the scenario asks). ``fitter`` fits a model on
     dataset rows (see :class:`Fitter`)."""
+    from surrogate.distiller import SPENT_SHARE
     from surrogate.refit import merge
 
     n = len(steps.keys)
@@ -225,7 +231,9 @@ def simulate(
             labels.append((steps.observations[step], answer))
             spent += 1
             since_fit += 1
-        if since_fit >= scenario.every and pending is None:  # one round at a time
+        least_new = max(2, scenario.every // SPENT_SHARE)
+        spent_round = scenario.when_spent and spent >= limit and since_fit >= least_new
+        if (since_fit >= scenario.every or spent_round) and pending is None:  # one at a time
             candidate, swap = fit_round(since_fit, model)
             since_fit = 0
             if swap:
