@@ -71,9 +71,14 @@ def async_teacher(r: dict[str, Any]) -> Iterator[Row]:
         baselines.append("no distiller: its replay not finished")
     pace = float(r.get("args", {}).get("pace", 1.0))  # a run from before --pace: even pace
     spread = "over the whole run" if pace >= 1.0 else f"over its first {pace:.0%}"
+    last = (r.get("distiller") or {}).get("last") or {}
+    every = r.get("args", {}).get("distill_every", "100")
+    # A distiller from before 2026-12-24 made a round only when --every new labels were in.
+    rounds = f"a round every {every} labels"
+    rounds += " or on a spent budget" if "trigger" in last else ""
     yield Row(
         f"agreement with the prompt-reading teacher on all {steps:,} training steps, async mode, "
-        f"{r['llm_calls']:,} LLM calls spread {spread}",
+        f"{r['llm_calls']:,} LLM calls spread {spread}, {rounds}",
         f"{main['agreement']:.3f}",
         "; ".join(baselines),
         "≥ 0.95",

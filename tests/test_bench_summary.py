@@ -81,7 +81,10 @@ def test_the_async_teachers_agreement_is_judged_with_its_baselines(tmp_path: Pat
     found, _ = summary.rows(res)
     agreement, wall = [r for r in found if r.source == "async_teacher"]
     assert agreement.figure.startswith("agreement with the prompt-reading teacher on all 100,000")
-    assert agreement.figure.endswith("1,000 LLM calls spread over the whole run")  # no --pace
+    # No --pace: the even pace; no trigger in the distiller's decisions: rounds every 100 labels.
+    assert agreement.figure.endswith(
+        "1,000 LLM calls spread over the whole run, a round every 100 labels"
+    )
     assert (agreement.measured, agreement.met) == ("0.931", False)  # under 0.95
     assert agreement.baseline == (
         "free heuristic labels (3,000): 0.802; no distiller (replayed): 0.874"
@@ -92,13 +95,16 @@ def test_the_async_teachers_agreement_is_judged_with_its_baselines(tmp_path: Pat
         "async_teacher",
         main={"steps": 100_000, "agreement": 0.951},
         llm_calls=1000,
-        args={"pace": "0.25"},
+        args={"pace": "0.25", "distill_every": "50"},
         baseline_free_labels={"labels": 3000, "agreement": 0.802},
         total_wall_s=5400.0,
+        distiller={"rounds": 3, "last": {"round": 3, "trigger": "spent"}},
     )
     (met,) = [r for r in summary.rows(res)[0] if r.source == "async_teacher" and r.target]
     assert met.met is True and "no distiller" not in met.baseline  # --no-replay: left out
-    assert met.figure.endswith("1,000 LLM calls spread over its first 25%")
+    assert met.figure.endswith(
+        "1,000 LLM calls spread over its first 25%, a round every 50 labels or on a spent budget"
+    )
 
 
 def test_the_what_if_row_names_the_best_scenario_and_the_fewest_calls_that_meet_the_target(
