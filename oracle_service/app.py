@@ -164,6 +164,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             surrogate_min_confidence=settings.surrogate_min_confidence,
             mode=settings.chain_mode,
         )
+        # The SDKs of the configured LLM links, imported off the loop before anything can ask.
+        llms = [link for link in links.values() if isinstance(link, LLMLink)]
+        await asyncio.gather(*(link.warm() for link in llms))
         chain = AnswerChain(links, config, metrics, cache=cache if cache.available else None)
         chain.queue = wiring.teacher_queue(  # shared in Redis with ORACLE_STORE
             settings,
@@ -177,8 +180,6 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.chain = chain
         if shared is not None:
             await shared.follow(chain)  # PUT /backend on any replica reaches this one
-        llms = [link for name in config.chain if isinstance(link := links[name], LLMLink)]
-        await asyncio.gather(*(link.warm() for link in llms))  # their SDKs, off the loop
         app.state.jobs = None
         # The embedded jobs live in the cache directory; with a store nothing in them needs it.
         if shared is not None or cache.available:

@@ -200,7 +200,12 @@ def parse_args(argv: list[str] | None = None) -> DistillOptions:
 def watch(distiller: Distiller, poll: float, stop: threading.Event) -> None:
     """Rounds until ``stop`` is set, looking at the log every ``poll`` seconds."""
     every = distiller.options.every
-    print(f"following {distiller.log}: a round every {every} new labels", flush=True)
+    spent = (
+        f", or {distiller.spent_minimum} while the budget is spent"
+        if distiller.options.round_when_spent
+        else ""
+    )
+    print(f"following {distiller.log}: a round every {every} new labels{spent}", flush=True)
     unreachable = False
     shown_pending, shown_at = -1, 0.0
     while not stop.is_set():

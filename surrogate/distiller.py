@@ -11,6 +11,7 @@ oracle was gone at the swap: the labels stay new, so the round is run again). Ev
 from __future__ import annotations
 
 import contextlib
+import logging
 import time
 import traceback
 from dataclasses import asdict
@@ -32,19 +33,26 @@ from trainer.errors import OracleRejected, OracleUnavailable
 if TYPE_CHECKING:
     from surrogate.distill import DistillOptions
 
+log = logging.getLogger(__name__)
+
 HOLDOUT_SHARE = 0.2  # of the new labels, when --holdout is not given
 SPENT_SHARE = 5  # a round on a spent budget needs at least --every // SPENT_SHARE new labels
 
 
-def budget_spent(view: dict[str, Any]) -> bool:
+def budget_spent(view: dict[str, Any], refused_before: int | None = None) -> bool:
     """Whether ``GET /budget``'s ``view`` says that no LLM call can go out until the budget is
-    raised, with none in flight (whose label would still come)."""
+    raised, with none in flight (whose label would still come): nothing left (calls, dollars,
+    or the queue held for it), or the ledger refused calls since an earlier view whose
+    ``refused`` was ``refused_before`` (a dollar budget refuses a call whose worst case does
+    not fit in what is left, which is rarely exactly nothing)."""
     queue = view.get("queue") or {}
     left_calls, left_usd = view.get("remaining_calls"), view.get("remaining_usd")
+    refused = int(view.get("refused") or 0)
     held = (
         bool(queue.get("held_for_budget"))
         or (left_calls is not None and left_calls <= 0)
         or (left_usd is not None and left_usd <= 0.0)
+        or (refused_before is not None and refused > refused_before)
     )
     return held and not view.get("reserved_calls") and not queue.get("in_flight")
 
@@ -66,6 +74,8 @@ class Distiller:
         )
         self._scanned = self.state.fitted_end  # [bytes] new labels counted up to here
         self._pending = 0  # new labels counted since the last fit
+        self._refused: int | None = None  # the ledger's refusals at the last look at the budget
+        self._budget_failed = False  # GET /budget failed at the last look (said once)
 
     @property
     def pending_count(self) -> int:
@@ -92,7 +102,16 @@ class Distiller:
             return "every"
         if not self.options.round_when_spent or pending < self.spent_minimum:
             return None
-        return "spent" if budget_spent(self.client.budget()) else None
+        try:
+            view = self.client.budget()
+        except (OracleUnavailable, OracleRejected) as exc:  # the next look tries again
+            if not self._budget_failed:
+                log.warning("GET /budget failed (taken as not spent): %s", exc)
+            self._budget_failed = True
+            return None
+        self._budget_failed = False
+        refused_before, self._refused = self._refused, int(view.get("refused") or 0)
+        return "spent" if budget_spent(view, refused_before) else None
 
     def round(self) -> dict[str, Any] | None:
         """A round when ``--every`` new labels have arrived, or (``--round-when-spent``) fewer

@@ -216,3 +216,16 @@ def test_every_scenario_can_be_named_in_only():
 
     names = [s.name for s in SCENARIOS]
     assert all("," not in n for n in names) and len(set(names)) == len(names)
+
+
+def test_as_run_simulates_the_recorded_distillers_rounds(tmp_path):
+    """A distiller from before the round on a spent budget wrote no trigger: "as run" then
+    simulates rounds every --every labels only."""
+    from benchmarks.async_teacher.what_if import spent_rounds
+
+    decisions = tmp_path / "decisions.jsonl"
+    assert spent_rounds(decisions) is True  # none recorded (a stand-in): the default
+    decisions.write_text('{"round": 1, "decision": "swapped"}\n')
+    assert spent_rounds(decisions) is False
+    decisions.write_text('{"round": 1, "trigger": "every"}\n{"round": 2, "trigger": "spent"}\n')
+    assert spent_rounds(decisions) is True

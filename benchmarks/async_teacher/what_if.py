@@ -78,7 +78,7 @@ SCENARIOS: tuple[Scenario, ...] = (
     Scenario("as run"),
     Scenario("as run without the distiller", every=10**9),
     Scenario("as run with a round only every 100 labels", when_spent=False),
-    Scenario("the distiller before 342308f", refit=False, as_ran=True),
+    Scenario("the distiller before 342308f", refit=False, as_ran=True, when_spent=False),
     Scenario("no refit (the scored fit served)", refit=False),
     Scenario("the swap fitted with its holdout", with_holdout=True),
     Scenario("the calls in the first tenth", pace=0.1),
@@ -293,6 +293,16 @@ def simulate(
     }
 
 
+def spent_rounds(decisions: Path) -> bool:
+    """Whether the recorded run's distiller made rounds on a spent budget: its decisions name
+    their trigger (a distiller from before 2026-12-24 wrote none). No decisions (a stand-in):
+    the distiller's default, yes."""
+    if not decisions.is_file():
+        return True
+    lines = [json.loads(line) for line in decisions.read_text().splitlines() if line.strip()]
+    return not lines or all("trigger" in d for d in lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
@@ -330,8 +340,16 @@ def main(argv: list[str] | None = None) -> int:
         if unknown:
             parser.error(f"unknown scenario(s) {unknown}; known: {[s.name for s in SCENARIOS]}")
         chosen = tuple(s for s in SCENARIOS if s.name in names)
-    pace = float(settings.get("pace", 1.0))  # the run's own pace is what "as run" simulates
-    chosen = tuple(replace(s, pace=pace) if s.name.startswith("as run") else s for s in chosen)
+    # "as run" simulates the run's own pace, and its distiller: one from before 2026-12-24 wrote
+    # no trigger in its decisions and made a round only every --every labels.
+    pace = float(settings.get("pace", 1.0))
+    when_spent = spent_rounds(work / "distiller" / "decisions.jsonl")
+    chosen = tuple(
+        replace(s, pace=pace, when_spent=s.when_spent and when_spent)
+        if s.name.startswith("as run")
+        else s
+        for s in chosen
+    )
     print(f"scoring {len(frame):,} recorded steps against the teacher ...", file=sys.stderr)
     profile = settings["profile"]
     steps = load_steps(frame["observation"].tolist(), profile, out / f"steps-{profile}.npz")

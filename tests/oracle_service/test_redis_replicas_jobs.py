@@ -150,9 +150,9 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
     # time): the fake may have answered them just before the replica died, unrecorded, so the
     # successor asks again. The job changes hands at the kill, and again whenever a replica
     # lost its lease to a stall longer than the lease (a loaded machine).
-    assert handovers >= 1
+    assert 1 <= handovers <= 4  # more would be leases lost for no reason
     asked = Counter(r["messages"][0]["content"] for r in fake.requests if r.get("messages"))
     twice = [count for count in asked.values() if count > 1]
     assert len(asked) == n and len(twice) <= CONCURRENCY * handovers
     assert all(c <= 1 + handovers for c in twice)
-    assert n <= fake.ok_calls <= n + len(twice)
+    assert n <= fake.ok_calls <= n + sum(count - 1 for count in twice)

@@ -339,10 +339,10 @@ def test_a_spent_budget_runs_a_round_on_fewer_labels_than_every(
 
 
 @pytest.mark.parametrize(
-    ("view", "spent"),
+    ("view", "refused_before", "spent"),
     [
-        ({"remaining_calls": 0, "reserved_calls": 0, "remaining_usd": None}, True),
-        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": 0.0}, True),
+        ({"remaining_calls": 0, "reserved_calls": 0, "remaining_usd": None}, None, True),
+        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": 0.0}, None, True),
         (
             {
                 "remaining_calls": 5,
@@ -350,9 +350,10 @@ def test_a_spent_budget_runs_a_round_on_fewer_labels_than_every(
                 "remaining_usd": None,
                 "queue": {"held_for_budget": True, "in_flight": 0},
             },
+            None,
             True,
         ),
-        ({"remaining_calls": 0, "reserved_calls": 1, "remaining_usd": None}, False),  # in flight
+        ({"remaining_calls": 0, "reserved_calls": 1, "remaining_usd": None}, None, False),
         (
             {
                 "remaining_calls": 0,
@@ -360,16 +361,59 @@ def test_a_spent_budget_runs_a_round_on_fewer_labels_than_every(
                 "remaining_usd": None,
                 "queue": {"held_for_budget": True, "in_flight": 2},
             },
+            None,
             False,
         ),
-        ({"remaining_calls": 3, "reserved_calls": 0, "remaining_usd": 1.0}, False),
-        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": None}, False),
+        ({"remaining_calls": 3, "reserved_calls": 0, "remaining_usd": 1.0}, None, False),
+        ({"remaining_calls": None, "reserved_calls": 0, "remaining_usd": None}, None, False),
+        # A dollar budget with less left than a call's worst case refuses calls: it is spent
+        # once the ledger refused one since the last look, not before.
+        ({"remaining_usd": 0.004, "reserved_calls": 0, "refused": 3}, 1, True),
+        ({"remaining_usd": 0.004, "reserved_calls": 0, "refused": 3}, 3, False),
+        ({"remaining_usd": 0.004, "reserved_calls": 0, "refused": 3}, None, False),
+        ({"remaining_usd": 0.004, "reserved_calls": 1, "refused": 3}, 1, False),
     ],
 )
-def test_a_budget_is_spent_only_with_nothing_left_and_nothing_in_flight(view, spent) -> None:
+def test_a_budget_is_spent_only_with_nothing_left_and_nothing_in_flight(
+    view, refused_before, spent
+) -> None:
     from surrogate.distiller import budget_spent
 
-    assert budget_spent(view) is spent
+    assert budget_spent(view, refused_before) is spent
+
+
+@pytest.mark.parametrize("status", [503, 404])
+def test_a_budget_that_cannot_be_read_is_not_spent_and_the_labels_wait(
+    status: int, tmp_path: Path
+) -> None:
+    """An oracle without a ledger (503) or without GET /budget (404): no round on fewer than
+    --every labels, the watcher goes on; with a dollar budget, refusals since the last look
+    make it spent."""
+    from trainer.client import OracleClient
+
+    views: list[httpx.Response] = [httpx.Response(status, json={"detail": "no ledger"})]
+    chain = {"chain": ["cache", "heuristic"], "surrogate_min_confidence": 0.9,
+             "surrogate_path": None, "links": {"surrogate": {"available": False}}}  # fmt: skip
+
+    def oracle(request: httpx.Request) -> httpx.Response:
+        if request.url.path == "/budget":
+            return views.pop(0)
+        if request.method == "GET":
+            return httpx.Response(200, json=chain)
+        return httpx.Response(200, json={**chain, **json.loads(request.content)})
+
+    log, out = tmp_path / "llm-answers.jsonl", tmp_path / "distiller"
+    append(log, heuristic_records(40, seed=14))
+    options = distill.parse_args(argv("http://oracle", log, out, "--every", "100"))
+    http = httpx.Client(base_url="http://oracle", transport=httpx.MockTransport(oracle))
+    distiller = Distiller(options, OracleClient(client=http, backoff=0.01, retries=0))
+    assert distiller.round() is None and not views  # asked, failed, not spent
+    dollars = {"remaining_usd": 0.01, "remaining_calls": None, "reserved_calls": 0}
+    views += [httpx.Response(200, json={**dollars, "refused": 2}),
+              httpx.Response(200, json={**dollars, "refused": 5})]  # fmt: skip
+    assert distiller.round() is None  # the first look: no earlier count to compare with
+    decision = distiller.round()  # refused since: spent
+    assert decision is not None and decision["trigger"] == "spent" and decision["new"] == 40
 
 
 class _Lines:

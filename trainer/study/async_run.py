@@ -18,8 +18,10 @@ the study uses ``<out>/oracles/<run>/``):
    constant answer; ``first_model.json`` marks it done;
 4. **training**: ``python -m trainer.train --config planned.json`` (``--resume`` from a
    checkpoint), pointed at the run's oracle, with the distiller following the log (``--watch``,
-   a round per ``distill_every`` new labels) and the call budget raised by an equal share every
-   ``tranche_every`` steps of the run's ``progress.json`` up to ``calls`` (:class:`Pacer`);
+   a round per ``distill_every`` new labels, or on at least a fifth of that many whenever the
+   budget is spent: the distiller's default since 2026-12-24) and the call budget raised by an
+   equal share every ``tranche_every`` steps of the run's ``progress.json`` up to ``calls``
+   (:class:`Pacer`);
 5. **ledger**: the budget is closed (nothing new is asked; calls in flight finish) and
    ``<run>/teacher_calls.json`` written: the oracle's ``GET /budget`` (calls, tokens, spend,
    the queue) with the bootstrap's share, and the distiller's decisions.

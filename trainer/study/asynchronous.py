@@ -32,6 +32,7 @@ class AsyncSpec:
     calls: int = 1000  # teacher calls per run in all, the bootstrap's included (the budget)
     tranche_every: int = 1000  # [steps] the call budget grows by an equal share this often
     distill_every: int = 100  # [labels] the distiller refits once this many new labels are in
+    # (or a fifth of that many whenever the budget is spent: surrogate.distill's default)
     min_confidence: float = 1.0  # the surrogate answers at or above; below: queued for the LLM
     model: str = "xgb"  # the distiller's surrogate.fit --model
 
