@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks._util import publish
-from benchmarks.async_teacher.phases import heuristic_model
+from benchmarks.async_teacher.free_labels import heuristic_model
 from benchmarks.training_throughput import _command, interleaved
 from fakes import FakeAnthropic
 from trainer.oracle_process import local_oracle

@@ -11,7 +11,7 @@ from typing import Any
 
 from benchmarks._util import save_result
 from benchmarks.async_teacher import __doc__ as DESCRIPTION
-from benchmarks.async_teacher import phases, record, score
+from benchmarks.async_teacher import free_labels, phases, record, score
 from fakes import FakeAnthropic
 from trainer.files import write_atomically
 
@@ -156,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
             result["total_wall_s"] - result["paused_s"], 1
         )
         # Baseline 1: a surrogate on free heuristic labels, no LLM call (seed + 1: other states).
-        free = phases.heuristic_model(
+        free = free_labels.heuristic_model(
             work / "free-labels.skops", args.free_labels, args.seed + 1, args.model
         )
         observations = frame["observation"].tolist()

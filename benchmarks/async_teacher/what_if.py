@@ -35,12 +35,10 @@ far the simulation can be trusted. The command (after bench-calls's training)::
 from __future__ import annotations
 
 import argparse
-import contextlib
 import heapq
 import json
 import sys
 from collections import Counter
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -49,6 +47,7 @@ import numpy as np
 
 from benchmarks._util import publish
 from benchmarks.async_teacher.scored_steps import Steps, features_of, load_steps, prompt_key
+from benchmarks.async_teacher.sim_models import Fitter, label_frame, predict
 
 QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE
 HOLDOUT_SHARE = 0.2  # of a round's new labels, as the distiller's default
@@ -91,56 +90,6 @@ SCENARIOS: tuple[Scenario, ...] = (
     Scenario("3000 calls in the first quarter", calls=3000, pace=0.25),
     Scenario("5000 calls", calls=5000),
 )
-
-
-class Fitter:
-    """The distiller's fit (``surrogate.refit.fit_model``), its output in ``fits.log``."""
-
-    def __init__(self, folder: Path, seed: int = 0, model: str = "xgb") -> None:
-        self.folder, self.seed, self.model, self.count = folder, seed, model, 0
-        folder.mkdir(parents=True, exist_ok=True)
-
-    def __call__(self, rows: Any, refit: bool) -> Any:
-        from oracle_service.surrogate_model import load
-        from surrogate.refit import fit_model, write_merged
-
-        self.count += 1
-        out = self.folder / f"model-{self.count:04d}.skops"
-        data = write_merged(rows, out)
-        with (self.folder / "fits.log").open("a") as log, contextlib.redirect_stdout(log), \
-                contextlib.redirect_stderr(log):  # fmt: skip
-            code = fit_model(data, out, model=self.model, features="scene", seed=self.seed,
-                             refit=refit)  # fmt: skip
-        if code != 0:
-            raise RuntimeError(f"the fit of {out} failed: see {self.folder / 'fits.log'}")
-        model = load(out)
-        out.unlink()
-        data.unlink()
-        return model
-
-
-def predict(model: Any, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The model's top class and margin (top probability minus the second) per row."""
-    proba = model.pipeline.predict_proba(X)
-    classes = np.asarray(model.meta["classes"], dtype=np.int64)
-    order = np.sort(proba, axis=1)
-    margin = order[:, -1] - (order[:, -2] if proba.shape[1] > 1 else 0.0)
-    return classes[np.argmax(proba, axis=1)], margin
-
-
-def label_frame(observations: Sequence[str], actions: Sequence[int], source: str) -> Any:
-    """Dataset rows (``surrogate.dataset``'s columns), each label its own group, as
-    ``surrogate.refit.label_rows`` makes them of the log."""
-    import pandas as pd
-
-    from oracle_service.schemas import ACTION_NAMES
-
-    return pd.DataFrame({
-        "episode": [-1 - i for i in range(len(actions))], "step": 0,
-        "vehicles_density": float("nan"), "observation": list(observations),
-        "action": [int(a) for a in actions], "label": [ACTION_NAMES[int(a)] for a in actions],
-        "source": source, "backend": "distill",
-    })  # fmt: skip
 
 
 def simulate(
@@ -322,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)  # fmt: skip
     import pandas as pd
 
-    from benchmarks.async_teacher import phases, record
+    from benchmarks.async_teacher import free_labels, record
 
     work: Path = args.workdir
     settings = json.loads((work / "args.json").read_text())
@@ -361,8 +310,9 @@ def main(argv: list[str] | None = None) -> int:
         # bench-calls's free labels (baseline 1: seed + 1) where they are as many, else new ones
         labels = max(s.warm for s in chosen)
         held = work / "free-labels.parquet"  # read only: a count that differs makes new ones
-        data = held if phases.has_labels(held, labels) else out / "free-labels.parquet"
-        warm = pd.read_parquet(phases.heuristic_labels(data, labels, int(settings["seed"]) + 1))
+        data = held if free_labels.has_labels(held, labels) else out / "free-labels.parquet"
+        seed = int(settings["seed"]) + 1  # baseline 1's
+        warm = pd.read_parquet(free_labels.heuristic_labels(data, labels, seed))
     measured = frame["action"].astype(int).to_numpy() == steps.truth
     proxy = bool(settings.get("proxy"))  # benchmarks.async_teacher.proxy's stand-in states
     result: dict[str, Any] = {
