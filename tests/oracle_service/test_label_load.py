@@ -26,9 +26,12 @@ def submit(http: httpx.Client, items: list[dict[str, Any]]) -> str:
     return str(response.json()["job_id"])
 
 
-def slowest_answer(http: httpx.Client, job_id: str, seconds: float) -> tuple[float, dict]:
-    """Probe /health and a cached /recommend for ``seconds``: the slowest answer, and the job's
-    status at the end."""
+def slowest_answer(
+    http: httpx.Client, job_id: str, seconds: float, until_done: int | None = None
+) -> tuple[float, dict]:
+    """Probe /health and a cached /recommend for ``seconds``, or (``until_done``) until the job
+    has done that many items, so that a fast machine's job is still running at the end: the
+    slowest answer, and the job's status at the end."""
     cached = highway_obs()  # answered once, then from the cache
     slowest = 0.0
     deadline = time.monotonic() + seconds
@@ -38,6 +41,8 @@ def slowest_answer(http: httpx.Client, job_id: str, seconds: float) -> tuple[flo
             response = http.request(method, path, json=body)
             slowest = max(slowest, time.perf_counter() - start)
             assert response.status_code == 200, response.text
+        if until_done is not None and http.get(f"/label/{job_id}").json()["done"] >= until_done:
+            break
         time.sleep(0.02)
     return slowest, http.get(f"/label/{job_id}").json()
 
@@ -55,7 +60,8 @@ def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
     server = oracle_server(**ENV)
     with httpx.Client(base_url=server.url, timeout=60) as http:
         job_id = submit(http, random_scenes(BIG, seed=0))
-        slowest, during = slowest_answer(http, job_id, seconds=3.0)
+        # Until half the job is done (or 3 s): on a fast machine it takes under 2 s in all.
+        slowest, during = slowest_answer(http, job_id, seconds=3.0, until_done=BIG // 2)
         assert slowest < MAX_STALL, f"a hot route took {slowest:.2f}s while the job ran"
         assert during["state"] == "running", "the job ended before the probe: make it bigger"
         assert during["done"] > 0  # the job progresses meanwhile
