@@ -338,8 +338,12 @@ def run(config: TrainConfig, job: AsyncRun, planned: Path) -> int:
             _write_json(planned, config.to_dict())
             watch = [*_distiller(job, url, admin_key, job.spec.distill_every), "--watch",
                      "--poll", "2"]  # fmt: skip
-            stack.enter_context(process(watch, job.work / "distiller.log", signal.SIGTERM, STOP_S))
-            with Pacer(admin, run_dir, job.spec, start, config.timesteps):
+            # The distiller stops with the training, before the ledger is closed: a closed budget
+            # is a spent one, and a round then would change nothing but race the record.
+            with (
+                process(watch, job.work / "distiller.log", signal.SIGTERM, STOP_S),
+                Pacer(admin, run_dir, job.spec, start, config.timesteps),
+            ):
                 code = train(config, planned)
             if code != 0:
                 log.error("the trainer ended with exit code %d", code)
