@@ -39,6 +39,12 @@ HOLDOUT_SHARE = 0.2  # of the new labels, when --holdout is not given
 SPENT_SHARE = 5  # a round on a spent budget needs at least --every // SPENT_SHARE new labels
 
 
+def spent_minimum(every: int, holdout: int | None = None) -> int:
+    """The fewest new labels a round on a spent budget is run on: a fifth of ``every``, at
+    least two, and more than ``holdout``, so that some of them train the candidate."""
+    return max(2, every // SPENT_SHARE, (holdout or 0) + 1)
+
+
 def budget_spent(view: dict[str, Any], refused_before: int | None = None) -> bool:
     """Whether ``GET /budget``'s ``view`` says that no LLM call can go out until the budget is
     raised, with none in flight (whose label would still come): nothing left (calls, dollars,
@@ -91,9 +97,8 @@ class Distiller:
 
     @property
     def spent_minimum(self) -> int:
-        """The fewest new labels a round on a spent budget is run on: a fifth of ``--every``,
-        at least two, and more than ``--holdout``, so that some of them train the candidate."""
-        return max(2, self.options.every // SPENT_SHARE, (self.options.holdout or 0) + 1)
+        """:func:`spent_minimum` of ``--every`` and ``--holdout``."""
+        return spent_minimum(self.options.every, self.options.holdout)
 
     def _trigger(self, pending: int) -> str | None:
         """Why a round runs now: ``every`` (``--every`` new labels), ``spent`` (fewer, but the

@@ -105,7 +105,7 @@ def simulate(
     dataset frame, which took ``bootstrap_calls`` of the budget, by default one a row;
     ``warm``: the warm-start dataset, used when the scenario asks). ``fitter`` fits a model on
     dataset rows (see :class:`Fitter`)."""
-    from surrogate.distiller import SPENT_SHARE
+    from surrogate.distiller import spent_minimum
     from surrogate.refit import merge
 
     n = len(steps.keys)
@@ -166,6 +166,7 @@ def simulate(
     pending: tuple[int, Any] | None = None  # (the step it serves from, the model)
     swaps_at: list[int] = []  # the steps a new model began serving at
     offered = Counter[str]()
+    least_new = spent_minimum(scenario.every)  # new labels a round on a spent budget needs
     for start in range(0, n, scenario.tranche):
         limit = min(round(start_calls + per * (start // scenario.tranche + 1)), scenario.calls)
         while spent < limit and queue:
@@ -180,7 +181,6 @@ def simulate(
             labels.append((steps.observations[step], answer))
             spent += 1
             since_fit += 1
-        least_new = max(2, scenario.every // SPENT_SHARE)
         spent_round = scenario.when_spent and spent >= limit and since_fit >= least_new
         if (since_fit >= scenario.every or spent_round) and pending is None:  # one at a time
             candidate, swap = fit_round(since_fit, model)
