@@ -53,7 +53,8 @@ def _seed(text: str) -> int:
     return int(text)
 
 
-Shaping = Literal["none", "oracle"]
+Shaping = Literal["none", "oracle", "placebo", "advice"]
+SHAPING_ALIASES = {"match": "oracle"}  # the thesis's term by the name the teaching study uses
 
 
 @dataclass
@@ -61,7 +62,14 @@ class TrainConfig:
     """One training run; every field is a ``python -m trainer.train`` option (``--help``)."""
 
     env: EnvConfig = field(default_factory=EnvConfig)  # the env's options: see trainer.envs
-    shaping: Shaping = "none"  # oracle: r = env_weight * r_env + llm_weight * [a == a_oracle]
+    shaping: Shaping = field(
+        default="none",
+        metadata=option(
+            "the reward term (trainer.teaching): oracle (alias match): the thesis's "
+            "env_weight * r_env + llm_weight * [a == a_oracle]; placebo: the same with a uniformly "
+            "random 'teacher' (no oracle asked); advice: potential-based look-back advice"
+        ),
+    )
     timesteps: int = 100_000  # env steps in total (over all --n-envs)
     seed: int = field(
         default=0, metadata=option("an integer, or 'random' (drawn and recorded)", parse=_seed)
@@ -95,6 +103,56 @@ class TrainConfig:
     prompt: PromptVariant = "full"  # the prompt variant the oracle is asked with
     env_weight: float = 0.7  # weight of highway-env's reward in the shaped reward
     llm_weight: float = 0.3  # weight of [a == a_oracle] in the shaped reward
+    # Teaching beyond the reward term (trainer.teaching); each combines with any shaping.
+    jump_start: int = field(
+        default=0,
+        metadata=option(
+            "[decisions] jump-start (JSRL): the oracle drives the first N decisions of every "
+            "episode, N shrinking linearly to 0 over --teach-fraction of the run"
+        ),
+    )
+    demonstrations: int = field(
+        default=0,
+        metadata=option(
+            "[steps] demonstrations (DQfD): oracle-driven steps recorded before training (one "
+            "teacher call each), pretrained on and replayed at a decaying share"
+        ),
+    )
+    demo_pretrain: int = 1000  # [gradient steps] on the demonstrations alone before training
+    demo_share: float = 0.25  # share of a batch drawn from the demonstrations at the start
+    demo_margin: float = 0.8  # large-margin loss's margin l(a_E, a) for a != a_E (DQfD)
+    demo_weight: float = 1.0  # weight of the large-margin loss on demonstration samples
+    distill_weight: float = field(
+        default=0.0,
+        metadata=option(
+            "lambda_0 of a distillation loss (LLM4Teach): TD + lambda_t * "
+            "cross-entropy(softmax(Q / tau), a_oracle), lambda_t decaying to 0 over "
+            "--teach-fraction of the run; 0: off"
+        ),
+    )
+    distill_temperature: float = 1.0  # tau of the distillation loss's softmax(Q / tau)
+    teach_fraction: float = 0.5  # share of the run over which jump-start, demo share, lambda decay
+    shield: bool = field(
+        default=False,
+        metadata=option(
+            "a safety shield in training: an action the oracle marks unsafe is replaced by its "
+            "recommendation (or the safest action); the replay buffer keeps the action executed"
+        ),
+    )
+    teacher: str | None = field(
+        default=None,
+        metadata=option(
+            "who teaches, as config.json records it (a chain, a fake profile, a model)",
+            show=lambda _: "the oracle's chain, as its GET /backend reports it",
+        ),
+    )
+    arm: str | None = field(
+        default=None,
+        metadata=option(
+            "the study arm's label this run belongs to (config.json)",
+            show=lambda _: "the method, e.g. rl+llm or rl+dqfd+shield",
+        ),
+    )
     # DQN
     learning_rate: float = 5e-4  # Adam's step size
     exploration_fraction: float = 0.7  # share of the timesteps over which epsilon decays
@@ -120,8 +178,10 @@ class TrainConfig:
     )
 
     def __post_init__(self) -> None:
+        self.shaping = SHAPING_ALIASES.get(self.shaping, self.shaping)  # type: ignore[assignment]
         if self.shaping not in get_args(Shaping):
-            raise ValueError(f"shaping must be 'none' or 'oracle', got {self.shaping!r}")
+            choices = ", ".join([*get_args(Shaping), *SHAPING_ALIASES])
+            raise ValueError(f"shaping must be one of {choices}, got {self.shaping!r}")
         if self.prompt not in PROMPT_VARIANTS:
             raise ValueError(
                 f"prompt must be one of {', '.join(PROMPT_VARIANTS)}, got {self.prompt!r}"
@@ -135,6 +195,18 @@ class TrainConfig:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
         if not self.progress_every > 0:
             raise ValueError(f"progress_every must be > 0 seconds, got {self.progress_every}")
+        for name in ("jump_start", "demonstrations", "demo_pretrain"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("demo_margin", "demo_weight", "distill_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.demo_share < 1:
+            raise ValueError(f"demo_share must be in [0, 1), got {self.demo_share}")
+        if not 0 < self.teach_fraction <= 1:
+            raise ValueError(f"teach_fraction must be in (0, 1], got {self.teach_fraction}")
+        if not self.distill_temperature > 0:
+            raise ValueError(f"distill_temperature must be > 0, got {self.distill_temperature}")
 
     @property
     def run_dir(self) -> Path:
@@ -142,16 +214,49 @@ class TrainConfig:
         return self.out or Path("runs") / f"{self.env.env}-{self.shaping}-s{self.seed}"
 
     @property
+    def asks_oracle(self) -> bool:
+        """Whether the run needs the oracle while it trains (placebo asks none)."""
+        return (
+            self.shaping in ("oracle", "advice")
+            or self.jump_start > 0
+            or self.demonstrations > 0
+            or self.distill_weight > 0
+            or self.shield
+        )
+
+    @property
+    def shaped(self) -> bool:
+        """Whether the shaping wrapper sits on the envs (every method but plain ``rl``)."""
+        return self.shaping != "none" or self.asks_oracle
+
+    @property
+    def method(self) -> str:
+        """The teaching method in words: ``rl``, ``rl+llm`` (the thesis's match term),
+        ``rl+placebo``, ``rl+advice``, and ``+jsrl``, ``+dqfd``, ``+distill``, ``+shield``."""
+        parts = ["rl"]
+        parts += {"oracle": ["llm"], "placebo": ["placebo"], "advice": ["advice"]}.get(
+            self.shaping, []
+        )
+        parts += ["jsrl"] * (self.jump_start > 0) + ["dqfd"] * (self.demonstrations > 0)
+        parts += ["distill"] * (self.distill_weight > 0) + ["shield"] * self.shield
+        return "+".join(parts)
+
+    @property
+    def label(self) -> str:
+        """The run's arm: ``arm`` when a study set it, else :attr:`method`."""
+        return self.arm or self.method
+
+    @property
     def uses_overlap(self) -> bool:
         if self.overlap is not None:
             return self.overlap
-        return self.shaping == "oracle" or self.n_envs > 1
+        return self.shaped or self.n_envs > 1
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         """The config of a :meth:`to_dict` (a run's ``config.json``); raises ValueError."""
         data = dict(data)
-        known = {f.name for f in dataclasses.fields(cls)}
+        known = {f.name for f in dataclasses.fields(cls)} | {"method"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"unknown TrainConfig field(s) {unknown}")
@@ -163,12 +268,14 @@ class TrainConfig:
             data["net_arch"] = tuple(data["net_arch"])
         if data.get("oracle_api_key") == "***":
             data["oracle_api_key"] = None  # to_dict hides it; ORACLE_API_KEY gives it again
+        data.pop("method", None)  # derived (to_dict writes it for the reader)
         return cls(**data)
 
     def to_dict(self) -> dict[str, Any]:
         data = dataclasses.asdict(self)
         data["out"] = str(self.run_dir)
         data["oracle_api_key"] = "***" if self.oracle_api_key else None
+        data["method"] = self.method
         return data
 
 
