@@ -53,7 +53,7 @@ def _seed(text: str) -> int:
     return int(text)
 
 
-Shaping = Literal["none", "oracle", "placebo", "advice"]
+Shaping = Literal["none", "oracle", "match", "placebo", "advice"]
 SHAPING_ALIASES = {"match": "oracle"}  # the thesis's term by the name the teaching study uses
 
 
@@ -180,7 +180,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         self.shaping = SHAPING_ALIASES.get(self.shaping, self.shaping)  # type: ignore[assignment]
         if self.shaping not in get_args(Shaping):
-            choices = ", ".join([*get_args(Shaping), *SHAPING_ALIASES])
+            choices = ", ".join(get_args(Shaping))
             raise ValueError(f"shaping must be one of {choices}, got {self.shaping!r}")
         if self.prompt not in PROMPT_VARIANTS:
             raise ValueError(
