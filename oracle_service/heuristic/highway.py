@@ -1,16 +1,16 @@
 """The careful driver on the highway: safe distance, rare and double-checked lane changes.
 
-Gaps are recomputed here from ``scene.vehicles`` over a lateral *corridor* (the band the ego body
-sweeps now or during a lane change, :data:`~oracle_service.scene.CORRIDOR_HALF_WIDTH` either
-side), so that a vehicle straddling two lanes or already moving into the ego's lane counts as
+Gaps are recomputed here from ``scene.vehicles`` over a lateral *corridor*
+(:mod:`~oracle_service.heuristic.corridor`: the band the ego body sweeps now or during a lane
+change), so that a vehicle straddling two lanes or already moving into the ego's lane counts as
 being in it; ``Scene.lanes`` only knows each vehicle's lane index.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from oracle_service.heuristic.corridor import Corridor, Other, corridor, own_band
 from oracle_service.heuristic.decision import INF, Decision
 from oracle_service.scene import (
     CORRIDOR_HALF_WIDTH,
@@ -18,9 +18,7 @@ from oracle_service.scene import (
     LATERAL_LOOKAHEAD,
     SETTLED_LATERAL_SPEED,
     SETTLED_OFFSET,
-    VEHICLE_LENGTH,
     Scene,
-    Vehicle,
 )
 from oracle_service.schemas import LANE_WIDTH, Action
 
@@ -66,54 +64,9 @@ class HighwayParams:
 HIGHWAY = HighwayParams()
 
 
-@dataclass(frozen=True, slots=True)
-class _Other:
-    """A vehicle ahead of or behind the ego in a corridor."""
-
-    gap: float  # [m] bumper to bumper
-    speed: float  # [m/s] its own speed
-    closing: float  # [m/s] rate at which the gap shrinks
-    ttc: float  # [s]
-
-
-@dataclass(frozen=True, slots=True)
-class _Corridor:
-    ahead: tuple[_Other, ...]  # every vehicle ahead in the band, nearest first
-    follower: _Other | None  # the nearest vehicle behind
-
-    @property
-    def leader(self) -> _Other | None:
-        return self.ahead[0] if self.ahead else None
-
-
-def _other(v: Vehicle, ahead: bool) -> _Other:
-    gap = abs(v.dx) - VEHICLE_LENGTH
-    closing = -v.dvx if ahead else v.dvx
-    ttc = max(gap, 0.0) / closing if closing > 1e-6 else INF
-    return _Other(gap=gap, speed=v.speed, closing=closing, ttc=ttc)
-
-
-def _corridor(scene: Scene, low: float, high: float, p: HighwayParams) -> _Corridor:
-    """Vehicles whose lateral band, now or within the lookahead, meets ``[low, high]``."""
-    ego_y = scene.ego_position[1]
-    ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
-    ahead: list[Vehicle] = []
-    follower: Vehicle | None = None
-    reach = p.corridor_half_width
-    for v in scene.vehicles:
-        y0 = ego_y + v.dy
-        y1 = y0 + (ego_vy + v.dvy) * p.lateral_lookahead
-        if max(y0, y1) < low - reach or min(y0, y1) > high + reach:
-            continue
-        if v.dx >= 0.0:
-            ahead.append(v)
-        elif follower is None or v.dx > follower.dx:
-            follower = v
-    ahead.sort(key=lambda v: v.dx)
-    return _Corridor(
-        ahead=tuple(_other(v, ahead=True) for v in ahead),
-        follower=_other(follower, ahead=False) if follower else None,
-    )
+def _corridor(scene: Scene, low: float, high: float, p: HighwayParams) -> Corridor:
+    """:func:`~oracle_service.heuristic.corridor.corridor` with ``p``'s lateral geometry."""
+    return corridor(scene, low, high, p.corridor_half_width, p.lateral_lookahead)
 
 
 def _brake_distance(speed: float, other_speed: float, p: HighwayParams) -> float:
@@ -122,9 +75,7 @@ def _brake_distance(speed: float, other_speed: float, p: HighwayParams) -> float
     return excess * excess / (2.0 * p.brake)
 
 
-def _front_problem(
-    ahead: tuple[_Other, ...], speed: float, headway: float, p: HighwayParams
-) -> str:
+def _front_problem(ahead: tuple[Other, ...], speed: float, headway: float, p: HighwayParams) -> str:
     """Why keeping ``speed`` for one more period is unsafe, or "" when it is safe.
 
     The nearest vehicle must keep the time headway; every vehicle ahead (a slow car behind the
@@ -150,7 +101,7 @@ def _front_problem(
     return ""
 
 
-def _lane_speed(corridor: _Corridor, speed: float, p: HighwayParams) -> float:
+def _lane_speed(corridor: Corridor, speed: float, p: HighwayParams) -> float:
     """[m/s] the speed the ego can expect to hold in a lane over the next few seconds."""
     expected = p.cruise_speed
     for other in corridor.ahead:
@@ -159,7 +110,7 @@ def _lane_speed(corridor: _Corridor, speed: float, p: HighwayParams) -> float:
     return expected
 
 
-def _lane_change_problem(corridor: _Corridor, speed: float, p: HighwayParams) -> str:
+def _lane_change_problem(corridor: Corridor, speed: float, p: HighwayParams) -> str:
     """Why moving into the corridor's lane is unsafe, or "" when both gaps are safe."""
     front = _front_problem(corridor.ahead, speed, p.lc_front_headway, p)
     leader = corridor.leader
@@ -183,19 +134,14 @@ def _lane_change_problem(corridor: _Corridor, speed: float, p: HighwayParams) ->
 def decide(scene: Scene, p: HighwayParams = HIGHWAY) -> Decision:
     """The careful driver's action on a highway ``scene``, with its reason."""
     v = scene.ego_speed
-    ego_y = scene.ego_position[1]
-    ego_vy = v * math.sin(scene.ego_heading)
     lane = scene.ego_lane
-    centre = lane * LANE_WIDTH
-    settled = abs(ego_y - centre) < p.settled_offset and abs(ego_vy) < p.settled_lateral_speed
     just_changed = scene.last_action in LANE_CHANGES
 
     # The band the ego body sweeps over the next period (it is heading for a lane centre).
-    y_next = ego_y + ego_vy * p.lateral_lookahead
-    if not settled:
-        target_lane = min(max(round(y_next / LANE_WIDTH), 0), scene.lanes_count - 1)
-        y_next = target_lane * LANE_WIDTH
-    here = _corridor(scene, min(ego_y, y_next), max(ego_y, y_next), p)
+    low, high, settled = own_band(
+        scene, p.settled_offset, p.settled_lateral_speed, p.lateral_lookahead
+    )
+    here = _corridor(scene, low, high, p)
     leader, follower = here.leader, here.follower
 
     # Longitudinal assessment of the current corridor.
@@ -255,7 +201,7 @@ def decide(scene: Scene, p: HighwayParams = HIGHWAY) -> Decision:
         # as if the ego already drove at the higher speed.
         reach = v + 0.6 * p.speed_step
         shifted = tuple(
-            _Other(
+            Other(
                 gap=o.gap - (reach - faster) * p.period,
                 speed=o.speed,
                 closing=faster - o.speed,
