@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 import time
 from collections import deque
 from pathlib import Path
@@ -11,7 +12,8 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-from trainer.checkpoints import buffer_path, model_path, stats_path
+from trainer.checkpoints import buffer_path, model_path, random_streams, rng_path, stats_path
+from trainer.files import write_atomically
 from trainer.wrappers import shaped_stats
 
 
@@ -19,9 +21,11 @@ class Checkpoints(BaseCallback):
     """Every ``every`` calls, a checkpoint in ``OUT/checkpoints``: the replay buffer
     (``dqn_replay_buffer_<steps>_steps.pkl``; only the newest is kept, 6 MB each), the
     shaping's counts so far (``oracle_stats_<steps>_steps.json``: a resumed run continues
-    them) and last the model (``dqn_<steps>_steps.zip``, SB3's names). Each file is written
-    beside its name and renamed into place, the model last, so a process killed mid-write
-    leaves the previous checkpoint whole and never a model without its buffer."""
+    them), the random streams of the envs and the agent (``rng_<steps>_steps.pkl``: a resumed
+    run continues them, :func:`trainer.checkpoints.random_streams`) and last the model
+    (``dqn_<steps>_steps.zip``, SB3's names). Each file is written beside its name and
+    renamed into place, the model last, so a process killed mid-write leaves the previous
+    checkpoint whole and never a model without its buffer."""
 
     def __init__(self, out: Path, every: int) -> None:
         super().__init__()
@@ -46,11 +50,15 @@ class Checkpoints(BaseCallback):
             path = stats_path(self.out, steps)
             path.with_suffix(".tmp").write_text(json.dumps(stats))
             path.with_suffix(".tmp").replace(path)
+        write_atomically(rng_path(self.out, steps), pickle.dumps(random_streams(model)))
         path = model_path(self.out, steps)
         model.save(f"{path}.tmp")
         os.replace(f"{path}.tmp", path)
         for old in folder.glob("dqn_replay_buffer_*_steps.pkl"):
             if old != buffer:
+                old.unlink(missing_ok=True)
+        for old in folder.glob("rng_*_steps.pkl"):
+            if old != rng_path(self.out, steps):
                 old.unlink(missing_ok=True)
 
 

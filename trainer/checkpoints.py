@@ -9,6 +9,9 @@ import logging
 import re
 import zipfile
 from pathlib import Path
+from typing import Any
+
+import numpy as np
 
 from trainer.files import write_atomically
 
@@ -71,6 +74,11 @@ def stats_path(out: Path, steps: int) -> Path:
     return Path(out) / "checkpoints" / f"oracle_stats_{steps}_steps.json"
 
 
+def rng_path(out: Path, steps: int) -> Path:
+    """Where the random streams at checkpoint ``steps`` are saved (the envs', the agent's)."""
+    return Path(out) / "checkpoints" / f"rng_{steps}_steps.pkl"
+
+
 def checkpoint_steps(model: Path) -> int:
     """The step count in a ``dqn_<steps>_steps.zip`` name."""
     m = re.fullmatch(r"dqn_(\d+)_steps\.zip", Path(model).name)
@@ -99,3 +107,33 @@ def trim_monitor(path: Path, env_steps: int) -> int:
         kept.append(line)
     write_atomically(Path(path), "".join(kept))
     return len(kept) - len(head)
+
+
+def random_streams(model: Any) -> dict[str, Any]:
+    """The random streams a checkpoint saves: each env's (``ThesisKnobs.rng_state``), and the
+    agent's (numpy's global generator: SB3's epsilon draws and batch sampling; torch's; the
+    action space's: random actions). Loading a model re-seeds them all with the run's seed,
+    which would replay the run's first episodes and draws."""
+    import torch
+
+    return {
+        "envs": model.get_env().env_method("rng_state"),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+        "action_space": model.action_space.np_random.bit_generator.state,
+    }
+
+
+def continue_streams(model: Any, streams: dict[str, Any]) -> None:
+    """After a resumed run's model is loaded: continue the streams of :func:`random_streams`,
+    and cancel the reset seeds the load gave the envs (SB3 re-seeds them with the run's
+    seed), so that the next episodes are new ones."""
+    import torch
+
+    venv = model.get_env()
+    for index, state in enumerate(streams["envs"]):
+        venv.env_method("set_rng_state", state, indices=[index])
+    venv.unwrapped._reset_seeds()  # the next reset draws from the continued streams
+    np.random.set_state(streams["numpy"])
+    torch.set_rng_state(streams["torch"])
+    model.action_space.np_random.bit_generator.state = streams["action_space"]

@@ -235,6 +235,24 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
             return int(self._rng.integers(low, high + 1))
         return float(self._rng.uniform(low, high))
 
+    def rng_state(self) -> dict[str, Any]:
+        """The random streams of the episodes to come: highway-env's generator (traffic) and
+        the knobs' (checkpoints save it, so a resumed run continues it, not replays it)."""
+        base: Any = self.env.unwrapped
+        return {
+            "env": base.np_random.bit_generator.state,
+            "knobs": self._rng.bit_generator.state,
+        }
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        """Continue the streams of :meth:`rng_state` (the next unseeded reset draws from them)."""
+        base: Any = self.env.unwrapped
+        generator = np.random.Generator(np.random.PCG64())
+        generator.bit_generator.state = state["env"]
+        base.np_random = generator
+        self._rng = np.random.Generator(np.random.PCG64())
+        self._rng.bit_generator.state = state["knobs"]
+
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
         if seed is not None:
             self._rng = np.random.default_rng(seed)

@@ -6,13 +6,15 @@ import os
 from pathlib import Path
 
 
-def write_atomically(path: Path, text: str) -> None:
-    """``path`` holds the old text or the new, never a torn one, and the new one survives a
-    power cut (a temporary file beside it, fsynced, renamed over it, the folder fsynced)."""
+def write_atomically(path: Path, text: str | bytes) -> None:
+    """``path`` holds the old text (or bytes) or the new, never a torn one, and the new one
+    survives a power cut (a temporary file beside it, fsynced, renamed over it, the folder
+    fsynced)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("w", encoding="utf-8", newline="") as f:
-        f.write(text)
+    data = text if isinstance(text, bytes) else text.encode("utf-8")
+    with tmp.open("wb") as f:
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
     tmp.replace(path)

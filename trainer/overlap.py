@@ -72,9 +72,14 @@ class OverlappedDQN(DQN):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         runner = find(self.env)
         if runner is None:
-            super().train(gradient_steps, batch_size)
+            self._gradient_steps(gradient_steps, batch_size)
             return
-        runner.defer(lambda: DQN.train(self, gradient_steps, batch_size))
+        runner.defer(lambda: self._gradient_steps(gradient_steps, batch_size))
+
+    def _gradient_steps(self, gradient_steps: int, batch_size: int) -> None:
+        """The gradient steps themselves (SB3's; :class:`trainer.teaching.dqn.TeachingDQN`
+        adds its losses)."""
+        DQN.train(self, gradient_steps, batch_size)
 
     def learn(self, *args: Any, **kwargs: Any) -> Any:
         try:

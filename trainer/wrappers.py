@@ -30,6 +30,8 @@ from oracle_service.schemas import ACTION_NAMES
 from trainer.client import OracleClient
 from trainer.errors import OracleMissed, OracleRequestFailed
 from trainer.observation import OracleObserver
+from trainer.teaching.guide import Guide
+from trainer.teaching.rewards import Match, RewardTerm
 
 log = logging.getLogger(__name__)
 
@@ -59,12 +61,23 @@ class _Asker:
     ``required``), and shape the rewards with it, counting asked and matched steps."""
 
     def __init__(
-        self, *, env_weight: float, llm_weight: float, timeout: float, required: bool
+        self,
+        *,
+        env_weight: float,
+        llm_weight: float,
+        timeout: float,
+        required: bool,
+        term: RewardTerm | None = None,
+        parts: tuple[Any, ...] = (),
     ) -> None:
         if env_weight < 0 or llm_weight < 0:
             raise ValueError(f"weights must be >= 0, got {env_weight}, {llm_weight}")
         self.env_weight = env_weight
         self.llm_weight = llm_weight
+        # The reward term (trainer.teaching.rewards; the thesis's match by default) and the
+        # other objects whose counts a checkpoint keeps (their stats() and restore()).
+        self.term = term if term is not None else Match(env_weight, llm_weight)
+        self.parts = parts
         self.timeout = timeout  # [s] to wait for a prefetched answer at step time
         self.required = required
         self.misses = _MissLog()
@@ -109,10 +122,18 @@ class _Asker:
         return None
 
     def shape(
-        self, env_reward: float, action: Any, rec: dict[str, Any] | None
+        self,
+        env_reward: float,
+        action: Any,
+        rec: dict[str, Any] | None,
+        index: int = 0,
+        terminated: bool = False,
+        ended: bool = False,
     ) -> tuple[float, dict[str, Any]]:
-        """The shaped reward of one step and the ``info`` entries that explain it."""
-        value, llm_reward = shape(env_reward, action, rec, self.env_weight, self.llm_weight)
+        """The shaped reward of one step and the ``info`` entries that explain it
+        (``index``: the env of a vector env; ``terminated``/``ended``: how the step ended its
+        episode, for a term with memory)."""
+        value, llm_reward = self.term(index, env_reward, action, rec, terminated, ended)
         self.asked += rec is not None
         self.matched += llm_reward == 1.0
         if rec is not None:
@@ -134,6 +155,7 @@ class _Asker:
             "oracle_wait_s": round(self.wait_seconds, 3),
             "oracle_sources": dict(self.sources),
             "oracle_deferred": self.deferred,
+            **{k: v for part in self.parts for k, v in part.stats().items()},
         }
 
     def restore(self, stats: Mapping[str, Any]) -> None:
@@ -144,6 +166,8 @@ class _Asker:
         self.wait_seconds = float(stats.get("oracle_wait_s", 0.0))
         self.sources = Counter({str(k): int(v) for k, v in stats.get("oracle_sources", {}).items()})
         self.deferred = int(stats.get("oracle_deferred", 0))
+        for part in self.parts:
+            part.restore(stats)
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
@@ -189,7 +213,10 @@ class OracleShapedReward(gym.Wrapper):
     def step(self, action: Any) -> Any:
         rec = self.oracle.collect()
         obs, env_reward, terminated, truncated, info = self.env.step(action)
-        shaped, explained = self.oracle.shape(float(env_reward), action, rec)
+        ended = bool(terminated or truncated)
+        shaped, explained = self.oracle.shape(
+            float(env_reward), action, rec, terminated=bool(terminated), ended=ended
+        )
         info = {**info, **explained, "oracle_action": rec["action"] if rec is not None else None}
         if not (terminated or truncated):
             self._prefetch(_action_name(action))
@@ -260,6 +287,14 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
     the next actions, where it took the GIL from the agent and the envs waited for both
     (measured 5-11% more steps/s with one env, same trajectories, BENCHMARKS.md). The answer
     still has the whole env step to arrive. After :meth:`reset` the bodies are sent at once.
+    With a ``guide`` (:class:`trainer.teaching.guide.Guide`: the jump-start's guide, the
+    shield) the answer for a state is needed before its action goes out: the bodies are sent
+    as soon as the states arrive, and :meth:`step_async` waits for the answer, lets the guide
+    turn the agent's actions into the executed ones and sends those. ``info["executed_action"]``
+    then says what was executed (the replay buffer stores it) and ``info["oracle_action"]``
+    the oracle's answer for the state acted in (the distillation loss reads it). ``client`` is
+    anything with ``recommend_batch`` (the placebo's :class:`~trainer.teaching.rewards.
+    PlaceboTeacher` too); ``term`` the reward term (the thesis's match by default).
 
     Every sub-env must be wrapped in :class:`OracleRequestInfo`.
     """
@@ -267,20 +302,30 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
     def __init__(
         self,
         venv: Any,
-        client: OracleClient,
+        client: Any,
         *,
         env_weight: float = ENV_WEIGHT,
         llm_weight: float = LLM_WEIGHT,
         timeout: float = 5.0,
         required: bool = False,
+        term: RewardTerm | None = None,
+        guide: Guide | None = None,
+        parts: tuple[Any, ...] = (),
     ) -> None:
         super().__init__(venv)
+        self.guide = guide
         self.oracle = _Asker(
-            env_weight=env_weight, llm_weight=llm_weight, timeout=timeout, required=required
+            env_weight=env_weight,
+            llm_weight=llm_weight,
+            timeout=timeout,
+            required=required,
+            term=term,
+            parts=(*parts, *((guide,) if guide is not None else ())),
         )
         self.client = client
         self._next: list[dict[str, Any] | None] | None = None  # bodies to ask at step_async
         self._actions: np.ndarray | None = None
+        self._answers: Any = None  # with a guide: the answers the executed actions came from
 
     def _prefetch(self, bodies: list[dict[str, Any] | None]) -> None:
         if any(b is None for b in bodies):
@@ -291,11 +336,18 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
     def reset(self) -> Any:
         obs = self.venv.reset()
         self._next = None
+        if self.guide is not None:
+            self.guide.decisions[:] = 0
         self._prefetch([info.get("oracle_request") for info in self.venv.reset_infos])
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
+        if self.guide is not None:
+            self._answers = self.oracle.collect()
+            self._actions = self.guide.act(self._actions, self._answers)
+            self.venv.step_async(self._actions)
+            return
         self.venv.step_async(actions)
         if self._next is not None:
             bodies, self._next = self._next, None
@@ -303,18 +355,29 @@ class OracleShapedVecEnv(_vec_env_wrapper_base()):  # type: ignore[misc]
 
     def step_wait(self) -> Any:
         obs, rewards, dones, infos = self.venv.step_wait()
-        recs = self.oracle.collect()
+        recs = self._answers if self.guide is not None else self.oracle.collect()
         actions = self._actions if self._actions is not None else np.zeros(len(rewards), int)
         shaped = np.array(rewards, dtype=np.float32)
         next_bodies: list[dict[str, Any] | None] = []
         for i, info in enumerate(infos):
             rec = recs[i] if recs is not None else None
-            shaped[i], explained = self.oracle.shape(rewards[i], actions[i], rec)
+            ended = bool(dones[i])
+            terminated = ended and not info.get("TimeLimit.truncated", False)
+            shaped[i], explained = self.oracle.shape(
+                rewards[i], actions[i], rec, index=i, terminated=terminated, ended=ended
+            )
             info.update(explained)
+            info["oracle_action"] = int(rec["action"]) if rec is not None else None
+            if self.guide is not None:
+                info["executed_action"] = int(actions[i])
             # After an automatic reset the next state is the reset's, reported in reset_infos.
             source = self.venv.reset_infos[i] if dones[i] else info
             next_bodies.append(source.get("oracle_request"))
-        self._next = next_bodies  # asked at the next step_async (see the class docstring)
+        if self.guide is not None:
+            self.guide.stepped(dones)
+            self._prefetch(next_bodies)  # asked now: the next actions wait for the answers
+        else:
+            self._next = next_bodies  # asked at the next step_async (see the class docstring)
         return obs, shaped, dones, infos
 
     def close(self) -> None:
