@@ -230,7 +230,8 @@ def test_train_shaped_and_resume(tmp_path, oracle_server):
     checkpoint = latest_checkpoint(tmp_path / "run")
     assert checkpoint is not None and checkpoint[0].name == "dqn_120_steps.zip"
     assert checkpoint[1] is not None  # the newest replay buffer is kept
-    assert len(list((tmp_path / "run" / "checkpoints").glob("*.pkl"))) == 1
+    assert len(list((tmp_path / "run" / "checkpoints").glob("dqn_replay_buffer_*.pkl"))) == 1
+    assert len(list((tmp_path / "run" / "checkpoints").glob("rng_*.pkl"))) == 1
 
     longer = TrainConfig(**{**config.__dict__, "timesteps": 180})
     train(longer, resume=True)
