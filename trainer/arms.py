@@ -45,7 +45,7 @@ from types import MappingProxyType
 from typing import Any
 
 from oracle_service.schemas import LINK_NAMES
-from trainer.train import TrainConfig
+from trainer.config import TrainConfig
 
 REFERENCE = "llm"  # the teacher driving itself: evaluated beside the arms, never trained
 TEACHER = "{teacher}"  # in a chain template: the study's teacher link (claude for a fake)
@@ -106,6 +106,11 @@ class Arm:
     def asks_oracle(self) -> bool:
         """Whether its runs train against an oracle (``rl`` and ``rl+placebo`` do not)."""
         return self.chain is not None
+
+    @property
+    def shaping(self) -> str:
+        """Its runs' reward term (``TrainConfig.shaping``)."""
+        return self.config().shaping
 
     @property
     def surrogate(self) -> bool:

@@ -1,9 +1,18 @@
-"""Evaluate ``rl``, ``llm`` and ``rl+llm`` driving policies on the same seeded episodes.
+"""Evaluate driving policies on the same seeded episodes: DQNs of any arm, and the teacher.
 
-* ``rl``: a DQN trained on the env reward (``RUN/config.json`` ``"shaping": "none"``);
+* ``rl`` (``--rl``): a DQN trained on the env reward (``RUN/config.json`` ``"shaping": "none"``);
 * ``llm``: the oracle itself: at every decision it is asked with the wire contract's
   observation (:class:`trainer.observation.OracleObserver`) and its action is taken;
-* ``rl+llm``: a DQN trained with the oracle-shaped reward (``"shaping": "oracle"``).
+* ``rl+llm`` (``--rl-llm``): a DQN trained with the oracle-shaped reward (``"shaping": "oracle"``);
+* ``--runs``: runs of any arm (:mod:`trainer.arms`), each grouped into a policy by its
+  ``config.json``: its ``arm`` (a study's label), else its ``method`` (``rl+dqfd+shield``, ...),
+  else, for a run written before either, ``rl`` for shaping ``none`` and ``rl+llm`` for
+  ``oracle``.
+
+``--shield`` evaluates every policy with the safety shield on: each action is passed through
+:func:`trainer.teaching.shield.shielded` with the oracle's answer for that state (an action the
+answer marks ``unsafe`` is replaced by its recommendation, or the safest unmarked action)
+before it is executed; the replacements are counted per episode (``shield_interventions``).
 
 Episode ``k`` is ``env.reset(seed=seed0 + k)`` for every policy and every run. The oracle is
 asked for every state any policy visits (``/recommend/batch``, one call per decision of up to
@@ -29,11 +38,14 @@ of the published LLM drivers, DiLu, Wen et al., ICLR 2024: ``highway-v0``, 4 lan
 (15 Hz simulation) instead of ``highway-fast-v0``. Outputs in ``--out``: ``results.csv`` (one
 row per policy), ``episodes.csv`` (one row per episode and run), ``results.md``, PNG learning
 curves and metric bars (:mod:`trainer.plots`) and MP4 videos of the first ``--videos`` episodes
-of every policy (its first run; :mod:`trainer.video`).
+of every policy (its first run; :mod:`trainer.video`). The CSVs are written first; a run
+without Monitor logs (a committed model directory: ``model.zip`` and ``config.json``) has no
+learning curve, which ``results.md`` says.
 
     python -m trainer.evaluate --env highway --rl runs/rl-s0 runs/rl-s1 \\
         --rl-llm runs/shaped-s0 runs/shaped-s1 --oracle-url http://127.0.0.1:8000 \\
         --episodes 20 --seed0 1000 --videos 1 --out runs/eval-highway
+    python -m trainer.evaluate --runs runs/studies/teaching/runs/highway-rl-*-s0 --shield
 """
 
 from __future__ import annotations
@@ -42,12 +54,14 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from oracle_service.cli import add_arguments, from_args, option
 from oracle_service.schemas import EnvName, PromptVariant
+from trainer.arms import REFERENCE
 from trainer.client import OracleClient, url_list
 from trainer.envs import PRESETS, EnvConfig, preset
 from trainer.errors import OracleRequestFailed, OracleUnavailable, RunError
@@ -66,7 +80,7 @@ from trainer.evaluation.runs import (
     OraclePolicy,
     Policy,
     Run,
-    check_shaping,
+    group_runs,
     load_run,
     training_prompt,
 )
@@ -91,11 +105,27 @@ class EvalOptions:
     rl_llm: tuple[Path, ...] = field(
         default=(), metadata=option("runs of policy rl+llm", metavar="RUN")
     )
+    runs: tuple[Path, ...] = field(
+        default=(),
+        metadata=option(
+            "runs of any arm, each grouped into a policy by its config.json's arm, else its "
+            "method, else (an older run) rl for shaping none and rl+llm for oracle",
+            metavar="RUN",
+        ),
+    )
     policies: str | None = field(
         default=None,
         metadata=option(
-            "comma-separated subset of rl,llm,rl+llm",
+            "comma-separated subset of rl,llm,rl+llm and the policies of --runs",
             show=lambda _: "llm plus those given runs",
+        ),
+    )
+    shield: bool = field(
+        default=False,
+        metadata=option(
+            "every policy with the safety shield on: an action the oracle's answer marks unsafe "
+            "is replaced before it is executed (trainer.teaching.shield), the replacements "
+            "counted per episode"
         ),
     )
     oracle_url: str = field(
@@ -153,22 +183,40 @@ class EvalOptions:
             raise ValueError(f"--env-config must be a JSON object, got {self.env_config!r}")
         if self.preset is not None:
             preset(self.preset)  # raises for an unknown preset, naming the known ones
-        self.policy_list()  # raises for a bad --policies
+        self.chosen()  # raises for a bad --policies
 
-    def policy_list(self) -> list[str]:
-        """The policies to evaluate, in ``POLICY_NAMES`` order."""
+    def chosen(self) -> list[str] | None:
+        """The names of ``--policies`` (None: all), checked as far as the command line tells:
+        a name but those of the flags needs ``--runs`` (its runs' policies are read later)."""
         if self.policies is None:
-            chosen = ["rl"] * bool(self.rl) + ["llm"] + ["rl+llm"] * bool(self.rl_llm)
-        else:
-            chosen = [p.strip() for p in self.policies.split(",") if p.strip()]
+            return None
+        chosen = [p.strip() for p in self.policies.split(",") if p.strip()]
         unknown = [p for p in chosen if p not in POLICY_NAMES]
-        if unknown or not chosen:
-            raise ValueError(f"--policies {self.policies!r}: choose from {','.join(POLICY_NAMES)}")
-        if "rl" in chosen and not self.rl:
-            raise ValueError("policy rl needs --rl RUN [RUN ...]")
-        if "rl+llm" in chosen and not self.rl_llm:
-            raise ValueError("policy rl+llm needs --rl-llm RUN [RUN ...]")
-        return [p for p in POLICY_NAMES if p in chosen]
+        if not chosen or (unknown and not self.runs):
+            raise ValueError(
+                f"--policies {self.policies!r}: choose from {','.join(POLICY_NAMES)} (or the "
+                "policies of --runs)"
+            )
+        for policy, flag, given in (("rl", "--rl", self.rl), ("rl+llm", "--rl-llm", self.rl_llm)):
+            if policy in chosen and not given and not self.runs:
+                raise ValueError(f"policy {policy} needs {flag} RUN [RUN ...] (or --runs)")
+        return chosen
+
+    def policy_list(self, groups: Mapping[str, Sequence[Run]]) -> list[str]:
+        """The policies to evaluate: ``rl``, ``llm``, ``rl+llm``, then the other policies of
+        ``groups`` (policy -> runs) in the order given; of those, ``--policies`` only."""
+        names = [p for p in POLICY_NAMES if p == REFERENCE or groups.get(p)]
+        names += [p for p in groups if p not in POLICY_NAMES]
+        chosen = self.chosen()
+        if chosen is None:
+            return names
+        unknown = [p for p in chosen if p not in names]
+        if unknown:
+            raise ValueError(
+                f"--policies {self.policies!r}: {unknown} are not policies of the runs given; "
+                f"they are {','.join(names)}"
+            )
+        return [p for p in names if p in chosen]
 
 
 def parse_args(argv: list[str] | None = None) -> EvalOptions:
@@ -201,18 +249,15 @@ class _Setup:
 
 def _setup(args: EvalOptions) -> _Setup:
     """Load and check the runs and their models; raises RunError or ValueError."""
-    policies = args.policy_list()
-    paths = {"rl": args.rl, "rl+llm": args.rl_llm}
-    runs = {p: [load_run(path) for path in paths[p]] for p in policies if p in paths}
-    for policy, policy_runs in runs.items():
-        for run in policy_runs:
-            check_shaping(run, policy)
+    groups = group_runs(args.rl, args.rl_llm, args.runs)
+    policies = args.policy_list(groups)
+    runs = {p: groups[p] for p in policies if p in groups}
     trained = [run for policy_runs in runs.values() for run in policy_runs]
     env_config, origin = resolve_env_config(
         trained, args.env, args.slow, args.env_config, preset=args.preset
     )
     members: dict[str, list[Policy]] = {
-        p: [OraclePolicy()] if p == "llm" else [DQNPolicy.load(run) for run in runs[p]]
+        p: [OraclePolicy()] if p == REFERENCE else [DQNPolicy.load(run) for run in runs[p]]
         for p in policies
     }
     return _Setup(
@@ -220,7 +265,7 @@ def _setup(args: EvalOptions) -> _Setup:
         runs=runs,
         env_config=env_config,
         origin=origin,
-        prompt=args.prompt or training_prompt(runs.get("rl+llm", [])),
+        prompt=args.prompt or training_prompt(trained),
         out=args.out or Path("runs") / f"eval-{args.preset or env_config.env}",
         members=members,
     )
@@ -237,9 +282,15 @@ def _oracle_chain(client: OracleClient) -> list[str] | None:
 def _write_outputs(
     args: EvalOptions, setup: _Setup, results: list[EpisodeResult], chain: list[str] | None
 ) -> list[Path]:
-    """The CSVs, ``results.md``, the figures; the paths written (videos included)."""
+    """The CSVs (first: a figure that fails leaves the numbers written), the figures (learning
+    curves of the runs with Monitor logs) and ``results.md``; the paths written (videos
+    included)."""
     out, title = setup.out, setup.env_config.env_id
     summaries = summarize(results)
+    tables = [
+        write_csv(summaries, out / "results.csv"),
+        write_episodes_csv(results, out / "episodes.csv"),
+    ]
     figures = write_figures(results, summaries, setup.runs, out, window=args.smooth, title=title)
     videos = [r.video for r in results if r.video]
     markdown = write_markdown(
@@ -255,14 +306,9 @@ def _write_outputs(
         oracle_chain=chain,
         figures=figures,
         videos=videos,
+        shield=args.shield,
     )
-    return [
-        write_csv(summaries, out / "results.csv"),
-        write_episodes_csv(results, out / "episodes.csv"),
-        markdown,
-        *figures,
-        *(Path(v) for v in videos),
-    ]
+    return [*tables, markdown, *figures, *(Path(v) for v in videos)]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -283,7 +329,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     env_id, prompt = setup.env_config.env_id, setup.prompt
     policies = ", ".join(setup.policies)
-    log.info("evaluating %s on %s (%s), prompt %r", policies, env_id, setup.origin, prompt)
+    shield = ", with the shield" if args.shield else ""
+    log.info("evaluating %s on %s (%s), prompt %r%s", policies, env_id, setup.origin, prompt,
+             shield)  # fmt: skip
     with client:
         chain = _oracle_chain(client)
         results = evaluate(
@@ -297,9 +345,10 @@ def main(argv: list[str] | None = None) -> int:
             video_dir=setup.out / "videos",
             video=VideoConfig(fps=args.fps),
             batch=args.batch,
+            shield=args.shield,
         )
     written = _write_outputs(args, setup, results, chain)
-    print(format_table(summarize(results)))
+    print(format_table(summarize(results), args.shield))
     print("\nwrote:")
     for path in written:
         print(f"  {path}")

@@ -8,6 +8,7 @@
   episode return smoothed with a rolling mean, and a band from the lowest to the highest run,
   over the timesteps that all runs of the policy reached.
 * :func:`plot_metric_bars`: one PNG per metric, the policies side by side.
+* :func:`color`: a policy's colour, its arm's (:mod:`trainer.arms`).
 
 Figures are drawn on ``matplotlib.figure.Figure`` directly (no pyplot state, no display).
 """
@@ -23,16 +24,27 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
+from trainer import arms
+
 log = logging.getLogger(__name__)
 
-COLORS = {
-    "rl": "tab:blue",
-    "llm": "tab:orange",
-    "rl+llm": "tab:green",
-    "rl+surrogate": "tab:purple",
-    "rl+async": "tab:red",
-}
+REFERENCE_COLOR = "tab:orange"  # the teacher driving itself (``llm``)
 GRID_POINTS = 200  # x positions the runs of one policy are interpolated onto
+
+
+def color(policy: str) -> str | None:
+    """A policy's colour: its arm's (:data:`trainer.arms.ARMS`; ``rl+llm/minimal`` is
+    ``rl+llm``'s), the reference's, or None (matplotlib's next) for another name."""
+    base = arms.base_name(policy)
+    if base == arms.REFERENCE:
+        return REFERENCE_COLOR
+    arm = arms.ARMS.get(base)
+    return arm.color if arm is not None else None
+
+
+def has_monitor(run_dir: Path) -> bool:
+    """Whether a run directory has SB3 Monitor logs (a committed model directory has none)."""
+    return any((Path(run_dir) / "monitor").glob("*.monitor.csv"))
 
 
 def load_monitor(run_dir: Path) -> pd.DataFrame:
@@ -92,12 +104,13 @@ def plot_learning_curves(
         start = max(x[0] for x, _ in curves)
         grid = np.linspace(start, end, points) if end > start else np.array([end])
         ys = np.stack([np.interp(grid, x, y) for x, y in curves])
-        color = COLORS.get(policy)
         mean = ys.mean(axis=0)
         label = f"{policy} ({len(curves)} run{'s' if len(curves) != 1 else ''})"
-        ax.plot(grid, mean, color=color, label=label, marker="o" if len(grid) == 1 else None)
+        (line,) = ax.plot(grid, mean, color=color(policy), label=label,
+                          marker="o" if len(grid) == 1 else None)  # fmt: skip
         if len(curves) > 1:
-            ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=color, alpha=0.25)
+            band = line.get_color()  # the line's, also where matplotlib picked it
+            ax.fill_between(grid, ys.min(axis=0), ys.max(axis=0), color=band, alpha=0.25)
         drawn += 1
     if not drawn:
         return None
@@ -139,7 +152,7 @@ def plot_metric_bars(
             policies,
             heights,
             yerr=err if any(err) else None,
-            color=[COLORS.get(p, "tab:gray") for p in policies],
+            color=[color(p) or "tab:gray" for p in policies],
             **kwargs,
         )
         ax.bar_label(bars, fmt="%.2f", padding=2)

@@ -18,7 +18,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
-from trainer.train import TrainConfig
+from trainer.config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -263,7 +263,7 @@ def test_a_resume_with_the_surrogate_runs_done_needs_no_surrogate():
 
 
 def test_an_export_leaves_a_report_that_differs_only_in_when_it_was_written(tmp_path):
-    from trainer.study.report import export
+    from trainer.study.export import export
 
     study = load(SMOKE, SMALL)
     layout = Layout(tmp_path / "study")
@@ -287,7 +287,7 @@ def test_an_export_keeps_each_studys_models_apart(tmp_path):
     under its own name, and one's export leaves the other's models as they were."""
     from dataclasses import replace
 
-    from trainer.study.report import export
+    from trainer.study.export import export
 
     study = load(SMOKE, SMALL)
     highway = [run for run in study.runs if run.env == "highway"]

@@ -7,7 +7,7 @@ import pytest
 
 from trainer import arms
 from trainer.arms import ARMS, Arm, define, policy_of
-from trainer.train import TrainConfig
+from trainer.config import TrainConfig
 
 
 @pytest.mark.parametrize("name", list(ARMS))
@@ -53,8 +53,8 @@ def test_a_combination_is_defined_by_its_options_alone():
     arm = define("rl+llm+dqfd+shield", table)
     assert arm.chain == "cache,{teacher}" and arm.compare == ("rl+llm", "rl")
     assert arm.config().method == "rl+llm+dqfd+shield"
-    placebo_jsrl = define("rl+placebo+jsrl", {"train": {"shaping": "placebo", "jump_start": 5}})
-    assert placebo_jsrl.asks_oracle  # the jump-start's driver is the oracle
+    jsrl_dqfd = define("rl+jsrl+dqfd", {"train": {"jump_start": 5, "demonstrations": 100}})
+    assert jsrl_dqfd.asks_oracle and jsrl_dqfd.config().method == "rl+jsrl+dqfd"
     own = define("rl+placebo2", {"train": {"shaping": "placebo"}, "compare": ["rl+placebo"]})
     assert own.chain is None and own.compare == ("rl+placebo",)
 

@@ -1,4 +1,6 @@
-"""Driving: seeded episodes of every policy, side by side, the oracle asked at each decision."""
+"""Driving: seeded episodes of every policy, side by side, the oracle asked at each decision
+(and, with the shield on, each action passed through :func:`trainer.teaching.shield.shielded`
+with the oracle's answer for that state before it is executed)."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from trainer.errors import OracleUnavailable
 from trainer.evaluation.results import EpisodeResult
 from trainer.evaluation.runs import Policy
 from trainer.observation import OracleObserver
+from trainer.teaching.shield import shielded
 from trainer.video import EpisodeRecorder, VideoConfig
 
 log = logging.getLogger(__name__)
@@ -55,6 +58,7 @@ class _Episode:
         self.flips = 0
         self.agreed = 0
         self.actions: list[int] = []
+        self.interventions = 0  # actions the shield replaced
 
     def body(self) -> dict[str, Any]:
         last = self.actions[-1] if self.actions else None
@@ -108,6 +112,7 @@ class _Episode:
             agreed=self.agreed,
             actions=self.actions,
             video=video,
+            shield_interventions=self.interventions,
         )
 
 
@@ -139,6 +144,7 @@ def evaluate(
     video_dir: Path | None = None,
     video: VideoConfig | None = None,
     batch: int = 16,
+    shield: bool = False,
 ) -> list[EpisodeResult]:
     """Drive ``episodes`` seeded episodes (seeds ``seed0..``) with every policy and every run.
 
@@ -148,6 +154,9 @@ def evaluate(
     training; None: the service's default). The first ``videos`` episodes of every policy's
     first run are filmed into ``video_dir/<policy>_seed<seed>.mp4``. Up to ``batch``
     episodes run side by side so that one ``/recommend/batch`` call serves a decision of all.
+    ``shield``: every policy's action goes through the shield (the oracle's answer's ``unsafe``
+    actions replaced, :func:`trainer.teaching.shield.shielded`), each replacement counted in
+    its episode's ``shield_interventions``.
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -175,6 +184,7 @@ def evaluate(
         video_dir,
         video or VideoConfig(),
         batch,
+        shield,
     )
     return [
         result
@@ -209,6 +219,7 @@ class _Drive:
     video_dir: Path | None
     video: VideoConfig
     batch: int
+    shield: bool = False
 
     def member(self, name: str, index: int, member: Policy) -> list[EpisodeResult]:
         """All the episodes of one member (run) of policy ``name``, ``batch`` at a time."""
@@ -245,6 +256,10 @@ class _Drive:
             a = int(action)
             if not 0 <= a < len(ACTION_NAMES):
                 raise RuntimeError(f"policy {name} ({member.name}) chose action {action!r}")
+            if self.shield:
+                executed = shielded(a, answer)
+                episode.interventions += executed != a
+                a = executed
             episode.step(a, int(answer["action"]))
 
     def _finish(self, name: str, member: Policy, episode: _Episode) -> EpisodeResult:

@@ -23,9 +23,11 @@ def _fmt(value: float, metric: str) -> str:
     return f"{value:.2f}"
 
 
-def format_table(summaries: Sequence[PolicySummary]) -> str:
-    """A markdown table of the summaries, one row per policy."""
+def format_table(summaries: Sequence[PolicySummary], shield: bool = False) -> str:
+    """A markdown table of the summaries, one row per policy (``shield``: with the shield's
+    interventions per episode)."""
     header = ["policy", "runs", "episodes", *METRICS.values()]
+    header += ["shield interventions per episode"] * shield
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     for s in summaries:
         cells = [s.policy, str(s.runs), str(s.episodes)]
@@ -34,8 +36,26 @@ def format_table(summaries: Sequence[PolicySummary]) -> str:
             if metric == "mean_return":
                 cell += f" ± {s.std_return:.2f}"
             cells.append(cell)
+        cells += [f"{s.shield_interventions:.2f}"] * shield
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def curve_runs(runs: Mapping[str, Sequence[Run]]) -> tuple[dict[str, list[Path]], list[Path]]:
+    """The runs whose learning curves can be drawn (policy -> run dirs with SB3 Monitor logs)
+    and those left out (a committed model directory has ``model.zip`` and ``config.json``
+    only)."""
+    from trainer.plots import has_monitor
+
+    drawn: dict[str, list[Path]] = {}
+    left_out = []
+    for policy, policy_runs in runs.items():
+        for run in policy_runs:
+            if has_monitor(run.path):
+                drawn.setdefault(policy, []).append(run.path)
+            else:
+                left_out.append(run.path)
+    return drawn, left_out
 
 
 def write_csv(summaries: Sequence[PolicySummary], path: Path) -> Path:
@@ -74,6 +94,7 @@ def write_markdown(
     oracle_chain: Sequence[str] | None = None,
     figures: Sequence[Path] = (),
     videos: Sequence[str] = (),
+    shield: bool = False,
 ) -> Path:
     path = Path(path)
     lines = [
@@ -90,9 +111,16 @@ def write_markdown(
         if policy_runs:
             names = ", ".join(f"`{r.path}`" for r in policy_runs)
             lines.append(f"- {policy} runs: {names}")
+    if shield:
+        lines.append(
+            "- shield: on: every policy's action passed through `trainer.teaching.shield` before "
+            "it was executed (an action the oracle's answer marks unsafe replaced by its "
+            "recommendation, or the safest unmarked action); the metrics are those of the "
+            "actions executed"
+        )
     lines += [
         "",
-        format_table(summaries),
+        format_table(summaries, shield),
         "",
         "Return: highway-env's reward summed over an episode (± std over episodes). Success: "
         "no collision of the ego in the whole episode; collision rate = 1 - success. Mean "
@@ -103,9 +131,18 @@ def write_markdown(
         "are per minute of simulated driving.",
     ]
     rel = [p.relative_to(path.parent) if p.is_relative_to(path.parent) else p for p in figures]
-    if rel:
+    _, no_curves = curve_runs(runs)
+    if rel or no_curves:
         lines += ["", "## Figures", ""]
         lines += [f"![{p.stem}]({p.as_posix()})" for p in rel]
+    if no_curves:
+        names = ", ".join(f"`{p}`" for p in no_curves)
+        lines += [
+            "",
+            f"No learning curve for {names}: no SB3 Monitor log (`monitor/*.monitor.csv`) in "
+            "the run directory (a committed model directory keeps `model.zip` and "
+            "`config.json` only).",
+        ]
     if videos:
         lines += ["", "## Videos", ""]
         for v in videos:
@@ -124,11 +161,12 @@ def write_figures(
     window: int = 20,
     title: str = "",
 ) -> list[Path]:
-    """Learning curves (when there are runs) and one bar chart per metric."""
+    """Learning curves (of the runs with Monitor logs, :func:`curve_runs`) and one bar chart
+    per metric."""
     from trainer import plots
 
     written = []
-    with_runs = {policy: [r.path for r in rs] for policy, rs in runs.items() if rs}
+    with_runs, _ = curve_runs(runs)
     if with_runs:
         curve = plots.plot_learning_curves(
             with_runs, out / "learning_curves.png", window=window, title=title

@@ -24,7 +24,8 @@ class EpisodeResult:
     lane_changes: int
     speed_flips: int  # consecutive FASTER->SLOWER or SLOWER->FASTER decisions
     agreed: int  # decisions equal to the oracle's recommendation
-    actions: list[int] = field(default_factory=list, repr=False)
+    actions: list[int] = field(default_factory=list, repr=False)  # the actions executed
+    shield_interventions: int = 0  # decisions whose action the shield replaced (--shield)
     video: str | None = None  # path of the MP4 of this episode, if filmed
 
     @property
@@ -64,6 +65,7 @@ class PolicySummary:
     lane_changes_per_min: float  # total lane changes / total minutes driven
     flips_per_min: float  # total FASTER<->SLOWER flips / total minutes driven
     agreement: float  # [0, 1] over all decisions
+    shield_interventions: float = 0.0  # per episode (mean): actions the shield replaced
 
 
 METRICS: dict[str, str] = {  # PolicySummary field -> label with units (table and plots)
@@ -109,6 +111,7 @@ def summarize(results: Sequence[EpisodeResult]) -> list[PolicySummary]:
                 lane_changes_per_min=_per_minute(sum(r.lane_changes for r in rs), seconds),
                 flips_per_min=_per_minute(sum(r.speed_flips for r in rs), seconds),
                 agreement=sum(r.agreed for r in rs) / max(decisions, 1),
+                shield_interventions=statistics.fmean(r.shield_interventions for r in rs),
             )
         )
     return summaries

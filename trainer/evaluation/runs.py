@@ -11,13 +11,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from trainer.arms import ARMS, REFERENCE, policy_of
+from trainer.config import TrainConfig
 from trainer.envs import EnvConfig
 from trainer.errors import RunError
 
 log = logging.getLogger(__name__)
 
-POLICY_NAMES = ("rl", "llm", "rl+llm")
-SHAPING_OF = {"rl": "none", "rl+llm": "oracle"}  # RUN/config.json "shaping" each policy needs
+# The policies of ``--rl``, the reference and ``--rl-llm``, in the order tables show them.
+POLICY_NAMES = ("rl", REFERENCE, "rl+llm")
 
 
 @dataclass
@@ -35,6 +37,23 @@ class Run:
     @property
     def shaping(self) -> str | None:
         return self.config.get("shaping")
+
+    @property
+    def policy(self) -> str:
+        """The policy ``--runs`` groups it into (:func:`trainer.arms.policy_of`); RunError for
+        a config.json that names none and has an unknown shaping."""
+        try:
+            return policy_of(self.config)
+        except ValueError as exc:
+            raise RunError(f"{self.path / 'config.json'}: {exc}") from exc
+
+    @property
+    def asked_oracle(self) -> bool:
+        """Whether it trained against the oracle (its prompt variant is then the one asked)."""
+        try:
+            return TrainConfig.from_dict(self.config).asks_oracle
+        except (TypeError, ValueError):  # a config.json of another version of TrainConfig
+            return self.shaping in ("oracle", "match")
 
     @property
     def model_path(self) -> Path:
@@ -123,8 +142,9 @@ class OraclePolicy:
 
 
 def check_shaping(run: Run, policy: str) -> None:
-    """Raise :class:`RunError` if ``run`` was trained with another shaping than ``policy`` needs."""
-    needed = SHAPING_OF[policy]
+    """Raise :class:`RunError` if ``run`` was trained with another shaping than arm ``policy``'s
+    (``--rl``: ``none``, ``--rl-llm``: ``oracle``)."""
+    needed = ARMS[policy].shaping
     if run.shaping is not None and run.shaping != needed:
         raise RunError(
             f"run {run.path} was trained with shaping {run.shaping!r}; policy {policy} needs "
@@ -132,10 +152,29 @@ def check_shaping(run: Run, policy: str) -> None:
         )
 
 
+def group_runs(
+    rl: Sequence[Path], rl_llm: Sequence[Path], runs: Sequence[Path]
+) -> dict[str, list[Run]]:
+    """policy -> its runs: ``rl`` (``--rl``: shaping none), ``rl_llm`` (``--rl-llm``: shaping
+    oracle), and each of ``runs`` (``--runs``) in its own (:attr:`Run.policy`); raises
+    RunError."""
+    groups: dict[str, list[Run]] = {}
+    for policy, paths in (("rl", rl), ("rl+llm", rl_llm)):
+        for path in paths:
+            run = load_run(path)
+            check_shaping(run, policy)
+            groups.setdefault(policy, []).append(run)
+    for path in runs:
+        run = load_run(path)
+        groups.setdefault(run.policy, []).append(run)
+    return groups
+
+
 def training_prompt(runs: Sequence[Run]) -> str:
-    """The prompt variant the shaped runs were trained with (``full`` when none says)."""
-    prompts = {run.config.get("prompt") or "full" for run in runs} or {"full"}
+    """The prompt variant the runs that trained against the oracle were trained with (``full``
+    when none did or says)."""
+    prompts = {run.config.get("prompt") or "full" for run in runs if run.asked_oracle} or {"full"}
     if len(prompts) > 1:
-        log.warning("the rl+llm runs were trained with prompts %s; asking with 'full'", prompts)
+        log.warning("the runs were trained with prompts %s; asking with 'full'", prompts)
         return "full"
     return prompts.pop()

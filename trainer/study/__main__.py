@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
 
             written = write_report(study, layout)
             if args.export is not None:
-                from trainer.study.report import export
+                from trainer.study.export import export
 
                 written += export(study, layout, args.export)
             print("\nwrote:")

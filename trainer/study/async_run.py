@@ -49,15 +49,16 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from trainer.arms import ARMS
 from trainer.checkpoints import latest_checkpoint
 from trainer.client import OracleClient
+from trainer.config import TrainConfig
 from trainer.errors import OracleRejected, TrainerError
 from trainer.files import write_atomically
 from trainer.launch import die_with_parent, is_done, read_progress
 from trainer.oracle_process import local_oracle
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
 from trainer.study.errors import StudyError
-from trainer.train import TrainConfig
 
 log = logging.getLogger(__name__)
 
@@ -66,8 +67,12 @@ DRAIN_S = 120.0  # [s] at most, for the calls in flight to settle at the end
 STOP_S = 180.0  # [s] for the distiller to end its round (a fit) after SIGTERM
 
 
+ARM = ARMS["rl+async"]  # its chain and its oracle's mode
+
+
 def chain(link: str) -> str:
-    return f"cache,surrogate,{link},heuristic"
+    """``cache,surrogate,<link>,heuristic``: the arm's chain with the teacher's link."""
+    return str(ARM.chain_for(link))
 
 
 def _read_json(path: Path) -> dict[str, Any] | None:
@@ -101,7 +106,7 @@ def served_model(job: AsyncRun) -> str | None:
 
 def oracle_settings(job: AsyncRun, admin_key: str) -> dict[str, str]:
     settings = {
-        "ORACLE_CHAIN_MODE": "async",
+        **ARM.oracle,  # ORACLE_CHAIN_MODE=async
         "ORACLE_ADMIN_KEY": admin_key,
         "ORACLE_SURROGATE_MIN_CONFIDENCE": f"{job.spec.min_confidence:g}",
         # A slow teacher answers in the background; give each call room beyond its latency.

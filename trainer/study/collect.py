@@ -26,18 +26,19 @@ from trainer.study.runner import Layout, eval_done, evaluations, run_done
 from trainer.study.spec import Study
 
 EPISODE_COLUMNS = (  # the study's episodes.csv: who, where, then trainer.evaluate's columns
-    "env", "setting", "arm", "seed", "run", "episode_seed", "decisions", "driving_s",
+    "env", "setting", "shield", "arm", "seed", "run", "episode_seed", "decisions", "driving_s",
     "env_return", "success", "crashed", "mean_speed", "lane_changes", "lane_changes_per_min",
-    "speed_flips", "flips_per_min", "agreed", "agreement", "actions",
+    "speed_flips", "flips_per_min", "agreed", "agreement", "shield_interventions", "actions",
 )  # fmt: skip
 
 
 def episodes(study: Study, layout: Layout) -> list[dict[str, Any]]:
-    """Every finished evaluation's episodes, tagged with env, setting, arm and training seed
-    (``seed`` is empty for the ``llm`` reference; ``episode_seed`` is the env's reset seed)."""
+    """Every finished evaluation's episodes, tagged with env, setting, shield (whether the
+    shield was on), arm and training seed (``seed`` is empty for the ``llm`` reference;
+    ``episode_seed`` is the env's reset seed)."""
     rows: list[dict[str, Any]] = []
     for ev in evaluations(study):
-        folder = layout.eval_dir(ev.setting, ev.name)
+        folder = layout.evaluation_dir(ev)
         if not eval_done(folder):
             continue
         with (folder / "episodes.csv").open(newline="", encoding="utf-8") as f:
@@ -45,6 +46,7 @@ def episodes(study: Study, layout: Layout) -> list[dict[str, Any]]:
                 tagged: dict[str, Any] = {
                     "env": ev.env,
                     "setting": ev.setting,
+                    "shield": ev.shield,
                     "arm": ev.arm,
                     "seed": "" if ev.seed is None else ev.seed,
                     "run": ev.name,
@@ -109,7 +111,8 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
     calls priced as LLM calls (``prices``; None: not priced). A run's teacher calls are the
     answers its trainer got from the teacher's link, but for ``rl+async``: its oracle's ledger
     (``teacher_calls.json``), the bootstrap's labels and the background asks, since the trainer
-    got its answers from the stand-ins and the cache."""
+    got its answers from the stand-ins and the cache. An arm that asks no oracle (``rl``,
+    ``rl+placebo``) has no teacher calls."""
     rows = []
     for run in study.runs:
         folder = layout.run_dir(run)
@@ -117,7 +120,8 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
         sources = progress.get("oracle_sources", {}) or {}
         calls = int(sources.get(study.teacher_link, 0))
         extra: dict[str, Any] = {}
-        if run.arm == "rl+async":
+        arm = run.definition
+        if arm.asynchronous:
             own = ledger(folder)
             calls = int(own.get("calls", 0))
             distiller = own.get("distiller") or {}
@@ -141,13 +145,13 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
             "oracle_asked": progress.get("oracle_asked", 0),
             "oracle_missed": progress.get("oracle_missed", 0),
             "oracle_agreement": progress.get("oracle_agreement"),
-            "teacher_calls": calls if run.arm != "rl" else 0,
+            "teacher_calls": calls if arm.asks_oracle else 0,
             "cache_answers": int(sources.get("cache", 0)),
             "surrogate_answers": int(sources.get("surrogate", 0)),
             "deferred_answers": int(progress.get("oracle_deferred", 0)),
             **extra,
         }
-        if prices is not None and run.arm != "rl":
+        if prices is not None and arm.asks_oracle:
             tokens = prices.tokens[run.env, run.prompt or study.prompt]
             cf = counterfactual(calls, tokens, prices.teacher)
             row.update(teacher_time_s=cf.time_s, teacher_cost_usd=cf.cost_usd)
@@ -158,19 +162,19 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
 def arm_costs(
     study: Study, run_rows: Sequence[Mapping[str, Any]], prices: Pricing
 ) -> list[dict[str, Any]]:
-    """Per env and shaped arm: teacher calls and their counterfactual time and cost, per run
-    (mean over its finished runs) and in all; the surrogate's fitting labels count once (an
-    ``rl+async`` run's bootstrap is in its own calls: every run pays its own)."""
+    """Per env and arm that asks the oracle: teacher calls and their counterfactual time and
+    cost, per run (mean over its finished runs) and in all; the surrogate's fitting labels
+    count once (an ``rl+async`` run's bootstrap is in its own calls: every run pays its own)."""
     out = []
     for env in study.envs():
-        shaped = [run for run in study.runs if run.env == env and run.arm != "rl"]
-        for label in dict.fromkeys(run.label for run in shaped):
-            arm = next(run for run in shaped if run.label == label)
-            tokens = prices.tokens[env, arm.prompt or study.prompt]
+        asking = [run for run in study.runs if run.env == env and run.definition.asks_oracle]
+        for label in dict.fromkeys(run.label for run in asking):
+            first = next(run for run in asking if run.label == label)
+            tokens = prices.tokens[env, first.prompt or study.prompt]
             done = [r for r in run_rows if r["env"] == env and r["arm"] == label and r["done"]]
             if not done:
                 continue
-            fit_calls = study.surrogate.labels if arm.arm == "rl+surrogate" else 0
+            fit_calls = study.surrogate.labels if first.definition.surrogate else 0
             calls = [int(r["teacher_calls"]) for r in done]
             per_run = counterfactual(round(sum(calls) / len(calls)), tokens, prices.teacher)
             fit = counterfactual(fit_calls, tokens, prices.teacher)

@@ -98,7 +98,7 @@ def metric_panels(stats: Sequence[ArmStat], path: Path, *, title: str) -> Path:
             stat = by_key.get((metric, arm))
             if stat is None:
                 continue
-            color = plots.COLORS.get(arm, "tab:gray")
+            color = plots.color(arm) or "tab:gray"
             per_seed = np.array(list(stat.per_seed.values()), dtype=float)
             ax.scatter(x + _seed_offsets(per_seed.size), per_seed, s=14, color=color, alpha=0.7)
             iv = stat.interval

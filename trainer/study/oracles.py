@@ -1,14 +1,17 @@
 """The oracles of a study, one per chain, each with its own cache directory, and the
-surrogate of the ``rl+surrogate`` arm (labeled by the teacher, fitted, its threshold read).
+surrogate of the arms whose chain has one (``rl+surrogate``: labeled by the teacher, fitted,
+its threshold read).
 
 An arm's oracle must not be warmed by another arm's questions, and the evaluation must not
 warm a trained arm's cache (nor be answered from one), so each gets its own
-``<out>/oracles/<name>/`` directory: ``rl+llm`` (``cache,<teacher>``), ``rl+surrogate``
-(``cache,surrogate,<teacher>``), ``labels`` (the surrogate's teacher labels) and ``eval``
-(``cache,<teacher>``: the reference driver and the agreement of every policy). Every
-``rl+async`` run has its own, started by its driver (:mod:`trainer.study.async_run`), in
-``<out>/oracles/<run>/``. With a fake teacher (:mod:`trainer.study.teachers`) ``<teacher>`` is
-the ``claude`` link, pointed at the fake's server.
+``<out>/oracles/<name>/`` directory: one per arm that asks an oracle, with the arm's chain
+(:class:`trainer.arms.Arm`: ``rl+llm`` ``cache,<teacher>``, ``rl+surrogate``
+``cache,surrogate,<teacher>``, ...), ``labels`` (the surrogate's teacher labels) and ``eval``
+(``cache,<teacher>``: the reference driver and the agreement of every policy). Every run of an
+asynchronous arm (``rl+async``) has its own, started by its driver
+(:mod:`trainer.study.async_run`), in ``<out>/oracles/<run>/``. With a fake teacher
+(:mod:`trainer.study.teachers`) ``<teacher>`` is the ``claude`` link, pointed at the fake's
+server.
 """
 
 from __future__ import annotations
@@ -40,26 +43,26 @@ def chains(
     teacher: Mapping[str, str] | None = None,
     arms: set[str] | None = None,
 ) -> dict[str, OracleSpec]:
-    """The oracle each trained arm but ``rl+async`` needs (name -> spec); ``teacher``: the
-    settings that reach the study's teacher (a fake teacher's URL and key); ``arms``: only
-    these (the arms of the runs still to train; None: every arm of the study). The
-    ``rl+async`` runs start their own (:mod:`trainer.study.async_run`)."""
+    """The oracle each trained arm that asks one needs (arm -> spec: its chain with the
+    study's teacher link, its settings); ``teacher``: the settings that reach the study's
+    teacher (a fake teacher's URL and key); ``arms``: only these (the arms of the runs still to
+    train; None: every arm of the study). An asynchronous arm's runs start their own
+    (:mod:`trainer.study.async_run`)."""
     specs = {}
     link, env = study.teacher_link, dict(teacher or {})
     wanted = {run.arm for run in study.runs} if arms is None else arms
-    if "rl+llm" in wanted:
-        specs["rl+llm"] = OracleSpec(f"cache,{link}", env)
-    if "rl+surrogate" in wanted:
-        if surrogate is None:
-            raise StudyError("the rl+surrogate arm needs its surrogate prepared first")
-        specs["rl+surrogate"] = OracleSpec(
-            f"cache,surrogate,{link}",
-            {
-                "ORACLE_SURROGATE_PATH": str(surrogate.path.resolve()),
-                "ORACLE_SURROGATE_MIN_CONFIDENCE": f"{surrogate.min_confidence:g}",
-                **env,
-            },
-        )
+    for name in (a for a in study.arms if a in wanted):
+        arm = study.arm(name)
+        chain = arm.chain_for(link)
+        if chain is None or arm.asynchronous:
+            continue
+        settings = dict(arm.oracle)
+        if arm.surrogate:
+            if surrogate is None:
+                raise StudyError(f"the {name} arm needs its surrogate prepared first")
+            settings["ORACLE_SURROGATE_PATH"] = str(surrogate.path.resolve())
+            settings["ORACLE_SURROGATE_MIN_CONFIDENCE"] = f"{surrogate.min_confidence:g}"
+        specs[name] = OracleSpec(chain, {**settings, **env})
     return specs
 
 

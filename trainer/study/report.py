@@ -13,10 +13,12 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from trainer.arms import ARMS, REFERENCE, Arm, base_name
+from trainer.plots import has_monitor
 from trainer.study import collect
 from trainer.study.cost import describe
 from trainer.study.figures import learning_curves, metric_panels
-from trainer.study.runner import Layout, eval_done, evaluations, run_done
+from trainer.study.runner import Layout, eval_done, evaluations
 from trainer.study.spec import Study
 from trainer.study.stats import (
     METHOD,
@@ -31,18 +33,20 @@ from trainer.study.stats import (
 )
 
 
-def comparisons(arms: Sequence[str]) -> list[tuple[str, str]]:
-    """The differences a report shows: ``rl+llm − rl``, ``rl+surrogate − rl+llm``,
-    ``rl+surrogate − rl``, ``rl+async − rl+llm`` and ``rl+async − rl`` (per prompt variant:
-    ``rl+llm/minimal − rl``, ...), where both arms are there."""
+def comparisons(arms: Sequence[str], catalog: Mapping[str, Arm] = ARMS) -> list[tuple[str, str]]:
+    """The differences a report shows, ``arm − other`` for each ``other`` of the arm's
+    ``compare`` (:class:`trainer.arms.Arm`: ``rl+llm − rl``, ``rl+surrogate − rl+llm``,
+    ``rl+surrogate − rl``, ``rl+async − rl+llm``, ...; per prompt variant ``rl+llm/minimal −
+    rl``, the other arm's same variant where it has variants), where both arms are there."""
     pairs = []
-    for arm in arms:
-        base, _, variant = arm.partition("/")
-        suffix = f"/{variant}" if variant else ""
-        if base == "rl+llm":
-            pairs.append((arm, "rl"))
-        elif base in ("rl+surrogate", "rl+async"):
-            pairs += [(arm, f"rl+llm{suffix}"), (arm, "rl")]
+    for label in arms:
+        base, _, variant = label.partition("/")
+        if base not in catalog:
+            continue  # the reference
+        for other in catalog[base].compare:
+            if variant and other in catalog and catalog[other].asks_oracle:
+                other = f"{other}/{variant}"
+            pairs.append((label, other))
     return [(a, b) for a, b in pairs if b in arms]
 
 
@@ -119,8 +123,8 @@ def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
 
 
 def _label(arm: str) -> str:
-    if arm.split("/")[0] == "llm":
-        return arm.replace("llm", "llm (the teacher driving)", 1)
+    if base_name(arm) == REFERENCE:
+        return arm.replace(REFERENCE, f"{REFERENCE} (the teacher driving)", 1)
     return arm
 
 
@@ -129,9 +133,11 @@ def setting_section(
     stats: Mapping[str, list[ArmStat]],
     heading: str,
     noninferiority: Mapping[str, tuple[str, float]] | None = None,
+    catalog: Mapping[str, Arm] = ARMS,
 ) -> list[str]:
-    """The tables of one env and setting: per-seed values, means, differences, and the
-    non-inferiority lines of ``noninferiority`` (arm -> (reference, margin))."""
+    """The tables of one env and setting: per-seed values, means, differences (between the
+    arms ``catalog`` says each is compared with), and the non-inferiority lines of
+    ``noninferiority`` (arm -> (reference, margin))."""
     metrics = list(stats)
     labels = [METRICS[m][0] for m in metrics]
     arms = [s.arm for s in stats[metrics[0]]]
@@ -156,7 +162,7 @@ def setting_section(
         cells += [_interval(next(x for x in stats[m] if x.arm == arm).interval, m) for m in metrics]
         body.append(cells)
     lines += _table(["arm", "seeds", "episodes", *labels], body)
-    pairs = comparisons(arms)
+    pairs = comparisons(arms, catalog)
     if pairs:
         lines += [
             "",
@@ -187,7 +193,9 @@ def setting_section(
     return lines
 
 
-def _cost_lines(costs: Sequence[Mapping[str, Any]], prices: collect.Pricing) -> list[str]:
+def _cost_lines(
+    study: Study, costs: Sequence[Mapping[str, Any]], prices: collect.Pricing
+) -> list[str]:
     lines = ["## Teacher calls and what they would cost with an LLM teacher", ""]
     if not costs:
         return [*lines, "No shaped run has finished yet.", ""]
@@ -207,7 +215,7 @@ def _cost_lines(costs: Sequence[Mapping[str, Any]], prices: collect.Pricing) -> 
         body,
     )  # fmt: skip
     lines += ["", describe(prices.teacher, tokens=prices.tokens.values())]
-    if any(c["arm"].split("/")[0] == "rl+async" for c in costs):
+    if any(study.arm(c["arm"]).asynchronous for c in costs):
         lines[-1] += (
             " An rl+async run's teacher calls are its own oracle's ledger (`teacher_calls.json`"
             ": its bootstrap labels and the background asks, each run paying its own "
@@ -221,7 +229,7 @@ def _cost_lines(costs: Sequence[Mapping[str, Any]], prices: collect.Pricing) -> 
 def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]]) -> list[str]:
     done = sum(bool(r["done"]) for r in run_rows)
     evs = evaluations(study)
-    evaluated = sum(eval_done(layout.eval_dir(e.setting, e.name)) for e in evs)
+    evaluated = sum(eval_done(layout.evaluation_dir(e)) for e in evs)
     lines = [
         f"# Study `{study.name}`",
         "",
@@ -261,6 +269,13 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
             f"surrogate served at min_confidence {a.min_confidence:g}, refitted by the "
             f"distiller (`{a.model}`) every {a.distill_every:,} new labels"
         )
+    if study.shield:
+        lines.append(
+            "- every run and the reference are evaluated twice: as trained, and with the shield "
+            "(`trainer.evaluate --shield`: an action the evaluation oracle marks unsafe is "
+            "replaced by its recommendation, or the safest unmarked action); each setting's "
+            "tables come in both"
+        )
     if study.uses_surrogate:
         s = study.surrogate
         lines.append(
@@ -269,6 +284,49 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
             f"model `{s.model}`, served at min_confidence `{s.min_confidence}`"
         )
     return [*lines, ""]
+
+
+def _setting_lines(
+    study: Study,
+    rows: Sequence[Mapping[str, Any]],
+    where: tuple[str, str, int, bool],
+    figures: Path,
+    written: list[Path],
+) -> list[str]:
+    """The section of one env and setting (``where``: env, setting, episodes per run, shield
+    on), its metric panels added to ``written``."""
+    env, setting, n, shield = where
+    on = ", with the shield" if shield else ""
+    heading = f"### {env}, `{setting}` setting{on} ({n} episodes per run)"
+    if not rows:
+        return [heading, "", "Not evaluated yet.", ""]
+    stats = {m: arm_stats(rows, m) for m in METRICS}
+    lines = setting_section(rows, stats, heading, study.noninferiority, study.catalog)
+    if shield:
+        lines += ["", *_interventions(rows)]
+    panels = [s for per in stats.values() for s in per]
+    name = figures / f"{env}-{setting}{'-shield' if shield else ''}.png"
+    path = metric_panels(panels, name, title=f"{env}, {setting}{on}")
+    written.append(path)
+    return [*lines, "", f"![metrics](figures/{path.name})", ""]
+
+
+def _interventions(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The shield's interventions per episode, per arm (mean over its episodes)."""
+    by_arm: dict[str, list[float]] = {}
+    for row in rows:
+        by_arm.setdefault(row["arm"], []).append(to_float(row.get("shield_interventions")))
+    body = []
+    for arm, values in by_arm.items():
+        known = [v for v in values if not math.isnan(v)]
+        mean = f"{sum(known) / len(known):.2f}" if known else "–"
+        body.append([_label(arm), mean, str(len(values))])
+    return [
+        "The shield's interventions (actions the oracle marked unsafe, replaced before they "
+        "were executed), per episode:",
+        "",
+        *_table(["arm", "interventions per episode", "episodes"], body),
+    ]
 
 
 def write_report(study: Study, layout: Layout) -> list[Path]:
@@ -289,7 +347,7 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
         lines += [f"## {env}", ""]
         curves: dict[str, list[Path]] = {}
         for r in (r for r in study.runs if r.env == env):
-            if any(layout.run_dir(r).glob("monitor/*.csv")):
+            if has_monitor(layout.run_dir(r)):
                 curves.setdefault(r.label, []).append(layout.run_dir(r))
         if curves:
             path = learning_curves(curves, figures / f"{env}-learning.png",
@@ -297,19 +355,11 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
             written.append(path)
             lines += [f"![learning curves](figures/{path.name})", ""]
         for setting, n in study.settings_of(env).items():
-            rows = [r for r in episodes if r["env"] == env and r["setting"] == setting]
-            heading = f"### {env}, `{setting}` setting ({n} episodes per run)"
-            if not rows:
-                lines += [heading, "", "Not evaluated yet.", ""]
-                continue
-            stats = {m: arm_stats(rows, m) for m in METRICS}
-            lines += setting_section(rows, stats, heading, study.noninferiority)
-            panels = [s for per in stats.values() for s in per]
-            name = figures / f"{env}-{setting}.png"
-            path = metric_panels(panels, name, title=f"{env}, {setting}")
-            written.append(path)
-            lines += ["", f"![metrics](figures/{path.name})", ""]
-    lines += _cost_lines(costs, prices)
+            for shield in (False, True) if study.shield else (False,):
+                key = (env, setting, shield)
+                rows = [r for r in episodes if (r["env"], r["setting"], r["shield"]) == key]
+                lines += _setting_lines(study, rows, (env, setting, n, shield), figures, written)
+    lines += _cost_lines(study, costs, prices)
     lines += ["## Method", "", METHOD, "",
               "Metrics are those of `trainer.evaluate` (per episode; per-minute figures per "
               "minute of simulated driving); agreement is with the evaluation oracle's "
@@ -317,51 +367,3 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
     report = out / "report.md"
     report.write_text("\n".join(lines), encoding="utf-8")
     return [report, *written]
-
-
-def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
-    """Copy what a results page commits into ``dest``: ``report.md`` (as
-    ``<study>-report.md``), the CSVs, the figures, and every finished highway run's
-    ``model.zip`` and ``config.json`` as ``models/<study>/<run>/`` (the layout
-    ``trainer.evaluate`` reads, about 1 MB a run; under the study's name, as two studies may
-    name their runs alike)."""
-    import shutil
-
-    dest.mkdir(parents=True, exist_ok=True)
-    copied = []
-    for name in ("report.md", "runs.csv", "costs.csv"):
-        if (layout.out / name).is_file():
-            target = dest / f"{study.name}-{name}"
-            text = (layout.out / name).read_text(encoding="utf-8")
-            # The figures are copied with the study's name in front.
-            text = text.replace("](figures/", f"](figures/{study.name}-")
-            # A report that differs only in when it was written is left as it is (a rerun that
-            # changed nothing does not change a committed file).
-            if not (target.is_file() and _same_but_when(target.read_text(encoding="utf-8"), text)):
-                target.write_text(text)
-            copied.append(target)
-    for figure in sorted((layout.out / "figures").glob("*.png")):
-        (dest / "figures").mkdir(exist_ok=True)
-        target = dest / "figures" / f"{study.name}-{figure.name}"
-        shutil.copyfile(figure, target)
-        copied.append(target)
-    for run in study.runs:
-        source = layout.run_dir(run)
-        if run.env != "highway" or not run_done(run, source):
-            continue
-        target = dest / "models" / study.name / run.name
-        target.mkdir(parents=True, exist_ok=True)
-        for name in ("model.zip", "config.json"):
-            shutil.copyfile(source / name, target / name)
-            copied.append(target / name)
-    return copied
-
-
-def _same_but_when(old: str, new: str) -> bool:
-    """Whether two reports differ at most in their ``- written <when> on <where>`` line (so a
-    rerun elsewhere that changes nothing keeps the first machine's name, which wrote it all)."""
-
-    def kept(text: str) -> list[str]:
-        return [line for line in text.splitlines() if not line.startswith("- written ")]
-
-    return kept(old) == kept(new)

@@ -7,6 +7,7 @@ fake teacher its servers run for the length of each phase (:mod:`trainer.study.t
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import sys
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from trainer.arms import policy_of
 from trainer.checkpoints import latest_checkpoint
 from trainer.launch import Job, is_done, run_jobs
 from trainer.study import oracles
@@ -27,6 +29,9 @@ log = logging.getLogger(__name__)
 
 # Fields of config.json that may differ between the starts of one run.
 VOLATILE = {"oracle_url", "progress_every", "progress_bar", "oracle_api_key"}
+# Fields the trainer fills in where the study leaves them None (the teacher of an arm that asks
+# no oracle, e.g. the placebo's description): compared only where the study sets them.
+FILLED_IN = {"teacher"}
 
 
 @dataclass
@@ -41,6 +46,10 @@ class Layout:
     def eval_dir(self, setting: str, name: str) -> Path:
         return self.out / "eval" / setting / name
 
+    def evaluation_dir(self, ev: Evaluation) -> Path:
+        """``eval/<setting>/<name>``; with the shield ``eval/<setting>-shield/<name>``."""
+        return self.eval_dir(ev.folder, ev.name)
+
     @property
     def oracles(self) -> Path:
         return self.out / "oracles"
@@ -51,9 +60,10 @@ class Layout:
 
 
 def run_done(run: RunSpec, run_dir: Path) -> bool:
-    """A finished run: trained, and for ``rl+async`` its ledger written (``teacher_calls.json``,
-    the driver's last step)."""
-    return is_done(run_dir) and (run.arm != "rl+async" or (run_dir / TEACHER_CALLS).is_file())
+    """A finished run: trained, and for an asynchronous arm's its ledger written
+    (``teacher_calls.json``, the driver's last step)."""
+    ledger = not run.definition.asynchronous or (run_dir / TEACHER_CALLS).is_file()
+    return is_done(run_dir) and ledger
 
 
 def check_same_config(run: RunSpec, run_dir: Path) -> None:
@@ -66,10 +76,12 @@ def check_same_config(run: RunSpec, run_dir: Path) -> None:
     except ValueError as exc:
         raise StudyError(f"{path} is not valid JSON: {exc}") from exc
     planned = json.loads(json.dumps(run.config(run_dir, None).to_dict(), default=str))
-    # Only fields both know: a field added to TrainConfig since (at its default) is no change.
+    # Only fields both know: a field added to TrainConfig since (at its default) is no change,
+    # and a run started before config.json named its arm, method and teacher has none of them.
     differ = sorted(
         k for k in set(planned) & set(existing)
         if k not in VOLATILE and planned[k] != existing[k]
+        and not (k in FILLED_IN and planned[k] is None)
     )  # fmt: skip
     if differ:
         raise StudyError(
@@ -143,7 +155,7 @@ def train(
     for run in study.runs:
         run_dir = layout.run_dir(run)
         check_same_config(run, run_dir)
-        if run.arm == "rl+async":
+        if run.definition.asynchronous:
             check_same_async(async_job(study, layout, run, {}), run_dir)
         if not run_done(run, run_dir):
             todo.append((run, run_dir))
@@ -151,15 +163,16 @@ def train(
         log.info("all %d training runs are done", len(study.runs))
         return []
     arms = {run.arm for run, _ in todo}
+    asking = [run.definition for run, _ in todo if run.definition.asks_oracle]
     latency, async_latency = study.teacher_latency_s, study.async_spec.latency_s
     latencies = set()  # the fake teacher's servers this start needs
-    if arms & {"rl+llm", "rl+surrogate"}:
+    if any(not arm.asynchronous for arm in asking):
         latencies.add(latency)
-    if "rl+async" in arms:
+    if any(arm.asynchronous for arm in asking):
         latencies.add(async_latency)
     with teacher_env(study.fake_profile, latencies, layout.oracles) as teachers:
         surrogate = None
-        if "rl+surrogate" in arms:
+        if any(arm.surrogate for arm in asking):
             surrogate = oracles.prepare_surrogate(study, layout.out, teachers.get(latency))
         specs = oracles.chains(study, surrogate, teachers.get(latency), arms)
         with oracles.started(specs, layout.oracles) as urls:
@@ -190,7 +203,7 @@ def train(
 
 
 def async_job(study: Study, layout: Layout, run: RunSpec, teacher: dict[str, str]) -> AsyncRun:
-    """What the driver of ``rl+async`` run ``run`` is told (its ``async.json``)."""
+    """What the driver of asynchronous run ``run`` (``rl+async``) is told (its ``async.json``)."""
     return AsyncRun(
         spec=study.async_spec,
         work=layout.async_dir(run).resolve(),
@@ -209,13 +222,13 @@ def _job(
     urls: dict[str, str],
     teacher: dict[str, str],
 ) -> Job:
-    """The job of one run: ``trainer.train`` on the arm's oracle, or for ``rl+async`` its
-    driver (:mod:`trainer.study.async_run`), which starts the run's own oracle."""
+    """The job of one run: ``trainer.train`` on the arm's oracle, or for an asynchronous arm
+    (``rl+async``) its driver (:mod:`trainer.study.async_run`), which starts the run's own."""
     run_dir.mkdir(parents=True, exist_ok=True)
     planned = run_dir / "planned.json"
     config = run.config(run_dir, urls.get(run.arm))
     planned.write_text(json.dumps(config.to_dict(), indent=2, default=str))
-    if run.arm == "rl+async":
+    if run.definition.asynchronous:
         job = async_job(study, layout, run, teacher)
         (run_dir / ASYNC_JSON).write_text(job.to_json())
         cmd = [sys.executable, "-m", "trainer.study.async_run", "--config", str(planned),
@@ -238,9 +251,28 @@ class Evaluation:
     seed: int | None  # the training seed; None for the reference
     episodes: int
     prompt: str  # the prompt variant the oracle is asked with
+    shield: bool = False  # every action through the shield (trainer.evaluate --shield)
+
+    @property
+    def folder(self) -> str:
+        """The folder of its setting under ``eval/``: ``train``, or ``train-shield``."""
+        return f"{self.setting}-shield" if self.shield else self.setting
+
+    @property
+    def job(self) -> str:
+        return f"{self.folder}/{self.name}"
 
 
 def evaluations(study: Study) -> list[Evaluation]:
+    """Every evaluation of the study: each run and the reference in each setting, and with
+    ``[evaluation] shield`` each of them with the shield too."""
+    plain = _evaluations(study)
+    if not study.shield:
+        return plain
+    return [*plain, *(dataclasses.replace(ev, shield=True) for ev in plain)]
+
+
+def _evaluations(study: Study) -> list[Evaluation]:
     found = []
     for env in study.envs():
         for setting, episodes in study.settings_of(env).items():
@@ -268,19 +300,30 @@ def _eval_command(study: Study, layout: Layout, ev: Evaluation, url: str) -> lis
         sys.executable, "-m", "trainer.evaluate", "--episodes", str(ev.episodes),
         "--seed0", str(study.eval_seed0(ev.setting)), "--videos", "0",
         "--batch", str(study.batch), "--oracle-url", url, "--oracle-timeout", "60",
-        "--out", str(layout.eval_dir(ev.setting, ev.name)),
+        "--out", str(layout.evaluation_dir(ev)),
     ]  # fmt: skip
     if ev.setting == "dilu":
         cmd += ["--preset", "dilu"]
+    if ev.shield:
+        cmd.append("--shield")
     if ev.seed is None:  # the reference: the teacher driving
         config = study.setting_config(ev.env, "train")
         cmd += ["--policies", "llm", "--env", ev.env, "--prompt", ev.prompt]
         if ev.setting == "train":
             cmd += ["--env-config", config.to_json()]
         return cmd
-    run_dir = str(layout.run_dir(next(r for r in study.runs if r.name == ev.name)))
-    policy = "rl" if ev.arm == "rl" else "rl+llm"  # trainer.evaluate's names, by shaping
-    return [*cmd, "--policies", policy, "--rl" if policy == "rl" else "--rl-llm", run_dir]
+    run_dir = layout.run_dir(next(r for r in study.runs if r.name == ev.name))
+    return [*cmd, "--runs", str(run_dir), "--policies", _policy(run_dir)]
+
+
+def _policy(run_dir: Path) -> str:
+    """The policy ``trainer.evaluate --runs`` groups a finished run into (its config.json's
+    arm; for a run started before config.json named it, its shaping's)."""
+    path = run_dir / "config.json"
+    try:
+        return policy_of(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError) as exc:
+        raise StudyError(f"{path}: {exc}") from exc
 
 
 def evaluate(study: Study, layout: Layout, parallel: int, refresh: float) -> list[str]:
@@ -288,7 +331,7 @@ def evaluate(study: Study, layout: Layout, parallel: int, refresh: float) -> lis
     runs = {run.name: run for run in study.runs}
     todo = [
         ev for ev in evaluations(study)
-        if not eval_done(layout.eval_dir(ev.setting, ev.name))
+        if not eval_done(layout.evaluation_dir(ev))
         and (ev.seed is None or run_done(runs[ev.name], layout.run_dir(runs[ev.name])))
     ]  # fmt: skip
     if not todo:
@@ -303,8 +346,7 @@ def evaluate(study: Study, layout: Layout, parallel: int, refresh: float) -> lis
         ) as urls,
     ):
         jobs = [
-            Job(f"{ev.setting}/{ev.name}", layout.eval_dir(ev.setting, ev.name),
-                _eval_command(study, layout, ev, urls["eval"]))
+            Job(ev.job, layout.evaluation_dir(ev), _eval_command(study, layout, ev, urls["eval"]))
             for ev in todo
         ]  # fmt: skip
 

@@ -6,12 +6,18 @@ A study file::
     name = "thesis"
     teacher = "heuristic"          # heuristic, claude, openai, fake:assertive or fake:careful
     # teacher_latency_s = 0.0      # [s] a fake teacher's latency for every oracle but rl+async's
-    arms = ["rl", "rl+llm", "rl+surrogate"]   # also "rl+async" (an LLM teacher, highway only)
+    arms = ["rl", "rl+llm", "rl+surrogate"]   # registered arms (trainer.arms) or the file's own
     reference = true               # also evaluate the teacher driving itself (arm "llm")
     # prompts = ["full", "minimal"]  # optional: every shaped arm (and the reference) per variant
 
-    [train]                        # trainer.train options of every run (TrainConfig fields)
-    checkpoint_every = 5000
+    [train]                        # trainer.train options of every run (TrainConfig fields;
+    checkpoint_every = 5000        # not those that make the method: an arm sets them)
+
+    [arm."rl+jsrl"]                # a registered arm's options changed (not its method)
+    train = { jump_start = 10 }
+    [arm."rl+llm+dqfd+shield"]     # an arm of the file's own (trainer.arms.define)
+    train = { shaping = "oracle", demonstrations = 2000, shield = true }
+    chain = "cache,{teacher}"      # its oracle ({teacher}: the teacher's link); compare, oracle
 
     [env.highway]                  # one table per env; the key is the env's name
     seeds = [0, 1, 2, 3, 4]
@@ -23,6 +29,7 @@ A study file::
 
     [evaluation]
     seed0 = 1000000                # held-out episodes: setting i, episode k is seed0 + i*100000 + k
+    # shield = true                # every run (and the reference) evaluated with the shield too
 
     [surrogate]                    # the rl+surrogate arm's model
     labels = 3000
@@ -48,70 +55,23 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS
+from oracle_service.schemas import PROMPT_VARIANTS
+from trainer import arms as registry
+from trainer.arms import Arm
 from trainer.envs import EnvConfig, preset
 from trainer.study.asynchronous import AsyncSpec
 from trainer.study.errors import StudyError
+from trainer.study.grid import SETTINGS, RunSpec, Teaching, env_runs, slug
 from trainer.study.teachers import FAKE, FAKE_PROFILES, LLM_LINKS
-from trainer.train import TrainConfig
 
-__all__ = ["ARMS", "AsyncSpec", "RunSpec", "Study", "StudyError", "SurrogateSpec", "load"]
+__all__ = ["AsyncSpec", "RunSpec", "Study", "StudyError", "SurrogateSpec", "load", "slug"]
 
-ARMS = ("rl", "rl+llm", "rl+surrogate", "rl+async")  # the trained arms; "llm" is the reference
-DEFAULT_ARMS = ARMS[:3]  # a study file without ``arms``
-SHAPING = {"rl": "none", "rl+llm": "oracle", "rl+surrogate": "oracle", "rl+async": "oracle"}
-SETTINGS = ("train", "dilu")  # "train": the runs' training EnvConfig; "dilu": the preset
 SETTING_STRIDE = 100_000  # episode seeds of setting i start at seed0 + i * SETTING_STRIDE
-# Fields a study sets itself; a study file may not.
-OWN_TRAIN_FIELDS = {"env", "shaping", "timesteps", "seed", "out", "oracle_url", "progress_bar"}
-
-
-def slug(arm: str) -> str:
-    return arm.replace("+", "-")
-
-
-@dataclass(frozen=True)
-class RunSpec:
-    """One training run of the grid."""
-
-    env: str
-    arm: str
-    seed: int
-    timesteps: int
-    train: dict[str, Any]  # TrainConfig fields beyond env/shaping/timesteps/seed/out
-    env_config: EnvConfig
-    evaluate: dict[str, int]  # setting -> episodes
-    prompt: str | None = None  # the prompt variant, when the study compares several
-
-    @property
-    def label(self) -> str:
-        """The arm as tables show it: ``rl+llm``, or ``rl+llm/minimal`` per prompt variant."""
-        return self.arm if self.prompt is None else f"{self.arm}/{self.prompt}"
-
-    @property
-    def name(self) -> str:
-        variant = f"-{self.prompt}" if self.prompt is not None else ""
-        return f"{self.env}-{slug(self.arm)}{variant}-s{self.seed}"
-
-    def config(self, out: Path, oracle_url: str | None) -> TrainConfig:
-        fields = dict(self.train)
-        if self.prompt is not None:
-            fields["prompt"] = self.prompt
-        if oracle_url is not None:
-            fields["oracle_url"] = oracle_url
-        return TrainConfig(
-            env=self.env_config,
-            shaping=SHAPING[self.arm],  # type: ignore[arg-type]
-            timesteps=self.timesteps,
-            seed=self.seed,
-            out=out,
-            progress_bar=False,
-            **fields,
-        )
 
 
 @dataclass(frozen=True)
@@ -140,11 +100,18 @@ class Study:
     async_spec: AsyncSpec = field(default_factory=AsyncSpec)
     # success-rate non-inferiority: arm -> (the arm it is compared with, margin in [0, 1])
     noninferiority: dict[str, tuple[str, float]] = field(default_factory=dict)
+    # the registered arms with the study file's [arm] tables applied (trainer.arms.catalog)
+    catalog: Mapping[str, Arm] = field(default_factory=lambda: registry.ARMS, repr=False)
+    shield: bool = False  # evaluate every run and the reference with the shield too
+
+    def arm(self, name: str) -> Arm:
+        """The arm ``name`` as this study defines it (an arm label's ``/<prompt>`` dropped)."""
+        return registry.get(registry.base_name(name), self.catalog)
 
     @property
     def teacher_link(self) -> str:
         """The oracle link that teaches: ``claude`` for a fake teacher."""
-        return "claude" if self.fake_profile is not None else self.teacher
+        return _link(self.teacher)
 
     @property
     def fake_profile(self) -> str | None:
@@ -161,7 +128,7 @@ class Study:
 
     def settings_of(self, env: str) -> dict[str, int]:
         """setting -> episodes per run of ``env`` (the same for all its runs)."""
-        return next(run.evaluate for run in self.runs if run.env == env)
+        return dict(next(run.evaluate for run in self.runs if run.env == env))
 
     def eval_seed0(self, setting: str) -> int:
         return self.seed0 + SETTINGS.index(setting) * SETTING_STRIDE
@@ -173,11 +140,11 @@ class Study:
 
     @property
     def uses_surrogate(self) -> bool:
-        return any(run.arm == "rl+surrogate" for run in self.runs)
+        return any(run.definition.surrogate for run in self.runs)
 
     @property
     def uses_async(self) -> bool:
-        return any(run.arm == "rl+async" for run in self.runs)
+        return any(run.definition.asynchronous for run in self.runs)
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
@@ -222,28 +189,30 @@ def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
         raise StudyError(f"{where}: unknown key(s) {unknown}; known: {sorted(known)}")
 
 
-def _ints(where: str, value: Any) -> list[int]:
-    if not isinstance(value, list) or not value or not all(isinstance(v, int) for v in value):
-        raise StudyError(f"{where} must be a non-empty list of integers, got {value!r}")
-    if len(set(value)) != len(value):
-        raise StudyError(f"{where} has repeated seeds: {value!r}")
-    return list(value)
-
-
 def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     """The :class:`Study` of a parsed study file; raises StudyError naming what is wrong."""
     top = {"name", "teacher", "arms", "reference", "train", "env", "evaluation", "surrogate"}
-    top |= {"prompts", "teacher_latency_s", "async", "report"}
+    top |= {"prompts", "teacher_latency_s", "async", "report", "arm"}
     _check_keys("study", data, top | {"cost"})
     _check_keys("[cost]", data.get("cost", {}), {"model", "latency_s", "max_tokens", "samples"})
-    arms = tuple(data.get("arms", DEFAULT_ARMS))
-    bad = [a for a in arms if a not in ARMS]
-    if bad or not arms:
-        raise StudyError(f"arms {list(arms)}: choose among {list(ARMS)}")
-    teacher, latency, async_spec = _teacher(data, arms)
+    try:
+        catalog = registry.catalog(data.get("arm"))
+    except ValueError as exc:
+        raise StudyError(str(exc)) from exc
+    arms = tuple(data.get("arms", registry.DEFAULT_ARMS))
+    bad = [a for a in arms if a not in catalog]
+    if bad or not arms or len(set(arms)) != len(arms):
+        raise StudyError(f"arms {list(arms)}: choose among {list(catalog)}, each once")
+    definitions = [catalog[a] for a in arms]
+    teacher, latency, async_spec = _teacher(data, definitions)
     train = dict(data.get("train", {}))
-    train_fields = {f.name for f in dataclasses.fields(TrainConfig)} - OWN_TRAIN_FIELDS
-    _check_keys("[train]", train, train_fields)
+    method = sorted(set(train) & set(registry.METHOD_FIELDS))
+    if method:
+        raise StudyError(
+            f"[train] {method}: these make a run's method, an arm's options: set them on an "
+            f'arm ([arm."<name>"] train), or define an arm of the study\'s own'
+        )
+    _check_keys("[train]", train, registry.trainable())
     if "net_arch" in train:
         train["net_arch"] = tuple(train["net_arch"])
     prompts = data.get("prompts")
@@ -259,11 +228,15 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     envs = data.get("env")
     if not isinstance(envs, dict) or not envs:
         raise StudyError("a study needs at least one [env.<name>] table (highway, roundabout)")
+    teaching = Teaching(train, prompts, teacher, _link(teacher))
     runs: list[RunSpec] = []
     for env, table in envs.items():
-        runs += _env_runs(env, table, arms, train, prompts)
+        runs += env_runs(env, table, definitions, teaching, catalog)
     evaluation = dict(data.get("evaluation", {}))
-    _check_keys("[evaluation]", evaluation, {"seed0", "batch"})
+    _check_keys("[evaluation]", evaluation, {"seed0", "batch", "shield"})
+    shield = evaluation.get("shield", False)
+    if not isinstance(shield, bool):
+        raise StudyError(f"[evaluation] shield must be true or false, got {shield!r}")
     surrogate = dict(data.get("surrogate", {}))
     _check_keys("[surrogate]", surrogate, {f.name for f in dataclasses.fields(SurrogateSpec)})
     spec = SurrogateSpec(**surrogate)
@@ -298,10 +271,17 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         teacher_latency_s=float(latency),
         async_spec=async_spec,
         noninferiority=_noninferiority(report.get("noninferiority", {}), arms),
+        catalog=catalog,
+        shield=shield,
     )
 
 
-def _teacher(data: dict[str, Any], arms: tuple[str, ...]) -> tuple[str, float, AsyncSpec]:
+def _link(teacher: str) -> str:
+    """The oracle link that asks ``teacher``: ``claude`` for a fake one."""
+    return "claude" if teacher.startswith(FAKE) else teacher
+
+
+def _teacher(data: dict[str, Any], arms: list[Arm]) -> tuple[str, float, AsyncSpec]:
     """The teacher, a fake teacher's latency and the ``[async]`` settings, checked."""
     teacher = data.get("teacher", "heuristic")
     llms = [*LLM_LINKS, *(FAKE + p for p in FAKE_PROFILES)]
@@ -319,11 +299,12 @@ def _teacher(data: dict[str, Any], arms: tuple[str, ...]) -> tuple[str, float, A
     _check_keys("[async]", table, {f.name for f in dataclasses.fields(AsyncSpec)})
     if "latency_s" in table and not fake:
         raise StudyError(f"[async] latency_s is a fake teacher's latency; teacher is {teacher!r}")
-    if "rl+async" in arms and teacher not in llms:
-        raise StudyError(
-            f"arm rl+async needs an LLM teacher (its oracle asks it in the background), not "
-            f"teacher {teacher!r}: choose among {llms}"
-        )
+    for arm in arms:
+        if arm.llm_teacher and teacher not in llms:
+            raise StudyError(
+                f"arm {arm.name} needs an LLM teacher ({arm.llm_teacher}), not teacher "
+                f"{teacher!r}: choose among {llms}"
+            )
     return teacher, float(latency), AsyncSpec(**table)
 
 
@@ -346,55 +327,3 @@ def _noninferiority(table: Any, arms: tuple[str, ...]) -> dict[str, tuple[str, f
             raise StudyError(f'{where}."{arm}": margin must be in (0, 1), got {margin!r}')
         out[arm] = (reference, float(margin))
     return out
-
-
-def _env_runs(
-    env: str,
-    table: dict[str, Any],
-    arms: tuple[str, ...],
-    train: dict[str, Any],
-    prompts: tuple[str, ...] | None,
-) -> list[RunSpec]:
-    where = f"[env.{env}]"
-    if env not in ENV_NAMES:
-        raise StudyError(f"{where}: the key must be an env name ({', '.join(ENV_NAMES)})")
-    if not isinstance(table, dict):
-        raise StudyError(f"{where} must be a table")
-    _check_keys(where, table, {"seeds", "timesteps", "config", "evaluate", "arms", "arm"})
-    config = dict(table.get("config", {}))
-    if config.get("env", env) != env:
-        raise StudyError(f"{where}: config.env is {config['env']!r}, not {env!r}")
-    try:
-        env_config = EnvConfig.from_dict({**config, "env": env})
-    except (TypeError, ValueError) as exc:
-        raise StudyError(f"{where} config: {exc}") from exc
-    evaluate = dict(table.get("evaluate", {"train": 50}))
-    _check_keys(f"{where} evaluate", evaluate, set(SETTINGS))
-    for setting, episodes in evaluate.items():
-        if not isinstance(episodes, int) or episodes < 0:
-            raise StudyError(f"{where} evaluate.{setting} must be an integer >= 0")
-    if evaluate.get("dilu") and env != "highway":
-        raise StudyError(f"{where}: the dilu setting is a highway setting")
-    evaluate = {s: n for s, n in evaluate.items() if n > 0}
-    env_arms = table.get("arms", list(arms))
-    per_arm = table.get("arm", {})
-    _check_keys(f"{where} arm", per_arm, set(ARMS))
-    runs = []
-    for arm in (a for a in arms if a in env_arms):
-        if arm == "rl+async" and env != "highway":
-            # Its bootstrap observations come from surrogate.dataset, which drives the highway.
-            raise StudyError(f"{where}: rl+async is a highway arm; leave it out of {env}'s arms")
-        own = per_arm.get(arm, {})
-        _check_keys(f'{where} arm."{arm}"', own, {"seeds", "timesteps"})
-        seeds = _ints(f"{where} seeds", own.get("seeds", table.get("seeds", [0])))
-        timesteps = own.get("timesteps", table.get("timesteps", 50_000))
-        if not isinstance(timesteps, int) or timesteps < 1:
-            raise StudyError(f"{where} timesteps must be a positive integer, got {timesteps!r}")
-        variants: tuple[str | None, ...] = (None,) if prompts is None or arm == "rl" else prompts
-        for seed in seeds:
-            for prompt in variants:
-                runs.append(RunSpec(env, arm, seed, timesteps, train, env_config, evaluate, prompt))
-    # The order runs start in: env by env, seed by seed, the arms of one seed together, so
-    # that a study stopped half-way has comparable arms.
-    order = {seed: i for i, seed in enumerate(sorted({r.seed for r in runs}))}
-    return sorted(runs, key=lambda r: (order[r.seed], arms.index(r.arm)))
