@@ -21,6 +21,12 @@ is not sent to it on the request's path: it is offered to the
 writes its answer to the cache) and answered at once by a stand-in: the surrogate's tentative
 guess when it had one, else the heuristic's answer, flagged ``deferred`` (not ``fallback``:
 nothing failed). Stand-in answers are not cached: the teacher's own answer will be.
+
+Unsafe actions. Every recommendation, whichever link gave it (the cache's, a stand-in's, a
+fallback's included), names the actions that the scene analysis of
+:mod:`oracle_service.heuristic.safety` finds unsafe in the item's scene. It is computed where
+the recommendation is built, never stored in the cache: it is a function of the scene, not of
+the answerer.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from typing import TYPE_CHECKING, Literal
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.backends.cache import AnswerCache
 from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.heuristic.safety import unsafe_actions
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import analyse
@@ -180,6 +187,7 @@ class AnswerChain:
             rationale=result.rationale,
             fallback=fallback,
             deferred=deferred,
+            unsafe=unsafe_actions(query.scene),
         )
 
     @staticmethod

@@ -64,12 +64,12 @@ class Vehicle(NamedTuple):
     @property
     def cpa_time(self) -> float:
         """[s] time of closest approach in [0, CPA_HORIZON] at constant velocities."""
-        return _cpa(self.dx, self.dy, self.dvx, self.dvy)[0]
+        return closest_approach(self.dx, self.dy, self.dvx, self.dvy)[0]
 
     @property
     def cpa_distance(self) -> float:
         """[m] centre distance at the closest approach."""
-        return _cpa(self.dx, self.dy, self.dvx, self.dvy)[1]
+        return closest_approach(self.dx, self.dy, self.dvx, self.dvy)[1]
 
 
 class Gap(NamedTuple):
@@ -145,10 +145,15 @@ def _gap(vehicle: Vehicle, ego_speed: float, ahead: bool) -> Gap:
     return _new(Gap, (vehicle.row, gap, vehicle.dvx, max(headway, 0.0), ttc))
 
 
-def _cpa(dx: float, dy: float, dvx: float, dvy: float) -> tuple[float, float]:
+def closest_approach(
+    dx: float, dy: float, dvx: float, dvy: float, horizon: float = CPA_HORIZON
+) -> tuple[float, float]:
+    """The time [s] in ``[0, horizon]`` and the centre distance [m] of the closest approach of
+    a vehicle at relative position ``(dx, dy)`` [m] and velocity ``(dvx, dvy)`` [m/s], both at
+    constant velocities."""
     speed2 = dvx * dvx + dvy * dvy
     t = 0.0 if speed2 < 1e-9 else -(dx * dvx + dy * dvy) / speed2
-    t = min(max(t, 0.0), CPA_HORIZON)
+    t = min(max(t, 0.0), horizon)
     return t, math.hypot(dx + dvx * t, dy + dvy * t)
 
 

@@ -204,6 +204,15 @@ class Recommendation(BaseModel):
         "answer is a stand-in (the surrogate's guess, or the heuristic's) and the observation "
         "was offered to the background queue that asks the teacher (GET /budget: queue)",
     )
+    unsafe: list[ActionName] = Field(
+        default_factory=list,
+        max_length=len(ACTION_NAMES) - 1,
+        description="the actions the oracle's own scene analysis finds unsafe in this state "
+        "(a collision risk within the next seconds from the gaps and times to collision, "
+        "whichever link chose the action), in action-index order; never all five (the least "
+        "risky one is left out, so a shield always has an action to fall back on); empty when "
+        "nothing is unsafe",
+    )
 
 
 class BatchRequest(BaseModel):

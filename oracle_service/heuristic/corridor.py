@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from oracle_service.heuristic.decision import INF
 from oracle_service.scene import (
@@ -26,9 +27,10 @@ from oracle_service.scene import (
 )
 from oracle_service.schemas import LANE_WIDTH
 
+_new = tuple.__new__  # NamedTuple construction without its Python-level __new__ (see scene.py)
 
-@dataclass(frozen=True, slots=True)
-class Other:
+
+class Other(NamedTuple):
     """A vehicle ahead of or behind the ego in a corridor."""
 
     gap: float  # [m] bumper to bumper
@@ -52,7 +54,15 @@ def other(v: Vehicle, ahead: bool) -> Other:
     gap = abs(v.dx) - VEHICLE_LENGTH
     closing = -v.dvx if ahead else v.dvx
     ttc = max(gap, 0.0) / closing if closing > 1e-6 else INF
-    return Other(gap=gap, speed=v.speed, closing=closing, ttc=ttc)
+    return _new(Other, (gap, v.speed, closing, ttc))
+
+
+def lateral_span(v: Vehicle, ego_y: float, ego_vy: float, lookahead: float) -> tuple[float, float]:
+    """[m] the lowest and highest absolute lateral position of ``v``'s centre, now and after
+    ``lookahead`` [s] (``ego_y`` [m], ``ego_vy`` [m/s]: the ego's lateral position and speed)."""
+    y0 = ego_y + v.dy
+    y1 = y0 + (ego_vy + v.dvy) * lookahead
+    return (y0, y1) if y0 <= y1 else (y1, y0)
 
 
 def corridor(
@@ -68,10 +78,10 @@ def corridor(
     ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
     ahead: list[Vehicle] = []
     follower: Vehicle | None = None
+    low, high = low - half_width, high + half_width
     for v in scene.vehicles:
-        y0 = ego_y + v.dy
-        y1 = y0 + (ego_vy + v.dvy) * lookahead
-        if max(y0, y1) < low - half_width or min(y0, y1) > high + half_width:
+        y0, y1 = lateral_span(v, ego_y, ego_vy, lookahead)
+        if y1 < low or y0 > high:
             continue
         if v.dx >= 0.0:
             ahead.append(v)
