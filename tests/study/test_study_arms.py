@@ -195,3 +195,52 @@ def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
     with (tmp_path / "runs.csv").open() as f:
         runs = {r["arm"]: r for r in csv.DictReader(f)}
     assert runs["rl+placebo"]["teacher_calls"] == "0"  # it asks no oracle
+
+
+@pytest.mark.timeout(1200)
+def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(tmp_path):
+    """The new arms end to end: a placebo, a tuned jump-start and a combination of the study
+    file's own, trained on their oracles, evaluated as trained and with the shield, reported."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "study"
+    overrides = [
+        "arms=['rl+placebo', 'rl+jsrl', 'rl+llm+dqfd+shield']",
+        "arm.'rl+jsrl'.train.jump_start=5",
+        f"arm.'{COMBO}'.train={{shaping='oracle', demonstrations=60, demo_pretrain=10, "
+        "shield=true}",
+        "env.highway.seeds=[0]",
+        "env.highway.timesteps=200",
+        "train.checkpoint_every=100",
+        "env.highway.evaluate={train = 1, dilu = 0}",
+        "evaluation.shield=true",
+    ]
+    cmd = [sys.executable, "-m", "trainer.study", str(SMOKE), "--out", str(out), "--parallel",
+           "2", "--refresh", "5", *(a for o in overrides for a in ("--set", o))]  # fmt: skip
+    done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1100)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
+    configs = {
+        run: json.loads((out / "runs" / run / "config.json").read_text())
+        for run in ("highway-rl-placebo-s0", "highway-rl-jsrl-s0", "highway-rl-llm-dqfd-shield-s0")
+    }
+    assert {c["arm"]: c["method"] for c in configs.values()} == {
+        "rl+placebo": "rl+placebo",
+        "rl+jsrl": "rl+jsrl",
+        COMBO: COMBO,
+    }
+    assert configs["highway-rl-jsrl-s0"]["teacher"] == "heuristic via cache,heuristic"
+    assert configs["highway-rl-jsrl-s0"]["jump_start"] == 5
+    with (out / "episodes.csv").open() as f:
+        episodes = list(csv.DictReader(f))
+    tagged = {(r["shield"], r["arm"]) for r in episodes}
+    for arm in ("rl+placebo", "rl+jsrl", COMBO, "llm"):
+        assert {("True", arm), ("False", arm)} <= tagged
+    assert all(r["shield_interventions"] == "0" for r in episodes if r["shield"] == "False")
+    assert all(int(r["shield_interventions"]) >= 0 for r in episodes)
+    report = (out / "report.md").read_text()
+    assert "### highway, `train` setting, with the shield (1 episodes per run)" in report
+    assert f"| {COMBO} − rl+llm |" not in report  # rl+llm is not an arm of this study
+    with (out / "runs.csv").open() as f:
+        runs = {r["arm"]: r for r in csv.DictReader(f)}
+    assert runs["rl+placebo"]["teacher_calls"] == "0" and int(runs["rl+jsrl"]["teacher_calls"]) > 0
