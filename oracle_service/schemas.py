@@ -205,7 +205,7 @@ class Recommendation(BaseModel):
         "was offered to the background queue that asks the teacher (GET /budget: queue)",
     )
     unsafe: list[ActionName] = Field(
-        default_factory=list,
+        default=[],  # copied for each answer (pydantic copies mutable defaults)
         max_length=len(ACTION_NAMES) - 1,
         description="the actions the oracle's own scene analysis finds unsafe in this state "
         "(a collision risk within the next seconds from the gaps and times to collision, "

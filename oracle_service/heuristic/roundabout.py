@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from oracle_service.heuristic.decision import Decision
 from oracle_service.scene import VEHICLE_LENGTH, Scene, Vehicle
@@ -38,7 +39,7 @@ class RoundaboutParams:
 ROUNDABOUT = RoundaboutParams()
 
 
-def _absolute(scene: Scene, other: Vehicle) -> tuple[float, float, float, float]:
+def absolute(scene: Scene, other: Vehicle) -> tuple[float, float, float, float]:
     """Absolute position and velocity of ``other`` (its offsets are in the ego's frame)."""
     cos_h, sin_h = math.cos(scene.ego_heading), math.sin(scene.ego_heading)
     ex, ey = scene.ego_position
@@ -50,16 +51,24 @@ def _absolute(scene: Scene, other: Vehicle) -> tuple[float, float, float, float]
     return x, y, vx, vy
 
 
-def _merge_conflict(scene: Scene, p: RoundaboutParams) -> str:
-    """Before entering the ring: a ring vehicle reaching the ego's entry point near its arrival."""
+class RingArrival(NamedTuple):
+    """A vehicle moving around the ring, and when it reaches the ego's entry point."""
+
+    vehicle: Vehicle
+    radius: float  # [m] its distance from the ring's centre
+    eta: float  # [s] until it reaches the ego's entry point; negative: passed it that long ago
+
+
+def ring_arrivals(scene: Scene, p: RoundaboutParams) -> list[RingArrival]:
+    """Every vehicle on the ring that moves around it, with the time [s] it takes to reach the
+    ego's entry point (where the ego's radius meets the ring) in its direction of travel
+    (within half a turn either way)."""
     cx, cy = p.centre
     ex, ey = scene.ego_position[0] - cx, scene.ego_position[1] - cy
-    radius = math.hypot(ex, ey)
-    distance = max(radius - p.ring_outer, 0.0)
-    arrival = distance / max(scene.ego_speed, p.entry_speed)
     entry_angle = math.atan2(ey, ex)
+    arrivals = []
     for other in scene.vehicles:
-        x, y, vx, vy = _absolute(scene, other)
+        x, y, vx, vy = absolute(scene, other)
         x, y = x - cx, y - cy
         r = math.hypot(x, y)
         if not p.ring_inner - p.ring_margin <= r <= p.ring_outer + p.ring_margin:
@@ -70,7 +79,34 @@ def _merge_conflict(scene: Scene, p: RoundaboutParams) -> str:
         # Angle still to go to the ego's entry point, in its direction of travel.
         to_go = (entry_angle - math.atan2(y, x)) * (1.0 if omega > 0 else -1.0)
         to_go = (to_go + math.pi) % (2.0 * math.pi) - math.pi
-        eta = to_go / abs(omega)
+        arrivals.append(RingArrival(other, r, to_go / abs(omega)))
+    return arrivals
+
+
+def entry_distance(scene: Scene, p: RoundaboutParams) -> float:
+    """[m] from the ego to the ring's outer lane (0 on or inside it)."""
+    cx, cy = p.centre
+    return max(
+        math.hypot(scene.ego_position[0] - cx, scene.ego_position[1] - cy) - p.ring_outer, 0.0
+    )
+
+
+def approaching(scene: Scene, p: RoundaboutParams) -> bool:
+    """Whether the ego has not merged yet: outside the ring and moving towards its centre (or
+    standing, waiting to merge: at a standstill the scene's heading comes from the velocity)."""
+    cx, cy = p.centre
+    radius = math.hypot(scene.ego_position[0] - cx, scene.ego_position[1] - cy)
+    if radius <= p.ring_outer + p.ring_margin:
+        return False
+    heading_x, heading_y = math.cos(scene.ego_heading), math.sin(scene.ego_heading)
+    inward = (scene.ego_position[0] - cx) * heading_x + (scene.ego_position[1] - cy) * heading_y
+    return inward < 0.0 or scene.ego_speed < p.standstill_speed
+
+
+def _merge_conflict(scene: Scene, p: RoundaboutParams) -> str:
+    """Before entering the ring: a ring vehicle reaching the ego's entry point near its arrival."""
+    arrival = entry_distance(scene, p) / max(scene.ego_speed, p.entry_speed)
+    for _, _, eta in ring_arrivals(scene, p):
         if -p.merge_behind <= eta <= arrival + p.merge_window:
             return (
                 f"vehicle on the ring reaches my entry in {max(eta, 0.0):.1f} s, "
@@ -82,17 +118,7 @@ def _merge_conflict(scene: Scene, p: RoundaboutParams) -> str:
 def decide(scene: Scene, p: RoundaboutParams = ROUNDABOUT) -> Decision:
     """The careful driver's action on a roundabout ``scene``, with its reason."""
     v = scene.ego_speed
-    cx, cy = p.centre
-    radius = math.hypot(scene.ego_position[0] - cx, scene.ego_position[1] - cy)
-    approaching = radius > p.ring_outer + p.ring_margin
-    if approaching:
-        # Moving towards the centre: the ego has not merged yet.
-        heading_x, heading_y = math.cos(scene.ego_heading), math.sin(scene.ego_heading)
-        inward = (scene.ego_position[0] - cx) * heading_x + (scene.ego_position[1] - cy) * heading_y
-        # At a standstill the scene's heading is 0 (it comes from the velocity): a stopped ego
-        # outside the ring is waiting to merge.
-        approaching = inward < 0.0 or v < p.standstill_speed
-    if approaching:
+    if approaching(scene, p):
         why = _merge_conflict(scene, p)
         if why:
             return Decision(Action.SLOWER, f"{why}: yield and slow down before merging")

@@ -17,8 +17,13 @@ while the others keep their speeds:
   the same horizons, and the current leader while the ego body is still in its lane
   (:attr:`~SafetyLimits.lane_change_time`). A lane change off the road is ignored by
   highway-env (the ego keeps its lane and speed): it is judged as IDLE;
-* the **roundabout** (:func:`_roundabout_gaps`): the closest approach to every vehicle at the
-  action's speed, and a lane change only on the ring, to a target lane with nobody alongside.
+* the **roundabout** (:func:`_roundabout_gaps`): before the ring, the ego's arrival at its
+  entry at the action's speed is timed against the outer lane's ring traffic
+  (:func:`~oracle_service.heuristic.roundabout.ring_arrivals`, as the careful driver yields, with
+  hard windows); every other vehicle by the clearance at its closest approach (constant
+  velocities: bumper to bumper along the ego's heading, side to side across it). A lane change
+  is one only on the ring (else it is judged as IDLE), and not with somebody alongside in the
+  target lane.
 
 ``unsafe_actions`` never names all five actions: when every one is unsafe the least risky (the
 largest of the smallest gaps) is left out, so that a shield always has an action to take. Like
@@ -33,12 +38,19 @@ from dataclasses import dataclass
 
 from oracle_service.heuristic.corridor import Other, lateral_span, other, own_band
 from oracle_service.heuristic.decision import INF
-from oracle_service.heuristic.roundabout import ROUNDABOUT, RoundaboutParams
+from oracle_service.heuristic.roundabout import (
+    ROUNDABOUT,
+    RoundaboutParams,
+    approaching,
+    entry_distance,
+    ring_arrivals,
+)
 from oracle_service.scene import (
     CORRIDOR_HALF_WIDTH,
     LATERAL_LOOKAHEAD,
     VEHICLE_LENGTH,
     Scene,
+    Vehicle,
     closest_approach,
 )
 from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH, Action, ActionName
@@ -57,13 +69,15 @@ class SafetyLimits:
     speed_lag: float = 0.6  # [s] time constant of highway-env's speed control (TAU_ACC)
     # Roundabout.
     ring_speed_step: float = 8.0  # [m/s] target-speed change on the roundabout (0, 8, 16 m/s)
-    ring_horizon: float = 2.0  # [s] look-ahead of the closest approach
-    ring_min_distance: float = 4.0  # [m] centre-to-centre distance below which two vehicles
-    # touch (5 m long, 2 m wide: ~3.5 m end to side, plus a margin)
+    ring_min_gap: float = 0.5  # [m] clearance (bumper to bumper or side to side) at the
+    # closest approach below which two vehicles touch
     ring_side_gap: float = 2.0  # [m] bumper gap to a vehicle in the target ring lane
+    merge_before: float = 0.75  # [s] a ring vehicle passing the ego's entry this long before
+    merge_after: float = 0.75  # [s] ... or this long after the ego arrives there is run into
 
 
 LIMITS = SafetyLimits()
+VEHICLE_WIDTH = 2.0  # [m] highway-env's Vehicle.WIDTH
 _LEFT, _IDLE, _RIGHT, _FASTER, _SLOWER = (int(a) for a in Action)
 
 
@@ -73,7 +87,7 @@ def unsafe_actions(
     """The names of the actions that are unsafe in ``scene``, in action-index order; never all
     five (the one with the largest smallest gap is left out)."""
     if scene.env == "roundabout":
-        gaps, limit = _roundabout_gaps(scene, limits, roundabout), limits.ring_min_distance
+        gaps, limit = _roundabout_gaps(scene, limits, roundabout), limits.ring_min_gap
     else:
         gaps, limit = highway_gaps(scene, limits), limits.min_gap
     unsafe = [i for i, gap in enumerate(gaps) if gap < limit]
@@ -157,34 +171,59 @@ def _future_gap(
     return o.gap + sign * (w * t - _travel(v, target, t, lag))
 
 
+def _clearance(o: Vehicle, change: float, horizon: float) -> float:
+    """[m] how far apart the ego and ``o`` pass (at constant velocities, the ego's speed
+    changed by ``change`` [m/s]): at their closest approach within ``horizon`` [s], the larger of
+    the bumper gap along the ego's heading and the side gap across it (negative: they touch)."""
+    dvx = o.dvx - change
+    t, _ = closest_approach(o.dx, o.dy, dvx, o.dvy, horizon)
+    return max(abs(o.dx + dvx * t) - VEHICLE_LENGTH, abs(o.dy + o.dvy * t) - VEHICLE_WIDTH)
+
+
 def _roundabout_gaps(scene: Scene, limits: SafetyLimits, p: RoundaboutParams) -> list[float]:
-    """[m] for every action (by index), the smallest centre distance it leads to on the ring."""
+    """[m] for every action (by index), the smallest clearance it leads to on the roundabout
+    (0 for a merge into a ring vehicle's path)."""
     v = scene.ego_speed
-    horizon = limits.ring_horizon
+    horizon, lag = limits.horizon, limits.speed_lag
+    before = approaching(scene, p)
+    # Before the ring, ring traffic is timed at the entry (its straight-line approach is not
+    # its path); everything else by its closest approach at constant velocities.
+    arrivals = ring_arrivals(scene, p) if before else []
+    on_ring = {a.vehicle.row for a in arrivals}
+    # The ego merges into the outer lane: the inner lane's traffic is one lane away.
+    middle = (p.ring_inner + p.ring_outer) / 2.0
+    outer = [a.eta for a in arrivals if a.radius > middle]
+    distance = entry_distance(scene, p)
     gaps = [INF] * len(Action)
     for action, target in (
-        (Action.IDLE, v),
-        (Action.FASTER, v + limits.ring_speed_step),
-        (Action.SLOWER, max(v - limits.ring_speed_step, 0.0)),
+        (_IDLE, v),
+        (_FASTER, v + limits.ring_speed_step),
+        (_SLOWER, max(v - limits.ring_speed_step, 0.0)),
     ):
         # The ego's mean speed change over the horizon, behind the speed controller's lag.
-        lag = limits.speed_lag
         change = (target - v) * (1.0 - lag / horizon * (1.0 - math.exp(-horizon / lag)))
         gap = INF
         for o in scene.vehicles:
-            gap = min(gap, closest_approach(o.dx, o.dy, o.dvx - change, o.dvy, horizon)[1])
+            if o.row not in on_ring:
+                gap = min(gap, _clearance(o, change, horizon))
+        if outer:
+            # Its travel is target * t + (v - target) * lag once the lag has passed.
+            ahead = distance - (v - target) * lag
+            arrival = ahead / target if target > 0.0 else (0.0 if ahead <= 0.0 else INF)
+            if arrival <= horizon and any(
+                arrival - limits.merge_before <= eta <= arrival + limits.merge_after
+                for eta in outer
+            ):
+                gap = min(gap, 0.0)  # it enters the ring in front of (or into) ring traffic
         gaps[action] = gap
-    cx, cy = p.centre
-    radius = math.hypot(scene.ego_position[0] - cx, scene.ego_position[1] - cy)
-    on_ring = p.ring_inner - p.ring_margin <= radius <= p.ring_outer + p.ring_margin
-    for action, step in ((Action.LANE_LEFT, -1), (Action.LANE_RIGHT, 1)):
+    for action, step in ((_LEFT, -1), (_RIGHT, 1)):
         lane = scene.ego_lane + step
-        if not on_ring or not 0 <= lane < scene.lanes_count:
-            gaps[action] = gaps[Action.IDLE]  # no lane to change to: highway-env keeps the lane
+        if before or not 0 <= lane < scene.lanes_count:
+            gaps[action] = gaps[_IDLE]  # no lane to change to: highway-env keeps the lane
             continue
-        gap = gaps[Action.IDLE]
+        gap = gaps[_IDLE]
         for o in scene.vehicles:
             if o.lane == lane and abs(o.dx) - VEHICLE_LENGTH < limits.ring_side_gap:
-                gap = 0.0  # somebody alongside in the target lane
+                gap = min(gap, 0.0)  # somebody alongside in the target lane
         gaps[action] = gap
     return gaps

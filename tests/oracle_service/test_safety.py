@@ -11,9 +11,9 @@ import pytest
 
 from oracle_service import heuristic
 from oracle_service.heuristic.safety import LIMITS, SafetyLimits, highway_gaps, unsafe_actions
-from oracle_service.scene import analyse
+from oracle_service.scene import Scene, analyse
 from oracle_service.schemas import ACTION_NAMES, Action, Observation
-from tests.oracle_service.test_heuristic import highway, roundabout
+from tests.oracle_service.test_heuristic import highway
 
 ALL = set(ACTION_NAMES)
 
@@ -121,14 +121,63 @@ def test_limits_are_the_hard_ones() -> None:
     assert unsafe_actions(scene, SafetyLimits(horizon=6.0)) == ["IDLE", "FASTER"]
 
 
-def test_roundabout_conflict_and_clear_ring() -> None:
-    # A ring vehicle crossing the ego's path: they meet in 1.5 s at the ego's speed.
-    conflict = unsafe_actions(roundabout(8.0, (15.0, -15.0, -15.0 / 1.5, 15.0 / 1.5)))
-    assert "IDLE" in conflict
-    # Before the ring the ego cannot change lanes: the lane changes are judged as IDLE.
-    assert {"LANE_LEFT", "LANE_RIGHT"} <= set(conflict)
-    assert unsafe_actions(roundabout(8.0, None)) == []
-    assert unsafe_actions(roundabout(8.0, (40.0, 40.0, 5.0, 5.0))) == []
+def ring(
+    ego: tuple[float, float, float, float], others: list[tuple[float, float, float, float, int]]
+) -> Scene:
+    """A roundabout scene from absolute states: ``ego`` (x, y, vx, vy) in lane 0 before the
+    ring or lane 1 on it (by its radius), ``others`` (x, y, vx, vy, lane)."""
+    ex, ey, evx, evy = ego
+    ego_lane = 1 if math.hypot(ex, ey) < 27.0 else 0
+    rows = [[1.0, ex, ey, evx, evy]]
+    rows += [[1.0, x - ex, y - ey, vx - evx, vy - evy] for x, y, vx, vy, _ in others]
+    lanes = [ego_lane] + [lane for *_, lane in others]
+    obs = Observation(
+        env="roundabout", kinematics=rows, lanes_count=2, ego_lane=ego_lane, vehicle_lanes=lanes
+    )
+    return analyse(obs)
+
+
+def on_ring(radius: float, angle: float, speed: float, lane: int) -> tuple:
+    """A vehicle going anticlockwise round the ring at ``angle`` [rad]."""
+    return (
+        radius * math.cos(angle),
+        radius * math.sin(angle),
+        -speed * math.sin(angle),
+        speed * math.cos(angle),
+        lane,
+    )
+
+
+ENTRY = (2.0, 32.0, 0.0, -8.0)  # 8 m from the ring, towards its centre at 8 m/s: there in 1 s
+ENTRY_ANGLE = math.atan2(32.0, 2.0)
+
+
+def test_roundabout_merging_in_front_of_ring_traffic() -> None:
+    # An outer-lane vehicle at 15 m/s reaches the ego's entry in 1 s, as the ego does.
+    reaching = on_ring(24.0, ENTRY_ANGLE - 15.0 / 24.0, 15.0, 1)
+    unsafe = unsafe_actions(ring(ENTRY, [reaching]))
+    # Slowing down (to a stop) yields; before the ring a lane change is an IDLE.
+    assert unsafe == ["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER"]
+    # The inner lane's traffic is one lane away from the merge; ring traffic 3 s away is none.
+    inner = on_ring(20.0, ENTRY_ANGLE - 15.0 / 20.0, 15.0, 0)
+    later = on_ring(24.0, ENTRY_ANGLE - 3 * 15.0 / 24.0, 15.0, 1)
+    assert unsafe_actions(ring(ENTRY, [inner, later])) == []
+    assert unsafe_actions(ring(ENTRY, [])) == []
+
+
+def test_roundabout_on_the_ring() -> None:
+    ego = on_ring(24.0, 0.0, 12.0, 1)[:4]
+    # Somebody alongside in the inner lane: only the lane change into it is unsafe.
+    assert unsafe_actions(ring(ego, [on_ring(20.0, 0.0, 12.0, 0)])) == ["LANE_LEFT"]
+    # A vehicle standing 10 m ahead in the ego's lane: nothing but braking (the least risky)
+    # is left.
+    stopped = (24.0, 10.0, 0.0, 0.0, 1)
+    assert unsafe_actions(ring(ego, [stopped])) == ["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER"]
+    # Oncoming traffic passing on the side (the exit lane beside the entry) is no conflict,
+    # though their centres pass 3.5 m apart; the same vehicle in the ego's path is.
+    far = (2.0, 45.0, 0.0, -8.0)
+    assert unsafe_actions(ring(far, [(5.5, 33.0, 0.0, 12.0, 0)])) == []
+    assert "IDLE" in unsafe_actions(ring(far, [(2.5, 33.0, 0.0, 12.0, 0)]))
 
 
 # --- Against highway-env -------------------------------------------------------------------
@@ -146,17 +195,29 @@ def _crashes(env, action: int, seconds: int) -> bool:
 
 
 DENSITY = 2.5  # highway-env's vehicles_density: dense traffic, so that risky states occur
-STATES = 120  # recorded states, 5 actions each
+STATES = 100  # recorded states, 5 actions each
 EPISODE_STEPS = 20  # [s] at most per episode (one state per decision)
 RANDOM_SHARE = 0.4  # of the driving actions; the rest are the careful driver's
 CRASH_WINDOW = 3  # [s] the candidate action for 1 s, then IDLE
 
 
-def test_actions_marked_unsafe_crash_far_more_often_in_highway_env() -> None:
+@pytest.mark.slow
+def test_actions_marked_unsafe_crash_far_more_often_in_highway_env(tmp_path) -> None:
     """Record states of real highway-env driving (dense traffic, part random actions), and at
     each one execute every action on a copy of the env, then IDLE, for 3 s: the actions the
-    analysis marks unsafe must lead to a crash far more often than the others."""
+    analysis marks unsafe must lead to a crash far more often than the others.
+
+    Measured (these seeds; 15 s on two cores): 100 states, 99 marked samples crash 0.87, 401
+    unmarked crash 0.06. Over 2,000 states recorded the same way (density 2.5, 15 vehicles):
+    2,005 marked crash 0.87, 7,995 unmarked 0.059; per action 0.80 (SLOWER) to 0.92
+    (FASTER). The same recording on roundabout-v0 (1,000 states, too slow for a test, and the
+    one its merge windows were chosen on, so in-sample): 337 marked crash 0.31, 4,663
+    unmarked 0.019."""
     pytest.importorskip("highway_env")
+    from fastapi.testclient import TestClient
+
+    from oracle_service.app import create_app
+    from oracle_service.settings import Settings
     from trainer.envs import EnvConfig, make_env
     from trainer.observation import OracleObserver
 
@@ -165,9 +226,9 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env() -> None:
     rng = random.Random(0)
     samples = {True: 0, False: 0}  # by marked unsafe or not
     crashes = {True: 0, False: 0}
-    bodies: list[tuple[dict, list[str]]] = []
+    recorded: list[tuple[dict, list[str]]] = []
     episode = 0
-    while len(bodies) < STATES:
+    while len(recorded) < STATES:
         env.reset(seed=episode)
         episode += 1
         last: int | None = None
@@ -175,7 +236,7 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env() -> None:
             body = observer.observe(last)
             scene = analyse(Observation(**body))
             unsafe = unsafe_actions(scene)
-            bodies.append((body, unsafe))
+            recorded.append((body, unsafe))
             for action in Action:
                 marked = action.name in unsafe
                 samples[marked] += 1
@@ -185,7 +246,7 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env() -> None:
             else:
                 last = int(heuristic.decide(scene).action)
             _, _, terminated, truncated, _ = env.step(last)
-            if terminated or truncated or len(bodies) == STATES:
+            if terminated or truncated or len(recorded) == STATES:
                 break
     env.close()
     rate = {marked: crashes[marked] / max(samples[marked], 1) for marked in (True, False)}
@@ -193,3 +254,10 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env() -> None:
           f"crash rate {rate[False]:.3f}")  # fmt: skip
     assert samples[True] >= 50
     assert rate[True] >= 0.5 and rate[True] >= 5 * rate[False]
+
+    # The service gives the same analysis for these states, in one batch.
+    app = create_app(Settings(cache_dir=tmp_path / "cache", chain="cache,heuristic"))
+    with TestClient(app) as http:
+        items = [body for body, _ in recorded]
+        answers = http.post("/recommend/batch", json={"items": items}).json()["items"]
+    assert [a["unsafe"] for a in answers] == [unsafe for _, unsafe in recorded]

@@ -10,11 +10,14 @@ from pydantic import ValidationError
 
 from oracle_service.errors import BatchTooLarge
 from oracle_service.schemas import (
+    ACTION_NAMES,
     MAX_BATCH,
     Action,
     BackendConfig,
     BatchRequest,
+    BatchResponse,
     Observation,
+    Recommendation,
     batch_too_large,
     lane_of_y,
 )
@@ -165,3 +168,42 @@ def test_budget_limits_fit_the_ledger():
     for bad in ({"limit_calls": 10**37}, {"limit_usd": float("inf")}, {"limit_usd": 1e13}):
         with pytest.raises(ValidationError):
             BudgetUpdate(**bad)
+
+
+ANSWER = {
+    "action": 4,
+    "label": "SLOWER",
+    "source": "cache",
+    "confidence": 1.0,
+    "prompt_id": "sha256:" + "0" * 64,
+    "latency_ms": 0.3,
+    "rationale": None,
+    "fallback": False,
+    "deferred": False,
+}
+
+
+def test_unsafe_is_an_additive_field():
+    # An answer of an older service (or a client's stored one) still validates: nothing unsafe.
+    assert Recommendation.model_validate(ANSWER).unsafe == []
+    assert BatchResponse.model_validate({"items": [ANSWER]}).items[0].unsafe == []
+    rec = Recommendation.model_validate({**ANSWER, "unsafe": ["IDLE", "FASTER"]})
+    assert rec.unsafe == ["IDLE", "FASTER"]
+    assert json.loads(rec.model_dump_json())["unsafe"] == ["IDLE", "FASTER"]
+
+
+@pytest.mark.parametrize(
+    ("unsafe", "needle"),
+    [(list(ACTION_NAMES), "at most 4"), (["BRAKE"], "LANE_LEFT"), ("IDLE", "list")],
+)
+def test_unsafe_holds_action_names_never_all_five(unsafe, needle):
+    with pytest.raises(ValidationError) as info:
+        Recommendation.model_validate({**ANSWER, "unsafe": unsafe})
+    assert needle in str(info.value)
+
+
+def test_unsafe_in_the_schema():
+    field = Recommendation.model_json_schema()["properties"]["unsafe"]
+    assert field["items"]["enum"] == list(ACTION_NAMES) and field["maxItems"] == 4
+    assert field["default"] == [] and "unsafe" in field["description"]
+    assert "unsafe" not in Recommendation.model_json_schema().get("required", [])

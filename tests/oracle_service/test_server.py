@@ -7,6 +7,9 @@ import concurrent.futures
 import httpx
 import pytest
 
+from oracle_service.heuristic.safety import unsafe_actions
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
 from tests.conftest import distinct_observations, highway_obs
 
 pytestmark = pytest.mark.integration
@@ -30,6 +33,21 @@ def test_start_answer_restart_keeps_the_cache(oracle_server):
     assert [(r["action"], r["prompt_id"]) for r in again] == [
         (r["action"], r["prompt_id"]) for r in first
     ]
+
+
+def test_every_answer_names_its_unsafe_actions(oracle_server):
+    server = oracle_server(ORACLE_CHAIN="cache,heuristic")
+    critical = highway_obs(others=[[1.0, 15.0, 0.0, -10.0, 0.0]])  # TTC 1 s
+    expected = unsafe_actions(analyse(Observation(**critical)))
+    assert len(expected) == 4
+    with httpx.Client(base_url=server.url) as http:
+        first = http.post("/recommend", json=critical).json()
+        again = http.post("/recommend", json=critical).json()
+        items = [critical, highway_obs(others=[])]
+        batch = http.post("/recommend/batch", json={"items": items}).json()["items"]
+    assert (first["source"], again["source"], batch[0]["source"]) == ("heuristic", "cache", "cache")
+    assert first["unsafe"] == again["unsafe"] == batch[0]["unsafe"] == expected
+    assert batch[1]["unsafe"] == []
 
 
 def test_two_processes_share_one_cache(oracle_server):

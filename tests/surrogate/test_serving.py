@@ -11,6 +11,9 @@ import httpx
 import pandas as pd
 import pytest
 
+from oracle_service.heuristic.safety import unsafe_actions
+from oracle_service.scene import analyse
+from oracle_service.schemas import Observation
 from surrogate import refit
 
 pytestmark = pytest.mark.integration
@@ -32,10 +35,12 @@ def test_loaded_at_start_and_answering_batches(
     state = httpx.get(server.url + "/backend", timeout=30).json()
     assert state["links"]["surrogate"]["available"] is True
     assert state["surrogate_path"] == str(model_file)
-    items = httpx.post(
-        server.url + "/recommend/batch", json={"items": batch(labeled_frame)}, timeout=30
-    ).json()
+    bodies = batch(labeled_frame)
+    items = httpx.post(server.url + "/recommend/batch", json={"items": bodies}, timeout=30).json()
     assert {i["source"] for i in items["items"]} == {"surrogate"}
+    # The surrogate's answers name the unsafe actions of the service's own scene analysis.
+    unsafe = [unsafe_actions(analyse(Observation(**b))) for b in bodies]
+    assert [i["unsafe"] for i in items["items"]] == unsafe
     metrics = httpx.get(server.url + "/metrics", timeout=30).text
     assert 'oracle_answers_total{fallback="false",source="surrogate"} 64.0' in metrics
 
