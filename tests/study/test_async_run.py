@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from fakes import FakeAnthropic
-from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
 from trainer.config import TrainConfig
+from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
 
 ROOT = Path(__file__).resolve().parents[2]
 
