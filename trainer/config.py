@@ -176,6 +176,12 @@ class TrainConfig:
             raise ValueError(f"demo_share must be in [0, 1), got {self.demo_share}")
         if not 0 < self.teach_fraction <= 1:
             raise ValueError(f"teach_fraction must be in (0, 1], got {self.teach_fraction}")
+        if self.shaping == "placebo" and self.asks_oracle:
+            raise ValueError(
+                "shaping placebo is a control without the teacher's information: it combines "
+                "with no aid that asks the oracle (jump_start, demonstrations, distill_weight, "
+                "shield)"
+            )
         if not self.distill_temperature > 0:
             raise ValueError(f"distill_temperature must be > 0, got {self.distill_temperature}")
 

@@ -185,11 +185,6 @@ def train(config: TrainConfig, resume: bool = False, client: Any = None) -> Path
 
     from trainer.callbacks import Checkpoints, Progress
 
-    if config.shaping == "placebo" and config.asks_oracle:
-        raise ValueError(
-            "shaping placebo is a control without the teacher's information: it combines with "
-            "no aid that asks the oracle (jump_start, demonstrations, distill_weight, shield)"
-        )
     torch.set_num_threads(1)  # one core per worker; n_envs and launch use the others
     out = config.run_dir
     (out / "monitor").mkdir(parents=True, exist_ok=True)

@@ -213,10 +213,8 @@ def test_config_names_the_method_and_refuses_a_placebo_with_the_oracles_aids():
     for bad in ({"demo_share": 1.0}, {"teach_fraction": 0.0}, {"jump_start": -1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             TrainConfig(**bad)
-    from trainer.train import train
-
     with pytest.raises(ValueError, match="placebo"):
-        train(TrainConfig(shaping="placebo", shield=True, timesteps=1))
+        TrainConfig(shaping="placebo", shield=True)
 
 
 def test_a_resumed_run_continues_its_envs_random_stream(tmp_path, monkeypatch):
