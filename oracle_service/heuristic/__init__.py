@@ -16,7 +16,10 @@ one speed step per second, so "slow down" has to start early.
 
 The rules of each env live in their own module, as the prompts do:
 :mod:`~oracle_service.heuristic.highway` and :mod:`~oracle_service.heuristic.roundabout`, both
-answering a :class:`~oracle_service.heuristic.decision.Decision`.
+answering a :class:`~oracle_service.heuristic.decision.Decision`; both read the highway
+through the lateral corridors of :mod:`~oracle_service.heuristic.corridor`. Beside them,
+:mod:`~oracle_service.heuristic.safety` is not a driver: it names the actions that would lead to
+a collision (every answer's ``unsafe``), with hard limits rather than the driver's margins.
 
 ``decide`` is a pure function of the :class:`~oracle_service.scene.Scene` (``math`` only; no
 numpy) and takes a few microseconds.
