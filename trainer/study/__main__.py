@@ -8,9 +8,14 @@
 Phases, in order: ``train`` (every run of the grid, ``--parallel`` at a time; finished runs
 are skipped, unfinished ones resume from their newest checkpoint; an ``rl+async`` run is its
 driver, ``trainer.study.async_run``, with its own oracle and distiller), ``evaluate`` (every
-finished run on held-out episodes of each setting, and the teacher itself as the ``llm``
-reference), ``report`` (``report.md``, ``runs.csv``, ``episodes.csv``, ``figures/``). Run the
-same command again after a crash or a stop: nothing finished is redone. Ctrl-C stops cleanly.
+finished run on held-out episodes of each setting, the committed ``[references]`` runs, and the
+teacher itself as the ``llm`` reference), ``report`` (``report.md``, ``runs.csv``,
+``episodes.csv``, ``figures/``). A study with a ``[choice]`` has three more between them:
+``validate`` (every screening run and the reference on the choice's validation episodes),
+``choose`` (the best candidate by the declared score, written once to ``choice.json``) and
+``confirm`` (the chosen arm's runs on ``confirm_seeds``); its ``evaluate`` tests the chosen arm's
+runs, the references and the ``llm`` reference only (trainer.study.choice). Run the same command
+again after a crash or a stop: nothing finished is redone. Ctrl-C stops cleanly.
 ``--runner ray`` trains the runs as Ray Tune trials instead (``trainer.sweep.jobs``: a run whose
 process dies is retried from its checkpoint; ``--address auto`` joins a running cluster); the
 evaluations always run here.
@@ -26,10 +31,11 @@ import signal
 import sys
 from pathlib import Path
 
-from trainer.study import runner
-from trainer.study.spec import StudyError, load
+from trainer.study import confirmation, runner
+from trainer.study.evaluations import Kind
+from trainer.study.spec import Study, StudyError, load
 
-PHASES = ("train", "evaluate", "report")
+PHASES = ("train", "validate", "choose", "confirm", "evaluate", "report")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,11 +128,18 @@ def main(argv: list[str] | None = None) -> int:
     phases = PHASES if args.phase == "all" else (args.phase,)
     failed: list[str] = []
     try:
+        study = confirmation.confirmed(study, layout)  # its choice.json's, once made
         if "train" in phases:
+            _phase(study, "train", "the grid's runs")
             failed += runner.train(study, layout, args.parallel, args.refresh, args.runner,
                                    args.address)  # fmt: skip
+        if study.choice is not None:
+            study, more = _choice_phases(study, layout, phases, args)
+            failed += more
         if "evaluate" in phases:
-            failed += runner.evaluate(study, layout, args.parallel, args.refresh)
+            _phase(study, "evaluate", "the test episodes")
+            kind: Kind | None = "test" if study.choice is not None else None
+            failed += runner.evaluate(study, layout, args.parallel, args.refresh, kind)
         if "report" in phases:
             from trainer.study.report import write_report
 
@@ -148,6 +161,37 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\n{len(failed)} job(s) failed: {', '.join(failed)}; rerun to retry them")
         return 1
     return 0
+
+
+def _phase(study: Study, name: str, what: str) -> None:
+    """A phase's first line, for a study with a choice (its phases are more than the steps)."""
+    if study.choice is not None:
+        print(f"\n== {study.name}: {name} ({what}) ==", flush=True)
+
+
+def _choice_phases(
+    study: Study, layout: runner.Layout, phases: tuple[str, ...], args: argparse.Namespace
+) -> tuple[Study, list[str]]:
+    """validate, choose, confirm: the study with its choice once made, and the failed jobs."""
+    failed: list[str] = []
+    spec = study.choice
+    if spec is None:
+        return study, failed
+    if "validate" in phases:
+        _phase(study, "validate", "the screening runs on the validation episodes")
+        failed += runner.evaluate(study, layout, args.parallel, args.refresh, "validation")
+    if "choose" in phases:
+        _phase(study, "choose", f"the best of {', '.join(spec.among)} by {spec.score}")
+        confirmation.choose(study, layout)
+        study = confirmation.confirmed(study, layout)
+    if "confirm" in phases:
+        _phase(study, "confirm", "the chosen arm's runs on the confirmation seeds")
+        if study.chosen is None:
+            print("confirm: nothing yet, the choice is not made", flush=True)
+        else:
+            failed += runner.train(study, layout, args.parallel, args.refresh, args.runner,
+                                   args.address)  # fmt: skip
+    return study, failed
 
 
 if __name__ == "__main__":

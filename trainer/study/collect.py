@@ -22,19 +22,22 @@ from trainer.study.cost import (
     measure,
     sample_observations,
 )
-from trainer.study.runner import Layout, eval_done, evaluations, run_done
+from trainer.study.evaluations import eval_done, evaluations
+from trainer.study.layout import Layout, run_done
 from trainer.study.spec import Study
 
 EPISODE_COLUMNS = (  # the study's episodes.csv: who, where, then trainer.evaluate's columns
     "env", "setting", "shield", "arm", "seed", "run", "episode_seed", "decisions", "driving_s",
     "env_return", "success", "crashed", "mean_speed", "lane_changes", "lane_changes_per_min",
     "speed_flips", "flips_per_min", "agreed", "agreement", "shield_interventions", "actions",
+    "success_at_speed",  # the report's (trainer.study.composite), where the llm reference is
 )  # fmt: skip
 
 
 def episodes(study: Study, layout: Layout) -> list[dict[str, Any]]:
-    """Every finished evaluation's episodes, tagged with env, setting, shield (whether the
-    shield was on), arm and training seed (``seed`` is empty for the ``llm`` reference;
+    """Every finished evaluation's episodes, tagged with env, setting (``val-<setting>`` on a
+    ``[choice]``'s validation episodes), shield (whether the shield was on), arm (a reference's
+    label for its runs) and training seed (``seed`` is empty for the ``llm`` reference;
     ``episode_seed`` is the env's reset seed)."""
     rows: list[dict[str, Any]] = []
     for ev in evaluations(study):
@@ -45,7 +48,7 @@ def episodes(study: Study, layout: Layout) -> list[dict[str, Any]]:
             for row in csv.DictReader(f):
                 tagged: dict[str, Any] = {
                     "env": ev.env,
-                    "setting": ev.setting,
+                    "setting": ev.tag,
                     "shield": ev.shield,
                     "arm": ev.arm,
                     "seed": "" if ev.seed is None else ev.seed,

@@ -17,6 +17,7 @@ the reference's episode seeds, so that the threshold is the teacher's over the s
 
 * :func:`teacher_mean_speeds` -- the reference's mean speed per (env, setting).
 * :func:`mark_success_at_speed` -- episode rows with their ``success_at_speed`` (0/1) added.
+* :func:`metric_info` -- the label and direction of a report metric, this one's included.
 """
 
 from __future__ import annotations
@@ -25,12 +26,28 @@ import math
 from collections.abc import Hashable, Mapping, Sequence
 from typing import Any
 
-from trainer.study.stats import to_float, training_seed
+from trainer.study.stats import METRICS, to_float, training_seed
 
 SUCCESS_AT_SPEED = "success_at_speed"  # the column mark_success_at_speed adds
 METRIC = ("success at speed [0-1]", True)  # label with unit, higher is better (as stats.METRICS)
 SPEED_RATIO = 0.9  # [-] of the teacher's mean speed over the same episodes
 REFERENCE_ARM = "llm"  # the teacher driving itself
+DEFINITION = (  # for a report
+    f"Success at speed (declared before the teaching study's runs): an episode succeeds at "
+    f"speed when it has no collision and its mean speed is at least {SPEED_RATIO:g} times the "
+    "teacher's mean speed over the same episodes (the mean of the llm reference's per-episode "
+    "mean speeds in that env, setting and shield); it is shown wherever the llm reference drove "
+    "the same episodes."
+)
+
+
+def metric_info(metric: str) -> tuple[str, bool]:
+    """(label with unit, higher is better) of a report metric (:data:`~trainer.study.stats.
+    METRICS`) or of success at speed; KeyError for another."""
+    if metric == SUCCESS_AT_SPEED:
+        return METRIC
+    return METRICS[metric]
+
 
 Place = tuple[Any, Any]  # (env, setting); None for a column the rows do not have
 

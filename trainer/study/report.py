@@ -1,7 +1,10 @@
 """The report of a study: ``report.md`` with, per env and evaluation setting, the per-seed
 values, the means with their 95% intervals, the differences between arms with the probability
-of improvement, learning curves and metric panels (``figures/``), the teacher's calls and their
-counterfactual cost, and the CSVs behind them (``episodes.csv``, ``runs.csv``, ``costs.csv``)."""
+of improvement (paired by episode seed where both arms met the same episodes), success at speed
+beside success wherever the ``llm`` reference drove the same episodes, learning curves and
+metric panels (``figures/``), the teacher's calls and their counterfactual cost, and the CSVs
+behind them (``episodes.csv``, ``runs.csv``, ``costs.csv``); for a study with a ``[choice]``
+also its Choice (the validation figures) and Targets sections (:mod:`trainer.study.sections`)."""
 
 from __future__ import annotations
 
@@ -13,184 +16,66 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from trainer.arms import ARMS, REFERENCE, Arm, base_name
+from trainer.arms import REFERENCE
 from trainer.plots import has_monitor
-from trainer.study import collect
+from trainer.study import collect, composite, confirmation, sections
 from trainer.study.cost import describe
+from trainer.study.evaluations import eval_done, evaluations
 from trainer.study.figures import learning_curves, metric_panels
-from trainer.study.runner import Layout, eval_done, evaluations
+from trainer.study.layout import Layout
+from trainer.study.paired import PAIRED_METHOD
 from trainer.study.spec import Study
-from trainer.study.stats import (
-    METHOD,
-    METRICS,
-    ArmStat,
-    Interval,
-    arm_stats,
-    difference,
-    probability_of_improvement,
-    to_float,
-    training_seed,
+from trainer.study.stats import METHOD, METRICS, arm_stats, to_float
+from trainer.study.tables import (
+    comparisons,
+    fmt,
+    label,
+    noninferiority_lines,
+    setting_section,
+    table,
 )
 
+__all__ = ["comparisons", "mark", "metrics_of", "noninferiority_lines", "write_report"]
 
-def comparisons(arms: Sequence[str], catalog: Mapping[str, Arm] = ARMS) -> list[tuple[str, str]]:
-    """The differences a report shows, ``arm − other`` for each ``other`` of the arm's
-    ``compare`` (:class:`trainer.arms.Arm`: ``rl+llm − rl``, ``rl+surrogate − rl+llm``,
-    ``rl+surrogate − rl``, ``rl+async − rl+llm``, ...; per prompt variant ``rl+llm/minimal −
-    rl``, the other arm's same variant where it has variants), where both arms are there."""
-    pairs = []
-    for label in arms:
-        base, _, variant = label.partition("/")
-        if base not in catalog:
-            continue  # the reference
-        for other in catalog[base].compare:
-            if variant and other in catalog and catalog[other].asks_oracle:
-                other = f"{other}/{variant}"
-            pairs.append((label, other))
-    return [(a, b) for a, b in pairs if b in arms]
-
-
-def noninferiority_lines(
-    rows: Sequence[Mapping[str, Any]],
-    arms: Sequence[str],
-    margins: Mapping[str, tuple[str, float]],
-    metric: str = "success",
-) -> list[str]:
-    """One line per ``arm: (reference, margin)`` of ``margins`` whose arms both have episodes:
-    the difference ``arm − reference`` of ``metric`` with its 95% interval, and whether its
-    lower end is above ``−margin`` (non-inferiority shown) or not."""
-    lines = []
-    for label in arms:
-        base, _, variant = label.partition("/")
-        if base not in margins:
-            continue
-        reference, margin = margins[base]
-        reference += f"/{variant}" if variant else ""
-        if reference not in arms:
-            continue
-        diff = difference(by_seed(rows, label, metric), by_seed(rows, reference, metric))
-        if math.isnan(diff.low):
-            continue
-        shown = diff.low > -margin
-        verdict = (
-            "**non-inferior** at this margin" if shown else "non-inferiority **not shown**"
-        )  # fmt: skip
-        lines.append(
-            f"- Non-inferiority of {METRICS[metric][0]}, margin {margin * 100:g} points: "
-            f"{label} − {reference} = {_interval(diff, metric, True)}; the lower end of the 95% "
-            f"interval, {diff.low:+.1%}, is {'above' if shown else 'not above'} "
-            f"{-margin:+.0%}: {verdict}."
-        )
-    return lines
-
-
-SHARES = {"success", "crashed", "agreement"}  # metrics shown as percentages
 COST_COLUMNS = (
     "env", "arm", "runs", "steps_asked", "teacher_calls_per_run", "teacher_share", "fit_calls",
     "time_per_run_s", "cost_per_run_usd", "fit_cost_usd", "total_calls", "total_time_s",
     "total_cost_usd",
 )  # fmt: skip
+Group = tuple[Any, Any, Any]  # (env, setting, shield) of episode rows
 
 
-def _fmt(value: float, metric: str) -> str:
-    if math.isnan(value):
-        return "–"
-    return f"{value:.0%}" if metric in SHARES else f"{value:.2f}"
-
-
-def _interval(interval: Interval, metric: str, signed: bool = False) -> str:
-    if math.isnan(interval.point):
-        return "–"
-    spec = ".0%" if metric in SHARES else ".2f"
-    spec = ("+" if signed else "") + spec
-    return f"{interval.point:{spec}} [{interval.low:{spec}}, {interval.high:{spec}}]"
-
-
-def by_seed(rows: Sequence[Mapping[str, Any]], arm: str, metric: str) -> list[list[float]]:
-    grouped: dict[int | None, list[float]] = {}
-    for row in rows:
-        if row["arm"] == arm:
-            grouped.setdefault(training_seed(row["seed"]), []).append(to_float(row[metric]))
-    return [grouped[s] for s in sorted(grouped, key=lambda s: -1 if s is None else s)]
-
-
-def _table(header: Sequence[str], body: Sequence[Sequence[str]]) -> list[str]:
-    return [
-        "| " + " | ".join(header) + " |",
-        "|" + "|".join("---" for _ in header) + "|",
-        *("| " + " | ".join(row) + " |" for row in body),
-    ]
-
-
-def _label(arm: str) -> str:
-    if base_name(arm) == REFERENCE:
-        return arm.replace(REFERENCE, f"{REFERENCE} (the teacher driving)", 1)
-    return arm
-
-
-def setting_section(
+def mark(
     rows: Sequence[Mapping[str, Any]],
-    stats: Mapping[str, list[ArmStat]],
-    heading: str,
-    noninferiority: Mapping[str, tuple[str, float]] | None = None,
-    catalog: Mapping[str, Arm] = ARMS,
-) -> list[str]:
-    """The tables of one env and setting: per-seed values, means, differences (between the
-    arms ``catalog`` says each is compared with), and the non-inferiority lines of
-    ``noninferiority`` (arm -> (reference, margin))."""
-    metrics = list(stats)
-    labels = [METRICS[m][0] for m in metrics]
-    arms = [s.arm for s in stats[metrics[0]]]
-    lines = [heading, "", "Per training seed (the mean over that run's episodes):", ""]
-    body = []
-    for arm in arms:
-        first = next(s for s in stats[metrics[0]] if s.arm == arm)
-        seeds: list[int | None] = [*sorted(first.per_seed)] or [None]
-        for seed in seeds:
-            cells = [_label(arm), "–" if seed is None else str(seed)]
-            for m in metrics:
-                s = next(x for x in stats[m] if x.arm == arm)
-                cells.append(_fmt(s.interval.point if seed is None else s.per_seed[seed], m))
-            body.append(cells)
-    lines += _table(["arm", "seed", *labels], body)
-    lines += ["", "Mean over seeds with its 95% bootstrap interval (reference: over episodes):"]
-    lines += [""]
-    body = []
-    for arm in arms:
-        first = next(s for s in stats[metrics[0]] if s.arm == arm)
-        cells = [_label(arm), str(len(first.per_seed) or "–"), str(first.episodes)]
-        cells += [_interval(next(x for x in stats[m] if x.arm == arm).interval, m) for m in metrics]
-        body.append(cells)
-    lines += _table(["arm", "seeds", "episodes", *labels], body)
-    pairs = comparisons(arms, catalog)
-    if pairs:
-        lines += [
-            "",
-            "Differences (first arm minus second, 95% interval) and the probability that a "
-            "seed of the first arm does better than one of the second (P(improvement), by "
-            "each metric's better direction):",
-            "",
-        ]
-        body = []
-        for a, b in pairs:
-            diff = [_interval(difference(by_seed(rows, a, m), by_seed(rows, b, m)), m, True)
-                    for m in metrics]  # fmt: skip
-            prob = [
-                _interval(
-                    probability_of_improvement(
-                        by_seed(rows, a, m), by_seed(rows, b, m), higher_is_better=METRICS[m][1]
-                    ),
-                    "success",
-                )
-                for m in metrics
-            ]
-            body.append([f"{a} − {b}", *diff])
-            body.append([f"P({a} better than {b})", *prob])
-        lines += _table(["comparison", *labels], body)
-    checks = noninferiority_lines(rows, arms, noninferiority or {})
-    if checks:
-        lines += ["", *checks]
-    return lines
+) -> tuple[list[dict[str, Any]], dict[Group, str]]:
+    """The episode rows (in their order), those of every (env, setting, shield) in which the
+    ``llm`` reference drove with ``success_at_speed`` (:func:`trainer.study.composite.
+    mark_success_at_speed`); and per group where it could not be marked, why."""
+    groups: dict[Group, list[int]] = {}
+    for i, row in enumerate(rows):
+        groups.setdefault((row["env"], row["setting"], row["shield"]), []).append(i)
+    out = [dict(row) for row in rows]
+    notes = {}
+    for key, index in groups.items():
+        group = [rows[i] for i in index]
+        if not any(row["arm"] == REFERENCE for row in group):
+            continue
+        try:
+            marked = composite.mark_success_at_speed(group)
+        except ValueError as exc:
+            notes[key] = str(exc)
+            continue
+        for i, row in zip(index, marked, strict=True):
+            out[i] = row
+    return out, notes
+
+
+def metrics_of(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The report's metrics of these rows: success at speed beside success where marked."""
+    metrics = list(METRICS)
+    if rows and all(composite.SUCCESS_AT_SPEED in row for row in rows):
+        metrics.insert(metrics.index("success") + 1, composite.SUCCESS_AT_SPEED)
+    return metrics
 
 
 def _cost_lines(
@@ -202,19 +87,24 @@ def _cost_lines(
     body = [
         [
             c["env"], c["arm"], str(c["runs"]), f"{c['teacher_calls_per_run']:,.0f}",
-            _fmt(c["teacher_share"], "success"), f"{c['fit_calls']:,}",
+            fmt(c["teacher_share"], "success"), f"{c['fit_calls']:,}",
             f"{c['time_per_run_s'] / 3600:.1f} h", f"${c['cost_per_run_usd']:,.2f}",
             f"{c['total_calls']:,}", f"{c['total_time_s'] / 3600:.1f} h",
             f"${c['total_cost_usd']:,.2f}",
         ]
         for c in costs
     ]  # fmt: skip
-    lines += _table(
+    lines += table(
         ["env", "arm", "runs", "teacher calls per run", "share of steps", "fit labels",
          "teacher time per run", "cost per run", "calls in all", "time in all", "cost in all"],
         body,
     )  # fmt: skip
     lines += ["", describe(prices.teacher, tokens=prices.tokens.values())]
+    if study.references:
+        lines[-1] += (
+            " The reference runs' teacher calls were made by the study that trained them "
+            "(its runs.csv); this one only evaluated them."
+        )
     if any(study.arm(c["arm"]).asynchronous for c in costs):
         lines[-1] += (
             " An rl+async run's teacher calls are its own oracle's ledger (`teacher_calls.json`"
@@ -276,6 +166,16 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
             "replaced by its recommendation, or the safest unmarked action); each setting's "
             "tables come in both"
         )
+    for ref in study.references:
+        where = sorted({str(r.path.parent) for r in ref.runs})
+        trained = {r.path.name: r for r in ref.runs}
+        lines.append(
+            f"- `{ref.label}`: committed runs of another study ({', '.join(where)}: "
+            f"{', '.join(trained)}), evaluated here as policy `{ref.runs[0].policy}`, not "
+            f"trained by this study (seeds {', '.join(str(r.seed) for r in ref.runs)})"
+            + (f"; {ref.note}" if ref.note else "")
+            + "; in the `train` setting they drive this study's training setting"
+        )
     if study.uses_surrogate:
         s = study.surrogate
         lines.append(
@@ -286,27 +186,29 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
     return [*lines, ""]
 
 
-def _setting_lines(
+def _block(
     study: Study,
     rows: Sequence[Mapping[str, Any]],
-    where: tuple[str, str, int, bool],
-    figures: Path,
+    heading: str,
+    figure: Path,
     written: list[Path],
+    note: str | None = None,
 ) -> list[str]:
-    """The section of one env and setting (``where``: env, setting, episodes per run, shield
-    on), its metric panels added to ``written``."""
-    env, setting, n, shield = where
-    on = ", with the shield" if shield else ""
-    heading = f"### {env}, `{setting}` setting{on} ({n} episodes per run)"
+    """The section of one env and setting (the tables, the shield's interventions where it was
+    on, the metric panels ``figure``, added to ``written``); ``note``: why success at speed is
+    not in it, if it is not."""
     if not rows:
         return [heading, "", "Not evaluated yet.", ""]
-    stats = {m: arm_stats(rows, m) for m in METRICS}
-    lines = setting_section(rows, stats, heading, study.noninferiority, study.catalog)
-    if shield:
+    stats = {m: arm_stats(rows, m) for m in metrics_of(rows)}
+    lines = setting_section(
+        rows, stats, heading, study.noninferiority, study.catalog, study.references
+    )
+    if note:
+        lines += ["", f"Success at speed is not computed here: {note}"]
+    if any(row["shield"] for row in rows):
         lines += ["", *_interventions(rows)]
     panels = [s for per in stats.values() for s in per]
-    name = figures / f"{env}-{setting}{'-shield' if shield else ''}.png"
-    path = metric_panels(panels, name, title=f"{env}, {setting}{on}")
+    path = metric_panels(panels, figure, title=heading.removeprefix("### "))
     written.append(path)
     return [*lines, "", f"![metrics](figures/{path.name})", ""]
 
@@ -320,12 +222,12 @@ def _interventions(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     for arm, values in by_arm.items():
         known = [v for v in values if not math.isnan(v)]
         mean = f"{sum(known) / len(known):.2f}" if known else "–"
-        body.append([_label(arm), mean, str(len(values))])
+        body.append([label(arm), mean, str(len(values))])
     return [
         "The shield's interventions (actions the oracle marked unsafe, replaced before they "
         "were executed), per episode:",
         "",
-        *_table(["arm", "interventions per episode", "episodes"], body),
+        *table(["arm", "interventions per episode", "episodes"], body),
     ]
 
 
@@ -333,7 +235,8 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
     """Write the report of everything ``study`` has finished so far; returns the paths."""
     out, figures = layout.out, layout.out / "figures"
     figures.mkdir(parents=True, exist_ok=True)
-    episodes = collect.episodes(study, layout)
+    study = confirmation.confirmed(study, layout)
+    episodes, notes = mark(collect.episodes(study, layout))
     prices = collect.pricing(study)
     run_rows = collect.runs(study, layout, prices)
     costs = collect.arm_costs(study, run_rows, prices)
@@ -343,6 +246,13 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
         collect.write_csv(costs, out / "costs.csv", COST_COLUMNS),
     ]
     lines = _header(study, layout, run_rows)
+
+    def block(rows: Sequence[Mapping[str, Any]], heading: str, name: str) -> list[str]:
+        note = notes.get((rows[0]["env"], rows[0]["setting"], rows[0]["shield"])) if rows else None
+        return _block(study, rows, heading, figures / name, written, note)
+
+    if study.choice is not None:
+        lines += sections.choice_lines(study, confirmation.read(study, layout), episodes, block)
     for env in study.envs():
         lines += [f"## {env}", ""]
         curves: dict[str, list[Path]] = {}
@@ -358,9 +268,13 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
             for shield in (False, True) if study.shield else (False,):
                 key = (env, setting, shield)
                 rows = [r for r in episodes if (r["env"], r["setting"], r["shield"]) == key]
-                lines += _setting_lines(study, rows, (env, setting, n, shield), figures, written)
+                on = ", with the shield" if shield else ""
+                heading = f"### {env}, `{setting}` setting{on} ({n} episodes per run)"
+                lines += block(rows, heading, f"{env}-{setting}{'-shield' if shield else ''}.png")
+    if study.chosen is not None:
+        lines += sections.target_lines(study, episodes)
     lines += _cost_lines(study, costs, prices)
-    lines += ["## Method", "", METHOD, "",
+    lines += ["## Method", "", METHOD, "", PAIRED_METHOD, "", composite.DEFINITION, "",
               "Metrics are those of `trainer.evaluate` (per episode; per-minute figures per "
               "minute of simulated driving); agreement is with the evaluation oracle's "
               "teacher on the states each policy visits.", ""]  # fmt: skip

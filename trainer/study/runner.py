@@ -1,29 +1,47 @@
 """Running a study: the training runs on :func:`trainer.launch.run_jobs` (resumable: finished
-runs are skipped, unfinished ones continue from their newest checkpoint), then the held-out
-evaluations of every run in every setting (``python -m trainer.evaluate``, one job each,
-skipped when done), each against the oracle it needs. An ``rl+async`` run's job is its driver
+runs are skipped, unfinished ones continue from their newest checkpoint), each against the
+oracle it needs; then the held-out evaluations (:mod:`trainer.study.evaluations`: ``python -m
+trainer.evaluate``, one job each, skipped when done). An ``rl+async`` run's job is its driver
 (:mod:`trainer.study.async_run`: its own oracle, bootstrap, distiller and budget pace); with a
 fake teacher its servers run for the length of each phase (:mod:`trainer.study.teachers`)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import sys
 import time
-from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from trainer.arms import policy_of
 from trainer.checkpoints import latest_checkpoint
-from trainer.launch import Job, is_done, run_jobs
+from trainer.launch import Job, run_jobs
 from trainer.study import oracles
-from trainer.study.asynchronous import ASYNC_JSON, TEACHER_CALLS, AsyncRun
+from trainer.study.asynchronous import ASYNC_JSON, AsyncRun
+from trainer.study.evaluations import (
+    Evaluation,
+    _eval_command,
+    eval_done,
+    evaluate,
+    evaluations,
+)
+from trainer.study.layout import Layout, run_done
 from trainer.study.spec import RunSpec, Study, StudyError
 from trainer.study.teachers import teacher_env
+
+__all__ = [  # the evaluations and the layout are their modules', kept here for their callers
+    "Evaluation",
+    "Layout",
+    "_eval_command",
+    "async_job",
+    "check_same_async",
+    "check_same_config",
+    "eval_done",
+    "evaluate",
+    "evaluations",
+    "run_done",
+    "train",
+]
 
 log = logging.getLogger(__name__)
 
@@ -32,38 +50,6 @@ VOLATILE = {"oracle_url", "progress_every", "progress_bar", "oracle_api_key"}
 # Fields the trainer fills in where the study leaves them None (the teacher of an arm that asks
 # no oracle, e.g. the placebo's description): compared only where the study sets them.
 FILLED_IN = {"teacher"}
-
-
-@dataclass
-class Layout:
-    """Where a study keeps its parts (``out`` is the study directory)."""
-
-    out: Path
-
-    def run_dir(self, run: RunSpec) -> Path:
-        return self.out / "runs" / run.name
-
-    def eval_dir(self, setting: str, name: str) -> Path:
-        return self.out / "eval" / setting / name
-
-    def evaluation_dir(self, ev: Evaluation) -> Path:
-        """``eval/<setting>/<name>``; with the shield ``eval/<setting>-shield/<name>``."""
-        return self.eval_dir(ev.folder, ev.name)
-
-    @property
-    def oracles(self) -> Path:
-        return self.out / "oracles"
-
-    def async_dir(self, run: RunSpec) -> Path:
-        """An ``rl+async`` run's own oracle cache, bootstrap and distiller."""
-        return self.oracles / run.name
-
-
-def run_done(run: RunSpec, run_dir: Path) -> bool:
-    """A finished run: trained, and for an asynchronous arm's its ledger written
-    (``teacher_calls.json``, the driver's last step)."""
-    ledger = not run.definition.asynchronous or (run_dir / TEACHER_CALLS).is_file()
-    return is_done(run_dir) and ledger
 
 
 def check_same_config(run: RunSpec, run_dir: Path) -> None:
@@ -238,124 +224,3 @@ def _job(
     if latest_checkpoint(run_dir) is not None:
         cmd.append("--resume")
     return Job(run.name, run_dir, cmd)
-
-
-@dataclass(frozen=True)
-class Evaluation:
-    """One evaluation job: a run (or the reference) in one setting."""
-
-    setting: str
-    name: str  # the run's name, or "<env>-llm" ("<env>-llm-<prompt>" per prompt variant)
-    env: str
-    arm: str  # the run's label (``RunSpec.label``), or "llm" ("llm/<prompt>")
-    seed: int | None  # the training seed; None for the reference
-    episodes: int
-    prompt: str  # the prompt variant the oracle is asked with
-    shield: bool = False  # every action through the shield (trainer.evaluate --shield)
-
-    @property
-    def folder(self) -> str:
-        """The folder of its setting under ``eval/``: ``train``, or ``train-shield``."""
-        return f"{self.setting}-shield" if self.shield else self.setting
-
-    @property
-    def job(self) -> str:
-        return f"{self.folder}/{self.name}"
-
-
-def evaluations(study: Study) -> list[Evaluation]:
-    """Every evaluation of the study: each run and the reference in each setting, and with
-    ``[evaluation] shield`` each of them with the shield too."""
-    plain = _evaluations(study)
-    if not study.shield:
-        return plain
-    return [*plain, *(dataclasses.replace(ev, shield=True) for ev in plain)]
-
-
-def _evaluations(study: Study) -> list[Evaluation]:
-    found = []
-    for env in study.envs():
-        for setting, episodes in study.settings_of(env).items():
-            for run in (r for r in study.runs if r.env == env):
-                prompt = run.prompt or study.prompt
-                found.append(
-                    Evaluation(setting, run.name, env, run.label, run.seed, episodes, prompt)
-                )
-            if study.reference:
-                for variant in study.prompts or (None,):
-                    name, arm = f"{env}-llm", "llm"
-                    if variant is not None:
-                        name, arm = f"{name}-{variant}", f"llm/{variant}"
-                    found.append(Evaluation(setting, name, env, arm, None, episodes,
-                                            variant or study.prompt))  # fmt: skip
-    return found
-
-
-def eval_done(folder: Path) -> bool:
-    return (folder / "episodes.csv").is_file() and (folder / "results.csv").is_file()
-
-
-def _eval_command(study: Study, layout: Layout, ev: Evaluation, url: str) -> list[str]:
-    cmd = [
-        sys.executable, "-m", "trainer.evaluate", "--episodes", str(ev.episodes),
-        "--seed0", str(study.eval_seed0(ev.setting)), "--videos", "0",
-        "--batch", str(study.batch), "--oracle-url", url, "--oracle-timeout", "60",
-        "--out", str(layout.evaluation_dir(ev)),
-    ]  # fmt: skip
-    if ev.setting == "dilu":
-        cmd += ["--preset", "dilu"]
-    if ev.shield:
-        cmd.append("--shield")
-    if ev.seed is None:  # the reference: the teacher driving
-        config = study.setting_config(ev.env, "train")
-        cmd += ["--policies", "llm", "--env", ev.env, "--prompt", ev.prompt]
-        if ev.setting == "train":
-            cmd += ["--env-config", config.to_json()]
-        return cmd
-    run_dir = layout.run_dir(next(r for r in study.runs if r.name == ev.name))
-    return [*cmd, "--runs", str(run_dir), "--policies", _policy(run_dir)]
-
-
-def _policy(run_dir: Path) -> str:
-    """The policy ``trainer.evaluate --runs`` groups a finished run into (its config.json's
-    arm; for a run started before config.json named it, its shaping's)."""
-    path = run_dir / "config.json"
-    try:
-        return policy_of(json.loads(path.read_text(encoding="utf-8")))
-    except (OSError, ValueError) as exc:
-        raise StudyError(f"{path}: {exc}") from exc
-
-
-def evaluate(study: Study, layout: Layout, parallel: int, refresh: float) -> list[str]:
-    """Evaluate every finished run (and the reference) that has not been; returns failures."""
-    runs = {run.name: run for run in study.runs}
-    todo = [
-        ev for ev in evaluations(study)
-        if not eval_done(layout.evaluation_dir(ev))
-        and (ev.seed is None or run_done(runs[ev.name], layout.run_dir(runs[ev.name])))
-    ]  # fmt: skip
-    if not todo:
-        return []
-    # The evaluation's own oracle: the reference driver and every policy's agreement.
-    latency = study.teacher_latency_s
-    with (
-        teacher_env(study.fake_profile, [latency], layout.oracles) as teachers,
-        oracles.started(
-            {"eval": oracles.OracleSpec(f"cache,{study.teacher_link}", teachers[latency])},
-            layout.oracles,
-        ) as urls,
-    ):
-        jobs = [
-            Job(ev.job, layout.evaluation_dir(ev), _eval_command(study, layout, ev, urls["eval"]))
-            for ev in todo
-        ]  # fmt: skip
-
-        def render(rows: Sequence[tuple[str, dict[str, Any], str]]) -> str:
-            done = sum(state == "done" for _, _, state in rows)
-            running = [name for name, _, state in rows if state == "running"]
-            return f"evaluations: {done}/{len(rows)} done; running {', '.join(running) or '-'}"
-
-        return run_jobs(
-            jobs, parallel, refresh=refresh, render=render,
-            announce=f"evaluating {len(todo)} run(s) x setting(s), {parallel} at a time",
-        )  # fmt: skip

@@ -45,6 +45,25 @@ A study file::
     [report]                       # success-rate non-inferiority lines: arm = [reference, margin]
     noninferiority = { "rl+async" = ["rl+llm", 0.05] }
 
+    [choice]                       # screen, choose, confirm (trainer.study.choice; one env)
+    score = "success_at_speed"     # the default; or a metric of the report, e.g. "success"
+    setting = "dilu"               # the default: validation episodes in DiLu's setting (or train)
+    episodes = 50                  # validation episodes per screening run (and the reference)
+    seed0 = 1300000                # validation episode k: seed0 + k, apart from the test seeds
+    among = ["rl+llm", "rl+dqfd"]  # the candidates (default: every arm of the study)
+    confirm_seeds = [3, 4]         # the chosen arm trained on these too, then tested
+
+    [references."rl (thesis)"]     # committed runs evaluated as an arm (trainer.study.references)
+    runs = ["results/models/thesis/highway-rl-s0", "results/models/thesis/highway-rl-s1"]
+    note = "trained before the fixes of issue 26 part 3"   # optional, said in the report
+    compare = []                   # optional: other labels this one's differences are taken from
+
+With a ``[choice]`` the grid's runs are the screening runs; every one of them (and the ``llm``
+reference) is evaluated unshielded on the validation episodes (``eval/val-<setting>/``), the
+best candidate by ``score`` is written to ``<out>/choice.json`` once, trained on
+``confirm_seeds``, and only it, the references and the ``llm`` reference are evaluated on the
+test episodes of ``evaluate`` (with the shield too under ``[evaluation] shield``).
+
 A **fake teacher** (``teacher = "fake:<profile>"``) is the offline stand-in for a real LLM
 (:mod:`trainer.study.teachers`: ``python -m fakes.teacher`` servers behind the ``claude`` link).
 
@@ -64,9 +83,13 @@ from oracle_service.schemas import PROMPT_VARIANTS
 from trainer import arms as registry
 from trainer.arms import Arm
 from trainer.envs import EnvConfig, preset
+from trainer.study import choice as choosing
+from trainer.study import references as committed
 from trainer.study.asynchronous import AsyncSpec
+from trainer.study.choice import ChoiceSpec
 from trainer.study.errors import StudyError
 from trainer.study.grid import SETTINGS, RunSpec, Teaching, env_runs, slug
+from trainer.study.references import Reference
 from trainer.study.teachers import FAKE, FAKE_PROFILES, LLM_LINKS
 
 __all__ = ["AsyncSpec", "RunSpec", "Study", "StudyError", "SurrogateSpec", "load", "slug"]
@@ -103,6 +126,23 @@ class Study:
     # the registered arms with the study file's [arm] tables applied (trainer.arms.catalog)
     catalog: Mapping[str, Arm] = field(default_factory=lambda: registry.ARMS, repr=False)
     shield: bool = False  # evaluate every run and the reference with the shield too
+    choice: ChoiceSpec | None = None  # screen, choose one arm, confirm it (trainer.study.choice)
+    references: tuple[Reference, ...] = ()  # committed runs evaluated as arms, never trained
+    chosen: str | None = None  # the arm choice.json names (its confirmation runs are in runs)
+
+    def is_confirmation(self, run: RunSpec) -> bool:
+        """Whether ``run`` is one of the chosen arm's confirmation runs (not a screening run)."""
+        return (
+            self.choice is not None
+            and run.arm == self.chosen
+            and run.env == self.choice.env
+            and run.seed in self.choice.confirm_seeds
+        )
+
+    @property
+    def screening(self) -> tuple[RunSpec, ...]:
+        """The grid's runs of the study file (all of them but the confirmation runs)."""
+        return tuple(run for run in self.runs if not self.is_confirmation(run))
 
     def arm(self, name: str) -> Arm:
         """The arm ``name`` as this study defines it (an arm label's ``/<prompt>`` dropped)."""
@@ -192,7 +232,7 @@ def _check_keys(where: str, table: dict[str, Any], known: set[str]) -> None:
 def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     """The :class:`Study` of a parsed study file; raises StudyError naming what is wrong."""
     top = {"name", "teacher", "arms", "reference", "train", "env", "evaluation", "surrogate"}
-    top |= {"prompts", "teacher_latency_s", "async", "report", "arm"}
+    top |= {"prompts", "teacher_latency_s", "async", "report", "arm", "choice", "references"}
     _check_keys("study", data, top | {"cost"})
     _check_keys("[cost]", data.get("cost", {}), {"model", "latency_s", "max_tokens", "samples"})
     try:
@@ -256,6 +296,21 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         raise StudyError("two runs of the grid have the same name")
     report = dict(data.get("report", {}))
     _check_keys("[report]", report, {"noninferiority"})
+    batch = int(evaluation.get("batch", 16))
+    test_seeds = _test_seeds(runs, seed0)
+    choice = None
+    if "choice" in data:
+        seeds: dict[str, list[int]] = {}
+        for run in runs:
+            seeds.setdefault(run.arm, []).append(run.seed)
+        choice = choosing.parse(
+            data["choice"], arms=arms, seeds=seeds, envs=list(dict.fromkeys(r.env for r in runs)),
+            test_seeds=test_seeds, reference=bool(data.get("reference", True)),
+            prompts=prompts is not None,
+        )  # fmt: skip
+    references = committed.parse(
+        data.get("references"), envs={r.env for r in runs}, labels=set(catalog)
+    )
     return Study(
         name=str(data.get("name", default_name)),
         teacher=teacher,
@@ -263,7 +318,7 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         reference=bool(data.get("reference", True)),
         runs=tuple(runs),
         seed0=seed0,
-        batch=int(evaluation.get("batch", 16)),
+        batch=batch,
         surrogate=spec,
         cost=dict(data.get("cost", {})),
         source=data,
@@ -273,7 +328,19 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         noninferiority=_noninferiority(report.get("noninferiority", {}), arms),
         catalog=catalog,
         shield=shield,
+        choice=choice,
+        references=references,
     )
+
+
+def _test_seeds(runs: list[RunSpec], seed0: int) -> dict[str, range]:
+    """setting -> the episode seeds of its test episodes (the most any env's runs have)."""
+    out = {}
+    for i, setting in enumerate(SETTINGS):
+        n = max((run.evaluate.get(setting, 0) for run in runs), default=0)
+        start = seed0 + i * SETTING_STRIDE
+        out[setting] = range(start, start + n)
+    return out
 
 
 def _link(teacher: str) -> str:
