@@ -178,6 +178,28 @@ class Settings(BaseSettings):
         description="[s] a request head (request line and headers) not complete this long after "
         "the connection opened or the request began closes the connection",
     )
+    body_timeout: float = Field(
+        default=30.0,
+        gt=0.0,
+        le=3600.0,
+        description="[s] a request body not complete this long after its head is answered 408 "
+        "and its connection closed (4 MiB in 30 s is 140 KB/s)",
+    )
+    max_header_bytes: int = Field(
+        default=64 * 1024,
+        ge=1024,
+        le=16 * 1024 * 1024,
+        description="[bytes] a request head (request line and headers) over this is answered 431 "
+        "and its connection closed, before any key check; no more of it is read",
+    )
+    max_connections: int = Field(
+        default=1024,
+        ge=1,
+        le=1_000_000,
+        description="open client connections at most: one more closes the connection waiting "
+        "longest on its client (idle, or sending its head or body), or is answered 503 when "
+        "every connection has a request in progress; lowered at start to fit RLIMIT_NOFILE",
+    )
     log_level: str = Field(default="info")
 
     @field_validator("chain", mode="before")
