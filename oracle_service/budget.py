@@ -13,9 +13,11 @@ Every LLM request goes through three steps:
 
 The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN IMMEDIATE``
 transactions, so any number of oracle processes on one cache directory share one budget and
-can never together reserve past it. A reservation remembers its process id; reservations of
-processes that died (SIGKILL mid-call) become uncertain spend (the calls may have been billed)
-when the ledger is next opened or read. A write refused by a full disk raises
+can never together reserve past it. A reservation remembers its owner: the start nonce of the
+ledger that made it, alive while that process holds its lock in ``budget.owners/``
+(:mod:`oracle_service.owner`; a process id is reused, PID 1 in a container after every
+restart). Reservations of owners that died (SIGKILL mid-call) become uncertain spend (the calls
+may have been billed) when the ledger is next opened or read. A write refused by a full disk raises
 :class:`~oracle_service.errors.StorageFull` (``PUT /budget`` answers 507; an LLM link passes).
 """
 
@@ -30,6 +32,7 @@ from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from pathlib import Path
 
+from oracle_service.owner import Owner
 from oracle_service.storage import immediate_transaction, needs_space
 
 log = logging.getLogger(__name__)
@@ -123,7 +126,8 @@ CREATE TABLE IF NOT EXISTS ledger (
 );
 CREATE TABLE IF NOT EXISTS reservations (
     id INTEGER PRIMARY KEY AUTOINCREMENT,
-    usd REAL NOT NULL, calls INTEGER NOT NULL, pid INTEGER NOT NULL, created REAL NOT NULL
+    usd REAL NOT NULL, calls INTEGER NOT NULL, pid INTEGER NOT NULL, created REAL NOT NULL,
+    owner TEXT
 );
 INSERT OR IGNORE INTO ledger (id) VALUES (1);
 """
@@ -145,6 +149,7 @@ class BudgetLedger:
     """Limits in calls and USD, shared through one SQLite file."""
 
     FILENAME = "budget.sqlite3"
+    OWNERS = "budget.owners"  # the live ledgers' lock files
 
     def __init__(
         self,
@@ -163,8 +168,12 @@ class BudgetLedger:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")  # money: survive power loss, not crashes
             self._db.executescript(_SCHEMA)
+            columns = {row[1] for row in self._db.execute("PRAGMA table_info(reservations)")}
+            if "owner" not in columns:  # a ledger written before reservations named owners
+                self._db.execute("ALTER TABLE reservations ADD COLUMN owner TEXT")
+            self._owner = Owner(directory / self.OWNERS)
         self._apply_configured_limits(limit_usd, limit_calls)
-        self._release_orphans()
+        self._release_orphans(sweep=True)
 
     def _transaction(self) -> AbstractContextManager[sqlite3.Connection]:
         """One ``BEGIN IMMEDIATE`` transaction; a full disk raises StorageFull, nothing kept."""
@@ -184,19 +193,34 @@ class BudgetLedger:
                     (limit_usd, limit_calls, limit_usd, limit_calls),
                 )
 
-    def _release_orphans(self) -> int:
+    def _release_orphans(self, sweep: bool = False) -> int:
         """Reservations of processes that died become uncertain spend, like a timed-out call:
         the request may have reached the provider and been billed before the process died
-        (a SIGKILL test found such calls counted as free when they were simply dropped)."""
+        (a SIGKILL test found such calls counted as free when they were simply dropped).
+        ``sweep`` also removes the lock files of dead owners that left nothing reserved."""
         with self._transaction() as db:
-            rows = db.execute("SELECT id, pid, usd, calls FROM reservations").fetchall()
-            dead = [r for r in rows if r[1] != os.getpid() and not _alive(r[1])]
+            rows = db.execute("SELECT id, pid, owner, usd, calls FROM reservations").fetchall()
+            alive: dict[str, bool] = {}
+
+            def orphaned(pid: int, owner: str | None) -> bool:
+                if owner is None:  # made before reservations named owners: by its pid, as then
+                    return pid == os.getpid() or not _alive(pid)
+                if owner not in alive:
+                    alive[owner] = self._owner.alive(owner)
+                return not alive[owner]
+
+            dead = [r for r in rows if orphaned(r[1], r[2])]
             db.executemany("DELETE FROM reservations WHERE id = ?", [(r[0],) for r in dead])
             if dead:
                 db.execute(
                     "UPDATE ledger SET uncertain_usd = uncertain_usd + ?, calls = calls + ?",
-                    (sum(r[2] for r in dead), sum(r[3] for r in dead)),
+                    (sum(r[3] for r in dead), sum(r[4] for r in dead)),
                 )
+            # Still inside the transaction: no other ledger is looking at these owners now.
+            for owner in {r[2] for r in dead if r[2] is not None}:
+                self._owner.forget(owner)
+            if sweep:
+                self._owner.sweep()
         if dead:
             log.warning(
                 "%d reservation(s) of processes that died are now uncertain spend", len(dead)
@@ -220,8 +244,8 @@ class BudgetLedger:
                 db.execute("UPDATE ledger SET refused = refused + 1")
                 return None
             cursor = db.execute(
-                "INSERT INTO reservations (usd, calls, pid, created) VALUES (?, ?, ?, ?)",
-                (usd, calls, os.getpid(), time.time()),
+                "INSERT INTO reservations (usd, calls, pid, created, owner) VALUES (?, ?, ?, ?, ?)",
+                (usd, calls, os.getpid(), time.time(), self._owner.nonce),
             )
             return Reservation(id=int(cursor.lastrowid or 0), usd=usd, calls=calls)
 
@@ -307,5 +331,7 @@ class BudgetLedger:
         return self.state()
 
     def close(self) -> None:
+        """Close the file; reservations still held are a dead owner's from now on."""
         with self._lock:
             self._db.close()
+        self._owner.close()

@@ -54,13 +54,15 @@ def distinct_observations(n: int) -> list[dict[str, Any]]:
 
 
 class OracleProcess:
-    """``python -m oracle_service`` on a free loopback port, with its own environment."""
+    """``python -m oracle_service`` on a free loopback port, with its own environment, started
+    through ``launcher`` (a command prefix, e.g. ``unshare --pid --fork``) when one is given."""
 
-    def __init__(self, env: dict[str, str], log_path: Path) -> None:
+    def __init__(self, env: dict[str, str], log_path: Path, launcher: tuple[str, ...] = ()) -> None:
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.env = env
         self.log_path = log_path
+        self.launcher = launcher
         self.proc: subprocess.Popen[bytes] | None = None
 
     def start(self, timeout: float = 120.0) -> OracleProcess:
@@ -71,6 +73,7 @@ class OracleProcess:
         log = self.log_path.open("ab")
         self.proc = subprocess.Popen(
             [
+                *self.launcher,
                 sys.executable,
                 "-m",
                 "oracle_service",
