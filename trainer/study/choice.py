@@ -120,7 +120,7 @@ def parse(
             f"[choice] score {score!r}: choose {composite.SUCCESS_AT_SPEED!r} or a metric of "
             f"the report ({', '.join(METRICS)})"
         )
-    if score in (composite.SUCCESS_AT_SPEED, "agreement") and not reference:
+    if score == composite.SUCCESS_AT_SPEED and not reference:
         raise StudyError(f"[choice] score {score!r} needs the llm reference (reference = true)")
     setting = table.get("setting", "dilu")
     if setting not in SETTINGS:
@@ -143,6 +143,9 @@ def parse(
     bad = [a for a in among if a not in arms]
     if bad:
         raise StudyError(f"[choice] among {bad}: not arms of the study {list(arms)}")
+    idle = [a for a in among if not seeds.get(a)]
+    if idle:
+        raise StudyError(f"[choice] among {idle}: no screening runs of theirs in {envs[0]}")
     confirm = table["confirm_seeds"]
     if not isinstance(confirm, list) or not confirm or len(set(confirm)) != len(confirm):
         raise StudyError(f"[choice] confirm_seeds must be distinct integers, got {confirm!r}")

@@ -12,10 +12,10 @@ from trainer.study.spec import Study
 
 def export(study: Study, layout: Layout, dest: Path) -> list[Path]:
     """Copy what a results page commits into ``dest``: ``report.md`` (as
-    ``<study>-report.md``), the CSVs, a ``[choice]``'s ``choice.json``, the figures, and every finished highway run's
-    ``model.zip`` and ``config.json`` as ``models/<study>/<run>/`` (the layout
-    ``trainer.evaluate`` reads, about 1 MB a run; under the study's name, as two studies may
-    name their runs alike)."""
+    ``<study>-report.md``), the CSVs, a ``[choice]``'s ``choice.json``, the figures, and every
+    finished highway run's ``model.zip`` and ``config.json`` as ``models/<study>/<run>/`` (the
+    layout ``trainer.evaluate`` reads, about 1 MB a run; under the study's name, as two studies
+    may name their runs alike)."""
     dest.mkdir(parents=True, exist_ok=True)
     copied = []
     for name in ("report.md", "runs.csv", "costs.csv", "choice.json"):

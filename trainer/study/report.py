@@ -203,6 +203,10 @@ def _block(
     lines = setting_section(
         rows, stats, heading, study.noninferiority, study.catalog, study.references
     )
+    shown = {row["arm"] for row in rows}
+    for ref in (r for r in study.references if r.label in shown):
+        said = f"; {ref.note}" if ref.note else ""
+        lines += ["", f"`{ref.label}`: committed runs of another study, evaluated here{said}."]
     if note:
         lines += ["", f"Success at speed is not computed here: {note}"]
     if any(row["shield"] for row in rows):

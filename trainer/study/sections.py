@@ -23,7 +23,7 @@ Block = Callable[[Sequence[Mapping[str, Any]], str, str], list[str]]  # rows, he
 # the bar, what it says). A bar of None is the teacher's own mean over the same episodes.
 TARGETS: tuple[tuple[str, str, float | None, str], ...] = (
     ("dilu", "success", 0.95, "success in DiLu's setting"),
-    ("dilu", "mean_speed", None, "mean speed in DiLu's setting, against the teacher's"),
+    ("dilu", "mean_speed", None, "mean speed [m/s] in DiLu's setting, against the teacher's"),
     ("train", "success", 0.97, "success in the training setting"),
 )
 PLACEBO_PAIR = ("rl+llm", "rl+placebo")  # the shaping against its placebo, on validation

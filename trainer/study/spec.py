@@ -56,7 +56,7 @@ A study file::
     [references."rl (thesis)"]     # committed runs evaluated as an arm (trainer.study.references)
     runs = ["results/models/thesis/highway-rl-s0", "results/models/thesis/highway-rl-s1"]
     note = "trained before the fixes of issue 26 part 3"   # optional, said in the report
-    compare = []                   # optional: other labels this one's differences are taken from
+    compare = []                   # optional: labels it is compared with (this − that)
 
 With a ``[choice]`` the grid's runs are the screening runs; every one of them (and the ``llm``
 reference) is evaluated unshielded on the validation episodes (``eval/val-<setting>/``), the
