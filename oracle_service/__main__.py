@@ -28,7 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     from pydantic import ValidationError
 
     from oracle_service.app import create_app
-    from oracle_service.serving import header_deadline_protocol
+    from oracle_service.serving import (
+        DESCRIPTORS_KEPT,
+        ConnectionLimits,
+        fit_descriptors,
+        uvicorn_options,
+    )
     from oracle_service.settings import get_settings
 
     try:
@@ -38,14 +43,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     level = (args.log_level or settings.log_level).upper()
     logging.basicConfig(level=level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # Descriptors beside the client connections: LLM calls and label items in flight, and with
+    # a store one Redis connection per request in progress.
+    kept = DESCRIPTORS_KEPT + settings.llm_concurrency + settings.label_concurrency
+    if settings.store is not None:
+        kept += settings.max_connections
+    limits = ConnectionLimits(
+        header_timeout=settings.header_timeout,
+        max_header_bytes=settings.max_header_bytes,
+        max_connections=fit_descriptors(settings.max_connections, kept),
+    )
     uvicorn.run(
         create_app(settings),
         host=args.host,
         port=args.port,
         log_level=level.lower(),
         access_log=args.access_log,
-        http=header_deadline_protocol(settings.header_timeout),
         timeout_keep_alive=KEEP_ALIVE_SECONDS,
+        **uvicorn_options(limits),
     )
     return 0
 

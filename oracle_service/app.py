@@ -241,6 +241,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         metrics=metrics,
         routes=app.router.routes,
         api_key=settings.api_key.get_secret_value() if settings.api_key else None,
+        body_timeout=settings.body_timeout,
     )
 
     @app.exception_handler(BackendUnavailable)

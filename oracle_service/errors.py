@@ -14,6 +14,7 @@
     ├── RequestRefused          a body refused as a whole, before its items are validated
     │   ├── BodyTooLarge        over ORACLE_MAX_BODY_BYTES (HTTP 413)
     │   ├── BatchTooLarge       more items than the body's model takes (HTTP 413)
+    │   ├── BodyTimeout         not all there within ORACLE_BODY_TIMEOUT of its head (HTTP 408)
     │   └── BodyNotUTF8         the body is not UTF-8 text, so not JSON (HTTP 400)
     └── LLMError                a failed LLM call; the link passes with ``fallback: true``
         ├── LLMTimeout          no answer within the per-call timeout (retried)
@@ -104,6 +105,15 @@ class BodyTooLarge(RequestRefused):
         super().__init__(f"request body exceeds the limit of {limit} bytes")
         self.limit = limit
         self._args = (limit,)
+
+
+class BodyTimeout(RequestRefused):
+    """The body did not arrive whole within ``timeout`` [s] of the request's head."""
+
+    def __init__(self, timeout: float) -> None:
+        super().__init__(f"request body not complete within {timeout:g} s of its head")
+        self.timeout = timeout
+        self._args = (timeout,)
 
 
 class BatchTooLarge(RequestRefused):

@@ -1,5 +1,5 @@
-"""Pure ASGI middleware: the API key (401/403), the body limit (413), per-route counting, and
-the last word on errors (every unhandled one is a counted JSON 500).
+"""Pure ASGI middleware: the API key (401/403), the body limit (413) and deadline (408),
+per-route counting, and the last word on errors (every unhandled one is a counted JSON 500).
 
 Plain ASGI (not ``BaseHTTPMiddleware``, not a dependency resolved on every route), so the checks
 cost microseconds on the hot path. Which routes need the API key and what label a request is
@@ -10,6 +10,7 @@ the open one); a path no route declares (``/docs``, ``/openapi.json``, unknown p
 
 from __future__ import annotations
 
+import asyncio
 import hmac
 import json
 import logging
@@ -19,7 +20,7 @@ from typing import Any
 
 from starlette.requests import ClientDisconnect
 
-from oracle_service.errors import BodyTooLarge
+from oracle_service.errors import BodyTimeout, BodyTooLarge
 from oracle_service.metrics import Metrics
 
 Scope = dict[str, Any]
@@ -83,8 +84,10 @@ async def _send_error(send: Any, status: int, detail: str, close: bool = False) 
 class ServiceMiddleware:
     """Checks ``X-API-Key`` (when ``api_key`` is set) on the routes that declare it, refuses
     bodies over ``max_body_bytes`` (before reading them when they say their length, as soon
-    as they pass it when chunked), counts responses by route and status, answers an exception
-    no handler took with a JSON 500, and logs a client that left mid-request in one line."""
+    as they pass it when chunked) and bodies not complete ``body_timeout`` [s] after the request
+    reached the app (408, connection closed), counts responses by route and status, answers an
+    exception no handler took with a JSON 500, and logs a client that left mid-request in one
+    line."""
 
     def __init__(
         self,
@@ -93,9 +96,11 @@ class ServiceMiddleware:
         metrics: Metrics,
         routes: Sequence[Any],
         api_key: str | None = None,
+        body_timeout: float = 30.0,
     ) -> None:
         self.app = app
         self.max_body_bytes = max_body_bytes
+        self.body_timeout = body_timeout
         self.metrics = metrics
         self.routes = RouteTable(routes)
         self.api_key = api_key.encode() if api_key else None
@@ -138,14 +143,24 @@ class ServiceMiddleware:
             return
 
         received = 0
+        body_done = False
+        # The head has just been parsed (uvicorn calls the app at once): the body's deadline.
+        body_deadline = asyncio.get_running_loop().time() + self.body_timeout
 
         async def limited_receive() -> dict[str, Any]:
-            nonlocal received
-            message = await receive()
+            nonlocal received, body_done
+            if body_done:  # a wait for the client's disconnect (a streamed answer): no deadline
+                return await receive()
+            try:
+                async with asyncio.timeout_at(body_deadline):
+                    message = await receive()
+            except TimeoutError:
+                raise BodyTimeout(self.body_timeout) from None
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
                 if received > limit:
                     raise BodyTooLarge(limit)
+                body_done = not message.get("more_body", False)
             return message
 
         try:
@@ -155,6 +170,12 @@ class ServiceMiddleware:
                 raise
             await _send_error(send, 413, str(exc), close=True)
             status_seen.append(413)
+        except BodyTimeout as exc:
+            if status_seen:
+                raise
+            log.info("%s %s: %s; answered 408, connection closed", scope["method"], route, exc)
+            await _send_error(send, 408, str(exc), close=True)
+            status_seen.append(408)
         except ClientDisconnect:
             log.info("%s %s: the client left before sending its whole body", scope["method"], route)
             status_seen[:] = status_seen or [CLIENT_GONE]

@@ -1,18 +1,24 @@
-"""The header deadline on both of uvicorn's HTTP protocols (the image may lack httptools)."""
+"""The connection limits on both of uvicorn's HTTP protocols (the image may lack httptools):
+the header deadline, the header size, the connection bound; and the bound's fit to the
+process's open-file limit."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
+import subprocess
+import sys
 import threading
 import time
+from collections.abc import Iterator
 
 import pytest
 import uvicorn
 from fastapi import FastAPI
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from oracle_service.serving import header_deadline_protocol
-from tests.conftest import free_port
+from oracle_service.serving import ConnectionLimits, uvicorn_options
+from tests.conftest import ROOT, free_port
 
 TIMEOUT = 0.5  # [s]
 
@@ -54,7 +60,7 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
 
     port = free_port()
     config = uvicorn.Config(
-        app, host="127.0.0.1", port=port, http=header_deadline_protocol(TIMEOUT, base),
+        app, host="127.0.0.1", port=port, **uvicorn_options(ConnectionLimits(TIMEOUT), base),
         log_level="warning", lifespan="off",
     )  # fmt: skip
     server = uvicorn.Server(config)
@@ -81,3 +87,86 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
     finally:
         server.should_exit = True
         thread.join(timeout=10)
+
+
+@contextlib.contextmanager
+def serving(limits: ConnectionLimits, base: type) -> Iterator[int]:
+    """A uvicorn with ``limits`` in a thread, serving ``GET /ping``: its port."""
+    app = FastAPI()
+
+    @app.get("/ping")
+    async def ping() -> dict[str, bool]:
+        return {"ok": True}
+
+    port = free_port()
+    config = uvicorn.Config(
+        app, host="127.0.0.1", port=port, **uvicorn_options(limits, base), log_level="warning",
+        lifespan="off",
+    )  # fmt: skip
+    server = uvicorn.Server(config)
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    try:
+        deadline = time.monotonic() + 10
+        while not server.started and time.monotonic() < deadline:
+            time.sleep(0.02)
+        yield port
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+
+
+@pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
+def test_a_head_over_the_limit_is_431_and_one_under_it_answered(base):
+    limit = 4096
+    with serving(ConnectionLimits(max_header_bytes=limit), base) as port:
+        for size, status in ((limit, b"200"), (limit + 1, b"431"), (100 * limit, b"431")):
+            with socket.create_connection(("127.0.0.1", port)) as sock:
+                sock.settimeout(5)
+                head = b"GET /ping HTTP/1.1\r\nHost: x\r\nX-Big: "
+                sock.sendall(head + b"a" * (size - len(head) - 4) + b"\r\n\r\n")
+                status_line, _ = response(sock)
+                assert status_line.startswith(b"HTTP/1.1 " + status), (size, status_line)
+
+
+@pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
+def test_a_connection_over_the_bound_closes_the_oldest_waiting_one(base):
+    with serving(ConnectionLimits(max_connections=3), base) as port:
+        socks = [socket.create_connection(("127.0.0.1", port)) for _ in range(3)]
+        try:
+            time.sleep(0.2)  # accepted, in this order
+            with socket.create_connection(("127.0.0.1", port)) as sock:
+                sock.settimeout(5)
+                sock.sendall(b"GET /ping HTTP/1.1\r\nHost: x\r\n\r\n")
+                assert response(sock)[0].startswith(b"HTTP/1.1 200")
+            socks[0].settimeout(5)
+            assert socks[0].recv(1024) == b""  # the oldest, closed
+            socks[1].settimeout(0.3)
+            with pytest.raises(TimeoutError):
+                socks[1].recv(1024)  # still open
+        finally:
+            for sock in socks:
+                sock.close()
+
+
+FIT = """
+import resource, logging
+logging.basicConfig()
+resource.setrlimit(resource.RLIMIT_NOFILE, ({soft}, {hard}))
+from oracle_service.serving import fit_descriptors
+print(fit_descriptors(1024, 256), resource.getrlimit(resource.RLIMIT_NOFILE)[0])
+"""
+
+
+@pytest.mark.parametrize(
+    ("soft", "hard", "bound", "raised"),
+    [(300, 300, 44, 300), (300, 4000, 1024, 1280)],
+    ids=["lowered", "soft-limit-raised"],
+)
+def test_the_bound_fits_the_open_file_limit(soft, hard, bound, raised):
+    out = subprocess.run(
+        [sys.executable, "-c", FIT.format(soft=soft, hard=hard)],
+        capture_output=True, text=True, cwd=ROOT, timeout=60, check=True,
+    )  # fmt: skip
+    assert out.stdout.split() == [str(bound), str(raised)]
+    assert ("does not fit" in out.stderr) == (bound < 1024)

@@ -45,6 +45,9 @@ VALUES: dict[str, tuple[str, str]] = {
     "ORACLE_ADMIN_KEY": ("a", "admin_key"),
     "ORACLE_MAX_BODY_BYTES": ("2048", "max_body_bytes"),
     "ORACLE_HEADER_TIMEOUT": ("2.5", "header_timeout"),
+    "ORACLE_BODY_TIMEOUT": ("4.5", "body_timeout"),
+    "ORACLE_MAX_HEADER_BYTES": ("8192", "max_header_bytes"),
+    "ORACLE_MAX_CONNECTIONS": ("20", "max_connections"),
     "ORACLE_LOG_LEVEL": ("debug", "log_level"),
 }
 
