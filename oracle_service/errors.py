@@ -10,7 +10,9 @@
     │                           PUT /backend; the link stays unavailable at start)
     ├── StorageFull             the disk under the cache directory is full (HTTP 507)
     ├── StoreUnavailable        the shared store (ORACLE_STORE, Redis) cannot be reached (HTTP
-    │                           503 on the routes that need it; an LLM link passes, fail closed)
+    │   │                       503 on the routes that need it; an LLM link passes, fail closed)
+    │   └── StoreRefused        it answers but refuses the write now (full memory, read-only
+    │                           replica, ...): the same 503 and fail-closed, said apart
     ├── RequestRefused          a body refused as a whole, before its items are validated
     │   ├── BodyTooLarge        over ORACLE_MAX_BODY_BYTES (HTTP 413)
     │   ├── BatchTooLarge       more items than the body's model takes (HTTP 413)
@@ -54,6 +56,12 @@ class StorageFull(OracleError):
 class StoreUnavailable(OracleError):
     """The shared store (``ORACLE_STORE``) did not answer; retrying once it is back works (a
     write that may have been applied is made idempotent by the store's scripts)."""
+
+
+class StoreRefused(StoreUnavailable):
+    """The shared store answered "not now" (``OOM``, ``READONLY``, ``MISCONF``, ...): the
+    refused command was not applied (a script stops at it), and retrying once the store takes
+    writes again works."""
 
 
 class LLMError(OracleError):

@@ -21,10 +21,11 @@ Keys (under :func:`~oracle_service.redis_store.key`):
   (a retry after a dropped reply, a replay of the backlog) counts once.
 
 Reservation ids are made by the replica, so that a reservation Redis applied before the
-connection dropped is found, and released, rather than lost. With Redis unreachable,
-:meth:`reserve` raises :class:`~oracle_service.errors.StoreUnavailable` (the LLM link passes: no
-call whose spend could not be recorded); a settlement is kept in memory and replayed when Redis
-answers again (meanwhile the reservation counts against the limit).
+connection dropped is found, and released, rather than lost. With Redis unreachable, or refusing
+writes (full memory, a read-only replica), :meth:`reserve` raises
+:class:`~oracle_service.errors.StoreUnavailable` (the LLM link passes: no call whose spend could
+not be recorded); a settlement is kept in memory and replayed when Redis takes it again
+(meanwhile the reservation counts against the limit).
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import secrets
 from typing import Any
 
 from oracle_service.budget import _UNSET, BudgetState, Reservation, Usage
-from oracle_service.errors import StoreUnavailable
+from oracle_service.errors import StoreRefused, StoreUnavailable
 from oracle_service.redis_store import Backlog, RedisStore, key
 
 _NOTHING = Usage()
@@ -241,7 +242,8 @@ class RedisBudgetLedger:
 
     def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
         """Reserve a call's worst case; None (and the refusal counted) when it does not fit.
-        Raises StoreUnavailable when Redis does not answer (then no call may go out)."""
+        Raises StoreUnavailable when Redis does not answer or refuses to write (full memory, a
+        read-only replica): then no call may go out."""
         if usd < 0 or calls < 0:
             raise ValueError(f"cannot reserve negative amounts ({usd} USD, {calls} calls)")
         self._apply_configured_limits()
@@ -250,6 +252,8 @@ class RedisBudgetLedger:
         args = [rid, str(worst), str(calls), self.store.replica, self._ttl()]
         try:
             made = self.store.run("a reservation", lambda c: self._reserve(self.keys, args))
+        except StoreRefused:
+            raise  # refused at its first write: nothing to release
         except StoreUnavailable:
             # Redis may have applied it before the connection dropped: release it when back.
             self.backlog.add(f"release of {rid}", self._command(rid, "release"))

@@ -42,8 +42,8 @@ class SharedAnswers:
 
     @property
     def where(self) -> str:
-        error = self.store.error
-        return self.store.where + (f" (unreachable: {error})" if error is not None else "")
+        """The store, and why it cannot be used now (unreachable, or refusing writes)."""
+        return self.store.error or self.store.where
 
     def __len__(self) -> int:
         try:

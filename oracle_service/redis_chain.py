@@ -104,6 +104,12 @@ class SharedChain:
         if version is not None and int(version) > self.version and raw is not None:
             await self._install(int(version), raw)
 
+    async def check_writable(self, what: str = "changing the chain") -> None:
+        """Raise StoreUnavailable (StoreRefused) unless the store takes a write now: a write
+        that changes nothing (the version raised by 0), so that a change the store could not
+        take is refused before anything of it is made here."""
+        await asyncio.to_thread(self.store.run, what, lambda c: c.hincrby(self.key, "version", 0))
+
     async def publish(self, config: ChainConfig, surrogate_path: str | None) -> None:
         """Store ``config`` (already checked here) for every replica and install it here."""
         raw = as_json(config, surrogate_path or self._surrogate_path())

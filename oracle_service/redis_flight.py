@@ -9,8 +9,13 @@ a pass included, exactly what a joiner in the same process would get). Only when
 gone without a result (its owner was killed, or cut off from Redis) does a waiter take the lock
 and ask itself.
 
-With Redis unreachable a replica asks alone: the budget ledger, which fails closed, decides
-whether the call may go out, so the worst case is one call per replica, never a spend unrecorded.
+With Redis unreachable (or refusing writes: full memory, a read-only replica) a replica asks
+alone: the budget ledger, which fails closed, decides whether the call may go out, so the worst
+case is one call per replica, never a spend unrecorded. A lock that cannot be given back after
+the call never costs its answer: the answer is returned all the same, and the give-back (with
+the result for the waiters) waits in a :class:`~oracle_service.redis_store.Backlog` until Redis
+takes it; meanwhile the lock, no longer renewed, holds the waiters off the prompt until it
+expires, so that the prompt is not paid twice while its answer waits to be written.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from collections.abc import Awaitable, Callable
 
 from oracle_service.backends.base import Answer, Pass
 from oracle_service.errors import StoreUnavailable
-from oracle_service.redis_store import RedisStore, key
+from oracle_service.redis_store import Backlog, RedisStore, key
 from oracle_service.schemas import Action
 
 log = logging.getLogger(__name__)
@@ -95,6 +100,7 @@ class Flights:
         self._take = store.script(_TAKE)
         self._renew = store.script(_RENEW)
         self._give_back = store.script(_GIVE_BACK)
+        self.backlog = Backlog(store, "single-flight")  # give-backs Redis could not take yet
         self.joined = 0  # asks answered by another replica's call
         self.taken_over = 0  # locks taken after their owner went away without a result
 
@@ -125,14 +131,29 @@ class Flights:
             return result
         finally:
             renew.cancel()
-            encoded = encode(result) if result is not None else ""
-            try:
-                self.store.run(
-                    "giving back a single-flight lock",
-                    lambda c: self._give_back(keys, [token, encoded, self.result_ms]),
-                )
-            except StoreUnavailable:
-                pass  # the lock expires; a waiter then asks itself
+            self._give(keys, token, encode(result) if result is not None else "")
+
+    def _give(self, keys: list[str], token: str, encoded: str) -> None:
+        """Give the lock back with the result; never raises (an answer paid for is returned
+        whatever Redis says): what Redis cannot take now waits in the backlog (idempotent)."""
+        what = "giving back a single-flight lock"
+
+        def give(c: object) -> object:
+            return self._give_back(keys, [token, encoded, self.result_ms])
+
+        if len(self.backlog):  # in order: nothing overtakes what waits
+            self.backlog.add(what, give)
+            return
+        try:
+            self.store.run(what, give)
+        except StoreUnavailable:  # said by the store; the lock expires if this never runs
+            self.backlog.add(what, give)
+        except Exception:  # pragma: no cover - a bug must not cost the answer
+            log.exception("giving back the single-flight lock %s failed", keys[0])
+
+    def close(self) -> None:
+        """Give back what waits, for a second at most (the locks expire by themselves)."""
+        self.backlog.close(timeout=1.0)
 
     async def _renewing(self, lock: str, token: str) -> None:
         every = int(self.lock_ms) / 3000

@@ -116,7 +116,7 @@ class LeasedJobRunner(JobRunner):
             await asyncio.sleep(self.lease_s / 3)
 
     def _say_unreachable(self, exc: Exception) -> None:
-        if not self._unreachable:
+        if not self._unreachable and not isinstance(exc, StoreUnavailable):  # (said by the store)
             log.error("label jobs: the Redis store does not answer (retrying): %s", exc)
             self._unreachable = True
 

@@ -266,7 +266,7 @@ class SharedTeacherQueue(TeacherQueue):
                 await asyncio.sleep(every)
 
     def _say_unreachable(self, what: str, exc: Exception) -> None:
-        if not self._unreachable:
+        if not self._unreachable and not isinstance(exc, StoreUnavailable):  # (said by the store)
             log.error("teacher queue: Redis does not answer %s (retrying): %s", what, exc)
             self._unreachable = True
 

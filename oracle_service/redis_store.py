@@ -31,12 +31,14 @@ from collections.abc import Awaitable, Callable
 from typing import Any, TypeVar
 
 from oracle_service.errors import ConfigError, StoreUnavailable
+from oracle_service.redis_health import StoreHealth
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 PREFIX = "oracle:"  # every key of the service starts with this
 SOCKET_TIMEOUT_S = 2.0  # a Redis that does not answer within this long counts as unreachable
+PROBE_TTL_MS = 1000  # [ms] the key of a probe (is a refusing Redis taking writes?) lives
 
 
 def key(*parts: str) -> str:
@@ -86,11 +88,6 @@ def redacted(url: str) -> str:
     return f"{scheme}{sep}{user + ':' if user else ''}***@{host}"
 
 
-#: Redis refusals that mean "not now" (loading its append-only file after a restart, a full
-#: memory, a failed disk write), not a fault of the command: they count as unreachable.
-_NOT_NOW = ("LOADING", "MISCONF", "OOM", "READONLY", "MASTERDOWN", "NOREPLICAS", "TRYAGAIN")
-
-
 class RedisStore:
     """One process's handle on the shared store: a client, its replica identity and a breaker.
 
@@ -98,9 +95,13 @@ class RedisStore:
     :class:`~oracle_service.errors.StoreUnavailable` there, and for ``retry_interval`` seconds
     after that every call raises it again at once, without touching the network: with Redis
     down, a request pays one failed connection per interval, not one per lookup, and the event
-    loop is never held longer than :data:`SOCKET_TIMEOUT_S`. The client retries a command once,
-    at once (a pooled connection that Redis dropped on a restart), never with backoff: redis-py's
-    default would spend seconds per command on a dead server. Commands that change state are
+    loop is never held longer than :data:`SOCKET_TIMEOUT_S`. A Redis that refuses ("not now":
+    full memory, a read-only replica, ...) raises its subclass
+    :class:`~oracle_service.errors.StoreRefused`, with no breaker: reads it still serves go on
+    (:mod:`oracle_service.redis_health` tells these apart and says each change once). The
+    client retries a command once, at once (a pooled connection that Redis dropped on a
+    restart), never with backoff: redis-py's default would spend seconds per command on a dead
+    server. Commands that change state are
     Lua scripts written to be safe when that retry (or one of :class:`Backlog`) runs them twice.
 
     ``replica`` names this process in the store (``host-pid-random``): reservations, locks and
@@ -136,18 +137,28 @@ class RedisStore:
         self.client = client if client is not None else connect(url, retry=_one_quick_retry())
         self._text: Any = None
         self._aio: Any = None
-        self.error: str | None = None  # why the last command failed; None while it answers
-        self._down_until = 0.0
+        self.health = StoreHealth(self.where, retry_interval)
+        self._probe_key = key("probe", self.replica)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._beat: threading.Thread | None = None
         self._heartbeat = self.client.register_script(_HEARTBEAT)
         self._faults = (redis.ConnectionError, redis.TimeoutError, redis.ResponseError)
-        self._refusal = redis.ResponseError
+
+    @property
+    def error(self) -> str | None:
+        """Why the store cannot be used now (unreachable, or refusing writes); None while it
+        answers and takes writes."""
+        return self.health.problem
 
     @property
     def reachable(self) -> bool:
         return self.error is None
+
+    @property
+    def state(self) -> str:
+        """One line for ``/ready``: the store answers, or why not."""
+        return self.error or f"{self.where} answers"
 
     @property
     def text(self) -> Any:
@@ -170,48 +181,42 @@ class RedisStore:
 
     def run(self, what: str, command: Callable[[Any], T], *, text: bool = False) -> T:
         """``command(client)`` (:attr:`text` if ``text``); raises StoreUnavailable (naming
-        ``what``) when Redis is away."""
-        self._check(what)
+        ``what``) when Redis is away, StoreRefused when it refuses."""
+        self.health.check(what)
         try:
             result = command(self.text if text else self.client)
         except self._faults as exc:
-            raise self._failed(what, exc) from exc
-        self._answered()
+            raise self.health.failed(what, exc) from exc
+        self.health.answered()
+        if self.health.probe_due():
+            self._probe()
         return result
 
     async def arun(self, what: str, command: Callable[[Any], Awaitable[T]]) -> T:
         """``await command(aio)``: :meth:`run` for the event loop, with the same breaker."""
-        self._check(what)
+        self.health.check(what)
         try:
             result = await command(self.aio)
         except self._faults as exc:
-            raise self._failed(what, exc) from exc
-        self._answered()
+            raise self.health.failed(what, exc) from exc
+        self.health.answered()
+        if self.health.probe_due():
+            try:
+                await self.aio.set(self._probe_key, "1", px=PROBE_TTL_MS)
+            except self._faults as exc:
+                self.health.failed("a probe", exc)
+            else:
+                self.health.probed()
         return result
 
-    def _check(self, what: str) -> None:
-        if self.error is not None and time.monotonic() < self._down_until:
-            raise StoreUnavailable(f"{self.where} is unreachable ({self.error}); {what} not done")
-
-    def _failed(self, what: str, exc: Exception) -> Exception:
-        """What to raise for ``exc``: a refusal that is not a "not now" as it is, else
-        StoreUnavailable (the breaker opens for ``retry_interval``)."""
-        if isinstance(exc, self._refusal) and not str(exc).startswith(_NOT_NOW):
-            return exc
-        with self._lock:
-            first = self.error is None
-            self.error = f"{type(exc).__name__}: {exc}"
-            self._down_until = time.monotonic() + self.retry_interval
-        if first:
-            log.error("%s is unreachable: %s", self.where, self.error)
-        return StoreUnavailable(f"{self.where} is unreachable ({self.error}); {what} not done")
-
-    def _answered(self) -> None:
-        if self.error is not None:
-            with self._lock:
-                was, self.error = self.error, None
-            if was is not None:
-                log.warning("%s answers again", self.where)
+    def _probe(self) -> None:
+        """Whether a refusing Redis takes writes again: a key that expires at once."""
+        try:
+            self.client.set(self._probe_key, b"1", px=PROBE_TTL_MS)
+        except self._faults as exc:
+            self.health.failed("a probe", exc)
+        else:
+            self.health.probed()
 
     def script(self, text: str) -> Any:
         """A Lua script registered on the client (reloaded by redis-py after a restart)."""
@@ -240,7 +245,7 @@ class RedisStore:
             try:
                 self.beat()
             except StoreUnavailable:
-                pass  # said once by run(); renewed as soon as Redis is back
+                pass  # said once by the health; renewed (a refusal found over) once Redis is back
             except Exception:
                 log.exception("heartbeat of %s failed", self.replica)
             if self._stop.wait(self.heartbeat_s / 3):

@@ -47,6 +47,7 @@ class Shared:
         if self.chain is not None:
             await self.chain.aclose()
         self.answers.close()
+        self.flights.close()
         await self.store.aclose()
 
 

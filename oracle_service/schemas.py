@@ -305,6 +305,12 @@ class Ready(BaseModel):
     ready: bool
     chain: list[str]
     links: dict[str, LinkStatus]
+    store: str | None = Field(
+        default=None,
+        description="with ORACLE_STORE: the shared store answers, or why not (unreachable, or "
+        "refusing writes: full memory, a read-only replica; then budgeted LLM calls fail closed "
+        "and the routes that write there answer 503)",
+    )
 
 
 MAX_LABEL_ITEMS = 100_000

@@ -46,6 +46,7 @@ from typing import Any
 
 from oracle_service.backends.base import Answer, Link, Query
 from oracle_service.budget import BudgetState
+from oracle_service.errors import StoreUnavailable
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import prompt_id
 
@@ -259,6 +260,9 @@ class TeacherQueue:
             return False
         try:
             state = self.budget()
+        except StoreUnavailable:  # away or refusing: said once by the store, not every look
+            self.held_for_budget = False
+            return False
         except Exception:
             log.exception("the teacher queue could not read the budget ledger")
             self.held_for_budget = False

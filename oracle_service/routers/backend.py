@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
-
 from fastapi import HTTPException, Request
 
 from oracle_service.backends.surrogate import SurrogateLink
@@ -54,7 +52,7 @@ async def get_backend(request: Request, chain: ChainDep) -> BackendState:
             "model": ErrorDetail,
         },
         503: {
-            "description": "the shared store (ORACLE_STORE) is unreachable",
+            "description": "the shared store (ORACLE_STORE) is unreachable or refuses writes",
             "model": ErrorDetail,
         },
     },
@@ -72,8 +70,9 @@ async def put_backend(request: Request, chain: ChainDep) -> BackendState:
     )  # validated before anything is loaded
     shared = getattr(request.app.state, "shared", None)
     if shared is not None and shared.chain is not None:
-        # Before a model is loaded here: without the store the change is not made at all.
-        await asyncio.to_thread(shared.store.run, "changing the chain", lambda c: c.ping())
+        # Before a model is loaded here: a store that cannot take the change (away, or
+        # refusing writes) gets none of it made.
+        await shared.chain.check_writable()
     if config.surrogate_path is not None:
         link = chain.links["surrogate"]
         if not isinstance(link, SurrogateLink):  # pragma: no cover - tests may replace links

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import Response
+from fastapi import Request, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
@@ -27,12 +27,16 @@ async def health() -> Health:
     response_model=Ready,
     responses={503: {"model": Ready, "description": "no link of the chain can answer"}},
 )
-async def ready(chain: ChainDep) -> Response:
-    """Readiness: the links are loaded and at least one link of the chain can answer."""
+async def ready(request: Request, chain: ChainDep) -> Response:
+    """Readiness: the links are loaded and at least one link of the chain can answer. With a
+    shared store, ``store`` says whether it answers and takes writes (a replica on a store that
+    refuses them is ready, degraded: it answers without them)."""
     links = {name: link.status() for name, link in chain.links.items()}
     names = list(chain.config.chain)
     is_ready = any(links[name].available for name in names)
-    body = Ready(ready=is_ready, chain=names, links=links)
+    shared = getattr(request.app.state, "shared", None)
+    store = shared.store.state if shared is not None else None
+    body = Ready(ready=is_ready, chain=names, links=links, store=store)
     return JSONResponse(body.model_dump(), status_code=200 if is_ready else 503)
 
 
