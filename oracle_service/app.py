@@ -109,7 +109,7 @@ def build_links(
 def _surrogate(settings: Settings) -> SurrogateLink:
     """The surrogate link, with ``ORACLE_SURROGATE_PATH`` loaded when set. A file it refuses
     is logged and leaves the link unavailable (the rest of the chain still answers)."""
-    link = SurrogateLink()
+    link = SurrogateLink(max_unpacked_bytes=round(settings.surrogate_max_unpacked_mb * 1e6))
     if "surrogate" in settings.initial_chain:
         import_libraries()  # at start, before any request: not later beside a busy loop
     if settings.surrogate_path is not None:

@@ -50,6 +50,13 @@ class Settings(BaseSettings):
         "budget reservations become uncertain spend)",
     )
     surrogate_path: Path | None = Field(default=None)
+    surrogate_max_unpacked_mb: float = Field(
+        default=512.0,
+        gt=0.0,
+        le=1e6,
+        description="[MB] a surrogate model archive that would unpack to more (the sizes its zip "
+        "directory declares) is refused before any of it is read",
+    )
     surrogate_min_confidence: float = Field(
         default=0.9,
         ge=0.0,

@@ -9,7 +9,16 @@ and optimizer internals, :class:`LaneOneHot`). A file holding any other type is 
 anything in it is built. XGBoost's booster travels as XGBoost's own serialized model (the bytes
 of ``Booster.save_raw``), which XGBoost parses; no pickle is involved. Files in another format —
 the joblib/pickle files of format 1 included — are refused without being opened as pickles;
-``python -m surrogate.convert`` re-saves a file that you trust.
+``python -m surrogate.convert`` re-saves a file that you trust. Before anything of the archive is
+read, the sizes its central directory declares are summed and an archive that would unpack to
+more than ``max_unpacked_bytes`` (``ORACLE_SURROGATE_MAX_UNPACKED_MB``) is refused: a 2 MB zip of
+a 2 GB array took 11.7 s and 4.2 GB of memory to be refused otherwise (Python's zipfile never
+yields more than an entry declares).
+
+A refusal names the file by its name only (``/ready`` and ``GET /backend`` show it to any API
+key), and every path that is not a regular file this process may read (missing, forbidden, a
+directory, a name too long) is refused in the same words: a refusal does not tell whether
+something exists there.
 
 ``meta`` holds the feature set and the exact feature names it was fitted on (with
 :data:`oracle_service.features.FEATURE_VERSION`), the classes as action indices, the library
@@ -29,11 +38,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import stat
 import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
@@ -55,6 +66,9 @@ __all__ = [
 FORMAT = 2
 #: The name the writers give a model file by default.
 SUFFIX = ".skops"
+#: [bytes] the most a model archive may unpack to, by default (the project's models: < 1 MB).
+MAX_UNPACKED_BYTES = 512_000_000
+_NAME_SHOWN = 80  # [chars] of a file name quoted in a refusal
 
 
 class LaneOneHot(TransformerMixin, BaseEstimator):
@@ -182,20 +196,23 @@ class SurrogateModel:
         return classes[best], top, top - second
 
 
-def load(path: Path | str) -> SurrogateModel:
+def shown_name(path: Path | str) -> str:
+    """How a refusal or a status names a model file: its name, not where it lies."""
+    name = Path(path).name or str(path)
+    return name if len(name) <= _NAME_SHOWN else name[:_NAME_SHOWN] + "…"
+
+
+def load(path: Path | str, max_unpacked_bytes: int = MAX_UNPACKED_BYTES) -> SurrogateModel:
     """Load and check a model file, or raise :class:`ModelRefused` saying why not."""
     start = time.perf_counter()
     path = Path(path)
-    try:
-        exists = path.is_file()
-    except OSError as exc:  # a name too long for the file system, a permission error, ...
-        raise ModelRefused(f"the surrogate model path cannot be used: {exc}") from exc
-    if not exists:
-        raise ModelRefused(f"no surrogate model file at {path}")
-    payload = _read(path)
+    name = shown_name(path)
+    with _open(path) as file:
+        size = os.fstat(file.fileno()).st_size
+        payload = _read(file, name, max_unpacked_bytes)
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise ModelRefused(
-            f"{path} is not a surrogate model file of format {FORMAT} "
+            f"{name} is not a surrogate model file of format {FORMAT} "
             "(make one with `python -m surrogate.fit`)"
         )
     pipeline = payload.get("pipeline")
@@ -204,34 +221,66 @@ def load(path: Path | str) -> SurrogateModel:
     except (KeyError, TypeError, ValueError):
         meta = None
     if not isinstance(meta, dict) or pipeline is None:
-        raise ModelRefused(f"{path} lacks its pipeline or its metadata")
-    check(meta, pipeline, str(path))
+        raise ModelRefused(f"{name} lacks its pipeline or its metadata")
+    check(meta, pipeline, name)
     _single_threaded(pipeline)
     return SurrogateModel(
         pipeline=pipeline,
         meta=meta,
         path=str(path),
         load_seconds=time.perf_counter() - start,
-        size_bytes=path.stat().st_size,
+        size_bytes=size,
     )
 
 
-def _read(path: Path) -> Any:
-    """The file's objects, built by skops from trusted types only. Nothing of the file is
-    quoted in a refusal: its bytes are whatever whoever wrote it chose."""
-    cannot = f"{path} could not be loaded as a surrogate model"
-    if not zipfile.is_zipfile(path):
+def _open(path: Path) -> BinaryIO:
+    """``path`` opened for reading, checked to be a regular file (the one then read: no
+    second lookup). Missing, forbidden, a directory or a FIFO (opened without blocking), a
+    name the file system refuses: one refusal, which does not say which."""
+    nowhere = ModelRefused(
+        f"no surrogate model file at {shown_name(path)} that this oracle can read"
+    )
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except (OSError, ValueError):  # ValueError: a NUL in the path
+        raise nowhere from None
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise nowhere
+    return os.fdopen(fd, "rb")
+
+
+def _read(file: BinaryIO, name: str, max_unpacked_bytes: int) -> Any:
+    """The file's objects, built by skops from trusted types only, once its central directory
+    says it unpacks to at most ``max_unpacked_bytes``. Nothing of the file is quoted in a
+    refusal: its bytes are whatever whoever wrote it chose."""
+    cannot = f"{name} could not be loaded as a surrogate model"
+    if not zipfile.is_zipfile(file):
         raise ModelRefused(
             f"{cannot}: it is not a skops model file (format {FORMAT}). Model files in other "
             "formats, such as the joblib/pickle files of format 1, are refused and never "
             "unpickled: re-save one that you trust with `python -m surrogate.convert OLD "
             f"NEW{SUFFIX}`, or refit with `python -m surrogate.fit ... --out NEW{SUFFIX}`"
         )
+    try:
+        with zipfile.ZipFile(file) as archive:  # reads the central directory only
+            unpacked = sum(entry.file_size for entry in archive.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise ModelRefused(
+            f"{cannot}: the skops archive is damaged or not a model ({type(exc).__name__})"
+        ) from exc
+    if unpacked > max_unpacked_bytes:
+        raise ModelRefused(
+            f"{cannot}: it would unpack to {unpacked / 1e6:,.0f} MB, over the limit of "
+            f"{max_unpacked_bytes / 1e6:,.0f} MB (ORACLE_SURROGATE_MAX_UNPACKED_MB); nothing "
+            "of it was read"
+        )
+    file.seek(0)
     import skops.io as sio
     from skops.io.exceptions import UntrustedTypesFoundException
 
     try:
-        return sio.load(path, trusted=trusted_types())
+        return sio.load(file, trusted=trusted_types())
     except UntrustedTypesFoundException as exc:
         raise ModelRefused(
             f"{cannot}: it holds object types outside those a model written by "

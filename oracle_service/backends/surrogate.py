@@ -94,9 +94,10 @@ class SurrogateLink(Link):
     name = "surrogate"
     teacher = False
 
-    def __init__(self) -> None:
+    def __init__(self, max_unpacked_bytes: int | None = None) -> None:
         self._model: SurrogateModel | None = None
         self._error: str | None = None
+        self.max_unpacked_bytes = max_unpacked_bytes  # [bytes] None: the model file's default
 
     @property
     def model(self) -> str:
@@ -116,9 +117,12 @@ class SurrogateLink(Link):
         if current is None:
             return LinkStatus(available=False, detail=self._error or NO_MODEL)
         meta = current.meta
+        from oracle_service.surrogate_model import shown_name
+
         detail = (
-            f"{current.model_id} from {current.path} ({current.size_bytes / 1e6:.1f} MB, loaded "
-            f"in {current.load_seconds:.2f} s); held-out macro-F1 "
+            f"{current.model_id} from {shown_name(current.path)} "
+            f"({current.size_bytes / 1e6:.1f} MB, loaded in {current.load_seconds:.2f} s); "
+            "held-out macro-F1 "
             f"{meta.get('scores', {}).get('macro_f1', float('nan')):.3f}; "
             f"recommended threshold {meta.get('recommended_min_confidence')}"
         )
@@ -136,7 +140,7 @@ class SurrogateLink(Link):
         """Load and check ``path``, then swap it in. Raises ``ModelRefused`` (the link keeps
         its current model) when the file is not one this oracle can serve."""
         try:
-            from oracle_service.surrogate_model import load
+            from oracle_service.surrogate_model import MAX_UNPACKED_BYTES, load
         except ImportError as exc:
             self._error = (
                 f"the surrogate needs numpy, scikit-learn and skops ({exc}); install the "
@@ -144,12 +148,12 @@ class SurrogateLink(Link):
             )
             raise ModelRefused(self._error) from exc
         try:
-            model = load(path)
+            model = load(path, self.max_unpacked_bytes or MAX_UNPACKED_BYTES)
         except ModelRefused as exc:
             self._error = str(exc)
-            log.error("surrogate model refused: %s", exc)
+            log.error("surrogate model %s refused: %s", path, exc)
             raise
-        log.info(
+        log.info(  # the log is the operator's: the whole path
             "surrogate model %s loaded from %s in %.2f s", model.model_id, path, model.load_seconds
         )
         self._model, self._error = model, None
