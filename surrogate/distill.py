@@ -25,6 +25,11 @@ come until it is raised (``--no-round-when-spent`` waits for ``--every``) — ru
 6. writes the decision with both scores to ``decisions.jsonl`` and one line to stdout, then its
    state (:mod:`surrogate.distill_state`).
 
+The log is read as the oracle writes it (:class:`oracle_service.distill.LogRecord`, the
+observation as the oracle read it). A line that is no such record is skipped, never fitted on
+and never fatal: their number is in the round's line (``3 bad lines skipped``), its decision
+(``bad_lines``) and the state, and a warning names the first of them once a round.
+
 Without ``--watch``: one round if enough labels have arrived, then exit. With ``--watch``: look
 at the log every ``--poll`` seconds until SIGTERM or SIGINT, which end it after the current step.
 An unreachable oracle is retried (said once, and again when it is back); a restart resumes from

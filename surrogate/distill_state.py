@@ -55,6 +55,7 @@ class State:
     log_head: str | None = None  # sha256 of the log's first line
     fitted_end: int = 0  # [bytes] the labels before this offset were used by a round
     labels_fitted: int = 0  # teacher labels up to fitted_end
+    bad_lines: int = 0  # lines up to fitted_end that are no valid record (skipped, not fitted)
     rounds: int = 0
     last_version: int = 0  # the highest model number given out
     serving: ServedModel | None = None

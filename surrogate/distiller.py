@@ -91,8 +91,9 @@ class Distiller:
     def pending(self) -> int:
         """The new labels of the teacher since the last fit (reading only the new bytes)."""
         check_same_log(self.log, self.state.log_head, self.state.fitted_end, self.dir.state_path)
-        labels, self._scanned = read_labels(self.log, self.options.teacher, self._scanned)
-        self._pending += len(labels)
+        read = read_labels(self.log, self.options.teacher, self._scanned)
+        self._scanned = read.end
+        self._pending += len(read.labels)
         return self._pending
 
     @property
@@ -127,13 +128,17 @@ class Distiller:
         if trigger is None:
             return None
         backend = self.client.backend()
-        labels, end = read_labels(self.log, self.options.teacher)
+        read = read_labels(self.log, self.options.teacher)
+        labels, end = read.labels, read.end
+        if read.skipped.count:  # said once a round, whatever the number of bad lines
+            log.warning("%s of the distillation log %s", read.skipped, self.log)
         decision: dict[str, Any] = {
             "ts": time.time(),
             "round": self.state.rounds + 1,
             "trigger": trigger,
             "log_end": end,  # [bytes] the labels of this round end here
             "labels": len(labels),
+            "bad_lines": read.skipped.count,  # lines before log_end that are no valid record
             "new": sum(label.end > self.state.fitted_end for label in labels),
             "holdout": 0,
             "holdout_ends": None,  # [bytes] where its first and last label end in the log
@@ -316,6 +321,7 @@ class Distiller:
         state.log_head = state.log_head or head(self.log)
         if consume:
             state.fitted_end, state.labels_fitted = end, labels
+            state.bad_lines = d["bad_lines"]
             self._scanned, self._pending = end, 0
         self.dir.save_state(state)
         print(round_line(d), flush=True)
@@ -326,6 +332,8 @@ def round_line(d: dict[str, Any]) -> str:
     text = f"round {d['round']}: {d['labels']} labels, {d['new']} new, holdout {d['holdout']}"
     if d.get("trigger") == "spent":
         text += " (the budget is spent)"
+    if d.get("bad_lines"):
+        text += f", {d['bad_lines']} bad line{'s' if d['bad_lines'] != 1 else ''} skipped"
     if d["fit_seconds"] is not None:
         text += f"; fit {d['fit_seconds']:.1f} s on {d['train_rows']} rows"
     if d["candidate_score"] is not None:

@@ -6,13 +6,15 @@ uses too, so a model sees the same numbers in training and in service.
 
 from __future__ import annotations
 
-import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pydantic import ValidationError
 
 from oracle_service.features import FEATURE_NAMES, FEATURE_SETS, LANE_COLUMN, Batch, features
+from oracle_service.schemas import Observation
 from surrogate.errors import DatasetUnreadable
 
 __all__ = ["FEATURE_NAMES", "FEATURE_SETS", "LANE_COLUMN", "batch_of", "load", "matrix"]
@@ -41,14 +43,23 @@ def load(path: Path | str) -> pd.DataFrame:
     return frame
 
 
-def batch_of(observations: pd.Series | list[str]) -> Batch:
-    """Stack wire-contract observations (JSON strings) into a :class:`Batch`."""
-    bodies = [json.loads(o) for o in observations]
-    return Batch.from_records(
-        [b["kinematics"] for b in bodies],
-        [int(b.get("lanes_count", 4)) for b in bodies],
-        [b.get("last_action") for b in bodies],
-    )
+def batch_of(observations: Iterable[str | Observation]) -> Batch:
+    """Stack wire-contract observations (JSON strings, or requests already read) into a
+    :class:`Batch`, each read as the oracle reads a request body (strictly, its optional
+    fields filled in as it fills them: ``Batch.of``, the oracle's own); raises
+    :class:`DatasetUnreadable` naming the first one the wire contract refuses."""
+    read: list[Observation] = []
+    for i, o in enumerate(observations):
+        if isinstance(o, Observation):
+            read.append(o)
+            continue
+        try:
+            read.append(Observation.model_validate_json(o, strict=True))
+        except ValidationError as exc:
+            raise DatasetUnreadable(
+                f"observation {i} is not a request the oracle accepts: {exc}"
+            ) from exc
+    return Batch.of(read)
 
 
 def matrix(frame: pd.DataFrame, feature_set: str) -> np.ndarray:

@@ -165,18 +165,19 @@ class Data:
 
 
 def _main(args: FitOptions) -> int:
+    feature_sets = ["raw", "scene"] if args.features == "both" else [args.features]
     try:
         pairs, presets = _presets(args)
         frame = sf.load(args.data)
+        matrices = {name: sf.matrix(frame, name) for name in feature_sets}
     except (ValueError, SurrogateError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    feature_sets = ["raw", "scene"] if args.features == "both" else [args.features]
     splits = make_splits(frame, args.test_size, args.holdout_density, args.seed)
     data = Data(
         frame=frame,
         y=frame["action"].to_numpy(dtype=np.int64),
-        matrices={name: sf.matrix(frame, name) for name in feature_sets},
+        matrices=matrices,
         splits=splits if args.density_split else splits[:1],
     )
     if args.report:

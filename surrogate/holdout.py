@@ -24,7 +24,6 @@ below the best constant answer on the holdout (the share of its most common labe
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -89,7 +88,7 @@ def score(model: SurrogateModel, holdout: list[Label], threshold: float) -> Scor
     """``model`` on ``holdout``; raises what the model raises when it cannot predict."""
     if not holdout:
         raise ValueError("cannot score a model on an empty holdout")
-    batch = sf.batch_of([json.dumps(label.observation) for label in holdout])
+    batch = sf.batch_of(label.observation for label in holdout)
     actions, confidence = model.predict(batch)
     truth = np.asarray([label.action for label in holdout], dtype=np.int64)
     right = np.asarray(actions, dtype=np.int64) == truth

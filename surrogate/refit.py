@@ -4,7 +4,9 @@ The oracle appends every LLM answer to its distillation log (``<cache dir>/disti
 llm-answers.jsonl``, see :mod:`oracle_service.distill`). Refitting:
 
 1. reads the labeled dataset (``--data``, optional) and the log (``--distill``), keeping the
-   highway answers of ``--teacher`` (default: every model in the log);
+   highway answers of ``--teacher`` (default: every model in the log); the log is read as the
+   oracle writes it (:class:`oracle_service.distill.LogRecord`), its bad lines skipped and
+   their number printed;
 2. merges them, the log's answer winning where the same observation is in both (it is the
    teacher's own word); each log record is its own group in the held-out split;
 3. writes the merged rows beside the model (``<out>.data.parquet``: the data hash in the model
@@ -30,8 +32,8 @@ from pydantic import ValidationError
 
 from oracle_service import surrogate_model
 from oracle_service.cli import add_arguments, from_args, option
-from oracle_service.distill import DistillationLog
-from oracle_service.schemas import Action, Observation
+from oracle_service.distill import DistillationLog, LogRecord, Skipped
+from oracle_service.schemas import Observation
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError
@@ -39,39 +41,36 @@ from surrogate.fit import FeatureSet, require, shown
 from trainer.client import OracleClient
 from trainer.errors import OracleRequestFailed
 
-ACTIONS = [a.name for a in Action]
+
+def distilled_rows(
+    path: Path, teacher: str | None = None, skipped: Skipped | None = None
+) -> pd.DataFrame:
+    """The highway answers of the distillation log as dataset rows; its bad lines are skipped
+    (and counted in ``skipped``, when given)."""
+    return label_rows(
+        r for _, r in DistillationLog.reading(path).records(0, skipped) if is_label(r, teacher)
+    )
 
 
-def distilled_rows(path: Path, teacher: str | None = None) -> pd.DataFrame:
-    """The highway answers of the distillation log as dataset rows."""
-    return label_rows(r for r in DistillationLog.reading(path) if is_label(r, teacher))
+def is_label(record: LogRecord, teacher: str | None = None) -> bool:
+    """Whether a log record is a highway answer (of ``teacher``, when given)."""
+    return record.observation.env == "highway" and (teacher is None or record.model == teacher)
 
 
-def is_label(record: dict[str, Any], teacher: str | None = None) -> bool:
-    """Whether a log record is a highway answer (of ``teacher``, when given) with an action."""
-    observation = record.get("observation")
-    if not isinstance(observation, dict) or observation.get("env", "highway") != "highway":
-        return False
-    if teacher is not None and record.get("model") != teacher:
-        return False
-    action = record.get("action")
-    return type(action) is int and 0 <= action < len(ACTIONS)
-
-
-def label_rows(records: Iterable[dict[str, Any]]) -> pd.DataFrame:
-    """Log records (those :func:`is_label` keeps) as dataset rows, each its own group."""
+def label_rows(records: Iterable[LogRecord]) -> pd.DataFrame:
+    """Log records (those :func:`is_label` keeps) as dataset rows, each its own group; the
+    observation as the oracle read it (its JSON, ``null`` for an optional field not sent)."""
     rows: list[dict[str, Any]] = []
     for record in records:
-        action = int(record["action"])
         rows.append(
             {
                 "episode": -1 - len(rows),  # every answer its own group
                 "step": 0,
                 "vehicles_density": float("nan"),
-                "observation": json.dumps(record["observation"], separators=(",", ":")),
-                "action": action,
-                "label": ACTIONS[action],
-                "source": str(record.get("model", "llm")),
+                "observation": record.observation.model_dump_json(),
+                "action": record.action,
+                "label": record.label,
+                "source": record.model,
                 "backend": "distill",
             }
         )
@@ -93,18 +92,19 @@ def merge(
     return pd.concat([kept, distilled], ignore_index=True)
 
 
-def canonical(observation: str | dict[str, Any]) -> str:
-    """One spelling of an observation (JSON text or the decoded body), to compare them by: the
-    request as the oracle reads it, its defaults filled in. A dataset row that leaves out
-    ``prompt`` and the log's record of the same request (which the oracle writes with
-    ``"prompt": "full"``) are one observation. A body the contract refuses is compared as
-    written."""
-    body = json.loads(observation) if isinstance(observation, str) else observation
-    try:
-        body = Observation.model_validate(body).model_dump(mode="json")
-    except ValidationError:
-        pass
-    return json.dumps(body, sort_keys=True, separators=(",", ":"))
+def canonical(observation: str | dict[str, Any] | Observation) -> str:
+    """One spelling of an observation (JSON text, the decoded body, or the request read), to
+    compare them by: the request as the oracle reads it, its defaults filled in. A dataset row
+    that leaves out ``prompt`` and the log's record of the same request (which the oracle
+    writes with ``"prompt": "full"``) are one observation. A body the contract refuses is
+    compared as written."""
+    if not isinstance(observation, Observation):
+        body = json.loads(observation) if isinstance(observation, str) else observation
+        try:
+            observation = Observation.model_validate(body)
+        except ValidationError:
+            return json.dumps(body, sort_keys=True, separators=(",", ":"))
+    return json.dumps(observation.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -239,13 +239,18 @@ def write_rows(data: Path | None, distill: Path, teacher: str | None, out: Path)
     if not distill_path.is_file():
         raise DatasetUnreadable(f"no distillation log at {distill_path}")
     dataset = sf.load(data) if data is not None else None
-    distilled = distilled_rows(distill_path, teacher)
+    skipped = Skipped()
+    distilled = distilled_rows(distill_path, teacher, skipped)
+    bad = f"; {skipped}" if skipped.count else ""
     merged = merge(dataset, distilled)
     if merged.empty:
-        raise DatasetUnreadable("nothing to fit: the dataset and the log hold no highway rows")
+        raise DatasetUnreadable(
+            f"nothing to fit: the dataset and the log hold no highway rows{bad}"
+        )
     from_data = f" + {len(merged) - len(distilled)} dataset rows from {data}" if data else ""
     print(
-        f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}{from_data}"
+        f"refit on {len(merged)} rows: {len(distilled)} LLM answers from {distill_path}"
+        f"{from_data}{bad}"
     )
     return write_merged(merged, out)
 

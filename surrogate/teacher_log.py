@@ -2,20 +2,24 @@
 
 The log (:mod:`oracle_service.distill`) only grows, so a byte offset says which labels a fit
 used: those whose line ends at or before it. The distiller keeps such offsets in its state and
-reads only what came after them to count new labels. A log replaced by another one (its first
-line changed, or it is shorter than an offset read before) is refused with
-:class:`~surrogate.errors.DistillerStateMismatch` rather than silently misread.
+reads only what came after them to count new labels. Lines are read by the log's own reader
+(:meth:`~oracle_service.distill.DistillationLog.records`), against the schema the oracle writes
+them with: a label is a valid :class:`~oracle_service.distill.LogRecord`, its observation as
+the oracle read it; a bad line is skipped and counted (:attr:`Read.skipped`), never raised. A
+log replaced by another one (its first line changed, or it is shorter than an offset read
+before) is refused with :class:`~surrogate.errors.DistillerStateMismatch` rather than silently
+misread.
 """
 
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
 
-from oracle_service.distill import DistillationLog
+from oracle_service.distill import DistillationLog, LogRecord, Skipped
+from oracle_service.schemas import Observation
 from surrogate.errors import DistillerStateMismatch
 from surrogate.refit import canonical, is_label
 
@@ -25,34 +29,46 @@ class Label:
     """One answer of the teacher, as the oracle logged it."""
 
     end: int  # [bytes] offset just past its line in the log
-    ts: float  # [s, Unix time] when the oracle logged it
-    record: dict[str, Any]  # the log record
+    record: LogRecord  # the log record, validated
 
     @property
-    def observation(self) -> dict[str, Any]:
-        return dict(self.record["observation"])
+    def ts(self) -> float:
+        """[s, Unix time] when the oracle logged it."""
+        return self.record.ts
+
+    @property
+    def observation(self) -> Observation:
+        return self.record.observation
 
     @property
     def action(self) -> int:
-        return int(self.record["action"])
+        return self.record.action
 
     @cached_property
     def key(self) -> str:
-        """The observation in one spelling: two labels of one observation share it (computed
-        once: it validates the request)."""
-        return canonical(self.record["observation"])
+        """The observation in one spelling: two labels of one observation share it."""
+        return canonical(self.record.observation)
 
 
-def read_labels(path: Path, teacher: str | None, start: int = 0) -> tuple[list[Label], int]:
+@dataclass(frozen=True)
+class Read:
+    """What one read of the log found after its start offset."""
+
+    labels: list[Label]  # the teacher's, in log order
+    end: int  # [bytes] where the complete lines read end (where the next read starts)
+    skipped: Skipped = field(default_factory=Skipped)  # the bad lines passed over
+
+
+def read_labels(path: Path, teacher: str | None, start: int = 0) -> Read:
     """The labels of ``teacher`` (every model when ``None``) after byte ``start``, in log
-    order, and the offset where the complete lines read end (where the next read starts)."""
+    order, where the complete lines read end, and the bad lines skipped on the way."""
     labels: list[Label] = []
+    skipped = Skipped()
     end = start
-    for end, record in DistillationLog.reading(path).records(start):
+    for end, record in DistillationLog.reading(path).records(start, skipped):
         if is_label(record, teacher):
-            ts = record.get("ts")
-            labels.append(Label(end, float(ts) if isinstance(ts, int | float) else 0.0, record))
-    return labels, end
+            labels.append(Label(end, record))
+    return Read(labels, max(end, skipped.last_end), skipped)
 
 
 def head(path: Path) -> str | None:

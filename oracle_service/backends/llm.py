@@ -28,9 +28,11 @@ from abc import abstractmethod
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from pydantic import ValidationError
+
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.budget import BudgetLedger, Price, Usage
-from oracle_service.distill import DistillationLog
+from oracle_service.distill import DistillationLog, LogRecord, TokenUsage
 from oracle_service.errors import (
     LLMError,
     LLMRateLimited,
@@ -41,7 +43,7 @@ from oracle_service.errors import (
 )
 from oracle_service.parsing import extract_rationale, parse_action
 from oracle_service.prompts import prompt_id
-from oracle_service.schemas import LinkStatus
+from oracle_service.schemas import ACTION_NAMES, LinkStatus
 
 if TYPE_CHECKING:
     from oracle_service.redis_flight import Flights
@@ -285,21 +287,24 @@ class LLMLink(Link):
         if self.distill is None:
             return
         usage = completion.usage
-        self.distill.append(
-            {
-                "prompt_id": prompt_id(self.model, query.prompt),
-                "model": self.model,
-                "variant": query.observation.prompt,
-                "observation": query.observation.model_dump(mode="json"),
-                "action": int(answer.action),
-                "label": answer.action.name,
-                "rationale": answer.rationale,
-                "usage": {
-                    "input_tokens": usage.input_tokens,
-                    "output_tokens": usage.output_tokens,
-                    "cache_write_tokens": usage.cache_write_tokens,
-                    "cache_read_tokens": usage.cache_read_tokens,
-                },
-                "cost_usd": self.price.cost(usage, discount),
-            }
-        )
+        try:
+            record = LogRecord(
+                prompt_id=prompt_id(self.model, query.prompt),
+                model=self.model,
+                variant=query.observation.prompt,
+                observation=query.observation,
+                action=int(answer.action),
+                label=ACTION_NAMES[answer.action],
+                rationale=answer.rationale,
+                usage=TokenUsage(
+                    input_tokens=usage.input_tokens,
+                    output_tokens=usage.output_tokens,
+                    cache_write_tokens=usage.cache_write_tokens,
+                    cache_read_tokens=usage.cache_read_tokens,
+                ),
+                cost_usd=self.price.cost(usage, discount),
+            )
+        except ValidationError as exc:  # a line the readers would skip: the answer still counts
+            log.error("an answer of %s is not logged to the distillation log: %s", self.name, exc)
+            return
+        self.distill.append(record)

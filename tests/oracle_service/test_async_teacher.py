@@ -79,7 +79,7 @@ async def test_the_llm_answer_lands_in_the_cache_and_the_log(tmp_path):
     assert queue["answers"] == {"heuristic": 1, "cache": 1}
     assert queue["deferred"] == {"heuristic": 1}
     records = list(DistillationLog(tmp_path / "cache"))
-    assert len(records) == 1 and records[0]["label"] == "SLOWER"
+    assert len(records) == 1 and records[0].label == "SLOWER"
     assert 'oracle_deferred_answers_total{source="heuristic"} 1.0' in metrics
     assert 'oracle_teacher_queue_asks_total{result="answered"} 1.0' in metrics
     assert "oracle_teacher_queue_depth 0.0" in metrics
@@ -223,7 +223,7 @@ def test_sigkill_mid_queue_loses_nothing_of_the_ledger_or_the_log(oracle_server,
         assert budget["spent_usd"] <= billed + 1e-12
         assert billed <= budget["spent_usd"] + budget["uncertain_usd"] + 1e-12
         # What the LLM answered before the kill is served from the cache, never asked again.
-        logged = {r["prompt_id"] for r in records}
+        logged = {r.prompt_id for r in records}
         calls = fake.calls
         hits = 0
         for body in items:

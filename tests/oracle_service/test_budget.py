@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import json
 import multiprocessing
-import os
 import subprocess
 import sys
 
@@ -132,17 +130,3 @@ def test_prices():
         parse_prices({"x": {"input": 1}})
     with pytest.raises(ValueError, match="negative"):
         parse_prices({"x": {"input": -1, "output": 1}})
-
-
-def test_distillation_log_lines_are_whole(tmp_path):
-    from oracle_service.distill import DistillationLog
-
-    log = DistillationLog(tmp_path)
-    for i in range(3):
-        log.append({"i": i, "label": "IDLE"})
-    with log.path.open("ab") as f:
-        f.write(b'{"torn": ')  # a crash mid-line
-    assert [r["i"] for r in log] == [0, 1, 2]
-    assert all("ts" in r for r in log)
-    assert json.loads(log.path.read_text().splitlines()[0])["label"] == "IDLE"
-    assert os.path.basename(log.path) == "llm-answers.jsonl"

@@ -91,10 +91,8 @@ async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
     assert budget["tokens"]["cache_write"] == fake.usage["cache_creation_input_tokens"]
     assert budget["spent_usd"] == pytest.approx(fake_cost(fake), abs=1e-12)
     records = list(DistillationLog(tmp_path / "cache"))
-    assert len(records) == 2 and records[0]["label"] == "SLOWER"
-    assert (
-        records[0]["model"] == f"claude:{MODEL}" and records[0]["observation"]["env"] == "highway"
-    )
+    assert len(records) == 2 and records[0].label == "SLOWER"
+    assert records[0].model == f"claude:{MODEL}" and records[0].observation.env == "highway"
 
 
 async def test_the_sdk_client_is_made_at_start_not_on_the_loop_at_the_first_call(tmp_path):

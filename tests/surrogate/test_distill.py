@@ -24,6 +24,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from oracle_service.distill import LogRecord
 from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
@@ -33,6 +34,7 @@ from surrogate.distiller import Distiller
 from surrogate.holdout import Score, choose_holdout, judge, unseen_by
 from surrogate.teacher_log import Label, read_labels
 from tests.conftest import ROOT, OracleProcess
+from tests.distill_lines import log_line
 from tests.surrogate.conftest import random_observation, synthetic_frame
 
 ADMIN_KEY = "admin-secret"
@@ -48,8 +50,7 @@ def heuristic_records(n: int, seed: int, shift: int = 0) -> list[dict[str, Any]]
     for _ in range(n):
         body = random_observation(rng)
         action = (int(decide(analyse(Observation.model_validate(body))).action) + shift) % 5
-        records.append({"ts": time.time(), "prompt_id": "sha256:x", "model": TEACHER,
-                        "variant": "full", "observation": body, "action": action})  # fmt: skip
+        records.append(log_line(body, action, TEACHER))
     return records
 
 
@@ -80,9 +81,13 @@ def _labels(n: int, duplicate_of: dict[int, int] | None = None) -> list[Label]:
     """Labels ending at bytes 10, 20, ... logged at times 1, 2, ...; ``duplicate_of`` gives a
     label the observation of an earlier one."""
     same = duplicate_of or {}
+
+    def body(i: int) -> dict[str, Any]:  # observation i: the leader 10 + i metres ahead
+        return {"env": "highway", "kinematics": [[1, 100, 4, 25, 0], [1, 10 + i, 0, 0, 0]]}
+
     return [
-        Label(10 * (i + 1), float(i + 1),
-              {"observation": {"env": "highway", "n": same.get(i, i)}, "action": i % 5})
+        Label(10 * (i + 1), LogRecord.model_validate(
+            log_line(body(same.get(i, i)), i % 5, ts=float(i + 1))))
         for i in range(n)
     ]  # fmt: skip
 
@@ -140,11 +145,10 @@ def test_a_dataset_row_and_the_logs_record_of_one_request_are_one_observation(
     assert refit.canonical(frame["observation"][0]) == refit.canonical(logged[0])
     assert refit.canonical(logged[0]) != refit.canonical(logged[1])
     # The log answers the dataset's first 30 observations, and 10 new ones.
-    records = [{"ts": 1.0, "prompt_id": "sha256:x", "model": TEACHER, "variant": "full",
-                "observation": body, "action": (int(a) + 1) % 5}
+    records = [log_line(body, (int(a) + 1) % 5, TEACHER, ts=1.0)
                for body, a in zip(logged[:30], frame["action"][:30], strict=True)]  # fmt: skip
     records += heuristic_records(10, seed=12)
-    merged = refit.merge(frame, refit.label_rows(records))
+    merged = refit.merge(frame, refit.label_rows(LogRecord.model_validate(r) for r in records))
     assert len(merged) == 40 - 30 + 40  # each answered observation once, with the log's label
     data, log = tmp_path / "warm.parquet", tmp_path / "llm-answers.jsonl"
     frame.to_parquet(data, index=False)
@@ -152,7 +156,7 @@ def test_a_dataset_row_and_the_logs_record_of_one_request_are_one_observation(
     options = distill.DistillOptions(oracle_url="http://127.0.0.1:1", admin_key=ADMIN_KEY,
                                      distill=log, out_dir=tmp_path / "out", data=data)  # fmt: skip
     distiller = Distiller(options, client=None)  # type: ignore[arg-type]
-    labels, _ = read_labels(log, None)
+    labels = read_labels(log, None).labels
     holdout = choose_holdout(labels, 15, distiller._seen(labels, None))
     assert len(holdout) == 10 and [x.end for x in holdout] == [x.end for x in labels[30:]]
     # The dataset's rows of the held-out observations are left out of the training rows too.
@@ -166,13 +170,14 @@ def test_labels_are_read_from_an_offset_and_a_torn_line_waits(tmp_path: Path) ->
     records = heuristic_records(3, seed=1)
     append(log, records[:2])
     with log.open("a") as f:
-        f.write(json.dumps({"model": "other", **{k: records[2][k] for k in ("observation",
-                "action")}}) + "\n")  # fmt: skip
+        f.write(json.dumps({**records[2], "model": "other"}) + "\n")
         f.write('{"torn": ')
-    labels, end = read_labels(log, TEACHER)
-    assert len(labels) == 2 and end == log.stat().st_size - len('{"torn": ')
-    assert len(read_labels(log, None)[0]) == 3  # every model
-    assert read_labels(log, TEACHER, start=labels[0].end)[0] == labels[1:]
+    read = read_labels(log, TEACHER)
+    labels = read.labels
+    assert len(labels) == 2 and read.end == log.stat().st_size - len('{"torn": ')
+    assert read.skipped.count == 0  # a torn last line is no bad line: it is not read yet
+    assert len(read_labels(log, None).labels) == 3  # every model
+    assert read_labels(log, TEACHER, start=labels[0].end).labels == labels[1:]
 
 
 # -- the command line -------------------------------------------------------------------------

@@ -15,6 +15,7 @@ from oracle_service.heuristic.safety import unsafe_actions
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from surrogate import refit
+from tests.distill_lines import log_line
 
 pytestmark = pytest.mark.integration
 ADMIN = {"X-Admin-Key": "admin-secret"}
@@ -111,9 +112,7 @@ def test_refit_from_the_distillation_log_swaps_in(
     log.parent.mkdir(parents=True)
     with log.open("w") as f:
         for body in batch(labeled_frame, 200):
-            record = {"ts": 0, "prompt_id": "sha256:x", "model": "claude:test", "variant": "full",
-                      "observation": body, "action": 4, "label": "SLOWER"}  # fmt: skip
-            f.write(json.dumps(record) + "\n")
+            f.write(json.dumps(log_line(body, 4, "claude:test", ts=0.0)) + "\n")
         f.write('{"torn": ')  # a crash mid-line: skipped
     server = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_ADMIN_KEY="admin-secret")
     out = tmp_path / "models" / "refit.skops"
