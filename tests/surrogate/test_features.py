@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -9,6 +10,8 @@ import pytest
 
 from oracle_service.features import FAR, FEATURE_NAMES, MAX_HEADWAY, Batch, features
 from oracle_service.schemas import Observation
+from surrogate.errors import DatasetUnreadable
+from surrogate.features import batch_of
 
 
 def obs(rows: list[list[float]], lanes: int = 4, last: str | None = None) -> Observation:
@@ -110,3 +113,23 @@ def test_a_batch_equals_its_rows_alone() -> None:
 def test_unknown_feature_set() -> None:
     with pytest.raises(ValueError, match="unknown feature set 'pixels'"):
         features(Batch.of([obs([[1, 0, 0, 20, 0]])]), "pixels")
+
+
+@pytest.mark.parametrize("lanes", [None, "absent"])
+def test_a_dataset_row_is_read_as_the_oracle_reads_the_request(lanes) -> None:
+    """A row without ``lanes_count``, or with ``null`` (as the oracle logs such a request), has
+    the env's default lanes, the numbers the oracle's surrogate link computes for it."""
+    rows = [[1, 100, 12, 25, 0], [1, 20, -4, -3, 0]]
+    body: dict = {"env": "highway", "kinematics": rows}
+    if lanes is None:
+        body["lanes_count"] = None
+    served = features(Batch.of([Observation.model_validate(body)]), "scene")
+    assert (features(batch_of([json.dumps(body)]), "scene") == served).all()
+    assert scene_row(obs(rows, lanes=4))[0]["lanes_count"] == 4
+
+
+def test_a_dataset_row_the_oracle_refuses_is_named() -> None:
+    good = json.dumps({"env": "highway", "kinematics": [[1, 100, 4, 25, 0]]})
+    bad = json.dumps({"env": "highway", "kinematics": [[1, 100, 4]]})
+    with pytest.raises(DatasetUnreadable, match=r"observation 1 is not a request the oracle"):
+        batch_of([good, bad])
