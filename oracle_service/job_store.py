@@ -5,7 +5,9 @@ of its Message Batch, if any) and one per item: ``pending``, ``done`` (with its 
 and source) or ``failed`` (with why). Item results are written in transactions of many items
 (:meth:`JobStore.record`), each item at most once (``AND state = 'pending'``), whatever happens
 around it. Every write that fails for want of space raises
-:class:`~oracle_service.errors.StorageFull`, with nothing half-written kept.
+:class:`~oracle_service.errors.StorageFull`, with nothing half-written kept (not even in the
+write-ahead log), and a failed job is set running again (:meth:`JobStore.reopen`) only when the
+disk has room for the rest of its results.
 
 The store is one connection behind a lock, safe to use from the event loop and from threads
 (the job runner writes from a thread, off the loop).
@@ -23,7 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oracle_service.storage import immediate_transaction, needs_space
+from oracle_service.storage import immediate_transaction, needs_room, needs_space
+
+#: [bytes] free space a job's run needs beyond its results: the write-ahead log grows up to
+#: SQLite's checkpoint threshold (1000 pages of 4 KiB) between two checkpoints.
+LOG_ROOM = 1000 * 4096 + 65536
+#: [bytes] an item's result, with room to spare (measured: 69 in the database, after a checkpoint).
+RESULT_BYTES = 256
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -76,14 +84,18 @@ class JobStore:
             self._db.execute("PRAGMA journal_size_limit=0")
             self._db.executescript(_SCHEMA)
 
-    def _transaction(self, what: str) -> AbstractContextManager[sqlite3.Connection]:
-        return immediate_transaction(self._db, self._lock, what, self.directory)
+    def _transaction(
+        self, what: str, checkpoint_first: bool = False
+    ) -> AbstractContextManager[sqlite3.Connection]:
+        return immediate_transaction(
+            self._db, self._lock, what, self.directory, checkpoint_first=checkpoint_first
+        )
 
     def create(self, items: Sequence[str], backend: str | None, mode: str) -> str:
         """Store a job of ``items`` (validated observations as JSON text); its id."""
         job_id = uuid.uuid4().hex
         rows = [(job_id, i, text) for i, text in enumerate(items)]
-        with self._transaction(f"a label job of {len(rows)} items") as db:
+        with self._transaction(f"a label job of {len(rows)} items", checkpoint_first=True) as db:
             db.execute(
                 "INSERT INTO jobs (id, state, total, backend, mode, created) "
                 "VALUES (?, 'running', ?, ?, ?, ?)",
@@ -168,8 +180,22 @@ class JobStore:
                 (state, time.time(), error, job_id),
             )
 
+    def check_room(self, job_id: str) -> None:
+        """Raise StorageFull unless the disk has room for the rest of the job's results."""
+        with self._lock:
+            (pending,) = self._db.execute(
+                "SELECT COUNT(*) FROM items WHERE job_id = ? AND state = 'pending'", (job_id,)
+            ).fetchone()
+        needs_room(
+            f"the rest of label job {job_id} ({pending} items)",
+            self.directory,
+            LOG_ROOM + pending * RESULT_BYTES,
+        )
+
     def reopen(self, job_id: str) -> bool:
-        """Set a failed job running again (its done items stay done); False if not failed."""
+        """Set a failed job running again (its done items stay done); False if not failed.
+        Raises StorageFull, the job still failed, when the disk has no room for the rest."""
+        self.check_room(job_id)
         with self._transaction("a resumed label job") as db:
             cursor = db.execute(
                 "UPDATE jobs SET state = 'running', finished = NULL, error = NULL "

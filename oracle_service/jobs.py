@@ -212,6 +212,8 @@ class JobRunner:
         if status.state != "failed" or job_id in self._tasks:
             raise ConfigError(f"label job {job_id} is {status.state}; only a failed job resumes")
         if job_id in self._unrecorded:  # the store never heard it ended: it is still running
+            # Only the files' store cannot record an end (a full disk): room for the rest first.
+            await asyncio.to_thread(self.store.check_room, job_id)
             self._unrecorded.pop(job_id)
         elif not await asyncio.to_thread(self.store.reopen, job_id):
             raise ConfigError(f"label job {job_id} is no longer failed")

@@ -5,12 +5,19 @@ with ``ENOSPC`` (or ``EDQUOT``, a quota). The stores that must not lose a write 
 the budget ledger) turn both into :class:`~oracle_service.errors.StorageFull`, which the app
 answers with 507; the stores whose writes are best effort (the answer cache, the distillation
 log) keep answering and say so through a :class:`DiskFullNotice`, at most once a minute.
+
+A write refused for want of space gives back what SQLite had written of it: the rolled-back
+frames stay in the write-ahead log otherwise (a refused label job's 2.8 MB kept the volume full),
+so :func:`immediate_transaction` truncates the log after such a refusal. :func:`needs_room`
+refuses work that would not fit before it is accepted (a resumed job on a disk still full).
+A refusal names no absolute path: it is an HTTP answer's body.
 """
 
 from __future__ import annotations
 
 import errno
 import logging
+import os
 import sqlite3
 import threading
 import time
@@ -30,36 +37,84 @@ def is_disk_full(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in _FULL_ERRNOS
 
 
+FULL = "the disk under the cache directory is full"
+
+
 @contextmanager
 def needs_space(what: str, directory: Path) -> Iterator[None]:
-    """Turn a full disk inside the block into :class:`StorageFull` naming ``what`` was lost."""
+    """Turn a full disk inside the block into :class:`StorageFull` naming ``what`` was lost
+    (``directory``: where, for the log; the refusal says "the cache directory")."""
     try:
         yield
     except (sqlite3.OperationalError, OSError) as exc:
         if not is_disk_full(exc):
             raise
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise StorageFull(
-            f"the disk under {directory} is full: could not write {what} ({exc}); "
-            "free space there and retry"
+            f"{FULL}: could not write {what} ({reason}); free space there and retry"
         ) from exc
+
+
+def free_bytes(directory: Path) -> int:
+    """Bytes that an unprivileged writer may still use on the file system of ``directory``."""
+    st = os.statvfs(directory)
+    return st.f_bavail * st.f_frsize
+
+
+def needs_room(what: str, directory: Path, needed: int) -> None:
+    """Raise :class:`StorageFull` unless about ``needed`` bytes are free under ``directory``:
+    work that could not be written is refused before it is accepted."""
+    free = free_bytes(directory)
+    if free < needed:
+        raise StorageFull(
+            f"{FULL}: {free / 1e6:.1f} MB free, {what} needs about {needed / 1e6:.1f} MB; "
+            "free space there and retry"
+        )
 
 
 @contextmanager
 def immediate_transaction(
-    db: sqlite3.Connection, lock: threading.Lock, what: str, directory: Path
+    db: sqlite3.Connection,
+    lock: threading.Lock,
+    what: str,
+    directory: Path,
+    checkpoint_first: bool = False,
 ) -> Iterator[sqlite3.Connection]:
     """One ``BEGIN IMMEDIATE`` transaction on ``db`` (opened with ``isolation_level=None``),
     under ``lock``: committed at the end of the block, rolled back on any error; a full disk
-    raises StorageFull naming ``what``, and nothing of the block is kept."""
-    with lock, needs_space(what, directory):
-        db.execute("BEGIN IMMEDIATE")
+    raises StorageFull naming ``what``, and nothing of the block is kept, not even in the
+    write-ahead log. ``checkpoint_first`` (a big write): the log's committed frames are moved
+    to the database before, without waiting for readers, so that a refusal leaves a log of
+    nothing but its own frames, which truncating it then gives back whole (committed frames
+    would first need room in the database, which the refused ones hold)."""
+    with lock:
+        if checkpoint_first:
+            try:
+                db.execute("PRAGMA wal_checkpoint(PASSIVE)")
+            except sqlite3.Error:
+                pass  # the transaction says what is wrong, if anything
         try:
-            yield db
-            db.execute("COMMIT")
-        except BaseException:
-            if db.in_transaction:  # SQLite may have rolled back already
-                db.execute("ROLLBACK")
+            with needs_space(what, directory):
+                db.execute("BEGIN IMMEDIATE")
+                try:
+                    yield db
+                    db.execute("COMMIT")
+                except BaseException:
+                    if db.in_transaction:  # SQLite may have rolled back already
+                        db.execute("ROLLBACK")
+                    raise
+        except StorageFull:
+            _truncate_log(db)
             raise
+
+
+def _truncate_log(db: sqlite3.Connection) -> None:
+    """Give the disk back the frames a refused transaction left in the write-ahead log (what
+    was committed before goes to the database first; a reader still on the log keeps it)."""
+    try:
+        db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    except sqlite3.Error as exc:  # the disk too full even for that: the next write tries again
+        logging.getLogger(__name__).warning("could not truncate a write-ahead log: %s", exc)
 
 
 class DiskFullNotice:

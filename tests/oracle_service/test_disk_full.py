@@ -59,6 +59,11 @@ def fill(directory: Path) -> Path:
     return path
 
 
+def free_bytes(directory: Path) -> int:
+    st = os.statvfs(directory)
+    return st.f_bavail * st.f_frsize
+
+
 def test_a_full_disk_is_507_fails_the_running_job_and_the_job_resumes(tiny_disk, oracle_server):
     server = oracle_server(
         ORACLE_CACHE_DIR=str(tiny_disk),
@@ -85,8 +90,16 @@ def test_a_full_disk_is_507_fails_the_running_job_and_the_job_resumes(tiny_disk,
         fill(tiny_disk)  # whatever SQLite freed meanwhile
         refused = http.post("/label", json={"items": distinct_observations(3)})
         assert refused.status_code == 507 and "full" in refused.json()["detail"], refused.text
+        fill(tiny_disk)  # what the refused job's log gave back
         budget = http.put("/budget", json={"limit_usd": 5.0}, headers={"X-Admin-Key": "adm"})
         assert budget.status_code == 507 and "full" in budget.json()["detail"], budget.text
+        # A resume on a disk still full is refused, not accepted to fail again at once.
+        fill(tiny_disk)
+        early = http.post(f"/label/{job_id}/resume")
+        assert early.status_code == 507 and "full" in early.json()["detail"], early.text
+        assert http.get(f"/label/{job_id}").json()["state"] == "failed"
+        for answer in (refused, budget, early):  # where the disk is, not shown
+            assert str(tiny_disk) not in answer.text and "cache directory" in answer.text
         for body in [cached, *distinct_observations(20)]:  # cache misses go down the chain
             answer = http.post("/recommend", json=body)
             assert answer.status_code == 200, answer.text
@@ -110,3 +123,26 @@ def test_a_full_disk_is_507_fails_the_running_job_and_the_job_resumes(tiny_disk,
     # A notice a minute (one, or two on a slow machine) for thousands of lost cache writes, not
     # a warning per request.
     assert 1 <= server.log_path.read_text().count(CACHE_NOTICE) <= 2
+
+
+def test_a_refused_job_gives_its_write_ahead_log_back(tiny_disk, oracle_server):
+    """A job too big for what is left is refused (507), and what SQLite wrote of it before the
+    disk refused goes with it: the volume is as free as before (it kept 2.8 MB)."""
+    server = oracle_server(
+        ORACLE_CACHE_DIR=str(tiny_disk),
+        ORACLE_CHAIN="cache,heuristic",
+        ORACLE_MAX_BODY_BYTES=str(64 * 1024 * 1024),
+    )
+    with httpx.Client(base_url=server.url, timeout=60) as http:
+        assert http.post("/recommend", json=highway_obs()).status_code == 200
+        filler = fill(tiny_disk)
+        os.truncate(filler, filler.stat().st_size - 3_000_000)  # 3 MB left
+        free = free_bytes(tiny_disk)
+        refused = http.post("/label", json={"items": random_scenes(ITEMS, seed=4)})  # 8 MB
+        assert refused.status_code == 507 and "full" in refused.json()["detail"], refused.text
+        log = tiny_disk / "jobs.sqlite3-wal"
+        assert not log.exists() or log.stat().st_size == 0
+        assert free_bytes(tiny_disk) >= free - 256 * 1024
+        job_id = submit(http, distinct_observations(3))  # the room serves the next job
+        status = wait_done(http, job_id)
+    assert (status["state"], status["done"]) == ("done", 3)
