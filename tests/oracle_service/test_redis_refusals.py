@@ -167,8 +167,6 @@ def _refused_everywhere_but_answered(
 ) -> None:
     """Every route that writes to the store answers 503 with ``Retry-After``, the others
     answer, the LLM is not asked (fail closed), and the replica says nothing per request."""
-    ready = httpx.get(url + "/ready")
-    assert ready.status_code == 200 and "refuses writes" in ready.json()["store"], ready.text
     before, calls = _lines(log), fake.calls
     for i in range(8):
         for r in (
@@ -183,6 +181,8 @@ def _refused_everywhere_but_answered(
         r = httpx.post(url + "/recommend", json=observations(1, speed + 0.5 + i)[0])
         assert r.status_code == 200 and r.json()["source"] == "heuristic", r.text
     assert fake.calls == calls  # budgeted calls fail closed: nothing the ledger lacks
+    ready = httpx.get(url + "/ready")  # ready, degraded, and why (once a write was refused)
+    assert ready.status_code == 200 and "refuses writes" in ready.json()["store"], ready.text
     assert _lines(log) - before <= 2, log.read_text()[-3000:]  # 32 refusals: said once
 
 
