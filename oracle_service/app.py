@@ -34,6 +34,7 @@ from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
+from oracle_service.docs import add_docs
 from oracle_service.errors import (
     BackendUnavailable,
     BatchTooLarge,
@@ -220,6 +221,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="highway-env observations → the action a careful human driver would take",
         lifespan=lifespan,
+        docs_url=None,  # served with their files by the oracle itself (oracle_service.docs)
+        redoc_url=None,
     )
     app.state.settings = settings
     app.state.metrics = metrics
@@ -235,6 +238,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         + health.open_router.routes
     )
     _keys_required_together(app)
+    add_docs(app)
     app.add_middleware(
         ServiceMiddleware,
         max_body_bytes=settings.max_body_bytes,
