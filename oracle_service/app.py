@@ -53,6 +53,7 @@ from oracle_service.redis_flight import Flights
 from oracle_service.replicas import Shared, open_shared
 from oracle_service.routers import backend, budget, health, label, prompt, recommend
 from oracle_service.settings import Settings, get_settings
+from oracle_service.storage import without_paths
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +129,7 @@ def _secret(value: SecretStr | None) -> str | None:
 def open_ledger(
     settings: Settings, shared: Shared | None = None
 ) -> tuple[BudgetLedger | RedisBudgetLedger | None, str | None]:
-    where = shared.store.where if shared is not None else settings.cache_dir
+    where = shared.store.where if shared is not None else "the cache directory"
     try:
         if shared is not None:
             return shared.ledger(settings), None
@@ -136,8 +137,9 @@ def open_ledger(
             settings.cache_dir, limit_usd=settings.budget_usd, limit_calls=settings.budget_calls
         )
     except Exception as exc:
-        error = f"budget ledger in {where} unusable: {type(exc).__name__}: {exc}"
-        log.error("%s; LLM links are off", error)
+        # Shown by the LLM links' status (GET /ready, /backend): no path; the log has it.
+        error = f"budget ledger in {where} unusable: {type(exc).__name__}: {without_paths(exc)}"
+        log.error("budget ledger in %s unusable: %r; LLM links are off", settings.cache_dir, exc)
         return None, error
     return ledger, None
 

@@ -30,6 +30,14 @@ from oracle_service.errors import StorageFull
 _FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
+def without_paths(exc: BaseException) -> str:
+    """``exc``'s message for an answer or a status: an OSError's reason without the file
+    names it carries (the log has them)."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror
+    return str(exc)
+
+
 def is_disk_full(exc: BaseException) -> bool:
     """Whether ``exc`` is a write refused for want of space."""
     if isinstance(exc, sqlite3.OperationalError):
@@ -49,9 +57,8 @@ def needs_space(what: str, directory: Path) -> Iterator[None]:
     except (sqlite3.OperationalError, OSError) as exc:
         if not is_disk_full(exc):
             raise
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
         raise StorageFull(
-            f"{FULL}: could not write {what} ({reason}); free space there and retry"
+            f"{FULL}: could not write {what} ({without_paths(exc)}); free space there and retry"
         ) from exc
 
 

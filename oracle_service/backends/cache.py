@@ -34,7 +34,7 @@ from typing import Any
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.schemas import Action, LinkStatus
-from oracle_service.storage import DiskFullNotice, is_disk_full
+from oracle_service.storage import DiskFullNotice, is_disk_full, without_paths
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +89,13 @@ class AnswerCache:
             disk.set("__probe__", time.time())
             self._disk = disk
         except Exception as exc:  # any failure here must not stop the service
-            self.error = f"cache directory {self.directory} unusable: {type(exc).__name__}: {exc}"
-            log.error("%s; answering without the cache", self.error)
+            # The status (GET /ready, /backend) names no path; the log does.
+            self.error = f"the cache directory is unusable: {type(exc).__name__}: " + (
+                without_paths(exc)
+            )
+            log.error(
+                "cache directory %s unusable: %r; answering without the cache", self.directory, exc
+            )
 
     @property
     def available(self) -> bool:
@@ -99,7 +104,9 @@ class AnswerCache:
     @property
     def where(self) -> str:
         """Where the answers are kept, for status lines (a shared store says if it is away)."""
-        return self._shared.where if self._shared is not None else f"diskcache at {self.directory}"
+        return (
+            self._shared.where if self._shared is not None else "diskcache in the cache directory"
+        )
 
     def __len__(self) -> int:
         if self._disk is None:
