@@ -1,5 +1,6 @@
-"""Pure ASGI middleware: the API key (401/403), the body limit (413) and deadline (408),
-per-route counting, and the last word on errors (every unhandled one is a counted JSON 500).
+"""Pure ASGI middleware: the API key (401/403; 400 for a key header sent twice), the body limit
+(413) and deadline (408), per-route counting, and the last word on errors (every unhandled one is
+a counted JSON 500).
 
 Plain ASGI (not ``BaseHTTPMiddleware``, not a dependency resolved on every route), so the checks
 cost microseconds on the hot path. Which routes need the API key and what label a request is
@@ -28,6 +29,8 @@ log = logging.getLogger(__name__)
 
 #: The status a request is counted under when its client left before the answer (nginx's).
 CLIENT_GONE = 499
+#: The key headers (as ASGI gives names: lower case) and how an answer names them.
+_KEY_HEADERS = {b"x-api-key": "X-API-Key", b"x-admin-key": "X-Admin-Key"}
 
 
 class RouteTable:
@@ -82,7 +85,9 @@ async def _send_error(send: Any, status: int, detail: str, close: bool = False) 
 
 
 class ServiceMiddleware:
-    """Checks ``X-API-Key`` (when ``api_key`` is set) on the routes that declare it, refuses
+    """Refuses a request that repeats ``X-API-Key`` or ``X-Admin-Key`` (400: there is no
+    telling which one counts), checks ``X-API-Key`` (when ``api_key`` is set) on the routes
+    that declare it, refuses
     bodies over ``max_body_bytes`` (before reading them when they say their length, as soon
     as they pass it when chunked) and bodies not complete ``body_timeout`` [s] after the request
     reached the app (408, connection closed), counts responses by route and status, answers an
@@ -120,14 +125,22 @@ class ServiceMiddleware:
 
         given_key: bytes | None = None
         declared = -1
+        keys = dict.fromkeys(_KEY_HEADERS, 0)
         for name, value in scope.get("headers", ()):
             if name == b"content-length":
                 try:
                     declared = int(value)
                 except ValueError:
                     declared = -1
-            elif name == b"x-api-key":
-                given_key = value
+            elif name in keys:
+                keys[name] += 1
+                if name == b"x-api-key":
+                    given_key = value
+        repeated = [_KEY_HEADERS[name] for name, count in keys.items() if count > 1]
+        if repeated:  # which one would count is up to whoever reads it: none does
+            self.metrics.requests.labels(route, "400").inc()
+            await _send_error(send, 400, f"more than one {repeated[0]} header: send it once")
+            return
         if self.api_key is not None and needs_key:
             if given_key is None:
                 self.metrics.requests.labels(route, "401").inc()
