@@ -244,3 +244,35 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
     with (out / "runs.csv").open() as f:
         runs = {r["arm"]: r for r in csv.DictReader(f)}
     assert runs["rl+placebo"]["teacher_calls"] == "0" and int(runs["rl+jsrl"]["teacher_calls"]) > 0
+
+
+def test_a_runs_demonstrations_count_as_teacher_calls(tmp_path):
+    """Each demonstration step was one teacher call (trainer.teaching.demonstrations): the
+    study's runs.csv adds them to the calls the trainer's answers came from."""
+    import json
+
+    import numpy as np
+
+    from trainer.study import collect
+    from trainer.study.layout import Layout
+    from trainer.study.spec import resolve
+
+    study = resolve(
+        {
+            "arms": ["rl+dqfd", "rl+llm"],
+            "env": {"highway": {"seeds": [0], "timesteps": 100}},
+        }
+    )
+    layout = Layout(tmp_path)
+    for run in study.runs:
+        folder = layout.run_dir(run)
+        folder.mkdir(parents=True)
+        (folder / "model.zip").write_bytes(b"")
+        progress = {"done": True, "timesteps": 100, "total": 100, "oracle_asked": 100,
+                    "oracle_sources": {"heuristic": 90, "cache": 10}}  # fmt: skip
+        (folder / "progress.json").write_text(json.dumps(progress))
+    dqfd = next(r for r in study.runs if r.arm == "rl+dqfd")
+    np.savez(layout.run_dir(dqfd) / "demonstrations.npz", actions=np.zeros(37, dtype=np.int64))
+    rows = {r["arm"]: r for r in collect.runs(study, layout, None)}
+    assert rows["rl+dqfd"]["teacher_calls"] == 90 + 37 and rows["rl+dqfd"]["demo_calls"] == 37
+    assert rows["rl+llm"]["teacher_calls"] == 90 and "demo_calls" not in rows["rl+llm"]

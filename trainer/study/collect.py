@@ -25,6 +25,7 @@ from trainer.study.cost import (
 from trainer.study.evaluations import eval_done, evaluations
 from trainer.study.layout import Layout, run_done
 from trainer.study.spec import Study
+from trainer.teaching.demonstrations import FILE as DEMONSTRATIONS
 
 EPISODE_COLUMNS = (  # the study's episodes.csv: who, where, then trainer.evaluate's columns
     "env", "setting", "shield", "arm", "seed", "run", "episode_seed", "decisions", "driving_s",
@@ -95,8 +96,8 @@ def pricing(study: Study) -> Pricing:
 
 RUN_COLUMNS = (
     "env", "arm", "prompt", "seed", "run", "done", "timesteps", "total", "steps_per_s", "episodes",
-    "oracle_asked", "oracle_missed", "oracle_agreement", "teacher_calls", "cache_answers",
-    "surrogate_answers", "deferred_answers", "bootstrap_calls", "ledger_spent_usd",
+    "oracle_asked", "oracle_missed", "oracle_agreement", "teacher_calls", "demo_calls",
+    "cache_answers", "surrogate_answers", "deferred_answers", "bootstrap_calls", "ledger_spent_usd",
     "distiller_rounds", "distiller_swaps", "teacher_time_s", "teacher_cost_usd",
 )  # fmt: skip
 
@@ -109,20 +110,34 @@ def ledger(folder: Path) -> dict[str, Any]:
         return {}
 
 
+def demonstration_calls(folder: Path) -> int:
+    """The teacher calls a run's demonstrations made (``demonstrations.npz``: one per step
+    recorded, :mod:`trainer.teaching.demonstrations`); 0 without demonstrations."""
+    path = folder / DEMONSTRATIONS
+    if not path.is_file():
+        return 0
+    import numpy as np
+
+    with np.load(path) as data:
+        return len(data["actions"])
+
+
 def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str, Any]]:
     """One row per training run: progress, the shaping's answers by source, and the teacher
     calls priced as LLM calls (``prices``; None: not priced). A run's teacher calls are the
     answers its trainer got from the teacher's link, but for ``rl+async``: its oracle's ledger
     (``teacher_calls.json``), the bootstrap's labels and the background asks, since the trainer
-    got its answers from the stand-ins and the cache. An arm that asks no oracle (``rl``,
-    ``rl+placebo``) has no teacher calls."""
+    got its answers from the stand-ins and the cache. A run with demonstrations adds their
+    calls (``demo_calls``). An arm that asks no oracle (``rl``, ``rl+placebo``) has no teacher
+    calls."""
     rows = []
     for run in study.runs:
         folder = layout.run_dir(run)
         progress = read_progress(folder)
         sources = progress.get("oracle_sources", {}) or {}
-        calls = int(sources.get(study.teacher_link, 0))
-        extra: dict[str, Any] = {}
+        demo_calls = demonstration_calls(folder)
+        calls = int(sources.get(study.teacher_link, 0)) + demo_calls
+        extra: dict[str, Any] = {"demo_calls": demo_calls} if demo_calls else {}
         arm = run.definition
         if arm.asynchronous:
             own = ledger(folder)
