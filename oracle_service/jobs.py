@@ -187,9 +187,13 @@ class JobRunner:
         return await asyncio.to_thread(parse_label, body)
 
     async def submit(self, job: ParsedLabel) -> str:
-        """Store a job (raises StorageFull when the disk is full) and start it."""
+        """Store a job (raises StorageFull when the disk is full) and start it; a backend that
+        cannot answer here (not configured: no key, no model) is refused first, ConfigError."""
         if job.mode == "batch":
             self._batch_labeler(job.backend)
+        link = self.chain.links.get(job.backend or "")
+        if link is not None and not link.available:
+            raise ConfigError(f"backend {job.backend!r} cannot label here: {link.status().detail}")
         job_id = await asyncio.to_thread(self.store.create, job.items, job.backend, job.mode)
         self.start(job_id)
         return job_id

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import sqlite3
 import time
 from collections import Counter
 
@@ -78,13 +79,20 @@ async def test_job_with_the_heuristic_and_bad_requests(tmp_path):
         assert response.status_code == 422 and "batch" in response.json()["detail"]
 
 
-async def test_claude_job_fails_items_it_cannot_answer(tmp_path):
+async def test_a_backend_not_configured_is_refused_before_any_job(tmp_path):
+    """It was accepted (202), and every item failed (issue 27)."""
     async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):  # no Claude key
-        job = (
-            await http.post("/label", json={"items": distinct_observations(3), "backend": "claude"})
-        ).json()
-        status = await wait_done(http, job["job_id"])
-    assert (status["state"], status["done"], status["failed"]) == ("done", 0, 3)
+        for mode in ("online", "batch"):
+            body = {"items": distinct_observations(3), "backend": "claude", "mode": mode}
+            refused = await http.post("/label", json=body)
+            assert refused.status_code == 422, refused.text
+            detail = refused.json()["detail"]
+            assert "'claude' cannot label here" in detail and "ANTHROPIC_API_KEY" in detail
+        body = {"items": distinct_observations(3), "backend": "surrogate"}  # no model loaded
+        refused = await http.post("/label", json=body)
+        assert refused.status_code == 422 and "no surrogate model" in refused.json()["detail"]
+    with sqlite3.connect(tmp_path / "cache" / "jobs.sqlite3") as db:
+        assert db.execute("SELECT COUNT(*) FROM jobs").fetchone() == (0,)
 
 
 async def test_batch_mode_uses_the_message_batches_api(tmp_path):
