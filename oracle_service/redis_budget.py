@@ -11,7 +11,9 @@ Keys (under :func:`~oracle_service.redis_store.key`):
 
 * ``budget`` (hash): limits, the environment's limits last applied, spent and uncertain money
   in nano-USD (integers: sums stay exact), calls, refusals, token totals;
-* ``budget:reservations`` (hash): reservation id → ``usd calls replica``;
+* ``budget:reservations`` (hash): reservation id → ``usd calls replica``, the replica named
+  with a start nonce (:class:`~oracle_service.redis_store.RedisStore`), so that a process with
+  the reused id of a dead one (PID 1 in a restarted container) never takes its reservations;
 * ``replicas`` (sorted set): replica → when its heartbeat expires (Redis's clock). A script
   that finds a reservation whose replica is not alive there moves it to uncertain spend, as the
   embedded ledger does with a dead process's: the call may have been billed;

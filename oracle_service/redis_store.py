@@ -104,8 +104,9 @@ class RedisStore:
     server. Commands that change state are
     Lua scripts written to be safe when that retry (or one of :class:`Backlog`) runs them twice.
 
-    ``replica`` names this process in the store (``host-pid-random``): reservations, locks and
-    label job leases carry it, and :meth:`start_heartbeat` keeps it alive in :func:`key`
+    ``replica`` names this process in the store (``host-pid-nonce``; the nonce, 64 random bits
+    made at start, tells a restarted container's PID 1 from the one before): reservations, locks
+    and label job leases carry it, and :meth:`start_heartbeat` keeps it alive in :func:`key`
     ``("replicas")``.
 
     Three clients share those options: :attr:`client` (bytes), :attr:`text` (strings, for the
@@ -131,7 +132,7 @@ class RedisStore:
 
         self.url = url
         self.where = f"redis at {redacted(url)}"
-        self.replica = replica or f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(3)}"
+        self.replica = replica or f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(8)}"
         self.retry_interval = retry_interval  # [s] of failing fast after Redis did not answer
         self.heartbeat_s = heartbeat_s  # [s] a replica not heard from this long is dead
         self.client = client if client is not None else connect(url, retry=_one_quick_retry())
