@@ -94,7 +94,7 @@ def test_refused_files(tmp_path: Path) -> None:
     with pytest.raises(ModelRefused, match="not a skops model file") as refused:
         load(garbage)
     assert "not a model at all" not in str(refused.value)
-    with pytest.raises(ModelRefused, match="no surrogate model file at 0+…"):
+    with pytest.raises(ModelRefused, match=r"no surrogate model file at 0+…"):
         load(tmp_path / ("0" * 5000))  # longer than any file name (a fuzzer found the 500)
     other = tmp_path / "other.skops"
     sio.dump({"weights": [1, 2, 3]}, other)
