@@ -20,6 +20,7 @@ VALUES: dict[str, tuple[str, str]] = {
     "ORACLE_STORE_HEARTBEAT_S": ("4.5", "store_heartbeat_s"),
     "ORACLE_SURROGATE_PATH": ("/models/s.joblib", "surrogate_path"),
     "ORACLE_SURROGATE_MIN_CONFIDENCE": ("0.75", "surrogate_min_confidence"),
+    "ORACLE_SURROGATE_MAX_UNPACKED_MB": ("64", "surrogate_max_unpacked_mb"),
     "ORACLE_CLAUDE_MODEL": ("claude-x", "claude_model"),
     "ORACLE_OPENAI_MODEL": ("llama", "openai_model"),
     "OPENAI_BASE_URL": ("http://127.0.0.1:1/v1", "openai_base_url"),
