@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import dataclasses
 import json
 import os
 import shutil
@@ -206,7 +205,7 @@ async def timed_calls(link: LLMLink, base: Query, tag: str, calls: int) -> list[
     """ms of each of ``calls`` ``link.answer`` on distinct prompt ids (no call joins another)."""
     out = []
     for i in range(calls):
-        query = dataclasses.replace(base, prompt_id=f"{base.prompt_id}-{tag}-{i}")
+        query = Query(base.observation, base.teacher_model, prompt_id=f"{base.prompt_id}-{tag}-{i}")
         start = time.perf_counter_ns()
         result = await link.answer(query)
         out.append((time.perf_counter_ns() - start) / 1e6)

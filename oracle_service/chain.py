@@ -11,6 +11,13 @@ available. Every teacher answer is stored under ``prompt_id(model, prompt)`` of 
 gave it, so a fallback answer (say the heuristic's while the LLM's budget is spent) is never
 served later as if the LLM had said it.
 
+Prompts are built only where a key is needed. Each link says what it reads of a query
+(:attr:`Link.reads <oracle_service.backends.base.Link.reads>`) and the chain derives that for
+the items it hands the link, step by step over the batch; the prompt text and its id are made
+for the items that a cache or an LLM reads and for a teacher's answers that go to the cache.
+An item the surrogate answers before any of those has ``prompt_id`` null: its prompt would cost
+more than the surrogate's whole answer.
+
 Last resort. When every link passes, a link that passed with a ``tentative`` answer (the
 surrogate below its threshold) answers after all, flagged ``fallback``: a guess the model was
 not sure of is worth more to a trainer than no answer. Without one the request fails (503).
@@ -182,7 +189,7 @@ class AnswerChain:
             label=result.action.name,
             source=name,
             confidence=result.confidence,
-            prompt_id=query.prompt_id,
+            prompt_id=query.prompt_id_if_built,  # None: no cache needed the key
             latency_ms=elapsed * 1000.0,
             rationale=result.rationale,
             fallback=fallback,
@@ -225,21 +232,30 @@ class AnswerChain:
             if queue is not None and link.waits_on_io and link.teacher and link.available:
                 await self._defer(queue, name, pending, start)
                 return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
+            queries = [walk.query for walk in pending]
+            Query.derive(queries, link.reads)  # what the link reads, step by step
             try:
                 if len(pending) == 1:  # one item (every /recommend): the link's plain call
-                    results = [await link.answer(pending[0].query)]
+                    results = [await link.answer(queries[0])]
                 else:
-                    results = await link.answer_many([walk.query for walk in pending])
+                    results = await link.answer_many(queries)
             except Exception as exc:  # a link's fault must never fail the request
                 results = _failed(link, pending, exc)
             still: list[_Walk] = []
+            answered: list[tuple[_Walk, Answer]] = []
             for walk, result in zip(pending, results, strict=True):
                 self._record(name, result, walk.reasons)
                 if isinstance(result, Pass):
                     walk.passed(name, result)
                     still.append(walk)
                 else:
-                    walk.answer = self._settle(name, link, walk.query, result, walk.fallback, start)
+                    answered.append((walk, result))
+            # What settling reads, for all answers at once: the scene (their unsafe actions)
+            # and, for a teacher's answers that go to the cache, the prompt id.
+            cached = link.teacher and self.cache is not None
+            Query.derive([walk.query for walk, _ in answered], "prompt_id" if cached else "scene")
+            for walk, result in answered:
+                walk.answer = self._settle(name, link, walk.query, result, walk.fallback, start)
             if not still:
                 return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
             pending = still

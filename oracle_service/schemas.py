@@ -192,7 +192,12 @@ class Recommendation(BaseModel):
     label: ActionName
     source: Source = Field(description="the link of the answer chain that answered")
     confidence: float = Field(ge=0.0, le=1.0)
-    prompt_id: str = Field(description="sha256 of model, prompt variant and prompt text")
+    prompt_id: str | None = Field(
+        description="sha256 of the teacher model, prompt variant and prompt text: the key under "
+        "which the cache holds the teacher's answer; null when answering needed no cache key "
+        "(the surrogate answered and no cache link came before it), since building the prompt "
+        "text costs more than the surrogate's answer"
+    )
     latency_ms: float = Field(ge=0.0, description="time spent answering inside the service")
     rationale: str | None = Field(default=None, description="the answerer's reasoning, if any")
     fallback: bool = Field(

@@ -17,6 +17,7 @@ MODEL = "heuristic-v2"
 class HeuristicLink(Link):
     name = "heuristic"
     teacher = True
+    reads = "scene"
 
     @property
     def model(self) -> str:

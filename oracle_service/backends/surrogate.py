@@ -93,6 +93,7 @@ def import_libraries() -> float:
 class SurrogateLink(Link):
     name = "surrogate"
     teacher = False
+    reads = "observation"  # the features come from it
 
     def __init__(self, max_unpacked_bytes: int | None = None) -> None:
         self._model: SurrogateModel | None = None

@@ -9,6 +9,8 @@ from oracle_service.schemas import LinkStatus
 class UnavailableLink(Link):
     """Always passes, saying why; a chain that names it falls through to the next link."""
 
+    reads = "observation"  # nothing: it passes
+
     def __init__(
         self,
         name: str,
