@@ -2,18 +2,19 @@
 
 A model file (``*.skops``) is a :mod:`skops.io` archive of ``{"format": 2, "pipeline": …,
 "meta": "<JSON>"}``. skops stores objects as a JSON schema plus numpy arrays and never unpickles:
-loading rebuilds only the types that skops trusts by itself (scikit-learn's estimators, numpy)
-and those in :data:`TRUSTED_TYPES`, the few more that the project's own writer puts in a
-pipeline (imbalanced-learn's pipeline and samplers, XGBoost's classifier, scikit-learn's tree
-and optimizer internals, :class:`LaneOneHot`). A file holding any other type is refused before
-anything in it is built. XGBoost's booster travels as XGBoost's own serialized model (the bytes
-of ``Booster.save_raw``), which XGBoost parses; no pickle is involved. Files in another format —
-the joblib/pickle files of format 1 included — are refused without being opened as pickles;
-``python -m surrogate.convert`` re-saves a file that you trust. Before anything of the archive is
-read, the sizes its central directory declares are summed and an archive that would unpack to
-more than ``max_unpacked_bytes`` (``ORACLE_SURROGATE_MAX_UNPACKED_MB``) is refused: a 2 MB zip of
-a 2 GB array took 11.7 s and 4.2 GB of memory to be refused otherwise (Python's zipfile never
-yields more than an entry declares).
+loading rebuilds only numpy's and Python's types, which skops trusts by itself, and those of
+:func:`trusted_types`, the estimators the project's own writer puts in a pipeline (its models,
+preprocessing steps and samplers, what they hold once fitted, :class:`LaneOneHot`). No other
+scikit-learn estimator is trusted: skops's list of all of them is never built, since building it
+imports every scikit-learn module (:func:`skops_io`). A file holding any other type is refused
+before anything in it is built. XGBoost's booster travels as XGBoost's own serialized model (the
+bytes of ``Booster.save_raw``), which XGBoost parses; no pickle is involved. Files in another
+format — the joblib/pickle files of format 1 included — are refused without being opened as
+pickles; ``python -m surrogate.convert`` re-saves a file that you trust. Before anything of the
+archive is read, the sizes its central directory declares are summed and an archive that would
+unpack to more than ``max_unpacked_bytes`` (``ORACLE_SURROGATE_MAX_UNPACKED_MB``) is refused: a
+2 MB zip of a 2 GB array took 11.7 s and 4.2 GB of memory to be refused otherwise (Python's
+zipfile never yields more than an entry declares).
 
 A refusal names the file by its name only (``/ready`` and ``GET /backend`` show it to any API
 key), and every path that is not a regular file this process may read (missing, forbidden, a
@@ -36,14 +37,19 @@ Imported only when a surrogate is used: it needs numpy, scikit-learn and skops.
 
 from __future__ import annotations
 
+import functools
 import hashlib
+import io
 import json
 import os
 import stat
+import sys
+import threading
 import time
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
+from types import ModuleType
 from typing import Any, BinaryIO
 
 import numpy as np
@@ -91,20 +97,36 @@ class LaneOneHot(TransformerMixin, BaseEstimator):
         return np.hstack([np.delete(X, self.column, axis=1), onehot])
 
 
-def trusted_types() -> list[str]:
-    """The types beyond skops's own trusted set that a project pipeline may hold, by the
-    fully qualified names skops records (computed from the classes, so a library moving a
-    class to another private module keeps loading)."""
+@functools.cache
+def trusted_types() -> tuple[str, ...]:
+    """Every type beyond numpy's and Python's that a pipeline written by ``python -m
+    surrogate.fit`` may hold (each model of ``surrogate.pipeline``, its preprocessing steps and
+    samplers, and what they hold once fitted), by the fully qualified names skops records. They
+    are the only estimators this oracle trusts: skops's own list of every scikit-learn estimator
+    is never built (:func:`skops_io`). Computed from the classes, so a library moving a class to
+    another private module keeps loading; importing them costs little beside imbalanced-learn's
+    pipeline, which every model needs and which imports those modules already."""
     from imblearn.over_sampling import SMOTE, RandomOverSampler
     from imblearn.pipeline import Pipeline
     from imblearn.under_sampling import RandomUnderSampler
+    from sklearn.decomposition import PCA
+    from sklearn.ensemble import RandomForestClassifier, VotingClassifier
+    from sklearn.feature_selection import VarianceThreshold
+    from sklearn.neighbors import NearestNeighbors
+    from sklearn.neural_network import MLPClassifier
     from sklearn.neural_network._stochastic_optimizers import AdamOptimizer, SGDOptimizer
+    from sklearn.preprocessing import LabelBinarizer, LabelEncoder, StandardScaler
+    from sklearn.svm import SVC
+    from sklearn.tree import DecisionTreeClassifier
     from sklearn.tree._tree import Tree
     from sklearn.utils import Bunch
 
     classes: list[type] = [
-        Pipeline, SMOTE, RandomOverSampler, RandomUnderSampler, LaneOneHot,
-        Tree, AdamOptimizer, SGDOptimizer, Bunch,
+        Pipeline, SMOTE, RandomOverSampler, RandomUnderSampler, LaneOneHot,  # the steps
+        VarianceThreshold, StandardScaler, PCA,
+        RandomForestClassifier, VotingClassifier, MLPClassifier, SVC,  # the models
+        DecisionTreeClassifier, Tree, AdamOptimizer, SGDOptimizer, Bunch,  # what they hold
+        LabelEncoder, LabelBinarizer, NearestNeighbors,
     ]  # fmt: skip
     try:
         from xgboost import Booster, XGBClassifier
@@ -112,7 +134,59 @@ def trusted_types() -> list[str]:
         pass
     else:
         classes += [XGBClassifier, Booster]
-    return [f"{c.__module__}.{c.__qualname__}" for c in classes]
+    return tuple(f"{c.__module__}.{c.__qualname__}" for c in classes)
+
+
+_skops_lock = threading.Lock()
+
+
+def skops_io() -> ModuleType:
+    """:mod:`skops.io`, imported without its list of every scikit-learn estimator.
+
+    skops builds its default trusted types when it is imported, by calling
+    ``sklearn.utils.all_estimators()``, which imports every module of scikit-learn (and
+    PyTorch, where installed, through scikit-learn's array-API shims): 1.2 s and more of a
+    model's first load, for a list the oracle does not use, since it names the estimators it
+    trusts (:func:`trusted_types`). So skops is imported while that function answers "none";
+    its other defaults (numpy's and Python's types, scipy's ufuncs, scikit-learn's loss
+    internals) are as skops makes them. A process that imported skops before (a test) has the
+    full list; :func:`untrusted` refuses the scikit-learn types outside :func:`trusted_types`
+    itself, so what loads never depends on who imported skops first."""
+    with _skops_lock:
+        if "skops.io" not in sys.modules:
+            import sklearn.utils
+
+            every = sklearn.utils.all_estimators
+            sklearn.utils.all_estimators = _no_estimators
+            try:
+                import skops.io
+            finally:
+                sklearn.utils.all_estimators = every
+    import skops.io
+
+    return skops.io
+
+
+def _no_estimators(type_filter: Any = None) -> list[tuple[str, type]]:
+    return []
+
+
+def untrusted(schema: bytes, types: set[str] | None = None) -> list[str]:
+    """The scikit-learn types a skops archive's ``schema.json`` names outside
+    :func:`trusted_types`, and of ``types`` (the archive's other untrusted types, as skops
+    lists them) those outside it too; sorted."""
+    named: set[str] = set()
+    stack = [json.loads(schema)]
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            module, name = node.get("__module__"), node.get("__class__")
+            if isinstance(module, str) and isinstance(name, str) and module.startswith("sklearn."):
+                named.add(f"{module}.{name}")
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    return sorted((named | (types or set())) - set(trusted_types()))
 
 
 def data_hash(observations: list[str], labels: list[int]) -> str:
@@ -136,11 +210,12 @@ def save(path: Path, pipeline: Any, meta: dict[str, Any]) -> Path:
         **meta,
     }
     check(full, pipeline, str(path))
-    import skops.io as sio
-
+    sio = skops_io()
     payload = {"format": FORMAT, "pipeline": pipeline, "meta": json.dumps(full)}
     data = sio.dumps(payload, compression=zipfile.ZIP_DEFLATED)
-    foreign = sorted(set(sio.get_untrusted_types(data=data)) - set(trusted_types()))
+    with zipfile.ZipFile(io.BytesIO(data)) as archive:
+        schema = archive.read("schema.json")
+    foreign = untrusted(schema, set(sio.get_untrusted_types(data=data)))
     if foreign:  # a new kind of step: add it to trusted_types() once it is known to be safe
         raise TypeError(f"the pipeline holds types the oracle would refuse: {foreign}")
     path = Path(path)
@@ -262,34 +337,37 @@ def _read(file: BinaryIO, name: str, max_unpacked_bytes: int) -> Any:
             "unpickled: re-save one that you trust with `python -m surrogate.convert OLD "
             f"NEW{SUFFIX}`, or refit with `python -m surrogate.fit ... --out NEW{SUFFIX}`"
         )
+    damaged = f"{cannot}: the skops archive is damaged or not a model"
+    foreign = ModelRefused(
+        f"{cannot}: it holds object types outside those a model written by "
+        "`python -m surrogate.fit` holds, and none of them was built"
+    )
     try:
         with zipfile.ZipFile(file) as archive:  # reads the central directory only
             unpacked = sum(entry.file_size for entry in archive.infolist())
-    except (zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise ModelRefused(
-            f"{cannot}: the skops archive is damaged or not a model ({type(exc).__name__})"
-        ) from exc
-    if unpacked > max_unpacked_bytes:
-        raise ModelRefused(
-            f"{cannot}: it would unpack to {unpacked / 1e6:,.0f} MB, over the limit of "
-            f"{max_unpacked_bytes / 1e6:,.0f} MB (ORACLE_SURROGATE_MAX_UNPACKED_MB); nothing "
-            "of it was read"
-        )
+            if unpacked > max_unpacked_bytes:
+                raise ModelRefused(
+                    f"{cannot}: it would unpack to {unpacked / 1e6:,.0f} MB, over the limit of "
+                    f"{max_unpacked_bytes / 1e6:,.0f} MB (ORACLE_SURROGATE_MAX_UNPACKED_MB); "
+                    "nothing of it was read"
+                )
+            outside = untrusted(archive.read("schema.json"))
+    except ModelRefused:
+        raise
+    except Exception as exc:  # no schema, bad JSON, a broken entry, ...
+        raise ModelRefused(f"{damaged} ({type(exc).__name__})") from exc
+    if outside:
+        raise foreign
     file.seek(0)
-    import skops.io as sio
+    sio = skops_io()
     from skops.io.exceptions import UntrustedTypesFoundException
 
     try:
-        return sio.load(file, trusted=trusted_types())
+        return sio.load(file, trusted=list(trusted_types()))
     except UntrustedTypesFoundException as exc:
-        raise ModelRefused(
-            f"{cannot}: it holds object types outside those a model written by "
-            "`python -m surrogate.fit` holds, and none of them was built"
-        ) from exc
+        raise foreign from exc
     except Exception as exc:  # a damaged archive fails in many ways
-        raise ModelRefused(
-            f"{cannot}: the skops archive is damaged or not a model ({type(exc).__name__})"
-        ) from exc
+        raise ModelRefused(f"{damaged} ({type(exc).__name__})") from exc
 
 
 def _single_threaded(estimator: Any) -> None:

@@ -50,20 +50,6 @@ NO_MODEL = (
 
 _tried = False  # set once import_libraries() has tried (a failure is not tried again)
 
-#: The modules of the estimators a model written by ``surrogate.fit`` holds, beyond those of
-#: :func:`oracle_service.surrogate_model.trusted_types` (skops trusts them by itself).
-MODEL_MODULES = (
-    "sklearn.pipeline",
-    "sklearn.preprocessing",
-    "sklearn.feature_selection",
-    "sklearn.ensemble",
-    "sklearn.tree",
-    "sklearn.linear_model",
-    "sklearn.svm",
-    "sklearn.neural_network",
-    "sklearn.neighbors",
-)
-
 
 def import_libraries() -> float:
     """Import what loading a model needs, in the calling thread: the seconds it took (0.0 when
@@ -76,11 +62,10 @@ def import_libraries() -> float:
     _tried = True
     started = time.perf_counter()
     try:
-        import skops.io  # noqa: F401
+        from oracle_service.surrogate_model import skops_io, trusted_types
 
-        from oracle_service.surrogate_model import trusted_types
-
-        for name in (*MODEL_MODULES, *{t.rsplit(".", 1)[0] for t in trusted_types()}):
+        skops_io()
+        for name in sorted({t.rsplit(".", 1)[0] for t in trusted_types()}):
             importlib.import_module(name)  # XGBoost, imbalanced-learn where installed
     except Exception as exc:  # not installed, or broken (XGBoost without its runtime, ...)
         log.warning("the surrogate's libraries could not all be imported: %s", exc)

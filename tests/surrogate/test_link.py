@@ -206,11 +206,14 @@ def test_a_library_that_fails_to_import_is_logged_and_not_tried_again(
         asked.append(name)
         raise OSError(f"{name}: libxgboost.so not found")
 
+    from oracle_service.surrogate_model import trusted_types
+
+    first = sorted({t.rsplit(".", 1)[0] for t in trusted_types()})[0]
     monkeypatch.setattr(surrogate, "_tried", False)  # a new process
     monkeypatch.setattr(surrogate.importlib, "import_module", broken)
     with caplog.at_level("WARNING"):
         assert surrogate.import_libraries() == 0.0
-    assert asked == ["sklearn.pipeline"]
-    assert "could not all be imported: sklearn.pipeline: libxgboost.so not found" in caplog.text
+    assert asked == [first]
+    assert f"could not all be imported: {first}: libxgboost.so not found" in caplog.text
     assert surrogate.import_libraries() == 0.0  # a later PUT /backend: not tried again
-    assert asked == ["sklearn.pipeline"]
+    assert asked == [first]
