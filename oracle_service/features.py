@@ -114,9 +114,12 @@ class Batch:
     ) -> Batch:
         n = len(kinematics)
         rows = np.zeros((n, ROWS, 5), dtype=np.float64)
-        for i, k in enumerate(kinematics):
-            m = min(len(k), ROWS)
-            rows[i, :m] = k[:m]
+        counts = np.fromiter((min(len(k), ROWS) for k in kinematics), dtype=np.intp, count=n)
+        if counts.sum():  # every row of the batch converted at once, then put in its place
+            flat = np.array([row for k in kinematics for row in k[:ROWS]], dtype=np.float64)
+            item = np.repeat(np.arange(n), counts)
+            row = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
+            rows[item, row] = flat
         index: dict[str, int] = {name: j for j, name in enumerate(ACTION_NAMES)}
         last = np.array([index.get(a, -1) if a else -1 for a in last_action], dtype=np.int64)
         return cls(rows, np.asarray(lanes_count, dtype=np.int64), last)

@@ -49,6 +49,7 @@ NO_MODEL = (
 
 
 _tried = False  # set once import_libraries() has tried (a failure is not tried again)
+_ACTIONS = tuple(Action)  # by index: a tuple lookup, not an enum call per answer
 
 
 def import_libraries() -> float:
@@ -158,7 +159,8 @@ class SurrogateLink(Link):
             Pass(reason="env", detail=f"{q.observation.env} is not in the surrogate's data")
             for q in queries
         ]
-        covered = [i for i, q in enumerate(queries) if q.observation.env in model.envs]
+        envs = model.envs
+        covered = [i for i, q in enumerate(queries) if q.observation.env in envs]
         if not covered:
             return results
         batch = Batch.of([queries[i].observation for i in covered])
@@ -167,7 +169,7 @@ class SurrogateLink(Link):
             covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True
         ):
             threshold = queries[i].surrogate_min_confidence
-            guess = Answer(action=Action(action), confidence=float(confidence), margin=margin)
+            guess = Answer(action=_ACTIONS[action], confidence=confidence, margin=margin)
             if confidence >= threshold:
                 results[i] = guess
             else:

@@ -110,6 +110,53 @@ def test_a_batch_equals_its_rows_alone() -> None:
     assert not math.isnan(together.sum())
 
 
+def random_request(rng: np.random.Generator) -> Observation:
+    """A valid request of either env: 1..15 rows (some of them padding), any lane count, any
+    last action."""
+    env = "highway" if rng.random() < 0.6 else "roundabout"
+    lanes = int(rng.integers(1, 6)) if env == "highway" else 2
+    ego_lane = int(rng.integers(lanes))
+    n = int(rng.integers(1, 16))
+    rows = [[1.0, float(rng.uniform(0, 400)), 4.0 * ego_lane + float(rng.normal(0, 0.4)),
+             float(rng.uniform(0, 35)), float(rng.normal(0, 0.5))]]  # fmt: skip
+    vehicle_lanes = [ego_lane]
+    for _ in range(n - 1):
+        if rng.random() < 0.2:  # padding, as highway-env sends it
+            rows.append([0.0] * 5)
+            vehicle_lanes.append(-1)
+            continue
+        lane = int(rng.integers(lanes))
+        rows.append([1.0, float(rng.uniform(-80, 120)), 4.0 * (lane - ego_lane),
+                     float(rng.uniform(-10, 8)), float(rng.normal(0, 0.3))])  # fmt: skip
+        vehicle_lanes.append(lane)
+    body: dict = {"env": env, "kinematics": rows, "lanes_count": lanes}
+    if env == "roundabout":
+        body |= {"ego_lane": ego_lane, "vehicle_lanes": vehicle_lanes}
+    last = int(rng.integers(-1, 5))
+    if last >= 0:
+        body["last_action"] = ["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"][last]
+    return Observation.model_validate(body)
+
+
+def test_a_batch_is_stacked_and_featured_as_each_observation_alone() -> None:
+    """The batch's arrays are built at once over all its rows: they equal each observation's
+    own, stacked (rows padded with zeros to 15), on both envs and both feature sets."""
+    rng = np.random.default_rng(11)
+    many = [random_request(rng) for _ in range(400)]
+    assert {o.env for o in many} == {"highway", "roundabout"}
+    batch = Batch.of(many)
+    expected = np.zeros((len(many), 15, 5))
+    for i, o in enumerate(many):
+        expected[i, : len(o.kinematics)] = o.kinematics
+    np.testing.assert_array_equal(batch.rows, expected)
+    assert batch.lanes_count.tolist() == [o.road_lanes for o in many]
+    for name in ("raw", "scene"):
+        together = features(batch, name)
+        alone = np.vstack([features(Batch.of([o]), name) for o in many])
+        np.testing.assert_array_equal(together, alone)
+        assert np.isfinite(together).all()
+
+
 def test_unknown_feature_set() -> None:
     with pytest.raises(ValueError, match="unknown feature set 'pixels'"):
         features(Batch.of([obs([[1, 0, 0, 20, 0]])]), "pixels")
