@@ -6,11 +6,11 @@ two chains of that same server, one after the other, in the same run:
 
 * ``surrogate``: chain ``surrogate,heuristic`` with ``surrogate_min_confidence`` 0, so the
   surrogate answers every item (checked before measuring) — the figure of the target
-  (>= 10,000 observations/s);
+  (>= 30,000 observations/s, issue 27);
 * ``heuristic``: chain ``heuristic`` — the baseline of the same run (rule-based answers).
 
 It also reports the model file's size (target <= 50 MB) and its load time in a fresh process
-(target <= 1 s), with and without the one-time import of the libraries.
+(target <= 0.5 s for the first load, the imports of numpy and scikit-learn's base apart).
 
     .venv/bin/python -m benchmarks.surrogate_throughput --model MODEL.skops
     .venv/bin/python -m benchmarks.surrogate_throughput --data labels.parquet   # fits one
@@ -174,11 +174,11 @@ def main(argv: list[str] | None = None) -> int:
     headline = (
         f"/recommend/batch of {args.batch} on the surrogate tier: {median['surrogate']} obs/s,"
         f" median of {args.rounds} rounds {[round(x) for x in results['surrogate']]}"
-        " (target >= 10,000);"
+        " (target >= 30,000);"
         f" {report['surrogate_vs_heuristic']:.2f} x the heuristic chain on the same server"
         f" ({median['heuristic']} obs/s). Model {timing['size_mb']:.1f} MB "
         f"(target <= 50), load {timing['first_load_s']:.2f} s + {timing['import_s']:.2f} s of "
-        f"imports in a fresh process, reload {timing['reload_s']:.2f} s (target <= 1 s)."
+        f"imports in a fresh process (target <= 0.5 s), reload {timing['reload_s']:.2f} s."
     )
     publish("surrogate_throughput", report, headline, args.json)
     shutil.rmtree(work, ignore_errors=True)
