@@ -150,6 +150,18 @@ def test_a_file_it_may_not_read_is_refused_as_a_missing_one() -> None:
         if shutil.which("setpriv") is None:
             pytest.skip("setpriv (util-linux) is needed to read as another user")
         as_nobody = ["setpriv", "--reuid=65534", "--regid=65534", "--clear-groups"]
+        probe = subprocess.run(
+            [*as_nobody, sys.executable, "-c", "import oracle_service.surrogate_model"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if probe.returncode != 0:  # e.g. a checkout in a folder only root may enter
+            pytest.skip(
+                "user nobody cannot run this checkout's Python here (its folder or virtualenv "
+                f"is not readable by others): {probe.stderr.strip().splitlines()[-1:]}"
+            )
     directory = Path(tempfile.mkdtemp(prefix="models-", dir="/tmp"))
     try:
         directory.chmod(0o755)

@@ -21,15 +21,16 @@ from oracle_service.settings import Settings
 
 
 def tiny_model(path: Path) -> Path:
-    """A model file the oracle serves: a logistic regression over the raw features."""
-    from sklearn.linear_model import LogisticRegression
+    """A model file the oracle serves: a small decision tree over the raw features (a type
+    surrogate.fit writes, so one the oracle trusts)."""
+    from sklearn.tree import DecisionTreeClassifier
 
     from oracle_service import features as F
     from oracle_service.surrogate_model import save
 
     rng = np.random.default_rng(0)
     X = rng.normal(size=(50, len(F.FEATURE_NAMES["raw"])))
-    model = LogisticRegression(max_iter=200).fit(X, np.arange(50) % 3)
+    model = DecisionTreeClassifier(max_depth=3, random_state=0).fit(X, np.arange(50) % 3)
     meta = {"feature_set": "raw", "classes": [1, 3, 4], "data_sha256": "sha256:00", "model": "lr"}
     return save(path, model, meta)
 
