@@ -36,7 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from oracle_service.heuristic.corridor import Other, lateral_span, other, own_band
+from oracle_service.heuristic.corridor import own_band
 from oracle_service.heuristic.decision import INF
 from oracle_service.heuristic.roundabout import (
     ROUNDABOUT,
@@ -79,6 +79,7 @@ class SafetyLimits:
 LIMITS = SafetyLimits()
 VEHICLE_WIDTH = 2.0  # [m] highway-env's Vehicle.WIDTH
 _LEFT, _IDLE, _RIGHT, _FASTER, _SLOWER = (int(a) for a in Action)
+_ACTIONS = len(Action)
 
 
 def unsafe_actions(
@@ -90,85 +91,116 @@ def unsafe_actions(
         gaps, limit = _roundabout_gaps(scene, limits, roundabout), limits.ring_min_gap
     else:
         gaps, limit = highway_gaps(scene, limits), limits.min_gap
-    unsafe = [i for i, gap in enumerate(gaps) if gap < limit]
-    if len(unsafe) == len(gaps):
-        unsafe.remove(max(unsafe, key=lambda i: gaps[i]))
-    return [ACTION_NAMES[i] for i in unsafe]
+    unsafe: list[ActionName] = []
+    for action in range(_ACTIONS):
+        if gaps[action] < limit:
+            unsafe.append(ACTION_NAMES[action])
+    if len(unsafe) == _ACTIONS:
+        del unsafe[gaps.index(max(gaps))]  # the least risky (the first of equals) is left out
+    return unsafe
 
 
 def highway_gaps(scene: Scene, limits: SafetyLimits = LIMITS) -> list[float]:
     """[m] for every action (by index), the smallest bumper gap it leads to on the highway.
 
     One pass over the vehicles: those that cannot come within ``min_gap`` during the horizon
-    whatever the ego does (most of them) are dropped before their lateral band is looked at;
-    the others are sorted into the ego's corridor and the two target lanes' corridors."""
+    whatever the ego does (most of them) are dropped on their ``dx`` and speed alone; the others
+    are sorted into the ego's corridor and the two target lanes' corridors (the bands of
+    :mod:`.corridor`).
+
+    It runs for every answer, a cached one included, where its code is cold in the CPU's caches
+    and costs twice what it does in a loop of its own: so it reads no more of a vehicle than it
+    needs, builds nothing per vehicle, and keeps its running minima with comparisons (the
+    builtin ``min`` parses its arguments on every call)."""
     v = scene.ego_speed
     lag, horizon, rear = limits.speed_lag, limits.horizon, limits.rear_horizon
-    fast, slow = v + limits.speed_step, max(v - limits.speed_step, 0.0)
-    targets = ((_IDLE, v), (_FASTER, fast), (_SLOWER, slow))
+    fast = v + limits.speed_step
+    slow = v - limits.speed_step
+    if slow < 0.0:
+        slow = 0.0
     ego_y = scene.ego_position[1]
     ego_vy = v * math.sin(scene.ego_heading)
     low, high, _ = own_band(scene)
     reach = CORRIDOR_HALF_WIDTH
     low, high = low - reach, high + reach
-    sides = [
-        (action, lane * LANE_WIDTH - reach, lane * LANE_WIDTH + reach)
-        for action, lane in ((_LEFT, scene.ego_lane - 1), (_RIGHT, scene.ego_lane + 1))
-        if 0 <= lane < scene.lanes_count
-    ]
-    gaps = [INF] * len(Action)
+    # The target lanes' corridors, as (action, low, high); a lane change off the road is none.
+    lane = scene.ego_lane
+    left = (_LEFT, (lane - 1) * LANE_WIDTH - reach, (lane - 1) * LANE_WIDTH + reach)
+    right = (_RIGHT, (lane + 1) * LANE_WIDTH - reach, (lane + 1) * LANE_WIDTH + reach)
+    if lane == 0:
+        sides: tuple[tuple[int, float, float], ...] = (right,) if scene.lanes_count > 1 else ()
+    else:
+        sides = (left, right) if lane + 1 < scene.lanes_count else (left,)
+    gaps = [INF] * _ACTIONS
     out_of_reach = VEHICLE_LENGTH + limits.min_gap  # [m] |dx| of a harmless vehicle, unless
     # it closes in on the ego
+    # [m] Nothing further ahead can be reached: it would have to close in faster than the ego at
+    # its fastest (the metre keeps this quick test clear of the exact one's rounding).
+    beyond = out_of_reach + fast * horizon + 1.0
     for vehicle in scene.vehicles:
-        dx, speed = vehicle.dx, vehicle.speed
-        # The fastest it could close in: on the ego speeding up ahead, braking behind.
+        dx = vehicle.dx
+        if dx >= beyond:
+            continue
+        speed = vehicle.speed
+        # Out of reach whatever the ego does, when even the fastest it could close in (the ego
+        # speeding up ahead, braking behind) leaves it out_of_reach away.
         if dx >= 0.0:
-            ahead, closing, t = True, fast - speed, horizon
+            room, closing, t, ahead = dx - out_of_reach, fast - speed, horizon, True
         else:
-            ahead, closing, t = False, speed - slow, rear
-        if abs(dx) - out_of_reach >= (closing * t if closing > 0.0 else 0.0):
-            continue  # out of reach whatever the ego does
-        y0, y1 = lateral_span(vehicle, ego_y, ego_vy, LATERAL_LOOKAHEAD)
-        o = other(vehicle, ahead)
+            room, closing, t, ahead = -dx - out_of_reach, speed - slow, rear, False
+        if room >= (closing * t if closing > 0.0 else 0.0):
+            continue
+        # Its lateral span now and after LATERAL_LOOKAHEAD (corridor.lateral_span), and its
+        # bumper gap (corridor.other).
+        y0 = ego_y + vehicle.dy
+        y1 = y0 + (ego_vy + vehicle.dvy) * LATERAL_LOOKAHEAD
+        if y1 < y0:
+            y0, y1 = y1, y0
+        gap = (dx if ahead else -dx) - VEHICLE_LENGTH
         if y1 >= low and y0 <= high:  # in the ego's corridor
-            for action, target in targets:
-                gaps[action] = min(gaps[action], _future_gap(o, ahead, v, target, t, lag))
+            for action, target in ((_IDLE, v), (_FASTER, fast), (_SLOWER, slow)):
+                future = _future_gap(gap, speed, ahead, v, target, t, lag)
+                if future < gaps[action]:
+                    gaps[action] = future
             if ahead and sides:  # a lane change leaves it once the ego body is out of the lane
-                escape = _future_gap(o, True, v, v, limits.lane_change_time, lag)
+                escape = _future_gap(gap, speed, True, v, v, limits.lane_change_time, lag)
                 for action, _, _ in sides:
-                    gaps[action] = min(gaps[action], escape)
+                    if escape < gaps[action]:
+                        gaps[action] = escape
         for action, side_low, side_high in sides:
             if y1 >= side_low and y0 <= side_high:  # in the target lane's corridor
-                gaps[action] = min(gaps[action], o.gap, _future_gap(o, ahead, v, v, t, lag))
-    if len(sides) < 2:
-        changes = {_LEFT, _RIGHT} - {side[0] for side in sides}
-        for action in changes:
-            gaps[action] = gaps[_IDLE]  # off the road: highway-env keeps the lane, an IDLE
+                future = _future_gap(gap, speed, ahead, v, v, t, lag)
+                if gap < gaps[action]:
+                    gaps[action] = gap
+                if future < gaps[action]:
+                    gaps[action] = future
+    # Off the road highway-env keeps the lane: a lane change there is an IDLE.
+    if lane == 0:
+        gaps[_LEFT] = gaps[_IDLE]
+    if lane + 1 >= scene.lanes_count:
+        gaps[_RIGHT] = gaps[_IDLE]
     return gaps
 
 
-def _travel(v: float, target: float, t: float, lag: float) -> float:
-    """[m] the ego's travel over ``t`` [s] while its speed goes from ``v`` towards ``target``
-    (first-order lag ``lag`` [s], as highway-env's speed controller)."""
-    return target * t + (v - target) * lag * (1.0 - math.exp(-t / lag))
-
-
 def _future_gap(
-    o: Other, ahead: bool, v: float, target: float, horizon: float, lag: float
+    gap: float, w: float, ahead: bool, v: float, target: float, horizon: float, lag: float
 ) -> float:
-    """[m] the smallest gap to ``o`` (at constant speed) over ``(0, horizon]`` while the ego's
-    speed goes from ``v`` towards ``target``. The gap is convex in time when the ego's speed
-    moves away from ``o``'s side (braking behind a leader, speeding up before a follower); its
-    minimum is then where the two speeds are equal, if that is within the horizon. Otherwise it
-    is at the horizon (the gap now is not a future collision)."""
-    w = o.speed
+    """[m] the smallest gap to a vehicle ``gap`` [m] ahead of (or behind) the ego now, at the
+    constant speed ``w`` [m/s], over ``(0, horizon]`` while the ego's speed goes from ``v``
+    towards ``target``. The gap is convex in time when the ego's speed moves away from the
+    other's side (braking behind a leader, speeding up before a follower); its minimum is then
+    where the two speeds are equal, if that is within the horizon. Otherwise it is at the
+    horizon (the gap now is not a future collision)."""
     sign = 1.0 if ahead else -1.0
     t = horizon
     if sign * (v - target) > 0.0:  # convex: an interior minimum where the speeds meet
         ratio = (w - target) / (v - target)
         if math.exp(-horizon / lag) < ratio < 1.0:
             t = -lag * math.log(ratio)
-    return o.gap + sign * (w * t - _travel(v, target, t, lag))
+    # The ego's travel over t: its speed goes from v towards target behind a first-order lag
+    # of lag [s], as highway-env's speed controller moves it.
+    travel = target * t + (v - target) * lag * (1.0 - math.exp(-t / lag))
+    return gap + sign * (w * t - travel)
 
 
 def _clearance(o: Vehicle, change: float, horizon: float) -> float:
@@ -194,7 +226,7 @@ def _roundabout_gaps(scene: Scene, limits: SafetyLimits, p: RoundaboutParams) ->
     middle = (p.ring_inner + p.ring_outer) / 2.0
     outer = [a.eta for a in arrivals if a.radius > middle]
     distance = entry_distance(scene, p)
-    gaps = [INF] * len(Action)
+    gaps = [INF] * _ACTIONS
     for action, target in (
         (_IDLE, v),
         (_FASTER, v + limits.ring_speed_step),

@@ -1,0 +1,211 @@
+"""CPU time per cached ``/recommend`` request, in process, through the service's real ASGI app.
+
+No server and no sockets: each checkout's app (``create_app``, chain ``cache,heuristic``, its
+lifespan run) is called with raw ASGI messages in a worker process of its own, over the bodies
+of :mod:`benchmarks.recommend_throughput` (``observations(64, seed=5)``), after a pass that
+fills the cache (every measured answer is checked to be ``source: "cache"``). A round is
+``--reps`` passes over the bodies, timed with ``time.process_time()``: the CPU the worker
+spent, which another job on the machine disturbs far less than it does a wall-clock
+throughput (run it under ``nice`` beside one all the same). The figure is the median over
+rounds, in microseconds per request.
+
+Given several checkouts (``--tree``, each with its own ``oracle_service``), their workers run
+side by side and take their rounds in turn, in an order that alternates from round to round,
+so that a drift of the machine's speed falls on all of them alike; each is reported with its
+median difference from the first one, round by round. For an older commit::
+
+    git worktree add /tmp/wt-old <commit>
+    nice -n 19 .venv/bin/python -m benchmarks.recommend_cpu --tree /tmp/wt-old --tree .
+
+Nothing is written unless ``--json`` names a file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _worker(bodies_file: Path) -> None:
+    """Serve the app of the ``oracle_service`` on ``sys.path``: ``measure N`` on stdin times N
+    passes over the bodies and answers the CPU microseconds per request on stdout."""
+    import oracle_service
+    from oracle_service.app import create_app
+    from oracle_service.settings import Settings
+
+    bodies = [line.encode() for line in bodies_file.read_text().splitlines()]
+    with tempfile.TemporaryDirectory(prefix="bench-recommend-cpu-") as work:
+        settings = Settings(chain="cache,heuristic", cache_dir=Path(work) / "cache")
+        app = create_app(settings)
+
+        async def post(body: bytes) -> list[dict[str, Any]]:
+            scope = {
+                "type": "http",
+                "asgi": {"version": "3.0"},
+                "http_version": "1.1",
+                "method": "POST",
+                "scheme": "http",
+                "path": "/recommend",
+                "raw_path": b"/recommend",
+                "root_path": "",
+                "query_string": b"",
+                "server": ("127.0.0.1", 8000),
+                "client": ("127.0.0.1", 50000),
+                "headers": [
+                    (b"host", b"127.0.0.1:8000"),
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(body)).encode()),
+                ],
+            }
+            sent = False
+
+            async def receive() -> dict[str, Any]:
+                nonlocal sent
+                if not sent:
+                    sent = True
+                    return {"type": "http.request", "body": body, "more_body": False}
+                await asyncio.Event().wait()  # the client stays: nothing more to receive
+                raise AssertionError("unreachable")
+
+            messages: list[dict[str, Any]] = []
+
+            async def send(message: dict[str, Any]) -> None:
+                messages.append(message)
+
+            await app(scope, receive, send)
+            return messages
+
+        async def serve() -> None:
+            async with app.router.lifespan_context(app):
+                for body in bodies:  # fill the cache
+                    await post(body)
+                for body in bodies:
+                    start, answer = await post(body)
+                    source = json.loads(answer["body"]).get("source")
+                    if start["status"] != 200 or source != "cache":
+                        raise RuntimeError(f"not a cached answer: {start['status']} {source}")
+                print(f"ready {Path(oracle_service.__file__).parent}", flush=True)
+                for line in sys.stdin:
+                    command, _, count = line.partition(" ")
+                    if command != "measure":
+                        break
+                    passes = int(count)
+                    t0 = time.process_time()
+                    for _ in range(passes):
+                        for body in bodies:
+                            await post(body)
+                    spent = time.process_time() - t0
+                    print(spent / (passes * len(bodies)) * 1e6, flush=True)
+
+        asyncio.run(serve())
+
+
+def _start(tree: Path, bodies_file: Path) -> tuple[subprocess.Popen[str], str]:
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    worker = subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file)],
+        cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert worker.stdout is not None and worker.stdin is not None
+    ready = worker.stdout.readline().split(" ", 1)
+    if ready[0] != "ready":
+        worker.kill()
+        raise RuntimeError(f"the worker of {tree} did not start (exit {worker.wait()})")
+    return worker, ready[1].strip()
+
+
+def _measure(worker: subprocess.Popen[str], passes: int) -> float:
+    assert worker.stdin is not None and worker.stdout is not None
+    worker.stdin.write(f"measure {passes}\n")
+    worker.stdin.flush()
+    return float(worker.stdout.readline())
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--tree", type=Path, action="append", default=None,
+        help="a checkout whose oracle_service is measured (repeatable; default: this one)",
+    )  # fmt: skip
+    parser.add_argument("--rounds", type=int, default=20, help="timed rounds per checkout")
+    parser.add_argument("--reps", type=int, default=5, help="passes over the bodies a round")
+    parser.add_argument("--bodies", type=int, default=64, help="distinct observations cycled")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker is not None:
+        _worker(args.worker)
+        return 0
+
+    from benchmarks._util import observations
+
+    trees = [tree.resolve() for tree in args.tree or [ROOT]]
+    with tempfile.TemporaryDirectory(prefix="bench-recommend-cpu-") as work:
+        bodies_file = Path(work) / "bodies.ndjson"
+        bodies = observations(args.bodies, seed=5)
+        bodies_file.write_text("".join(json.dumps(b, separators=(",", ":")) + "\n" for b in bodies))
+        workers, packages = [], []
+        try:
+            for tree in trees:
+                worker, package = _start(tree, bodies_file)
+                workers.append(worker)
+                packages.append(package)
+                print(f"  {tree}: oracle_service from {package}", file=sys.stderr)
+            spent: list[list[float]] = [[] for _ in trees]
+            for round_ in range(args.rounds):
+                order = range(len(trees)) if round_ % 2 == 0 else reversed(range(len(trees)))
+                for i in order:
+                    spent[i].append(_measure(workers[i], args.reps))
+        finally:
+            for worker in workers:
+                assert worker.stdin is not None
+                worker.stdin.close()
+                worker.wait(timeout=30)
+
+    first = spent[0]
+    report: dict[str, Any] = {
+        "date": time.strftime("%Y-%m-%d"),
+        "cpus": os.cpu_count(),
+        "bodies": args.bodies,
+        "rounds": args.rounds,
+        "requests_per_round": args.reps * args.bodies,
+        "trees": [],
+    }
+    for tree, package, values in zip(trees, packages, spent, strict=True):
+        difference = statistics.median(v - f for v, f in zip(values, first, strict=True))
+        report["trees"].append(
+            {
+                "tree": str(tree),
+                "oracle_service": package,
+                "cpu_us_per_request": round(statistics.median(values), 2),
+                "cpu_us_per_request_min": round(min(values), 2),
+                "vs_first_us": round(difference, 2),
+                "vs_first_percent": round(100.0 * difference / statistics.median(first), 1),
+                "by_round": [round(v, 2) for v in values],
+            }
+        )
+    print(json.dumps(report, indent=2))
+    for entry in report["trees"]:
+        print(
+            f"{entry['tree']}: {entry['cpu_us_per_request']:.1f} us CPU per cached /recommend"
+            f" (median of {args.rounds} rounds; {entry['vs_first_us']:+.1f} us,"
+            f" {entry['vs_first_percent']:+.1f} % vs the first)"
+        )
+    if args.json is not None:
+        args.json.write_text(json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
