@@ -66,8 +66,8 @@ def _surrogate(r: dict[str, Any]) -> Iterator[Row]:
         f"`/recommend/batch` of {r['batch']} on the surrogate tier (observations/s)",
         f"{obs['surrogate']:,}{spread}",
         f"heuristic chain, same server: {obs['heuristic']:,} ({r['surrogate_vs_heuristic']:.2f}×)",
-        "≥ 10,000",
-        obs["surrogate"] >= 10_000,
+        "≥ 30,000",  # issue 27 (it was 10,000)
+        obs["surrogate"] >= 30_000,
         "surrogate_throughput",
     )
 
