@@ -117,7 +117,8 @@ def _start(tree: Path, bodies_file: Path) -> tuple[subprocess.Popen[str], str]:
         [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file)],
         cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
-    assert worker.stdout is not None and worker.stdin is not None
+    if worker.stdout is None or worker.stdin is None:
+        raise RuntimeError("the worker was started without pipes")
     ready = worker.stdout.readline().split(" ", 1)
     if ready[0] != "ready":
         worker.kill()
@@ -126,7 +127,8 @@ def _start(tree: Path, bodies_file: Path) -> tuple[subprocess.Popen[str], str]:
 
 
 def _measure(worker: subprocess.Popen[str], passes: int) -> float:
-    assert worker.stdin is not None and worker.stdout is not None
+    if worker.stdin is None or worker.stdout is None:
+        raise RuntimeError("the worker was started without pipes")
     worker.stdin.write(f"measure {passes}\n")
     worker.stdin.flush()
     return float(worker.stdout.readline())
@@ -169,8 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                     spent[i].append(_measure(workers[i], args.reps))
         finally:
             for worker in workers:
-                assert worker.stdin is not None
-                worker.stdin.close()
+                if worker.stdin is not None:
+                    worker.stdin.close()
                 worker.wait(timeout=30)
 
     first = spent[0]

@@ -234,11 +234,9 @@ def shape(
     env_weight: float = ENV_WEIGHT,
     llm_weight: float = LLM_WEIGHT,
 ) -> tuple[float, float]:
-    """(shaped reward, llm reward); without a recommendation, the env reward alone."""
-    if rec is None:
-        return float(env_reward), 0.0
-    llm_reward = 1.0 if int(np.asarray(action).item()) == int(rec["action"]) else 0.0
-    return env_weight * float(env_reward) + llm_weight * llm_reward, llm_reward
+    """(shaped reward, llm reward); without a recommendation, the env reward alone (the
+    thesis's term, :class:`trainer.teaching.rewards.Match`)."""
+    return Match(env_weight, llm_weight)(0, env_reward, action, rec)
 
 
 class OracleRequestInfo(gym.Wrapper, gym.utils.RecordConstructorArgs):

@@ -95,7 +95,8 @@ class TeachingDQN(OverlappedDQN):
     def _step(self, batch_size: int, share: float, lam: float) -> dict[str, float]:
         """One gradient step of TD + margin (demonstrations) + lambda * distillation."""
         buffer = self.replay_buffer
-        assert isinstance(buffer, TeacherReplayBuffer)  # checked by the caller
+        if not isinstance(buffer, TeacherReplayBuffer):
+            raise TypeError(f"the teaching losses need a TeacherReplayBuffer, got {buffer!r}")
         buffer.demo_share = share
         data: TeacherSamples = buffer.sample(batch_size)
         with th.no_grad():
