@@ -30,17 +30,24 @@ class Settings(BaseSettings):
 
     chain: Annotated[list[str] | None, NoDecode] = Field(
         default=None,
-        description="comma list of links; default cache,heuristic (cache,surrogate,claude,"
-        "heuristic when ANTHROPIC_API_KEY is set)",
+        description="the answer chain, a comma list of the links cache, surrogate, claude, openai "
+        "and heuristic, asked in that order until one answers",
+        json_schema_extra={
+            "shown_default": "cache,heuristic; cache,surrogate,claude,heuristic when "
+            "ANTHROPIC_API_KEY is set"
+        },
     )
     cache_dir: Path = Field(
         default=Path(".oracle-cache"),
+        description="the answer cache (diskcache), the budget ledger, the label jobs and the "
+        "distillation log; processes sharing it share answers. Unusable: logged, and the service "
+        "runs without what needs it",
     )
     store: str | None = Field(
         default=None,
         description="redis://host:6379/0 (or rediss://, unix://): the store shared by oracle "
         "replicas (answer cache, budget, single-flight, label jobs, teacher queue, chain); unset: "
-        "the files in cache_dir",
+        "the files in ORACLE_CACHE_DIR",
     )
     store_heartbeat_s: float = Field(
         default=10.0,
@@ -49,51 +56,78 @@ class Settings(BaseSettings):
         description="[s] with a store: a replica not heard from this long counts as dead (its "
         "budget reservations become uncertain spend)",
     )
-    surrogate_path: Path | None = Field(default=None)
+    surrogate_path: Path | None = Field(
+        default=None,
+        description="the surrogate model file loaded at start (python -m surrogate.fit --out); "
+        "PUT /backend with surrogate_path replaces it at run time",
+    )
     surrogate_max_unpacked_mb: float = Field(
         default=512.0,
         gt=0.0,
         le=1e6,
         description="[MB] a surrogate model archive that would unpack to more (the sizes its zip "
-        "directory declares) is refused before any of it is read",
+        "directory declares) is refused (422, or the link unavailable at start) before any of it "
+        "is read; the project's models unpack to under 1 MB",
     )
     surrogate_min_confidence: float = Field(
         default=0.9,
         ge=0.0,
         le=1.0,
+        description="the surrogate answers only at or above this class probability (its fit "
+        "report recommends one); PUT /backend changes it",
     )
     claude_model: str = Field(
         default=DEFAULT_CLAUDE_MODEL,
+        description="the Claude model of the claude link (the thesis used Sonnet)",
     )
     openai_model: str = Field(
         default=DEFAULT_OPENAI_MODEL,
+        description="the model of the OpenAI-compatible endpoint of the openai link",
     )
     openai_base_url: str | None = Field(
-        default=None, validation_alias=AliasChoices("OPENAI_BASE_URL", "openai_base_url")
+        default=None,
+        validation_alias=AliasChoices("OPENAI_BASE_URL", "openai_base_url"),
+        description="the OpenAI-compatible chat-completions endpoint (Groq, Ollama, vLLM, ...); "
+        "the openai link is unavailable without it",
     )
     openai_api_key: SecretStr | None = Field(
-        default=None, validation_alias=AliasChoices("OPENAI_API_KEY", "openai_api_key")
+        default=None,
+        validation_alias=AliasChoices("OPENAI_API_KEY", "openai_api_key"),
+        description="the key of the OpenAI-compatible endpoint, as the OpenAI SDK reads it",
     )
     anthropic_api_key: SecretStr | None = Field(
-        default=None, validation_alias=AliasChoices("ANTHROPIC_API_KEY", "anthropic_api_key")
+        default=None,
+        validation_alias=AliasChoices("ANTHROPIC_API_KEY", "anthropic_api_key"),
+        description="the Anthropic key, as the Anthropic SDK reads it; set, the claude link can "
+        "answer and the default chain becomes cache,surrogate,claude,heuristic",
     )
     anthropic_base_url: str | None = Field(
-        default=None, validation_alias=AliasChoices("ANTHROPIC_BASE_URL", "anthropic_base_url")
+        default=None,
+        validation_alias=AliasChoices("ANTHROPIC_BASE_URL", "anthropic_base_url"),
+        description="another Anthropic API endpoint (a proxy, the fake of fakes/), as the "
+        "Anthropic SDK reads it",
     )
     budget_usd: float | None = Field(
         default=None,
         ge=0.0,
         le=1e12,
+        description="[USD] the shared LLM budget's money limit; a change of it at restart "
+        "replaces the stored limit, a PUT /budget change survives restarts otherwise",
+        json_schema_extra={"shown_default": "unlimited"},
     )
     budget_calls: int | None = Field(
         default=None,
         ge=0,
         le=10**15,
+        description="[calls] the shared LLM budget's call limit; restarts and PUT /budget as "
+        "ORACLE_BUDGET_USD",
+        json_schema_extra={"shown_default": "unlimited"},
     )
     llm_concurrency: int = Field(
         default=8,
         ge=1,
         le=1024,
+        description="[calls] LLM calls in flight at most, both LLM links together",
     )
     llm_timeout: float = Field(
         default=30.0,
@@ -104,23 +138,27 @@ class Settings(BaseSettings):
         default=3,
         ge=0,
         le=10,
-        description="retries of a failed LLM request (429/529/5xx/timeout)",
+        description="retries of a failed LLM request (429/529/5xx/timeout), with a backoff "
+        "that honours retry-after",
     )
     llm_max_tokens: int = Field(
         default=300,
         ge=16,
         le=8192,
-        description="output tokens per LLM answer (reasoning + decision)",
+        description="[tokens] output tokens per LLM answer (reasoning, then the decision)",
     )
     prices: dict[str, dict[str, float]] = Field(
         default_factory=dict,
-        description="JSON: model (prefix) -> USD per million tokens, see oracle_service.pricing",
+        description='JSON: model (prefix) -> {"input", "output", "cache_write"?, "cache_read"?} '
+        "in USD per million tokens, over the built-in table of oracle_service.pricing; openai "
+        "models default to 0",
+        json_schema_extra={"shown_default": "the built-in table"},
     )
     label_concurrency: int = Field(
         default=8,
         ge=1,
         le=256,
-        description="items of a /label job answered at once",
+        description="[items] of a /label job answered at once",
     )
     job_lease_s: float = Field(
         default=10.0,
@@ -151,14 +189,15 @@ class Settings(BaseSettings):
         default=10_000,
         ge=1,
         le=10_000_000,
-        description="observations the asynchronous teacher's queue holds (the most uncertain kept)",
+        description="[observations] the asynchronous teacher's queue holds this many at most "
+        "(the most uncertain kept)",
     )
     async_calls_per_window: int | None = Field(
         default=None,
         ge=1,
         le=10**9,
-        description="at most this many background LLM asks start per async_window_s (unset: only "
-        "the concurrency limit paces them)",
+        description="[calls] at most this many background LLM asks start per async_window_s "
+        "(unset: only the concurrency limit paces them)",
     )
     async_window_s: float = Field(
         default=60.0,
@@ -166,8 +205,15 @@ class Settings(BaseSettings):
         le=86400.0,
         description="[s] the pacing window of async_calls_per_window",
     )
-    api_key: SecretStr | None = Field(default=None)
-    admin_key: SecretStr | None = Field(default=None)
+    api_key: SecretStr | None = Field(
+        default=None,
+        description="when set, every route but /health needs the header X-API-Key equal to it",
+    )
+    admin_key: SecretStr | None = Field(
+        default=None,
+        description="the PUT routes (/backend, /budget) need the header X-Admin-Key equal to it; "
+        "unset, they are refused (403)",
+    )
     max_body_bytes: int = Field(
         default=4 * 1024 * 1024,
         ge=1024,
@@ -176,7 +222,8 @@ class Settings(BaseSettings):
     memory_cache_entries: int = Field(
         default=65536,
         ge=0,
-        description="answers kept in process memory in front of the disk cache (0 = none)",
+        description="[answers] kept in process memory in front of the disk cache or the store "
+        "(0: none)",
     )
     header_timeout: float = Field(
         default=10.0,
@@ -203,11 +250,15 @@ class Settings(BaseSettings):
         default=1024,
         ge=1,
         le=1_000_000,
-        description="open client connections at most: one more closes the connection waiting "
-        "longest on its client (idle, or sending its head or body), or is answered 503 when "
-        "every connection has a request in progress; lowered at start to fit RLIMIT_NOFILE",
+        description="[connections] open client connections at most: one more closes the one "
+        "waiting longest on its client (idle, or sending its head or body), or is answered 503 "
+        "when every connection has a request in progress; lowered at start to fit RLIMIT_NOFILE",
     )
-    log_level: str = Field(default="info")
+    log_level: str = Field(
+        default="info",
+        description="the logging level: debug, info, warning, error (python -m oracle_service "
+        "--log-level sets it too)",
+    )
 
     @field_validator("chain", mode="before")
     @classmethod

@@ -107,3 +107,9 @@ def test_fields_can_be_given_by_name(tmp_path):
 def test_a_store_that_is_not_a_redis_url_is_refused_naming_the_variable(value):
     with pytest.raises(ValueError, match="ORACLE_STORE must be a Redis URL"):
         Settings(store=value)
+
+
+def test_every_field_says_what_it_is():
+    """The settings reference is generated from these descriptions: none may be missing."""
+    missing = [name for name, f in Settings.model_fields.items() if not f.description]
+    assert not missing, f"Settings fields without a description: {missing}"
