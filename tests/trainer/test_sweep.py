@@ -227,14 +227,18 @@ def files_of(folder: Path) -> dict[str, int]:
 @pytest.mark.timeout(900)
 def test_a_killed_sweep_resumes_when_run_again_and_keeps_its_finished_trials(tmp_path, ray_temp):
     out = tmp_path / "sweep"
-    args = ["--grid", "timesteps=150,400", "--", "--shaping", "oracle", *TINY]
-    short, long = out / "runs" / "seed-0_timesteps-150", out / "runs" / "seed-0_timesteps-400"
+    # The long trial has 450 steps to go when the short one is done, if they start together:
+    # enough that a trial started a little late still runs when the short one is done (CI once
+    # saw 400 against 150 end before the poll found the short one done and the long under 300).
+    args = ["--grid", "timesteps=150,600", "--", "--shaping", "oracle", *TINY]
+    short, long = out / "runs" / "seed-0_timesteps-150", out / "runs" / "seed-0_timesteps-600"
     proc = start_sweep(args, out, ray_temp)
     wait_for(
         "the short trial done while the long one runs",
         lambda: progress(short).get("done")
         and has_checkpoint(long)
-        and progress(long).get("timesteps", 0) < 300,
+        and not progress(long).get("done")
+        and progress(long).get("timesteps", 0) < 500,
         proc, out, 400,
     )  # fmt: skip
     trainer = json.loads((long / "trainer.pid").read_text())["pid"]
@@ -246,17 +250,17 @@ def test_a_killed_sweep_resumes_when_run_again_and_keeps_its_finished_trials(tmp
     assert not alive(trainer), "a trainer outlived its killed sweep"
     kill_processes_of(ray_temp)  # Ray 2.61's agents outlive a SIGKILLed driver
     before = files_of(short)
-    assert progress(long)["timesteps"] < 400
+    assert progress(long)["timesteps"] < 600
 
     proc = start_sweep(args, out, ray_temp)
     finish(proc, out, 600)
     assert "resuming the sweep" in log_of(out)
     assert files_of(short) == before  # the finished trial was not run again
     assert len(re.findall(r"^# sweep: ", (short / "train.log").read_text(), re.M)) == 1
-    assert_finished_run(long, 400, 0, "oracle")  # the restored trials ask the new oracle
+    assert_finished_run(long, 600, 0, "oracle")  # the restored trials ask the new oracle
     log = (long / "train.log").read_text()
     assert re.findall(r"^# sweep: .*--resume$", log, re.M)
-    assert 50 <= int(re.search(r"resuming \S+ at (\d+) steps", log).group(1)) < 400
+    assert 50 <= int(re.search(r"resuming \S+ at (\d+) steps", log).group(1)) < 600
     summary = (out / "results.csv").read_text().splitlines()
     assert len(summary) == 3 and all(",done," in line for line in summary[1:])
 
