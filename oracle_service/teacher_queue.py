@@ -16,7 +16,8 @@ The queue is
   twice (the offer counts as a duplicate);
 * **prioritised** by the stand-in's uncertainty, ``1 - margin`` of the surrogate (top class
   probability minus the second), most uncertain first; without a surrogate every item has the
-  same priority and the oldest goes first;
+  same priority and the oldest goes first (the rule, and the backlog that keeps it, are
+  :mod:`oracle_service.teacher_order`'s);
 * **paced**: at most ``ORACLE_ASYNC_CALLS_PER_WINDOW`` asks start in any
   ``ORACLE_ASYNC_WINDOW_S`` seconds (unset: no pacing beyond the concurrency limit). The oracle
   cannot know how long the training runs are; whoever sets the budget sets the pace;
@@ -35,12 +36,11 @@ appended as it arrives).
 from __future__ import annotations
 
 import asyncio
-import heapq
 import itertools
 import logging
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,6 +49,7 @@ from oracle_service.budget import BudgetState
 from oracle_service.errors import StoreUnavailable
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import prompt_id
+from oracle_service.teacher_order import Backlog
 
 log = logging.getLogger(__name__)
 
@@ -65,7 +66,6 @@ class _Item:
     query: Query
     uncertainty: float
     seq: int
-    live: bool = True  # False once popped or evicted (the heaps drop dead entries lazily)
 
 
 @dataclass(slots=True)
@@ -98,7 +98,7 @@ class TeacherQueue:
         concurrency: int = 8,
         calls_per_window: int | None = None,
         window_s: float = 60.0,
-        budget: Callable[[], BudgetState] | None = None,
+        budget: Callable[[], Awaitable[BudgetState]] | None = None,
     ) -> None:
         if capacity < 1:
             raise ValueError(f"the teacher queue needs room for at least 1 item, got {capacity}")
@@ -122,8 +122,7 @@ class TeacherQueue:
         self.counts = QueueCounts()
         self._items: dict[str, _Item] = {}  # waiting, by key
         self._asking: set[str] = set()  # keys being asked
-        self._first: list[tuple[float, int, _Item]] = []  # most uncertain first, then oldest
-        self._last: list[tuple[float, int, _Item]] = []  # least uncertain first, then newest
+        self._order: Backlog[str] = Backlog(capacity)  # the waiting keys, in the asking order
         self._seq = itertools.count()
         self._starts: deque[float] = deque()  # monotonic start times of asks in the window
         self._wake = asyncio.Event()
@@ -151,18 +150,13 @@ class TeacherQueue:
         key = f"{link}|{pid}"
         if key in self._items or key in self._asking:
             return self._count("duplicate")
-        if len(self._items) >= self.capacity:
-            worst = self._least_uncertain()
-            if worst is None or worst.uncertainty >= uncertainty:
-                return self._count("dropped")
-            worst.live = False
-            del self._items[worst.key]
+        admitted, evicted = self._order.offer(key, uncertainty)
+        if not admitted:
+            return self._count("dropped")
+        if evicted is not None:
+            del self._items[evicted]
             self._count("evicted")
-        item = _Item(key, link, query, uncertainty, next(self._seq))
-        self._items[key] = item
-        heapq.heappush(self._first, (-uncertainty, item.seq, item))
-        heapq.heappush(self._last, (uncertainty, -item.seq, item))
-        self._compact()
+        self._items[key] = _Item(key, link, query, uncertainty, next(self._seq))
         self._wake.set()
         return self._count("queued")
 
@@ -179,28 +173,9 @@ class TeacherQueue:
         self.metrics.queue_events.labels(event).inc()
         return event
 
-    def _least_uncertain(self) -> _Item | None:
-        while self._last and not self._last[0][2].live:
-            heapq.heappop(self._last)
-        return self._last[0][2] if self._last else None
-
     def _pop(self) -> _Item | None:
-        while self._first:
-            item = heapq.heappop(self._first)[2]
-            if item.live:
-                item.live = False
-                del self._items[item.key]
-                return item
-        return None
-
-    def _compact(self) -> None:
-        """Rebuild a heap that holds many more dead entries than live ones."""
-        for name in ("_first", "_last"):
-            heap = getattr(self, name)
-            if len(heap) > 4 * len(self._items) + 64:
-                alive = [entry for entry in heap if entry[2].live]
-                heapq.heapify(alive)
-                setattr(self, name, alive)
+        key = self._order.pop()
+        return None if key is None else self._items.pop(key)
 
     # ------------------------------------------------------------------ pacing
 
@@ -233,7 +208,7 @@ class TeacherQueue:
                     await asyncio.sleep(wait)
                     continue
                 await self._slots.acquire()
-                if self._spent():
+                if await self._spent():
                     self._slots.release()
                     await asyncio.sleep(BUDGET_POLL_S)
                     continue
@@ -252,14 +227,14 @@ class TeacherQueue:
             if self._tasks:
                 await asyncio.gather(*self._tasks, return_exceptions=True)
 
-    def _spent(self) -> bool:
+    async def _spent(self) -> bool:
         """Whether the shared budget has nothing left for another call (remembered for the
         view). A ledger that cannot be read holds nothing back: the link's own reservation
         decides, as for inline calls."""
         if self.budget is None:
             return False
         try:
-            state = self.budget()
+            state = await self.budget()
         except StoreUnavailable:  # away or refusing: said once by the store, not every look
             self.held_for_budget = False
             return False
