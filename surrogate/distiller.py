@@ -16,7 +16,7 @@ import time
 import traceback
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import pandas as pd
 
@@ -24,14 +24,12 @@ from oracle_service import surrogate_model
 from oracle_service.errors import ModelRefused
 from surrogate import features as sf
 from surrogate import refit
+from surrogate.distill_options import DistillOptions
 from surrogate.distill_state import ServedModel, Workdir
 from surrogate.holdout import Served, choose_holdout, judge, majority_floor, score, unseen_by
 from surrogate.teacher_log import Label, check_same_log, head, read_labels
 from trainer.client import OracleClient
 from trainer.errors import OracleRejected, OracleUnavailable
-
-if TYPE_CHECKING:
-    from surrogate.distill import DistillOptions
 
 log = logging.getLogger(__name__)
 

@@ -29,6 +29,7 @@ from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from surrogate import distill, refit
+from surrogate.distill_options import DistillOptions
 from surrogate.distill_state import State, Workdir
 from surrogate.distiller import Distiller
 from surrogate.holdout import Score, choose_holdout, judge, unseen_by
@@ -153,8 +154,8 @@ def test_a_dataset_row_and_the_logs_record_of_one_request_are_one_observation(
     data, log = tmp_path / "warm.parquet", tmp_path / "llm-answers.jsonl"
     frame.to_parquet(data, index=False)
     append(log, records)
-    options = distill.DistillOptions(oracle_url="http://127.0.0.1:1", admin_key=ADMIN_KEY,
-                                     distill=log, out_dir=tmp_path / "out", data=data)  # fmt: skip
+    options = DistillOptions(oracle_url="http://127.0.0.1:1", admin_key=ADMIN_KEY,
+                            distill=log, out_dir=tmp_path / "out", data=data)  # fmt: skip
     distiller = Distiller(options, client=None)  # type: ignore[arg-type]
     labels = read_labels(log, None).labels
     holdout = choose_holdout(labels, 15, distiller._seen(labels, None))
