@@ -19,6 +19,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY scripts/install.sh scripts/install.sh
 COPY oracle_service oracle_service
+COPY common common
 COPY trainer trainer
 COPY surrogate surrogate
 COPY macbf macbf

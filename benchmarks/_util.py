@@ -98,7 +98,7 @@ def save_result(name: str, report: dict[str, Any], extra_path: Path | str | None
             "command": " ".join(["python -m", _module(name), *map(shlex.quote, sys.argv[1:])]),
         },
     }
-    from trainer.files import write_atomically
+    from common.files import write_atomically
 
     text = json.dumps(payload, indent=2) + "\n"
     RESULTS.mkdir(exist_ok=True)

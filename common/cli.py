@@ -1,8 +1,8 @@
 """A command line derived from a dataclass: one ``--field-name`` option per field.
 
-Standard library only, so that every package of the project (the service, the trainer, the
-surrogate, MACBF) can build its CLI with it. The dataclass is the single source of each
-option's default and one-line doc; nothing restates them::
+Standard library only, so that every package of the project that has a command line (the
+trainer, the surrogate, MACBF, the benchmarks) can build it with this. The dataclass is the
+single source of each option's default and one-line doc; nothing restates them::
 
     @dataclass
     class Config:

@@ -2,7 +2,7 @@
 
 The defaults are those of the original "cars" experiment as issue 6 states them. Every field
 can be overridden on the command line (``--field-name value``) through
-:func:`oracle_service.cli.add_arguments` and :func:`oracle_service.cli.from_args`, which show
+:func:`common.cli.add_arguments` and :func:`common.cli.from_args`, which show
 each field's comment as its ``--help``; tuple fields take several values
 (``--agent-counts 8 32``) and booleans take ``--flag`` / ``--no-flag``.
 """

@@ -32,10 +32,10 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from common.cli import add_arguments, from_args
 from macbf import comparison, core, tables
 from macbf.config import EvalConfig, MethodConfig, RolloutConfig, method_fields
 from macbf.train import resolve_device
-from oracle_service.cli import add_arguments, from_args
 
 log = logging.getLogger(__name__)
 

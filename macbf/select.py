@@ -32,10 +32,10 @@ from typing import Any
 
 import torch
 
+from common.cli import add_arguments, from_args
 from macbf import evaluate, tables
 from macbf.config import RolloutConfig, SelectConfig
 from macbf.train import resolve_device
-from oracle_service.cli import add_arguments, from_args
 
 log = logging.getLogger(__name__)
 

@@ -32,9 +32,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from common.cli import add_arguments, from_args
+from common.files import replacing
 from macbf import core
 from macbf.config import TrainConfig, method_fields
-from oracle_service.cli import add_arguments, from_args
 
 log = logging.getLogger(__name__)
 
@@ -137,10 +138,8 @@ class Trainer:
         }
 
     def save(self, path: Path) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save(self.state_dict(), tmp)
-        tmp.replace(path)
+        with replacing(path) as tmp:
+            torch.save(self.state_dict(), tmp)
 
     def load(self, path: Path) -> None:
         """Continue from ``path``'s full state; the learning rate stays this config's."""

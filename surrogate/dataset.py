@@ -21,7 +21,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from oracle_service.cli import add_arguments, from_args, option
+from common.cli import add_arguments, from_args, option
 from surrogate.errors import DatasetMismatch, SurrogateError
 from surrogate.labeling import COLUMNS, JOB_ITEMS, Parts, build, label_chunk
 from surrogate.simulation import POLICIES, DatasetConfig, simulate_chunk

@@ -25,9 +25,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from common.files import write_atomically
 from surrogate.errors import DistillerStateMismatch
 from surrogate.refit import data_path_of
-from trainer.files import write_atomically
 
 STATE = "state.json"
 DECISIONS = "decisions.jsonl"

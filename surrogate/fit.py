@@ -37,8 +37,8 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from common.cli import add_arguments, from_args, option
 from oracle_service import surrogate_model
-from oracle_service.cli import add_arguments, from_args, option
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, Row, coverage_table, recommend
 from surrogate.errors import SurrogateError

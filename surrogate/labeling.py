@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import sys
 import time
 from collections import deque
@@ -25,6 +24,7 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
+from common.files import replacing, write_atomically
 from surrogate.errors import DatasetMismatch, LabelingFailed
 from surrogate.simulation import DatasetConfig, simulate_in_worker
 from trainer.client import OracleClient
@@ -83,17 +83,14 @@ class Parts:
         self._save_state()
 
     def save(self, chunk: int, frame: pd.DataFrame) -> None:
-        tmp = self.path(chunk).with_suffix(".tmp")
-        frame.to_parquet(tmp, index=False)
-        os.replace(tmp, self.path(chunk))  # a crash leaves no half-written part
+        with replacing(self.path(chunk)) as tmp:  # a crash leaves no half-written part
+            frame.to_parquet(tmp, index=False)
         self.state.setdefault("rows", {})[str(chunk)] = len(frame)
         self.state["jobs"].pop(str(chunk), None)
         self._save_state()
 
     def _save_state(self) -> None:
-        tmp = self.state_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.state, indent=1))
-        os.replace(tmp, self.state_path)
+        write_atomically(self.state_path, json.dumps(self.state, indent=1))
 
 
 def label_chunk(
@@ -215,9 +212,8 @@ def build(
             bar.close()
     data = pd.concat([pd.read_parquet(parts.path(k)) for k in used], ignore_index=True)
     data = data.iloc[: config.samples]
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    data.to_parquet(tmp, index=False)
-    os.replace(tmp, out)
+    with replacing(out) as tmp:
+        data.to_parquet(tmp, index=False)
     (out.with_name(out.name + ".json")).write_text(
         json.dumps({"config": asdict(config), "rows": len(data)}, indent=1)
     )

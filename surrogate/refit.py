@@ -30,8 +30,9 @@ from typing import Any
 import pandas as pd
 from pydantic import ValidationError
 
+from common.cli import add_arguments, from_args, option
+from common.files import replacing
 from oracle_service import surrogate_model
-from oracle_service.cli import add_arguments, from_args, option
 from oracle_service.distill import DistillationLog, LogRecord, Skipped
 from oracle_service.schemas import Observation
 from surrogate import features as sf
@@ -268,10 +269,8 @@ def data_path_of(out: Path) -> Path:
 def write_merged(merged: pd.DataFrame, out: Path) -> Path:
     """Write the training rows of the model ``out`` beside it (atomically); their path."""
     path = data_path_of(out)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    merged.to_parquet(tmp, index=False)
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        merged.to_parquet(tmp, index=False)
     return path
 
 

@@ -19,7 +19,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from oracle_service.cli import option
+from common.cli import option
 from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
 from oracle_service.schemas import Action, Observation
@@ -60,7 +60,7 @@ def _backend(text: str) -> str | None:
 class DatasetConfig:
     """What determines the data: a rerun continues only with the same values.
 
-    The fields are the options of ``python -m surrogate.dataset`` (:mod:`oracle_service.cli`).
+    The fields are the options of ``python -m surrogate.dataset`` (:mod:`common.cli`).
     """
 
     samples: int = 20_000  # labeled observations to collect

@@ -10,17 +10,18 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks")
+PACKAGES = ("common", "oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks")
 KNOWN = (*PACKAGES, "tests")  # tests may import anything; nothing may import tests
 
 # What each package may import of the project's own packages (DESIGN.md, "Packages").
 ALLOWED = {
+    "common": set(),
     "oracle_service": set(),
-    "macbf": {"oracle_service.cli"},
-    "trainer": {"oracle_service"},
-    "surrogate": {"oracle_service", "trainer"},
+    "macbf": {"common"},
+    "trainer": {"oracle_service", "common"},
+    "surrogate": {"oracle_service", "trainer", "common"},
     "fakes": {"oracle_service"},
-    "benchmarks": {"oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks"},
+    "benchmarks": {"common", "oracle_service", "trainer", "surrogate", "macbf", "fakes"},
 }
 MAX_LINES = 400  # "no module over about 400 lines"
 

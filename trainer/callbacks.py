@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import time
 from collections import deque
@@ -12,8 +11,8 @@ from typing import Any
 
 from stable_baselines3.common.callbacks import BaseCallback
 
+from common.files import replacing, write_atomically
 from trainer.checkpoints import buffer_path, model_path, random_streams, rng_path, stats_path
-from trainer.files import write_atomically
 from trainer.wrappers import shaped_stats
 
 
@@ -43,17 +42,14 @@ class Checkpoints(BaseCallback):
         steps = self.num_timesteps
         buffer = buffer_path(self.out, steps)
         model: Any = self.model  # an off-policy algorithm (DQN): it has a replay buffer
-        model.save_replay_buffer(f"{buffer}.tmp")
-        os.replace(f"{buffer}.tmp", buffer)
+        with replacing(buffer) as tmp:
+            model.save_replay_buffer(tmp)
         stats = shaped_stats(self.training_env)
         if stats:
-            path = stats_path(self.out, steps)
-            path.with_suffix(".tmp").write_text(json.dumps(stats))
-            path.with_suffix(".tmp").replace(path)
+            write_atomically(stats_path(self.out, steps), json.dumps(stats))
         write_atomically(rng_path(self.out, steps), pickle.dumps(random_streams(model)))
-        path = model_path(self.out, steps)
-        model.save(f"{path}.tmp")
-        os.replace(f"{path}.tmp", path)
+        with replacing(model_path(self.out, steps)) as tmp:
+            model.save(tmp)
         for old in folder.glob("dqn_replay_buffer_*_steps.pkl"):
             if old != buffer:
                 old.unlink(missing_ok=True)
@@ -111,6 +107,4 @@ class Progress(BaseCallback):
             "done": done,
             **stats,
         }
-        tmp = self.out / "progress.json.tmp"
-        tmp.write_text(json.dumps(progress))
-        tmp.replace(self.out / "progress.json")  # atomic: launch reads it any time
+        write_atomically(self.out / "progress.json", json.dumps(progress))  # launch reads it

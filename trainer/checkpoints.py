@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from trainer.files import write_atomically
+from common.files import write_atomically
 
 log = logging.getLogger(__name__)
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from oracle_service.cli import comma_ints, comma_list, option
+from common.cli import comma_ints, comma_list, option
 from oracle_service.schemas import PROMPT_VARIANTS, PromptVariant
 from trainer.client import url_list
 from trainer.envs import EnvConfig

@@ -34,7 +34,7 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
-from oracle_service.cli import option
+from common.cli import option
 from oracle_service.schemas import ENV_NAMES, EnvName
 
 Range = tuple[float, float]

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from oracle_service.cli import add_arguments, from_args, option
+from common.cli import add_arguments, from_args, option
 from oracle_service.schemas import EnvName, PromptVariant
 from trainer.arms import REFERENCE
 from trainer.client import OracleClient, url_list

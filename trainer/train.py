@@ -32,7 +32,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from oracle_service.cli import add_arguments, from_args
+from common.cli import add_arguments, from_args
 from trainer.checkpoints import checkpoint_steps, rewind_monitors, usable_checkpoint
 from trainer.config import TrainConfig
 from trainer.envs import make_env

@@ -12,8 +12,8 @@ from typing import Any
 from benchmarks._util import save_result
 from benchmarks.async_teacher import __doc__ as DESCRIPTION
 from benchmarks.async_teacher import free_labels, phases, record, score
+from common.files import write_atomically
 from fakes import FakeAnthropic
-from trainer.files import write_atomically
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -1,4 +1,4 @@
-"""``oracle_service.cli``: a dataclass becomes a command line, its defaults and docs kept once."""
+"""``common.cli``: a dataclass becomes a command line, its defaults and docs kept once."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Literal
 
 import pytest
 
-from oracle_service.cli import (
+from common.cli import (
     add_arguments,
     comma_ints,
     comma_list,

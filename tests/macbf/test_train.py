@@ -10,9 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 
+from common.cli import add_arguments, from_args
 from macbf import core, train
 from macbf.config import EvalConfig, SelectConfig, TrainConfig
-from oracle_service.cli import add_arguments, from_args
 
 
 def small(tmp_path: Path, **kw) -> TrainConfig:

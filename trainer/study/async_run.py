@@ -49,12 +49,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from common.files import replacing, write_atomically
 from trainer.arms import ARMS
 from trainer.checkpoints import latest_checkpoint
 from trainer.client import OracleClient
 from trainer.config import TrainConfig
 from trainer.errors import OracleRejected, TrainerError
-from trainer.files import write_atomically
 from trainer.launch import die_with_parent, is_done, read_progress
 from trainer.oracle_process import local_oracle
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
@@ -167,9 +167,8 @@ def bootstrap(job: AsyncRun, admin: OracleClient, prompt: str) -> int:
     frame["label"] = [r["label"] for r in picked]
     frame["source"] = [r["source"] for r in picked]
     frame["backend"] = job.link
-    tmp = job.boot / "bootstrap.parquet.tmp"
-    frame.to_parquet(tmp, index=False)
-    tmp.replace(job.boot / "bootstrap.parquet")
+    with replacing(job.boot / "bootstrap.parquet") as tmp:
+        frame.to_parquet(tmp, index=False)
     calls = int(admin.budget()["calls"])
     _write_json(marker, {"calls": calls, "labels": len(frame), "asked": n, "job_id": job_id})
     return calls

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from trainer.files import write_atomically
+from common.files import write_atomically
 from trainer.launch import read_progress
 from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.cost import (

@@ -10,8 +10,8 @@ import dataclasses
 import datetime as dt
 import logging
 
+from common.files import write_atomically
 from trainer.arms import REFERENCE
-from trainer.files import write_atomically
 from trainer.study import collect, composite
 from trainer.study.choice import Choice, best, check_declared, definition, per_seed_scores
 from trainer.study.evaluations import eval_done, evaluations

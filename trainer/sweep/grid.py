@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from oracle_service.cli import add_arguments, from_args
+from common.cli import add_arguments, from_args
 from trainer.launch import train_command
 from trainer.train import TrainConfig
 

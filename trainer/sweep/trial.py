@@ -27,8 +27,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from common.files import write_atomically
 from trainer.checkpoints import latest_checkpoint
-from trainer.files import write_atomically
 from trainer.launch import die_with_parent, is_done, read_progress, stop_processes
 from trainer.sweep.grid import Trial, trial_name
 

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from common.files import write_atomically
 from oracle_service.schemas import ACTION_NAMES
 from trainer.envs import EnvConfig, make_env
-from trainer.files import write_atomically
 from trainer.observation import OracleObserver
 from trainer.teaching.rewards import RewardTerm
 
