@@ -16,6 +16,7 @@ import hmac
 import json
 import logging
 import re
+import weakref
 from collections.abc import Sequence
 from typing import Any
 
@@ -84,6 +85,115 @@ async def _send_error(send: Any, status: int, detail: str, close: bool = False) 
     await send({"type": "http.response.body", "body": body})
 
 
+class _BodyDeadlines:
+    """The body deadlines of one middleware's requests on one event loop, with one loop timer
+    for them all (a timer per request, or per ``receive``, costs more than a cached answer's
+    own work). Every deadline is the same ``timeout`` after its request began and the loop's
+    clock never goes back, so the readers, kept in the order they began, are in deadline order:
+    the timer waits for the oldest one's deadline, and is set again, for the oldest left, when it
+    fires. A request whose body is whole before its deadline leaves no trace but a dict entry
+    from its start to its end."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, timeout: float) -> None:
+        self.loop = loop
+        self.timeout = timeout
+        self.readers: dict[_BodyReader, None] = {}  # the requests in progress, oldest first
+        self._timer: asyncio.TimerHandle | None = None
+
+    def start(self, receive: Any, limit: int) -> _BodyReader:
+        """The ``receive`` of a request whose head has just arrived: its deadline runs now."""
+        reader = _BodyReader(receive, limit, self.loop.time() + self.timeout, self.timeout)
+        self.readers[reader] = None
+        if self._timer is None:
+            self._timer = self.loop.call_at(reader.deadline, self._expire, reader.deadline)
+        return reader
+
+    def end(self, reader: _BodyReader) -> None:
+        """The request is answered (or given up): its deadline no longer matters."""
+        self.readers.pop(reader, None)
+
+    def _expire(self, when: float) -> None:
+        self._timer = None
+        # The loop runs a timer once its time is within the clock's resolution: what is due
+        # is what was due at the time the timer was set for, as with asyncio.timeout_at.
+        due = max(when, self.loop.time())
+        while self.readers:  # oldest first: up to the first not yet due
+            reader = next(iter(self.readers))
+            if reader.deadline > due:
+                self._timer = self.loop.call_at(reader.deadline, self._expire, reader.deadline)
+                return
+            del self.readers[reader]
+            reader.expire()
+
+
+class _BodyReader:
+    """The ``receive`` the app is given: counts the body against the limit (413) and holds it
+    to its deadline (408). A ``receive`` that waits on the client when the deadline passes is
+    cancelled and raises :class:`BodyTimeout`; once it has passed, a ``receive`` that has to
+    wait raises it at once, and one that the client's bytes already answer still returns them
+    (``asyncio.timeout_at`` of the deadline around each ``receive``, which this replaces, did
+    the same). After the last body message, nothing is held: a wait for the client's
+    disconnect (a streamed answer) has no deadline."""
+
+    __slots__ = ("_fired", "_receive", "_waiter", "deadline", "done", "expired", "limit",
+                 "received", "timeout")  # fmt: skip
+
+    def __init__(self, receive: Any, limit: int, deadline: float, timeout: float) -> None:
+        self._receive = receive
+        self.limit = limit
+        self.deadline = deadline
+        self.timeout = timeout
+        self.received = 0
+        self.done = False  # the body's last message was received
+        self.expired = False  # the deadline passed before the body was whole
+        self._waiter: asyncio.Task[Any] | None = None  # the task in ``receive`` now
+        self._fired = False  # the deadline cancelled ``_waiter``
+
+    async def __call__(self) -> dict[str, Any]:
+        if self.done:
+            return await self._receive()
+        task = asyncio.current_task()
+        if self.expired or task is None:
+            try:
+                async with asyncio.timeout_at(self.deadline):
+                    message = await self._receive()
+            except TimeoutError:
+                raise BodyTimeout(self.timeout) from None
+        else:
+            self._waiter = task
+            cancelling = task.cancelling()
+            try:
+                message = await self._receive()
+            except asyncio.CancelledError:
+                # The deadline's cancel, unless the task was also cancelled from outside.
+                if self._fired and self._uncancel(task) <= cancelling:
+                    raise BodyTimeout(self.timeout) from None
+                raise
+            finally:
+                self._waiter = None
+                if self._fired:  # the cancel came too late to interrupt the receive
+                    self._uncancel(task)
+        if message["type"] == "http.request":
+            self.received += len(message.get("body", b""))
+            if self.received > self.limit:
+                raise BodyTooLarge(self.limit)
+            self.done = not message.get("more_body", False)
+        return message
+
+    def _uncancel(self, task: asyncio.Task[Any]) -> int:
+        self._fired = False
+        return task.uncancel()
+
+    def expire(self) -> None:
+        """The deadline has passed (called by :class:`_BodyDeadlines`)."""
+        if self.done:
+            return
+        self.expired = True
+        if self._waiter is not None:
+            self._fired = True
+            self._waiter.cancel()
+
+
 class ServiceMiddleware:
     """Refuses a request that repeats ``X-API-Key`` or ``X-Admin-Key`` (400: there is no
     telling which one counts), checks ``X-API-Key`` (when ``api_key`` is set) on the routes
@@ -109,6 +219,29 @@ class ServiceMiddleware:
         self.metrics = metrics
         self.routes = RouteTable(routes)
         self.api_key = api_key.encode() if api_key else None
+        self._counters: dict[tuple[str, int], Any] = {}  # the request counter's children
+        self._deadlines: _BodyDeadlines | None = None  # those of the loop last seen
+        self._by_loop: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, _BodyDeadlines] = (
+            weakref.WeakKeyDictionary()
+        )
+
+    def _count(self, route: str, status: int) -> None:
+        counter = self._counters.get((route, status))
+        if counter is None:  # a bounded set: routes and HTTP statuses
+            counter = self._counters[(route, status)] = self.metrics.requests.labels(
+                route, str(status)
+            )
+        counter.inc()
+
+    def _deadlines_here(self) -> _BodyDeadlines:
+        loop = asyncio.get_running_loop()
+        deadlines = self._deadlines
+        if deadlines is None or deadlines.loop is not loop:  # the first request on this loop
+            deadlines = self._by_loop.get(loop)
+            if deadlines is None:
+                deadlines = self._by_loop[loop] = _BodyDeadlines(loop, self.body_timeout)
+            self._deadlines = deadlines
+        return deadlines
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
         if scope["type"] != "http":
@@ -116,6 +249,40 @@ class ServiceMiddleware:
             return
         route, needs_key = self.routes.lookup(scope["path"])
         limit = self.max_body_bytes
+
+        given_key: bytes | None = None
+        declared = -1
+        api_keys = admin_keys = 0
+        for name, value in scope.get("headers", ()):
+            if name == b"content-length":
+                try:
+                    declared = int(value)
+                except ValueError:
+                    declared = -1
+            elif name == b"x-api-key":
+                api_keys += 1
+                given_key = value
+            elif name == b"x-admin-key":
+                admin_keys += 1
+        if api_keys > 1 or admin_keys > 1:  # which one would count is up to whoever reads it
+            self._count(route, 400)
+            repeated = _KEY_HEADERS[b"x-api-key" if api_keys > 1 else b"x-admin-key"]
+            await _send_error(send, 400, f"more than one {repeated} header: send it once")
+            return
+        if self.api_key is not None and needs_key:
+            if given_key is None:
+                self._count(route, 401)
+                await _send_error(send, 401, "missing X-API-Key header")
+                return
+            if not hmac.compare_digest(given_key, self.api_key):
+                self._count(route, 403)
+                await _send_error(send, 403, "wrong X-API-Key")
+                return
+        if declared > limit:
+            self._count(route, 413)
+            await _send_error(send, 413, str(BodyTooLarge(limit)), close=True)
+            return
+
         status_seen: list[int] = []
 
         async def counting_send(message: dict[str, Any]) -> None:
@@ -123,61 +290,11 @@ class ServiceMiddleware:
                 status_seen.append(message["status"])
             await send(message)
 
-        given_key: bytes | None = None
-        declared = -1
-        keys = dict.fromkeys(_KEY_HEADERS, 0)
-        for name, value in scope.get("headers", ()):
-            if name == b"content-length":
-                try:
-                    declared = int(value)
-                except ValueError:
-                    declared = -1
-            elif name in keys:
-                keys[name] += 1
-                if name == b"x-api-key":
-                    given_key = value
-        repeated = [_KEY_HEADERS[name] for name, count in keys.items() if count > 1]
-        if repeated:  # which one would count is up to whoever reads it: none does
-            self.metrics.requests.labels(route, "400").inc()
-            await _send_error(send, 400, f"more than one {repeated[0]} header: send it once")
-            return
-        if self.api_key is not None and needs_key:
-            if given_key is None:
-                self.metrics.requests.labels(route, "401").inc()
-                await _send_error(send, 401, "missing X-API-Key header")
-                return
-            if not hmac.compare_digest(given_key, self.api_key):
-                self.metrics.requests.labels(route, "403").inc()
-                await _send_error(send, 403, "wrong X-API-Key")
-                return
-        if declared > limit:
-            self.metrics.requests.labels(route, "413").inc()
-            await _send_error(send, 413, str(BodyTooLarge(limit)), close=True)
-            return
-
-        received = 0
-        body_done = False
         # The head has just been parsed (uvicorn calls the app at once): the body's deadline.
-        body_deadline = asyncio.get_running_loop().time() + self.body_timeout
-
-        async def limited_receive() -> dict[str, Any]:
-            nonlocal received, body_done
-            if body_done:  # a wait for the client's disconnect (a streamed answer): no deadline
-                return await receive()
-            try:
-                async with asyncio.timeout_at(body_deadline):
-                    message = await receive()
-            except TimeoutError:
-                raise BodyTimeout(self.body_timeout) from None
-            if message["type"] == "http.request":
-                received += len(message.get("body", b""))
-                if received > limit:
-                    raise BodyTooLarge(limit)
-                body_done = not message.get("more_body", False)
-            return message
-
+        deadlines = self._deadlines_here()
+        reader = deadlines.start(receive, limit)
         try:
-            await self.app(scope, limited_receive, counting_send)
+            await self.app(scope, reader, counting_send)
         except BodyTooLarge as exc:  # raised where no handler of the app could take it
             if status_seen:
                 raise
@@ -199,5 +316,6 @@ class ServiceMiddleware:
             await _send_error(send, 500, "internal error; the oracle's log has the cause", True)
             status_seen.append(500)
         finally:
+            deadlines.end(reader)
             if status_seen:
-                self.metrics.requests.labels(route, str(status_seen[0])).inc()
+                self._count(route, status_seen[0])
