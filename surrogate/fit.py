@@ -29,7 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
@@ -46,6 +46,10 @@ from surrogate.fitting import PRESETS, Fit, FitSpec, Split, fit_one, fit_pipelin
 from surrogate.pipeline import MODELS, Model, Preprocessing, Resampler
 from surrogate.plots import plot_confusion, plot_reliability, plot_tsne
 from surrogate.report import write_report
+
+#: In the report folder: the served model's recommended ``surrogate_min_confidence``, as
+#: ``{"threshold": <number or null>, "summary": <one sentence>}`` (the model file holds it too).
+RECOMMENDATION = "recommendation.json"
 
 #: The default ``--preprocessing``: each feature set with the preset that suits it.
 DEFAULT_PREPROCESSING = "raw:thesis,scene:scene"
@@ -203,6 +207,8 @@ def _main(args: FitOptions) -> int:
         write_report(args.report, fits, data.splits, served, coverage, recommendation,
                      args.data, frame, presets)  # fmt: skip
         (args.report / "coverage.json").write_text(json.dumps(coverage, indent=1))
+        # What a caller that runs this command (the study, the demo) reads of the served model.
+        (args.report / RECOMMENDATION).write_text(json.dumps(asdict(recommendation), indent=1))
     if args.out:
         if served is None:
             print(f"error: no {args.serve_features} fit to save", file=sys.stderr)

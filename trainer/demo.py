@@ -133,9 +133,8 @@ def surrogate_stage(url: str, out: Path, args: argparse.Namespace) -> list[tuple
         if "macro-F1" in line and "fits:" not in line:
             print("   ", line.strip())
     print(f"  fitted in {time.perf_counter() - started:.0f} s")
-    from oracle_service import surrogate_model  # the recommendation saved with the model
-
-    recommended = surrogate_model.load(model).meta.get("recommended_min_confidence")
+    # the fit's recommendation, written beside its report (surrogate.fit's recommendation.json)
+    recommended = json.loads((report / "recommendation.json").read_text())["threshold"]
     threshold = recommended if recommended is not None else 0.9
     with OracleClient(url, admin_key=ADMIN_KEY, timeout=30.0) as client:
         state = client.set_backend(

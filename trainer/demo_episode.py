@@ -12,8 +12,6 @@ import gymnasium as gym
 import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
 from trainer.client import OracleClient
 from trainer.observation import OracleObserver
 
@@ -29,6 +27,21 @@ DEMO_CONFIG: dict[str, Any] = {
 
 
 FRAME_EVERY = 5  # [decisions] between the frames of the picture strip
+
+
+def ego_view(env: Any) -> dict[str, Any]:
+    """The ego's lane and speed, the bumper-to-bumper gap to the vehicle ahead in its lane and
+    the time to collision at constant speeds (None: no vehicle ahead, or not closing), as the
+    simulator has them: highway-env's lane index, neighbours and lengths."""
+    base = env.unwrapped
+    ego = base.vehicle
+    leader, _ = base.road.neighbour_vehicles(ego, ego.lane_index)
+    gap = ttc = None
+    if leader is not None:
+        gap = float(ego.lane_distance_to(leader)) - (ego.LENGTH + leader.LENGTH) / 2
+        closing = float(ego.speed - leader.speed)
+        ttc = max(gap, 0.0) / closing if closing > 1e-6 else None
+    return {"lane": int(ego.lane_index[2]), "speed": float(ego.speed), "gap": gap, "ttc": ttc}
 
 
 def drive(
@@ -50,24 +63,21 @@ def drive(
         )
     for t in range(steps):
         body = observer.observe(last)
-        scene = analyse(Observation(**body))
+        ego = ego_view(env)
         rec = client.recommend(body)
-        leader = scene.current.leader
         row = {
             "t": t,
-            "lane": scene.ego_lane,
-            "speed": round(scene.ego_speed, 2),
-            "gap_ahead": None if leader is None else round(leader.gap, 1),
-            "ttc": None if leader is None or leader.ttc == float("inf") else round(leader.ttc, 1),
+            "lane": ego["lane"],
+            "speed": round(ego["speed"], 2),
+            "gap_ahead": None if ego["gap"] is None else round(ego["gap"], 1),
+            "ttc": None if ego["ttc"] is None else round(ego["ttc"], 1),
             "action": rec["label"],
             "source": rec["source"],
             "latency_ms": round(rec["latency_ms"], 3),
             "rationale": rec.get("rationale") or "",
         }
         if frames is not None and t % FRAME_EVERY == 0:
-            caption = (
-                f"t = {t} s   lane {scene.ego_lane}   {scene.ego_speed:.1f} m/s   -> {rec['label']}"
-            )
+            caption = f"t = {t} s   lane {ego['lane']}   {ego['speed']:.1f} m/s   -> {rec['label']}"
             frames.append((env.render(), caption))
         _, _, terminated, truncated, info = env.step(rec["action"])
         row["crashed"] = bool(info.get("crashed", False))

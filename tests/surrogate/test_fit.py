@@ -52,6 +52,11 @@ def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -
     assert answered == sorted(answered, reverse=True) and answered[0] == 1.0
     model = load(out)
     assert model.meta["coverage"] == coverage
+    # the recommendation beside the report, for the commands that run the fit (study, demo)
+    assert json.loads((report / "recommendation.json").read_text()) == {
+        "threshold": model.meta["recommended_min_confidence"],
+        "summary": model.meta["coverage_summary"],
+    }
     assert model.meta["scores"]["macro_f1"] == pytest.approx(
         max(
             float(r["macro_f1"])
@@ -172,6 +177,7 @@ def test_a_fit_missing_the_coverage_target_says_so(labeled_frame, tmp_path: Path
     assert "**No threshold is recommended** — coverage target NOT reached" in text
     meta = load(out).meta
     assert meta["recommended_min_confidence"] is None
+    assert json.loads((report / "recommendation.json").read_text())["threshold"] is None
     assert "NOT reached" in meta["coverage_summary"]
 
 

@@ -17,6 +17,7 @@ server.
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import subprocess
 import sys
@@ -24,11 +25,14 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from oracle_service import surrogate_model
 from trainer.oracle_process import local_oracle
 from trainer.study.spec import Study, StudyError
 
 log = logging.getLogger(__name__)
+
+#: What ``python -m surrogate.fit`` writes in its ``--report`` folder: the served model's
+#: recommended threshold, ``{"threshold": <number or null>, "summary": ...}``.
+RECOMMENDATION = "recommendation.json"
 
 
 @dataclass(frozen=True)
@@ -96,6 +100,23 @@ def _run(cmd: list[str], log_path: Path, what: str) -> None:
         raise StudyError(f"{what} failed (exit {code}); end of {log_path}:\n{tail}")
 
 
+def recommended_threshold(report: Path, model: Path) -> float | None:
+    """The threshold the fit report ``report`` of ``model`` recommends (None: it recommends
+    none), from the file ``surrogate.fit`` writes there."""
+    path = report / RECOMMENDATION
+    try:
+        threshold = json.loads(path.read_text(encoding="utf-8"))["threshold"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise StudyError(
+            f"cannot read the surrogate's recommended threshold from {path} ({exc}): delete "
+            f"{model} to fit it again (surrogate.fit writes that file), or set [surrogate] "
+            "min_confidence in the study file"
+        ) from None
+    if threshold is not None and not (isinstance(threshold, int | float) and 0 <= threshold <= 1):
+        raise StudyError(f"{path}: threshold must be a number in [0, 1] or null, got {threshold!r}")
+    return None if threshold is None else float(threshold)
+
+
 def prepare_surrogate(
     study: Study, out: Path, teacher: Mapping[str, str] | None = None
 ) -> Surrogate:
@@ -161,9 +182,8 @@ def prepare_surrogate(
             folder / "fit.log",
             "fitting the surrogate",
         )
-    meta = surrogate_model.load(model).meta
     if spec.min_confidence == "recommended":
-        threshold = meta.get("recommended_min_confidence")
+        threshold = recommended_threshold(folder / "report", model)
         if threshold is None:
             raise StudyError(
                 f"the surrogate's fit report ({folder / 'report'}) recommends no threshold "
