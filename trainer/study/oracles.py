@@ -182,15 +182,13 @@ def prepare_surrogate(
             folder / "fit.log",
             "fitting the surrogate",
         )
-    if spec.min_confidence == "recommended":
-        threshold = recommended_threshold(folder / "report", model)
-        if threshold is None:
-            raise StudyError(
-                f"the surrogate's fit report ({folder / 'report'}) recommends no threshold "
-                "(its coverage target was not reached): set [surrogate] min_confidence in the "
-                "study file, or fit on more labels"
-            )
-        origin = "recommended by its fit report"
-    else:
-        threshold, origin = spec.min_confidence, "set in the study file"
-    return Surrogate(model, float(threshold), origin, spec.labels)
+    if spec.min_confidence != "recommended":
+        return Surrogate(model, float(spec.min_confidence), "set in the study file", spec.labels)
+    threshold = recommended_threshold(folder / "report", model)
+    if threshold is None:
+        raise StudyError(
+            f"the surrogate's fit report ({folder / 'report'}) recommends no threshold "
+            "(its coverage target was not reached): set [surrogate] min_confidence in the "
+            "study file, or fit on more labels"
+        )
+    return Surrogate(model, threshold, "recommended by its fit report", spec.labels)
