@@ -51,7 +51,7 @@ from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.redis_budget import RedisBudgetLedger
 from oracle_service.redis_flight import Flights
 from oracle_service.replicas import Shared, open_shared
-from oracle_service.routers import backend, budget, health, label, prompt, recommend
+from oracle_service.routers import backend, budget, dashboard, health, label, prompt, recommend
 from oracle_service.settings import Settings, get_settings
 from oracle_service.storage import without_paths
 
@@ -238,6 +238,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ]
         + health.router.routes
         + health.open_router.routes
+        + dashboard.router.routes
+        + dashboard.open_router.routes
     )
     _keys_required_together(app)
     add_docs(app)

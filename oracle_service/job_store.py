@@ -109,6 +109,16 @@ class JobStore:
             rows = self._db.execute("SELECT id FROM jobs WHERE state = 'running'").fetchall()
         return [r[0] for r in rows]
 
+    def recent(self, limit: int) -> list[str]:
+        """The ids of the ``limit`` jobs created last, newest first, and of every running job."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT id FROM jobs WHERE id IN (SELECT id FROM jobs ORDER BY created DESC "
+                "LIMIT ?) OR state = 'running' ORDER BY created DESC",
+                (limit,),
+            ).fetchall()
+        return [r[0] for r in rows]
+
     def job(self, job_id: str) -> dict[str, Any] | None:
         with self._lock:
             row = self._db.execute(

@@ -8,6 +8,8 @@ Keys (every name through :func:`~oracle_service.redis_store.key`; a job's keys s
 tag ``{<job id>}`` so that they live in one slot of a Redis Cluster, as its scripts need):
 
 * ``oracle:jobs:running``: the set of ids of running jobs;
+* ``oracle:jobs:created``: a sorted set of every job's id, by its creation time (the score), for
+  the list of recent jobs (``GET /label``);
 * ``oracle:job:{id}``: a hash: ``state``, ``total``, ``backend``, ``mode``, ``created``,
   ``finished``, ``error``, ``batch_id``, and the counters ``done`` and ``failed``;
 * ``oracle:job:{id}:items``: a hash, index → the item's observation (JSON text);
@@ -103,6 +105,7 @@ class RedisJobStore:
         self.redis_store = store
         self.redis = client = store.text  # for inspection; commands go through _do
         self.running_key = key("jobs", "running")
+        self.created_key = key("jobs", "created")
         self._record = client.register_script(_RECORD)
         self._renew = client.register_script(_RENEW)
         self._release = client.register_script(_RELEASE)
@@ -131,11 +134,12 @@ class RedisJobStore:
                 pipe.execute()
 
             self._do("writing a label job", write)
+        created = time.time()
         fields: dict[str, Any] = {
             "state": "running",
             "total": len(items),
             "mode": mode,
-            "created": repr(time.time()),
+            "created": repr(created),
             "done": 0,
             "failed": 0,
         }
@@ -146,6 +150,7 @@ class RedisJobStore:
             pipe = c.pipeline(transaction=True)
             pipe.hset(self._key(job_id), mapping=fields)
             pipe.sadd(self.running_key, job_id)
+            pipe.zadd(self.created_key, {job_id: created})
             pipe.execute()
 
         self._do("writing a label job", publish)
@@ -153,6 +158,20 @@ class RedisJobStore:
 
     def running(self) -> list[str]:
         return sorted(self._do("listing label jobs", lambda c: c.smembers(self.running_key)))
+
+    def recent(self, limit: int) -> list[str]:
+        """The ids of the ``limit`` jobs created last, newest first, and of every running job
+        (one created before the index of creation times existed included)."""
+
+        def read(c: Any) -> tuple[list[str], set[str]]:
+            pipe = c.pipeline(transaction=False)
+            pipe.zrevrange(self.created_key, 0, limit - 1)
+            pipe.smembers(self.running_key)
+            newest, running = pipe.execute()
+            return list(newest), set(running)
+
+        newest, running = self._do("listing label jobs", read)
+        return newest + sorted(running.difference(newest))
 
     def job(self, job_id: str) -> dict[str, Any] | None:
         raw = self._do("reading a label job", lambda c: c.hgetall(self._key(job_id)))

@@ -259,6 +259,11 @@ class Settings(BaseSettings):
         description="the logging level: debug, info, warning, error (python -m oracle_service "
         "--log-level sets it too)",
     )
+    tensorboard_url: str | None = Field(
+        default="http://localhost:6006/",
+        description="the TensorBoard of the trainers' curves (`tensorboard --logdir runs`), as "
+        "the browser opens it: GET /dashboard links to it; empty: no link",
+    )
 
     @field_validator("chain", mode="before")
     @classmethod
@@ -288,6 +293,19 @@ class Settings(BaseSettings):
                 f"ORACLE_STORE must be a Redis URL (redis://host:6379/0, rediss://..., "
                 f"unix:///path/redis.sock), not {value!r}; leave it unset for the files in "
                 "ORACLE_CACHE_DIR"
+            )
+        return value
+
+    @field_validator("tensorboard_url")
+    @classmethod
+    def _check_tensorboard_url(cls, value: str | None) -> str | None:
+        if value is None or not value.strip():
+            return None
+        value = value.strip()
+        if not value.startswith(("http://", "https://")):
+            raise ValueError(
+                f"ORACLE_TENSORBOARD_URL must be an http:// or https:// URL, not {value!r}; "
+                "leave it empty for no link"
             )
         return value
 

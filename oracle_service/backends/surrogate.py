@@ -29,9 +29,11 @@ from __future__ import annotations
 import asyncio
 import importlib
 import logging
+import math
 import time
+from collections import deque
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.errors import ModelRefused
@@ -47,6 +49,9 @@ NO_MODEL = (
     "make one with `python -m surrogate.fit`)"
 )
 
+
+#: Swaps of the served model this process remembers (``GET /backend/swaps``), the oldest dropped.
+SWAPS_KEPT = 100
 
 _tried = False  # set once import_libraries() has tried (a failure is not tried again)
 _ACTIONS = tuple(Action)  # by index: a tuple lookup, not an enum call per answer
@@ -85,6 +90,8 @@ class SurrogateLink(Link):
         self._model: SurrogateModel | None = None
         self._error: str | None = None
         self.max_unpacked_bytes = max_unpacked_bytes  # [bytes] None: the model file's default
+        #: every model this link served, oldest first: when, which, and the scores its file holds
+        self.swaps: deque[dict[str, Any]] = deque(maxlen=SWAPS_KEPT)
 
     @property
     def model(self) -> str:
@@ -144,6 +151,7 @@ class SurrogateLink(Link):
             "surrogate model %s loaded from %s in %.2f s", model.model_id, path, model.load_seconds
         )
         self._model, self._error = model, None
+        self.swaps.append(_swap(model))
         return model
 
     async def answer(self, query: Query) -> Answer | Pass:
@@ -179,3 +187,30 @@ class SurrogateLink(Link):
                     tentative=guess,
                 )
         return results
+
+
+def _swap(model: SurrogateModel) -> dict[str, Any]:
+    """What :attr:`SurrogateLink.swaps` keeps of a model it started serving (not the model)."""
+    from oracle_service.surrogate_model import shown_name
+
+    meta = model.meta
+    scores = meta.get("scores")
+    named = scores.items() if isinstance(scores, dict) else ()
+    rows = meta.get("train_rows")
+    return {
+        "at": time.time(),
+        "model_id": model.model_id,
+        "file": shown_name(model.path),
+        "scores": {str(k): v for k, v in ((k, _number(v)) for k, v in named) if v is not None},
+        "recommended_min_confidence": _number(meta.get("recommended_min_confidence")),
+        "train_rows": rows if isinstance(rows, int) and not isinstance(rows, bool) else None,
+        "size_bytes": model.size_bytes,
+        "load_seconds": model.load_seconds,
+    }
+
+
+def _number(value: Any) -> float | None:
+    """A model file's figure as a finite float, or None (JSON has no NaN)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    return float(value) if math.isfinite(value) else None
