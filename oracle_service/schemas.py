@@ -257,6 +257,26 @@ class LinkStatus(BaseModel):
     detail: str
 
 
+class LinkPrice(BaseModel):
+    """What an LLM link's calls cost, in USD per million tokens of each kind: the prices its
+    budget is charged at (``ORACLE_PRICES`` over the built-in table, by the longest prefix of
+    the model's name; cache writes and reads at 1.25 and 0.1 times input where not priced)."""
+
+    model: str = Field(description="the model the link asks (ORACLE_CLAUDE_MODEL, ...)")
+    input: float = Field(description="[USD per million tokens] input")
+    output: float = Field(description="[USD per million tokens] output")
+    cache_write: float = Field(description="[USD per million tokens] written to the prompt cache")
+    cache_read: float = Field(description="[USD per million tokens] read from the prompt cache")
+
+
+class LinkState(LinkStatus):
+    """A link as ``GET /backend`` shows it: its status and, for an LLM link, its price."""
+
+    price: LinkPrice | None = Field(
+        default=None, description="the LLM links (claude, openai): their model's price; null else"
+    )
+
+
 class BackendConfig(BaseModel):
     """The answer chain and the surrogate's confidence threshold, as ``PUT /backend`` takes them."""
 
@@ -291,7 +311,9 @@ class BackendConfig(BaseModel):
 
 class BackendState(BackendConfig):
     mode: Literal["sync", "async"] = Field(description="the chain's mode (see PUT)")
-    links: dict[str, LinkStatus] = Field(description="every known link and whether it can answer")
+    links: dict[str, LinkState] = Field(
+        description="every known link, whether it can answer and what an LLM link's calls cost"
+    )
 
 
 class ErrorDetail(BaseModel):

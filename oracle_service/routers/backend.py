@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from fastapi import HTTPException, Request
 
+from oracle_service.backends.base import Link
+from oracle_service.backends.llm import LLMLink
 from oracle_service.backends.surrogate import SurrogateLink
+from oracle_service.budget import Usage
 from oracle_service.chain import ChainConfig
 from oracle_service.deps import AdminKey, ChainDep
 from oracle_service.errors import ModelRefused
 from oracle_service.routers._route import body_schema, oracle_router, read_body
-from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail
+from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail, LinkPrice, LinkState
 
 router = oracle_router("backend")
 
@@ -24,9 +27,21 @@ def _state(chain: ChainDep) -> BackendState:
             "surrogate_min_confidence": config.surrogate_min_confidence,
             "surrogate_path": current.path if current is not None else None,
             "mode": config.mode,
-            "links": {name: link.status() for name, link in chain.links.items()},
+            "links": {name: _link_state(link) for name, link in chain.links.items()},
         }
     )
+
+
+def _link_state(link: Link) -> LinkState:
+    status = link.status()
+    price = None
+    if isinstance(link, LLMLink):  # each rate as the ledger charges a million tokens of it
+        rates = {
+            kind: link.price.cost(Usage(**{f"{kind}_tokens": 1_000_000}))
+            for kind in ("input", "output", "cache_write", "cache_read")
+        }
+        price = LinkPrice(model=link.model_name, **rates)
+    return LinkState(available=status.available, detail=status.detail, price=price)
 
 
 @router.get("/backend", response_model=BackendState)
