@@ -17,6 +17,11 @@ median difference from the first one, round by round. For an older commit::
     git worktree add /tmp/wt-old <commit>
     nice -n 19 .venv/bin/python -m benchmarks.recommend_cpu --tree /tmp/wt-old --tree .
 
+``--loop uvloop`` runs the workers on uvloop, the event loop ``python -m oracle_service`` runs
+on (uvicorn takes it when it is installed); the default is asyncio's own loop, that of the
+figures in BENCHMARKS.md before 2026-12-24 17:00 UTC. Timers, tasks and futures cost less on
+uvloop, so what the loop does per request weighs less there.
+
 Nothing is written unless ``--json`` names a file.
 """
 
@@ -31,13 +36,14 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _worker(bodies_file: Path) -> None:
+def _worker(bodies_file: Path, loop: str) -> None:
     """Serve the app of the ``oracle_service`` on ``sys.path``: ``measure N`` on stdin times N
     passes over the bodies and answers the CPU microseconds per request on stdout."""
     import oracle_service
@@ -46,10 +52,10 @@ def _worker(bodies_file: Path) -> None:
 
     bodies = [line.encode() for line in bodies_file.read_text().splitlines()]
     with tempfile.TemporaryDirectory(prefix="bench-recommend-cpu-") as work:
-        settings = Settings(chain="cache,heuristic", cache_dir=Path(work) / "cache")
+        settings = Settings(chain=["cache", "heuristic"], cache_dir=Path(work) / "cache")
         app = create_app(settings)
 
-        async def post(body: bytes) -> list[dict[str, Any]]:
+        async def post(body: bytes) -> list[MutableMapping[str, Any]]:
             scope = {
                 "type": "http",
                 "asgi": {"version": "3.0"},
@@ -78,9 +84,9 @@ def _worker(bodies_file: Path) -> None:
                 await asyncio.Event().wait()  # the client stays: nothing more to receive
                 raise AssertionError("unreachable")
 
-            messages: list[dict[str, Any]] = []
+            messages: list[MutableMapping[str, Any]] = []
 
-            async def send(message: dict[str, Any]) -> None:
+            async def send(message: MutableMapping[str, Any]) -> None:
                 messages.append(message)
 
             await app(scope, receive, send)
@@ -108,13 +114,19 @@ def _worker(bodies_file: Path) -> None:
                     spent = time.process_time() - t0
                     print(spent / (passes * len(bodies)) * 1e6, flush=True)
 
-        asyncio.run(serve())
+        if loop == "uvloop":
+            import uvloop
+
+            uvloop.run(serve())
+        else:
+            asyncio.run(serve())
 
 
-def _start(tree: Path, bodies_file: Path) -> tuple[subprocess.Popen[str], str]:
+def _start(tree: Path, bodies_file: Path, loop: str) -> tuple[subprocess.Popen[str], str]:
     env = dict(os.environ, PYTHONPATH=str(tree))
     worker = subprocess.Popen(
-        [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file)],
+        [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file),
+         "--loop", loop],
         cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )  # fmt: skip
     if worker.stdout is None or worker.stdin is None:
@@ -143,11 +155,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=20, help="timed rounds per checkout")
     parser.add_argument("--reps", type=int, default=5, help="passes over the bodies a round")
     parser.add_argument("--bodies", type=int, default=64, help="distinct observations cycled")
+    parser.add_argument(
+        "--loop", choices=("asyncio", "uvloop"), default="asyncio",
+        help="the workers' event loop (default %(default)s; the oracle's server runs on uvloop)",
+    )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     parser.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.worker is not None:
-        _worker(args.worker)
+        _worker(args.worker, args.loop)
         return 0
 
     from benchmarks._util import observations
@@ -160,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
         workers, packages = [], []
         try:
             for tree in trees:
-                worker, package = _start(tree, bodies_file)
+                worker, package = _start(tree, bodies_file, args.loop)
                 workers.append(worker)
                 packages.append(package)
                 print(f"  {tree}: oracle_service from {package}", file=sys.stderr)
@@ -179,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     report: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d"),
         "cpus": os.cpu_count(),
+        "loop": args.loop,
         "bodies": args.bodies,
         "rounds": args.rounds,
         "requests_per_round": args.reps * args.bodies,
@@ -201,7 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     for entry in report["trees"]:
         print(
             f"{entry['tree']}: {entry['cpu_us_per_request']:.1f} us CPU per cached /recommend"
-            f" (median of {args.rounds} rounds; {entry['vs_first_us']:+.1f} us,"
+            f" (median of {args.rounds} rounds, {args.loop} loop; {entry['vs_first_us']:+.1f} us,"
             f" {entry['vs_first_percent']:+.1f} % vs the first)"
         )
     if args.json is not None:

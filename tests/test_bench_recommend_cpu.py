@@ -1,0 +1,31 @@
+"""``benchmarks.recommend_cpu``: CPU per cached ``/recommend`` in process, a tiny run of two
+checkouts (this one twice) on each event loop, every answer checked to come from the cache."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from benchmarks import recommend_cpu
+from tests.conftest import ROOT
+
+pytestmark = pytest.mark.slow  # a worker process per checkout
+
+
+@pytest.mark.parametrize("loop", ["asyncio", "uvloop"])
+def test_two_checkouts_are_measured_in_turn_on_the_loop_asked_for(loop, tmp_path, capsys):
+    if loop == "uvloop":
+        pytest.importorskip("uvloop")
+    out = tmp_path / "cpu.json"
+    argv = ["--tree", str(ROOT), "--tree", str(ROOT), "--rounds", "3", "--reps", "1"]
+    assert recommend_cpu.main([*argv, "--bodies", "4", "--loop", loop, "--json", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["loop"] == loop and report["rounds"] == 3 and report["requests_per_round"] == 4
+    first, second = report["trees"]
+    for entry in (first, second):
+        assert entry["oracle_service"] == str(ROOT / "oracle_service")
+        assert len(entry["by_round"]) == 3 and all(v > 0 for v in entry["by_round"])
+        assert entry["cpu_us_per_request"] == pytest.approx(sorted(entry["by_round"])[1], abs=0.01)
+    assert first["vs_first_us"] == 0.0
+    assert f"{loop} loop" in capsys.readouterr().out
