@@ -4,14 +4,16 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,dev
+EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,docs,dev
 
-.PHONY: demo test fuzz lint bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool clean help
+.PHONY: demo test fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool clean help
 
+# What the main targets do.
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
 	@echo "make test   - run the whole test suite"
 	@echo "make lint   - ruff and mypy"
+	@echo "make docs   - the documentation site into site/ (make docs-serve: on http://127.0.0.1:8001)"
 	@echo "make bench  - every benchmark of benchmarks/ (about 3 h), then their figures into BENCHMARKS.md"
 
 $(STAMP): pyproject.toml scripts/install.sh
@@ -56,22 +58,39 @@ test: $(STAMP) compose-tool servers-tool
 fuzz: $(STAMP)
 	FUZZ_EXAMPLES=500 $(BIN)/python -m pytest tests/test_fuzz.py -v
 
+# The oracle drives a highway-env episode, a surrogate is labeled, fitted and swapped in, two
+# small DQNs train and rl / llm / rl+llm are evaluated (about four minutes).
 demo: $(STAMP)
 	$(BIN)/python -m trainer.demo
 
+# ruff (check and format) and mypy.
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	$(BIN)/mypy
+
+# The documentation site into site/ (MkDocs, strict: a warning fails it); the references are
+# generated from the code at each build, the README's headline results from RESULTS.md first.
+docs: $(STAMP)
+	$(BIN)/python -m docs_gen
+	$(BIN)/mkdocs build --strict
+
+# The site on http://127.0.0.1:8001, rebuilt as its pages change.
+docs-serve: $(STAMP)
+	$(BIN)/python -m docs_gen
+	$(BIN)/mkdocs serve --strict --dev-addr 127.0.0.1:8001
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
 bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-label bench-replicas
 	$(MAKE) bench-summary
 
+# The summary table of BENCHMARKS.md (current figures) and benchmarks/HISTORY.md (superseded
+# runs), from benchmarks/results/*.json.
 bench-summary: $(STAMP)
 	$(BIN)/python -m benchmarks.summary
 
+# The heuristic driver against its baselines, 50 seeded episodes per env, two seed ranges.
 bench-heuristic: $(STAMP)
 	$(BIN)/python -m benchmarks.heuristic_driver --episodes 50 --env both --seed0 0
 	$(BIN)/python -m benchmarks.heuristic_driver --episodes 50 --env both --seed0 1000
@@ -80,9 +99,11 @@ bench-heuristic: $(STAMP)
 wrk-tool:
 	@command -v wrk >/dev/null 2>&1 || apt-get install -y -qq wrk >/dev/null 2>&1 || true
 
+# Cached /recommend against a trivial FastAPI endpoint (req/s), and the start-up time.
 bench-recommend: $(STAMP) wrk-tool
 	$(BIN)/python -m benchmarks.recommend_throughput
 
+# Many requests on a slow LLM with faults: wall time against the ideal, the ledger's spend.
 bench-llm: $(STAMP)
 	$(BIN)/python -m benchmarks.llm_budget
 
@@ -124,14 +145,18 @@ bench-teacher: $(STAMP)
 bench-replicas: $(STAMP) wrk-tool servers-tool
 	$(BIN)/python -m benchmarks.replicas
 
+# DQN env steps/s: shaped against unshaped, two envs against one, interleaved rounds.
 bench-train: $(STAMP)
 	$(BIN)/python -m benchmarks.training_throughput
 
+# /recommend/batch on the surrogate tier against the heuristic chain (observations/s).
 bench-surrogate: $(STAMP) wrk-tool
 	$(BIN)/python -m benchmarks.surrogate_throughput
 
+# MACBF's safety ratio and time at 1024 agents, against LQR.
 bench-macbf: $(STAMP)
 	$(BIN)/python -m benchmarks.macbf_bench
 
+# Remove the venv, the caches and the demo's output.
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache demo-output

@@ -7,6 +7,7 @@ the baseline it was measured against in the same run, the target, whether it is 
 where and how it was measured. A benchmark that has not been run yet gets a row saying so.
 
     .venv/bin/python -m benchmarks.summary [--results benchmarks/results] [--out BENCHMARKS.md]
+        [--history benchmarks/HISTORY.md]
 
 ``make bench`` runs every benchmark and then this.
 """
@@ -21,7 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks import summary_scale
+from benchmarks import summary_history, summary_scale
 from benchmarks._util import RESULTS
 from benchmarks.summary_row import Row, spread
 from oracle_service.schemas import ENV_NAMES
@@ -342,21 +343,9 @@ def rows(results: Path) -> tuple[list[Row], dict[str, dict[str, Any]]]:
 
 
 def table(results: Path) -> str:
+    """The current rows' table (a superseded run's rows are in benchmarks/HISTORY.md)."""
     found, metas = rows(results)
-    lines = [
-        "| figure | measured | baseline, same run | target | met | when, where, how |",
-        "|---|---|---|---|---|---|",
-    ]
-    for r in found:
-        met = {True: "**yes**", False: "**no**", None: "—"}[r.met]
-        meta = metas.get(r.source, {})
-        how = (
-            f"{meta.get('date', '?')}; {meta.get('machine', '?')}; `{meta.get('command', '?')}`"
-            if r.source
-            else ""
-        )
-        lines.append(f"| {r.figure} | {r.measured} | {r.baseline} | {r.target} | {met} | {how} |")
-    return "\n".join(lines)
+    return summary_history.render([r for r in found if summary_history.is_current(r)], metas)
 
 
 def write(markdown: Path, results: Path) -> str:
@@ -364,7 +353,9 @@ def write(markdown: Path, results: Path) -> str:
     text = markdown.read_text() if markdown.exists() else "# Benchmarks\n"
     block = (
         f"{BEGIN}\n\n## Summary\n\nThe headline figure of every benchmark, from "
-        f"`benchmarks/results/*.json`. The sections below give the method and the details.\n\n"
+        f"`benchmarks/results/*.json`, against its current target; the runs that newer ones "
+        f"replaced are in benchmarks/HISTORY.md. The sections below give the method and the "
+        f"details.\n\n"
         f"{table(results)}\n\n{END}"
     )
     if BEGIN in text and END in text:
@@ -382,17 +373,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--results", type=Path, default=RESULTS)
     parser.add_argument("--out", type=Path, default=ROOT / "BENCHMARKS.md")
+    parser.add_argument("--history", type=Path, default=summary_history.HISTORY)
     args = parser.parse_args(argv)
     if not args.results.is_dir():
         print(f"error: no results directory {args.results}; run a benchmark first", file=sys.stderr)
         return 2
     try:
         write(args.out, args.results)
+        found, metas = rows(args.results)
+        summary_history.write(found, metas, args.history)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     print(table(args.results))
-    print(f"\nwritten into {args.out}")
+    print(f"\nwritten into {args.out}; the superseded runs into {args.history}")
     return 0
 
 

@@ -150,15 +150,15 @@ class Settings(BaseSettings):
     prices: dict[str, dict[str, float]] = Field(
         default_factory=dict,
         description='JSON: model (prefix) -> {"input", "output", "cache_write"?, "cache_read"?} '
-        "in USD per million tokens, over the built-in table of oracle_service.pricing; openai "
-        "models default to 0",
+        "in USD per million tokens, over the built-in table of oracle_service.budget.pricing; "
+        "openai models default to 0",
         json_schema_extra={"shown_default": "the built-in table"},
     )
     label_concurrency: int = Field(
         default=8,
         ge=1,
         le=256,
-        description="[items] of a /label job answered at once",
+        description="[items] a /label job has this many answered at once",
     )
     job_lease_s: float = Field(
         default=10.0,
@@ -222,7 +222,7 @@ class Settings(BaseSettings):
     memory_cache_entries: int = Field(
         default=65536,
         ge=0,
-        description="[answers] kept in process memory in front of the disk cache or the store "
+        description="[answers] held in process memory in front of the disk cache or the store "
         "(0: none)",
     )
     header_timeout: float = Field(
@@ -312,7 +312,7 @@ class Settings(BaseSettings):
     @field_validator("prices")
     @classmethod
     def _check_prices(cls, value: dict[str, Any]) -> dict[str, Any]:
-        from oracle_service.pricing import parse_prices
+        from oracle_service.budget.pricing import parse_prices
 
         parse_prices(value)
         return value

@@ -136,3 +136,41 @@ def test_the_teachers_distance_from_the_heuristic_on_the_runs_own_states_is_judg
            heuristic_on_the_same_states={"agreement": 0.93, "teacher_disagrees": 0.07})  # fmt: skip
     (row,) = [r for r in summary.rows(res)[0] if r.target == "≥ 10%"]
     assert (row.measured, row.met) == ("7.0%", False)
+
+
+def test_a_superseded_run_leaves_the_summary_for_the_history(tmp_path: Path) -> None:
+    """One row per current figure: a run that a newer one replaced (summary_history) is in
+    benchmarks/HISTORY.md with the reason, not in BENCHMARKS.md's summary."""
+    from benchmarks import summary_history
+
+    res = tmp_path / "results"
+    result(res, "llm_budget", requests=10, latency_s=1.5, fault_rate=0.1, wall_over_ideal=1.2,
+           answered=10, errors=0, ideal_s=3.0, ledger_spent_usd=1.0,
+           fake_usage_usd=1.0)  # fmt: skip
+    result(res, "llm_calls", timesteps=100_000, llm_calls=1000, bootstrap_calls=400,
+           llm_calls_in_training=600, agreement_llm=0.8, agreement_heuristic=0.88,
+           noise_ceiling=0.9, wall_seconds=10.0, bootstrap_seconds=1.0,
+           baseline_wall_extrapolated=99.0, baseline_steps=200)  # fmt: skip
+    md, history = tmp_path / "BENCHMARKS.md", tmp_path / "HISTORY.md"
+    md.write_text("# Benchmarks\n")
+    assert summary.main(["--results", str(res), "--out", str(md), "--history", str(history)]) == 0
+    current, old = md.read_text(), history.read_text()
+    assert "LLM calls per 100,000 training steps" not in current
+    assert "wall time ÷ ideal" in current
+    assert "## `llm_calls`" in old and "LLM calls per 100,000 training steps" in old
+    assert summary_history.SUPERSEDED["llm_calls"] in old
+    assert "wall time ÷ ideal" not in old
+
+
+def test_the_committed_summary_and_history_are_the_results_as_written(tmp_path: Path) -> None:
+    """BENCHMARKS.md's summary block and benchmarks/HISTORY.md are what make bench-summary
+    writes from the committed result files (each figure has one source)."""
+    from benchmarks import summary_history
+
+    root = Path(summary.__file__).resolve().parent.parent
+    copy = tmp_path / "BENCHMARKS.md"
+    copy.write_text((root / "BENCHMARKS.md").read_text())
+    summary.write(copy, root / "benchmarks" / "results")
+    assert copy.read_text() == (root / "BENCHMARKS.md").read_text()
+    found, metas = summary.rows(root / "benchmarks" / "results")
+    assert summary_history.page(found, metas) == summary_history.HISTORY.read_text()
