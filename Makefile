@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,docs,dev
 
-.PHONY: demo test fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool clean help
+.PHONY: demo test fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool docs-screenshot clean help
 
 # What the main targets do.
 help:
@@ -33,14 +33,16 @@ compose-tool:
 	  else echo "docker-compose missing and cannot be installed here; the compose test will say so"; fi; }
 
 # Real servers the tests run (issue 16): Debian's redis-server (the shared store of replicas) and
-# nginx (the balancer in front of them). Tests start and stop their own on free ports.
+# nginx (the balancer in front of them); tests start and stop their own on free ports. And
+# Debian's chromium, the headless browser that loads GET /dashboard (tests/helpers/browser.py).
 servers-tool:
 	@missing=""; command -v redis-server >/dev/null 2>&1 || missing="$$missing redis-server"; \
 	  command -v nginx >/dev/null 2>&1 || [ -x /usr/sbin/nginx ] || missing="$$missing nginx"; \
 	  command -v wrk >/dev/null 2>&1 || missing="$$missing wrk"; \
+	  command -v chromium >/dev/null 2>&1 || missing="$$missing chromium"; \
 	  if [ -n "$$missing" ]; then \
 	    if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-	      echo "installing Debian's$$missing for the store, balancer and load tests"; \
+	      echo "installing Debian's$$missing for the store, balancer, load and browser tests"; \
 	      (apt-get install -y -qq --no-install-recommends $$missing >/dev/null 2>&1 || \
 	       (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq --no-install-recommends $$missing >/dev/null 2>&1)) || \
 	      echo "could not install$$missing; the tests that need them will say so"; \
@@ -53,6 +55,12 @@ TEST_WORKERS ?= 3
 test: $(STAMP) compose-tool servers-tool
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
 	$(BIN)/python -m pytest -m serial
+
+# docs/img/dashboard.png: the browser test of GET /dashboard (a real oracle, headless Chromium)
+# run again, its screenshot copied there.
+docs-screenshot: $(STAMP) servers-tool
+	DASHBOARD_SCREENSHOT=$(CURDIR)/docs/img/dashboard.png $(BIN)/python -m pytest -q -p no:cacheprovider \
+	  tests/oracle_service/test_dashboard_browser.py
 
 # The schema fuzzing of tests/test_fuzz.py with 500 examples per operation (CI runs 25).
 fuzz: $(STAMP)

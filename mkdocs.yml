@@ -42,7 +42,7 @@ nav:
       - Replicas: guides/replicas.md
       - Sweeps: guides/sweeps.md
       - MACBF: guides/macbf.md
-  # The /dashboard page's guide goes here (dashboard.md), with its screenshot.
+  - The dashboard: dashboard.md
   - Results:
       - Results: results.md
       - The thesis study's report: results/thesis-report.md
