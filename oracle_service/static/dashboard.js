@@ -19,6 +19,9 @@
     stats: "stats", budget: "budget", backend: "backend", swaps: "backend/swaps",
     jobs: "label?limit=10",
   };
+  // [s] at least between two reads of a route: a job's progress is counted in its store.
+  const SLOWEST = { jobs: Math.max(EVERY, 5) };
+  const readAt = {}; // route name -> [s] when it was last read
   const SVG = "http://www.w3.org/2000/svg";
 
   const reads = []; // one per poll: {t, replica, answers, fallback, deferred, calls, usd, ...}
@@ -50,8 +53,8 @@
     return true;
   }
 
-  // After a 401 or 403: whether to try again with another key (asked for at most once
-  // unasked; the button asks again).
+  // After a 401 or 403: whether to try again with another key. The page asks for one by
+  // itself once; after that only the "Enter the API key" button asks.
   function keyAfter(status, sent) {
     const now = storedKey();
     if (now && now !== sent) return true; // another read got a key meanwhile
@@ -420,7 +423,7 @@
     while (reads.length && now - reads[0].t > KEEP) reads.shift();
   }
 
-  function header(got, errors, now, spent) {
+  function header(got, errors, routes, now, spent) {
     if (got.stats) {
       figure("version", got.stats.version);
       figure("replica", got.stats.replica);
@@ -434,7 +437,8 @@
     $("key-button").hidden = !needKey;
     const banner = $("banner");
     const says = [];
-    if (failed.length === Object.keys(ROUTES).length) {
+    const none = routes > 0 && failed.length === routes;
+    if (none) {
       const when = lastAnswer ? `; the figures below are those of ${clock(lastAnswer)}` : "";
       says.push(failed.every((e) => e.status === "unreachable")
         ? `The oracle does not answer${when}.` : `No route answered (${failed[0].message})${when}.`);
@@ -444,13 +448,16 @@
     banner.textContent = says.join(" ");
     banner.hidden = !says.length;
     banner.className = failed.length || needKey ? "bad" : "warn";
-    $("updated").textContent = failed.length === Object.keys(ROUTES).length
-      ? `last read ${clock(now)}: nothing answered` : `read ${clock(now)}`;
+    $("updated").textContent = none ? `last read ${clock(now)}: nothing answered`
+      : `read ${clock(now)}`;
     for (const span of document.querySelectorAll(".window")) span.textContent = windowText();
   }
 
   async function poll() {
-    const names = Object.keys(ROUTES);
+    const start = Date.now() / 1000;
+    const names = Object.keys(ROUTES).filter(
+      (n) => !(n in readAt) || start - readAt[n] >= (SLOWEST[n] || 0) - 0.05);
+    for (const n of names) readAt[n] = start;
     const settled = await Promise.allSettled(names.map((n) => read(ROUTES[n])));
     const now = Date.now() / 1000;
     const got = {};
@@ -464,10 +471,10 @@
     const spent = panel("budget", errors.budget, () => showBudget(got.budget), now);
     panel("answers", errors.stats, () => showAnswers(got.stats), now);
     panel("queue", errors.budget, () => showQueue(got.budget), now);
-    panel("jobs", errors.jobs, () => showJobs(got.jobs), now);
+    if (names.includes("jobs")) panel("jobs", errors.jobs, () => showJobs(got.jobs), now);
     panel("surrogate", errors.backend || errors.swaps,
       () => showSurrogate(got.backend, got.swaps), now);
-    header(got, errors, now, Boolean(spent));
+    header(got, errors, names.length, now, Boolean(spent));
     polls += 1;
     document.body.dataset.polls = String(polls);
     window.setTimeout(poll, EVERY * 1000);

@@ -2,10 +2,11 @@
 
 The oracle teaches with a fake Claude under a budget of 40 calls, asked a few hundred times, so
 the page has a cache, an LLM, heuristic fallbacks and a spent budget to show; it has an API key
-(the page must ask for it, once), a label job and two surrogate models served one after the
-other. The figures the page shows are read from its DOM and compared with the JSON routes.
-Then one route is made unreachable (the browser's requests to ``/label`` fail) and then the
-whole oracle is stopped: the page says so each time and keeps its last figures.
+(the page asks for it once; given a wrong one, it says so and asks again only from its button),
+a label job and two surrogate models served one after the other. The figures the page shows are
+read from its DOM and compared with the JSON routes. Then one route is made unreachable (the
+browser's requests to ``/label`` fail) and then the whole oracle is stopped: the page says so
+each time and keeps its last figures.
 
 ``DASHBOARD_SCREENSHOT=<path>`` copies the screenshot there (``make docs-screenshot``).
 """
@@ -181,15 +182,28 @@ def test_the_dashboard_shows_what_the_routes_say(
 
     with browser(tmp_path) as page:
         dialogs: list[str] = []
+        keys = ["a-wrong-key", KEY]  # what the user types at each prompt
 
         def answer_the_prompt(params: dict[str, Any]) -> None:
             dialogs.append(params["message"])
-            page.send("Page.handleJavaScriptDialog", accept=True, promptText=KEY)
+            page.send("Page.handleJavaScriptDialog", accept=True, promptText=keys[len(dialogs) - 1])
 
         page.on("Page.javascriptDialogOpening", answer_the_prompt)
         page.call("Page.navigate", url=server.url + "/dashboard?every=0.5")
-        page.wait_for("document.body && Number(document.body.dataset.polls) >= 3", timeout=60)
+        # A wrong key: every panel says why it has no figures; the page does not ask again.
+        page.wait_for("document.body && Number(document.body.dataset.polls) >= 4", timeout=60)
+        assert len(dialogs) == 1 and "needs its API key" in dialogs[0], dialogs
+        assert page.evaluate(PANELS) == ["error"] * 5
+        problems = page.evaluate(
+            "[...document.querySelectorAll('.problem')].map((p) => p.textContent).join(' | ')"
+        )
+        assert "answered 403: wrong X-API-Key" in problems or "answered 401" in problems, problems
+        assert "needs its API key" in page.evaluate("document.getElementById('banner').textContent")
+        assert page.evaluate("sessionStorage.getItem('oracle-api-key')") is None  # dropped
+        # The header's button asks again; with the right key the figures come.
+        page.evaluate("document.getElementById('key-button').click()")
         page.wait_for(f"{PANELS}.every((s) => s === 'ok')", timeout=30)
+        assert page.evaluate("document.getElementById('key-button').hidden") is True
         for body in observations:  # 150 more while the page reads: LLM answers now cached
             assert http.post("/recommend", json=body).status_code == 200
             time.sleep(0.01)
@@ -214,8 +228,9 @@ def test_the_dashboard_shows_what_the_routes_say(
         assert shown["swap.0.scores"] == "accuracy 0.875, macro_f1 0.830"
         assert len(routes["jobs"]["jobs"]) == 1 and shown[f"job.{job['job_id']}.done"] == "20 / 20"
         assert page.evaluate("document.getElementById('tensorboard').href") == TENSORBOARD
-        # The key was asked for once and lives in this tab's sessionStorage, nowhere else.
-        assert len(dialogs) == 1, dialogs
+        # The key was asked for once, then by the button, and lives in this tab's
+        # sessionStorage, nowhere else.
+        assert len(dialogs) == 2, dialogs
         assert page.evaluate("sessionStorage.getItem('oracle-api-key')") == KEY
         assert page.evaluate("localStorage.length") == 0
         assert page.evaluate("document.cookie") == ""
