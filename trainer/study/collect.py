@@ -13,14 +13,17 @@ from pathlib import Path
 from typing import Any
 
 from common.files import write_atomically
+from oracle_service.schemas import LinkPrice
 from trainer.launch import read_progress
 from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.cost import (
     PromptTokens,
     TeacherModel,
+    claude_price,
     counterfactual,
     measure,
     sample_observations,
+    teacher_oracle,
 )
 from trainer.study.evaluations import eval_done, evaluations
 from trainer.study.layout import Layout, run_done
@@ -72,26 +75,32 @@ def write_csv(rows: Sequence[Mapping[str, Any]], path: Path, columns: Sequence[s
 
 @dataclass(frozen=True)
 class Pricing:
-    """The counterfactual LLM teacher of a study and the prompt sizes it is priced on."""
+    """The counterfactual LLM teacher of a study, its price and the prompt sizes it is priced
+    on."""
 
     teacher: TeacherModel
+    price: LinkPrice  # the oracle's price of the teacher's model
     tokens: dict[tuple[str, str], PromptTokens]  # (env, prompt variant) -> measured sizes
 
 
 def pricing(study: Study) -> Pricing:
-    """The study's ``[cost]`` teacher and the prompt sizes of every env, measured on
+    """The study's ``[cost]`` teacher, its price and the prompt sizes of every env, measured on
     ``[cost] samples`` observations (default 200) of its training setting (driven by the
-    heuristic, seed 0)."""
+    heuristic, seed 0), all asked of a local oracle (:func:`trainer.study.cost.teacher_oracle`).
+    """
     samples = int(study.cost.get("samples", 200))
     fields = {k: v for k, v in study.cost.items() if k in ("model", "latency_s", "max_tokens")}
     n_envs = int(study.runs[0].train.get("n_envs", 1))
     teacher = TeacherModel.for_envs(n_envs, **fields)
     tokens = {}
-    for env in study.envs():
-        observations = sample_observations(study.setting_config(env, "train"), samples)
-        for prompt in study.prompts or (study.prompt,):
-            tokens[env, prompt] = measure(observations, prompt)
-    return Pricing(teacher, tokens)
+    with teacher_oracle(teacher) as client:
+        price = claude_price(client, teacher.model)
+        for env in study.envs():
+            config = study.setting_config(env, "train")
+            observations = sample_observations(client, config, samples)
+            for prompt in study.prompts or (study.prompt,):
+                tokens[env, prompt] = measure(client, observations, prompt)
+    return Pricing(teacher, price, tokens)
 
 
 RUN_COLUMNS = (
@@ -171,7 +180,7 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
         }
         if prices is not None and arm.asks_oracle:
             tokens = prices.tokens[run.env, run.prompt or study.prompt]
-            cf = counterfactual(calls, tokens, prices.teacher)
+            cf = counterfactual(calls, tokens, prices.price, prices.teacher)
             row.update(teacher_time_s=cf.time_s, teacher_cost_usd=cf.cost_usd)
         rows.append(row)
     return rows
@@ -194,9 +203,11 @@ def arm_costs(
                 continue
             fit_calls = study.surrogate.labels if first.definition.surrogate else 0
             calls = [int(r["teacher_calls"]) for r in done]
-            per_run = counterfactual(round(sum(calls) / len(calls)), tokens, prices.teacher)
-            fit = counterfactual(fit_calls, tokens, prices.teacher)
-            total = counterfactual(sum(calls) + fit_calls, tokens, prices.teacher)
+            per_run = counterfactual(
+                round(sum(calls) / len(calls)), tokens, prices.price, prices.teacher
+            )
+            fit = counterfactual(fit_calls, tokens, prices.price, prices.teacher)
+            total = counterfactual(sum(calls) + fit_calls, tokens, prices.price, prices.teacher)
             asked = sum(int(r["oracle_asked"]) for r in done)
             out.append({
                 "env": env,

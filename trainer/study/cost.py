@@ -2,16 +2,20 @@
 
 Offline the teacher is free (the heuristic, instant; or a fake LLM), so a run's wall time and
 spend say nothing about an LLM. This module prices the teacher calls a run made as if each had
-been a request of the oracle's ``claude`` link (:mod:`oracle_service.backends.claude`):
+been a request of the oracle's ``claude`` link, asking an oracle over HTTP for everything the
+oracle knows (:func:`teacher_oracle` starts one, with the teacher's model), never its code:
 
-* **Prompts**: the real requests. Observations sampled from the env (:func:`sample_observations`)
-  go through the oracle's own path, :meth:`Query.of <oracle_service.backends.base.Query.of>`
-  (scene, prompt) and :meth:`ClaudeLink.request_params
-  <oracle_service.backends.claude.ClaudeLink.request_params>`; :func:`measure` counts the system
-  block marked ``cache_control`` as the static part and the user message as the per-request part.
+* **Observations**: :func:`sample_observations` drives seeded episodes by the oracle's answers
+  (``POST /recommend`` on its ``heuristic`` chain), each body as the trainer sends it.
+* **Prompts**: ``POST /prompt`` gives the system and the user text the oracle builds for an
+  observation. The ``claude`` link sends the system text as one block marked ``cache_control``
+  and the user text as the message (a test holds this against the requests a fake Anthropic
+  server receives), so :func:`measure` counts the system text as the static part and the user
+  text as the per-request part.
 * **Tokens**: :func:`count_tokens`, an approximation (:data:`TOKEN_METHOD`).
-* **Prices**: :func:`oracle_service.pricing.price_for` (model prefix, ``ORACLE_PRICES``-style
-  overrides), costed by :meth:`oracle_service.budget.Price.cost`, the budget ledger's own.
+* **Prices**: the ``claude`` link's price in ``GET /backend`` (:func:`claude_price`): the
+  model's rates as the oracle's budget charges them (``ORACLE_PRICES`` over its table, by model
+  prefix).
 * **Prompt cache**: Anthropic caches a prefix only from a minimum length on
   (:attr:`TeacherModel.min_cache_tokens`); below it the static part is billed as plain input.
   A cached prefix lives 5 minutes from its *last use*, and a training run calls far more often,
@@ -29,23 +33,24 @@ of message framing are counted.
 
 from __future__ import annotations
 
-import asyncio
+import contextlib
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from oracle_service import heuristic
-from oracle_service.backends.base import Query
-from oracle_service.backends.claude import ClaudeLink
-from oracle_service.backends.llm import LLMOptions
-from oracle_service.budget import Price, Usage
-from oracle_service.pricing import DEFAULT_PRICES, price_for
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, Observation
-from oracle_service.settings import DEFAULT_CLAUDE_MODEL, Settings
+from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, BackendState, LinkPrice
+from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver
+from trainer.oracle_process import local_oracle
+
+# The oracle's defaults for the settings the counterfactual reads (tests/study/test_cost.py
+# holds them equal to its Settings): ORACLE_CLAUDE_MODEL, ORACLE_LLM_CONCURRENCY,
+# ORACLE_LLM_MAX_TOKENS.
+ORACLE_CLAUDE_MODEL = "claude-sonnet-5-5"
+ORACLE_LLM_CONCURRENCY = 8
+ORACLE_LLM_MAX_TOKENS = 300
 
 CHARS_PER_TOKEN = 3.5  # Anthropic's stated average for English text
 TOKEN_METHOD = (
@@ -56,23 +61,50 @@ TOKEN_METHOD = (
 )
 
 
-def _setting_default(name: str) -> Any:
-    """The oracle's default for a setting, without reading the environment."""
-    return Settings.model_fields[name].default
-
-
 def count_tokens(text: str) -> int:
     """The token count of ``text`` by :data:`TOKEN_METHOD`."""
     return math.ceil(len(text) / CHARS_PER_TOKEN)
 
 
+@contextlib.contextmanager
+def teacher_oracle(teacher: TeacherModel) -> Iterator[OracleClient]:
+    """A local oracle whose ``claude`` link asks ``teacher``'s model: it drives the sampled
+    episodes, builds their prompts and prices them. Its chain is the heuristic alone, so that
+    each state is answered on its own observation (a cache answers a near-identical one, of the
+    same rounded prompt, with the first one's action)."""
+    with (
+        local_oracle(chain="heuristic", ORACLE_CLAUDE_MODEL=teacher.model) as url,
+        OracleClient(url) as client,
+    ):
+        yield client
+
+
+def claude_price(client: OracleClient, model: str) -> LinkPrice:
+    """The price of ``model`` as the oracle's ``claude`` link is charged (``GET /backend``); an
+    oracle whose claude link asks another model, or has no budget, is an error naming it."""
+    price = BackendState.model_validate(client.backend()).links["claude"].price
+    where = ", ".join(client.urls)
+    if price is None:
+        raise ValueError(f"the oracle at {where} prices no claude link (it has no budget)")
+    if price.model != model:
+        raise ValueError(
+            f"the oracle at {where} prices {price.model!r}, not {model!r}: start it with "
+            f"ORACLE_CLAUDE_MODEL={model}"
+        )
+    return price
+
+
 def sample_observations(
-    env_config: EnvConfig, n: int = 200, seed: int = 0, prompt: str = "full"
+    client: OracleClient,
+    env_config: EnvConfig,
+    n: int = 200,
+    seed: int = 0,
+    prompt: str = "full",
 ) -> list[dict[str, Any]]:
     """``n`` wire-contract ``/recommend`` bodies from the states of seeded episodes (episode
-    ``k`` is ``reset(seed=seed + k)``) driven by the heuristic teacher, each body as the trainer
-    sends it: its ``prompt`` variant and, after the first step of an episode, the action just
-    taken as ``last_action``."""
+    ``k`` is ``reset(seed=seed + k)``) driven by ``client``'s oracle (:func:`teacher_oracle`
+    drives as the heuristic teacher), each body as the trainer sends it: its ``prompt`` variant
+    and, after the first step of an episode, the action just taken as ``last_action``."""
     if n < 1:
         raise ValueError(f"n must be at least 1, got {n}")
     env = make_env(env_config)
@@ -87,7 +119,7 @@ def sample_observations(
                 body = observer.observe(last)
                 body["prompt"] = prompt
                 bodies.append(body)
-                action = int(heuristic.decide(analyse(Observation.model_validate(body))).action)
+                action = int(client.recommend(body)["action"])
                 _, _, terminated, truncated, _ = env.step(action)
                 last = ACTION_NAMES[action]
                 done = terminated or truncated
@@ -103,62 +135,29 @@ class PromptTokens:
     """The measured size of one env's prompts in one variant."""
 
     env: str  # the env of the observations
-    static: int  # tokens of the cached part: the system block marked cache_control
+    static: int  # tokens of the cached part: the system text, sent marked cache_control
     dynamic_mean: float  # mean tokens of the per-request part: the user message
     samples: int  # observations measured
     prompt: str  # the prompt variant
     method: str  # how tokens were counted (TOKEN_METHOD)
 
 
-def _claude_link(max_tokens: int = 300) -> ClaudeLink:
-    """A ``claude`` link built as the oracle builds it, for its request-building code only
-    (no key, no ledger: it never sends)."""
-    return ClaudeLink(
-        model_name=DEFAULT_CLAUDE_MODEL,
-        price=price_for(DEFAULT_CLAUDE_MODEL, default=DEFAULT_PRICES["claude"]),
-        ledger=None,
-        limiter=asyncio.Semaphore(1),
-        options=LLMOptions(max_tokens=max_tokens),
-    )
-
-
-def claude_request(observation: Observation, link: ClaudeLink | None = None) -> dict[str, Any]:
-    """The Messages API parameters the ``claude`` link sends for ``observation``."""
-    link = link or _claude_link()
-    prompt = Query.of(observation, link.model).prompt
-    return link.request_params(prompt.system, [{"role": "user", "content": prompt.user}])
-
-
-def split_request(params: dict[str, Any]) -> tuple[str, list[str]]:
-    """(the cached prefix's text, the texts after it) of Messages API parameters: the system
-    blocks up to the last one marked ``cache_control``, then the other blocks and messages."""
-    blocks = params["system"]
-    marked = [i for i, block in enumerate(blocks) if "cache_control" in block]
-    end = marked[-1] + 1 if marked else 0
-    cached = "".join(block["text"] for block in blocks[:end])
-    rest = [block["text"] for block in blocks[end:]]
-    for message in params["messages"]:
-        content = message["content"]
-        rest.extend([content] if isinstance(content, str) else [b["text"] for b in content])
-    return cached, rest
-
-
-def measure(observations: Iterable[dict[str, Any]], prompt: str = "full") -> PromptTokens:
-    """Tokens of the Claude requests for ``observations`` (bodies, asked in variant ``prompt``):
-    the static (cached) part, the same for all of one env and variant, and the mean of the rest.
-    """
+def measure(
+    client: OracleClient, observations: Iterable[dict[str, Any]], prompt: str = "full"
+) -> PromptTokens:
+    """Tokens of the Claude requests for ``observations`` (bodies, asked in variant ``prompt``),
+    from the texts ``client``'s oracle builds (``POST /prompt``): the static (cached) part, the
+    same for all of one env and variant, and the mean of the rest."""
     if prompt not in PROMPT_VARIANTS:
         raise ValueError(f"unknown prompt variant {prompt!r}; expected one of {PROMPT_VARIANTS}")
-    link = _claude_link()
     statics: set[str] = set()
     envs: set[str] = set()
     dynamic: list[int] = []
     for body in observations:
-        observation = Observation.model_validate({**body, "prompt": prompt})
-        cached, rest = split_request(claude_request(observation, link))
-        statics.add(cached)
-        envs.add(observation.env)
-        dynamic.append(sum(count_tokens(text) for text in rest))
+        texts = client.prompt({**body, "prompt": prompt})
+        statics.add(texts["system"])
+        envs.add(body["env"])
+        dynamic.append(count_tokens(texts["user"]))
     if not dynamic:
         raise ValueError("no observations to measure")
     if len(statics) != 1:
@@ -180,14 +179,14 @@ def measure(observations: Iterable[dict[str, Any]], prompt: str = "full") -> Pro
 class TeacherModel:
     """The LLM teacher the counterfactual assumes."""
 
-    model: str = DEFAULT_CLAUDE_MODEL  # the oracle's default Claude model; priced by prefix
+    model: str = ORACLE_CLAUDE_MODEL  # the oracle's default Claude model; priced by prefix
     # [s] per call: about a second to the first token of a Sonnet model on a prompt of a few
     # hundred tokens, plus a few tens of tokens of a short "Final decision" answer; the latency
     # the project's LLM load benchmark assumes too (benchmarks.llm_budget --latency 1.5). An
     # answer that reasons up to max_tokens takes seconds longer.
     latency_s: float = 1.5
-    concurrency: int = _setting_default("llm_concurrency")  # requests in flight at once
-    max_tokens: int = _setting_default("llm_max_tokens")  # output tokens counted per call
+    concurrency: int = ORACLE_LLM_CONCURRENCY  # requests in flight at once
+    max_tokens: int = ORACLE_LLM_MAX_TOKENS  # output tokens counted per call
     # The shortest prefix Anthropic caches for Sonnet models (1,024 tokens; 512 to 4,096 by
     # model): a shorter cache_control block is billed as plain input, without an error.
     min_cache_tokens: int = 1024
@@ -207,13 +206,8 @@ class TeacherModel:
         at most the oracle's ``ORACLE_LLM_CONCURRENCY``."""
         if n_envs < 1:
             raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-        limit = fields.pop("concurrency", _setting_default("llm_concurrency"))
+        limit = fields.pop("concurrency", ORACLE_LLM_CONCURRENCY)
         return cls(concurrency=min(n_envs, limit), **fields)
-
-    def price(self, prices: dict[str, Price] | None = None) -> Price:
-        """The model's price: ``prices`` (by model prefix) over the oracle's table, as the
-        oracle prices the claude link."""
-        return price_for(self.model, prices, default=DEFAULT_PRICES["claude"])
 
 
 @dataclass(frozen=True)
@@ -231,13 +225,10 @@ class Counterfactual:
 
 
 def counterfactual(
-    calls: int,
-    tokens: PromptTokens,
-    teacher: TeacherModel | None = None,
-    prices: dict[str, Price] | None = None,
+    calls: int, tokens: PromptTokens, price: LinkPrice, teacher: TeacherModel | None = None
 ) -> Counterfactual:
     """``calls`` teacher calls of ``tokens``' prompts as requests to ``teacher`` (default
-    :class:`TeacherModel`), priced from ``prices`` over the oracle's table."""
+    :class:`TeacherModel`), at ``price`` (the oracle's, :func:`claude_price`)."""
     if calls < 0:
         raise ValueError(f"calls must be >= 0, got {calls}")
     teacher = teacher or TeacherModel()
@@ -246,16 +237,16 @@ def counterfactual(
     cache_read = (calls - writes) * tokens.static if cached else 0
     uncached = calls * (tokens.dynamic_mean + (0 if cached else tokens.static))
     output = calls * teacher.max_tokens
-    usage = Usage(
-        input_tokens=round(uncached),
-        output_tokens=output,
-        cache_write_tokens=writes * tokens.static,
-        cache_read_tokens=cache_read,
+    micro_usd = (  # tokens x USD per million tokens, as the ledger charges them
+        round(uncached) * price.input
+        + output * price.output
+        + writes * tokens.static * price.cache_write
+        + cache_read * price.cache_read
     )
     return Counterfactual(
         calls=calls,
         time_s=calls * teacher.latency_s / teacher.concurrency,
-        cost_usd=teacher.price(prices).cost(usage),
+        cost_usd=micro_usd / 1e6,
         input_tokens=float(uncached),
         cache_read_tokens=float(cache_read),
         output_tokens=float(output),
@@ -264,36 +255,25 @@ def counterfactual(
     )
 
 
-def _per_mtok(price: Price, kind: str) -> float:
-    """USD per million tokens of one ``Usage`` field, as the ledger's Price.cost charges it."""
-    return price.cost(Usage(**{kind: 1_000_000}))
-
-
 def describe(
-    teacher: TeacherModel | None = None,
-    prices: dict[str, Price] | None = None,
-    tokens: Iterable[PromptTokens] = (),
+    price: LinkPrice, teacher: TeacherModel | None = None, tokens: Iterable[PromptTokens] = ()
 ) -> str:
-    """The paragraph a report prints under its cost table: how the numbers were made, and for
-    each of ``tokens`` the prompt sizes measured and whether their static part is cached."""
+    """The paragraph a report prints under its cost table: how the numbers were made, at
+    ``price``, and for each of ``tokens`` the prompt sizes measured and whether their static
+    part is cached."""
     teacher = teacher or TeacherModel()
-    price = teacher.price(prices)
-    rates = ", ".join(
-        f"{what} ${_per_mtok(price, kind):.2f}"
-        for what, kind in (
-            ("input", "input_tokens"),
-            ("cache write", "cache_write_tokens"),
-            ("cache read", "cache_read_tokens"),
-            ("output", "output_tokens"),
-        )
+    rates = (
+        f"input ${price.input:.2f}, cache write ${price.cache_write:.2f}, cache read "
+        f"${price.cache_read:.2f}, output ${price.output:.2f}"
     )
     return (
         "Cost and time are counterfactual: offline the teacher is free (the heuristic, "
         "instant; or a fake LLM on loopback, at a latency the study sets), so each teacher "
         "call a run made is priced as the Claude request the oracle's "
-        f"claude link would send for it, to {teacher.model} ({rates} per million tokens, from "
-        "oracle_service/pricing.py). Input tokens are counted on the real prompts of sampled "
-        f"observations, built by the oracle's own prompt code; {TOKEN_METHOD}. The static "
+        f"claude link would send for it, to {price.model} ({rates} per million tokens, the "
+        "oracle's prices: GET /backend). Input tokens are counted on the real prompts of "
+        "sampled observations, as the oracle builds them (POST /prompt); "
+        f"{TOKEN_METHOD}. The static "
         "system part is sent with cache_control: it is read from Anthropic's prompt cache at "
         "the cache-read price when it has at least "
         f"{teacher.min_cache_tokens:,} tokens (the shortest prefix Anthropic caches for Sonnet "
@@ -322,19 +302,19 @@ def _sizes(tokens: PromptTokens, teacher: TeacherModel) -> str:
     )
 
 
-METHOD = describe()
-
 __all__ = [
-    "METHOD",
+    "ORACLE_CLAUDE_MODEL",
+    "ORACLE_LLM_CONCURRENCY",
+    "ORACLE_LLM_MAX_TOKENS",
     "TOKEN_METHOD",
     "Counterfactual",
     "PromptTokens",
     "TeacherModel",
-    "claude_request",
+    "claude_price",
     "count_tokens",
     "counterfactual",
     "describe",
     "measure",
     "sample_observations",
-    "split_request",
+    "teacher_oracle",
 ]

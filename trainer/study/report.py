@@ -99,7 +99,7 @@ def _cost_lines(
          "teacher time per run", "cost per run", "calls in all", "time in all", "cost in all"],
         body,
     )  # fmt: skip
-    lines += ["", describe(prices.teacher, tokens=prices.tokens.values())]
+    lines += ["", describe(prices.price, prices.teacher, tokens=prices.tokens.values())]
     if study.references:
         lines[-1] += (
             " The reference runs' teacher calls were made by the study that trained them "
