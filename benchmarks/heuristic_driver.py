@@ -1,9 +1,15 @@
 """Drive seeded highway-env episodes with the heuristic driver and simple baselines.
 
-Every decision goes the way the service's heuristic link sees it: the live env is observed with
-the wire contract's own observer (``trainer.observation.OracleObserver``), validated as an
-``Observation``, analysed into a ``Scene`` and handed to a policy; the chosen action is stepped
-in the env. Episode ``k`` is ``env.reset(seed=seed0 + k)``, so runs are repeatable.
+The episodes are the evaluation's (:func:`trainer.evaluation.driving.evaluate`, as
+``python -m trainer.evaluate`` drives them): its env (:func:`trainer.envs.make_env` of the
+setting), its episode loop and its definitions of a crash, a lane change and the mean speed
+(:class:`trainer.evaluation.results.EpisodeResult`). The driver stands where the evaluation asks
+the oracle: every decision goes the way the service's heuristic link sees it (the live env
+observed with the wire contract's own observer, ``trainer.observation.OracleObserver``, the JSON
+body validated as an ``Observation`` and analysed into a ``Scene``), the policy's action is the
+answer, and the evaluation's oracle policy (:class:`trainer.evaluation.runs.OraclePolicy`) steps
+it. No oracle process runs: the answers come from this process (:class:`SceneOracle`). Episode
+``k`` is ``env.reset(seed=seed0 + k)``, so runs are repeatable.
 
 Columns: success (no collision of the ego during the whole episode, including other vehicles
 running into it), mean speed (the ego's speed after every decision step, averaged over all steps
@@ -16,46 +22,35 @@ consecutive decisions while it stays on the same road segment), episodes and wal
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import random
 import sys
 import time
 import timeit
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import asdict, dataclass
 
-import gymnasium as gym
 import highway_env
+import httpx
 
 from benchmarks._util import save_result
 from oracle_service.heuristic import decide
 from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import ENV_NAMES, Action, Observation
-from trainer.envs import PRESETS, EnvConfig
-from trainer.observation import OracleObserver
-
-
-def _highway_env_setting(config: EnvConfig) -> tuple[str, dict[str, Any]]:
-    """The env id and the complete highway-env config of a fixed ``EnvConfig``: its
-    ``highway_env_config()`` plus the knobs ``trainer.envs.make_env`` would set at every reset
-    (fixed numbers in a preset, so they can go into the config once)."""
-    knobs = {"vehicles_density": config.vehicles_density, "ego_spacing": config.ego_spacing}
-    if any(isinstance(v, tuple | list) for v in knobs.values()):
-        raise ValueError(f"the benchmark needs fixed knobs, got {knobs}")
-    if config.initial_spacing != 1.0 or config.initial_lane is not None:
-        raise ValueError(
-            "initial_spacing and initial_lane need trainer.envs.make_env's wrapper, not gym.make"
-        )
-    return config.env_id, {**config.highway_env_config(), **knobs}
-
+from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, Action, Observation
+from trainer.client import OracleClient
+from trainer.envs import EnvConfig, preset
+from trainer.evaluation.driving import evaluate
+from trainer.evaluation.results import EpisodeResult, summarize
+from trainer.evaluation.runs import OraclePolicy
 
 # highway: DiLu's setting (trainer.envs.PRESETS["dilu"]: highway-v0, 4 lanes, density 2, 30 s,
-# ego spacing 4, target speeds 5..32 m/s in 9). Its Kinematics observation config is the agent's
-# and goes unread here: every decision is taken on OracleObserver's own observation.
-ENV_CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
-    "highway": _highway_env_setting(PRESETS["dilu"]),
-    "roundabout": ("roundabout-v0", {}),
+# ego spacing 4, target speeds 5..32 m/s in 9); roundabout: roundabout-v0 with highway-env's own
+# traffic, duration and actions. Their Kinematics observation config is the agent's and goes
+# unread here: every decision is taken on OracleObserver's own observation.
+SETTINGS: dict[str, EnvConfig] = {
+    "highway": preset("dilu"),
+    "roundabout": EnvConfig(env="roundabout"),
 }
 
 Policy = Callable[[Scene], Action]
@@ -94,14 +89,41 @@ POLICIES: dict[str, Callable[[int], Policy]] = {
 }
 
 
-@dataclass
-class EpisodeResult:
-    seed: int
-    crashed: bool
-    steps: int
-    mean_speed: float  # [m/s]
-    lane_changes: int
-    crash_trace: list[str] = field(default_factory=list)  # last decisions before a crash
+class SceneOracle:
+    """A driver as the oracle the evaluation asks: ``POST /recommend`` answered in this process
+    by the policy ``POLICIES[name](seed)`` of the episode's seed, on the scene of the request.
+
+    The evaluation drives the episodes one at a time (``batch=1``) in seed order, so a request
+    without ``last_action`` starts the next episode: its seed is ``seed0`` plus the episodes
+    begun before it. With ``trace``, the decisions of each episode are kept as lines (at one
+    decision a second, ``t`` is the decision's second)."""
+
+    def __init__(self, name: str, seed0: int, trace: bool = False) -> None:
+        self.name, self.seed0, self.trace = name, seed0, trace
+        self.episodes = 0
+        self.policy: Policy | None = None
+        self.lines: list[list[str]] = []  # per episode begun, its decisions (with trace)
+
+    def client(self) -> OracleClient:
+        return OracleClient("http://scene-oracle.invalid", transport=httpx.MockTransport(self))
+
+    def __call__(self, request: httpx.Request) -> httpx.Response:
+        if request.method != "POST" or request.url.path != "/recommend":
+            return httpx.Response(404, json={"detail": f"{request.url.path}: only /recommend"})
+        body = json.loads(request.content)
+        if "last_action" not in body:  # an episode's first decision
+            self.policy = POLICIES[self.name](self.seed0 + self.episodes)
+            self.episodes += 1
+            self.lines.append([])
+        if self.policy is None:
+            return httpx.Response(409, json={"detail": "a decision before its episode's first"})
+        scene = analyse(Observation.model_validate(body))
+        action = self.policy(scene)
+        if self.trace:
+            reason = decide(scene).reason if self.name == "heuristic" else ""
+            lines = self.lines[-1]
+            lines.append(_trace_line(len(lines), scene, action, reason))
+        return httpx.Response(200, json={"action": int(action), "label": ACTION_NAMES[action]})
 
 
 @dataclass
@@ -116,90 +138,50 @@ class Summary:
     crashed_seeds: list[int]
 
 
-def make_env(env_name: str) -> gym.Env:
-    env_id, config = ENV_CONFIGS[env_name]
-    return gym.make(env_id, config=config)
-
-
-def run_episode(
-    env: gym.Env, observer: OracleObserver, policy: Policy, seed: int, trace: bool = False
-) -> EpisodeResult:
-    env.reset(seed=seed)
-    ego = env.unwrapped.vehicle
-    last_action: str | None = None
-    speeds: list[float] = []
-    lane_changes = 0
-    recent: list[str] = []
-    done = False
-    while not done:
-        scene = analyse(Observation(**observer.observe(last_action)))
-        action = policy(scene)
-        if trace:
-            reason = decide(scene).reason if policy is _heuristic else ""
-            recent = [*recent[-5:], _trace_line(env, scene, action, reason)]
-        before = ego.lane_index
-        _, _, terminated, truncated, _ = env.step(int(action))
-        ego = env.unwrapped.vehicle
-        after = ego.lane_index
-        if before[:2] == after[:2] and before[2] != after[2]:
-            lane_changes += 1
-        speeds.append(float(ego.speed))
-        last_action = action.name
-        done = terminated or truncated
-    crashed = bool(ego.crashed)
-    return EpisodeResult(
-        seed=seed,
-        crashed=crashed,
-        steps=len(speeds),
-        mean_speed=sum(speeds) / max(len(speeds), 1),
-        lane_changes=lane_changes,
-        crash_trace=recent if crashed else [],
-    )
-
-
-def _trace_line(env: gym.Env, scene: Scene, action: Action, reason: str) -> str:
-    t = env.unwrapped.time
-    near = sorted(scene.vehicles, key=lambda v: v.distance)[:4]
-    others = " ".join(f"[L{v.lane} dx{v.dx:+.0f} dy{v.dy:+.1f} dv{v.dvx:+.1f}]" for v in near)
-    return (
-        f"t={t:4.0f} lane={scene.ego_lane} y={scene.ego_position[1]:5.1f} "
-        f"v={scene.ego_speed:4.1f} {action.name:10s} {reason} | {others}"
-    )
+def episodes_of(env_name: str, policy_name: str, episodes: int, seed0: int,
+                trace: bool = False) -> tuple[list[EpisodeResult], SceneOracle]:  # fmt: skip
+    """The evaluation's episodes of ``policy_name`` in setting ``env_name``, and the oracle that
+    answered them (its trace)."""
+    oracle = SceneOracle(policy_name, seed0, trace)
+    with oracle.client() as client:
+        results = evaluate({policy_name: OraclePolicy()}, SETTINGS[env_name], episodes, seed0,
+                           client, prompt=None, batch=1)  # fmt: skip
+    if oracle.episodes != episodes:
+        raise RuntimeError(f"{episodes} episodes driven, {oracle.episodes} begun by the oracle")
+    return results, oracle
 
 
 def run(env_name: str, policy_name: str, episodes: int, seed0: int, trace: bool) -> Summary:
-    env = make_env(env_name)
-    observer = OracleObserver(env)
     started = time.perf_counter()
-    results: list[EpisodeResult] = []
-    for k in range(episodes):
-        policy = POLICIES[policy_name](seed0 + k)
-        result = run_episode(env, observer, policy, seed0 + k, trace=trace)
-        results.append(result)
-        crashes = sum(r.crashed for r in results)
-        print(
-            f"\r{env_name:10s} {policy_name:13s} episode {k + 1}/{episodes} crashes {crashes}",
-            end="",
-            file=sys.stderr,
-            flush=True,
-        )
-        if result.crashed and trace:
-            print(f"\n  crash at seed {result.seed}:", file=sys.stderr)
-            for line in result.crash_trace:
-                print(f"    {line}", file=sys.stderr)
-    print(file=sys.stderr)
-    env.close()
+    results, oracle = episodes_of(env_name, policy_name, episodes, seed0, trace)
     wall = time.perf_counter() - started
-    steps = sum(r.steps for r in results)
+    crashed = [r for r in results if r.crashed]
+    print(f"{env_name:10s} {policy_name:13s} {episodes} episodes, crashes {len(crashed)}",
+          file=sys.stderr)  # fmt: skip
+    if trace:
+        for r in crashed:
+            print(f"  crash at seed {r.seed}:", file=sys.stderr)
+            for line in oracle.lines[r.seed - seed0][-6:]:
+                print(f"    {line}", file=sys.stderr)
+    (summary,) = summarize(results)
     return Summary(
         env=env_name,
         policy=policy_name,
         episodes=episodes,
-        success_rate=sum(not r.crashed for r in results) / episodes,
-        mean_speed=sum(r.mean_speed * r.steps for r in results) / max(steps, 1),
-        lane_changes_per_min=sum(r.lane_changes for r in results) / max(steps / 60.0, 1e-9),
+        success_rate=summary.success_rate,
+        mean_speed=summary.mean_speed,
+        lane_changes_per_min=summary.lane_changes_per_min,
         wall_s=wall,
-        crashed_seeds=[r.seed for r in results if r.crashed],
+        crashed_seeds=[r.seed for r in crashed],
+    )
+
+
+def _trace_line(t: int, scene: Scene, action: Action, reason: str) -> str:
+    near = sorted(scene.vehicles, key=lambda v: v.distance)[:4]
+    others = " ".join(f"[L{v.lane} dx{v.dx:+.0f} dy{v.dy:+.1f} dv{v.dvx:+.1f}]" for v in near)
+    return (
+        f"t={t:4d} lane={scene.ego_lane} y={scene.ego_position[1]:5.1f} "
+        f"v={scene.ego_speed:4.1f} {action.name:10s} {reason} | {others}"
     )
 
 

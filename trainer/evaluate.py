@@ -24,8 +24,9 @@ reference of the agreement of the others. Metrics per policy (over all its runs 
   running into it included); collision rate = 1 - success rate;
 * mean speed [m/s]: the ego's speed after every decision, averaged over all decisions;
 * lane changes per minute: the ego's lane index changing between two consecutive decisions
-  while it stays on the same road segment, per minute of simulated driving (these three are
-  the definitions of ``benchmarks/heuristic_driver.py``);
+  while it stays on the same road segment, per minute of simulated driving
+  (``benchmarks/heuristic_driver.py`` drives its episodes through this evaluation, with these
+  definitions);
 * agreement: share of decisions whose action equals the oracle's recommendation for that state
   (asked with the policy's own previous action as ``last_action``; 1.0 for ``llm`` by design);
 * FASTER<->SLOWER flips per minute: two consecutive decisions that are FASTER then SLOWER or
