@@ -7,7 +7,7 @@ point only at the oracle's own URLs: the OpenAPI schema and :data:`ASSETS`, wher
 the ``fastapi-offline`` package are served (Swagger UI 5, which reads the OpenAPI 3.1 schemas
 FastAPI writes — the 4.x of ``swagger-ui-bundle`` cannot — and ReDoc). Swagger UI's online
 validator badge, which would send the schema's URL to swagger.io, is off. The pages and their
-files need the API key like every route but ``/health``.
+files need the API key like every route but ``/health`` and ``/dashboard``.
 """
 
 from __future__ import annotations

@@ -207,7 +207,8 @@ class Settings(BaseSettings):
     )
     api_key: SecretStr | None = Field(
         default=None,
-        description="when set, every route but /health needs the header X-API-Key equal to it",
+        description="when set, every route but /health and /dashboard (the page and its files, "
+        "which hold no figure) needs the header X-API-Key equal to it",
     )
     admin_key: SecretStr | None = Field(
         default=None,
