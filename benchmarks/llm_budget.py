@@ -31,7 +31,7 @@ import httpx
 from benchmarks._util import free_port, observations, publish, wait_ready
 from fakes import FakeAnthropic
 from oracle_service.budget import Usage
-from oracle_service.pricing import price_for
+from oracle_service.budget.pricing import price_for
 from trainer.oracle_process import spawn
 
 ROOT = Path(__file__).resolve().parent.parent

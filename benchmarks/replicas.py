@@ -49,10 +49,10 @@ from oracle_service.backends.base import Answer, Query
 from oracle_service.backends.cache import AnswerCache
 from oracle_service.backends.llm import Completion, LLMLink
 from oracle_service.budget import Usage
-from oracle_service.redis_store import connect, key
 from oracle_service.replicas import open_shared
 from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
+from oracle_service.store.connection import connect, key
 from trainer.oracle_process import spawn, stop
 
 LLM_CALL_S = 1.5  # the latency of the fake Claude of the LLM benchmarks
@@ -196,7 +196,7 @@ async def llm_link(work: Path, arm: str, redis_url: str) -> AsyncIterator[LLMLin
     try:
         yield link
     finally:
-        ledger.close()
+        await ledger.aclose()
         if shared is not None:
             await shared.aclose()
 
@@ -230,7 +230,12 @@ async def _ledger(work: Path, redis_url: str, body: dict, args: argparse.Namespa
         for n in range(args.rounds):
             for arm, link in links.items():
                 times[arm] += await timed_calls(link, base, f"{arm}-{n}", args.calls)
-        states = {a: links[a].ledger.state() for a in ("sqlite", "redis")}  # type: ignore[union-attr]
+        states = {}
+        for arm in ("sqlite", "redis"):
+            ledger = links[arm].ledger
+            if ledger is None:
+                raise RuntimeError(f"ledger {arm}: the link has no ledger")
+            states[arm] = await ledger.state()
     report: dict[str, Any] = {"calls_per_round": args.calls, "llm_call_s": LLM_CALL_S}
     report["bare"] = summary(times["bare"])
     for arm in ("sqlite", "redis"):

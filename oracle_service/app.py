@@ -31,7 +31,8 @@ from oracle_service.backends.llm import LLMLink, LLMOptions
 from oracle_service.backends.openai_compat import OpenAICompatLink
 from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.backends.unavailable import UnavailableLink
-from oracle_service.budget import BudgetLedger
+from oracle_service.budget import BudgetLedger, Ledger
+from oracle_service.budget.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
 from oracle_service.docs import add_docs
@@ -47,13 +48,11 @@ from oracle_service.errors import (
 )
 from oracle_service.metrics import Metrics
 from oracle_service.middleware import ServiceMiddleware
-from oracle_service.pricing import DEFAULT_PRICES, parse_prices, price_for
-from oracle_service.redis_budget import RedisBudgetLedger
-from oracle_service.redis_flight import Flights
 from oracle_service.replicas import Shared, open_shared
 from oracle_service.routers import backend, budget, dashboard, health, label, prompt, recommend
 from oracle_service.settings import Settings, get_settings
 from oracle_service.storage import without_paths
+from oracle_service.store.flight import Flights
 
 log = logging.getLogger(__name__)
 
@@ -61,7 +60,7 @@ log = logging.getLogger(__name__)
 def build_links(
     settings: Settings,
     cache: AnswerCache,
-    ledger: BudgetLedger | RedisBudgetLedger | None = None,
+    ledger: Ledger | None = None,
     ledger_error: str | None = None,
     distill: DistillationLog | None = None,
     flights: Flights | None = None,
@@ -128,7 +127,7 @@ def _secret(value: SecretStr | None) -> str | None:
 
 def open_ledger(
     settings: Settings, shared: Shared | None = None
-) -> tuple[BudgetLedger | RedisBudgetLedger | None, str | None]:
+) -> tuple[Ledger | None, str | None]:
     where = shared.store.where if shared is not None else "the cache directory"
     try:
         if shared is not None:
@@ -214,7 +213,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             await chain.queue.aclose()
             await chain.aclose()
             if ledger is not None:
-                ledger.close()
+                await ledger.aclose()
             if shared is not None:
                 await shared.aclose()
 

@@ -14,7 +14,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import APIKeyHeader
 
-from oracle_service.budget import BudgetLedger
+from oracle_service.budget import Ledger
 from oracle_service.chain import AnswerChain
 from oracle_service.jobs import JobRunner
 from oracle_service.metrics import Metrics
@@ -70,8 +70,8 @@ async def get_chain(request: Request) -> AnswerChain:
     return chain_of(request)
 
 
-async def get_ledger(request: Request) -> BudgetLedger:
-    ledger: BudgetLedger | None = request.app.state.ledger
+async def get_ledger(request: Request) -> Ledger:
+    ledger: Ledger | None = request.app.state.ledger
     if ledger is None:
         raise HTTPException(503, request.app.state.ledger_error or "no budget ledger")
     return ledger
@@ -89,6 +89,6 @@ async def get_metrics(request: Request) -> Metrics:
 
 
 ChainDep = Annotated[AnswerChain, Depends(get_chain)]
-LedgerDep = Annotated[BudgetLedger, Depends(get_ledger)]
+LedgerDep = Annotated[Ledger, Depends(get_ledger)]
 JobsDep = Annotated[JobRunner, Depends(get_jobs)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]

@@ -133,7 +133,7 @@ def _start(cache_dir: str, memory_entries: int, store: str | None = None) -> Non
     shared = None
     if store is not None:
         from oracle_service.redis_cache import SharedAnswers
-        from oracle_service.redis_store import RedisStore
+        from oracle_service.store.connection import RedisStore
 
         shared = SharedAnswers(RedisStore(store))
     _cache = cache = AnswerCache(Path(cache_dir), memory_entries=memory_entries, shared=shared)

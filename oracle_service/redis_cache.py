@@ -9,7 +9,8 @@ written (one prompt, one answer), so the memory front of every replica stays val
 
 Redis away: a lookup is a miss (the chain answers down the line); a write of an answer that is
 cheap to give again (the heuristic's) is lost and counted, one that cost money (an LLM's) is
-kept in memory and written when Redis answers again (:class:`~oracle_service.redis_store.Backlog`).
+kept in memory and written when Redis answers again
+(:class:`~oracle_service.store.backlog.ThreadBacklog`).
 """
 
 from __future__ import annotations
@@ -19,10 +20,14 @@ import logging
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from oracle_service.errors import StoreUnavailable
-from oracle_service.redis_store import Backlog, RedisStore, key
+from oracle_service.store.backlog import ThreadBacklog
+from oracle_service.store.connection import RedisStore, key
+
+if TYPE_CHECKING:
+    from redis.typing import EncodableT
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +41,7 @@ class SharedAnswers:
     def __init__(self, store: RedisStore) -> None:
         self.store = store
         self.key = key("answers")
-        self.backlog = Backlog(store, "answer cache")
+        self.backlog = ThreadBacklog(store, "answer cache")
         self.lost = 0  # writes of recomputable answers lost while Redis was away
         self._pending = threading.local()  # the writes of a transact() block, per thread
 
@@ -114,7 +119,9 @@ class SharedAnswers:
 
     def _keep(self, what: str, records: dict[str, Any], mapping: dict[str, str]) -> None:
         """Answers that cost money wait for Redis; the others are lost (and counted)."""
-        costly = {p: mapping[p] for p, r in records.items() if r.get("source") not in _RECOMPUTABLE}
+        costly: dict[EncodableT, EncodableT] = {
+            p: mapping[p] for p, r in records.items() if r.get("source") not in _RECOMPUTABLE
+        }
         self.lost += len(mapping) - len(costly)
         if costly:
             self.backlog.add(what, lambda c: c.hset(self.key, mapping=costly))
@@ -123,7 +130,7 @@ class SharedAnswers:
         self.backlog.close()
 
 
-def _record(prompt_id: str, raw: bytes | None) -> dict[str, Any] | None:
+def _record(prompt_id: str, raw: bytes | str | None) -> dict[str, Any] | None:
     if raw is None:
         return None
     try:

@@ -26,7 +26,7 @@ from typing import Any
 from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ConfigError, ModelRefused, StoreUnavailable
-from oracle_service.redis_store import RedisStore, key
+from oracle_service.store.connection import RedisStore, key
 
 log = logging.getLogger(__name__)
 
@@ -81,8 +81,8 @@ class SharedChain:
         """Adopt the stored configuration (or store the environment's), then follow it."""
         env = as_json(self.chain.config, self._surrogate_path())
         try:
-            version, raw = await asyncio.to_thread(
-                self.store.run, "reading the chain", lambda c: self._adopt([self.key], [env])
+            version, raw = await self.store.arun(
+                "reading the chain", lambda c: self._adopt(keys=[self.key], args=[env], client=c)
             )
         except StoreUnavailable as exc:
             log.error("starting with the environment's chain: %s", exc)
@@ -93,10 +93,8 @@ class SharedChain:
     async def refresh(self) -> None:
         """Install the stored configuration now if it is newer than this replica's."""
         try:
-            got = await asyncio.to_thread(
-                self.store.run,
-                "reading the chain",
-                lambda c: c.hmget(self.key, ["version", "config"]),
+            got = await self.store.arun(
+                "reading the chain", lambda c: c.hmget(self.key, ["version", "config"])
             )
         except StoreUnavailable:
             return  # this replica keeps serving what it has; said once by the store
@@ -108,14 +106,14 @@ class SharedChain:
         """Raise StoreUnavailable (StoreRefused) unless the store takes a write now: a write
         that changes nothing (the version raised by 0), so that a change the store could not
         take is refused before anything of it is made here."""
-        await asyncio.to_thread(self.store.run, what, lambda c: c.hincrby(self.key, "version", 0))
+        await self.store.arun(what, lambda c: c.hincrby(self.key, "version", 0))
 
     async def publish(self, config: ChainConfig, surrogate_path: str | None) -> None:
         """Store ``config`` (already checked here) for every replica and install it here."""
         raw = as_json(config, surrogate_path or self._surrogate_path())
         async with self._lock:
-            version = await asyncio.to_thread(
-                self.store.run, "storing the chain", lambda c: self._publish([self.key], [raw])
+            version = await self.store.arun(
+                "storing the chain", lambda c: self._publish(keys=[self.key], args=[raw], client=c)
             )
             self.version = int(version)
             if config != self.chain.config:

@@ -4,7 +4,7 @@ The same interface as :class:`~oracle_service.job_store.JobStore`, so that
 :class:`~oracle_service.jobs.JobRunner` runs on either, plus the **lease** that makes one
 replica at a time run a job (:meth:`RedisJobStore.acquire`, :meth:`renew`, :meth:`release`).
 
-Keys (every name through :func:`~oracle_service.redis_store.key`; a job's keys share the hash
+Keys (every name through :func:`~oracle_service.store.connection.key`; a job's keys share the hash
 tag ``{<job id>}`` so that they live in one slot of a Redis Cluster, as its scripts need):
 
 * ``oracle:jobs:running``: the set of ids of running jobs;
@@ -26,7 +26,7 @@ successor) record it. A job is written items first and made visible (its hash, i
 running set) in one ``MULTI`` at the end, so a crash halfway through ``create`` leaves no job
 that could run with items missing.
 
-Every method is synchronous (the replica's :class:`~oracle_service.redis_store.RedisStore`, its
+Every method is synchronous (the replica's :class:`~oracle_service.store.connection.RedisStore`, its
 string client, a pool safe across threads): the runner calls the store from threads, off the
 event loop, as it does the SQLite one. Every command goes through the store's breaker, so a
 Redis that does not answer raises :class:`~oracle_service.errors.StoreUnavailable`, at once
@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
 from oracle_service.job_store import Done, Failed, JobStatus
-from oracle_service.redis_store import RedisStore, key
+from oracle_service.store.connection import RedisStore, key
 
 CHUNK = 1000  # items written per command when a job is created
 T = TypeVar("T")
@@ -112,7 +112,7 @@ class RedisJobStore:
         self._reopen = client.register_script(_REOPEN)
 
     def _do(self, what: str, command: Callable[[Any], T]) -> T:
-        return self.redis_store.run(what, command, text=True)
+        return self.redis_store.run(what, command)
 
     @staticmethod
     def _key(job_id: str, *part: str) -> str:

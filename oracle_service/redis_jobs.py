@@ -6,7 +6,7 @@ job, under a lease that it renews; a killed replica's jobs are taken over.
 
 * **A job runs under a lease.** Before it runs a job a replica takes the job's lease key
   (``SET NX PX``, ``ORACLE_JOB_LEASE_S``) with its replica id (its
-  :class:`~oracle_service.redis_store.RedisStore`'s, the one its ledger and locks carry); a
+  :class:`~oracle_service.store.connection.RedisStore`'s, the one its ledger and locks carry); a
   task renews it every third of the lease. A replica that cannot renew (the key expired,
   someone else holds it, or Redis did not answer for a whole lease) stops working on the job
   at once, writing what it answered.

@@ -34,8 +34,8 @@ expire and their prompts are queued again when a trainer next sends them) and th
 outbox not yet sent (milliseconds' worth). The waiting items stay in Redis for the other
 replicas. Redis itself keeps them as it keeps everything (the append-only file).
 
-The queue talks to Redis through the replica's :class:`~oracle_service.redis_store.RedisStore`
-(its asyncio client, :meth:`~oracle_service.redis_store.RedisStore.arun`): the same options and
+The queue talks to Redis through the replica's :class:`~oracle_service.store.connection.RedisStore`
+(its asyncio client, :meth:`~oracle_service.store.connection.RedisStore.arun`): the same options and
 the same breaker as the cache, the ledger and the label jobs.
 """
 
@@ -49,8 +49,8 @@ from typing import Any
 from oracle_service.backends.base import Query
 from oracle_service.errors import StoreUnavailable
 from oracle_service.prompts import prompt_id
-from oracle_service.redis_store import RedisStore, key
 from oracle_service.schemas import Observation
+from oracle_service.store.connection import RedisStore, key
 from oracle_service.teacher_queue import BUDGET_POLL_S, TeacherQueue, _Item
 
 log = logging.getLogger(__name__)
@@ -216,7 +216,7 @@ class SharedTeacherQueue(TeacherQueue):
         async def send(client: Any) -> Any:
             async with client.pipeline(transaction=False) as pipe:
                 for item_key, uncertainty, payload in batch:
-                    args = [item_key, uncertainty, payload, self.capacity]
+                    args: list[str | float] = [item_key, uncertainty, payload, self.capacity]
                     await self._offer_script(keys=keys, args=args, client=pipe)
                 return await pipe.execute()
 
@@ -284,7 +284,7 @@ class SharedTeacherQueue(TeacherQueue):
         while True:
             _honour_cancel()
             await self._slots.acquire()
-            if self._spent():
+            if await self._spent():
                 self._slots.release()
                 await asyncio.sleep(BUDGET_POLL_S)
                 continue

@@ -3,8 +3,8 @@
 :func:`open_shared` gives None when the setting is unset (the embedded files, as before), else
 a :class:`Shared` whose parts stand in for their embedded twins: the answers under the
 :class:`~oracle_service.backends.cache.AnswerCache`, the
-:class:`~oracle_service.redis_budget.RedisBudgetLedger` for the SQLite ledger, the
-:class:`~oracle_service.redis_flight.Flights` beside each LLM link's own single-flight, and,
+:class:`~oracle_service.budget.redis.RedisBudgetLedger` for the SQLite ledger, the
+:class:`~oracle_service.store.flight.Flights` beside each LLM link's own single-flight, and,
 once the chain exists, the :class:`~oracle_service.redis_chain.SharedChain` behind
 ``PUT /backend``. The label jobs and the teacher's queue are built on the same
 :attr:`Shared.store` (:mod:`oracle_service.wiring`): one replica id, one breaker. Nothing here
@@ -16,13 +16,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.chain import AnswerChain
-from oracle_service.redis_budget import RedisBudgetLedger
 from oracle_service.redis_cache import SharedAnswers
 from oracle_service.redis_chain import SharedChain
-from oracle_service.redis_flight import Flights
-from oracle_service.redis_store import RedisStore
 from oracle_service.settings import Settings
+from oracle_service.store.connection import RedisStore
+from oracle_service.store.flight import Flights
 
 
 @dataclass
@@ -47,7 +47,7 @@ class Shared:
         if self.chain is not None:
             await self.chain.aclose()
         self.answers.close()
-        self.flights.close()
+        await self.flights.aclose()
         await self.store.aclose()
 
 

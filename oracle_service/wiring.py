@@ -2,13 +2,13 @@
 ``ORACLE_CACHE_DIR``, the queue in memory) or, with ``ORACLE_STORE=redis://...``, the ones
 shared by every replica on that Redis (:mod:`oracle_service.redis_jobs`,
 :mod:`oracle_service.redis_queue`) over the replica's one
-:class:`~oracle_service.redis_store.RedisStore` (``shared.store``, from
+:class:`~oracle_service.store.connection.RedisStore` (``shared.store``, from
 :func:`~oracle_service.replicas.open_shared`): one replica id, one connection policy. Called
 from the app's lifespan."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING
 
 from oracle_service.job_store import JobStore
@@ -55,7 +55,7 @@ def teacher_queue(
     links: dict[str, Link],
     metrics: Metrics,
     store: Store | None,
-    budget: Callable[[], BudgetState] | None,
+    budget: Callable[[], Awaitable[BudgetState]] | None,
     shared: Shared | None = None,
 ) -> TeacherQueue:
     """The asynchronous teacher's queue: in this process's memory, or shared in Redis."""

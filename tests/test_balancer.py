@@ -19,10 +19,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-
 from benchmarks._servers import CONFIG, Balancer
-from oracle_service.redis_store import connect, key
+
 from oracle_service.settings import Settings
+from oracle_service.store.connection import connect, key
 from tests.conftest import OracleProcess, distinct_observations
 from tests.servers import RedisServer, need_binary
 

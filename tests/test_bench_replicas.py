@@ -12,7 +12,7 @@ import pytest
 
 import benchmarks._util
 from benchmarks import replicas
-from oracle_service.redis_store import connect, key
+from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations
 from tests.servers import RedisServer, need_binary
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from oracle_service.redis_store import connect, key
+from oracle_service.store.connection import connect, key
 from tests.servers import RedisServer
 
 

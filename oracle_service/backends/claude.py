@@ -129,15 +129,15 @@ class ClaudeLink(LLMLink, BatchLabeler):
             # resumes (at the next start, or on request) and charges the real cost then, so this
             # process's reservation must not linger and count the batch twice.
             if reservation is not None and self.ledger is not None:
-                self.ledger.release(reservation)
+                await self.ledger.release(reservation)
             raise
         usage, answered = await self._collect(batch_id, waiting, sink, cache)
         if self.ledger is not None:
             cost = self.price.cost(usage, BATCH_DISCOUNT)
             if reservation is not None:
-                self.ledger.settle(reservation, cost, usage, calls=answered)
+                await self.ledger.settle(reservation, cost, usage, calls=answered)
             else:  # the reservation went with the process that sent the batch
-                self.ledger.charge(cost, usage, calls=answered)
+                await self.ledger.charge(cost, usage, calls=answered)
 
     async def _uncached(
         self, items: Sequence[tuple[int, Observation]], sink: BatchSink, cache: AnswerCache | None
@@ -171,7 +171,7 @@ class ClaudeLink(LLMLink, BatchLabeler):
             worst += self.price.worst_case(size, self.options.max_tokens, BATCH_DISCOUNT)
         reservation = None
         if self.ledger is not None:
-            reservation = self.ledger.reserve(worst, calls=len(requests))
+            reservation = await self.ledger.reserve(worst, calls=len(requests))
             if reservation is None:
                 reason = "the LLM budget cannot cover the batch"
                 await sink.failed([(key, reason) for keys, _ in waiting.values() for key in keys])
@@ -180,7 +180,7 @@ class ClaudeLink(LLMLink, BatchLabeler):
             batch = await self.client().messages.batches.create(requests=requests)
         except BaseException:
             if reservation is not None and self.ledger is not None:
-                self.ledger.release(reservation)
+                await self.ledger.release(reservation)
             raise
         log.info("message batch %s with %d prompts", batch.id, len(requests))
         try:
@@ -192,7 +192,7 @@ class ClaudeLink(LLMLink, BatchLabeler):
                 batch.id,
             )
             if reservation is not None and self.ledger is not None:
-                self.ledger.settle(reservation, 0.0, uncertain=True)
+                await self.ledger.settle(reservation, 0.0, uncertain=True)
             raise
         return batch.id, reservation
 

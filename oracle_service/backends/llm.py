@@ -4,7 +4,7 @@ For one query a link
 
 1. joins the call already in flight for the same prompt id, if any (single-flight: 32
    identical concurrent observations make one LLM call; with ``ORACLE_STORE``, across every
-   replica: :mod:`oracle_service.redis_flight`);
+   replica: :mod:`oracle_service.store.flight`);
 2. otherwise, for each attempt: waits for a slot among ``ORACLE_LLM_CONCURRENCY``, reserves the
    call's worst case in the budget ledger (the link passes with ``budget`` when it does not
    fit, with ``storage`` when the ledger's disk is full or its store unreachable), sends the
@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any
 from pydantic import ValidationError
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
-from oracle_service.budget import BudgetLedger, Price, Usage
+from oracle_service.budget import Ledger, Price, Usage
 from oracle_service.distill import DistillationLog, LogRecord, TokenUsage
 from oracle_service.errors import (
     LLMError,
@@ -46,7 +46,7 @@ from oracle_service.prompts import prompt_id
 from oracle_service.schemas import ACTION_NAMES, LinkStatus
 
 if TYPE_CHECKING:
-    from oracle_service.redis_flight import Flights
+    from oracle_service.store.flight import Flights
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ class LLMLink(Link):
         *,
         model_name: str,
         price: Price,
-        ledger: BudgetLedger | None,
+        ledger: Ledger | None,
         limiter: asyncio.Semaphore,
         options: LLMOptions,
         api_key: str | None = None,
@@ -231,10 +231,10 @@ class LLMLink(Link):
             # call waiting for a slot has cost nothing yet (and, if its process dies or it is
             # cancelled there, it must not be counted as maybe billed).
             async with self.limiter:
-                reservation = None
-                if self.ledger is not None:
+                ledger, reservation = self.ledger, None
+                if ledger is not None:
                     try:
-                        reservation = self.ledger.reserve(worst)
+                        reservation = await ledger.reserve(worst)
                     except (StorageFull, StoreUnavailable) as exc:  # no record, no call
                         return Pass(reason="storage", failed=True, detail=str(exc))
                     if reservation is None:
@@ -243,25 +243,25 @@ class LLMLink(Link):
                     completion = await self.request(system, messages)
                 except LLMTimeout as exc:
                     last = f"timeout: {exc}"
-                    if reservation is not None:  # billed or not, we cannot know: count it
-                        self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+                    if ledger is not None and reservation is not None:  # maybe billed: count it
+                        await ledger.settle(reservation, 0.0, uncertain=True)
                 except LLMError as exc:
                     last = f"{type(exc).__name__}: {exc}"
-                    if reservation is not None:
-                        self.ledger.settle(reservation, 0.0)  # type: ignore[union-attr]
+                    if ledger is not None and reservation is not None:
+                        await ledger.settle(reservation, 0.0)
                     if not exc.retryable:
                         log.error("%s refused the request: %s", self.name, exc)
                         return Pass(reason="rejected", failed=True, detail=last)
                     if isinstance(exc, LLMRateLimited) and exc.retry_after is not None:
                         wait = max(wait, min(exc.retry_after, MAX_RETRY_WAIT))
                 except BaseException:
-                    if reservation is not None:  # cancelled mid-call: assume the worst
-                        self.ledger.settle(reservation, 0.0, uncertain=True)  # type: ignore[union-attr]
+                    if ledger is not None and reservation is not None:  # cancelled: the worst
+                        await ledger.settle(reservation, 0.0, uncertain=True)
                     raise
                 else:
-                    if reservation is not None:
+                    if ledger is not None and reservation is not None:
                         cost = self.price.cost(completion.usage)
-                        self.ledger.settle(reservation, cost, completion.usage)  # type: ignore[union-attr]
+                        await ledger.settle(reservation, cost, completion.usage)
                     return completion
             if attempt < opts.retries:
                 log.info(

@@ -1,15 +1,8 @@
-"""The shared LLM budget: a ledger in the cache directory, atomic across processes.
+"""The embedded budget ledger: one SQLite file in the cache directory, atomic across processes.
 
-Every LLM request goes through three steps:
-
-1. :meth:`BudgetLedger.reserve` its worst-case cost (one call, and the price of every input
-   byte as a token at the dearest input rate plus ``max_tokens`` of output) — refused, and the
-   link passes, when ``spent + reserved + uncertain + worst`` would exceed a limit;
-2. the request;
-3. :meth:`BudgetLedger.settle` with the real usage priced from the table, or with nothing when
-   the provider answered with an error (errors are not billed). A request that timed out may
-   or may not have been billed: its worst case moves to ``uncertain``, which counts against the
-   limit but not as spend, so the limit holds whatever the provider did.
+:class:`BudgetLedger` satisfies :class:`~oracle_service.budget.protocol.Ledger` (the rules are
+told there). Its methods are ``async`` and **complete inline**: each is one short transaction
+on a local file, as the embedded stores have always run on the event loop.
 
 The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN IMMEDIATE``
 transactions, so any number of oracle processes on one cache directory share one budget and
@@ -17,8 +10,9 @@ can never together reserve past it. A reservation remembers its owner: the start
 ledger that made it, alive while that process holds its lock in ``budget.owners/``
 (:mod:`oracle_service.owner`; a process id is reused, PID 1 in a container after every
 restart). Reservations of owners that died (SIGKILL mid-call) become uncertain spend (the calls
-may have been billed) when the ledger is next opened or read. A write refused by a full disk raises
-:class:`~oracle_service.errors.StorageFull` (``PUT /budget`` answers 507; an LLM link passes).
+may have been billed) when the ledger is next opened or read. A write refused by a full disk
+raises :class:`~oracle_service.errors.StorageFull` (``PUT /budget`` answers 507; an LLM link
+passes).
 """
 
 from __future__ import annotations
@@ -29,89 +23,13 @@ import sqlite3
 import threading
 import time
 from contextlib import AbstractContextManager
-from dataclasses import dataclass
 from pathlib import Path
 
+from oracle_service.budget.protocol import NO_USAGE, UNSET, BudgetState, Reservation, Unset, Usage
 from oracle_service.owner import Owner
 from oracle_service.storage import immediate_transaction, needs_space
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True, slots=True)
-class Usage:
-    input_tokens: int = 0
-    output_tokens: int = 0
-    cache_write_tokens: int = 0
-    cache_read_tokens: int = 0
-
-    def __add__(self, other: Usage) -> Usage:
-        return Usage(
-            self.input_tokens + other.input_tokens,
-            self.output_tokens + other.output_tokens,
-            self.cache_write_tokens + other.cache_write_tokens,
-            self.cache_read_tokens + other.cache_read_tokens,
-        )
-
-
-@dataclass(frozen=True, slots=True)
-class Price:
-    """USD per million tokens."""
-
-    input: float
-    output: float
-    cache_write: float | None = None  # defaults to 1.25 x input (Anthropic's 5-minute cache)
-    cache_read: float | None = None  # defaults to 0.1 x input
-
-    def cost(self, usage: Usage, discount: float = 1.0) -> float:
-        cache_write = self.cache_write if self.cache_write is not None else 1.25 * self.input
-        cache_read = self.cache_read if self.cache_read is not None else 0.1 * self.input
-        micro = (
-            usage.input_tokens * self.input
-            + usage.output_tokens * self.output
-            + usage.cache_write_tokens * cache_write
-            + usage.cache_read_tokens * cache_read
-        )
-        return micro * discount / 1e6
-
-    def worst_case(self, input_bytes: int, max_tokens: int, discount: float = 1.0) -> float:
-        """An upper bound: no token is shorter than one byte, none cheaper to write than this."""
-        dearest_input = max(
-            self.input, self.cache_write if self.cache_write is not None else 1.25 * self.input
-        )
-        return (input_bytes * dearest_input + max_tokens * self.output) * discount / 1e6
-
-
-@dataclass(frozen=True, slots=True)
-class Reservation:
-    id: int | str  # an integer row id in SQLite, a random hex id in the shared store
-    usd: float
-    calls: int
-
-
-@dataclass(frozen=True, slots=True)
-class BudgetState:
-    limit_usd: float | None
-    limit_calls: int | None
-    spent_usd: float
-    reserved_usd: float
-    uncertain_usd: float
-    calls: int
-    reserved_calls: int
-    refused: int
-    usage: Usage
-
-    @property
-    def remaining_usd(self) -> float | None:
-        if self.limit_usd is None:
-            return None
-        return max(self.limit_usd - self.spent_usd - self.reserved_usd - self.uncertain_usd, 0.0)
-
-    @property
-    def remaining_calls(self) -> int | None:
-        if self.limit_calls is None:
-            return None
-        return max(self.limit_calls - self.calls - self.reserved_calls, 0)
 
 
 _SCHEMA = """
@@ -132,8 +50,6 @@ CREATE TABLE IF NOT EXISTS reservations (
 INSERT OR IGNORE INTO ledger (id) VALUES (1);
 """
 
-_UNSET = object()
-
 
 def _alive(pid: int) -> bool:
     try:
@@ -146,7 +62,8 @@ def _alive(pid: int) -> bool:
 
 
 class BudgetLedger:
-    """Limits in calls and USD, shared through one SQLite file."""
+    """Limits in calls and USD, shared through one SQLite file (a
+    :class:`~oracle_service.budget.protocol.Ledger`; every method completes inline)."""
 
     FILENAME = "budget.sqlite3"
     OWNERS = "budget.owners"  # the live ledgers' lock files
@@ -159,6 +76,7 @@ class BudgetLedger:
     ) -> None:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        self.where = "the budget ledger in the cache directory"
         self.path = directory / self.FILENAME
         self._lock = threading.Lock()  # one connection, used from the event loop and threads
         self._db = sqlite3.connect(
@@ -227,7 +145,7 @@ class BudgetLedger:
             )
         return len(dead)
 
-    def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
+    async def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
         """Reserve a call's worst case; None (and the refusal counted) when it does not fit."""
         if usd < 0 or calls < 0:
             raise ValueError(f"cannot reserve negative amounts ({usd} USD, {calls} calls)")
@@ -249,16 +167,26 @@ class BudgetLedger:
             )
             return Reservation(id=int(cursor.lastrowid or 0), usd=usd, calls=calls)
 
-    def settle(
+    async def settle(
         self,
         reservation: Reservation,
         usd: float,
-        usage: Usage = Usage(),
+        usage: Usage = NO_USAGE,
         calls: int | None = None,
         uncertain: bool = False,
     ) -> None:
         """Replace the reservation by what the call really cost (or, ``uncertain``, its worst
         case as uncertain spend). ``calls`` defaults to the reserved count."""
+        self._settle(reservation, usd, usage, calls, uncertain)
+
+    def _settle(
+        self,
+        reservation: Reservation,
+        usd: float,
+        usage: Usage,
+        calls: int | None = None,
+        uncertain: bool = False,
+    ) -> None:
         calls = reservation.calls if calls is None else calls
         with self._transaction() as db:
             db.execute("DELETE FROM reservations WHERE id = ?", (reservation.id,))
@@ -278,17 +206,20 @@ class BudgetLedger:
                 ),
             )
 
-    def charge(self, usd: float, usage: Usage = Usage(), calls: int = 1) -> None:
+    async def charge(self, usd: float, usage: Usage = NO_USAGE, calls: int = 1) -> None:
         """Record spend that happened without a live reservation (a Message Batch submitted
         before a restart, whose reservation went with the process that made it)."""
-        self.settle(Reservation(id=-1, usd=0.0, calls=calls), usd, usage)
+        self._settle(Reservation(id=-1, usd=0.0, calls=calls), usd, usage)
 
-    def release(self, reservation: Reservation) -> None:
+    async def release(self, reservation: Reservation) -> None:
         """Give a reservation back unused (the request was never sent)."""
         with self._transaction() as db:
             db.execute("DELETE FROM reservations WHERE id = ?", (reservation.id,))
 
-    def state(self) -> BudgetState:
+    async def state(self) -> BudgetState:
+        return self._state()
+
+    def _state(self) -> BudgetState:
         self._release_orphans()
         with self._lock:
             row = self._db.execute(
@@ -310,17 +241,17 @@ class BudgetLedger:
             usage=Usage(row[6], row[7], row[8], row[9]),
         )
 
-    def update(
+    async def update(
         self,
-        limit_usd: float | object | None = _UNSET,
-        limit_calls: int | object | None = _UNSET,
+        limit_usd: float | Unset | None = UNSET,
+        limit_calls: int | Unset | None = UNSET,
         reset: bool = False,
     ) -> BudgetState:
         """Change the limits (None = unlimited) and/or zero the spend and counters."""
         with self._transaction() as db:
-            if limit_usd is not _UNSET:
+            if not isinstance(limit_usd, Unset):
                 db.execute("UPDATE ledger SET limit_usd = ?", (limit_usd,))
-            if limit_calls is not _UNSET:
+            if not isinstance(limit_calls, Unset):
                 db.execute("UPDATE ledger SET limit_calls = ?", (limit_calls,))
             if reset:
                 db.execute(
@@ -328,10 +259,14 @@ class BudgetLedger:
                     "input_tokens = 0, output_tokens = 0, cache_write_tokens = 0, "
                     "cache_read_tokens = 0"
                 )
-        return self.state()
+        return self._state()
+
+    async def aclose(self) -> None:
+        """Close the file; reservations still held are a dead owner's from now on."""
+        self.close()
 
     def close(self) -> None:
-        """Close the file; reservations still held are a dead owner's from now on."""
+        """:meth:`aclose` outside an event loop."""
         with self._lock:
             self._db.close()
         self._owner.close()

@@ -9,9 +9,39 @@ price for hosted ones (Groq, OpenAI) so that ``ORACLE_BUDGET_USD`` means somethi
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
-from oracle_service.budget import Price
+from oracle_service.budget.protocol import Usage
+
+
+@dataclass(frozen=True, slots=True)
+class Price:
+    """USD per million tokens."""
+
+    input: float
+    output: float
+    cache_write: float | None = None  # defaults to 1.25 x input (Anthropic's 5-minute cache)
+    cache_read: float | None = None  # defaults to 0.1 x input
+
+    def cost(self, usage: Usage, discount: float = 1.0) -> float:
+        cache_write = self.cache_write if self.cache_write is not None else 1.25 * self.input
+        cache_read = self.cache_read if self.cache_read is not None else 0.1 * self.input
+        micro = (
+            usage.input_tokens * self.input
+            + usage.output_tokens * self.output
+            + usage.cache_write_tokens * cache_write
+            + usage.cache_read_tokens * cache_read
+        )
+        return micro * discount / 1e6
+
+    def worst_case(self, input_bytes: int, max_tokens: int, discount: float = 1.0) -> float:
+        """An upper bound: no token is shorter than one byte, none cheaper to write than this."""
+        dearest_input = max(
+            self.input, self.cache_write if self.cache_write is not None else 1.25 * self.input
+        )
+        return (input_bytes * dearest_input + max_tokens * self.output) * discount / 1e6
+
 
 DEFAULT_PRICES: dict[str, Price] = {
     "claude-sonnet": Price(input=3.0, output=15.0, cache_write=3.75, cache_read=0.30),

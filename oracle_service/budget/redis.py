@@ -1,19 +1,21 @@
 """The budget ledger in the shared store: one budget for every replica, exact under concurrency.
 
-:class:`RedisBudgetLedger` has the methods and rules of :class:`~oracle_service.budget.BudgetLedger`
-(reserve a call's worst case before it goes out, settle what it cost after, a timed-out call's
-worst case kept as uncertain spend, refusals counted, limits from the environment applied when
-they changed), with every step one Lua script that Redis runs atomically: a check and its
-increment cannot interleave with another replica's (the race of LiteLLM's #34732), and there is
-no per-replica counter to drift apart (#33325, #6288).
+:class:`RedisBudgetLedger` satisfies :class:`~oracle_service.budget.protocol.Ledger` with the
+rules of the embedded ledger (reserve a call's worst case before it goes out, settle what it
+cost after, a timed-out call's worst case kept as uncertain spend, refusals counted, limits
+from the environment applied when they changed), every step one Lua script that Redis runs
+atomically: a check and its increment cannot interleave with another replica's (the race of
+LiteLLM's #34732), and there is no per-replica counter to drift apart (#33325, #6288). Every
+method awaits Redis through the store's asyncio client: none holds the event loop.
 
-Keys (under :func:`~oracle_service.redis_store.key`):
+Keys (under :func:`~oracle_service.store.connection.key`):
 
 * ``budget`` (hash): limits, the environment's limits last applied, spent and uncertain money
   in nano-USD (integers: sums stay exact), calls, refusals, token totals;
 * ``budget:reservations`` (hash): reservation id → ``usd calls replica``, the replica named
-  with a start nonce (:class:`~oracle_service.redis_store.RedisStore`), so that a process with
-  the reused id of a dead one (PID 1 in a restarted container) never takes its reservations;
+  with a start nonce (:class:`~oracle_service.store.connection.RedisStore`), so that a process
+  with the reused id of a dead one (PID 1 in a restarted container) never takes its
+  reservations;
 * ``replicas`` (sorted set): replica → when its heartbeat expires (Redis's clock). A script
   that finds a reservation whose replica is not alive there moves it to uncertain spend, as the
   embedded ledger does with a dead process's: the call may have been billed;
@@ -23,24 +25,26 @@ Keys (under :func:`~oracle_service.redis_store.key`):
   (a retry after a dropped reply, a replay of the backlog) counts once.
 
 Reservation ids are made by the replica, so that a reservation Redis applied before the
-connection dropped is found, and released, rather than lost. With Redis unreachable, or refusing
-writes (full memory, a read-only replica), :meth:`reserve` raises
-:class:`~oracle_service.errors.StoreUnavailable` (the LLM link passes: no call whose spend could
-not be recorded); a settlement is kept in memory and replayed when Redis takes it again
-(meanwhile the reservation counts against the limit).
+connection dropped (or before the caller was cancelled) is found, and released, rather than
+lost. With Redis unreachable, or refusing writes (full memory, a read-only replica),
+:meth:`~RedisBudgetLedger.reserve` raises :class:`~oracle_service.errors.StoreUnavailable` (the
+LLM link passes: no call whose spend could not be recorded); a settlement is kept in memory and
+replayed when Redis takes it again (meanwhile the reservation counts against the limit). A
+settlement runs to its end even when its caller is cancelled (it is shielded).
 """
 
 from __future__ import annotations
 
+import asyncio
 import math
 import secrets
-from typing import Any
+from collections.abc import Awaitable, Callable
 
-from oracle_service.budget import _UNSET, BudgetState, Reservation, Usage
+from oracle_service.budget.protocol import NO_USAGE, UNSET, BudgetState, Reservation, Unset, Usage
 from oracle_service.errors import StoreRefused, StoreUnavailable
-from oracle_service.redis_store import Backlog, RedisStore, key
+from oracle_service.store.backlog import Backlog
+from oracle_service.store.connection import Client, RedisStore, key
 
-_NOTHING = Usage()
 NANO = 1_000_000_000  # nano-USD per USD
 SETTLED_KEEP_MS = 3_600_000  # a settlement's id is remembered this long (replays within it)
 
@@ -203,11 +207,14 @@ def _limit(value: float | int | None, scale: int) -> str:
 
 
 class RedisBudgetLedger:
-    """Limits in calls and USD, shared through the store by every replica."""
+    """Limits in calls and USD, shared through the store by every replica (a
+    :class:`~oracle_service.budget.protocol.Ledger`)."""
 
     def __init__(
         self, store: RedisStore, limit_usd: float | None = None, limit_calls: int | None = None
     ) -> None:
+        """Nothing is sent yet: the environment's limits are applied before the first
+        reservation or read, once Redis answers (a replica starts while Redis is away)."""
         self.store = store
         self.where = f"the budget ledger in {store.where}"
         self.keys = [
@@ -225,39 +232,40 @@ class RedisBudgetLedger:
         self._env = [_limit(limit_usd, NANO), _limit(limit_calls, 1)]
         self._env_applied = False
         self.backlog = Backlog(store, "budget ledger")
+        self._writing: set[asyncio.Future[None]] = set()  # settlements under way (shielded)
         store.start_heartbeat()
-        try:
-            self._apply_configured_limits()
-        except StoreUnavailable:
-            pass  # applied before the first reservation or read, once Redis answers
 
     def _ttl(self) -> str:
         return str(int(self.store.heartbeat_s * 1000))
 
-    def _apply_configured_limits(self) -> None:
+    async def _apply_configured_limits(self) -> None:
         if self._env_applied:
             return
-        self.store.run(
-            "applying the configured limits", lambda c: self._apply(self.keys, self._env)
+        await self.store.arun(
+            "applying the configured limits",
+            lambda c: self._apply(keys=self.keys, args=self._env, client=c),
         )
         self._env_applied = True
 
-    def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
+    async def reserve(self, usd: float, calls: int = 1) -> Reservation | None:
         """Reserve a call's worst case; None (and the refusal counted) when it does not fit.
         Raises StoreUnavailable when Redis does not answer or refuses to write (full memory, a
         read-only replica): then no call may go out."""
         if usd < 0 or calls < 0:
             raise ValueError(f"cannot reserve negative amounts ({usd} USD, {calls} calls)")
-        self._apply_configured_limits()
+        await self._apply_configured_limits()
         rid = secrets.token_hex(12)
         worst = nano_up(usd)
         args = [rid, str(worst), str(calls), self.store.replica, self._ttl()]
         try:
-            made = self.store.run("a reservation", lambda c: self._reserve(self.keys, args))
+            made = await self.store.arun(
+                "a reservation", lambda c: self._reserve(keys=self.keys, args=args, client=c)
+            )
         except StoreRefused:
             raise  # refused at its first write: nothing to release
-        except StoreUnavailable:
-            # Redis may have applied it before the connection dropped: release it when back.
+        except (StoreUnavailable, asyncio.CancelledError):
+            # Redis may have applied it before the connection dropped (or the caller stopped
+            # waiting): release it, now or when Redis is back.
             self.backlog.add(f"release of {rid}", self._command(rid, "release"))
             raise
         if not made:
@@ -265,8 +273,8 @@ class RedisBudgetLedger:
         return Reservation(id=rid, usd=worst / NANO, calls=calls)
 
     def _command(
-        self, rid: str, mode: str, usd: int = 0, calls: int = 0, usage: Usage = _NOTHING
-    ) -> Any:
+        self, rid: str, mode: str, usd: int = 0, calls: int = 0, usage: Usage = NO_USAGE
+    ) -> Callable[[Client], Awaitable[object]]:
         args = [
             rid,
             mode,
@@ -277,24 +285,32 @@ class RedisBudgetLedger:
             str(usage.cache_write_tokens),
             str(usage.cache_read_tokens),
         ]
-        return lambda c: self._settle(self.keys, args)
+        return lambda c: self._settle(keys=self.keys, args=args, client=c)
 
-    def _write(self, what: str, command: Any) -> None:
+    async def _write(self, what: str, command: Callable[[Client], Awaitable[object]]) -> None:
         """Run ``command`` now, or keep it for when Redis is back: a settlement is never lost
-        while this process lives, and never raises into the LLM link."""
-        if len(self.backlog):  # keep the order: nothing overtakes what waits
-            self.backlog.add(what, command)
-            return
-        try:
-            self.store.run(what, command)
-        except StoreUnavailable:
-            self.backlog.add(what, command)
+        while this process lives, and never raises into the LLM link; shielded, it runs to its
+        end when the caller is cancelled (a call cancelled mid-request settles as it stops)."""
 
-    def settle(
+        async def write() -> None:
+            if len(self.backlog):  # keep the order: nothing overtakes what waits
+                self.backlog.add(what, command)
+                return
+            try:
+                await self.store.arun(what, command)
+            except StoreUnavailable:
+                self.backlog.add(what, command)
+
+        writing = asyncio.ensure_future(write())
+        self._writing.add(writing)
+        writing.add_done_callback(self._writing.discard)
+        await asyncio.shield(writing)
+
+    async def settle(
         self,
         reservation: Reservation,
         usd: float,
-        usage: Usage = _NOTHING,
+        usage: Usage = NO_USAGE,
         calls: int | None = None,
         uncertain: bool = False,
     ) -> None:
@@ -306,23 +322,25 @@ class RedisBudgetLedger:
             command = self._command(rid, "uncertain", nano_up(reservation.usd), calls, usage)
         else:
             command = self._command(rid, "settle", nano(usd), calls, usage)
-        self._write(f"settlement of {rid}", command)
+        await self._write(f"settlement of {rid}", command)
 
-    def charge(self, usd: float, usage: Usage = _NOTHING, calls: int = 1) -> None:
+    async def charge(self, usd: float, usage: Usage = NO_USAGE, calls: int = 1) -> None:
         """Record spend that happened without a live reservation."""
         rid = secrets.token_hex(12)
-        self._write(f"charge {rid}", self._command(rid, "charge", nano(usd), calls, usage))
+        await self._write(f"charge {rid}", self._command(rid, "charge", nano(usd), calls, usage))
 
-    def release(self, reservation: Reservation) -> None:
+    async def release(self, reservation: Reservation) -> None:
         """Give a reservation back unused (the request was never sent)."""
         rid = str(reservation.id)
-        self._write(f"release of {rid}", self._command(rid, "release"))
+        await self._write(f"release of {rid}", self._command(rid, "release"))
 
-    def state(self) -> BudgetState:
+    async def state(self) -> BudgetState:
         """The ledger as every replica sees it (raises StoreUnavailable when Redis is away)."""
-        self._apply_configured_limits()
+        await self._apply_configured_limits()
         args = [self.store.replica, self._ttl()]
-        row = self.store.run("reading the budget", lambda c: self._state(self.keys, args))
+        row = await self.store.arun(
+            "reading the budget", lambda c: self._state(keys=self.keys, args=args, client=c)
+        )
         values = [v.decode() if isinstance(v, bytes) else str(v) for v in row]
         field = dict(zip((*_FIELDS, "reserved_usd", "reserved_calls"), values, strict=True))
 
@@ -346,25 +364,29 @@ class RedisBudgetLedger:
             ),
         )
 
-    def update(
+    async def update(
         self,
-        limit_usd: float | object | None = _UNSET,
-        limit_calls: int | object | None = _UNSET,
+        limit_usd: float | Unset | None = UNSET,
+        limit_calls: int | Unset | None = UNSET,
         reset: bool = False,
     ) -> BudgetState:
         """Change the limits (None = unlimited) and/or zero the spend and counters, for every
         replica at once."""
-        self._apply_configured_limits()
+        await self._apply_configured_limits()
         args = [
-            "0" if limit_usd is _UNSET else "1",
-            "" if limit_usd is _UNSET else _limit(limit_usd, NANO),  # type: ignore[arg-type]
-            "0" if limit_calls is _UNSET else "1",
-            "" if limit_calls is _UNSET else _limit(limit_calls, 1),  # type: ignore[arg-type]
+            "0" if isinstance(limit_usd, Unset) else "1",
+            "" if isinstance(limit_usd, Unset) else _limit(limit_usd, NANO),
+            "0" if isinstance(limit_calls, Unset) else "1",
+            "" if isinstance(limit_calls, Unset) else _limit(limit_calls, 1),
             "1" if reset else "0",
         ]
-        self.store.run("changing the budget", lambda c: self._update(self.keys, args))
-        return self.state()
+        await self.store.arun(
+            "changing the budget", lambda c: self._update(keys=self.keys, args=args, client=c)
+        )
+        return await self.state()
 
-    def close(self) -> None:
+    async def aclose(self) -> None:
         """Replay what waits (a few seconds at most); the store is closed by its owner."""
-        self.backlog.close()
+        if self._writing:
+            await asyncio.gather(*self._writing, return_exceptions=True)
+        await self.backlog.aclose()

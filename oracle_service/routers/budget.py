@@ -7,7 +7,7 @@ from typing import Any
 from fastapi import Request
 
 from oracle_service.budget import BudgetState
-from oracle_service.budget_schemas import BudgetUpdate, BudgetView, TeacherQueueView, Tokens
+from oracle_service.budget.schemas import BudgetUpdate, BudgetView, TeacherQueueView, Tokens
 from oracle_service.chain import AnswerChain
 from oracle_service.deps import AdminKey, ChainDep, LedgerDep
 from oracle_service.routers._route import body_schema, oracle_router, read_body
@@ -54,7 +54,7 @@ def view(state: BudgetState, chain: AnswerChain | None = None) -> BudgetView:
 async def get_budget(ledger: LedgerDep, chain: ChainDep) -> BudgetView:
     """Limit, spent, reserved, calls and tokens of the LLM budget shared by every process, and
     this process's asynchronous teacher queue."""
-    return view(ledger.state(), chain)
+    return view(await ledger.state(), chain)
 
 
 @router.put(
@@ -78,4 +78,4 @@ async def put_budget(request: Request, ledger: LedgerDep, chain: ChainDep) -> Bu
         for name in ("limit_usd", "limit_calls")
         if name in update.model_fields_set
     }
-    return view(ledger.update(reset=update.reset, **changes), chain)
+    return view(await ledger.update(reset=update.reset, **changes), chain)

@@ -4,34 +4,53 @@ Unset, the service keeps its state in files under ``ORACLE_CACHE_DIR`` (diskcach
 which processes on one host share. Set, every piece of shared state lives in one Redis database
 under keys that start with :data:`PREFIX`, so that any number of replicas on any hosts serve as
 one oracle. This module only opens the connection and names the keys; the stores that use it
-live beside their embedded twins.
+live beside their embedded twins, one folder per concept.
 
 ``redis`` (the ``store`` extra) is imported here and nowhere else at module level, so a service
 that never sets ``ORACLE_STORE`` does not need it.
 
-The stores use the synchronous client, from the event loop as the embedded stores use SQLite:
-their callers (the chain's cache writes, the label worker's process, the ledger inside an LLM
-call) are synchronous, one command on a LAN is a fraction of a millisecond, and
-:class:`RedisStore` bounds what a Redis that does not answer can cost (its breaker fails fast
-between tries). One :class:`RedisStore` per process (``replicas.open_shared``) serves them all,
-the label jobs (:attr:`RedisStore.text`, from threads) and the teacher's queue
-(:attr:`RedisStore.aio`, on the event loop) included: one replica id, one breaker, one policy.
+**No Redis command runs synchronously on the event loop.** The stores talk to Redis through
+:meth:`RedisStore.arun`, with redis-py's asyncio client (:attr:`RedisStore.aio`): a Redis that
+does not answer holds the requests that wait on it, for at most about twice
+:data:`SOCKET_TIMEOUT_S` (one try and the client's one quick retry), never the loop, so
+``/health`` and the answers held in memory keep answering. Only two callers use the synchronous
+client, and never from the loop: the heartbeat, a thread of its own (a busy loop must not make a
+live replica look dead), and what runs in threads or in the label worker's process
+(:meth:`RedisStore.run`).
+
+One :class:`RedisStore` per process (``replicas.open_shared``) serves them all: one replica id,
+one breaker, one policy.
 """
 
 from __future__ import annotations
 
-import collections
+import asyncio
+import importlib
 import logging
 import os
 import secrets
 import socket
 import threading
-import time
 from collections.abc import Awaitable, Callable
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from oracle_service.errors import ConfigError, StoreUnavailable
-from oracle_service.redis_health import StoreHealth
+from oracle_service.store.health import StoreHealth
+
+if TYPE_CHECKING:
+    import redis as sync_redis
+    import redis.asyncio as async_redis
+    from redis.asyncio.client import Pipeline
+    from redis.commands.core import AsyncScript
+
+    #: The asyncio client (strings: ``decode_responses``).
+    Client = async_redis.Redis
+    #: A command or a pipeline that a script may be run on.
+    Target = async_redis.Redis | Pipeline
+else:
+    Client = Any
+    Target = Any
+    AsyncScript = Any
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -40,42 +59,57 @@ PREFIX = "oracle:"  # every key of the service starts with this
 SOCKET_TIMEOUT_S = 2.0  # a Redis that does not answer within this long counts as unreachable
 PROBE_TTL_MS = 1000  # [ms] the key of a probe (is a refusing Redis taking writes?) lives
 
+#: One command for :meth:`RedisStore.arun`: given the asyncio client, the awaitable reply.
+Command = Callable[["Client"], Awaitable[T]]
+
 
 def key(*parts: str) -> str:
     """``oracle:<part>:<part>...``: the one place keys are spelled."""
     return PREFIX + ":".join(parts)
 
 
-def _from_url(module: str, url: str, decode_responses: bool, options: dict[str, Any]) -> Any:
-    """``<module>.Redis.from_url`` with the service's timeouts; ConfigError without the client."""
-    import importlib
-
+def _module(name: str) -> Any:
     try:
-        redis = importlib.import_module(module)
+        return importlib.import_module(name)
     except ImportError as exc:  # pragma: no cover - depends on the install
         raise ConfigError(
             "ORACLE_STORE names a Redis server but the redis client is not installed: "
             "pip install 'llm-reward-oracle[store]'"
         ) from exc
+
+
+def _options(options: dict[str, Any]) -> dict[str, Any]:
     options.setdefault("socket_timeout", SOCKET_TIMEOUT_S)
     options.setdefault("socket_connect_timeout", SOCKET_TIMEOUT_S)
     options.setdefault("health_check_interval", 10)
-    return redis.Redis.from_url(url, decode_responses=decode_responses, **options)
+    return options
 
 
-def connect(url: str, *, decode_responses: bool = False, **options: Any) -> Any:
-    """A ``redis.Redis`` client for ``url`` (a pool of connections, safe across threads).
+def connect(url: str, *, decode_responses: bool = False, **options: Any) -> sync_redis.Redis:
+    """A synchronous ``redis.Redis`` client for ``url`` (a pool, safe across threads), with the
+    service's timeouts: for tests, tools and threads, never the event loop.
 
     The connection is lazy: an unreachable server is found at the first command, which raises
     ``redis.exceptions.ConnectionError`` (or ``TimeoutError``) after at most
     :data:`SOCKET_TIMEOUT_S`.
     """
-    return _from_url("redis", url, decode_responses, options)
+    redis = _module("redis")
+    client: sync_redis.Redis = redis.Redis.from_url(
+        url, decode_responses=decode_responses, **_options(options)
+    )
+    return client
 
 
-def connect_async(url: str, *, decode_responses: bool = False, **options: Any) -> Any:
-    """The asyncio twin of :func:`connect` (``redis.asyncio.Redis``), for the event loop."""
-    return _from_url("redis.asyncio", url, decode_responses, options)
+def connect_async(url: str, **options: Any) -> Client:
+    """The ``redis.asyncio.Redis`` client for ``url`` (strings), with the service's timeouts.
+
+    redis-py's asyncio connections bound each read by ``socket_timeout`` (``asyncio.timeout``
+    around the reply) and raise ``redis.exceptions.TimeoutError``; a refused or dropped
+    connection raises ``redis.exceptions.ConnectionError``: the same classes as the synchronous
+    client, which :class:`~oracle_service.store.health.StoreHealth` reads."""
+    redis = _module("redis.asyncio")
+    client: Client = redis.Redis.from_url(url, decode_responses=True, **_options(options))
+    return client
 
 
 def redacted(url: str) -> str:
@@ -91,32 +125,27 @@ def redacted(url: str) -> str:
 class RedisStore:
     """One process's handle on the shared store: a client, its replica identity and a breaker.
 
-    Every command goes through :meth:`run`. A Redis that does not answer raises
-    :class:`~oracle_service.errors.StoreUnavailable` there, and for ``retry_interval`` seconds
-    after that every call raises it again at once, without touching the network: with Redis
-    down, a request pays one failed connection per interval, not one per lookup, and the event
-    loop is never held longer than :data:`SOCKET_TIMEOUT_S`. A Redis that refuses ("not now":
-    full memory, a read-only replica, ...) raises its subclass
-    :class:`~oracle_service.errors.StoreRefused`, with no breaker: reads it still serves go on
-    (:mod:`oracle_service.redis_health` tells these apart and says each change once). The
-    client retries a command once, at once (a pooled connection that Redis dropped on a
-    restart), never with backoff: redis-py's default would spend seconds per command on a dead
-    server. Commands that change state are
-    Lua scripts written to be safe when that retry (or one of :class:`Backlog`) runs them twice.
+    Every command goes through :meth:`arun` (on the event loop) or :meth:`run` (in a thread).
+    A Redis that does not answer raises :class:`~oracle_service.errors.StoreUnavailable` there,
+    and for ``retry_interval`` seconds after that every call raises it again at once, without
+    touching the network: with Redis down, a request pays one failed connection per interval,
+    not one per lookup. A Redis that refuses ("not now": full memory, a read-only replica, ...)
+    raises its subclass :class:`~oracle_service.errors.StoreRefused`, with no breaker: reads it
+    still serves go on (:mod:`oracle_service.store.health` tells these apart and says each
+    change once). The client retries a command once, at once (a pooled connection that Redis
+    dropped on a restart), never with backoff: redis-py's default would spend seconds per
+    command on a dead server. Commands that change state are Lua scripts written to be safe when
+    that retry (or one of :class:`~oracle_service.store.backlog.Backlog`) runs them twice.
 
     ``replica`` names this process in the store (``host-pid-nonce``; the nonce, 64 random bits
     made at start, tells a restarted container's PID 1 from the one before): reservations, locks
     and label job leases carry it, and :meth:`start_heartbeat` keeps it alive in :func:`key`
     ``("replicas")``.
 
-    Three clients share those options: :attr:`client` (bytes), :attr:`text` (strings, for the
-    label jobs) and :attr:`aio` (``redis.asyncio``, strings, for the teacher's queue and the
-    cache's lookups); the last two are opened at first use. :meth:`run` and :meth:`arun` share
-    one breaker. What runs on the event loop: the cache's lookups and the teacher's queue with
-    :attr:`aio`, the chain's and label jobs' commands in a worker thread; the budget's and the
-    single-flight locks' commands of an LLM call still run synchronously (a reservation taken
-    in a thread that its request stopped waiting for would be lost to the ledger), each held to
-    :data:`SOCKET_TIMEOUT_S` and then, while Redis is away, refused at once by the breaker.
+    Two clients share those options: :attr:`aio` (``redis.asyncio``, strings), the stores'
+    client, whose connections belong to the event loop that first uses them, and :attr:`text`
+    (synchronous, strings) for the heartbeat's thread and :meth:`run`'s callers in threads and
+    in the label worker's process. Both are opened at first use.
     """
 
     def __init__(
@@ -126,25 +155,25 @@ class RedisStore:
         replica: str | None = None,
         retry_interval: float = 0.5,
         heartbeat_s: float = 10.0,
-        client: Any = None,
     ) -> None:
-        import redis
-
+        redis = _module("redis")
         self.url = url
         self.where = f"redis at {redacted(url)}"
         self.replica = replica or f"{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(8)}"
         self.retry_interval = retry_interval  # [s] of failing fast after Redis did not answer
         self.heartbeat_s = heartbeat_s  # [s] a replica not heard from this long is dead
-        self.client = client if client is not None else connect(url, retry=_one_quick_retry())
-        self._text: Any = None
-        self._aio: Any = None
+        self._text: sync_redis.Redis | None = None
+        self._aio: Client | None = None
         self.health = StoreHealth(self.where, retry_interval)
         self._probe_key = key("probe", self.replica)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._beat: threading.Thread | None = None
-        self._heartbeat = self.client.register_script(_HEARTBEAT)
-        self._faults = (redis.ConnectionError, redis.TimeoutError, redis.ResponseError)
+        self._faults: tuple[type[Exception], ...] = (
+            redis.ConnectionError,
+            redis.TimeoutError,
+            redis.ResponseError,
+        )
 
     @property
     def error(self) -> str | None:
@@ -162,39 +191,30 @@ class RedisStore:
         return self.error or f"{self.where} answers"
 
     @property
-    def text(self) -> Any:
-        """The synchronous client with ``decode_responses`` (strings), same options."""
+    def text(self) -> sync_redis.Redis:
+        """The synchronous client (strings), for threads and other processes: never the loop."""
         with self._lock:
             if self._text is None:
                 self._text = connect(self.url, decode_responses=True, retry=_one_quick_retry())
             return self._text
 
     @property
-    def aio(self) -> Any:
-        """The ``redis.asyncio`` client (strings), same options; its connections belong to the
-        event loop that first uses them (the service's)."""
+    def aio(self) -> Client:
+        """The ``redis.asyncio`` client (strings); its connections belong to the event loop
+        that first uses them (the service's)."""
         with self._lock:
             if self._aio is None:
-                self._aio = connect_async(
-                    self.url, decode_responses=True, retry=_one_quick_retry(asyncio=True)
-                )
+                self._aio = connect_async(self.url, retry=_one_quick_retry(asyncio=True))
             return self._aio
 
-    def run(self, what: str, command: Callable[[Any], T], *, text: bool = False) -> T:
-        """``command(client)`` (:attr:`text` if ``text``); raises StoreUnavailable (naming
-        ``what``) when Redis is away, StoreRefused when it refuses."""
-        self.health.check(what)
-        try:
-            result = command(self.text if text else self.client)
-        except self._faults as exc:
-            raise self.health.failed(what, exc) from exc
-        self.health.answered()
-        if self.health.probe_due():
-            self._probe()
-        return result
+    def script(self, text: str) -> AsyncScript:
+        """A Lua script registered on :attr:`aio` (reloaded by redis-py after a restart); call
+        it as ``await script(keys=..., args=..., client=...)``."""
+        return self.aio.register_script(text)
 
-    async def arun(self, what: str, command: Callable[[Any], Awaitable[T]]) -> T:
-        """``await command(aio)``: :meth:`run` for the event loop, with the same breaker."""
+    async def arun(self, what: str, command: Command[T]) -> T:
+        """``await command(aio)``; raises StoreUnavailable (naming ``what``) when Redis is
+        away, StoreRefused when it refuses."""
         self.health.check(what)
         try:
             result = await command(self.aio)
@@ -210,32 +230,37 @@ class RedisStore:
                 self.health.probed()
         return result
 
-    def _probe(self) -> None:
-        """Whether a refusing Redis takes writes again: a key that expires at once."""
+    def run(self, what: str, command: Callable[[sync_redis.Redis], T]) -> T:
+        """``command(text)`` with the same breaker, for a thread or another process (never the
+        event loop: :meth:`arun` is the way there)."""
+        self.health.check(what)
         try:
-            self.client.set(self._probe_key, b"1", px=PROBE_TTL_MS)
+            result = command(self.text)
         except self._faults as exc:
-            self.health.failed("a probe", exc)
-        else:
-            self.health.probed()
-
-    def script(self, text: str) -> Any:
-        """A Lua script registered on the client (reloaded by redis-py after a restart)."""
-        return self.client.register_script(text)
+            raise self.health.failed(what, exc) from exc
+        self.health.answered()
+        if self.health.probe_due():
+            try:
+                self.text.set(self._probe_key, "1", px=PROBE_TTL_MS)
+            except self._faults as exc:
+                self.health.failed("a probe", exc)
+            else:
+                self.health.probed()
+        return result
 
     # -- liveness ---------------------------------------------------------------------------
     def beat(self) -> None:
-        """Renew this replica's heartbeat now (Redis's clock, so hosts need not agree)."""
+        """Renew this replica's heartbeat now (Redis's clock, so hosts need not agree); from
+        the heartbeat's thread (synchronous)."""
         ttl_ms = str(int(self.heartbeat_s * 1000))
         self.run(
             "heartbeat",
-            lambda c: self._heartbeat(keys=[key("replicas")], args=[self.replica, ttl_ms]),
+            lambda c: c.eval(_HEARTBEAT, 1, key("replicas"), self.replica, ttl_ms),
         )
 
     def start_heartbeat(self) -> None:
         """Renew the heartbeat every third of its life in a thread of its own (a busy event
         loop must not make a live replica look dead)."""
-
         if self._beat is not None:
             return
         self._beat = threading.Thread(target=self._beating, name="store-heartbeat", daemon=True)
@@ -252,27 +277,42 @@ class RedisStore:
             if self._stop.wait(self.heartbeat_s / 3):
                 return
 
-    def close(self) -> None:
-        """Stop the heartbeat and leave the replicas set: what this replica still holds is
-        released as a dead one's at once, not after its heartbeat expires."""
+    def _stop_heartbeat(self) -> bool:
+        """Stop the heartbeat's thread; whether it was running."""
         self._stop.set()
-        if self._beat is not None:
-            self._beat.join(5)
-            self._beat = None
+        beat, self._beat = self._beat, None
+        if beat is None:
+            return False
+        beat.join(5)
+        return True
+
+    async def aclose(self) -> None:
+        """Stop the heartbeat and leave the replicas set (what this replica still holds is
+        released as a dead one's at once, not after its heartbeat expires), then close the
+        clients (the asyncio one on the loop that made it)."""
+        if await asyncio.to_thread(self._stop_heartbeat):
+            try:
+                await self.arun("leaving", lambda c: c.zrem(key("replicas"), self.replica))
+            except StoreUnavailable:
+                pass
+        if self._aio is not None:
+            await self._aio.aclose()
+            self._aio = None
+        if self._text is not None:
+            self._text.close()
+            self._text = None
+
+    def close(self) -> None:
+        """:meth:`aclose` for a process with no event loop (the label worker's): the
+        heartbeat, if any, and the synchronous client."""
+        if self._stop_heartbeat():
             try:
                 self.run("leaving", lambda c: c.zrem(key("replicas"), self.replica))
             except StoreUnavailable:
                 pass
-        self.client.close()
         if self._text is not None:
             self._text.close()
-
-    async def aclose(self) -> None:
-        """:meth:`close`, and the asyncio client's connections (on the loop that made them)."""
-        if self._aio is not None:
-            await self._aio.aclose()
-            self._aio = None
-        self.close()
+            self._text = None
 
 
 _HEARTBEAT = """
@@ -293,82 +333,3 @@ def _one_quick_retry(asyncio: bool = False) -> Any:
     from redis.retry import Retry
 
     return Retry(NoBackoff(), 1)
-
-
-class Backlog:
-    """Writes that must reach the store (settlements, answers that cost money), kept in memory
-    while it is away and replayed in order by a thread once it answers.
-
-    Each entry is an idempotent command (a script keyed by an id of its own), so replaying one
-    whose first try Redis applied before the connection dropped changes nothing. What is still
-    here when the process dies is lost; for the ledger that is safe (the reservation stays in
-    the store and becomes uncertain spend when the heartbeat of this replica expires).
-    """
-
-    def __init__(self, store: RedisStore, what: str, limit: int = 100_000) -> None:
-
-        self.store = store
-        self.what = what
-        self.limit = limit  # entries kept at most; beyond, the oldest is dropped (and logged)
-        self._entries: collections.deque[tuple[str, Callable[[Any], Any]]] = collections.deque()
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.dropped = 0
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    def add(self, what: str, command: Callable[[Any], Any]) -> None:
-
-        with self._lock:
-            if len(self._entries) >= self.limit:
-                lost, _ = self._entries.popleft()
-                self.dropped += 1
-                log.error("%s backlog full: %s dropped", self.what, lost)
-            self._entries.append((what, command))
-            if self._thread is None:
-                self._thread = threading.Thread(
-                    target=self._replay_loop, name=f"{self.what}-backlog", daemon=True
-                )
-                self._thread.start()
-        self._wake.set()
-
-    def replay(self) -> int:
-        """Run what waits, oldest first, until the store refuses; returns how many remain."""
-        while True:
-            with self._lock:
-                if not self._entries:
-                    return 0
-                what, command = self._entries[0]
-            try:
-                self.store.run(what, command)
-            except StoreUnavailable:
-                return len(self._entries)
-            except Exception:
-                log.exception("%s: %s failed and is dropped", self.what, what)
-            with self._lock:
-                self._entries.popleft()
-
-    def _replay_loop(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(self.store.retry_interval)
-            self._wake.clear()
-            if self._entries and self.replay() == 0:
-                log.info("%s backlog replayed", self.what)
-
-    def close(self, timeout: float = 5.0) -> None:
-        """Replay what can be within ``timeout`` seconds; say what could not."""
-
-        deadline = time.monotonic() + timeout
-        while self._entries and time.monotonic() < deadline:
-            if self.replay() == 0:
-                break
-            time.sleep(self.store.retry_interval)
-        self._stop.set()
-        self._wake.set()
-        if self._entries:
-            log.error(
-                "%d %s writes not made: %s is unreachable", len(self), self.what, self.store.where
-            )

@@ -13,8 +13,8 @@ With Redis unreachable (or refusing writes: full memory, a read-only replica) a 
 alone: the budget ledger, which fails closed, decides whether the call may go out, so the worst
 case is one call per replica, never a spend unrecorded. A lock that cannot be given back after
 the call never costs its answer: the answer is returned all the same, and the give-back (with
-the result for the waiters) waits in a :class:`~oracle_service.redis_store.Backlog` until Redis
-takes it; meanwhile the lock, no longer renewed, holds the waiters off the prompt until it
+the result for the waiters) waits in a :class:`~oracle_service.store.backlog.Backlog` until
+Redis takes it; meanwhile the lock, no longer renewed, holds the waiters off the prompt until it
 expires, so that the prompt is not paid twice while its answer waits to be written.
 """
 
@@ -25,11 +25,13 @@ import json
 import logging
 import secrets
 from collections.abc import Awaitable, Callable
+from typing import Any
 
 from oracle_service.backends.base import Answer, Pass
 from oracle_service.errors import StoreUnavailable
-from oracle_service.redis_store import Backlog, RedisStore, key
 from oracle_service.schemas import Action
+from oracle_service.store.backlog import Backlog
+from oracle_service.store.connection import Client, RedisStore, key
 
 log = logging.getLogger(__name__)
 
@@ -74,7 +76,7 @@ def encode(result: Answer | Pass) -> str:
 
 
 def decode(raw: bytes | str) -> Answer | Pass:
-    record = json.loads(raw)
+    record: dict[str, Any] = json.loads(raw)
     if "answer" in record:
         return Answer(
             action=Action(record["answer"]),
@@ -88,7 +90,8 @@ def decode(raw: bytes | str) -> Answer | Pass:
 
 
 class Flights:
-    """The store's single-flight locks, for one process's LLM links."""
+    """The store's single-flight locks, for one process's LLM links (every command through
+    :meth:`~oracle_service.store.connection.RedisStore.arun`: none holds the event loop)."""
 
     def __init__(self, store: RedisStore, lock_s: float) -> None:
         """``lock_s``: [s] a lock lives unless renewed (``ORACLE_FLIGHT_LOCK_S``; its owner
@@ -101,6 +104,7 @@ class Flights:
         self._renew = store.script(_RENEW)
         self._give_back = store.script(_GIVE_BACK)
         self.backlog = Backlog(store, "single-flight")  # give-backs Redis could not take yet
+        self._giving: set[asyncio.Task[None]] = set()  # give-backs under way (shielded)
         self.joined = 0  # asks answered by another replica's call
         self.taken_over = 0  # locks taken after their owner went away without a result
 
@@ -111,8 +115,9 @@ class Flights:
         waited = False
         while True:
             try:
-                got = self.store.run(
-                    "a single-flight lock", lambda c: self._take(keys, [token, self.lock_ms])
+                got = await self.store.arun(
+                    "a single-flight lock",
+                    lambda c: self._take(keys=keys, args=[token, self.lock_ms], client=c),
                 )
             except StoreUnavailable:
                 return await ask()  # the ledger fails closed: no spend unrecorded
@@ -131,37 +136,45 @@ class Flights:
             return result
         finally:
             renew.cancel()
-            self._give(keys, token, encode(result) if result is not None else "")
+            encoded = encode(result) if result is not None else ""
+            # Shielded: a caller cancelled now does not take the waiters' result with it.
+            giving = asyncio.ensure_future(self._give(keys, token, encoded))
+            self._giving.add(giving)
+            giving.add_done_callback(self._giving.discard)
+            await asyncio.shield(giving)
 
-    def _give(self, keys: list[str], token: str, encoded: str) -> None:
+    async def _give(self, keys: list[str], token: str, encoded: str) -> None:
         """Give the lock back with the result; never raises (an answer paid for is returned
         whatever Redis says): what Redis cannot take now waits in the backlog (idempotent)."""
         what = "giving back a single-flight lock"
 
-        def give(c: object) -> object:
-            return self._give_back(keys, [token, encoded, self.result_ms])
+        def give(c: Client) -> Awaitable[object]:
+            return self._give_back(keys=keys, args=[token, encoded, self.result_ms], client=c)
 
         if len(self.backlog):  # in order: nothing overtakes what waits
             self.backlog.add(what, give)
             return
         try:
-            self.store.run(what, give)
+            await self.store.arun(what, give)
         except StoreUnavailable:  # said by the store; the lock expires if this never runs
             self.backlog.add(what, give)
         except Exception:  # pragma: no cover - a bug must not cost the answer
             log.exception("giving back the single-flight lock %s failed", keys[0])
 
-    def close(self) -> None:
+    async def aclose(self) -> None:
         """Give back what waits, for a second at most (the locks expire by themselves)."""
-        self.backlog.close(timeout=1.0)
+        if self._giving:
+            await asyncio.gather(*self._giving, return_exceptions=True)
+        await self.backlog.aclose(timeout=1.0)
 
     async def _renewing(self, lock: str, token: str) -> None:
         every = int(self.lock_ms) / 3000
         while True:
             await asyncio.sleep(every)
             try:
-                self.store.run(
-                    "renewing a lock", lambda c: self._renew([lock], [token, self.lock_ms])
+                await self.store.arun(
+                    "renewing a lock",
+                    lambda c: self._renew(keys=[lock], args=[token, self.lock_ms], client=c),
                 )
             except StoreUnavailable:
                 pass

@@ -3,8 +3,9 @@
 A command can fail in three ways, and :class:`StoreHealth` tells them apart:
 
 * **unreachable**: no answer (``ConnectionError``, ``TimeoutError``, a server still loading its
-  append-only file). Each try may cost :data:`~oracle_service.redis_store.SOCKET_TIMEOUT_S`, so
-  a breaker opens: for ``retry_interval`` every command fails at once, without the network.
+  append-only file). Each try may cost
+  :data:`~oracle_service.store.connection.SOCKET_TIMEOUT_S`, so a breaker opens: for
+  ``retry_interval`` every command fails at once, without the network.
 * **refusing**: Redis answers, at once, with a "not now" error (:func:`refusal`): full memory
   under ``noeviction`` (``OOM``), a read-only replica (``READONLY``), a failed disk write
   (``MISCONF``), too few replicas (``NOREPLICAS``), a script running too long (``BUSY``), a
@@ -19,7 +20,7 @@ A command can fail in three ways, and :class:`StoreHealth` tells them apart:
 The first two raise :class:`~oracle_service.errors.StoreUnavailable` (a refusal its subclass
 :class:`~oracle_service.errors.StoreRefused`): the routes that need the store answer 503 with
 ``Retry-After``, an LLM link passes (fail closed), and writes that must not be lost wait in a
-:class:`~oracle_service.redis_store.Backlog`.
+:class:`~oracle_service.store.backlog.Backlog`.
 
 redis-py 8 raises ``OOM``, ``READONLY``, ``TRYAGAIN`` and ``MASTERDOWN`` as classes of their own
 whose message no longer starts with the code (and ``LOADING`` as a ``ConnectionError``); other

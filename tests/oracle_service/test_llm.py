@@ -17,8 +17,8 @@ import pytest
 from fakes import FakeAnthropic, FakeOpenAI
 from oracle_service.app import create_app
 from oracle_service.budget import Usage
+from oracle_service.budget.pricing import price_for
 from oracle_service.distill import DistillationLog
-from oracle_service.pricing import price_for
 from oracle_service.settings import Settings
 from tests.conftest import distinct_observations, highway_obs
 

@@ -11,9 +11,9 @@ import pytest
 from oracle_service.backends.base import Answer, Pass
 from oracle_service.backends.cache import AnswerCache
 from oracle_service.redis_cache import SharedAnswers
-from oracle_service.redis_flight import Flights
-from oracle_service.redis_store import RedisStore, key
 from oracle_service.schemas import Action
+from oracle_service.store.connection import RedisStore, connect, key
+from oracle_service.store.flight import Flights
 from tests.conftest import highway_obs
 from tests.oracle_service.test_label import results, wait_done
 from tests.oracle_service.test_llm import DECIDE, claude_settings, oracle
@@ -28,7 +28,7 @@ def _cache(tmp_path, url: str, memory_entries: int = 0, **store) -> AnswerCache:
 
 def _calls(url: str, command: str) -> int:
     """How often Redis ran ``command`` (its own statistics)."""
-    stats = RedisStore(url).client.info("commandstats")
+    stats = connect(url).info("commandstats")
     return int(stats.get(f"cmdstat_{command}", {}).get("calls", 0))
 
 
@@ -150,13 +150,13 @@ async def _passing() -> Pass:
 async def test_a_lock_whose_owner_died_is_taken_over(redis_server):
     store = RedisStore(redis_server.url, replica="survivor")
     # A replica took the lock and was killed: nobody renews it, no result will come.
-    store.client.set(key("flight", "m|p"), b"dead:0", px=600)
+    store.text.set(key("flight", "m|p"), "dead:0", px=600)
     flights = Flights(store, lock_s=5.0)
     calls: list[str] = []
     result = await flights.run("m|p", lambda: _ask_counting(calls, "survivor", 0))
     assert calls == ["survivor"] and flights.taken_over == 1
     assert isinstance(result, Answer)
-    assert store.client.get(key("flight", "m|p")) is None  # given back when done
+    assert store.text.get(key("flight", "m|p")) is None  # given back when done
 
 
 @pytest.mark.anyio
@@ -225,7 +225,7 @@ async def test_a_label_workers_answers_reach_the_shared_cache(tmp_path, redis_se
         await wait_done(http, job["job_id"])
         labeled = await results(http, job["job_id"])
         assert app.state.jobs.worker._pool is not None  # answered in the worker process
-    assert RedisStore(redis_server.url).client.hlen(key("answers")) == 30
+    assert connect(redis_server.url).hlen(key("answers")) == 30
     async with oracle(tmp_path / "b", **chain) as (http, _):  # another replica, its own files
         asked = [(await http.post("/recommend", json=item)).json() for item in items]
     assert {a["source"] for a in asked} == {"cache"}

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from oracle_service.redis_job_store import RedisJobStore
-from oracle_service.redis_store import RedisStore
+from oracle_service.store.connection import RedisStore
 
 pytestmark = pytest.mark.integration
 

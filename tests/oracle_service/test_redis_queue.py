@@ -11,8 +11,8 @@ import pytest
 from oracle_service.backends.base import Query
 from oracle_service.metrics import Metrics
 from oracle_service.redis_queue import SharedTeacherQueue
-from oracle_service.redis_store import RedisStore
 from oracle_service.schemas import Observation
+from oracle_service.store.connection import RedisStore
 from tests.conftest import highway_obs
 from tests.oracle_service.test_teacher_queue import GatedLink, queries
 

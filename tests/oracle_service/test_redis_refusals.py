@@ -13,6 +13,7 @@ Everything here is real: ``redis-server`` made full (``maxmemory 1mb``, ``noevic
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import threading
 import time
@@ -26,10 +27,10 @@ import redis
 from redis._parsers.base import BaseParser
 
 from fakes import FakeAnthropic
+from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.errors import StoreRefused, StoreUnavailable
-from oracle_service.redis_budget import RedisBudgetLedger
-from oracle_service.redis_health import StoreHealth, refusal
-from oracle_service.redis_store import RedisStore
+from oracle_service.store.connection import RedisStore
+from oracle_service.store.health import StoreHealth, refusal
 from tests.conftest import OracleProcess
 from tests.oracle_service.test_llm import DECIDE, MODEL
 from tests.oracle_service.test_replicas import (
@@ -111,38 +112,41 @@ def test_a_flapping_store_is_said_twice_a_minute_at_most_and_a_long_trouble_stil
 
 @pytest.mark.parametrize("how", sorted(REFUSALS))
 def test_a_refusing_redis_refuses_writes_answers_reads_and_is_said_once(redis_server, how, caplog):
-    store = RedisStore(redis_server.url, heartbeat_s=1.5)  # a write tried every 0.5 s
-    ledger = RedisBudgetLedger(store, limit_calls=10)
-    try:
-        store.run("a write", lambda c: c.set("oracle:probe", "1"))
-        REFUSALS[how](redis_server.url)
-        with caplog.at_level("WARNING"):
-            for _ in range(50):
-                with pytest.raises(StoreRefused, match="a write not done"):
-                    store.run("a write", lambda c: c.set("oracle:probe", "2"))
-                with pytest.raises(StoreUnavailable):  # budgeted calls fail closed
-                    ledger.reserve(0.01)
-                with pytest.raises(StoreRefused):
-                    ledger.state()  # its sweep writes: a 503 on GET /budget
-                # Reads and deletions still answer, and do not make it look writable again.
-                assert store.run("a read", lambda c: c.get("oracle:probe")) == b"1"
-                with contextlib.suppress(StoreRefused):  # a full memory takes deletions
-                    store.run("a deletion", lambda c: c.delete("oracle:nothing"))
-                time.sleep(0.01)
-            assert store.error is not None and "refuses writes" in store.error
-            recover(redis_server.url)
-            deadline = time.monotonic() + 5
-            while store.error is not None:  # a probe finds it writable again
-                assert time.monotonic() < deadline, store.error
-                time.sleep(0.05)
-        lines = [r.getMessage() for r in caplog.records if r.name.startswith("oracle_service")]
-        assert len(lines) == 2, lines  # one when it starts refusing, one when it takes writes
-        assert "refuses writes now" in lines[0] and "takes writes again" in lines[1]
-        assert ledger.reserve(0.01) is not None
-        assert ledger.state().calls == 0  # the refused reservations left nothing behind
-    finally:
-        ledger.close()
-        store.close()
+    async def body() -> None:
+        store = RedisStore(redis_server.url, heartbeat_s=1.5)  # a write tried every 0.5 s
+        ledger = RedisBudgetLedger(store, limit_calls=10)
+        try:
+            await store.arun("a write", lambda c: c.set("oracle:probe", "1"))
+            REFUSALS[how](redis_server.url)
+            with caplog.at_level("WARNING"):
+                for _ in range(50):
+                    with pytest.raises(StoreRefused, match="a write not done"):
+                        await store.arun("a write", lambda c: c.set("oracle:probe", "2"))
+                    with pytest.raises(StoreUnavailable):  # budgeted calls fail closed
+                        await ledger.reserve(0.01)
+                    with pytest.raises(StoreRefused):
+                        await ledger.state()  # its sweep writes: a 503 on GET /budget
+                    # Reads and deletions still answer, and do not make it look writable again.
+                    assert await store.arun("a read", lambda c: c.get("oracle:probe")) == "1"
+                    with contextlib.suppress(StoreRefused):  # a full memory takes deletions
+                        await store.arun("a deletion", lambda c: c.delete("oracle:nothing"))
+                    await asyncio.sleep(0.01)
+                assert store.error is not None and "refuses writes" in store.error
+                recover(redis_server.url)
+                deadline = time.monotonic() + 5
+                while store.error is not None:  # a probe finds it writable again
+                    assert time.monotonic() < deadline, store.error
+                    await asyncio.sleep(0.05)
+            lines = [r.getMessage() for r in caplog.records if r.name.startswith("oracle_service")]
+            assert len(lines) == 2, lines  # one when it starts refusing, one when it takes writes
+            assert "refuses writes now" in lines[0] and "takes writes again" in lines[1]
+            assert await ledger.reserve(0.01) is not None
+            assert (await ledger.state()).calls == 0  # the refused reservations left nothing
+        finally:
+            await ledger.aclose()
+            await store.aclose()
+
+    asyncio.run(body())
 
 
 def _llm_env(redis_url: str, fake: FakeAnthropic, **extra: str) -> dict[str, str]:

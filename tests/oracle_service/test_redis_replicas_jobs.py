@@ -17,7 +17,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from oracle_service.redis_job_store import RedisJobStore
-from oracle_service.redis_store import RedisStore
+from oracle_service.store.connection import RedisStore
 from tests.conftest import distinct_observations
 from tests.oracle_service.test_llm import DECIDE, MODEL
 

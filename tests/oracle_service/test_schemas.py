@@ -162,7 +162,7 @@ def test_bad_backend_config(body, needle):
 
 
 def test_budget_limits_fit_the_ledger():
-    from oracle_service.budget_schemas import BudgetUpdate
+    from oracle_service.budget.schemas import BudgetUpdate
 
     BudgetUpdate(limit_calls=10**15, limit_usd=1e12)
     for bad in ({"limit_calls": 10**37}, {"limit_usd": float("inf")}, {"limit_usd": 1e13}):

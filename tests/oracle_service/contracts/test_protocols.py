@@ -1,0 +1,68 @@
+"""The store protocols themselves: each implementation has every member of its protocol, the
+I/O ones ``async`` as declared, by composition (neither implementation derives from the other),
+no ``Any`` in a protocol's signatures, and no ``type: ignore`` in the store packages."""
+
+from __future__ import annotations
+
+import inspect
+import typing
+from pathlib import Path
+
+import pytest
+
+from oracle_service.budget import BudgetLedger, Ledger
+from oracle_service.budget.redis import RedisBudgetLedger
+
+ROOT = Path(__file__).resolve().parents[3]
+
+#: protocol -> its implementations (embedded first)
+PROTOCOLS: dict[type, tuple[type, ...]] = {
+    Ledger: (BudgetLedger, RedisBudgetLedger),
+}
+#: the packages whose modules are held to mypy's strict flags (pyproject.toml)
+STORE_PACKAGES = ("oracle_service/budget", "oracle_service/store")
+
+
+def _members(protocol: type) -> dict[str, object]:
+    return {
+        name: value
+        for name, value in vars(protocol).items()
+        if not name.startswith("_") and callable(value)
+    }
+
+
+@pytest.mark.parametrize("protocol", list(PROTOCOLS), ids=lambda p: p.__name__)
+def test_each_implementation_satisfies_its_protocol_by_composition(protocol: type) -> None:
+    implementations = PROTOCOLS[protocol]
+    for impl in implementations:
+        others = [other for other in implementations if other is not impl]
+        assert not any(issubclass(impl, other) for other in others), impl
+        for name, member in _members(protocol).items():
+            got = getattr(impl, name, None)
+            assert got is not None, f"{impl.__name__} lacks {name}"
+            if inspect.iscoroutinefunction(member):
+                assert inspect.iscoroutinefunction(got), f"{impl.__name__}.{name} is not async"
+            wanted = list(inspect.signature(member).parameters)
+            assert list(inspect.signature(got).parameters) == wanted, (impl.__name__, name)
+        for name in typing.get_type_hints(protocol):  # the protocol's attributes
+            assert name in vars(impl) or name in impl.__init__.__code__.co_names, (impl, name)
+
+
+@pytest.mark.parametrize("protocol", list(PROTOCOLS), ids=lambda p: p.__name__)
+def test_no_any_in_a_protocols_signatures(protocol: type) -> None:
+    hints = [typing.get_type_hints(protocol)]
+    hints += [typing.get_type_hints(member) for member in _members(protocol).values()]
+    for hint in hints:
+        for name, annotation in hint.items():
+            assert "Any" not in repr(annotation), (protocol.__name__, name, annotation)
+
+
+def test_no_type_ignore_in_the_store_packages() -> None:
+    found = [
+        f"{path.relative_to(ROOT)}:{n}"
+        for package in STORE_PACKAGES
+        for path in sorted((ROOT / package).rglob("*.py"))
+        for n, line in enumerate(path.read_text().splitlines(), 1)
+        if "type: ignore" in line
+    ]
+    assert not found, found
