@@ -98,6 +98,10 @@ def guarded_protocol(limits: ConnectionLimits, base: type[Any] = AutoHTTPProtoco
 
     class GuardedProtocol(base):
         _head_timer: asyncio.TimerHandle | None = None
+        #: [loop time] when the head now arriving began: its deadline runs from then. Its timer
+        #: is set only once a ``data_received`` has ended with the head still incomplete (a
+        #: head that arrives whole in one read, as nearly all do, costs no timer).
+        _head_began: float | None = None
         _head_bytes = 0  # bytes fed to the parser of the head now arriving
         _seen_cycle: Any = None  # the request cycle of the last complete head seen
         _lingering = False  # answered and closing: what the client still sends is dropped
@@ -127,8 +131,8 @@ def guarded_protocol(limits: ConnectionLimits, base: type[Any] = AutoHTTPProtoco
             if self._lingering:
                 return
             cycle = self.cycle
-            if self._head_timer is None and (cycle is None or cycle.response_complete):
-                self._arm()  # the first bytes of a new request
+            if self._head_began is None and (cycle is None or cycle.response_complete):
+                self._head_began = self.loop.time()  # the first bytes of a new request
             limit = limits.max_header_bytes
             while data:
                 counting = not self._body_arriving()
@@ -151,6 +155,10 @@ def guarded_protocol(limits: ConnectionLimits, base: type[Any] = AutoHTTPProtoco
                     if self._head_bytes >= limit:
                         self._head_too_large()
                         return
+            if self._head_began is not None and self._head_timer is None:  # a head incomplete
+                self._head_timer = self.loop.call_at(
+                    self._head_began + limits.header_timeout, self._head_late
+                )
             if self._busy():
                 waiting.pop(self, None)
 
@@ -192,9 +200,13 @@ def guarded_protocol(limits: ConnectionLimits, base: type[Any] = AutoHTTPProtoco
             return cycle is not None and not cycle.more_body and not cycle.response_complete
 
         def _arm(self) -> None:
-            self._head_timer = self.loop.call_later(limits.header_timeout, self._head_late)
+            self._head_began = self.loop.time()
+            self._head_timer = self.loop.call_at(
+                self._head_began + limits.header_timeout, self._head_late
+            )
 
         def _disarm(self) -> None:
+            self._head_began = None
             if self._head_timer is not None:
                 self._head_timer.cancel()
                 self._head_timer = None
@@ -205,7 +217,7 @@ def guarded_protocol(limits: ConnectionLimits, base: type[Any] = AutoHTTPProtoco
             self.transport.close()
 
         def _head_late(self) -> None:
-            self._head_timer = None
+            self._head_timer = self._head_began = None
             log.info(
                 "closed the connection of %s: no complete request head in %gs",
                 self._who(), limits.header_timeout,

@@ -4,6 +4,7 @@ process's open-file limit."""
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import socket
 import subprocess
@@ -11,6 +12,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 import uvicorn
@@ -90,7 +92,7 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
 
 
 @contextlib.contextmanager
-def serving(limits: ConnectionLimits, base: type) -> Iterator[int]:
+def serving(limits: ConnectionLimits, base: type, loop: str = "auto") -> Iterator[int]:
     """A uvicorn with ``limits`` in a thread, serving ``GET /ping``: its port."""
     app = FastAPI()
 
@@ -101,7 +103,7 @@ def serving(limits: ConnectionLimits, base: type) -> Iterator[int]:
     port = free_port()
     config = uvicorn.Config(
         app, host="127.0.0.1", port=port, **uvicorn_options(limits, base), log_level="warning",
-        lifespan="off",
+        lifespan="off", loop=loop,
     )  # fmt: skip
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
@@ -149,6 +151,46 @@ def test_a_connection_over_the_bound_closes_the_oldest_waiting_one(base):
                 sock.close()
 
 
+@pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
+def test_a_head_that_arrives_whole_costs_no_timer(base, monkeypatch):
+    """Fifty requests on one keep-alive connection, each head in one write: the one header
+    timer set is the connection's own, from its opening (there was one more every request)."""
+    armed: list[float] = []
+    call_at = asyncio.BaseEventLoop.call_at
+
+    def counting_call_at(loop: Any, when: float, callback: Any, *args: Any, **kw: Any) -> Any:
+        if getattr(callback, "__name__", "") == "_head_late":
+            armed.append(when)
+        return call_at(loop, when, callback, *args, **kw)
+
+    monkeypatch.setattr(asyncio.BaseEventLoop, "call_at", counting_call_at)
+    with serving(ConnectionLimits(TIMEOUT), base, loop="asyncio") as port:
+        with socket.create_connection(("127.0.0.1", port)) as sock:
+            sock.settimeout(5)
+            for _ in range(50):
+                sock.sendall(b"GET /ping HTTP/1.1\r\nHost: x\r\n\r\n")
+                assert response(sock)[0].startswith(b"HTTP/1.1 200")
+    assert len(armed) == 1
+
+
+@pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
+def test_a_later_head_in_pieces_is_closed_at_its_deadline_from_its_first_byte(base):
+    """On a kept-alive connection, a head sent in pieces: the deadline runs from its first
+    byte, not from the last piece."""
+    with serving(ConnectionLimits(TIMEOUT), base) as port:
+        with socket.create_connection(("127.0.0.1", port)) as sock:
+            sock.settimeout(TIMEOUT + 5)
+            sock.sendall(b"GET /ping HTTP/1.1\r\nHost: x\r\n\r\n")
+            assert response(sock)[0].startswith(b"HTTP/1.1 200")
+            began = time.monotonic()
+            sock.sendall(b"GET /ping HTTP/1.1\r\n")
+            time.sleep(TIMEOUT * 0.6)
+            sock.sendall(b"Host: x\r\n")  # more of it, not all
+            assert sock.recv(1024) == b""  # closed, nothing answered
+            took = time.monotonic() - began
+    assert TIMEOUT - 0.05 < took < TIMEOUT * 1.5, took
+
+
 FIT = """
 import resource, logging
 logging.basicConfig()
@@ -158,6 +200,7 @@ print(fit_descriptors(1024, 256), resource.getrlimit(resource.RLIMIT_NOFILE)[0])
 """
 
 
+@pytest.mark.slow  # a Python process
 @pytest.mark.parametrize(
     ("soft", "hard", "bound", "raised"),
     [(300, 300, 44, 300), (300, 4000, 1024, 1280)],
