@@ -30,16 +30,24 @@ def server(tmp_path_factory):
     process.stop()
 
 
-def test_nothing_but_health_answers_without_the_api_key(server) -> None:
+#: What answers without the key: liveness, and the dashboard's page and files (no figure in them:
+#: the page reads the keyed routes, and asks the browser's user for the key).
+OPEN = ("/health", "/dashboard", "/dashboard/dashboard.js", "/dashboard/dashboard.css")
+
+
+def test_nothing_but_health_and_the_dashboard_answers_without_the_api_key(server) -> None:
     schema = httpx.get(server.url + "/openapi.json", headers={"X-API-Key": API}).json()
     for path, operations in schema["paths"].items():
         for method in operations:
             url = server.url + path.replace("{job_id}", "x")
             for headers, status in (({}, 401), ({"X-API-Key": API + "x"}, 403)):
                 r = httpx.request(method, url, headers=headers, json={})
-                expected = 200 if path == "/health" else status
+                expected = 200 if path in OPEN else status
                 assert r.status_code == expected, (method, path, headers, r.text)
-    assert httpx.get(server.url + "/health").status_code == 200
+    for path in OPEN:
+        assert httpx.get(server.url + path).status_code == 200, path
+        assert API not in httpx.get(server.url + path).text, path
+    assert httpx.get(server.url + "/dashboard/other.js").status_code == 401  # only those files
 
 
 @pytest.mark.parametrize("path", ["/backend", "/budget"])
