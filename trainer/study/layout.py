@@ -4,14 +4,22 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 from trainer.launch import is_done
 from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.grid import RunSpec
 
-if TYPE_CHECKING:
-    from trainer.study.evaluations import Evaluation
+
+class Placed(Protocol):
+    """What has a folder under ``eval/``: an evaluation (:class:`trainer.study.evaluations.
+    Evaluation`), by its setting's folder and its name."""
+
+    @property
+    def folder(self) -> str: ...
+
+    @property
+    def name(self) -> str: ...
 
 
 @dataclass
@@ -26,7 +34,7 @@ class Layout:
     def eval_dir(self, setting: str, name: str) -> Path:
         return self.out / "eval" / setting / name
 
-    def evaluation_dir(self, ev: Evaluation) -> Path:
+    def evaluation_dir(self, ev: Placed) -> Path:
         """``eval/<setting>/<name>``; with the shield ``eval/<setting>-shield/<name>``; on the
         validation episodes of a ``[choice]`` ``eval/val-<setting>/<name>``."""
         return self.eval_dir(ev.folder, ev.name)
