@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.integration]  # Redis, the label wor
 
 def replica(tmp_path: Path, name: str, url: str) -> TestClient:
     settings = Settings(
-        store=url, cache_dir=tmp_path / name, chain="cache,heuristic", budget_calls=7
+        store=url, cache_dir=tmp_path / name, chain=["cache", "heuristic"], budget_calls=7
     )
     return TestClient(create_app(settings))
 
