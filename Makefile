@@ -6,12 +6,13 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,docs,dev
 
-.PHONY: demo test fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool docs-screenshot clean help
+.PHONY: demo test test-fast fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool docs-screenshot clean help
 
 # What the main targets do.
 help:
 	@echo "make demo   - start the oracle (heuristic driver), drive one highway-env episode, print the table"
-	@echo "make test   - run the whole test suite"
+	@echo "make test-fast - the tests that start no process (no oracle, trainer, Redis, nginx, Ray): under 3 min"
+	@echo "make test   - make lint, then the whole test suite (as CI runs it)"
 	@echo "make lint   - ruff and mypy"
 	@echo "make docs   - the documentation site into site/ (make docs-serve: on http://127.0.0.1:8001)"
 	@echo "make bench  - every benchmark of benchmarks/ (about 3 h), then their figures into BENCHMARKS.md"
@@ -52,9 +53,18 @@ servers-tool:
 # subprocesses and sockets; the Ray tests share one worker, xdist_group), then the tests bounded
 # by wall time (marker serial: a latency, a rate) alone, so that no other test slows them.
 TEST_WORKERS ?= 3
-test: $(STAMP) compose-tool servers-tool
+# The whole suite (mkdocs build --strict among it: tests/docs), after make lint.
+test: $(STAMP) lint compose-tool servers-tool
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not serial"
 	$(BIN)/python -m pytest -m serial
+
+# The edit loop, under 3 minutes on two cores: the tests not marked slow, i.e. those that start
+# no process (no oracle, trainer, study, Redis, nginx, Ray or worker pool; tests/helpers/tiers.py
+# marks them and fails a test that starts one unmarked), then the serial ones among them alone.
+# No lint, no server tools. (pytest's status 5 is "no test selected".)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not slow and not serial"
+	$(BIN)/python -m pytest -m "serial and not slow" || [ $$? -eq 5 ]
 
 # docs/img/dashboard.png: the browser test of GET /dashboard (a real oracle, headless Chromium)
 # run again, its screenshot copied there.

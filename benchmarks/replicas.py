@@ -41,9 +41,9 @@ from typing import Any
 
 import httpx
 
-from benchmarks._servers import Balancer, RedisProcess, find_nginx
 from benchmarks._util import free_port, observations, publish, wait_ready
 from benchmarks.recommend_throughput import wrk
+from fakes.servers import Balancer, RedisProcess, find_nginx
 from oracle_service.app import build_links, open_ledger
 from oracle_service.backends.base import Answer, Query
 from oracle_service.backends.cache import AnswerCache
@@ -141,8 +141,10 @@ def balancer_part(work: Path, redis: RedisProcess, bodies: list, bodies_file: Pa
         ]
         for url in urls:
             warm(url, bodies)
-        one = stack.enter_context(Balancer(urls[:1], work / "nginx-1", access_log=False))
-        three = stack.enter_context(Balancer(urls, work / "nginx-3", access_log=False))
+        one = Balancer(urls[:1], work / "nginx-1", free_port(), access_log=False)
+        three = Balancer(urls, work / "nginx-3", free_port(), access_log=False)
+        stack.enter_context(one)
+        stack.enter_context(three)
         warm(three.url, bodies)
         arms = {"direct-1": urls[0], "nginx-1": one.url, "nginx-3": three.url}
         results = rounds(arms, bodies_file, args)
@@ -287,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
         "rounds": args.rounds,
     }
     try:
-        with RedisProcess(work / "redis") as redis:
+        with RedisProcess(work / "redis", free_port()) as redis:
             if "store" in parts:
                 report["store"] = store_part(work, redis, bodies, bodies_file, args)
             if "balancer" in parts:

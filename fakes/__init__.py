@@ -19,6 +19,9 @@ pytest fixtures. The layout, one concept a module:
 * :mod:`fakes.openai` — the OpenAI-compatible wire protocol;
 * :mod:`fakes.teacher` — an answer function that decides from the prompt text alone
   (``FakeAnthropic(answer=PromptTeacher("assertive"))``).
+
+Beside them, not fakes: :mod:`fakes.servers` starts the real ``redis-server`` and nginx (the
+repository's balancer config) on loopback, for the tests and the replica benchmark alike.
 """
 
 from fakes.answers import DEFAULT_ANSWER, GARBAGE_ANSWER, count_tokens

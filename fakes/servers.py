@@ -1,6 +1,10 @@
-"""Real servers the replica benchmark and the balancer tests start: the repository's balancer
-(``deploy/nginx/nginx.conf``) run by a local nginx in front of local oracle replicas, and a
-``redis-server`` run as compose runs it.
+"""Real servers, not fakes, that the tests and the replica benchmark start: the repository's
+balancer (``deploy/nginx/nginx.conf``) run by a local nginx in front of local oracle replicas, and
+a ``redis-server`` run as compose runs it. Here beside the fakes because both the tests and the
+benchmarks use them (the benchmarks may not import the tests); the service never does.
+
+The caller picks the loopback port (``trainer.oracle_process.free_port``, which
+``tests.helpers.processes`` and ``benchmarks._util`` hand on), so that there is one way to pick one.
 
 The main config is the repository's own file, reached through a link in the run's directory, so
 that its ``include upstream.conf`` and ``include listen.conf`` find the files written there (one
@@ -34,12 +38,6 @@ def find_nginx() -> str | None:
     return next((str(Path(d) / "nginx") for d in SEARCH if (Path(d) / "nginx").exists()), None)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Balancer:
     """nginx with the repository's config on ``127.0.0.1:port`` in front of ``upstreams``
     (``http://host:port`` URLs); ``start()`` then ``stop()``."""
@@ -48,9 +46,9 @@ class Balancer:
         self,
         upstreams: Sequence[str],
         directory: Path,
+        port: int,
         *,
         binary: str | None = None,
-        port: int | None = None,
         access_log: bool = True,
         server_options: str = "max_fails=1 fail_timeout=5s",
     ) -> None:
@@ -62,7 +60,7 @@ class Balancer:
         self.binary = found
         self.upstreams = [httpx.URL(u) for u in upstreams]
         self.directory = Path(directory)
-        self.port = port or _free_port()
+        self.port = port
         self.url = f"http://127.0.0.1:{self.port}"
         self.access_log = access_log
         self.server_options = server_options  # of each `server` line, as compose's upstream.conf
@@ -157,10 +155,10 @@ class Balancer:
 
 
 class RedisProcess:
-    """``redis-server`` on a free loopback port in ``directory``, append-only file fsynced on
-    every write (as docker-compose.yml runs it); ``start()`` then ``stop()``."""
+    """``redis-server`` on loopback ``port`` in ``directory``, append-only file fsynced on every
+    write (as docker-compose.yml runs it); ``start()`` then ``stop()``."""
 
-    def __init__(self, directory: Path, binary: str | None = None) -> None:
+    def __init__(self, directory: Path, port: int, binary: str | None = None) -> None:
         found = (
             binary
             or shutil.which("redis-server")
@@ -170,7 +168,7 @@ class RedisProcess:
             raise FileNotFoundError("redis-server is not installed (Debian: apt-get install redis)")
         self.binary = found
         self.directory = Path(directory)
-        self.port = _free_port()
+        self.port = port
         self.url = f"redis://127.0.0.1:{self.port}/0"
         self.proc: subprocess.Popen[bytes] | None = None
 

@@ -1,19 +1,27 @@
-"""Shared fixtures: observations, in-process apps, and real oracle servers on loopback."""
+"""Shared fixtures: observations, in-process apps, real oracle servers on loopback, real Redis
+servers, the wire-level fake LLMs, and the test tiers (``slow``: see :mod:`tests.helpers.tiers`).
+
+The code behind them is in :mod:`tests.helpers`; ``ROOT``, ``OracleProcess`` and ``free_port``
+are also importable from here."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
+import contextlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
+from fastapi.testclient import TestClient
 
-ROOT = Path(__file__).resolve().parent.parent
+from tests.helpers.app import sync_app
+from tests.helpers.processes import ROOT, OracleProcess, free_port
+from tests.helpers.servers import RedisServer
+
+__all__ = ["ROOT", "OracleProcess", "distinct_observations", "free_port", "highway_obs"]
+
+# Which tests are slow (by their fixtures, or marked), and the check that no other starts a process.
+pytest_plugins = ["tests.helpers.tiers"]
 
 # The suite's longest tests (minutes each on two cores), started first: ``make test`` spreads
 # the suite over pytest-xdist workers, and a long test collected last would run alone.
@@ -53,70 +61,6 @@ def distinct_observations(n: int) -> list[dict[str, Any]]:
     ]
 
 
-class OracleProcess:
-    """``python -m oracle_service`` on a free loopback port, with its own environment, started
-    through ``launcher`` (a command prefix, e.g. ``unshare --pid --fork``) when one is given."""
-
-    def __init__(self, env: dict[str, str], log_path: Path, launcher: tuple[str, ...] = ()) -> None:
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.env = env
-        self.log_path = log_path
-        self.launcher = launcher
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    def start(self, timeout: float = 120.0) -> OracleProcess:
-        full_env = {**os.environ, **self.env}
-        for name in ("ORACLE_API_KEY", "ORACLE_ADMIN_KEY", "ANTHROPIC_API_KEY", "ORACLE_CHAIN"):
-            if name not in self.env:
-                full_env.pop(name, None)
-        log = self.log_path.open("ab")
-        self.proc = subprocess.Popen(
-            [
-                *self.launcher,
-                sys.executable,
-                "-m",
-                "oracle_service",
-                "--host",
-                "127.0.0.1",
-                "--port",
-                str(self.port),
-            ],
-            cwd=ROOT,
-            env=full_env,
-            stdout=log,
-            stderr=subprocess.STDOUT,
-        )
-        headers = {"X-API-Key": self.env["ORACLE_API_KEY"]} if "ORACLE_API_KEY" in self.env else {}
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"oracle exited with {self.proc.returncode}:\n{self.log()}")
-            try:
-                if httpx.get(self.url + "/ready", headers=headers, timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.05)
-        raise RuntimeError(f"oracle not ready after {timeout}s:\n{self.log()}")
-
-    def stop(self, sig: str = "term") -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        if sig == "kill":
-            self.proc.kill()
-        else:
-            self.proc.terminate()
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait()
-
-    def log(self) -> str:
-        return self.log_path.read_text(errors="replace")[-4000:]
-
-
 @pytest.fixture
 def oracle_server(tmp_path: Path) -> Iterator[Callable[..., OracleProcess]]:
     """Factory: ``oracle_server(ORACLE_CHAIN="cache,heuristic", ...)`` → a started server."""
@@ -133,8 +77,23 @@ def oracle_server(tmp_path: Path) -> Iterator[Callable[..., OracleProcess]]:
         server.stop()
 
 
+@pytest.fixture
+def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
+    """A fresh redis-server of this test's own; stopped at the end."""
+    server = RedisServer(tmp_path / "redis").start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture
+def app_client(tmp_path: Path) -> Iterator[Callable[..., TestClient]]:
+    """Factory: ``app_client(chain="cache,heuristic", ...)`` → a ``TestClient`` on the app
+    in-process (its lifespan running until the test ends), cache in ``tmp_path/cache``."""
+    with contextlib.ExitStack() as stack:
+        yield lambda **settings: stack.enter_context(sync_app(tmp_path, **settings))
+
+
 # The wire-level fake LLM servers, as fixtures for every test module.
 from tests.fakes.fixtures import fake_anthropic, fake_openai  # noqa: E402, F401
-
-# Real servers of the tests' own (Debian's redis-server), as fixtures for every test module.
-from tests.servers import free_port, redis_server  # noqa: E402, F401

@@ -19,19 +19,18 @@ from pathlib import Path
 
 import httpx
 import pytest
-from benchmarks._servers import CONFIG, Balancer
 
+from fakes.servers import CONFIG, Balancer
 from oracle_service.settings import Settings
 from oracle_service.store.connection import connect, key
-from tests.conftest import OracleProcess, distinct_observations
-from tests.servers import RedisServer, need_binary
+from tests.conftest import distinct_observations
+from tests.helpers.processes import OracleProcess
+from tests.helpers.servers import RedisServer, nginx_balancer
+
+pytestmark = pytest.mark.slow  # nginx in front of oracle processes
 
 KEY, ADMIN = "k-balancer", "adm-balancer"
 DEPLOY = CONFIG.parent
-
-
-def nginx_binary() -> str:
-    return need_binary("nginx", "/usr/sbin", "/usr/local/sbin")
 
 
 def served(replica: OracleProcess, route: str, status: int = 200) -> int:
@@ -64,7 +63,7 @@ def replicas(
 
 @pytest.fixture
 def balancer(replicas: list[OracleProcess], tmp_path: Path) -> Iterator[Balancer]:
-    nginx = Balancer([r.url for r in replicas], tmp_path / "nginx", binary=nginx_binary())
+    nginx = nginx_balancer([r.url for r in replicas], tmp_path / "nginx")
     with nginx:
         yield nginx
     assert not nginx.running()
@@ -91,7 +90,7 @@ def test_the_config_is_the_one_compose_mounts_and_matches_the_oracle() -> None:
 
 
 def test_debian_nginx_accepts_the_config(tmp_path: Path) -> None:
-    Balancer(["http://127.0.0.1:9"], tmp_path, binary=nginx_binary()).check()
+    nginx_balancer(["http://127.0.0.1:9"], tmp_path).check()
 
 
 def test_requests_spread_over_every_replica_and_keys_pass(
@@ -197,12 +196,7 @@ def test_only_pure_routes_are_resent_after_a_replica_read_them(
     live = oracle_server(ORACLE_CHAIN="cache,heuristic")
     dying = ClosingUpstream()
     # max_fails=0: the dying one stays in the rotation after it failed
-    nginx = Balancer(
-        [dying.url, live.url],
-        tmp_path / "nginx",
-        binary=nginx_binary(),
-        server_options="max_fails=0",
-    )
+    nginx = nginx_balancer([dying.url, live.url], tmp_path / "nginx", server_options="max_fails=0")
     body = distinct_observations(1)[0]
     try:
         with nginx, httpx.Client(base_url=nginx.url, timeout=30) as http:

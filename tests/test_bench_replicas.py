@@ -14,7 +14,7 @@ import benchmarks._util
 from benchmarks import replicas
 from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations
-from tests.servers import RedisServer, need_binary
+from tests.helpers.servers import RedisServer, need_binary
 
 
 def test_ratios_are_per_round_and_the_headline_names_every_part() -> None:
@@ -58,6 +58,7 @@ def test_ledger_part_times_the_app_link_on_each_ledger_and_leaves_nothing_held(
         client.close()
 
 
+@pytest.mark.slow  # the benchmark's Redis, nginx and oracles
 @pytest.mark.integration
 def test_the_benchmark_runs_every_part_at_tiny_sizes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]

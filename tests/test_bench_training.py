@@ -34,6 +34,7 @@ FAKE_TRAINER = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # two timed processes
 @pytest.mark.serial
 def test_interleaved_rates_count_only_each_runs_own_running_time(tmp_path: Path) -> None:
     script = tmp_path / "fake_trainer.py"
@@ -57,6 +58,7 @@ def test_interleaved_rates_count_only_each_runs_own_running_time(tmp_path: Path)
         assert json.loads((out / "progress.json").read_text())["done"] is True
 
 
+@pytest.mark.slow  # Python processes
 def test_a_failing_run_is_named_with_its_error(tmp_path: Path) -> None:
     outs = {"ok": tmp_path / "ok", "bad": tmp_path / "bad"}
     script = tmp_path / "fake_trainer.py"

@@ -21,7 +21,7 @@ schemathesis = pytest.importorskip("schemathesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from schemathesis import checks  # noqa: E402
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # an oracle process to fuzz
 EXAMPLES = int(os.environ.get("FUZZ_EXAMPLES", "25"))
 KEYS = {"X-API-Key": "fuzz-api-key", "X-Admin-Key": "fuzz-admin-key"}
 

@@ -14,7 +14,12 @@ import pytest
 
 from tests.conftest import distinct_observations
 
-pytestmark = [pytest.mark.integration, pytest.mark.anyio, pytest.mark.serial]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.integration,
+    pytest.mark.anyio,
+    pytest.mark.serial,
+]  # an oracle process under load
 CLIENTS = int(os.environ.get("LOAD_CLIENTS", "64"))
 SECONDS = float(os.environ.get("LOAD_SECONDS", "20"))
 

@@ -11,6 +11,8 @@ import pytest
 
 from tests.conftest import ROOT
 
+pytestmark = pytest.mark.slow  # runs scripts/long_runs.sh
+
 FAKE_PYTHON = """#!/bin/sh
 echo "$*" >> "$(dirname "$0")/../../asked.log"
 """

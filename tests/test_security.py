@@ -10,7 +10,7 @@ import pytest
 
 from tests.conftest import highway_obs
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # an oracle process
 API, ADMIN = "api-secret", "admin-secret"
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from oracle_service.store.connection import connect, key
-from tests.servers import RedisServer
+from tests.helpers.servers import RedisServer
 
 
 def test_redis_fixture_keeps_writes_across_a_sigkill(redis_server: RedisServer) -> None:

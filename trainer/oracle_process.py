@@ -9,7 +9,7 @@ import socket
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
@@ -32,12 +32,31 @@ def spawn(
     environ = dict(os.environ)
     environ.pop("ORACLE_API_KEY", None)
     environ.update(ORACLE_CHAIN=chain, ORACLE_CACHE_DIR=str(cache_dir), **env)
+    return launch(port, log, environ)
+
+
+def launch(
+    port: int,
+    log: IO[bytes] | int,
+    environ: Mapping[str, str],
+    *,
+    prefix: Sequence[str] = (),
+    cwd: Path | None = None,
+    with_parent: bool = True,
+) -> subprocess.Popen[bytes]:
+    """``python -m oracle_service`` on ``127.0.0.1:port`` with exactly the environment
+    ``environ``, its output into ``log``, through ``prefix`` when given (a command, e.g.
+    ``unshare --pid --fork``). The child ends with its parent
+    (:func:`~trainer.launch.die_with_parent`) unless ``with_parent`` is False: Linux ties that to
+    the starting *thread*, so a child started from a pool's thread that ends first needs False."""
+    command = [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)]
     return subprocess.Popen(
-        [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)],
-        env=environ,
+        [*prefix, *command],
+        env=dict(environ),
+        cwd=cwd,
         stdout=log,
         stderr=subprocess.STDOUT,
-        preexec_fn=die_with_parent,
+        preexec_fn=die_with_parent if with_parent else None,
     )
 
 

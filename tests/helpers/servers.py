@@ -1,9 +1,10 @@
 """Real servers the tests start themselves: Debian's ``redis-server`` and ``nginx``.
 
-``make test`` installs both (its ``servers-tool`` step). Each fixture starts its own server on a
-free loopback port in the test's temporary directory and stops it afterwards, so tests never
-share one. On a machine without the binary the test fails under CI (``CI=true``: the install
-step is broken) and is skipped elsewhere, saying what to install.
+``make test`` installs both (its ``servers-tool`` step). Each test starts its own server on a
+free loopback port in the test's temporary directory and stops it afterwards (the
+``redis_server`` fixture of ``tests/conftest.py``, or :class:`RedisServer` where a test owns and
+kills it), so tests never share one. On a machine without the binary the test fails under CI
+(``CI=true``: the install step is broken) and is skipped elsewhere, saying what to install.
 """
 
 from __future__ import annotations
@@ -11,20 +12,15 @@ from __future__ import annotations
 import os
 import shutil
 import signal
-import socket
-from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from benchmarks._servers import RedisProcess
+from fakes.servers import SEARCH, Balancer, RedisProcess
+from tests.helpers.processes import free_port
 
-
-def free_port() -> int:
-    """A loopback port free at the moment of asking."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+__all__ = ["RedisServer", "need_binary", "nginx_balancer"]
 
 
 def need_binary(name: str, *extra: str) -> str:
@@ -41,11 +37,13 @@ def need_binary(name: str, *extra: str) -> str:
 
 
 class RedisServer(RedisProcess):
-    """The benchmarks' ``redis-server`` (append-only file fsynced on every write, as compose),
-    found or skipped/failed by :func:`need_binary`, and killable for the tests that own it."""
+    """``fakes.servers``' ``redis-server`` (append-only file fsynced on every write, as compose)
+    on a free port, found or skipped/failed by :func:`need_binary`, and killable for the tests
+    that own it."""
 
     def __init__(self, directory: Path) -> None:
-        super().__init__(directory, need_binary("redis-server", "/usr/sbin", "/usr/bin"))
+        binary = need_binary("redis-server", "/usr/sbin", "/usr/bin")
+        super().__init__(directory, free_port(), binary)
 
     def kill(self) -> None:
         """SIGKILL: what the append-only file holds is all that survives."""
@@ -60,11 +58,9 @@ class RedisServer(RedisProcess):
         return self
 
 
-@pytest.fixture
-def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
-    """A fresh redis-server of this test's own; stopped at the end."""
-    server = RedisServer(tmp_path / "redis").start()
-    try:
-        yield server
-    finally:
-        server.stop()
+def nginx_balancer(upstreams: list[str], directory: Path, **options: Any) -> Balancer:
+    """The repository's nginx balancer (:class:`fakes.servers.Balancer`, ``options`` its keywords)
+    on a free port in front of ``upstreams``, nginx found or skipped/failed by
+    :func:`need_binary`; not started yet."""
+    nginx = need_binary("nginx", *SEARCH)
+    return Balancer(upstreams, directory, free_port(), binary=nginx, **options)

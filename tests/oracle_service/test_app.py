@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import subprocess
@@ -10,10 +11,8 @@ from pathlib import Path
 
 import pytest
 from fastapi import Request
-from fastapi.testclient import TestClient
 
 from oracle_service import heuristic
-from oracle_service.app import create_app
 from oracle_service.backends import heuristic as heuristic_link
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
@@ -24,20 +23,9 @@ ADMIN = {"X-Admin-Key": "admin-secret"}
 
 
 @pytest.fixture
-def make_client(tmp_path):
-    clients = []
-
-    def make(**settings):
-        settings.setdefault("cache_dir", tmp_path / "cache")
-        settings.setdefault("admin_key", "admin-secret")
-        client = TestClient(create_app(Settings(**settings)))
-        client.__enter__()
-        clients.append(client)
-        return client
-
-    yield make
-    for client in clients:
-        client.__exit__(None, None, None)
+def make_client(app_client):
+    """``app_client`` with the admin key ``admin-secret`` unless a test gives another."""
+    return functools.partial(app_client, admin_key="admin-secret")
 
 
 @pytest.fixture
@@ -280,6 +268,7 @@ def test_unusable_cache_dir_still_serves(make_client, tmp_path, problem, caplog)
     assert client.post("/recommend", json=body).json()["source"] == "heuristic"
 
 
+@pytest.mark.slow  # a Python process
 def test_service_imports_no_torch_sb3_or_highway_env(tmp_path):
     code = (
         "import sys\n"

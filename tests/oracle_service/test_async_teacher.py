@@ -18,7 +18,7 @@ import pytest
 from fakes import FakeAnthropic
 from oracle_service.distill import DistillationLog
 from tests.conftest import distinct_observations, highway_obs
-from tests.oracle_service.test_llm import ADMIN, DECIDE, MODEL, claude_settings, fake_cost, oracle
+from tests.helpers.llm import ADMIN, DECIDE, claude_env, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
 
@@ -41,7 +41,7 @@ async def queue_of(http) -> dict:
 @pytest.mark.serial
 async def test_the_answer_never_waits_for_a_slow_llm(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=5.0) as fake:
-        async with oracle(tmp_path, **async_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **async_settings(fake)) as (http, _app):
             body = highway_obs(last_action="IDLE")
             started = time.perf_counter()
             rec = (await http.post("/recommend", json=body)).json()
@@ -64,7 +64,7 @@ async def _in_flight(fake) -> bool:
 
 async def test_the_llm_answer_lands_in_the_cache_and_the_log(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
-        async with oracle(tmp_path, **async_settings(fake)) as (http, app):
+        async with llm_app(tmp_path, **async_settings(fake)) as (http, app):
             body = highway_obs(last_action="IDLE")
             first = (await http.post("/recommend", json=body)).json()
             assert first["deferred"] and first["source"] == "heuristic"
@@ -87,7 +87,7 @@ async def test_the_llm_answer_lands_in_the_cache_and_the_log(tmp_path):
 
 async def test_identical_prompts_are_asked_once(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.3) as fake:
-        async with oracle(tmp_path, **async_settings(fake)) as (http, app):
+        async with llm_app(tmp_path, **async_settings(fake)) as (http, app):
             body = highway_obs(last_action="IDLE")
             answers = await asyncio.gather(*(http.post("/recommend", json=body) for _ in range(32)))
             assert all(a.json()["deferred"] for a in answers)
@@ -102,7 +102,7 @@ async def test_the_queue_is_bounded_and_paced(tmp_path):
         settings = async_settings(
             fake, async_queue_size=3, async_calls_per_window=2, async_window_s=60.0
         )
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             bodies = distinct_observations(10)
             for body in bodies[:2]:
                 assert (await http.post("/recommend", json=body)).json()["deferred"]
@@ -128,7 +128,7 @@ async def test_the_queue_is_bounded_and_paced(tmp_path):
 async def test_the_budget_stays_exact_while_the_queue_drains_under_concurrency(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
         settings = async_settings(fake, budget_calls=10, llm_concurrency=4)
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             bodies = distinct_observations(64)
             answers = await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
 
@@ -161,7 +161,7 @@ async def test_the_budget_stays_exact_while_the_queue_drains_under_concurrency(t
 
 async def test_the_mode_is_swapped_with_the_chain_and_labels_still_ask_the_teacher(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             assert (await http.get("/backend")).json()["mode"] == "sync"
             put = {"chain": ["cache", "claude", "heuristic"], "mode": "async"}
             assert (await http.put("/backend", json=put, headers=ADMIN)).json()["mode"] == "async"
@@ -191,14 +191,7 @@ async def test_the_mode_is_swapped_with_the_chain_and_labels_still_ask_the_teach
 def test_sigkill_mid_queue_loses_nothing_of_the_ledger_or_the_log(oracle_server, tmp_path):
     items = distinct_observations(40)
     with FakeAnthropic(answer=DECIDE, latency=0.2) as fake:
-        env = {
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ORACLE_CHAIN_MODE": "async",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LLM_CONCURRENCY": "2",
-        }
+        env = claude_env(fake, ORACLE_CHAIN_MODE="async", ORACLE_LLM_CONCURRENCY="2")
         first = oracle_server(**env)
         for body in items:  # every answer comes at once; the queue fills
             assert httpx.post(first.url + "/recommend", json=body, timeout=30).json()["deferred"]

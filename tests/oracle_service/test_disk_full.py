@@ -18,7 +18,7 @@ import pytest
 
 from benchmarks.label_latency import random_scenes
 from tests.conftest import distinct_observations, highway_obs
-from tests.oracle_service.test_label_load import submit, wait_done
+from tests.helpers.jobs import submit, wait_done
 
 ITEMS = 20_000
 CACHE_NOTICE = "disk full: answers to the cache not written"

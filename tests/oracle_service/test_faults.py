@@ -8,7 +8,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_llm import DECIDE, claude_settings, fake_cost, oracle
+from tests.helpers.llm import DECIDE, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
 
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.anyio
 async def test_thirty_percent_faults_then_recovery(tmp_path):
     items = distinct_observations(160)
     with FakeAnthropic(answer=DECIDE, fault_rate=0.3, seed=11, retry_after=0.0) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_retries=1) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), llm_retries=1) as (http, _app):
             gate = asyncio.Semaphore(16)
 
             async def ask(observation):

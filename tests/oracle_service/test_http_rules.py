@@ -16,9 +16,10 @@ from typing import Any
 import httpx
 import pytest
 
-from tests.conftest import OracleProcess, highway_obs
+from tests.conftest import highway_obs
+from tests.helpers.processes import OracleProcess, running_oracle
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # one oracle process for the module
 ADMIN = {"X-Admin-Key": "admin-secret"}
 LIMIT = 65536
 HEADER_TIMEOUT = 1.0  # [s]
@@ -37,17 +38,13 @@ IDS = [f"{method} {path}" for method, path, _, _ in BODY_ROUTES]
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory) -> Iterator[OracleProcess]:
-    cache = tmp_path_factory.mktemp("http-rules")
-    env = {
-        "ORACLE_CACHE_DIR": str(cache),
-        "ORACLE_CHAIN": "cache,heuristic",
-        "ORACLE_ADMIN_KEY": ADMIN["X-Admin-Key"],
-        "ORACLE_MAX_BODY_BYTES": str(LIMIT),
-        "ORACLE_HEADER_TIMEOUT": str(HEADER_TIMEOUT),
-    }
-    process = OracleProcess(env, cache / "oracle.log").start()
-    yield process
-    process.stop()
+    with running_oracle(
+        tmp_path_factory.mktemp("http-rules"),
+        ORACLE_ADMIN_KEY=ADMIN["X-Admin-Key"],
+        ORACLE_MAX_BODY_BYTES=str(LIMIT),
+        ORACLE_HEADER_TIMEOUT=str(HEADER_TIMEOUT),
+    ) as process:
+        yield process
 
 
 def send(

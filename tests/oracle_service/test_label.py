@@ -13,25 +13,10 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_llm import DECIDE, MODEL, claude_settings, fake_cost, oracle
+from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.llm import DECIDE, claude_env, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
-
-
-async def wait_done(http: httpx.AsyncClient, job_id: str, timeout: float = 30.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        status = (await http.get(f"/label/{job_id}")).json()
-        if status["state"] != "running":
-            return status
-        await asyncio.sleep(0.05)
-    raise AssertionError(f"job {job_id} still running after {timeout}s: {status}")
-
-
-async def results(http: httpx.AsyncClient, job_id: str) -> list[dict]:
-    response = await http.get(f"/label/{job_id}/results")
-    assert response.headers["content-type"].startswith("application/x-ndjson")
-    return [json.loads(line) for line in response.text.splitlines()]
 
 
 def batch_cost(fake: FakeAnthropic) -> float:
@@ -45,15 +30,15 @@ def items_with_repeats() -> list[dict]:
 
 async def test_online_job_labels_every_item_once_per_prompt(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), label_concurrency=4) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), label_concurrency=4) as (http, _app):
             items = items_with_repeats()
             start = time.perf_counter()
             accepted = await http.post("/label", json={"items": items, "backend": "claude"})
             assert accepted.status_code == 202 and time.perf_counter() - start < 1.0
             job = accepted.json()
             assert job["total"] == 20
-            status = await wait_done(http, job["job_id"])
-            labeled = await results(http, job["job_id"])
+            status = await wait_done_async(http, job["job_id"])
+            labeled = await results_async(http, job["job_id"])
     assert (status["state"], status["done"], status["failed"]) == ("done", 20, 0)
     assert [r["index"] for r in labeled] == list(range(20))
     assert {r["label"] for r in labeled} == {"SLOWER"}
@@ -61,13 +46,14 @@ async def test_online_job_labels_every_item_once_per_prompt(tmp_path):
     assert fake.ok_calls == 15 == fake.calls
 
 
+@pytest.mark.slow  # the label worker's process
 async def test_job_with_the_heuristic_and_bad_requests(tmp_path):
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, _app):
         items = distinct_observations(6)
         job = (await http.post("/label", json={"items": items, "backend": "heuristic"})).json()
-        status = await wait_done(http, job["job_id"])
+        status = await wait_done_async(http, job["job_id"])
         assert status["done"] == 6 and status["backend"] == "heuristic"
-        assert {r["source"] for r in await results(http, job["job_id"])} == {"heuristic"}
+        assert {r["source"] for r in await results_async(http, job["job_id"])} == {"heuristic"}
 
         assert (await http.get("/label/nope")).status_code == 404
         assert (await http.get("/label/nope/results")).status_code == 404
@@ -81,7 +67,7 @@ async def test_job_with_the_heuristic_and_bad_requests(tmp_path):
 
 async def test_a_backend_not_configured_is_refused_before_any_job(tmp_path):
     """It was accepted (202), and every item failed (issue 27)."""
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):  # no Claude key
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, _app):  # no Claude key
         for mode in ("online", "batch"):
             body = {"items": distinct_observations(3), "backend": "claude", "mode": mode}
             refused = await http.post("/label", json=body)
@@ -98,12 +84,12 @@ async def test_a_backend_not_configured_is_refused_before_any_job(tmp_path):
 async def test_batch_mode_uses_the_message_batches_api(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
         settings = claude_settings(fake, batch_poll_seconds=0.05)
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             items = items_with_repeats()
             body = {"items": items, "backend": "claude", "mode": "batch"}
             job = (await http.post("/label", json=body)).json()
-            status = await wait_done(http, job["job_id"])
-            labeled = await results(http, job["job_id"])
+            status = await wait_done_async(http, job["job_id"])
+            labeled = await results_async(http, job["job_id"])
             budget = (await http.get("/budget")).json()
             # The answers went to the cache: asking again costs nothing.
             again = (await http.post("/recommend", json=items[0])).json()
@@ -117,13 +103,7 @@ async def test_batch_mode_uses_the_message_batches_api(tmp_path):
 
 def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
     with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
-        env = {
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LABEL_CONCURRENCY": "2",
-        }
+        env = claude_env(fake, ORACLE_LABEL_CONCURRENCY="2")
         items = distinct_observations(30)
         first = oracle_server(**env)
         job = httpx.post(
@@ -165,7 +145,7 @@ async def test_batch_job_resumes_the_same_batch_after_a_restart(tmp_path):
     with FakeAnthropic(answer=DECIDE, batch_pending_polls=10**6) as fake:
         settings = claude_settings(fake, batch_poll_seconds=0.02)
         items = distinct_observations(6)
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with llm_app(tmp_path, **settings) as (http, app):
             body = {"items": items, "backend": "claude", "mode": "batch"}
             job = (await http.post("/label", json=body)).json()
             store = app.state.jobs.store
@@ -176,8 +156,8 @@ async def test_batch_job_resumes_the_same_batch_after_a_restart(tmp_path):
             assert store.job(job["job_id"])["batch_id"]
         # The service stopped with the batch in progress; it ends while the service is down.
         fake.batch_pending_polls = 0
-        async with oracle(tmp_path, **settings) as (http, _app):
-            status = await wait_done(http, job["job_id"])
+        async with llm_app(tmp_path, **settings) as (http, _app):
+            status = await wait_done_async(http, job["job_id"])
             budget = (await http.get("/budget")).json()
     assert (status["state"], status["done"]) == ("done", 6)
     assert fake.batches_created == 1 and fake.batch_requests == 6

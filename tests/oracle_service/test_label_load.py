@@ -4,13 +4,13 @@
 from __future__ import annotations
 
 import time
-from typing import Any
 
 import httpx
 import pytest
 
 from benchmarks.label_latency import random_scenes
 from tests.conftest import highway_obs
+from tests.helpers.jobs import submit, wait_done
 
 BIG = 30_000  # items: a job that took the service away for about ten seconds
 ENV = {
@@ -18,12 +18,6 @@ ENV = {
     "ORACLE_MAX_BODY_BYTES": str(64 * 1024 * 1024),  # one job of BIG items
 }
 MAX_STALL = 1.0  # [s] slowest /health or cached /recommend allowed while a job runs
-
-
-def submit(http: httpx.Client, items: list[dict[str, Any]]) -> str:
-    response = http.post("/label", json={"items": items, "backend": "heuristic"})
-    assert response.status_code == 202, response.text
-    return str(response.json()["job_id"])
 
 
 def slowest_answer(
@@ -47,14 +41,6 @@ def slowest_answer(
     return slowest, http.get(f"/label/{job_id}").json()
 
 
-def wait_done(http: httpx.Client, job_id: str, timeout: float = 120.0) -> dict:
-    deadline = time.monotonic() + timeout
-    while (status := http.get(f"/label/{job_id}").json())["state"] == "running":
-        assert time.monotonic() < deadline, f"job still running after {timeout}s: {status}"
-        time.sleep(0.2)
-    return status
-
-
 @pytest.mark.serial
 def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
     server = oracle_server(**ENV)
@@ -65,7 +51,7 @@ def test_hot_routes_answer_while_a_big_heuristic_job_runs(oracle_server):
         assert slowest < MAX_STALL, f"a hot route took {slowest:.2f}s while the job ran"
         assert during["state"] == "running", "the job ended before the probe: make it bigger"
         assert during["done"] > 0  # the job progresses meanwhile
-        status = wait_done(http, job_id)
+        status = wait_done(http, job_id, poll=0.2)
     assert (status["state"], status["done"], status["failed"]) == ("done", BIG, 0)
 
 
@@ -89,7 +75,7 @@ def test_the_port_opens_before_a_resumed_big_job_runs(oracle_server):
                 break
             more, during = slowest_answer(http, job_id, seconds=2.0)
             slowest = max(slowest, more)
-        status = wait_done(http, job_id)
+        status = wait_done(http, job_id, poll=0.2)
         indexes = [line for line in http.get(f"/label/{job_id}/results").text.splitlines()]
     assert opened < 10.0, f"the port opened {opened:.1f}s after the start"
     assert at_open["state"] == "running" and at_open["done"] < BIG  # it resumes after serving

@@ -13,10 +13,10 @@ import pytest
 from oracle_service.chain import ChainConfig
 from oracle_service.label_worker import runs_in_worker
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_label import results, wait_done
-from tests.oracle_service.test_llm import oracle
+from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.llm import llm_app
 
-pytestmark = pytest.mark.anyio
+pytestmark = [pytest.mark.slow, pytest.mark.anyio]  # the label worker's process pool
 
 
 @pytest.mark.parametrize(
@@ -35,10 +35,10 @@ def test_which_jobs_run_in_the_worker(chain, in_worker):
 
 async def test_a_worker_job_answers_as_the_chain_does_and_fills_the_cache(tmp_path):
     items = distinct_observations(40)
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, app):
         job = (await http.post("/label", json={"items": items})).json()
-        status = await wait_done(http, job["job_id"])
-        labeled = await results(http, job["job_id"])
+        status = await wait_done_async(http, job["job_id"])
+        labeled = await results_async(http, job["job_id"])
         assert app.state.jobs.worker._pool is not None  # the worker process answered
         assert (status["state"], status["done"], status["failed"]) == ("done", 40, 0)
         assert {r["source"] for r in labeled} == {"heuristic"}
@@ -50,8 +50,8 @@ async def test_a_worker_job_answers_as_the_chain_does_and_fills_the_cache(tmp_pa
         metrics = (await http.get("/metrics")).text
         assert 'oracle_answers_total{fallback="false",source="heuristic"} 40.0' in metrics
         again = (await http.post("/label", json={"items": items})).json()
-        await wait_done(http, again["job_id"])
-        assert {r["source"] for r in await results(http, again["job_id"])} == {"cache"}
+        await wait_done_async(http, again["job_id"])
+        assert {r["source"] for r in await results_async(http, again["job_id"])} == {"cache"}
 
 
 def _children(pid: int) -> set[int]:
@@ -99,12 +99,12 @@ async def test_a_big_label_body_is_read_by_the_same_rules_in_the_worker(tmp_path
     assert len(big) > OFF_LOOP_BYTES > len(small)
     bad = json.loads(big)
     bad["items"][n - 1]["kinematics"][0][1] = "1"  # a string for a number: strict
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, app):
         post = lambda body: http.post("/label", content=body)  # noqa: E731
         accepted = await post(b"\xef\xbb\xbf" + big)  # a BOM, skipped
         assert accepted.status_code == 202 and accepted.json()["total"] == n
         assert app.state.jobs.worker._pool is not None
-        status = await wait_done(http, accepted.json()["job_id"])
+        status = await wait_done_async(http, accepted.json()["job_id"])
         assert (status["state"], status["done"]) == ("done", n)
         refused_small = await post(json.dumps({"items": bad["items"][n - 1 :]}).encode())
         refused_big = await post(json.dumps(bad).encode())
@@ -119,20 +119,20 @@ async def test_a_big_label_body_is_read_by_the_same_rules_in_the_worker(tmp_path
 
 
 async def test_a_dead_worker_fails_one_job_and_the_next_call_starts_another(tmp_path):
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, app):
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, app):
         first = (await http.post("/label", json={"items": distinct_observations(5)})).json()
-        assert (await wait_done(http, first["job_id"]))["state"] == "done"
+        assert (await wait_done_async(http, first["job_id"]))["state"] == "done"
         worker = app.state.jobs.worker
         [process] = worker._pool._processes.values()
         process.kill()
         process.join(10)
         items = distinct_observations(12)[5:]
         job = (await http.post("/label", json={"items": items})).json()
-        status = await wait_done(http, job["job_id"])
+        status = await wait_done_async(http, job["job_id"])
         if status["state"] == "failed":  # the pool learnt of the death on this job's page
             assert "label worker process died" in status["error"]
             resumed = await http.post(f"/label/{job['job_id']}/resume")
             assert resumed.status_code == 202
-            status = await wait_done(http, job["job_id"])
+            status = await wait_done_async(http, job["job_id"])
         assert (status["state"], status["done"]) == ("done", 7)
         assert worker._pool is not None and process.pid not in worker._pool._processes

@@ -7,7 +7,6 @@ requests are really concurrent; the fakes run on loopback in their own threads.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import time
 
@@ -15,57 +14,16 @@ import httpx
 import pytest
 
 from fakes import FakeAnthropic, FakeOpenAI
-from oracle_service.app import create_app
-from oracle_service.budget import Usage
-from oracle_service.budget.pricing import price_for
 from oracle_service.distill import DistillationLog
-from oracle_service.settings import Settings
 from tests.conftest import distinct_observations, highway_obs
+from tests.helpers.llm import ADMIN, DECIDE, MODEL, claude_env, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
-
-ADMIN = {"X-Admin-Key": "adm"}
-MODEL = "claude-sonnet-5-5"
-DECIDE = "The lead vehicle is slower and close.\nFinal decision: SLOWER"
-
-
-@contextlib.asynccontextmanager
-async def oracle(tmp_path, **settings):
-    settings.setdefault("cache_dir", tmp_path / "cache")
-    settings.setdefault("admin_key", "adm")
-    settings.setdefault("claude_model", MODEL)
-    settings.setdefault("llm_retries", 2)
-    app = create_app(Settings(**settings))
-    async with app.router.lifespan_context(app):
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://oracle") as http:
-            yield http, app
-
-
-def claude_settings(fake, **more):
-    return {
-        "chain": "cache,claude,heuristic",
-        "anthropic_api_key": "sk-test",
-        "anthropic_base_url": fake.url,
-        **more,
-    }
-
-
-def fake_cost(fake, discount: float = 1.0) -> float:
-    """The fake's own token totals, priced as the ledger prices them."""
-    u = fake.usage
-    usage = Usage(
-        u["input_tokens"],
-        u["output_tokens"],
-        u["cache_creation_input_tokens"],
-        u["cache_read_input_tokens"],
-    )
-    return price_for(MODEL).cost(usage, discount)
 
 
 async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             body = highway_obs(last_action="IDLE")
             first = (await http.post("/recommend", json=body)).json()
             assert (first["source"], first["label"], first["fallback"]) == (
@@ -98,12 +56,12 @@ async def test_claude_answers_with_rationale_and_cached_system(tmp_path):
 async def test_the_sdk_client_is_made_at_start_not_on_the_loop_at_the_first_call(tmp_path):
     # The import of the SDK would otherwise hold the event loop at the first call.
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, app):
             claude = app.state.chain.links["claude"]
             assert claude._client is not None and fake.calls == 0
             rec = (await http.post("/recommend", json=highway_obs())).json()
             assert rec["source"] == "claude" and claude.client() is claude._client
-    async with oracle(tmp_path / "nokey", chain="cache,claude,heuristic") as (http, app):
+    async with llm_app(tmp_path / "nokey", chain="cache,claude,heuristic") as (http, app):
         assert app.state.chain.links["claude"]._client is None  # unconfigured: not imported
 
 
@@ -111,7 +69,7 @@ async def test_default_chain_with_a_key_answers_from_claude_without_fallback(tmp
     with FakeAnthropic(answer=DECIDE) as fake:
         settings = claude_settings(fake)
         settings.pop("chain")  # the default with a key: cache,surrogate,claude,heuristic
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             assert (await http.get("/backend")).json()["chain"] == [
                 "cache", "surrogate", "claude", "heuristic"
             ]  # fmt: skip
@@ -122,7 +80,7 @@ async def test_default_chain_with_a_key_answers_from_claude_without_fallback(tmp
 
 async def test_call_budget_holds_under_64_concurrent_requests(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_calls=10) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), budget_calls=10) as (http, _app):
             bodies = distinct_observations(64)
             answers = await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
             budget = (await http.get("/budget")).json()
@@ -138,7 +96,7 @@ async def test_call_budget_holds_under_64_concurrent_requests(tmp_path):
 
 async def test_usd_budget_is_never_overspent(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.02) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_usd=0.05) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), budget_usd=0.05) as (http, _app):
             bodies = distinct_observations(40)
             await asyncio.gather(*(http.post("/recommend", json=b) for b in bodies))
             budget = (await http.get("/budget")).json()
@@ -149,7 +107,7 @@ async def test_usd_budget_is_never_overspent(tmp_path):
 
 async def test_identical_prompts_in_flight_share_one_call(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.3) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             body = highway_obs(last_action="FASTER")
             answers = await asyncio.gather(*(http.post("/recommend", json=body) for _ in range(32)))
     assert fake.calls == 1
@@ -159,7 +117,7 @@ async def test_identical_prompts_in_flight_share_one_call(tmp_path):
 
 async def test_a_batch_asks_the_llm_concurrently_and_keeps_order(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.2) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=4) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), llm_concurrency=4) as (http, _app):
             bodies = distinct_observations(8)
             batch = (await http.post("/recommend/batch", json={"items": bodies})).json()["items"]
             singles = [(await http.post("/recommend", json=b)).json() for b in bodies]
@@ -171,7 +129,7 @@ async def test_a_batch_asks_the_llm_concurrently_and_keeps_order(tmp_path):
 
 async def test_concurrency_limit(tmp_path):
     with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_concurrency=3) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), llm_concurrency=3) as (http, _app):
             await asyncio.gather(
                 *(http.post("/recommend", json=b) for b in distinct_observations(12))
             )
@@ -181,7 +139,7 @@ async def test_concurrency_limit(tmp_path):
 
 async def test_retries_honour_retry_after(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["429", "529", "ok"], retry_after=0.3) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             start = time.perf_counter()
             rec = (await http.post("/recommend", json=highway_obs())).json()
             elapsed = time.perf_counter() - start
@@ -196,7 +154,7 @@ async def test_retries_honour_retry_after(tmp_path):
 @pytest.mark.parametrize("fault", ["500", "529", "disconnect"])
 async def test_persistent_faults_fall_back_never_500(tmp_path, fault):
     with FakeAnthropic(answer=DECIDE, faults=[fault] * 10, retry_after=0.0) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_retries=1) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), llm_retries=1) as (http, _app):
             response = await http.post("/recommend", json=highway_obs())
     assert response.status_code == 200
     rec = response.json()
@@ -207,7 +165,7 @@ async def test_persistent_faults_fall_back_never_500(tmp_path, fault):
 async def test_timeouts_count_as_uncertain_spend(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["timeout"] * 2, hang=2.0) as fake:
         settings = claude_settings(fake, llm_timeout=0.3, llm_retries=1)
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
             budget = (await http.get("/budget")).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True
@@ -216,7 +174,7 @@ async def test_timeouts_count_as_uncertain_spend(tmp_path):
 
 async def test_unparsable_answer_is_asked_once_more(tmp_path):
     with FakeAnthropic(answer=DECIDE, faults=["garbage", "ok"]) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
     assert rec["source"] == "claude" and rec["label"] == "SLOWER"
     assert fake.calls == 2
@@ -225,14 +183,14 @@ async def test_unparsable_answer_is_asked_once_more(tmp_path):
     assert "Final decision" in retry[-1]["content"]
 
     with FakeAnthropic(answer=DECIDE, faults=["garbage", "garbage"]) as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=distinct_observations(2)[1])).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True and fake.calls == 2
 
 
 async def test_wrong_key_is_not_retried(tmp_path):
     with FakeAnthropic(answer=DECIDE, api_key="the-right-key") as fake:
-        async with oracle(tmp_path, **claude_settings(fake)) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake)) as (http, _app):
             rec = (await http.post("/recommend", json=highway_obs())).json()
     assert rec["source"] == "heuristic" and rec["fallback"] is True
     assert fake.calls == 1
@@ -246,7 +204,7 @@ async def test_openai_link_and_runtime_swap(tmp_path):
         settings = claude_settings(
             claude, openai_base_url=groq.base_url, openai_api_key="gsk", openai_model="llama-3"
         )
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             body = highway_obs()
             assert (await http.post("/recommend", json=body)).json()["source"] == "claude"
             swap = {"chain": ["cache", "openai", "heuristic"]}
@@ -263,7 +221,7 @@ async def test_openai_link_and_runtime_swap(tmp_path):
 
 async def test_budget_endpoints(tmp_path):
     with FakeAnthropic(answer=DECIDE) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), budget_calls=1) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), budget_calls=1) as (http, _app):
             await http.post("/recommend", json=distinct_observations(1)[0])
             state = (await http.get("/budget")).json()
             assert (state["limit_calls"], state["calls"], state["remaining_calls"]) == (1, 1, 0)
@@ -283,13 +241,7 @@ async def test_budget_endpoints(tmp_path):
 
 async def test_two_processes_share_one_budget(tmp_path, oracle_server):
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
-        env = {
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_BUDGET_CALLS": "6",
-            "ORACLE_CLAUDE_MODEL": MODEL,
-        }
+        env = claude_env(fake, ORACLE_BUDGET_CALLS="6")
         a, b = oracle_server(**env), oracle_server(**env)
         bodies = distinct_observations(20)
         async with httpx.AsyncClient(timeout=30) as http:

@@ -23,11 +23,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import pytest
-from fastapi.testclient import TestClient
 
-from oracle_service.app import create_app
 from oracle_service.errors import ModelRefused
-from oracle_service.settings import Settings
 from oracle_service.surrogate_model import load
 from tests.conftest import ROOT
 
@@ -105,19 +102,17 @@ def test_a_zip_bomb_is_refused_before_it_is_read(oracle_server, tmp_path: Path) 
     assert link["available"] is False and "unpack to" in link["detail"]
 
 
-def test_the_limit_is_a_setting(tmp_path: Path) -> None:
+def test_the_limit_is_a_setting(tmp_path: Path, app_client) -> None:
     import skops.io as sio
 
     archive = tmp_path / "forty-kb.skops"
     archive.write_bytes(sio.dumps({"format": 2, "pipeline": np.zeros(5000)}))
-    settings = Settings(
-        cache_dir=tmp_path / "cache",
+    client = app_client(
         chain="cache,surrogate,heuristic",
         surrogate_path=archive,
         surrogate_max_unpacked_mb=0.01,  # 10 kB
     )
-    with TestClient(create_app(settings)) as client:
-        link = client.get("/backend").json()["links"]["surrogate"]
+    link = client.get("/backend").json()["links"]["surrogate"]
     assert link["available"] is False, link
     assert "unpack to 0 MB, over the limit of 0 MB" in link["detail"], link
 
@@ -143,6 +138,7 @@ def test_missing_forbidden_and_not_files_are_refused_alike(tmp_path: Path) -> No
     assert long.startswith("no surrogate model file at 000") and len(long) < 200
 
 
+@pytest.mark.slow  # a Python process as user nobody
 def test_a_file_it_may_not_read_is_refused_as_a_missing_one() -> None:
     """As the image runs it (uid 10001): a root-only file and no file, side by side."""
     as_nobody: list[str] = []

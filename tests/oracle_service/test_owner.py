@@ -5,6 +5,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from oracle_service.owner import Owner
 from tests.conftest import ROOT
 
@@ -20,6 +22,7 @@ def test_alive_until_closed_and_told_apart_in_one_process(tmp_path):
     me.close()
 
 
+@pytest.mark.slow  # a Python process
 def test_a_killed_process_is_dead_and_its_file_is_swept(tmp_path):
     code = (
         "import os, sys\n"

@@ -16,9 +16,6 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from oracle_service.app import create_app
-from oracle_service.settings import Settings
-
 
 def tiny_model(path: Path) -> Path:
     """A model file the oracle serves: a small decision tree over the raw features (a type
@@ -42,34 +39,29 @@ def _shown(client: TestClient) -> str:
 
 
 @pytest.mark.parametrize("model", ["served", "missing"])
-def test_ready_and_backend_name_no_path(tmp_path: Path, model: str) -> None:
+def test_ready_and_backend_name_no_path(tmp_path: Path, model: str, app_client) -> None:
     path = tmp_path / "models" / "surrogate.skops"
     if model == "served":
         tiny_model(path)
-    settings = Settings(
-        cache_dir=tmp_path / "cache",
-        chain="cache,surrogate,claude,heuristic",
-        surrogate_path=path,
-        anthropic_api_key="sk-test",
+    client = app_client(
+        chain="cache,surrogate,claude,heuristic", surrogate_path=path, anthropic_api_key="sk-test"
     )
-    with TestClient(create_app(settings)) as client:
-        shown = _shown(client)
-        links = client.get("/backend").json()["links"]
+    shown = _shown(client)
+    links = client.get("/backend").json()["links"]
     assert str(tmp_path) not in shown, shown
     assert "surrogate.skops" in links["surrogate"]["detail"]
     assert links["surrogate"]["available"] is (model == "served"), links["surrogate"]
     assert "cache directory" in links["cache"]["detail"], links["cache"]
 
 
-def test_an_unusable_cache_directory_is_named_not_shown(tmp_path: Path) -> None:
+def test_an_unusable_cache_directory_is_named_not_shown(tmp_path: Path, app_client) -> None:
     blocker = tmp_path / "blocker"
     blocker.write_text("a file where the cache directory should be")
-    settings = Settings(
+    client = app_client(
         cache_dir=blocker / "cache", chain="cache,claude,heuristic", anthropic_api_key="sk-test"
     )
-    with TestClient(create_app(settings)) as client:
-        shown = _shown(client)
-        links = client.get("/ready").json()["links"]
+    shown = _shown(client)
+    links = client.get("/ready").json()["links"]
     assert str(tmp_path) not in shown, shown
     assert links["cache"]["available"] is False and "cache directory" in links["cache"]["detail"]
     assert links["claude"]["available"] is False

@@ -23,9 +23,9 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import OracleProcess, distinct_observations
-from tests.oracle_service.test_llm import DECIDE, MODEL
+from tests.helpers.llm import DECIDE, claude_env
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # oracles in a PID namespace, on Redis
 
 # --kill-child: the oracle dies with its launcher, so stopping the launcher stops the oracle.
 UNSHARE = ("unshare", "--pid", "--fork", "--mount-proc", "--kill-child")
@@ -60,15 +60,12 @@ def test_a_killed_pid_1s_reservations_are_settled_by_the_next_pid_1(
 ) -> None:
     _need_pid_namespaces()
     with FakeAnthropic(answer=DECIDE, latency=5.0) as fake:
-        env = {
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ORACLE_CACHE_DIR": str(tmp_path / "cache"),
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LLM_CONCURRENCY": str(CALLS),
-            "ORACLE_BUDGET_CALLS": "100",
-        }
+        env = claude_env(
+            fake,
+            ORACLE_CACHE_DIR=str(tmp_path / "cache"),
+            ORACLE_LLM_CONCURRENCY=str(CALLS),
+            ORACLE_BUDGET_CALLS="100",
+        )
         if store == "redis":
             env["ORACLE_STORE"] = request.getfixturevalue("redis_server").url
             env["ORACLE_STORE_HEARTBEAT_S"] = "1"

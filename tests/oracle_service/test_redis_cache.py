@@ -15,11 +15,11 @@ from oracle_service.schemas import Action
 from oracle_service.store.connection import RedisStore, connect, key
 from oracle_service.store.flight import Flights
 from tests.conftest import highway_obs
-from tests.oracle_service.test_label import results, wait_done
-from tests.oracle_service.test_llm import DECIDE, claude_settings, oracle
+from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.llm import DECIDE, claude_settings, llm_app
 
 if TYPE_CHECKING:
-    from tests.servers import RedisServer
+    from tests.helpers.servers import RedisServer
 
 
 def _cache(tmp_path, url: str, memory_entries: int = 0, **store) -> AnswerCache:
@@ -185,7 +185,7 @@ async def test_a_replica_started_while_redis_is_away_answers_and_catches_up(
     fake_anthropic.answer = DECIDE
     redis_server.stop()
     obs = highway_obs(speed=22.0)
-    async with oracle(tmp_path, store=redis_server.url, **claude_settings(fake_anthropic)) as (
+    async with llm_app(tmp_path, store=redis_server.url, **claude_settings(fake_anthropic)) as (
         http,
         _,
     ):
@@ -220,13 +220,13 @@ async def test_a_label_workers_answers_reach_the_shared_cache(tmp_path, redis_se
         highway_obs(speed=18.0, others=[[1.0, 12.0 + 7.0 * i, 0.0, -1.0, 0.0]]) for i in range(30)
     ]
     chain = {"chain": "cache,heuristic", "store": redis_server.url}
-    async with oracle(tmp_path / "a", **chain) as (http, app):
+    async with llm_app(tmp_path / "a", **chain) as (http, app):
         job = (await http.post("/label", json={"items": items})).json()
-        await wait_done(http, job["job_id"])
-        labeled = await results(http, job["job_id"])
+        await wait_done_async(http, job["job_id"])
+        labeled = await results_async(http, job["job_id"])
         assert app.state.jobs.worker._pool is not None  # answered in the worker process
     assert connect(redis_server.url).hlen(key("answers")) == 30
-    async with oracle(tmp_path / "b", **chain) as (http, _):  # another replica, its own files
+    async with llm_app(tmp_path / "b", **chain) as (http, _):  # another replica, its own files
         asked = [(await http.post("/recommend", json=item)).json() for item in items]
     assert {a["source"] for a in asked} == {"cache"}
     assert [a["action"] for a in asked] == [r["action"] for r in labeled]

@@ -12,8 +12,9 @@ import pytest
 from fakes import FakeAnthropic
 from oracle_service.redis_jobs import LeasedJobRunner
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_label import batch_cost, results, wait_done
-from tests.oracle_service.test_llm import DECIDE, claude_settings, oracle
+from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.llm import DECIDE, claude_settings, llm_app
+from tests.oracle_service.test_label import batch_cost
 
 pytestmark = [pytest.mark.anyio, pytest.mark.integration]
 
@@ -33,7 +34,7 @@ async def test_a_replica_that_loses_its_lease_stops_and_a_free_lease_is_taken_up
         settings = claude_settings(
             fake, store=redis_server.url, job_lease_s=lease_s, label_concurrency=2
         )
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with llm_app(tmp_path, **settings) as (http, app):
             runner = app.state.jobs
             assert isinstance(runner, LeasedJobRunner)
             store = runner.store
@@ -55,8 +56,8 @@ async def test_a_replica_that_loses_its_lease_stops_and_a_free_lease_is_taken_up
             assert fake.calls == asks
             # The thief dies: its lease goes, and this replica's next look takes the job up.
             store.redis.delete(lease)
-            status = await wait_done(http, job_id)
-            labeled = await results(http, job_id)
+            status = await wait_done_async(http, job_id)
+            labeled = await results_async(http, job_id)
     assert (status["state"], status["done"], status["failed"]) == ("done", 40, 0)
     assert [r["index"] for r in labeled] == list(range(40))
     # Asked again: at most the asks in flight at the stop (cancelled there, maybe answered).
@@ -69,7 +70,7 @@ async def test_a_batch_job_taken_over_polls_the_same_batch(tmp_path, redis_serve
             fake, store=redis_server.url, job_lease_s=1.0, batch_poll_seconds=0.02
         )
         items = distinct_observations(6)
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with llm_app(tmp_path, **settings) as (http, app):
             body = {"items": items, "backend": "claude", "mode": "batch"}
             job_id = (await http.post("/label", json=body)).json()["job_id"]
             store = app.state.jobs.store
@@ -78,9 +79,9 @@ async def test_a_batch_job_taken_over_polls_the_same_batch(tmp_path, redis_serve
         # replica, with a cache directory of its own, takes the job over from Redis.
         fake.batch_pending_polls = 0
         other = {**settings, "cache_dir": tmp_path / "other-cache"}
-        async with oracle(tmp_path, **other) as (http, _app):
-            status = await wait_done(http, job_id)
-            labeled = await results(http, job_id)
+        async with llm_app(tmp_path, **other) as (http, _app):
+            status = await wait_done_async(http, job_id)
+            labeled = await results_async(http, job_id)
             budget = (await http.get("/budget")).json()
     assert (status["state"], status["done"], status["mode"]) == ("done", 6, "batch")
     assert [r["index"] for r in labeled] == list(range(6))
@@ -92,7 +93,7 @@ async def test_an_unreachable_redis_is_a_503_on_the_label_routes(tmp_path):
     from tests.conftest import free_port
 
     dead = f"redis://127.0.0.1:{free_port()}/0"  # nothing listens there
-    async with oracle(tmp_path, chain="cache,heuristic", store=dead) as (http, _app):
+    async with llm_app(tmp_path, chain="cache,heuristic", store=dead) as (http, _app):
         body = {"items": distinct_observations(2), "backend": "heuristic"}
         responses = [
             await http.post("/label", json=body),
@@ -112,7 +113,7 @@ async def test_a_job_that_ended_since_it_was_listed_stays_ended(tmp_path, redis_
     """A replica that lists a job as running just before its holder ends it takes the lease
     after the end is written: it finds the job ended and leaves it (a failed job is resumed
     only on request, never by a look for work)."""
-    async with oracle(tmp_path, chain="cache,heuristic", store=redis_server.url) as (http, app):
+    async with llm_app(tmp_path, chain="cache,heuristic", store=redis_server.url) as (http, app):
         runner = app.state.jobs
         store = runner.store
         items = [o.model_dump_json() for o in map(_observation, distinct_observations(5))]

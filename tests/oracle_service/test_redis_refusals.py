@@ -32,14 +32,15 @@ from oracle_service.errors import StoreRefused, StoreUnavailable
 from oracle_service.store.connection import RedisStore
 from oracle_service.store.health import StoreHealth, refusal
 from tests.conftest import OracleProcess
-from tests.oracle_service.test_llm import DECIDE, MODEL
+from tests.helpers.llm import DECIDE, claude_env
+from tests.helpers.processes import free_port
+from tests.helpers.servers import RedisServer
 from tests.oracle_service.test_replicas import (
     assert_ledger_is_the_fakes,
     observations,
     settled_budget,
     start_replicas,
 )
-from tests.servers import RedisServer, free_port
 
 pytestmark = pytest.mark.integration
 ADMIN = {"X-Admin-Key": "adm"}
@@ -150,16 +151,9 @@ def test_a_refusing_redis_refuses_writes_answers_reads_and_is_said_once(redis_se
 
 
 def _llm_env(redis_url: str, fake: FakeAnthropic, **extra: str) -> dict[str, str]:
-    return {
-        "ORACLE_STORE": redis_url,
-        "ORACLE_CHAIN": "cache,claude,heuristic",
-        "ANTHROPIC_API_KEY": "sk-test",
-        "ANTHROPIC_BASE_URL": fake.url,
-        "ORACLE_CLAUDE_MODEL": MODEL,
-        "ORACLE_ADMIN_KEY": "adm",
-        "ORACLE_BUDGET_CALLS": "100",
-        **extra,
-    }
+    return claude_env(
+        fake, ORACLE_STORE=redis_url, ORACLE_ADMIN_KEY="adm", ORACLE_BUDGET_CALLS="100", **extra
+    )
 
 
 def _lines(path: Path) -> int:
@@ -203,6 +197,7 @@ def _recovered(url: str, fake: FakeAnthropic, speed: float) -> None:
     assert r.json()["source"] == "claude" and fake.calls == calls + 1
 
 
+@pytest.mark.slow  # Redis and an oracle process
 def test_a_replica_starts_on_a_full_redis_and_answers_503_never_500_full_or_read_only(tmp_path):
     server = RedisServer(tmp_path / "redis").start()
     try:
@@ -226,6 +221,7 @@ def test_a_replica_starts_on_a_full_redis_and_answers_503_never_500_full_or_read
         server.stop()
 
 
+@pytest.mark.slow  # Redis and oracle processes
 def test_memory_filling_mid_calls_delivers_every_paid_answer_and_pays_none_twice(tmp_path):
     """Two replicas, 12 prompts each asked on both, memory full while the 12 calls are out."""
     server = RedisServer(tmp_path / "redis").start()

@@ -20,22 +20,11 @@ import pytest
 from fakes import FakeAnthropic
 from oracle_service.distill import DistillationLog
 from tests.conftest import distinct_observations, highway_obs
-from tests.oracle_service.test_llm import DECIDE, MODEL
+from tests.helpers.llm import DECIDE, claude_env
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 PACE = 3  # background asks per window, in every replica's settings
-
-
-def env_for(fake: FakeAnthropic, redis_url: str, **more: str) -> dict[str, str]:
-    return {
-        "ORACLE_STORE": redis_url,
-        "ORACLE_CHAIN": "cache,claude,heuristic",
-        "ANTHROPIC_API_KEY": "sk-test",
-        "ANTHROPIC_BASE_URL": fake.url,
-        "ORACLE_CLAUDE_MODEL": MODEL,
-        **more,
-    }
 
 
 def queue_of(url: str) -> dict:
@@ -55,9 +44,9 @@ def test_three_replicas_ask_once_per_prompt_and_no_faster_than_one(
     # The first ask is held 5 s: all nine copies below are in before its answer (on a slow
     # machine a 0.2 s answer could reach the cache first and serve a late copy from it).
     with FakeAnthropic(answer=DECIDE, latency=5.0) as fake:
-        env = env_for(
+        env = claude_env(
             fake,
-            redis_server.url,
+            ORACLE_STORE=redis_server.url,
             ORACLE_CHAIN_MODE="async",
             ORACLE_ASYNC_CALLS_PER_WINDOW=str(PACE),
             ORACLE_ASYNC_WINDOW_S="600",
@@ -117,8 +106,11 @@ def test_three_replicas_write_the_distillation_log_with_no_torn_line(
     n = 90
     rationale = "The lead vehicle is slower and close. " * 45  # long lines: ~2.5 kB each
     with FakeAnthropic(answer=rationale + "\nFinal decision: SLOWER") as fake:
-        env = env_for(
-            fake, redis_server.url, ORACLE_LLM_CONCURRENCY="16", ORACLE_LLM_MAX_TOKENS="1000"
+        env = claude_env(
+            fake,
+            ORACLE_STORE=redis_server.url,
+            ORACLE_LLM_CONCURRENCY="16",
+            ORACLE_LLM_MAX_TOKENS="1000",
         )
         urls = [oracle_server(**env).url for _ in range(3)]
         bodies = distinct_observations(n)

@@ -8,7 +8,6 @@ answers a killed replica got from the LLM reach its successor through the shared
 
 from __future__ import annotations
 
-import json
 import time
 from collections import Counter
 
@@ -19,7 +18,8 @@ from fakes import FakeAnthropic
 from oracle_service.redis_job_store import RedisJobStore
 from oracle_service.store.connection import RedisStore
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_llm import DECIDE, MODEL
+from tests.helpers.jobs import results, wait_done
+from tests.helpers.llm import DECIDE, claude_env
 
 pytestmark = pytest.mark.integration
 
@@ -40,49 +40,16 @@ def replica_env(redis_url: str, **more: str) -> dict[str, str]:
     }
 
 
-def claude_env(fake: FakeAnthropic) -> dict[str, str]:
-    return {
-        "ORACLE_CHAIN": "cache,claude,heuristic",
-        # A prompt a killed replica was asking is asked by another 3 s later, not 10.
-        "ORACLE_FLIGHT_LOCK_S": "3",
-        "ANTHROPIC_API_KEY": "sk-test",
-        "ANTHROPIC_BASE_URL": fake.url,
-        "ORACLE_CLAUDE_MODEL": MODEL,
-    }
-
-
 def status(url: str, job_id: str) -> dict:
     response = httpx.get(f"{url}/label/{job_id}", timeout=30)
     assert response.status_code == 200, response.text
     return response.json()
 
 
-def results(url: str, job_id: str) -> list[dict]:
-    response = httpx.get(f"{url}/label/{job_id}/results", timeout=30)
-    assert response.status_code == 200, response.text
-    return [json.loads(line) for line in response.text.splitlines()]
-
-
 def lease_takes(servers: list, job_id: str) -> int:
     """How many times a replica took the job's lease, from the replicas' logs."""
     taken = f"label job {job_id}: lease taken by"
     return sum(s.log_path.read_text(errors="replace").count(taken) for s in servers)
-
-
-def wait_done(urls: list[str], job_id: str, timeout: float = 90.0) -> dict:
-    """Poll the replicas in turn until the job ends; every answer on the way is a 200 whose
-    ``done`` never goes down."""
-    deadline = time.monotonic() + timeout
-    seen = 0
-    while True:
-        for url in urls:
-            now = status(url, job_id)
-            assert now["done"] >= seen, (now, seen)
-            seen = now["done"]
-            if now["state"] != "running":
-                return now
-        assert time.monotonic() < deadline, f"job {job_id} still running: {now}"
-        time.sleep(0.05)
 
 
 def test_a_job_posted_on_one_replica_is_served_by_another(oracle_server, redis_server, tmp_path):
@@ -94,7 +61,7 @@ def test_a_job_posted_on_one_replica_is_served_by_another(oracle_server, redis_s
     job_id = accepted.json()["job_id"]
     first = status(b.url, job_id)  # at once, on the other replica
     assert first["total"] == 40 and first["backend"] == "heuristic"
-    final = wait_done([b.url], job_id)
+    final = wait_done(b.url, job_id, timeout=90)
     assert (final["state"], final["done"], final["failed"]) == ("done", 40, 0)
     on_b, on_a = results(b.url, job_id), results(a.url, job_id)
     assert [r["index"] for r in on_b] == list(range(40)) and on_a == on_b
@@ -113,7 +80,8 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
 ):
     n = 30
     with FakeAnthropic(answer=DECIDE, latency=0.15) as fake:
-        env = replica_env(redis_server.url, **claude_env(fake))
+        # A prompt a killed replica was asking is asked by another 3 s later, not 10.
+        env = replica_env(redis_server.url, **claude_env(fake, ORACLE_FLIGHT_LOCK_S="3"))
         three = replicas(oracle_server, tmp_path, 3, **env)
         items = distinct_observations(n)
         job_id = httpx.post(
@@ -134,7 +102,7 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
                               job_id)["done"]  # fmt: skip
         survivors = [r.url for r in three if r is not running]
 
-        final = wait_done(survivors, job_id)
+        final = wait_done(survivors, job_id, timeout=90)
         successor = store.holder(job_id)  # released when the job ended
         labeled = [results(url, job_id) for url in survivors]
         time.sleep(0.3)  # calls the killed replica left on the fake finish there

@@ -18,10 +18,10 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import OracleProcess, highway_obs
-from tests.oracle_service.test_llm import DECIDE, MODEL, fake_cost
-from tests.servers import RedisServer
+from tests.helpers.llm import DECIDE, claude_env, fake_cost
+from tests.helpers.servers import RedisServer
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # three oracle processes on Redis
 ADMIN = {"X-Admin-Key": "adm"}
 
 
@@ -107,14 +107,7 @@ def cluster(tmp_path_factory) -> Iterator[tuple[list[str], FakeAnthropic]]:
     tmp = tmp_path_factory.mktemp("replicas")
     redis = RedisServer(tmp / "redis").start()
     with FakeAnthropic(answer=DECIDE, latency=0.5) as fake:
-        env = {
-            "ORACLE_STORE": redis.url,
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_ADMIN_KEY": "adm",
-        }
+        env = claude_env(fake, ORACLE_STORE=redis.url, ORACLE_ADMIN_KEY="adm")
         servers = start_replicas(tmp, 3, env)
         try:
             yield [s.url for s in servers], fake
@@ -187,14 +180,7 @@ def test_a_backend_put_on_one_replica_is_served_by_all_three_within_a_second(clu
 def test_redis_sigkilled_mid_burst_no_500_no_spend_unrecorded(tmp_path):
     redis = RedisServer(tmp_path / "redis").start()  # this test's own: it kills it
     with FakeAnthropic(answer=DECIDE, latency=0.3) as fake:
-        env = {
-            "ORACLE_STORE": redis.url,
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LLM_CONCURRENCY": "4",
-        }
+        env = claude_env(fake, ORACLE_STORE=redis.url, ORACLE_LLM_CONCURRENCY="4")
         servers = start_replicas(tmp_path, 3, env)
         urls = [s.url for s in servers]
         try:

@@ -11,7 +11,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.oracle_service.test_llm import DECIDE, MODEL, fake_cost
+from tests.helpers.llm import DECIDE, claude_env, fake_cost
 
 pytestmark = pytest.mark.integration
 
@@ -20,13 +20,7 @@ def test_sigkill_mid_burst_keeps_cache_and_ledger(oracle_server):
     items = distinct_observations(48)
     answered: dict[int, dict] = {}
     with FakeAnthropic(answer=DECIDE, latency=0.1) as fake:
-        env = {
-            "ORACLE_CHAIN": "cache,claude,heuristic",
-            "ANTHROPIC_API_KEY": "sk-test",
-            "ANTHROPIC_BASE_URL": fake.url,
-            "ORACLE_CLAUDE_MODEL": MODEL,
-            "ORACLE_LLM_CONCURRENCY": "4",
-        }
+        env = claude_env(fake, ORACLE_LLM_CONCURRENCY="4")
         first = oracle_server(**env)
 
         def ask(i: int) -> None:

@@ -106,6 +106,7 @@ def test_roundabout_lanes_come_from_the_request():
     assert s.left.leader is None and s.left.follower.row == 2
 
 
+@pytest.mark.slow  # the real simulator over hundreds of steps (14 s on CI)
 @pytest.mark.parametrize(("env_id", "steps_wanted"), [("highway-fast-v0", 200), ("highway-v0", 60)])
 def test_lanes_match_highway_env_over_random_driving(env_id, steps_wanted):
     """Over random steps, every observed vehicle gets the lane highway-env reports. highway-v0

@@ -17,11 +17,14 @@ from pathlib import Path
 import httpx
 import pytest
 
-from benchmarks._servers import Balancer
-from tests.conftest import OracleProcess, highway_obs
-from tests.servers import need_binary
+from tests.conftest import highway_obs
+from tests.helpers.processes import OracleProcess, running_oracle
+from tests.helpers.servers import nginx_balancer
 
-pytestmark = pytest.mark.integration
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.integration,
+]  # one oracle process for the module, and nginx
 KEY = {"X-API-Key": "k-slow"}
 BODY_TIMEOUT = 1.0  # [s]
 BOUND = 20  # ORACLE_MAX_CONNECTIONS
@@ -30,18 +33,14 @@ HEAD_LIMIT = 65536  # ORACLE_MAX_HEADER_BYTES's default
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory) -> Iterator[OracleProcess]:
-    cache = tmp_path_factory.mktemp("slow-clients")
-    env = {
-        "ORACLE_CACHE_DIR": str(cache),
-        "ORACLE_CHAIN": "cache,heuristic",
-        "ORACLE_API_KEY": KEY["X-API-Key"],
-        "ORACLE_BODY_TIMEOUT": str(BODY_TIMEOUT),
-        "ORACLE_MAX_CONNECTIONS": str(BOUND),
-        "ORACLE_HEADER_TIMEOUT": "60",  # out of the way: only the limits under test close
-    }
-    process = OracleProcess(env, cache / "oracle.log").start()
-    yield process
-    process.stop()
+    with running_oracle(
+        tmp_path_factory.mktemp("slow-clients"),
+        ORACLE_API_KEY=KEY["X-API-Key"],
+        ORACLE_BODY_TIMEOUT=str(BODY_TIMEOUT),
+        ORACLE_MAX_CONNECTIONS=str(BOUND),
+        ORACLE_HEADER_TIMEOUT="60",  # out of the way: only the limits under test close
+    ) as process:
+        yield process
 
 
 def answered(server: OracleProcess) -> int:
@@ -236,8 +235,7 @@ def test_beyond_the_bound_with_every_connection_busy_is_503_and_then_answered(
 
 
 def test_the_balancer_refuses_an_oversize_head_as_the_oracle_does(server, tmp_path):
-    nginx = need_binary("nginx", "/usr/sbin", "/usr/local/sbin")
-    with Balancer([server.url], tmp_path / "nginx", binary=nginx) as balancer:
+    with nginx_balancer([server.url], tmp_path / "nginx") as balancer:
         r = httpx.get(balancer.url + "/health", headers={"X-Big": "a" * 9000}, timeout=10)
         assert r.status_code == 431 and "balancer" in r.json()["detail"]
         r = httpx.post(balancer.url + "/recommend", json=highway_obs(), headers=KEY, timeout=10)

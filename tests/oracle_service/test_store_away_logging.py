@@ -14,7 +14,7 @@ import pytest
 
 from tests.conftest import OracleProcess
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.slow, pytest.mark.integration]  # an oracle process on Redis
 
 AWAY = "is unreachable"  # the store's line when it stops answering
 BACK = "answers and takes writes again"

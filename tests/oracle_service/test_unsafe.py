@@ -16,8 +16,8 @@ from oracle_service.heuristic.safety import unsafe_actions
 from oracle_service.scene import analyse
 from oracle_service.schemas import ACTION_NAMES, Action, LinkStatus, Observation
 from tests.conftest import highway_obs
+from tests.helpers.llm import ADMIN, DECIDE, claude_settings, llm_app
 from tests.oracle_service.test_chain import make_chain
-from tests.oracle_service.test_llm import ADMIN, DECIDE, claude_settings, oracle
 
 pytestmark = pytest.mark.anyio
 
@@ -54,7 +54,7 @@ def check(answer: dict, body: dict) -> None:
 
 
 async def test_heuristic_cache_and_batch_answers_carry_it(tmp_path) -> None:
-    async with oracle(tmp_path, chain="cache,heuristic") as (http, _app):
+    async with llm_app(tmp_path, chain="cache,heuristic") as (http, _app):
         bodies = [CRITICAL, FOLLOWING, EMPTY, ROUNDABOUT]
         for source in ("heuristic", "cache"):
             for body in bodies:
@@ -83,7 +83,7 @@ async def test_an_llm_answer_gets_the_same_analysis(tmp_path) -> None:
         settings = claude_settings(
             claude, openai_base_url=groq.base_url, openai_api_key="gsk", openai_model="llama-3"
         )
-        async with oracle(tmp_path, **settings) as (http, _app):
+        async with llm_app(tmp_path, **settings) as (http, _app):
             answer = (await http.post("/recommend", json=CRITICAL)).json()
             assert (answer["source"], answer["label"]) == ("claude", "SLOWER")
             assert "SLOWER" in answer["unsafe"]
@@ -104,14 +104,14 @@ async def test_an_llm_answer_gets_the_same_analysis(tmp_path) -> None:
 
 async def test_fallback_and_deferred_answers_carry_it(tmp_path) -> None:
     with FakeAnthropic(answer=DECIDE, faults=["500"] * 10, retry_after=0.0) as fake:
-        async with oracle(tmp_path, **claude_settings(fake), llm_retries=0) as (http, _app):
+        async with llm_app(tmp_path, **claude_settings(fake), llm_retries=0) as (http, _app):
             answer = (await http.post("/recommend", json=CRITICAL)).json()
     assert (answer["source"], answer["fallback"]) == ("heuristic", True)
     check(answer, CRITICAL)
 
     with FakeAnthropic(answer=DECIDE, latency=0.05) as fake:
         settings = claude_settings(fake, chain_mode="async")
-        async with oracle(tmp_path / "async", **settings) as (http, app):
+        async with llm_app(tmp_path / "async", **settings) as (http, app):
             answer = (await http.post("/recommend", json=FOLLOWING)).json()
             assert (answer["source"], answer["deferred"]) == ("heuristic", True)
             check(answer, FOLLOWING)

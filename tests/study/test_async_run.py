@@ -20,6 +20,8 @@ from fakes import FakeAnthropic
 from trainer.config import TrainConfig
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
 
+pytestmark = pytest.mark.slow  # a study run in its own process, killed and resumed
+
 ROOT = Path(__file__).resolve().parents[2]
 
 

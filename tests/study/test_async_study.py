@@ -33,10 +33,13 @@ TINY = [
     "report.noninferiority={'rl+async' = ['rl+llm', 0.05]}",
 ]
 
-pytestmark = pytest.mark.skipif(
-    not (ROOT / "fakes" / "teacher" / "__main__.py").is_file(),
-    reason="needs the fake teacher's server, python -m fakes.teacher",
-)
+pytestmark = [
+    pytest.mark.slow,  # a whole study in its own process
+    pytest.mark.skipif(
+        not (ROOT / "fakes" / "teacher" / "__main__.py").is_file(),
+        reason="needs the fake teacher's server, python -m fakes.teacher",
+    ),
+]
 
 
 def _listening(url: str) -> bool:

@@ -66,6 +66,7 @@ def _episode_steps(run: Path) -> int:
     return total
 
 
+@pytest.mark.slow  # a study and its trainers, killed and resumed
 @pytest.mark.timeout(1800)
 def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     out = tmp_path / "study"

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.study import episode, write_evaluation
 from trainer.study import collect, oracles
 from trainer.study.report import comparisons, write_report
 from trainer.study.runner import Layout, _eval_command, check_same_config, evaluations
@@ -154,23 +155,14 @@ def test_every_run_is_evaluated_by_its_arm_and_with_the_shield_too(tmp_path):
 
 
 def _evaluated(folder: Path, seed: int | None, interventions: int) -> None:
-    folder.mkdir(parents=True)
-    fields = ["policy", "member", "seed", "decisions", "env_return", "success", "crashed",
-              "mean_speed", "lane_changes_per_min", "flips_per_min", "agreement",
-              "shield_interventions", "actions"]  # fmt: skip
-    with (folder / "episodes.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        for k in range(2):
-            writer.writerow({
-                "policy": "p", "member": "m", "seed": 1_000_000 + k, "decisions": 10,
-                "env_return": 5.0 + k + (seed or 0), "success": k == 0, "crashed": k != 0,
-                "mean_speed": 22.0, "lane_changes_per_min": 1.0, "flips_per_min": 0.5,
-                "agreement": 0.5, "shield_interventions": interventions, "actions": "IDLE",
-            })  # fmt: skip
-    (folder / "results.csv").write_text("policy\np\n")
+    write_evaluation(folder, [
+        episode("p", 1_000_000 + k, env_return=5.0 + k + (seed or 0), crashed=k != 0,
+                shield_interventions=interventions)
+        for k in range(2)
+    ])  # fmt: skip
 
 
+@pytest.mark.slow  # the report's cost table asks an oracle process
 def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
     study = load(
         SMOKE, [*TEACHING, "evaluation.shield=true", "env.highway.evaluate={train = 2, dilu = 0}"]
@@ -197,6 +189,7 @@ def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
     assert runs["rl+placebo"]["teacher_calls"] == "0"  # it asks no oracle
 
 
+@pytest.mark.slow  # a whole study in its own process
 @pytest.mark.timeout(1200)
 def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(tmp_path):
     """The new arms end to end: a placebo, a tuned jump-start and a combination of the study

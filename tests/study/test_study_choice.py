@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.helpers.study import episode, write_evaluation
 from trainer.study import choice as choosing
 from trainer.study import confirmation
 from trainer.study.choice import Choice, best, per_seed_scores
@@ -152,23 +153,13 @@ def test_the_choice_scores_each_run_and_takes_the_best_mean_first_in_order_on_a_
 
 def _write_episodes(folder: Path, seed0: int, n: int, seed: int | None, arm: str) -> None:
     """A finished evaluation: ``n`` episodes, the llm reference faster and never crashing."""
-    folder.mkdir(parents=True)
-    fields = ["policy", "member", "seed", "decisions", "env_return", "success", "crashed",
-              "mean_speed", "lane_changes_per_min", "flips_per_min", "agreement",
-              "shield_interventions", "actions"]  # fmt: skip
-    with (folder / "episodes.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        for k in range(n):
-            crashed = arm != "llm" and (k + (seed or 0)) % 3 == 0
-            speed = 24.0 if arm == "llm" else 20.0 + (seed or 0) + (2.0 if arm == "rl+jsrl" else 0)
-            writer.writerow({
-                "policy": arm, "member": "m", "seed": seed0 + k, "decisions": 10,
-                "env_return": 5.0 + k, "success": not crashed, "crashed": crashed,
-                "mean_speed": speed, "lane_changes_per_min": 1.0, "flips_per_min": 0.5,
-                "agreement": 0.5, "shield_interventions": 1, "actions": "IDLE",
-            })  # fmt: skip
-    (folder / "results.csv").write_text("policy\np\n")
+    rows = []
+    for k in range(n):
+        crashed = arm != "llm" and (k + (seed or 0)) % 3 == 0
+        speed = 24.0 if arm == "llm" else 20.0 + (seed or 0) + (2.0 if arm == "rl+jsrl" else 0)
+        rows.append(episode(arm, seed0 + k, env_return=5.0 + k, crashed=crashed,
+                            mean_speed=speed, shield_interventions=1))  # fmt: skip
+    write_evaluation(folder, rows)
 
 
 def _finish(study, layout: Layout, kind: str) -> None:
@@ -256,6 +247,7 @@ def test_the_phases_ask_for_validations_then_the_chosen_arms_tests(tmp_path, cap
         confirmation.choose(changed, layout)
 
 
+@pytest.mark.slow  # the report's cost table asks an oracle process
 def test_the_report_has_the_choice_the_targets_and_paired_differences(tmp_path):
     references = _references(str(THESIS / "highway-rl-s0"), str(THESIS / "highway-rl-s1"))
     study = load(SMOKE, [*CHOICE, "evaluation.shield=true", references])

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # a whole study in its own process
+
 ROOT = Path(__file__).resolve().parents[1].parent
 STUDY = ROOT / "tests" / "study" / "choice.toml"
 COMMITTED = ROOT / "results" / "models" / "thesis" / "highway-rl-s0"

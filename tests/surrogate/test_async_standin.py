@@ -12,7 +12,7 @@ from fakes import FakeAnthropic
 from oracle_service.features import Batch
 from oracle_service.schemas import Observation
 from oracle_service.surrogate_model import load
-from tests.oracle_service.test_llm import DECIDE, claude_settings, oracle
+from tests.helpers.llm import DECIDE, claude_settings, llm_app
 
 pytestmark = pytest.mark.anyio
 
@@ -32,7 +32,7 @@ async def test_the_surrogate_guess_stands_in_and_low_margins_go_first(
             surrogate_min_confidence=1.0,  # nothing is sure enough: every item is deferred
             llm_concurrency=1,
         )
-        async with oracle(tmp_path, **settings) as (http, app):
+        async with llm_app(tmp_path, **settings) as (http, app):
             # One batch: every item is offered before the worker picks the first.
             batch = await http.post("/recommend/batch", json={"items": bodies})
             answers = batch.json()["items"]

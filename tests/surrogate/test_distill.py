@@ -10,7 +10,6 @@ import json
 import os
 import queue
 import re
-import shlex
 import signal
 import subprocess
 import sys
@@ -24,6 +23,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from docs_gen.commands import documents, shown_command_lines
 from oracle_service.distill import LogRecord
 from oracle_service.heuristic import decide
 from oracle_service.scene import analyse
@@ -211,12 +211,16 @@ def test_required_options(monkeypatch, capsys) -> None:
         assert message in capsys.readouterr().err
 
 
-def test_the_readme_commands_parse() -> None:
-    text = (ROOT / "README.md").read_text().replace("\\\n", " ")
-    found = re.findall(r"bin/python -m surrogate\.distill ([^\n#]*)", text)
-    assert found
+def test_the_documented_commands_parse() -> None:
+    found = [
+        line
+        for doc in documents()
+        for line in shown_command_lines(doc.read_text())
+        if line.module == "surrogate.distill" and not line.mention
+    ]
+    assert len(found) >= 2
     for line in found:
-        options = distill.parse_args(shlex.split(line.replace('"$ORACLE_ADMIN_KEY"', "KEY")))
+        options = distill.parse_args(line.words)
         assert options.out_dir is not None and options.oracle_url
 
 
@@ -445,6 +449,7 @@ class _Lines:
         raise AssertionError(f"no line matching {pattern!r} in:\n{''.join(self.seen)}")
 
 
+@pytest.mark.slow  # the distiller and an oracle process
 @pytest.mark.integration
 def test_watch_refits_as_labels_arrive_survives_the_oracle_away_and_stops_on_sigterm(
     tmp_path: Path, capsys

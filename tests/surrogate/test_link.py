@@ -124,6 +124,7 @@ async def test_a_refused_file_at_start_leaves_the_link_unavailable(tmp_path: Pat
         link.load(tmp_path / "missing.skops")  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:
     import subprocess
     import sys
@@ -138,6 +139,7 @@ def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:
     assert json.loads(out.stdout) == []
 
 
+@pytest.mark.slow  # a fresh Python process
 def test_a_chain_naming_the_surrogate_imports_its_libraries_at_start(tmp_path: Path) -> None:
     """Before any request: later, on a thread beside a busy event loop, the import would wait
     for the GIL at each of its file-system calls (minutes)."""

@@ -74,6 +74,7 @@ def quotes_the_file(text: str) -> bool:
     )
 
 
+@pytest.mark.slow  # Python processes that unpickle
 def test_the_crafted_files_run_code_when_unpickled(tmp_path: Path) -> None:
     """The test's premise: an unpickler (or a loader trusting the type) does run them."""
     marker = tmp_path / "ran"

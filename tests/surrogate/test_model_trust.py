@@ -18,7 +18,10 @@ import httpx
 import numpy as np
 import pytest
 
-pytestmark = pytest.mark.integration
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.integration,
+]  # fresh Python processes and an oracle process
 ADMIN = {"X-Admin-Key": "admin-secret"}
 #: Modules only skops's list of every estimator imports (and PyTorch, through scikit-learn's
 #: array-API shims, where it is installed).

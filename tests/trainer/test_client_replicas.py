@@ -16,6 +16,8 @@ from tests.conftest import OracleProcess, distinct_observations
 from trainer.client import OracleClient, parse_urls
 from trainer.errors import OracleUnavailable
 
+pytestmark = pytest.mark.slow  # oracle processes
+
 REC = {
     "action": 1, "label": "IDLE", "source": "heuristic", "confidence": 1.0,
     "prompt_id": "sha256:x", "latency_ms": 0.1, "rationale": None, "fallback": False,

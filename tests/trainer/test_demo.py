@@ -10,6 +10,8 @@ import pytest
 
 from tests.conftest import ROOT
 
+pytestmark = pytest.mark.slow  # make demo's processes
+
 pytest.importorskip("highway_env")
 
 

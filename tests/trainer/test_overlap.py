@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from stable_baselines3 import DQN
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -52,6 +53,7 @@ def _config(tmp_path, overlap: bool) -> TrainConfig:
     )
 
 
+@pytest.mark.slow  # SB3's subprocess envs
 def test_overlap_takes_as_many_gradient_steps_as_sb3(tmp_path) -> None:
     counts = {}
     for overlap in (True, False):

@@ -12,7 +12,10 @@ import pytest
 
 from tests.conftest import ROOT, OracleProcess
 
-pytestmark = pytest.mark.integration
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.integration,
+]  # an oracle process restarted under training
 
 
 def read_progress(run) -> dict:

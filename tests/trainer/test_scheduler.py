@@ -10,6 +10,8 @@ import pytest
 
 from trainer.launch import Job, run_jobs
 
+pytestmark = pytest.mark.slow  # the scheduler's job processes
+
 
 def quick(out: Path, name: str, code: int = 0) -> Job:
     return Job(name, out / name, [sys.executable, "-c", f"raise SystemExit({code})"])

@@ -29,7 +29,7 @@ from tests.conftest import ROOT, free_port
 pytest.importorskip("ray.tune", reason="the sweep extra: pip install 'llm-reward-oracle[sweep]'")
 
 # One Ray cluster at a time: under pytest-xdist (``make test``) these tests share one worker.
-pytestmark = pytest.mark.xdist_group("ray")
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # Ray and trainer processes
 
 # A few hundred steps, a checkpoint every 50, progress.json every 0.3 s.
 TINY = ["--checkpoint-every", "50", "--progress-every", "0.3", "--learning-starts", "50",
@@ -436,9 +436,8 @@ def test_a_run_directory_held_by_another_trainer_is_not_trained_twice(tmp_path, 
 
 
 def readme_section() -> str:
-    text = (ROOT / "README.md").read_text()
-    start = text.index("### Sweeps on Ray Tune")
-    return text[start : text.index("\n### ", start + 1)]
+    """The sweeps guide (it was the README's section)."""
+    return (ROOT / "docs" / "guides" / "sweeps.md").read_text()
 
 
 def test_the_readme_examples_are_valid_sweeps(tmp_path, monkeypatch, capsys):

@@ -25,7 +25,11 @@ pytest.importorskip("stable_baselines3")
 
 from tests.conftest import ROOT, OracleProcess
 
-pytestmark = [pytest.mark.integration, pytest.mark.xdist_group("teaching-runs")]
+pytestmark = [
+    pytest.mark.slow,
+    pytest.mark.integration,
+    pytest.mark.xdist_group("teaching-runs"),
+]  # trainer and oracle processes
 
 METHODS = {  # the method's trainer.train options, as a study arm sets them
     "rl+placebo": ["--shaping", "placebo"],

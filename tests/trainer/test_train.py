@@ -240,6 +240,7 @@ def test_train_shaped_and_resume(tmp_path, oracle_server):
     assert DQN.load(tmp_path / "run" / "model.zip", device="cpu").num_timesteps == 180
 
 
+@pytest.mark.slow  # SB3's subprocess envs
 @pytest.mark.integration
 def test_training_survives_an_oracle_that_is_down(tmp_path):
     config = TrainConfig(

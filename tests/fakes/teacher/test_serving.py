@@ -3,19 +3,18 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
 import anthropic
 import httpx
 import pytest
+from fastapi import FastAPI
 
 from fakes import FakeAnthropic
 from fakes.teacher import PromptTeacher
-from oracle_service.app import create_app
-from oracle_service.settings import Settings
 from tests.conftest import highway_obs
+from tests.helpers.app import async_app
 
 ROUNDABOUT = {
     "env": "roundabout",
@@ -26,21 +25,17 @@ ROUNDABOUT = {
 }
 
 
-@contextlib.asynccontextmanager
-async def oracle_on(fake: FakeAnthropic, tmp_path: Path) -> AsyncIterator[httpx.AsyncClient]:
+def oracle_on(
+    fake: FakeAnthropic, tmp_path: Path
+) -> contextlib.AbstractAsyncContextManager[tuple[httpx.AsyncClient, FastAPI]]:
     """The oracle app in-process with the chain ``claude`` alone, pointed at ``fake``."""
-    settings = Settings(
+    return async_app(
+        tmp_path,
         chain="claude",
-        cache_dir=tmp_path / "cache",
         anthropic_api_key="sk-test",
         anthropic_base_url=fake.url,
         llm_retries=0,
     )
-    app = create_app(settings)
-    async with app.router.lifespan_context(app):
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://oracle") as http:
-            yield http
 
 
 @pytest.mark.anyio
@@ -59,7 +54,7 @@ async def test_the_oracle_answers_the_teachers_decision_on_its_own_prompt(
 ) -> None:
     teacher = PromptTeacher(profile)
     with FakeAnthropic(answer=teacher) as fake:
-        async with oracle_on(fake, tmp_path) as http:
+        async with oracle_on(fake, tmp_path) as (http, _app):
             prompt = (await http.post("/prompt", json=body)).json()
             answer = (await http.post("/recommend", json=body)).json()
     expected = teacher.decide(prompt["user"])
@@ -87,6 +82,7 @@ def test_an_unreadable_prompt_is_a_500_error_outcome() -> None:
     assert isinstance(error, ValueError) and "neither a highway nor a roundabout" in str(error)
 
 
+@pytest.mark.slow  # python -m fakes.teacher
 def test_the_command_serves_the_teacher_until_sigterm() -> None:
     import signal
     import subprocess

@@ -1,0 +1,12 @@
+"""What the tests share, one concept a module (fixtures built on them are in ``tests/conftest.py``).
+
+* :mod:`tests.helpers.processes` — ``free_port`` and :class:`OracleProcess`, a real
+  ``python -m oracle_service`` on loopback started by the trainer's own launcher;
+* :mod:`tests.helpers.servers` — the real ``redis-server`` and nginx of ``fakes.servers``, found
+  or skipped (failed under CI) when not installed;
+* :mod:`tests.helpers.app` — the oracle app in-process, its real lifespan and middleware, behind
+  an ``httpx`` client (async) or Starlette's ``TestClient`` (sync);
+* :mod:`tests.helpers.jobs` — ``wait_done``: poll a ``/label`` job until it ends;
+* :mod:`tests.helpers.tiers` — which tests are ``slow`` (they start processes or servers), and
+  the check that a test left in the fast tier starts none.
+"""
