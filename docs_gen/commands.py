@@ -190,40 +190,80 @@ def page() -> str:
 
 
 _SHOWN = re.compile(r"(?:^|[\s;&|(])(?:\S*/)?python3? -m ([A-Za-z_][\w.]*)([^\n]*)")
+_FENCE = re.compile(r"^```[^\n]*\n(.*?)^```", re.MULTILINE | re.DOTALL)
+_SPAN = re.compile(r"`([^`\n]+(?:\n[^`\n]+)*)`")
 
 
-def shown_command_lines(text: str) -> list[tuple[str, list[str]]]:
-    """Every ``python -m MODULE ARGS`` line in ``text`` (a document's), its continuation lines
-    joined, its comment and a trailing ``&`` taken off, shell variables left as they are."""
-    joined = re.sub(r"\\\n\s*", " ", text)
+def shown_code(text: str) -> list[tuple[str, bool]]:
+    """The shell a document shows, each piece with whether it is an inline code span: each line
+    of its fenced blocks (continuations joined, the comment taken off) and each inline code
+    span (joined where it wraps a line)."""
+    pieces = []
+    for block in _FENCE.findall(text):
+        for line in re.sub(r"\\\n\s*", " ", block).splitlines():
+            pieces.append((re.split(r"(?:^|\s)#", line, maxsplit=1)[0], False))
+    outside = _FENCE.sub("", text)
+    for span in _SPAN.findall(outside):  # a module name wrapped after its dot: one word
+        pieces.append((" ".join(re.sub(r"(\w\.)\n\s*(?=\w)", r"\1", span).split()), True))
+    return pieces
+
+
+@dataclass(frozen=True)
+class Shown:
+    module: str
+    words: list[str]
+    inline: bool  # in a sentence's code span, not a block of shell
+
+    @property
+    def mention(self) -> bool:
+        """The program named in a sentence, without its arguments: not a command line."""
+        return self.inline and not self.words
+
+
+def shown_command_lines(text: str) -> list[Shown]:
+    """Every ``python -m MODULE ARGS`` that ``text`` (a document) shows in its code, a
+    trailing ``&`` and what follows a pipe or a redirection taken off."""
     found = []
-    for module, rest in _SHOWN.findall(joined):
-        rest = rest.split(" #", 1)[0].split("`", 1)[0].strip().removesuffix("&").strip()
-        try:
-            words = shlex.split(rest)
-        except ValueError:
-            words = rest.split()
-        for stop in ("|", ">>", ">", "&&", ";"):
-            if stop in words:
-                words = words[: words.index(stop)]
-        found.append((module, words))
+    for piece, inline in shown_code(text):
+        for module, rest in _SHOWN.findall(piece):
+            rest = rest.strip().removesuffix("&").strip()
+            try:
+                words = shlex.split(rest)
+            except ValueError:
+                words = rest.split()
+            for stop in ("|", ">>", ">", "2>&1", "&&", ";", "&"):
+                if stop in words:
+                    words = words[: words.index(stop)]
+            found.append(Shown(module.rstrip("."), words, inline))
     return found
 
 
-def check_command_line(module: str, argv: list[str]) -> str | None:
-    """Why ``python -m module argv`` would be refused by its parser, or None when it parses."""
+_PLACEHOLDER = re.compile(r"<[^<>]+>")
+
+
+def check_command_line(shown: Shown) -> str | None:
+    """Why the command line a document shows would be refused by its program's parser, or
+    None when it parses. A mention of a program needs the program only; a template (a word
+    such as ``<port>``) needs each of its flags to be one of the program's."""
     known = set(programs())
-    if module not in known:
-        return f"no program {module} (known: {', '.join(sorted(known))})"
-    caught = catch_parser(module, argv)
+    if shown.module not in known:
+        return f"no program {shown.module} (known: {', '.join(sorted(known))})"
+    if shown.mention:
+        return None
+    caught = catch_parser(shown.module, shown.words)
     if caught is None:
-        return None  # it parses nothing (or a usage line): nothing to check
+        return None  # it parses nothing (or prints a usage line): nothing to check
     parser, words = caught
+    line = f"python -m {shown.module} {shlex.join(shown.words)}"
+    if any(_PLACEHOLDER.search(w) for w in words):
+        flags = {f for a in parser._actions for f in a.option_strings}
+        unknown = [w for w in words if w.startswith("--") and w.split("=")[0] not in flags]
+        return f"{line}: no option {', '.join(unknown)}" if unknown else None
     try:
         with contextlib.redirect_stderr(_Discard()):
             parser.parse_known_args(words) if _takes_rest(parser) else parser.parse_args(words)
     except SystemExit as exc:
-        return f"{module} {shlex.join(argv)}: refused by its parser (exit {exc.code})"
+        return f"{line}: refused by its parser (exit {exc.code})"
     return None
 
 

@@ -17,16 +17,23 @@ LAYERS = ROOT / "tests" / "test_layers.py"
 MARKS = {"<!-- generated: layering -->", "<!-- generated: modules -->"}
 
 
-def _constant(name: str) -> object:
-    """The value of a module-level constant of tests/test_layers.py, read without importing
-    it (the test module imports pytest and walks the tree at import)."""
+def _assignment(name: str) -> ast.expr:
     tree = ast.parse(LAYERS.read_text(encoding="utf-8"))
     for node in tree.body:
         if isinstance(node, ast.Assign) and any(
             isinstance(t, ast.Name) and t.id == name for t in node.targets
         ):
-            return ast.literal_eval(node.value)
+            return node.value
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if node.target.id == name and node.value is not None:
+                return node.value
     raise ValueError(f"{LAYERS} has no constant {name}")
+
+
+def _constant(name: str) -> object:
+    """The value of a module-level constant of tests/test_layers.py, read without importing
+    it (the test module imports pytest and walks the tree at import)."""
+    return ast.literal_eval(_assignment(name))
 
 
 def packages() -> tuple[str, ...]:
@@ -36,16 +43,32 @@ def packages() -> tuple[str, ...]:
 
 
 def layering() -> str:
-    allowed = _constant("ALLOWED")
-    assert isinstance(allowed, dict)
-    lines = ["| package | may import, of the project's packages |", "|---|---|"]
-    for package in packages():
-        mine = sorted(allowed.get(package, set()) - {package})
-        lines.append(f"| `{package}` | {', '.join(f'`{p}`' for p in mine) or 'none'} |")
+    """The table of ``ALLOWED``: each prefix, what its modules may use beyond their own package,
+    and the comment the test gives it."""
+    node = _assignment("ALLOWED")
+    assert isinstance(node, ast.Dict)
+    source = LAYERS.read_text(encoding="utf-8").splitlines()
+    lines = ["| modules | may use, of the project's packages | why |", "|---|---|---|"]
+    for key, value in zip(node.keys, node.values, strict=True):
+        if key is None:
+            continue
+        prefix = ast.literal_eval(key)
+        allowed = sorted(ast.literal_eval(value)) if not isinstance(value, ast.Call) else []
+        why: list[str] = []
+        above = key.lineno - 2
+        while above >= 0 and source[above].strip().startswith("#"):
+            why.insert(0, source[above].strip().lstrip("#").strip())
+            above -= 1
+        trailing = source[key.lineno - 1].split("#", 1)
+        if len(trailing) == 2 and not why:
+            why = [trailing[1].strip()]
+        shown = ", ".join(f"`{a}`" for a in allowed) or "none"
+        lines.append(f"| `{prefix}` | {shown} | {cell(' '.join(why))} |")
     lines += [
         "",
-        f"No import cycle between modules, and no module over {_constant('MAX_LINES')} lines; "
-        "`tests/` may import anything and nothing imports `tests/`.",
+        "A module may always use its own package; `tests/` may use anything and nothing uses "
+        f"`tests/`. No import cycle between modules, and no module over "
+        f"{_constant('MAX_LINES')} lines.",
     ]
     return "\n".join(lines)
 

@@ -1,15 +1,16 @@
-"""Every variable the README's Settings table documents is read by ``Settings``."""
+"""Every variable the settings reference documents (docs/reference/settings.md, generated from
+``Settings`` by docs_gen.settings) is read by ``Settings`` as documented, and this test knows a
+valid value for each: a field added without one fails here."""
 
 from __future__ import annotations
 
 import json
-import re
 from typing import Any
 
 import pytest
 
+from docs_gen import settings as reference
 from oracle_service.settings import Settings
-from tests.conftest import ROOT
 
 #: A valid value for every documented variable, and the field it sets.
 VALUES: dict[str, tuple[str, str]] = {
@@ -55,10 +56,7 @@ VALUES: dict[str, tuple[str, str]] = {
 
 
 def documented() -> set[str]:
-    readme = (ROOT / "README.md").read_text()
-    table = readme.split("## Settings", 1)[1].split("\n## ", 1)[0]
-    rows = [line for line in table.splitlines() if line.startswith("| `")]
-    return {name for row in rows for name in re.findall(r"`([A-Z][A-Z0-9_]+)`", row.split("|")[1])}
+    return reference.documented(reference.page())
 
 
 def test_the_table_and_this_test_name_the_same_variables():
@@ -78,7 +76,7 @@ def test_each_documented_variable_is_read(monkeypatch, name):
 
 
 def parse(value: str, like: Any) -> Any:
-    """``value`` as the type of ``like``, the way a reader of the README would take it."""
+    """``value`` as the type of ``like``, the way a reader of the reference would take it."""
     if isinstance(like, dict):
         return json.loads(value)
     if isinstance(like, float):

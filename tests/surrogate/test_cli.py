@@ -12,13 +12,12 @@ import dataclasses
 import json
 import os
 import re
-import shlex
 from pathlib import Path
 
 import pytest
 
+from docs_gen.commands import documents, shown_command_lines
 from surrogate import dataset, fit, refit
-from tests.conftest import ROOT
 
 EXAMPLES = json.loads((Path(__file__).parent / "data" / "cli_examples.json").read_text())
 
@@ -57,14 +56,21 @@ def test_refit_command_lines_parse_as_before(example):
     assert _plain(dataclasses.asdict(refit.parse_args(example["argv"]))) == example["options"]
 
 
-def test_every_readme_surrogate_command_is_among_the_examples():
-    """The README's surrogate commands are recorded ones (so the tests above cover them)."""
+def test_every_documented_surrogate_command_is_among_the_examples():
+    """The surrogate commands the README and the docs' pages show (the README's of the time)
+    are recorded ones, so the tests above cover them; tests/docs parses every document's."""
     recorded = {kind: [e["argv"] for e in EXAMPLES[kind]] for kind in ("dataset", "fit", "refit")}
-    text = (ROOT / "README.md").read_text().replace("\\\n", " ")
     found = 0
-    for kind, argv in re.findall(r"bin/python -m surrogate\.(dataset|fit|refit) ([^\n#]*)", text):
-        assert shlex.split(argv.replace('"$ORACLE_ADMIN_KEY"', "KEY")) in recorded[kind], argv
-        found += 1
+    for doc in documents():
+        if doc.name in ("RESULTS.md", "BENCHMARKS.md"):
+            continue
+        for line in shown_command_lines(doc.read_text()):
+            kind = line.module.removeprefix("surrogate.")
+            if line.mention or kind not in recorded:
+                continue
+            words = [("KEY" if w == "$ORACLE_ADMIN_KEY" else w) for w in line.words]
+            assert words in recorded[kind], (doc.name, line.words)
+            found += 1
     assert found >= 3
 
 

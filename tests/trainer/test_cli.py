@@ -1,6 +1,6 @@
 """The trainer's command lines, derived from their dataclasses, parse as they did before.
 
-``data/cli_examples.json`` holds command lines (those of README.md, docker-compose.yml,
+``data/cli_examples.json`` holds command lines (those of the README of the time, docker-compose.yml,
 trainer/demo.py and trainer/launch.py, and every documented flag) with the config that the
 hand-written parsers gave for each, recorded before the CLIs were derived from the dataclasses.
 """
@@ -9,13 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import re
-import shlex
 from pathlib import Path
 
 import pytest
 
-from tests.conftest import ROOT
+from docs_gen.commands import documents, shown_command_lines
 from trainer import evaluate, train
 
 EXAMPLES = json.loads((Path(__file__).parent / "data" / "cli_examples.json").read_text())
@@ -44,18 +42,23 @@ def test_evaluate_command_lines_parse_as_before(example):
     assert _plain(dataclasses.asdict(options)) == example["options"]
 
 
-def test_every_readme_trainer_command_is_among_the_examples():
-    """The README's trainer commands are the recorded ones (so the test above covers them)."""
-    recorded = {
-        "train": [e["argv"] for e in EXAMPLES["train"]],
-        "evaluate": [e["argv"] for e in EXAMPLES["evaluate"]],
-    }
-    text = (ROOT / "README.md").read_text().replace("\\\n", " ")
+def test_every_documented_trainer_command_makes_a_valid_config():
+    """The trainer commands of the README and the docs (docs_gen.commands.documents) build
+    their config: the parser takes them and the config's own checks pass."""
     found = 0
-    for kind, argv in re.findall(r"-m trainer\.(train|evaluate) ([^\n#]*)", text):
-        assert shlex.split(argv) in recorded[kind], argv
-        found += 1
-    assert found >= 4
+    for doc in documents():
+        for line in shown_command_lines(doc.read_text()):
+            if line.mention or line.module not in ("trainer.train", "trainer.evaluate"):
+                continue
+            try:
+                if line.module == "trainer.train":
+                    train.parse_args(line.words)
+                else:
+                    evaluate.parse_args(line.words)
+            except (SystemExit, ValueError) as exc:
+                raise AssertionError(f"{doc.name}: {line.module} {line.words}: {exc}") from exc
+            found += 1
+    assert found >= 8
 
 
 def test_the_environment_gives_the_oracle_defaults(monkeypatch):

@@ -1,0 +1,81 @@
+"""Every command a document shows works as written: its program exists and its parser takes
+the line; every variable it sets is a setting; every make target it names is in the Makefile.
+
+The documents are the README, RESULTS.md, BENCHMARKS.md and every page of docs/
+(``docs_gen.commands.documents``).
+"""
+
+from __future__ import annotations
+
+import re
+
+from docs_gen import ROOT, commands, make, settings
+
+#: Variables the documents set that are not the oracle's settings, and whose they are.
+OTHER_VARIABLES = {
+    "ORACLE_URL": "the trainers' and the evaluation's oracle URL (trainer.client)",
+    "ORACLE_PORT": "the balancer's published port (docker-compose.yml)",
+}
+
+
+def shown() -> list[tuple[str, commands.Shown]]:
+    return [
+        (doc.relative_to(ROOT).as_posix(), line)
+        for doc in commands.documents()
+        for line in commands.shown_command_lines(doc.read_text(encoding="utf-8"))
+        if line.module.split(".")[0] in commands.PACKAGES
+    ]
+
+
+def test_every_command_line_a_document_shows_is_accepted_by_its_program() -> None:
+    found = shown()
+    assert len(found) >= 100  # the documents show many: the extraction did not go blind
+    assert {line.module for _, line in found} >= {
+        "oracle_service", "trainer.train", "trainer.evaluate", "trainer.study", "trainer.sweep",
+        "surrogate.dataset", "surrogate.fit", "surrogate.refit", "surrogate.distill", "macbf",
+    }  # fmt: skip
+    refused = [f"{doc}: {why}" for doc, line in found if (why := commands.check_command_line(line))]
+    assert not refused, "\n".join(refused)
+
+
+def test_a_command_line_its_program_refuses_is_caught() -> None:
+    def check(text: str) -> str | None:
+        (line,) = commands.shown_command_lines(text)
+        return commands.check_command_line(line)
+
+    block = "```sh\n.venv/bin/python -m trainer.evaluate --prompt chatty --episodes 3\n```\n"
+    assert "refused by its parser" in (check(block) or "")
+    assert "refused by its parser" in (
+        check("```sh\npython -m trainer.train --no-such 5\n```") or ""
+    )
+    assert "no program trainer.trian" in (check("```sh\npython -m trainer.trian\n```") or "")
+    cut = "```sh\n.venv/bin/python -m surrogate.fit --data d.parquet \\\n    --model nope\n```"
+    assert "refused by its parser" in (check(cut) or "")
+    # A program named in a sentence is a mention; a template's flags must exist.
+    assert check("its job is `python -m trainer.study.async_run`, which") is None
+    assert check("`python -m fakes.teacher --profile <p> --port <free>`") is None
+    assert "no option --colour" in (check("`python -m fakes.teacher --colour <c>`") or "")
+    ok = "```sh\n.venv/bin/python -m trainer.train --shaping oracle --seed 0 &   # go\n```"
+    assert check(ok) is None
+
+
+def test_every_variable_a_document_sets_is_a_setting() -> None:
+    known = settings.documented(settings.page()) | set(OTHER_VARIABLES)
+    wrong = []
+    for doc in commands.documents():
+        for piece, _ in commands.shown_code(doc.read_text(encoding="utf-8")):
+            for name in re.findall(r"\b((?:ORACLE|ANTHROPIC|OPENAI)_[A-Z0-9_]+)=", piece):
+                if name not in known:
+                    wrong.append(f"{doc.relative_to(ROOT)}: {name}")
+    assert not wrong, wrong
+
+
+def test_every_make_target_a_document_shows_is_in_the_makefile() -> None:
+    targets = set(make.phony((ROOT / "Makefile").read_text())) | {".venv/.installed"}
+    wrong = []
+    for doc in commands.documents():
+        for piece, _ in commands.shown_code(doc.read_text(encoding="utf-8")):
+            for target in re.findall(r"(?:^|[\s(])make ([a-z.][\w./-]*)", piece):
+                if target not in targets and not target.endswith("-"):  # make bench-*
+                    wrong.append(f"{doc.relative_to(ROOT)}: make {target}")
+    assert not wrong, wrong
