@@ -38,6 +38,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from common.cli import add_arguments, from_args, option
+from common.files import write_atomically
 from oracle_service import surrogate_model
 from surrogate import features as sf
 from surrogate.coverage import Recommendation, Row, coverage_table, recommend
@@ -208,7 +209,7 @@ def _main(args: FitOptions) -> int:
                      args.data, frame, presets)  # fmt: skip
         (args.report / "coverage.json").write_text(json.dumps(coverage, indent=1))
         # What a caller that runs this command (the study, the demo) reads of the served model.
-        (args.report / RECOMMENDATION).write_text(json.dumps(asdict(recommendation), indent=1))
+        write_atomically(args.report / RECOMMENDATION, json.dumps(asdict(recommendation), indent=1))
     if args.out:
         if served is None:
             print(f"error: no {args.serve_features} fit to save", file=sys.stderr)
