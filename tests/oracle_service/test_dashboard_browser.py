@@ -189,6 +189,7 @@ def test_the_dashboard_shows_what_the_routes_say(
             page.send("Page.handleJavaScriptDialog", accept=True, promptText=keys[len(dialogs) - 1])
 
         page.on("Page.javascriptDialogOpening", answer_the_prompt)
+        page.call("Log.enable")  # the browser's own complaints (a refused load, say)
         page.call("Page.navigate", url=server.url + "/dashboard?every=0.5")
         # A wrong key: every panel says why it has no figures; the page does not ask again.
         page.wait_for("document.body && Number(document.body.dataset.polls) >= 4", timeout=60)
@@ -235,6 +236,11 @@ def test_the_dashboard_shows_what_the_routes_say(
         assert page.evaluate("localStorage.length") == 0
         assert page.evaluate("document.cookie") == ""
         assert KEY not in httpx.get(server.url + "/dashboard").text
+        # The script threw nothing, and the browser refused nothing the page loads.
+        thrown = [e for e in page.events if e["method"] == "Runtime.exceptionThrown"]
+        assert not thrown, thrown[0]
+        said = [e["params"]["entry"] for e in page.events if e["method"] == "Log.entryAdded"]
+        assert not [e for e in said if "Content Security Policy" in e.get("text", "")], said
         page.wait_for("document.querySelector('#answers-chart polyline') !== null")
         shot = page.screenshot(tmp_path / "dashboard.png")
         if os.environ.get("DASHBOARD_SCREENSHOT"):
