@@ -28,6 +28,7 @@ from typing import Any, TypeVar
 from fastapi import APIRouter, Request, Response
 from fastapi.routing import APIRoute
 from pydantic import BaseModel
+from starlette.requests import ClientDisconnect
 from starlette.routing import request_response
 
 from oracle_service.body import OFF_LOOP_BYTES, validate_body
@@ -96,10 +97,38 @@ def oracle_router(tag: str, *, open: bool = False) -> APIRouter:
 
 async def read_body(request: Request, model: type[M]) -> M:
     """The request's JSON body as ``model``, by the rules in this module's docstring."""
-    body = await request.body()
+    body = await whole_body(request)
     if len(body) > OFF_LOOP_BYTES:
         return await asyncio.to_thread(validate_body, body, model)
     return validate_body(body, model)
+
+
+async def whole_body(request: Request) -> bytes:
+    """What ``await request.body()`` gives, read without Starlette's stream: an async
+    generator, which the event loop registers in a weak set when it starts, inside an
+    ``aclosing``, on every request. The same bytes, kept on the request where Starlette keeps
+    them (so that a later ``request.body()`` gives them again), and the same
+    ``ClientDisconnect`` when the client leaves before the body's end."""
+    kept: bytes | None = getattr(request, "_body", None)  # Starlette's own cache of the body
+    if kept is not None:
+        return kept
+    receive = request.receive
+    chunks: list[bytes] = []
+    while True:
+        message = await receive()
+        kind = message["type"]
+        if kind == "http.request":
+            chunk = message.get("body", b"")
+            if chunk:
+                chunks.append(chunk)
+            if not message.get("more_body", False):
+                break
+        elif kind == "http.disconnect":
+            request._is_disconnected = True  # as Request.stream marks it
+            raise ClientDisconnect()
+    request._stream_consumed = True
+    body = request._body = b"".join(chunks)  # one chunk: joined without a copy
+    return body
 
 
 def body_schema(model: type[BaseModel]) -> dict[str, Any]:
