@@ -1,4 +1,4 @@
-"""The v1 wire contract of the reward oracle (see DESIGN.md, "Wire contract").
+"""The v1 wire contract of the reward oracle (docs/design.md, "The wire contract (v1)").
 
 Every request model here is strict: unknown fields are refused, numbers must be finite, lanes
 must agree with each other and with the lateral positions, and a request body is validated with

@@ -1,4 +1,4 @@
-"""The package layering of DESIGN.md, checked on the source.
+"""The package layering of the design page (docs/design.md), checked on the source.
 
 * **Who may use whom.** A module uses another when it imports it — anywhere: at module level,
   inside a function, or under ``if TYPE_CHECKING`` (a type is a dependency too) — or when it
@@ -29,8 +29,8 @@ PACKAGES = ("common", "oracle_service", "trainer", "surrogate", "macbf", "fakes"
 KNOWN = (*PACKAGES, "tests")  # tests may use anything; nothing may use tests
 
 # What the modules under each prefix may use of the project's own packages, beyond their own
-# package (DESIGN.md, "Packages"); a module gets every entry whose key is a prefix of its name.
-# An entry is a module and everything under it.
+# package (docs/design.md, "Packages and their layering", shows this table); a module gets
+# every entry whose key is a prefix of its name. An entry is a module and everything under it.
 ALLOWED: dict[str, set[str]] = {
     "common": set(),  # the standard library only
     "oracle_service": set(),
