@@ -186,3 +186,19 @@ def test_the_tensorboard_url_is_an_http_url_or_nothing() -> None:
     assert Settings(tensorboard_url=" https://tb:6006/ ").tensorboard_url == "https://tb:6006/"
     with pytest.raises(ValidationError, match="ORACLE_TENSORBOARD_URL must be an http"):
         Settings(tensorboard_url="javascript:alert(1)")
+
+
+def test_the_page_and_its_files_are_package_data() -> None:
+    """A wheel (the oracle's image installs one) carries every file the page is made of."""
+    import fnmatch
+    import tomllib
+
+    from oracle_service.routers.dashboard import ASSETS
+
+    root = Path(__file__).resolve().parents[2]
+    pyproject = tomllib.loads((root / "pyproject.toml").read_text())
+    globs = pyproject["tool"]["setuptools"]["package-data"]["oracle_service"]
+    files = sorted(p.name for p in (root / "oracle_service" / "static").iterdir())
+    assert files == sorted(["dashboard.html", *ASSETS])
+    for name in files:
+        assert any(fnmatch.fnmatch(f"static/{name}", glob) for glob in globs), name
