@@ -9,7 +9,8 @@ import pytest
 
 from benchmarks._util import observations
 from benchmarks.async_teacher import record, score
-from benchmarks.async_teacher.phases import Pacer
+from trainer.study import async_run
+from trainer.study.asynchronous import AsyncSpec
 
 
 def test_recorded_steps_survive_a_resume_from_a_checkpoint(tmp_path):
@@ -102,13 +103,34 @@ def test_a_backlog_that_builds_up_request_by_request_is_lateness_not_a_pause(tmp
     assert saved["max_s"] == pytest.approx(99 * 29.0)  # far past PAUSE_S, and reported
 
 
+class _Admin:
+    """What the pacer sees of the oracle: GET and PUT /budget."""
+
+    def __init__(self, limit: int) -> None:
+        self.limits = [limit]
+
+    def budget(self):
+        return {"limit_calls": self.limits[-1]}
+
+    def set_budget(self, limit_calls: int):
+        self.limits.append(limit_calls)
+
+
 def test_the_pacer_spreads_the_calls_over_the_run():
-    pacer = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000)  # type: ignore[arg-type]
-    assert pacer.limit(0) == 307 and pacer.limit(999) == 307 and pacer.limit(1000) == 314
-    assert pacer.limit(99_999) == 1000 and pacer.limit(10**6) == 1000
-    early = Pacer(None, None, start_calls=300, total=1000, timesteps=100_000, every=1000, pace=0.25)  # type: ignore[arg-type]
-    assert early.limit(0) == 328 and early.limit(1000) == 356  # 700 calls over 25 tranches
-    assert early.limit(24_999) == 1000 and early.limit(25_000) == 1000
+    spec = AsyncSpec(bootstrap=300, calls=1000, tranche_every=1000)
+    limit = spec.tranche_limit
+    assert limit(0, 300, 100_000) == 307 and limit(999, 300, 100_000) == 307
+    assert limit(1000, 300, 100_000) == 314
+    assert limit(99_999, 300, 100_000) == 1000 and limit(10**6, 300, 100_000) == 1000
+    assert limit(0, 300, 100_000, 0.25) == 328 and limit(1000, 300, 100_000, 0.25) == 356
+    assert limit(24_999, 300, 100_000, 0.25) == 1000 == limit(25_000, 300, 100_000, 0.25)
+    # The benchmark's pacer is the study's, following the steps it records, at its --pace.
+    admin, step = _Admin(300), [0]
+    pacer = async_run.Pacer(admin, lambda: step[0], spec, 300, 100_000, pace=0.25)
+    for at in (0, 999, 1000, 30_000, 500):  # the last: a resume from a checkpoint
+        step[0] = at
+        pacer.step()
+    assert admin.limits == [300, 328, 356, 1000]  # 700 calls over 25 tranches; never lowered
     from benchmarks.async_teacher.__main__ import parse
 
     for bad in ("0", "1.5", "-0.25"):
@@ -116,6 +138,27 @@ def test_the_pacer_spreads_the_calls_over_the_run():
             parse(["--pace", bad])
     with pytest.raises(SystemExit):  # 0.005 of 100,000 steps is under one tranche of 1,000
         parse(["--pace", "0.005"])
+
+
+def test_the_benchmarks_settings_are_checked_as_the_studys(capsys):
+    from benchmarks.async_teacher.__main__ import parse
+
+    with pytest.raises(SystemExit):
+        parse(["--model", "knn"])
+    assert "[async] model must be one of ['rf', 'xgb', 'voting', 'mlp', 'svc']" in (
+        capsys.readouterr().err
+    )
+    with pytest.raises(SystemExit):
+        parse(["--distill-every", "1"])
+    assert "distill_every must be at least 2" in capsys.readouterr().err
+    args = parse(["--bootstrap", "50", "--calls", "400", "--profile", "careful"])
+    from benchmarks.async_teacher import phases
+
+    run = phases.job(args)
+    assert (run.spec.bootstrap, run.spec.calls, run.link, run.teacher) == (
+        50, 400, "claude", "fake:careful"
+    )  # fmt: skip
+    assert run.cache == args.workdir / "cache" and run.boot == args.workdir / "bootstrap"
 
 
 def test_agreement_counts_every_step_and_a_miss_disagrees():

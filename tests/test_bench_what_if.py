@@ -108,7 +108,8 @@ def _workdir(tmp_path, recorded, free_rows):
         served = steps.truth[i] if i % 4 else steps.heuristic[i]  # 3 in 4 steps the teacher's
         log.add(json.loads(body), {"action": int(served), "source": "surrogate", "deferred": True})
     log.close()
-    bootstrap.to_parquet(work / "bootstrap.parquet", index=False)
+    (work / "bootstrap").mkdir()
+    bootstrap.to_parquet(work / "bootstrap" / "bootstrap.parquet", index=False)
     synthetic_frame(rows=free_rows, seed=23).to_parquet(work / "free-labels.parquet", index=False)
     settings = {"timesteps": 400, "profile": "assertive", "seed": 0, "model": "xgb"}
     (work / "args.json").write_text(json.dumps(settings))
@@ -119,14 +120,14 @@ def test_main_scores_the_recorded_run_and_warm_starts_on_bench_calls_free_labels
     recorded, tmp_path, monkeypatch
 ):
     import benchmarks._util
-    import benchmarks.llm_calls.phases
+    import benchmarks.async_teacher.states
     from benchmarks.async_teacher import what_if
 
     steps, _ = recorded
     work = _workdir(tmp_path, recorded, free_rows=3000)
     monkeypatch.setattr(benchmarks._util, "RESULTS", tmp_path / "results")
     # bench-calls's 3,000 free labels are the warm start's: none are made again.
-    monkeypatch.setattr(benchmarks.llm_calls.phases, "bootstrap_rows",
+    monkeypatch.setattr(benchmarks.async_teacher.states, "bootstrap_rows",
                         lambda *a: pytest.fail("free labels made again"))  # fmt: skip
     settings = json.loads((work / "args.json").read_text())
     (work / "args.json").write_text(json.dumps({**settings, "pace": "0.5"}))  # as bench-calls's
@@ -143,6 +144,12 @@ def test_main_scores_the_recorded_run_and_warm_starts_on_bench_calls_free_labels
     assert [s["pace"] for s in result["scenarios"]] == [0.5, 1.0]  # "as run" is the run's pace
     assert all(0.0 <= s["agreement"] <= 1.0 and s["rounds"] >= 1 for s in result["scenarios"])
     assert (work.with_name("async_teacher-what-if") / "steps-assertive.npz").is_file()
+    # A work directory of bench-calls from before the study's layout: its bootstrap at the top.
+    (work / "bootstrap" / "bootstrap.parquet").rename(work / "bootstrap.parquet")
+    (work / "bootstrap").rmdir()
+    assert what_if.main(["--workdir", str(work), "--only", "as run"]) == 0
+    again = json.loads((tmp_path / "results" / "async_teacher_what_if.json").read_text())
+    assert again["scenarios"][0] == result["scenarios"][0]
 
 
 def test_main_refuses_an_unknown_scenario_and_a_run_with_no_recorded_steps(

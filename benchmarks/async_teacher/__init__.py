@@ -9,10 +9,10 @@ known for every training step, asked or not.
 What runs, against one real oracle (``python -m oracle_service``, chain
 ``cache,surrogate,claude,heuristic`` in ``--mode async``) under a call budget of ``--calls``:
 
-1. **bootstrap**: ``--bootstrap`` observations of mixed heuristic/random driving labeled by the
-   teacher (``POST /label``);
+1. **bootstrap**: ``--bootstrap`` observations of mixed heuristic/random driving
+   (:mod:`benchmarks.async_teacher.states`) labeled by the teacher (``POST /label``);
 2. **first model**: one round of the distiller (``python -m surrogate.distill``) fits a
-   surrogate on them and swaps it in;
+   surrogate on them and swaps it in (the benchmark stops if it does not);
 3. **training**: a real DQN (``trainer.train``, thesis defaults, one env) for ``--timesteps``
    steps, with the distiller watching the distillation log (``--watch``, a round every
    ``--distill-every`` new labels, or on at least a fifth of that many while the budget is
@@ -30,6 +30,9 @@ What runs, against one real oracle (``python -m oracle_service``, chain
    whole run): a fresh oracle replayed the recorded requests at their recorded times, with the
    same budget pace (``--no-replay`` skips it; it takes as long as the training, on little CPU).
 
+The bootstrap, the first model and the budget's pacer are the study's own, as its ``rl+async``
+runs have them (:mod:`trainer.study.async_run`; the work directory has their layout, see
+:mod:`benchmarks.async_teacher.phases`): the benchmark is such a run, recorded step by step.
 Every phase is resumable: a rerun with the same ``--workdir`` skips what is done and resumes the
 training from its last checkpoint. The command::
 

@@ -14,6 +14,8 @@ from benchmarks.async_teacher import __doc__ as DESCRIPTION
 from benchmarks.async_teacher import free_labels, phases, record, score
 from common.files import write_atomically
 from fakes import FakeAnthropic
+from trainer.study import async_run
+from trainer.study.errors import StudyError
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -72,6 +74,10 @@ def parse(argv: list[str] | None) -> argparse.Namespace:
 
     if args.profile not in PROFILES:
         p.error(f"--profile: choose among {', '.join(PROFILES)}, got {args.profile!r}")
+    try:
+        phases.job(args)  # the study's checks of an rl+async run's settings
+    except StudyError as exc:
+        p.error(str(exc))
     return args
 
 
@@ -112,25 +118,22 @@ def main(argv: list[str] | None = None) -> int:
     work = args.workdir
     work.mkdir(parents=True, exist_ok=True)
     (work / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}))
-    cache_dir = work / "cache"
+    run = phases.job(args)
     fake = FakeAnthropic(answer=PromptTeacher(args.profile), latency=args.latency, seed=args.seed)
     with fake:
-        with phases.oracle(cache_dir, fake, args) as url:
+        with phases.oracle(run.cache, fake, args, async_run.served_model(run)) as url:
             started = time.monotonic()
-            marker = work / "bootstrap.json"
-            if not marker.exists():
-                phases.bootstrap(work, url, args)
-                calls = phases.admin(url).budget()["calls"]
-                marker.write_text(json.dumps({"calls": calls}))
+            had_bootstrap = (run.boot / "bootstrap.json").exists()
+            bootstrap_calls = phases.bootstrap(run, url)
+            if not had_bootstrap:
                 timed(work, "bootstrap_s", time.monotonic() - started)
-            bootstrap_calls = int(json.loads(marker.read_text())["calls"])
             started = time.monotonic()
-            had_model = (work / "distiller" / "state.json").exists()
-            first = phases.first_model(url, cache_dir, work, args)
+            had_model = (work / "first_model.json").exists()
+            first = phases.first_model(run, url)
             if not had_model:
                 timed(work, "first_model_s", time.monotonic() - started)
             started = time.monotonic()
-            progress = phases.train(work, url, cache_dir, args, bootstrap_calls)
+            progress = phases.train(run, url, args, bootstrap_calls)
             timing = training_time(work, time.monotonic() - started)
             budget = phases.admin(url).budget()
         frame = record.read(work / "steps")
@@ -180,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             report(result)
             save_result("async_teacher", {**result, "replay": "not finished"}, args.json)
             with phases.replay_fake(args) as quicker:
-                replayed = phases.replay(work, quicker, frame, first, args, bootstrap_calls)
+                replayed = phases.replay(run, quicker, frame, first, args, bootstrap_calls)
             served = replayed["action"].astype(int).tolist()[: len(truth)]
             result["baseline_no_distiller"] = score.breakdown(replayed.iloc[: len(truth)], truth)
             result["baseline_no_distiller"]["agreement"] = score.agreement(served, truth)

@@ -25,7 +25,7 @@ def heuristic_labels(data: Path, labels: int, seed: int) -> Path:
     import pandas as pd
 
     from benchmarks.async_teacher.score import heuristic_actions
-    from benchmarks.llm_calls.phases import bootstrap_rows
+    from benchmarks.async_teacher.states import bootstrap_rows
     from oracle_service.schemas import ACTION_NAMES
     from surrogate.dataset import COLUMNS
 

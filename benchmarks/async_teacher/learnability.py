@@ -2,8 +2,8 @@
 agreement target, measured without the oracle.
 
 States of mixed heuristic/random driving (the benchmark's bootstrap recipe,
-``benchmarks.llm_calls.phases.bootstrap_rows``) are labeled by the teacher in-process (the same
-``PromptTeacher`` decision the fake Claude gives, from the prompt the oracle would build); the
+``benchmarks.async_teacher.states.bootstrap_rows``) are labeled by the teacher in-process (the
+same ``PromptTeacher`` decision the fake Claude gives, from the prompt the oracle would build); the
 last ``--test`` of them are held out, and a surrogate (``surrogate.fit``, XGBoost on the scene
 features, as the distiller fits) is fitted on the first N of the rest, for each N of ``--sizes``.
 Labels are taken in order, not chosen by margin, so this is what random sampling gives::
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
 
     from benchmarks.async_teacher.score import prompt_teacher, teacher_actions
-    from benchmarks.llm_calls.phases import bootstrap_rows
+    from benchmarks.async_teacher.states import bootstrap_rows
     from oracle_service.features import Batch
     from oracle_service.schemas import ACTION_NAMES, Observation
     from oracle_service.surrogate_model import load

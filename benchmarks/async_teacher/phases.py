@@ -4,17 +4,24 @@
 ``baselines`` (the free-labels surrogate, scored offline; the chain without the distiller,
 replayed) → scores. A phase whose output is in the work directory is not run again; training
 resumes from its last checkpoint, and the recorded steps after it are dropped.
+
+The benchmark is one ``rl+async`` run of the study's kind, whose training is recorded step by
+step: the bootstrap, the first model and the pacer are the study's
+(:mod:`trainer.study.async_run`), on the benchmark's own states
+(:func:`benchmarks.async_teacher.states.bootstrap_rows`). The work directory has the study's
+layout (:class:`trainer.study.asynchronous.AsyncRun`: ``cache/``, the oracle's;
+``bootstrap/``, its states, labels and marker; ``distiller/``; ``first_model.json``) and the
+benchmark's ``run/`` (the training), ``steps/`` (the recorded steps) and ``replay/``.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import signal
-import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,26 +29,44 @@ from typing import Any
 
 from benchmarks.async_teacher import record
 from fakes import FakeAnthropic
+from oracle_service.schemas import PromptVariant
 from trainer.client import OracleClient
 from trainer.oracle_process import local_oracle
 from trainer.study import async_run
+from trainer.study.asynchronous import AsyncRun, AsyncSpec
 
-ROOT = Path(__file__).resolve().parents[2]
 ADMIN_KEY = "bench-admin"
 MODEL = "claude-sonnet-5-5"
-CHAIN = "cache,surrogate,claude,heuristic"
+LINK = "claude"  # the teacher's link: the fake Claude
+CHAIN = async_run.chain(LINK)  # cache,surrogate,claude,heuristic
+PROMPT: PromptVariant = "full"  # the prompt variant the training asks with (TrainConfig's default)
+PACER_POLL_S = 0.5  # [s] between the pacer's looks at the recorded steps
+
+
+def job(args: argparse.Namespace) -> AsyncRun:
+    """The run as the study's driver sees it (its spec checks the settings: StudyError)."""
+    spec = AsyncSpec(
+        latency_s=args.latency, bootstrap=args.bootstrap, calls=args.calls,
+        tranche_every=args.tranche_every, distill_every=args.distill_every,
+        min_confidence=args.min_confidence, model=args.model,
+    )  # fmt: skip
+    return AsyncRun(spec, args.workdir, LINK, f"fake:{args.profile}", args.seed)
 
 
 @contextlib.contextmanager
-def oracle(cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace) -> Iterator[str]:
-    """A real oracle process in ``--mode`` on the fake Claude (its log in ``cache_dir``);
-    yields its URL."""
+def oracle(
+    cache_dir: Path, fake: FakeAnthropic, args: argparse.Namespace, surrogate: str | None = None
+) -> Iterator[str]:
+    """A real oracle process in ``--mode`` on the fake Claude (its log in ``cache_dir``),
+    serving the model file ``surrogate`` from the start if given (a resume: the distiller's
+    current model); yields its URL."""
+    env = {"ORACLE_SURROGATE_PATH": surrogate} if surrogate is not None else {}
     with local_oracle(
         cache_dir, CHAIN,
         ORACLE_CHAIN_MODE=args.mode, ORACLE_ADMIN_KEY=ADMIN_KEY, ANTHROPIC_API_KEY="sk-bench",
         ANTHROPIC_BASE_URL=fake.url, ORACLE_CLAUDE_MODEL=MODEL, ORACLE_LLM_CONCURRENCY="8",
         ORACLE_SURROGATE_MIN_CONFIDENCE=str(args.min_confidence),
-        ORACLE_LLM_TIMEOUT=str(max(30.0, 10 * args.latency)),
+        ORACLE_LLM_TIMEOUT=str(max(30.0, 10 * args.latency)), **env,
     ) as url:  # fmt: skip
         yield url
 
@@ -50,106 +75,51 @@ def admin(url: str) -> OracleClient:
     return OracleClient(url, admin_key=ADMIN_KEY, timeout=120.0)
 
 
-def bootstrap(work: Path, url: str, args: argparse.Namespace) -> Path:
-    """``--bootstrap`` observations of mixed driving labeled by the teacher (``POST /label``
-    with ``backend: claude``), as a dataset file; skipped when it exists."""
-    import pandas as pd
+def bootstrap(run: AsyncRun, url: str) -> int:
+    """The study's bootstrap (:func:`trainer.study.async_run.bootstrap`) on ``bootstrap``
+    states of the benchmark's recipe: labeled by the teacher through ``POST /label`` into
+    ``bootstrap/bootstrap.parquet``; skipped when ``bootstrap/bootstrap.json`` says done.
+    Returns the ledger's calls after it."""
+    observations = run.boot / "observations.parquet"
+    if not (run.boot / "bootstrap.json").exists() and not observations.exists():
+        import pandas as pd
 
-    from benchmarks.llm_calls.phases import bootstrap_rows, label
-    from surrogate.dataset import COLUMNS
+        from benchmarks.async_teacher.states import bootstrap_rows
 
-    data = work / "bootstrap.parquet"
-    if data.exists():
-        return data
-    client = admin(url)
-    client.set_budget(limit_calls=args.bootstrap)
-    print(f"bootstrap: {args.bootstrap} observations labeled by the teacher ...", file=sys.stderr)
-    rows = bootstrap_rows(args.bootstrap, args.seed)
-    labels = label(client, [json.loads(r["observation"]) for r in rows])
-    for row, lab in zip(rows, sorted(labels, key=lambda r: r["index"]), strict=True):
-        row.update(action=lab["action"], label=lab["label"], source=lab["source"], backend="claude")
-    tmp = data.with_suffix(".tmp")
-    pd.DataFrame(rows, columns=list(COLUMNS)).to_parquet(tmp, index=False)
-    tmp.replace(data)
-    return data
+        n = run.spec.bootstrap
+        print(f"bootstrap: {n} observations labeled by the teacher ...", file=sys.stderr)
+        _write_states(observations, pd.DataFrame(bootstrap_rows(n, run.seed)))
+    return async_run.bootstrap(run, admin(url), PROMPT)
 
 
-def distiller_command(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> list[str]:
-    """The study's distiller command (no ``--data``: see there), with this run's settings."""
-    return async_run.distiller_command(url, ADMIN_KEY, cache_dir, work / "distiller",
-                                       args.distill_every, args.model, args.seed)  # fmt: skip
+def _write_states(path: Path, frame: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    frame.to_parquet(tmp, index=False)
+    tmp.replace(path)
 
 
-def first_model(url: str, cache_dir: Path, work: Path, args: argparse.Namespace) -> Path:
-    """The distiller's first round (its first model, from the bootstrap labels): the model the
-    chain without the distiller keeps for the whole run. On a resume, the distiller's current
-    model is put back into the new oracle process."""
-    state_path = work / "distiller" / "state.json"
-    if not state_path.exists():
-        with (work / "distiller.log").open("ab") as log:
-            subprocess.run(
-                distiller_command(url, cache_dir, work, args),
-                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, check=True,
-            )  # fmt: skip
-    state = json.loads(state_path.read_text())
-    if state.get("serving") is None:
-        raise RuntimeError(f"the distiller's first round swapped no model in: see {state_path}")
-    serving = Path(state["serving"]["path"])
-    client = admin(url)
-    if client.backend().get("surrogate_path") != str(serving):
-        client.set_backend(CHAIN.split(","), args.min_confidence, surrogate_path=str(serving))
-    first = sorted((work / "distiller" / "models").glob("model-*.skops"))[0]
-    return first
-
-
-class Pacer:
-    """Raises the call budget by an equal share every ``every`` recorded steps, so that the
-    training's calls spread over the first ``pace`` of the run (1.0: all of it; the oracle
-    cannot know a run's length, its trainer does)."""
-
-    def __init__(
-        self, client: OracleClient, log: record.StepLog, start_calls: int, total: int,
-        timesteps: int, every: int, pace: float = 1.0,
-    ) -> None:  # fmt: skip
-        self.client, self.log = client, log
-        self.start_calls, self.total = start_calls, total
-        self.per = (total - start_calls) / max(round(pace * timesteps) // every, 1)
-        self.every = every
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True, name="budget-pacer")
-
-    def limit(self, step: int) -> int:
-        return min(round(self.start_calls + self.per * (step // self.every + 1)), self.total)
-
-    def _run(self) -> None:
-        current = -1
-        while not self.stop.is_set():
-            wanted = self.limit(self.log.step)
-            if wanted != current:
-                try:
-                    self.client.set_budget(limit_calls=wanted)
-                    current = wanted
-                except Exception as exc:  # the next look tries again
-                    print(f"  pacer: PUT /budget failed: {exc}", file=sys.stderr)
-            self.stop.wait(0.5)
-
-    def __enter__(self) -> Pacer:
-        self.thread.start()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop.set()
-        self.thread.join(timeout=10)
+def first_model(run: AsyncRun, url: str) -> Path:
+    """The study's first model (:func:`trainer.study.async_run.first_model`: the distiller's
+    first round, on the bootstrap's labels): the model the chain without the distiller keeps
+    for the whole run. The benchmark needs one: ``RuntimeError`` when the round swapped none
+    in."""
+    async_run.first_model(run, url, ADMIN_KEY)
+    if async_run.served_model(run) is None:
+        state = run.distiller / "state.json"
+        raise RuntimeError(f"the distiller's first round swapped no model in: see {state}")
+    return sorted((run.distiller / "models").glob("model-*.skops"))[0]
 
 
 def train(
-    work: Path, url: str, cache_dir: Path, args: argparse.Namespace, bootstrap_calls: int
+    run: AsyncRun, url: str, args: argparse.Namespace, bootstrap_calls: int
 ) -> dict[str, Any]:
     """The 100,000-step DQN run on the async chain, the distiller beside it; resumable."""
     from trainer.checkpoints import checkpoint_steps, usable_checkpoint
     from trainer.train import TrainConfig
     from trainer.train import train as run_training
 
+    work = run.work
     out = work / "run"
     done = out / "progress.json"
     if done.exists() and json.loads(done.read_text()).get("done"):
@@ -163,33 +133,30 @@ def train(
     config = TrainConfig(
         shaping="oracle", timesteps=args.timesteps, seed=args.seed, out=out, oracle_url=url,
         oracle_timeout=30.0, progress_bar=False, checkpoint_every=args.checkpoint_every,
+        prompt=PROMPT,
     )  # fmt: skip
-    distiller = None
+    distiller: contextlib.AbstractContextManager[Any] = contextlib.nullcontext()
     if not args.no_distiller:
-        dlog = (work / "distiller.log").open("ab")
-        distiller = subprocess.Popen(
-            [*distiller_command(url, cache_dir, work, args), "--watch", "--poll", "5"],
-            cwd=ROOT, stdout=dlog, stderr=subprocess.STDOUT,
-        )  # fmt: skip
-    pacer = Pacer(admin(url), log, bootstrap_calls, args.calls, args.timesteps, args.tranche_every,
-                  args.pace)  # fmt: skip
+        spec = run.spec
+        watch = async_run.distiller_command(url, ADMIN_KEY, run.cache, run.distiller,
+                                            spec.distill_every, spec.model, run.seed)  # fmt: skip
+        watch += ["--watch", "--poll", "5"]
+        distiller = async_run.process(
+            watch, work / "distiller.log", signal.SIGTERM, async_run.STOP_S
+        )
     print(
         f"training {args.timesteps:,} steps on {CHAIN} ({args.mode}) from step {first_step:,}"
-        f"{'' if distiller is None else ', distiller watching'} ...",
+        f"{'' if args.no_distiller else ', distiller watching'} ...",
         file=sys.stderr,
     )
-    try:
-        with pacer:
-            run_training(config, resume=checkpoint is not None, client=client)
-    finally:
-        log.close()
-        keep_queue_counters(work, url, first_step)
-        if distiller is not None:
-            distiller.send_signal(signal.SIGTERM)
-            try:
-                distiller.wait(timeout=300)
-            except subprocess.TimeoutExpired:
-                distiller.kill()
+    with distiller:
+        try:
+            with async_run.Pacer(admin(url), lambda: log.step, run.spec, bootstrap_calls,
+                                 args.timesteps, pace=args.pace, poll=PACER_POLL_S):  # fmt: skip
+                run_training(config, resume=checkpoint is not None, client=client)
+        finally:
+            log.close()
+            keep_queue_counters(work, url, first_step)
     return json.loads(done.read_text())
 
 
@@ -242,7 +209,7 @@ def replay_clock(times: Any, speed: float) -> Any:
 
 
 def replay(
-    work: Path, fake: FakeAnthropic, frame: Any, model: Path, args: argparse.Namespace,
+    run: AsyncRun, fake: FakeAnthropic, frame: Any, model: Path, args: argparse.Namespace,
     bootstrap_calls: int,
 ) -> Any:  # fmt: skip
     """The chain without the distiller on the same steps: a fresh oracle (its own cache, the
@@ -257,27 +224,25 @@ def replay(
     lateness, in the replay's seconds, says whether the oracle kept up)."""
     import pandas as pd
 
-    folder = work / "replay"
+    folder = run.work / "replay"
+    again = dataclasses.replace(run, work=folder)  # the study's layout, in replay/
     folder.mkdir(exist_ok=True)
-    cache_dir = folder / "cache"
     done_rows = record.read(folder / "steps")
     if len(done_rows) >= len(frame):
         return done_rows
-    with oracle(cache_dir, fake, args) as url:
+    with oracle(again.cache, fake, args) as url:
         client = admin(url)
-        if not (folder / "bootstrapped").exists():
-            data = pd.read_parquet(work / "bootstrap.parquet")
-            client.set_budget(limit_calls=bootstrap_calls)
-            from benchmarks.llm_calls.phases import label
-
-            label(client, [json.loads(o) for o in data["observation"]])
-            (folder / "bootstrapped").write_text("")
+        states = again.boot / "observations.parquet"
+        if not (again.boot / "bootstrap.json").exists() and not states.exists():
+            labeled = pd.read_parquet(run.boot / "bootstrap.parquet")
+            _write_states(states, labeled.drop(columns=["action", "label", "source", "backend"]))
+        async_run.bootstrap(again, client, PROMPT)  # the same states, into the fresh cache
         client.set_backend(CHAIN.split(","), args.min_confidence, surrogate_path=str(model))
         start = len(done_rows)
         log = record.StepLog(folder / "steps", start, flush_every=args.checkpoint_every)
         asker = OracleClient(url, timeout=30.0)
-        pacer = Pacer(client, log, bootstrap_calls, args.calls, args.timesteps,
-                      args.tranche_every, args.pace)  # fmt: skip
+        pacer = async_run.Pacer(client, lambda: log.step, run.spec, bootstrap_calls,
+                                args.timesteps, pace=args.pace, poll=PACER_POLL_S)  # fmt: skip
         times = replay_clock(frame["t"].to_numpy(), args.replay_speed)
         print(f"replay: the chain without the distiller, from step {start:,} ...", file=sys.stderr)
         late = Lateness(folder / "lateness.json")

@@ -8,8 +8,9 @@ state its runs visited, in order, one line per teacher call: the runs one after 
 ``rl+llm`` run trains at a time), less the few steps the cache answered (a prompt met again).
 The first ``--steps`` lines become a what_if work directory: ``steps/`` (the step log, the
 teacher's answer as the one served, so its "measured" agreement is 1 by construction and says
-nothing), ``bootstrap.parquet`` (``--bootstrap``: a bootstrap of teacher labels, the study's
-``rl+async`` runs' are bench-calls's recipe), and ``args.json`` with bench-calls's settings::
+nothing), ``bootstrap/bootstrap.parquet`` (``--bootstrap``: a bootstrap of teacher labels,
+the study's ``rl+async`` runs' are bench-calls's recipe; bench-calls's work directory has the
+study's layout), and ``args.json`` with bench-calls's settings::
 
     study=runs/studies/async_teacher/oracles
     .venv/bin/python -m benchmarks.async_teacher.proxy --steps 99924 \\
@@ -82,7 +83,8 @@ def _write(args: argparse.Namespace, out: Path, parser: argparse.ArgumentParser)
     if log.step < args.steps:
         print(f"note: {args.log} holds {log.step:,} steps, fewer than --steps {args.steps:,}",
               file=sys.stderr)  # fmt: skip
-    shutil.copyfile(args.bootstrap, out / "bootstrap.parquet")
+    (out / "bootstrap").mkdir(exist_ok=True)
+    shutil.copyfile(args.bootstrap, out / "bootstrap" / "bootstrap.parquet")
     states = (f"a stand-in: the first {log.step:,} states of {args.log} (another training's, "
               "shaped by the teacher at every step)")  # fmt: skip
     settings = {**DEFAULTS, "timesteps": log.step, "profile": args.profile, "proxy": True,

@@ -7,14 +7,17 @@ distiller refits, what the chain serves at each step) can be run again without t
 trainer or the latency, in minutes. The states stay those of the recorded run: a policy trained
 on other answers would visit slightly other ones. The loop, per scenario (:data:`SCENARIOS`):
 
-* **start**: the run's own bootstrap (``bootstrap.parquet``: the teacher's labels of mixed
-  driving), with ``warm`` free heuristic labels as a warm-start dataset if asked; a first round
-  fits a model on them (its newest fifth held out and scored against the majority floor);
+* **start**: the run's own bootstrap (``bootstrap/bootstrap.parquet``: the teacher's labels of
+  mixed driving), with ``warm`` free heuristic labels as a warm-start dataset if asked; a first
+  round fits a model on them (its newest fifth held out and scored against the majority floor);
 * **queue**: every step is offered with the serving model's margin (the chain's async mode at
   threshold 1.0, as bench-calls runs it): one entry per prompt, the :data:`QUEUE` most uncertain
-  kept (``ORACLE_ASYNC_QUEUE_SIZE``'s default), a prompt asked once;
+  kept (``ORACLE_ASYNC_QUEUE_SIZE``'s default) in the oracle's own order
+  (:class:`oracle_service.teacher_order.Backlog`, the uncertainty ``1 - margin`` as the chain
+  offers it), a prompt asked once;
 * **pace**: every ``tranche`` steps the budget grows by a fixed share of the calls after the
-  bootstrap, spread over the first ``pace`` of the run (1.0: all of it, as bench-calls's pacer);
+  bootstrap, spread over the first ``pace`` of the run (1.0: all of it; the formula of
+  bench-calls's and the study's pacer, :func:`trainer.study.asynchronous.tranche_limit`);
   then the most uncertain waiting prompts are asked up to it, at once (the 1.5 s of a call is
   a few steps), and their answers cached: a later step of one of them is served it;
 * **rounds**: once ``every`` new labels are in, or (``when_spent``, the distiller's default since
@@ -35,7 +38,6 @@ far the simulation can be trusted. The command (after bench-calls's training)::
 from __future__ import annotations
 
 import argparse
-import heapq
 import json
 import sys
 from collections import Counter
@@ -48,6 +50,8 @@ import numpy as np
 from benchmarks._util import publish
 from benchmarks.async_teacher.scored_steps import Steps, features_of, load_steps, prompt_key
 from benchmarks.async_teacher.sim_models import Fitter, label_frame, predict
+from oracle_service.teacher_order import Backlog
+from trainer.study.asynchronous import tranche_limit
 
 QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE
 HOLDOUT_SHARE = 0.2  # of a round's new labels, as the distiller's default
@@ -152,28 +156,19 @@ def simulate(
     if not swapped:
         raise RuntimeError("the first model is worse than the best constant answer")
     start_calls = len(labels) if bootstrap_calls is None else bootstrap_calls
-    spread = max(round(scenario.pace * timesteps) // scenario.tranche, 1)
-    per = (scenario.calls - start_calls) / spread
-    # The waiting prompts (prompt -> its entry's number), in two heaps: by margin, the most
-    # uncertain (smallest) first, to ask; by the opposite, the least uncertain first, to evict.
-    queue: list[tuple[float, int, str]] = []
-    least: list[tuple[float, int, str]] = []
-    waiting: dict[str, int] = {}
+    waiting: Backlog[str] = Backlog(QUEUE)  # the prompts waiting, in the oracle's order
     offered_at: dict[str, int] = {}  # prompt -> the step whose request was queued (its labels)
     order_asked: list[str] = []  # the prompts asked during training, in order
     served = np.empty(n, dtype=np.int64)
-    spent, since_fit, order = start_calls, 0, 0
+    spent, since_fit = start_calls, 0
     pending: tuple[int, Any] | None = None  # (the step it serves from, the model)
     swaps_at: list[int] = []  # the steps a new model began serving at
     offered = Counter[str]()
     least_new = spent_minimum(scenario.every)  # new labels a round on a spent budget needs
     for start in range(0, n, scenario.tranche):
-        limit = min(round(start_calls + per * (start // scenario.tranche + 1)), scenario.calls)
-        while spent < limit and queue:
-            _, entry, key = heapq.heappop(queue)
-            if waiting.get(key) != entry:
-                continue  # evicted
-            del waiting[key]
+        limit = tranche_limit(start, start_calls, scenario.calls, timesteps, scenario.tranche,
+                              scenario.pace)  # fmt: skip
+        while spent < limit and (key := waiting.pop()) is not None:
             step = offered_at.pop(key)
             answer = int(steps.truth[step])
             asked[key] = answer
@@ -209,21 +204,14 @@ def simulate(
                 if key in waiting:
                     offered["duplicate"] += 1
                     continue
-                m = float(margins[i - lo])
-                if len(waiting) >= QUEUE:
-                    while waiting.get(least[0][2]) != -least[0][1]:
-                        heapq.heappop(least)  # asked or evicted already
-                    if -least[0][0] <= m:  # no more uncertain than the least uncertain waiting
-                        offered["dropped"] += 1
-                        continue
-                    _, _, worst = heapq.heappop(least)
-                    del waiting[worst], offered_at[worst]
+                admitted, evicted = waiting.offer(key, 1.0 - float(margins[i - lo]))
+                if not admitted:  # no more uncertain than the least uncertain waiting
+                    offered["dropped"] += 1
+                    continue
+                if evicted is not None:
+                    del offered_at[evicted]
                     offered["evicted"] += 1
-                waiting[key] = order
                 offered_at[key] = i
-                heapq.heappush(queue, (m, order, key))
-                heapq.heappush(least, (-m, -order, key))
-                order += 1
                 offered["queued"] += 1
     hits = served == steps.truth
     return {
@@ -276,7 +264,10 @@ def main(argv: list[str] | None = None) -> int:
     work: Path = args.workdir
     settings = json.loads((work / "args.json").read_text())
     frame = record.read(work / "steps")
-    if frame.empty or not (work / "bootstrap.parquet").is_file():
+    boot = work / "bootstrap"  # the study's layout; a run from before it has its files in work
+    if not (boot / "bootstrap.parquet").is_file():
+        boot = work
+    if frame.empty or not (boot / "bootstrap.parquet").is_file():
         parser.error(f"{work} holds no recorded steps or no bootstrap.parquet: run bench-calls")
     timesteps = int(settings["timesteps"])
     if len(frame) < timesteps:
@@ -302,8 +293,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scoring {len(frame):,} recorded steps against the teacher ...", file=sys.stderr)
     profile = settings["profile"]
     steps = load_steps(frame["observation"].tolist(), profile, out / f"steps-{profile}.npz")
-    bootstrap = pd.read_parquet(work / "bootstrap.parquet")
-    marker = work / "bootstrap.json"  # the ledger's calls after the bootstrap, as the pacer's
+    bootstrap = pd.read_parquet(boot / "bootstrap.parquet")
+    marker = boot / "bootstrap.json"  # the ledger's calls after the bootstrap, as the pacer's
     bootstrap_calls = json.loads(marker.read_text())["calls"] if marker.is_file() else None
     warm = None
     if any(s.warm for s in chosen):

@@ -1,7 +1,7 @@
 """The prompt-reading teacher (``fakes.teacher``) against the heuristic: agreement and driving.
 
 1. **Training states**: ``--states`` states of the LLM benchmark's own kind
-   (``benchmarks.llm_calls.phases.bootstrap_rows``: mixed heuristic/random driving in the
+   (``benchmarks.async_teacher.states.bootstrap_rows``: mixed heuristic/random driving in the
    training traffic), or the checked-in test fixture with ``--states-from``. For each, the
    heuristic's action on the observation and each teacher's on the prompt (``--variant``) built
    from it: the careful teacher's match rate with the heuristic, the assertive one's
@@ -56,12 +56,15 @@ DRIVERS = ("heuristic", *PROFILES)
 def training_states(args: argparse.Namespace) -> tuple[str, list[Body]]:
     if args.states_from is not None:
         return f"fixture {args.states_from}", read(args.states_from)
-    from benchmarks.llm_calls.phases import bootstrap_rows
+    from benchmarks.async_teacher.states import bootstrap_rows
 
     print(f"simulating {args.states} training states (seed {args.seed}) ...", file=sys.stderr)
     rows = bootstrap_rows(args.states, args.seed)
     bodies = [json.loads(r["observation"]) for r in rows]
-    return f"benchmarks.llm_calls.phases.bootstrap_rows({args.states}, seed={args.seed})", bodies
+    return (
+        f"benchmarks.async_teacher.states.bootstrap_rows({args.states}, seed={args.seed})",
+        bodies,
+    )
 
 
 @contextlib.contextmanager

@@ -1,9 +1,11 @@
 """Write the fixed set of training states the prompt teacher's tests decide on.
 
-The states are the LLM benchmark's own bootstrap states (``benchmarks.llm_calls.phases.
-bootstrap_rows``: mixed heuristic/random driving in the training traffic, highway-fast-v0,
-4 lanes), so that the tests of the teacher measure it where the benchmark uses it. Simulating
-them takes about a minute per 300 states, too long for a test; they are checked in instead::
+The states are the LLM benchmark's own bootstrap states
+(``benchmarks.async_teacher.states.bootstrap_rows``, the recipe of the retired
+``benchmarks.llm_calls``, which made the checked-in file: mixed heuristic/random driving in the
+training traffic, highway-fast-v0, 4 lanes), so that the tests of the teacher measure it where
+the benchmark uses it. Simulating them takes about a minute per 300 states, too long for a
+test; they are checked in instead::
 
     .venv/bin/python -m benchmarks.prompt_teacher.states --states 400 --seed 0 \\
         --out tests/fakes/teacher/training_states.json
@@ -20,7 +22,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from benchmarks.llm_calls.phases import bootstrap_rows
+from benchmarks.async_teacher.states import bootstrap_rows
 from oracle_service.schemas import Observation
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "tests/fakes/teacher/training_states.json"
@@ -39,7 +41,7 @@ def compact(body: dict[str, Any], digits: int = 4) -> dict[str, Any]:
 
 def write(states: int, seed: int, out: Path) -> int:
     bodies = [compact(json.loads(r["observation"])) for r in bootstrap_rows(states, seed)]
-    header = {"source": f"benchmarks.llm_calls.phases.bootstrap_rows({states}, seed={seed})"}
+    header = {"source": f"benchmarks.async_teacher.states.bootstrap_rows({states}, seed={seed})"}
     lines = [json.dumps(header)] + [json.dumps(b, separators=(",", ":")) for b in bodies]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines) + "\n")

@@ -45,7 +45,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -121,7 +121,12 @@ def oracle_settings(job: AsyncRun, admin_key: str) -> dict[str, str]:
 
 def bootstrap(job: AsyncRun, admin: OracleClient, prompt: str) -> int:
     """The bootstrap labels (skipped when ``bootstrap.json`` says done); returns the ledger's
-    calls after it, the start of the training's budget."""
+    calls after it, the start of the training's budget.
+
+    The observations are ``observations.parquet`` in ``job.boot``, simulated first where it is
+    not there; one written there before (``surrogate.dataset``'s columns, an ``observation``
+    JSON text a row: the benchmark of the asynchronous teacher puts its own states there) is
+    labeled as it is, its first ``bootstrap`` rows."""
     marker = job.boot / "bootstrap.json"
     if (done := _read_json(marker)) is not None:
         log.info("bootstrap: done before (%d teacher calls); not redone", done["calls"])
@@ -213,20 +218,28 @@ def first_model(job: AsyncRun, url: str, admin_key: str) -> None:
 
 
 class Pacer:
-    """Raises the oracle's call budget as the run advances (:meth:`AsyncSpec.tranche_limit` of
-    the steps in ``progress.json``); never lowers it."""
+    """Raises the oracle's call budget as the run advances (:meth:`AsyncSpec.tranche_limit`,
+    over the first ``pace`` of the run); never lowers it.
 
-    def __init__(self, admin: OracleClient, run_dir: Path, spec: AsyncSpec, start: int,
-                 timesteps: int) -> None:  # fmt: skip
-        self.admin, self.run_dir, self.spec = admin, run_dir, spec
-        self.start, self.timesteps = start, timesteps
+    ``steps`` says where the run is: a run directory (the steps of its ``progress.json``, as
+    the study's runs are paced) or a function returning the step (the benchmark of the
+    asynchronous teacher counts the requests it records)."""
+
+    def __init__(
+        self, admin: OracleClient, steps: Path | Callable[[], int], spec: AsyncSpec, start: int,
+        timesteps: int, *, pace: float = 1.0, poll: float = POLL_S,
+    ) -> None:  # fmt: skip
+        self.admin, self.spec = admin, spec
+        self.steps = _progress_steps(steps) if isinstance(steps, Path) else steps
+        self.start, self.timesteps, self.pace, self.poll = start, timesteps, pace, poll
+        spec.tranche_limit(0, start, timesteps, pace)  # a pace out of (0, 1]: ValueError now
         self.limit = int(admin.budget().get("limit_calls") or 0)
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True, name="budget-pacer")
 
     def step(self) -> None:
-        steps = int(read_progress(self.run_dir).get("timesteps", 0))
-        wanted = max(self.limit, self.spec.tranche_limit(steps, self.start, self.timesteps))
+        limit = self.spec.tranche_limit(self.steps(), self.start, self.timesteps, self.pace)
+        wanted = max(self.limit, limit)
         if wanted != self.limit:
             self.admin.set_budget(limit_calls=wanted)
             self.limit = wanted
@@ -237,7 +250,7 @@ class Pacer:
                 self.step()
             except Exception as exc:  # the next look tries again
                 log.warning("pacer: PUT /budget failed: %s", exc)
-            self.stop.wait(POLL_S)
+            self.stop.wait(self.poll)
 
     def __enter__(self) -> Pacer:
         self.step()  # the first tranche before the first step
@@ -247,6 +260,11 @@ class Pacer:
     def __exit__(self, *exc: object) -> None:
         self.stop.set()
         self.thread.join(timeout=10)
+
+
+def _progress_steps(run_dir: Path) -> Callable[[], int]:
+    """The steps done of the run in ``run_dir``, from its ``progress.json`` (0 before any)."""
+    return lambda: int(read_progress(run_dir).get("timesteps", 0))
 
 
 @contextlib.contextmanager

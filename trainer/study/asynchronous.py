@@ -57,12 +57,29 @@ class AsyncSpec:
         if self.model not in DISTILL_MODELS:
             raise bad("model", self.model, f"one of {list(DISTILL_MODELS)}")
 
-    def tranche_limit(self, step: int, start_calls: int, timesteps: int) -> int:
-        """The call budget while the trainer is at ``step``: ``start_calls`` (the bootstrap's)
-        plus an equal share of the rest per ``tranche_every`` steps begun, at most ``calls``."""
-        tranches = max(timesteps // self.tranche_every, 1)
-        share = (self.calls - start_calls) / tranches
-        return min(round(start_calls + share * (step // self.tranche_every + 1)), self.calls)
+    def tranche_limit(self, step: int, start_calls: int, timesteps: int, pace: float = 1.0) -> int:
+        """:func:`tranche_limit` of this arm's ``calls`` and ``tranche_every``."""
+        return tranche_limit(step, start_calls, self.calls, timesteps, self.tranche_every, pace)
+
+
+def tranche_limit(
+    step: int, start_calls: int, calls: int, timesteps: int, every: int, pace: float = 1.0
+) -> int:
+    """The call budget while the trainer is at ``step`` of a run of ``timesteps``:
+    ``start_calls`` (the bootstrap's) plus an equal share of the rest per ``every`` steps
+    begun, the shares spread over the first ``pace`` of the run (1.0: all of it; a run shorter
+    than one tranche gets every call at once), at most ``calls``.
+
+    The one formula of the budget's pace: the study's runs (:class:`AsyncSpec`), the benchmark
+    of the asynchronous teacher (its ``--pace``) and its offline simulation
+    (``benchmarks.async_teacher.what_if``) all raise the budget by it."""
+    if not 0.0 < pace <= 1.0:
+        raise ValueError(f"pace must be in (0, 1], got {pace}")
+    if every < 1:
+        raise ValueError(f"a tranche must be at least 1 step, got {every}")
+    tranches = max(round(pace * timesteps) // every, 1)
+    share = (calls - start_calls) / tranches
+    return min(round(start_calls + share * (step // every + 1)), calls)
 
 
 @dataclass(frozen=True)
