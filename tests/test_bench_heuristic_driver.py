@@ -39,7 +39,10 @@ def test_the_drivers_decide_as_they_did_with_the_benchmarks_own_episode_loop():
 
 
 @pytest.mark.slow  # the published result names the machine (uname -p)
-def test_a_crash_is_traced_and_the_result_published(tmp_path, capsys):
+def test_a_crash_is_traced_and_the_result_published(tmp_path, capsys, monkeypatch):
+    import benchmarks._util
+
+    monkeypatch.setattr(benchmarks._util, "RESULTS", tmp_path / "results")
     out = tmp_path / "result.json"
     code = heuristic_driver.main(["--episodes", "2", "--env", "roundabout", "--policy",
                                   "faster,idle", "--trace", "--json", str(out)])  # fmt: skip
@@ -48,6 +51,7 @@ def test_a_crash_is_traced_and_the_result_published(tmp_path, capsys):
     assert results["faster"]["crashed_seeds"] == [0, 1]  # as recorded: it crashes at once
     assert results["faster"]["success_rate"] == 0.0 and results["idle"]["success_rate"] == 1.0
     assert results["idle"]["crashed_seeds"] == [] and results["idle"]["mean_speed"] > 0
+    assert (tmp_path / "results" / "heuristic_driver-roundabout-0.json").is_file()
     err = capsys.readouterr().err
     assert "crash at seed 0:" in err and "crash at seed 1:" in err
     assert "FASTER" in err.split("crash at seed 0:")[1]  # the decisions before it
