@@ -8,6 +8,7 @@ The documents are the README, RESULTS.md, BENCHMARKS.md and every page of docs/
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 
 from docs_gen import ROOT, commands, make, settings
 
@@ -79,3 +80,45 @@ def test_every_make_target_a_document_shows_is_in_the_makefile() -> None:
                 if target not in targets and not target.endswith("-"):  # make bench-*
                     wrong.append(f"{doc.relative_to(ROOT)}: make {target}")
     assert not wrong, wrong
+
+
+CURL = re.compile(r"\bcurl\s+(.*?)\b(?:localhost|127\.0\.0\.1):\d+(/[^\s\"'?]*)([^\n]*)")
+
+
+def curled(text: str) -> list[tuple[str, str]]:
+    """(method, path) of every ``curl`` a document shows: GET, POST when the line sends data,
+    or its ``-X``."""
+    found = []
+    for piece, _ in commands.shown_code(text):
+        for before, path, after in CURL.findall(piece):
+            flags = f" {before} {after}"
+            method = re.search(r"-X\s+([A-Z]+)", flags)
+            found.append(
+                (method.group(1) if method else ("POST" if " -d " in flags else "GET"), path)
+            )
+    return found
+
+
+def served(app: object) -> Callable[[str, str], bool]:
+    """Whether the app serves ``method path`` (an id such as ``3f2c…`` stands for a path
+    parameter)."""
+    routes = [
+        (re.compile("^" + re.sub(r"\{[^/]+\}", "[^/]+", route.path) + "$"), route.methods)
+        for route in app.routes  # type: ignore[attr-defined]
+        if getattr(route, "methods", None)
+    ]
+    return lambda method, path: any(rx.match(path) and method in m for rx, m in routes)
+
+
+def test_every_route_a_document_curls_is_a_route_of_the_oracle() -> None:
+    from docs_gen import http
+
+    serves = served(http.app())
+    found = [(doc, m, p) for doc in commands.documents() for m, p in curled(doc.read_text())]
+    assert len(found) >= 15
+    wrong = [f"{doc.relative_to(ROOT)}: {m} {p}" for doc, m, p in found if not serves(m, p)]
+    assert not wrong, wrong
+    shown = (
+        "```sh\ncurl -s -X PUT localhost:8000/recommend\ncurl -s localhost:8000/label/3f2c…\n```"
+    )
+    assert [serves(m, p) for m, p in curled(shown)] == [False, True]

@@ -223,7 +223,7 @@ def test_help_shows_each_fields_comment(capsys) -> None:
 
 @pytest.mark.parametrize(
     ("cls", "argv", "expected"),
-    [  # the command lines of README.md and macbf/README.md
+    [  # the command lines of docs/guides/macbf.md, RESULTS.md and macbf/README.md
         (TrainConfig, "--run-dir runs/macbf_32", {"run_dir": "runs/macbf_32"}),
         (TrainConfig, "--run-dir runs/macbf_32 --resume auto", {"resume": "auto"}),
         (TrainConfig, "--device cuda --num-agents 16 --lr 3e-4", {"num_agents": 16, "lr": 3e-4}),

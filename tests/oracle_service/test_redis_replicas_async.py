@@ -4,8 +4,8 @@
 The answer cache and the budget ledger are in Redis: each replica has a cache directory of
 its own (the product's configuration: replicas on different hosts), except in the distillation
 log's test, where the replicas share one (the ``oracle_server`` fixture's default): the log is a
-file on a volume every replica shares, by design (README, "Label jobs, the teacher's queue and
-the distillation log").
+file on a volume every replica shares, by design (docs/guides/replicas.md, "Label jobs, the
+teacher's queue and the distillation log").
 """
 
 from __future__ import annotations
