@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS ?= llm,trainer,surrogate,macbf,store,sweep,docs,dev
 
-.PHONY: demo test test-fast fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool docs-screenshot clean help
+.PHONY: demo test test-fast fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool wrk-tool docs-screenshot clean help
 
 # What the main targets do.
 help:
@@ -60,8 +60,8 @@ test: $(STAMP) lint compose-tool servers-tool
 
 # The edit loop, under 3 minutes on two cores: the tests not marked slow, i.e. those that start
 # no process (no oracle, trainer, study, Redis, nginx, Ray or worker pool; tests/helpers/tiers.py
-# marks them and fails a test that starts one unmarked), then the serial ones among them alone.
-# No lint, no server tools. (pytest's status 5 is "no test selected".)
+# marks them and fails a test that starts one unmarked) and train nothing, then the serial ones
+# among them alone. No lint, no server tools. (pytest's status 5 is "no test selected".)
 test-fast: $(STAMP)
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadgroup -m "not slow and not serial"
 	$(BIN)/python -m pytest -m "serial and not slow" || [ $$? -eq 5 ]
@@ -100,7 +100,7 @@ docs-serve: $(STAMP)
 
 # Every benchmark saves benchmarks/results/<name>.json; bench-summary puts their figures into
 # the summary table at the top of BENCHMARKS.md.
-bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-what-if bench-calls-noisy bench-async bench-teacher bench-label bench-replicas
+bench: bench-recommend bench-llm bench-train bench-heuristic bench-surrogate bench-macbf bench-calls bench-what-if bench-async bench-teacher bench-label bench-replicas
 	$(MAKE) bench-summary
 
 # The summary table of BENCHMARKS.md (current figures) and benchmarks/HISTORY.md (superseded
@@ -140,12 +140,6 @@ bench-calls: $(STAMP)
 # recorded (as it ran, to check the simulation, then other fits, paces, budgets, warm starts).
 bench-what-if: $(STAMP)
 	$(BIN)/python -m benchmarks.async_teacher.what_if
-
-# The first round's variant, reported with its ceiling: about 70 min, 100,000 DQN steps against
-# a fake Claude answering as the heuristic with 10% hashed noise (sync mode, refits by
-# surrogate.refit).
-bench-calls-noisy: $(STAMP)
-	$(BIN)/python -m benchmarks.llm_calls
 
 # About 10 min: DQN steps/s in async mode with the fake Claude at 1.5 s against the in-process
 # heuristic chain, interleaved pairs, 3 rounds.

@@ -19,7 +19,8 @@ from benchmarks.summary_row import Row
 SUPERSEDED: dict[str, str] = {
     "llm_calls": "the first round's LLM-calls benchmark (sync mode, a fake Claude answering as "
     "the heuristic with 10% hashed noise, refits by surrogate.refit); issue 15's `async_teacher` "
-    "run is the headline now (`make bench-calls`; `make bench-calls-noisy` reruns this one)",
+    "run is the headline now (`make bench-calls`); its code, `benchmarks/llm_calls/` with its "
+    "`make bench-calls-noisy`, was retired in issue 28 (in git history up to commit abe5277)",
     "async_teacher-even-pace": "the 1,000 calls spread evenly over the run (`--pace 1`); the "
     "calls in the first quarter (`--pace 0.25`) are the default since 2026-12-22",
     "async_teacher-round-every-100": "a distiller round only every 100 new labels; the round on "

@@ -1,8 +1,9 @@
 """The teacher's profiles against the heuristic on the LLM benchmark's own training states.
 
 The states are ``tests/fakes/teacher/training_states.json``, written by
-``python -m benchmarks.prompt_teacher.states`` from ``benchmarks.llm_calls.phases.bootstrap_rows
-(400, seed=0)``: the states the benchmark's bootstrap labels.
+``python -m benchmarks.prompt_teacher.states`` from ``bootstrap_rows(400, seed=0)`` (then in
+``benchmarks.llm_calls.phases``, now ``benchmarks.async_teacher.states``, the same recipe): the
+states the benchmark's bootstrap labels.
 """
 
 from __future__ import annotations
