@@ -2,6 +2,7 @@
 
 A test is ``slow`` when it starts a process: an oracle (``python -m oracle_service``), a trainer,
 a study or a sweep, a Redis or nginx server, Ray, a label worker's process pool, any command.
+Also when it trains (a DQN, the surrogate's models) or drives the simulator for seconds of CPU.
 ``make test-fast`` (``pytest -m "not slow"``) leaves those out; ``make test`` runs them all.
 
 Two ways a test gets the mark:
@@ -12,7 +13,8 @@ Two ways a test gets the mark:
   ``pytestmark = pytest.mark.slow`` on a module whose every test does.
 
 Then the check: a test that is not marked ``slow`` and starts a process anyway fails, naming the
-command, so a mark cannot be forgotten and the fast tier stays free of processes.
+command, so a mark cannot be forgotten and the fast tier stays free of processes. (Training and
+long simulation in-process it cannot see: ``--durations`` shows those.)
 """
 
 from __future__ import annotations

@@ -14,6 +14,7 @@ from surrogate.features import batch_of
 from surrogate.fit import main
 
 
+@pytest.mark.slow  # fits every model of the report (10 s of CPU; 19 s on CI)
 def test_report_and_saved_model(labeled_parquet: Path, tmp_path: Path, capsys) -> None:
     report, out = tmp_path / "report", tmp_path / "model.skops"
     code = main(

@@ -16,6 +16,7 @@ from trainer.demo_episode import DEMO_CONFIG, ego_view
 from trainer.observation import OracleObserver
 
 
+@pytest.mark.slow  # highway-env episodes, 5 s of CPU each
 @pytest.mark.parametrize("seed", [0, 3])
 def test_the_simulators_view_is_the_scenes(seed: int) -> None:
     env = gym.make("highway-v0", config=DEMO_CONFIG)

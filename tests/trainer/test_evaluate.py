@@ -154,6 +154,7 @@ def test_evaluate_all_policies_end_to_end(oracle_server, runs, tmp_path, capsys)
         assert all(frame.mean() > 60 for frame in frames), f"{video} has blank frames"
 
 
+@pytest.mark.slow  # the runs fixture trains DQNs
 def test_run_without_model_zip_is_a_clear_error(runs, tmp_path, capsys) -> None:
     broken = tmp_path / "no-model"
     broken.mkdir()
@@ -172,6 +173,7 @@ def test_unreachable_oracle_names_the_url(capsys) -> None:
     assert url in capsys.readouterr().err
 
 
+@pytest.mark.slow  # the runs fixture trains DQNs
 def test_runs_of_another_env_or_shaping_are_refused(runs, capsys) -> None:
     rl = str(runs["rl"][0])
     assert main(["--env", "roundabout", "--rl", rl, "--oracle-url", "http://127.0.0.1:9"]) == 2
@@ -189,6 +191,7 @@ def test_evaluate_checks_its_arguments() -> None:
         evaluate({"llm": OraclePolicy()}, ENV, episodes=1, seed0=0, client=client, videos=1)
 
 
+@pytest.mark.slow  # the runs fixture trains DQNs
 def test_a_preset_replaces_the_training_setting_and_overrides_apply_on_top(runs) -> None:
     trained = [load_run(path) for path in runs["rl"]]
     assert trained[0].env_config.duration == 5

@@ -41,6 +41,7 @@ def arm_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
+@pytest.mark.slow  # arm_runs trains a DQN per arm
 def test_runs_of_any_arm_are_grouped_by_their_config_json(arm_runs):
     groups = group_runs(
         [], [arm_runs["old rl+llm"]], [arm_runs[k] for k in ("jsrl", "old rl", "combo")]

@@ -217,6 +217,7 @@ def test_config_names_the_method_and_refuses_a_placebo_with_the_oracles_aids():
         TrainConfig(shaping="placebo", shield=True)
 
 
+@pytest.mark.slow  # trains, stops and resumes a run
 def test_a_resumed_run_continues_its_envs_random_stream(tmp_path, monkeypatch):
     """Today's fix: a resume used to re-seed the envs with the run's seed, replaying its first
     episodes (the cache hits of the thesis study's resumed rl+llm runs showed it)."""
