@@ -17,7 +17,7 @@ import json
 import logging
 import re
 import weakref
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from starlette.requests import ClientDisconnect
@@ -85,6 +85,10 @@ async def _send_error(send: Any, status: int, detail: str, close: bool = False) 
     await send({"type": "http.response.body", "body": body})
 
 
+def _NO_LOOP() -> None:
+    """A dead weak reference's answer: no loop."""
+
+
 class _BodyDeadlines:
     """The body deadlines of one middleware's requests on one event loop, with one loop timer
     for them all (a timer per request, or per ``receive``, costs more than a cached answer's
@@ -92,35 +96,37 @@ class _BodyDeadlines:
     clock never goes back, so the readers, kept in the order they began, are in deadline order:
     the timer waits for the oldest one's deadline, and is set again, for the oldest left, when it
     fires. A request whose body is whole before its deadline leaves no trace but a dict entry
-    from its start to its end."""
+    from its start to its end. It holds no reference to its loop (which is given to each call),
+    so that a loop that is done with can go, with its entry in the middleware's weak table."""
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, timeout: float) -> None:
-        self.loop = loop
+    def __init__(self, timeout: float) -> None:
         self.timeout = timeout
         self.readers: dict[_BodyReader, None] = {}  # the requests in progress, oldest first
-        self._timer: asyncio.TimerHandle | None = None
+        self._armed = False  # the timer is set (it is never cancelled: it finds nothing due)
 
-    def start(self, receive: Any, limit: int) -> _BodyReader:
+    def start(self, loop: asyncio.AbstractEventLoop, receive: Any, limit: int) -> _BodyReader:
         """The ``receive`` of a request whose head has just arrived: its deadline runs now."""
-        reader = _BodyReader(receive, limit, self.loop.time() + self.timeout, self.timeout)
+        reader = _BodyReader(receive, limit, loop.time() + self.timeout, self.timeout)
         self.readers[reader] = None
-        if self._timer is None:
-            self._timer = self.loop.call_at(reader.deadline, self._expire, reader.deadline)
+        if not self._armed:
+            self._armed = True
+            loop.call_at(reader.deadline, self._expire, loop, reader.deadline)
         return reader
 
     def end(self, reader: _BodyReader) -> None:
         """The request is answered (or given up): its deadline no longer matters."""
         self.readers.pop(reader, None)
 
-    def _expire(self, when: float) -> None:
-        self._timer = None
+    def _expire(self, loop: asyncio.AbstractEventLoop, when: float) -> None:
+        self._armed = False
         # The loop runs a timer once its time is within the clock's resolution: what is due
         # is what was due at the time the timer was set for, as with asyncio.timeout_at.
-        due = max(when, self.loop.time())
+        due = max(when, loop.time())
         while self.readers:  # oldest first: up to the first not yet due
             reader = next(iter(self.readers))
             if reader.deadline > due:
-                self._timer = self.loop.call_at(reader.deadline, self._expire, reader.deadline)
+                self._armed = True
+                loop.call_at(reader.deadline, self._expire, loop, reader.deadline)
                 return
             del self.readers[reader]
             reader.expire()
@@ -220,10 +226,12 @@ class ServiceMiddleware:
         self.routes = RouteTable(routes)
         self.api_key = api_key.encode() if api_key else None
         self._counters: dict[tuple[str, int], Any] = {}  # the request counter's children
-        self._deadlines: _BodyDeadlines | None = None  # those of the loop last seen
+        # The deadlines of each event loop that served a request, and (in one tuple, read and
+        # written at once by a server on another thread) those of the last one.
         self._by_loop: weakref.WeakKeyDictionary[asyncio.AbstractEventLoop, _BodyDeadlines] = (
             weakref.WeakKeyDictionary()
         )
+        self._last: tuple[Callable[[], Any], _BodyDeadlines | None] = (_NO_LOOP, None)
 
     def _count(self, route: str, status: int) -> None:
         counter = self._counters.get((route, status))
@@ -233,14 +241,13 @@ class ServiceMiddleware:
             )
         counter.inc()
 
-    def _deadlines_here(self) -> _BodyDeadlines:
-        loop = asyncio.get_running_loop()
-        deadlines = self._deadlines
-        if deadlines is None or deadlines.loop is not loop:  # the first request on this loop
+    def _deadlines_of(self, loop: asyncio.AbstractEventLoop) -> _BodyDeadlines:
+        last_loop, deadlines = self._last
+        if deadlines is None or last_loop() is not loop:  # another loop than the last one
             deadlines = self._by_loop.get(loop)
             if deadlines is None:
-                deadlines = self._by_loop[loop] = _BodyDeadlines(loop, self.body_timeout)
-            self._deadlines = deadlines
+                deadlines = self._by_loop[loop] = _BodyDeadlines(self.body_timeout)
+            self._last = (weakref.ref(loop), deadlines)
         return deadlines
 
     async def __call__(self, scope: Scope, receive: Any, send: Any) -> None:
@@ -291,8 +298,9 @@ class ServiceMiddleware:
             await send(message)
 
         # The head has just been parsed (uvicorn calls the app at once): the body's deadline.
-        deadlines = self._deadlines_here()
-        reader = deadlines.start(receive, limit)
+        loop = asyncio.get_running_loop()
+        deadlines = self._deadlines_of(loop)
+        reader = deadlines.start(loop, receive, limit)
         try:
             await self.app(scope, reader, counting_send)
         except BodyTooLarge as exc:  # raised where no handler of the app could take it

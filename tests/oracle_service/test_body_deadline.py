@@ -11,9 +11,11 @@ work (BENCHMARKS.md, the cached ``/recommend`` ratio).
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import logging
 import time
+import weakref
 from collections.abc import Callable, Coroutine
 from typing import Any
 
@@ -239,3 +241,21 @@ def test_one_middleware_holds_deadlines_on_each_loop_it_serves(loop_factory):
         else:
             statuses = asyncio.run(one_slow_and_one_whole())
         assert statuses == (408, 200)
+
+
+def test_a_loop_done_with_is_not_kept_by_the_middleware():
+    """The deadlines kept per loop let a finished loop go (a test client's, say), even with
+    their timer still set on it."""
+    mw = middleware()
+    loops: list[weakref.ref[asyncio.AbstractEventLoop]] = []
+
+    async def main() -> None:
+        loops.append(weakref.ref(asyncio.get_running_loop()))
+        client = Client(part(b"{}", more=False))
+        await serve(mw, client)  # its deadline's timer is left set on the loop
+        assert client.status == 200
+
+    asyncio.run(main())
+    gc.collect()
+    assert loops[0]() is None
+    asyncio.run(main())  # and the next loop is served
