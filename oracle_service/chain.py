@@ -33,7 +33,9 @@ Unsafe actions. Every recommendation, whichever link gave it (the cache's, a sta
 fallback's included), names the actions that the scene analysis of
 :mod:`oracle_service.heuristic.safety` finds unsafe in the item's scene. It is computed where
 the recommendation is built, never stored in the cache: it is a function of the scene, not of
-the answerer.
+the answerer. Items whose scene no link built (the surrogate's answers) are analysed together
+from their observations' rows (:meth:`Query.derive_unsafe
+<oracle_service.backends.base.Query.derive_unsafe>`), with the same names.
 """
 
 from __future__ import annotations
@@ -46,9 +48,8 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Literal
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
-from oracle_service.backends.cache import AnswerCache
+from oracle_service.cache import AnswerCache
 from oracle_service.errors import BackendUnavailable, ConfigError
-from oracle_service.heuristic.safety import unsafe_actions
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import analyse
@@ -194,7 +195,7 @@ class AnswerChain:
             rationale=result.rationale,
             fallback=fallback,
             deferred=deferred,
-            unsafe=unsafe_actions(query.scene),
+            unsafe=query.unsafe,
         )
 
     @staticmethod
@@ -250,16 +251,20 @@ class AnswerChain:
                     still.append(walk)
                 else:
                     answered.append((walk, result))
-            # What settling reads, for all answers at once: the scene (their unsafe actions)
-            # and, for a teacher's answers that go to the cache, the prompt id.
-            cached = link.teacher and self.cache is not None
-            Query.derive([walk.query for walk, _ in answered], "prompt_id" if cached else "scene")
+            # What settling reads, for all answers at once: their unsafe actions (from the
+            # scene, or for scene-less highway items the batch's analysis) and, for a teacher's
+            # answers that go to the cache, the prompt id.
+            settled = [walk.query for walk, _ in answered]
+            if link.teacher and self.cache is not None:
+                Query.derive(settled, "prompt_id")
+            Query.derive_unsafe(settled)
             for walk, result in answered:
                 walk.answer = self._settle(name, link, walk.query, result, walk.fallback, start)
             if not still:
                 return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
             pending = still
         unanswered: _Walk | None = None
+        Query.derive_unsafe([walk.query for walk in pending if walk.tentative is not None])
         for walk in pending:  # last resort: a tentative answer, flagged fallback
             if walk.tentative is None:
                 unanswered = unanswered or walk
@@ -287,6 +292,7 @@ class AnswerChain:
             for walk, guess in zip(need_heuristic, guesses, strict=True):
                 if isinstance(guess, Answer):
                     walk.tentative = ("heuristic", guess)
+        Query.derive_unsafe([walk.query for walk in walks])
         for walk in walks:
             margin = walk.tentative[1].margin if walk.tentative is not None else None
             # Most uncertain first: a small surrogate margin; without one, all alike (FIFO).

@@ -23,6 +23,7 @@ Conventions: gaps bumper to bumper in metres, speeds in m/s; "nobody there" is e
 from __future__ import annotations
 
 from collections.abc import Sequence
+from itertools import chain
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -46,6 +47,7 @@ FAR = 150.0  # [m] gap standing for "no vehicle observed"
 MAX_HEADWAY = 10.0  # [s] time headways are capped here
 MAX_SPEED = 40.0  # [m/s] "the lane allows any speed"
 
+_chain = chain.from_iterable
 _RAW_NAMES = tuple(f"v{i}_{f}" for i in range(RAW_ROWS) for f in ("presence", "x", "y", "vx", "vy"))
 _LANES = (("left", -1), ("current", 0), ("right", 1))
 _LANE_FIELDS = (
@@ -114,12 +116,20 @@ class Batch:
     ) -> Batch:
         n = len(kinematics)
         rows = np.zeros((n, ROWS, 5), dtype=np.float64)
-        counts = np.fromiter((min(len(k), ROWS) for k in kinematics), dtype=np.intp, count=n)
-        if counts.sum():  # every row of the batch converted at once, then put in its place
-            flat = np.array([row for k in kinematics for row in k[:ROWS]], dtype=np.float64)
-            item = np.repeat(np.arange(n), counts)
-            row = np.arange(len(flat)) - np.repeat(np.cumsum(counts) - counts, counts)
-            rows[item, row] = flat
+        counts = np.array([min(len(k), ROWS) for k in kinematics], dtype=np.intp)
+        total = int(counts.sum())
+        if total:  # every number of the batch converted at once, then each row put in place
+            numbers = _chain(_chain(k[:ROWS] for k in kinematics))
+            flat = np.fromiter(numbers, dtype=np.float64)
+            if len(flat) != total * 5:  # only Observation's rows of five reach here
+                raise ValueError("every kinematics row must have 5 numbers")
+            flat = flat.reshape(total, 5)
+            if total == n * ROWS:  # every observation has all its rows
+                rows[:] = flat.reshape(n, ROWS, 5)
+            else:
+                item = np.repeat(np.arange(n), counts)
+                row = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+                rows[item, row] = flat
         index: dict[str, int] = {name: j for j, name in enumerate(ACTION_NAMES)}
         last = np.array([index.get(a, -1) if a else -1 for a in last_action], dtype=np.int64)
         return cls(rows, np.asarray(lanes_count, dtype=np.int64), last)

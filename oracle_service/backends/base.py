@@ -7,15 +7,20 @@ import logging
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
+from oracle_service.heuristic.safety import unsafe_actions
 from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import Action, LinkStatus, Observation
+from oracle_service.schemas import Action, ActionName, LinkStatus, Observation
 
 log = logging.getLogger(__name__)
 
 Reads = Literal["observation", "scene", "prompt_id"]
+#: The fewest scene-less highway queries analysed as one batch (:meth:`Query.derive_unsafe`):
+#: below it, numpy's cost per call outweighs the scenes it saves (measured, CPU per item against
+#: a scene and its analysis: break-even at about 10, two thirds at 16, an eighth at 256).
+VECTOR_MIN = 16
 
 
 class Query:
@@ -24,13 +29,17 @@ class Query:
     The scene, the prompt and its id are computed when a link first reads them, then kept:
     the surrogate reads none of them (its features come from the observation), so a batch it
     answers builds no prompt text, and the prompt id exists only where a cache or an LLM
-    asked for it (:attr:`prompt_id_if_built`, what a recommendation shows)."""
+    asked for it (:attr:`prompt_id_if_built`, what a recommendation shows). Its
+    :attr:`unsafe` actions (every recommendation's) come from the scene, or for a batch whose
+    scenes no link built, from :func:`derive_unsafe`'s analysis of the whole batch at once."""
 
     __slots__ = (
         "_prompt",
         "_prompt_id",
         "_scene",
+        "_unsafe",
         "observation",
+        "rows",
         "surrogate_min_confidence",
         "teacher_model",
     )
@@ -49,6 +58,10 @@ class Query:
         self._scene: Scene | None = None
         self._prompt: Prompt | None = None
         self._prompt_id = prompt_id
+        self._unsafe: list[ActionName] | None = None
+        #: The observation's rows as a [15, 5] array (``features.Batch``), where a link that
+        #: stacked them (the surrogate) kept them: the unsafe analysis of the batch reuses them.
+        self.rows: Any = None
 
     @classmethod
     def of(
@@ -83,6 +96,37 @@ class Query:
     def prompt_id_if_built(self) -> str | None:
         """:attr:`prompt_id` if a link has read it, else None (nothing is computed)."""
         return self._prompt_id
+
+    @property
+    def unsafe(self) -> list[ActionName]:
+        """The actions the safety analysis finds unsafe here (``Recommendation.unsafe``)."""
+        if self._unsafe is None:
+            self._unsafe = unsafe_actions(self.scene)
+        return self._unsafe
+
+    @staticmethod
+    def derive_unsafe(queries: Sequence[Query]) -> None:
+        """Compute :attr:`unsafe` for every query. Where at least :data:`VECTOR_MIN` highway
+        queries have no scene (the surrogate answered them), they are analysed together from
+        their observations' rows (:func:`~oracle_service.heuristic.safety_arrays.highway_unsafe`:
+        the same names, in a fraction of a scene's cost); the others from their scenes."""
+        bare = [
+            q
+            for q in queries
+            if q._unsafe is None and q._scene is None and q.observation.env == "highway"
+        ]
+        if len(bare) >= VECTOR_MIN:
+            try:  # numpy: installed wherever a surrogate is (the `serve` extra)
+                from oracle_service.heuristic.safety_arrays import highway_unsafe, stacked
+            except ImportError:  # pragma: no cover - an oracle without numpy
+                pass
+            else:
+                rows = stacked([q.rows for q in bare])
+                names = highway_unsafe([q.observation for q in bare], rows)
+                for query, unsafe in zip(bare, names, strict=True):
+                    query._unsafe = unsafe
+        for query in queries:
+            query.unsafe  # noqa: B018 - computed and kept
 
     @staticmethod
     def derive(queries: Sequence[Query], what: Reads) -> None:

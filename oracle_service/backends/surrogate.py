@@ -172,6 +172,8 @@ class SurrogateLink(Link):
         if not covered:
             return results
         batch = Batch.of([queries[i].observation for i in covered])
+        for i, rows in zip(covered, batch.rows, strict=True):
+            queries[i].rows = rows  # the batch's unsafe analysis reads them (Query.derive_unsafe)
         actions, confidences, margins = model.predict_with_margin(batch)
         for i, action, confidence, margin in zip(
             covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True

@@ -28,7 +28,9 @@ while the others keep their speeds:
 ``unsafe_actions`` never names all five actions: when every one is unsafe the least risky (the
 largest of the smallest gaps) is left out, so that a shield always has an action to take. Like
 the careful driver it is a pure function of the :class:`~oracle_service.scene.Scene` (``math``
-only) and takes a few microseconds: it runs for every item of every answer.
+only) and takes a few microseconds: it runs for every item of every answer. A batch whose
+scenes no link built (the surrogate's answers) is analysed at once from its observations' rows
+by :mod:`.safety_arrays` (numpy), to the same gaps and names.
 """
 
 from __future__ import annotations
