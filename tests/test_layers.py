@@ -25,7 +25,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("common", "oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks")
+PACKAGES = (
+    "common", "oracle_service", "trainer", "surrogate", "macbf", "fakes", "benchmarks", "docs_gen",
+)  # fmt: skip
 KNOWN = (*PACKAGES, "tests")  # tests may use anything; nothing may use tests
 
 # What the modules under each prefix may use of the project's own packages, beyond their own
@@ -44,6 +46,16 @@ ALLOWED: dict[str, set[str]] = {
     "surrogate": {"common", "oracle_service", "trainer"},
     "fakes": {"oracle_service"},
     "benchmarks": {"common", "oracle_service", "trainer", "surrogate", "macbf", "fakes"},
+    # The documentation's generators read the app, the settings and every program's parser.
+    "docs_gen": {
+        "common",
+        "oracle_service",
+        "trainer",
+        "surrogate",
+        "macbf",
+        "fakes",
+        "benchmarks",
+    },
 }
 MAX_LINES = 500  # where the test fails; ~400 is where to look for a second concept
 
