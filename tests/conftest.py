@@ -20,8 +20,9 @@ from tests.helpers.servers import RedisServer
 
 __all__ = ["ROOT", "OracleProcess", "distinct_observations", "free_port", "highway_obs"]
 
-# Which tests are slow (by their fixtures, or marked), and the check that no other starts a process.
-pytest_plugins = ["tests.helpers.tiers"]
+# Which tests are slow (by their fixtures, or marked), and the check that no other starts a process;
+# pytester runs pytest inside a test (tests/test_tiers.py).
+pytest_plugins = ["tests.helpers.tiers", "pytester"]
 
 # The suite's longest tests (minutes each on two cores), started first: ``make test`` spreads
 # the suite over pytest-xdist workers, and a long test collected last would run alone.

@@ -23,8 +23,8 @@ import multiprocessing.util
 import os
 import platform
 import subprocess
-from collections.abc import Iterator
-from typing import Any, NoReturn
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -34,11 +34,69 @@ SLOW_FIXTURES = frozenset({"oracle_server", "redis_server"})
 __all__ = ["SLOW_FIXTURES"]
 
 
+class StartedAProcess(AssertionError):
+    """A test of the fast tier started a process."""
+
+
+class _Guard:
+    """Process starts (``subprocess.Popen``, a ``multiprocessing`` spawn or forkserver, a bare
+    ``os.fork``), refused while a test not marked ``slow`` runs: its setup (the fixtures of any
+    scope it makes), its call and its teardown."""
+
+    def __init__(self) -> None:
+        self.running: str | None = None  # the node id of the fast test that runs now
+        self.popen_init = subprocess.Popen.__init__
+        self.spawnv_passfds = multiprocessing.util.spawnv_passfds
+        self.fork = os.fork
+
+    def check(self, what: Callable[[], str]) -> None:
+        if self.running is not None:
+            raise StartedAProcess(
+                f"{self.running} starts a process ({what()[:200]}) but is not marked slow: mark "
+                "it @pytest.mark.slow (or its module: pytestmark = pytest.mark.slow); see "
+                "tests/helpers/tiers.py"
+            )
+
+    def install(self) -> None:
+        guard = self
+
+        def popen(self: subprocess.Popen[Any], args: Any, *rest: Any, **kw: Any) -> None:
+            guard.check(lambda: args if isinstance(args, str) else " ".join(map(str, args)))
+            guard.popen_init(self, args, *rest, **kw)
+
+        def spawnv_passfds(path: Any, args: Any, passfds: Any) -> int:
+            guard.check(lambda: "multiprocessing: " + " ".join(map(str, args)))
+            return guard.spawnv_passfds(path, args, passfds)
+
+        def fork() -> int:
+            guard.check(lambda: "os.fork")
+            return guard.fork()
+
+        subprocess.Popen.__init__ = popen
+        multiprocessing.util.spawnv_passfds = spawnv_passfds
+        os.fork = fork
+
+    def uninstall(self) -> None:
+        subprocess.Popen.__init__ = self.popen_init
+        multiprocessing.util.spawnv_passfds = self.spawnv_passfds
+        os.fork = self.fork
+
+
+_GUARD = pytest.StashKey[_Guard]()  # one a session (a test may run pytest inside: pytester)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     # The standard library's one process it starts lazily and caches: platform.processor()
     # runs ``uname -p`` on first use (the benchmarks' machine line). Asked here, before any test,
     # so that the first test to ask is not blamed for it.
     platform.processor()
+    config.stash[_GUARD] = guard = _Guard()
+    guard.install()
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    if _GUARD in config.stash:
+        config.stash[_GUARD].uninstall()
 
 
 @pytest.hookimpl(tryfirst=True)  # before ``-m`` deselects by marks
@@ -48,38 +106,11 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.slow)
 
 
-class StartedAProcess(AssertionError):
-    """A test of the fast tier started a process."""
-
-
-def _refuse(nodeid: str, what: object) -> NoReturn:
-    raise StartedAProcess(
-        f"{nodeid} starts a process ({what}) but is not marked slow: mark it @pytest.mark.slow "
-        "(or its module: pytestmark = pytest.mark.slow); see tests/helpers/tiers.py"
-    )
-
-
-@pytest.fixture(autouse=True)
-def _fast_tests_start_no_process(
-    request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch
-) -> Iterator[None]:
-    """For a test not marked ``slow``: any process it starts is an error (subprocess, a
-    ``multiprocessing`` spawn or forkserver, a bare fork)."""
-    if request.node.get_closest_marker("slow") is not None:
-        yield
-        return
-    nodeid = request.node.nodeid
-
-    def popen(self: subprocess.Popen[Any], args: Any, *rest: Any, **kw: Any) -> NoReturn:
-        _refuse(nodeid, args if isinstance(args, str) else " ".join(map(str, args))[:200])
-
-    def spawnv_passfds(path: str, args: Any, passfds: Any) -> NoReturn:
-        _refuse(nodeid, f"multiprocessing: {' '.join(map(str, args))[:200]}")
-
-    def fork() -> NoReturn:
-        _refuse(nodeid, "os.fork")
-
-    monkeypatch.setattr(subprocess.Popen, "__init__", popen)
-    monkeypatch.setattr(multiprocessing.util, "spawnv_passfds", spawnv_passfds)
-    monkeypatch.setattr(os, "fork", fork)
-    yield
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_protocol(item: pytest.Item, nextitem: pytest.Item | None) -> Iterator[None]:
+    guard = item.config.stash[_GUARD]
+    guard.running = None if item.get_closest_marker("slow") else item.nodeid
+    try:
+        return (yield)
+    finally:
+        guard.running = None
