@@ -24,7 +24,7 @@ from pydantic import SecretStr
 
 from oracle_service import __version__, wiring
 from oracle_service.backends.base import Link
-from oracle_service.backends.cache import AnswerCache, CacheLink
+from oracle_service.backends.cache import CacheLink
 from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.llm import LLMLink, LLMOptions
@@ -33,6 +33,7 @@ from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger, Ledger
 from oracle_service.budget.pricing import DEFAULT_PRICES, parse_prices, price_for
+from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.distill import DistillationLog
 from oracle_service.docs import add_docs

@@ -13,8 +13,8 @@ read from the store in pages and their results written in transactions of up to
 :data:`FLUSH_ITEMS` items (or every :data:`FLUSH_SECONDS`), both in a thread, and the answering
 gives the loop back whenever the label work of one loop turn has taken :data:`TURN_BUDGET` (a
 :class:`Pacer` shared by all jobs), so a request waits at most about that long for label work;
-the cache writes the heuristic's answers from a background thread, many to a transaction
-(:func:`~oracle_service.backends.cache.deferring_writes`). A job's progress is counted in a
+the cache writes the answers from a task of its own, many to a transaction
+(:class:`~oracle_service.cache.front.AnswerCache`). A job's progress is counted in a
 thread. After a start, running jobs resume :data:`RESUME_DELAY` later, once the server is
 serving.
 
@@ -50,7 +50,6 @@ from typing import TYPE_CHECKING, Any
 
 from oracle_service.backends.base import Answer
 from oracle_service.backends.batch import BatchLabeler, BatchSink
-from oracle_service.backends.cache import deferring_writes
 from oracle_service.body import OFF_LOOP_BYTES
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.job_store import Done, Failed, JobStatus, JobStore
@@ -314,10 +313,6 @@ class JobRunner:
                 await queue.put(None)
 
         async def work() -> None:
-            with deferring_writes():
-                await answer_items()
-
-        async def answer_items() -> None:
             while True:
                 await self.pacer.tick()
                 item = await queue.get()

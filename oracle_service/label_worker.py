@@ -32,14 +32,15 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from oracle_service.backends.base import Link
-from oracle_service.backends.cache import AnswerCache, CacheLink
+from oracle_service.backends.cache import CacheLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.body import validate_body
+from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation
+from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation, Recommendation
 
 #: The links a worker process can run: those that need neither the network nor the budget.
 CPU_LINKS = frozenset({"cache", "heuristic"})
@@ -70,6 +71,9 @@ def parse_label(body: bytes) -> ParsedLabel:
 
 _chain: AnswerChain | None = None  # the worker's own, built by _start
 _cache: AnswerCache | None = None
+#: The worker process's one event loop, kept from page to page: the shared store's asyncio
+#: connections belong to the loop that opened them.
+_loop: asyncio.AbstractEventLoop | None = None
 
 
 def runs_in_worker(config: ChainConfig) -> bool:
@@ -126,13 +130,13 @@ class LabelWorker:
 def _start(cache_dir: str, memory_entries: int, store: str | None = None) -> None:
     """The worker process's chain: the cache and the heuristic; every other link passes. It
     runs at a lower CPU priority: where cores are short, the hot routes come first."""
-    global _chain, _cache
+    global _chain, _cache, _loop
     if hasattr(os, "nice"):
         os.nice(NICENESS)
     threading.Thread(target=_end_with_the_service, name="service-watch", daemon=True).start()
     shared = None
     if store is not None:
-        from oracle_service.redis_cache import SharedAnswers
+        from oracle_service.cache.redis import SharedAnswers
         from oracle_service.store.connection import RedisStore
 
         shared = SharedAnswers(RedisStore(store))
@@ -142,6 +146,7 @@ def _start(cache_dir: str, memory_entries: int, store: str | None = None) -> Non
     }
     links["cache"], links["heuristic"] = CacheLink(cache), HeuristicLink()
     _chain = AnswerChain(links, ChainConfig(("cache", "heuristic")), Metrics(), cache=cache)
+    _loop = asyncio.new_event_loop()
 
 
 def _end_with_the_service() -> None:
@@ -154,11 +159,16 @@ def _end_with_the_service() -> None:
 
 
 def _answer_page(chain: tuple[str, ...], rows: list[tuple[int, str]]) -> list[Row]:
-    if _chain is None or _cache is None:  # pragma: no cover - the initializer always ran
+    if _chain is None or _cache is None or _loop is None:  # pragma: no cover - never
         raise RuntimeError("label worker not started")
     observations = [Observation.model_validate_json(raw) for _, raw in rows]
-    # The page's answers reach the cache in one short transaction, after they are computed and
-    # before its results go back: an item the job records as done is in the cache.
-    with _cache.batched():
-        recs = asyncio.run(_chain.recommend_many(observations, ChainConfig(chain)))
+    answering, cache = _chain, _cache
+
+    async def page() -> list[Recommendation]:
+        # The page's answers reach the cache in one short transaction, after they are computed
+        # and before its results go back: an item the job records as done is in the cache.
+        async with cache.batched():
+            return await answering.recommend_many(observations, ChainConfig(chain))
+
+    recs = _loop.run_until_complete(page())
     return [(idx, r.action, r.label, r.source) for (idx, _), r in zip(rows, recs, strict=True)]

@@ -17,8 +17,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from oracle_service.budget.redis import RedisBudgetLedger
+from oracle_service.cache.redis import SharedAnswers
 from oracle_service.chain import AnswerChain
-from oracle_service.redis_cache import SharedAnswers
 from oracle_service.redis_chain import SharedChain
 from oracle_service.settings import Settings
 from oracle_service.store.connection import RedisStore
@@ -46,7 +46,7 @@ class Shared:
     async def aclose(self) -> None:
         if self.chain is not None:
             await self.chain.aclose()
-        self.answers.close()
+        await self.answers.aclose()
         await self.flights.aclose()
         await self.store.aclose()
 

@@ -24,7 +24,7 @@ from oracle_service.backends.base import Answer
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
-    from oracle_service.backends.cache import AnswerCache
+    from oracle_service.cache import AnswerCache
 
 
 class BatchSink(ABC):

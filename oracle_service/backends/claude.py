@@ -40,7 +40,7 @@ from oracle_service.errors import (
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
-    from oracle_service.backends.cache import AnswerCache
+    from oracle_service.cache import AnswerCache
 
 log = logging.getLogger(__name__)
 
@@ -145,9 +145,11 @@ class ClaudeLink(LLMLink, BatchLabeler):
         """Report the items the cache answers; the others, grouped by distinct prompt."""
         waiting: _Waiting = {}
         hits: list[tuple[int, Answer]] = []
-        for key, observation in items:
-            query = Query.of(observation, self.model)
-            cached = cache.get(query.prompt_id) if cache is not None else None
+        queries = [Query.of(observation, self.model) for _, observation in items]
+        found: list[Answer | None] = [None] * len(queries)
+        if cache is not None:  # one round trip for the batch
+            found = await cache.aget_many([query.prompt_id for query in queries])
+        for (key, _), query, cached in zip(items, queries, found, strict=True):
             if cached is not None:
                 hits.append((key, dataclasses.replace(cached, source="cache")))
                 continue

@@ -9,7 +9,7 @@ import pytest
 from oracle_service.app import build_links
 from oracle_service.backends import heuristic as heuristic_link
 from oracle_service.backends.base import Answer, Link, Pass, Query
-from oracle_service.backends.cache import AnswerCache
+from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.metrics import Metrics
@@ -79,8 +79,8 @@ def test_a_fallback_answer_is_not_served_as_the_teachers(tmp_path):
     assert first.source == "heuristic" and first.fallback is True
     # The heuristic's answer went in under the heuristic's key, not the LLM's ...
     prompt = build_prompt(analyse(o), o.prompt)
-    assert cache.get(prompt_id(heuristic_link.MODEL, prompt)) is not None
-    assert cache.get(prompt_id("fake-llm", prompt)) is None
+    assert cache.cached(prompt_id(heuristic_link.MODEL, prompt)) is not None
+    assert cache.cached(prompt_id("fake-llm", prompt)) is None
     # ... so the next request asks the LLM again instead of replaying the fallback.
     asyncio.run(chain.recommend(o))
     assert failing.calls == 2
@@ -153,26 +153,39 @@ def test_bad_chain_configs(chain, message):
 
 
 def test_cache_persists_and_ignores_malformed_entries(tmp_path):
-    store = AnswerCache(tmp_path / "c", memory_entries=2)
-    store.set("a", Answer(action=Action.FASTER, rationale="r", source="heuristic", model="m"))
-    store._disk.set("bad", {"action": 99})
-    store.close()
-    reopened = AnswerCache(tmp_path / "c", memory_entries=2)
-    got = reopened.get("a")
-    assert (got.action, got.rationale, got.source, got.model) == (
-        Action.FASTER,
-        "r",
-        "heuristic",
-        "m",
-    )
-    assert reopened.get("bad") is None
-    assert reopened.get("missing") is None
-    assert len(reopened) == 2
+    async def body() -> None:
+        store = AnswerCache(tmp_path / "c", memory_entries=2)
+        store.set("a", Answer(action=Action.FASTER, rationale="r", source="heuristic", model="m"))
+        await store.aclose()
+        import diskcache
+
+        with diskcache.Cache(str(tmp_path / "c")) as disk:
+            disk.set("bad", {"action": 99})
+        reopened = AnswerCache(tmp_path / "c", memory_entries=2)
+        got, bad, missing = await reopened.aget_many(["a", "bad", "missing"])
+        assert got is not None and (got.action, got.rationale, got.source, got.model) == (
+            Action.FASTER,
+            "r",
+            "heuristic",
+            "m",
+        )
+        assert bad is None and missing is None
+        reopened.count_soon()
+        await asyncio.sleep(0.05)
+        assert reopened.entries == 2
+        await reopened.aclose()
+
+    asyncio.run(body())
 
 
 def test_memory_front_is_bounded(tmp_path):
-    store = AnswerCache(tmp_path / "c", memory_entries=3)
-    for i in range(10):
-        store.set(f"k{i}", Answer(action=Action.IDLE))
-    assert len(store._memory) == 3
-    assert store.get("k0") is not None  # still on disk
+    async def body() -> None:
+        store = AnswerCache(tmp_path / "c", memory_entries=3)
+        for i in range(10):
+            store.set(f"k{i}", Answer(action=Action.IDLE))
+        assert len(store._memory) == 3
+        await store.flush()
+        assert (await store.aget_many(["k0"]))[0] is not None  # still on disk
+        await store.aclose()
+
+    asyncio.run(body())

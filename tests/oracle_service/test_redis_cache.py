@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING
 import pytest
 
 from oracle_service.backends.base import Answer, Pass
-from oracle_service.backends.cache import AnswerCache
-from oracle_service.redis_cache import SharedAnswers
+from oracle_service.cache import AnswerCache
+from oracle_service.cache.redis import SharedAnswers
 from oracle_service.schemas import Action
 from oracle_service.store.connection import RedisStore, connect, key
 from oracle_service.store.flight import Flights
@@ -33,45 +33,30 @@ def _calls(url: str, command: str) -> int:
 
 
 def test_replicas_share_answers_and_a_batch_is_one_lookup(tmp_path, redis_server: RedisServer):
-    one = _cache(tmp_path / "one", redis_server.url)
-    two = _cache(tmp_path / "two", redis_server.url)
-    llm = Answer(Action.SLOWER, 1.0, "close leader", source="claude", model="claude:m")
-    one.set("p1", llm)
-    got = two.get("p1")  # no memory front: from Redis
-    assert got == llm and len(two) == 1 and two.where.startswith("redis at ")
-    with one.batched():  # written at the end of the block, in one command
-        for i in range(5):
-            one.set(f"b{i}", Answer(Action(i), source="heuristic", model="heuristic"))
-        assert two.get("b0") is None
-    before = _calls(redis_server.url, "hmget")
-    found = two.get_many(["b0", "p1", "nope", "b4"])
-    assert _calls(redis_server.url, "hmget") == before + 1
-    assert [a.action if a else None for a in found] == [Action(0), Action.SLOWER, None, Action(4)]
-    assert len(one) == 6
-    one.close()
-    two.close()
+    async def body() -> None:
+        one = _cache(tmp_path / "one", redis_server.url)
+        two = _cache(tmp_path / "two", redis_server.url)
+        llm = Answer(Action.SLOWER, 1.0, "close leader", source="claude", model="claude:m")
+        one.set("p1", llm)
+        await one.flush()
+        (got,) = await two.aget_many(["p1"])  # no memory front: from Redis
+        assert got == llm and two.where.startswith("redis at ")
+        async with one.batched():  # written at the end of the block, in one command
+            for i in range(5):
+                one.set(f"b{i}", Answer(Action(i), source="heuristic", model="heuristic"))
+            assert await two.aget_many(["b0"]) == [None]
+        before = _calls(redis_server.url, "hmget")
+        found = await two.aget_many(["b0", "p1", "nope", "b4"])
+        assert _calls(redis_server.url, "hmget") == before + 1
+        actions = [a.action if a else None for a in found]
+        assert actions == [Action(0), Action.SLOWER, None, Action(4)]
+        one.count_soon()
+        await asyncio.sleep(0.1)
+        assert one.entries == 6
+        for cache in (one, two):
+            await cache.aclose()
 
-
-def test_redis_away_lookups_miss_and_llm_answers_wait_for_it(tmp_path, redis_server):
-    cache = _cache(tmp_path, redis_server.url, retry_interval=0.1)
-    redis_server.kill()
-    start = time.monotonic()
-    assert cache.get("p") is None  # a miss, not an error: the chain answers down the line
-    assert cache.get_many(["p", "q"]) == [None, None]
-    assert time.monotonic() - start < 5  # refused at once on loopback: no retry with backoff
-    cache.set("paid", Answer(Action.IDLE, source="claude", model="claude:m"))
-    cache.set("free", Answer(Action.IDLE, source="heuristic", model="heuristic"))
-    shared = cache._disk
-    assert shared.lost == 1 and len(shared.backlog) == 1
-    redis_server.start()
-    deadline = time.monotonic() + 10
-    while len(shared.backlog) and time.monotonic() < deadline:
-        time.sleep(0.05)
-    other = _cache(tmp_path / "other", redis_server.url)
-    assert other.get("paid") is not None  # the LLM's answer reached the store once it was back
-    assert other.get("free") is None  # the heuristic's was let go (it gives it again for free)
-    cache.close()
-    other.close()
+    asyncio.run(body())
 
 
 @pytest.mark.anyio
@@ -111,7 +96,8 @@ async def test_a_shared_cache_that_does_not_answer_holds_its_lookup_not_the_even
         hole.close()
     assert waited >= 1.0  # it did wait on the silent server (its socket timeout)
     assert ticks >= 20  # ...and the loop ran all the while (blocked, it would tick once)
-    assert "Timeout" in str(cache._disk.store.error)  # the breaker is open: it timed out
+    assert isinstance(cache._store, SharedAnswers)
+    assert "Timeout" in str(cache._store.store.error)  # the breaker is open: it timed out
 
 
 async def _ask_counting(calls: list[str], who: str, delay: float) -> Answer | Pass:

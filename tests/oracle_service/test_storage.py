@@ -1,8 +1,9 @@
-"""The stores' shared pieces: a full disk recognised, noticed once a minute; deferred cache
-writes (the full-disk behaviour over HTTP is in test_disk_full.py)."""
+"""The stores' shared pieces: a full disk recognised, noticed once a minute; the answer cache's
+writes behind the requests (the full-disk behaviour over HTTP is in test_disk_full.py)."""
 
 from __future__ import annotations
 
+import asyncio
 import errno
 import logging
 import sqlite3
@@ -10,7 +11,7 @@ import sqlite3
 import pytest
 
 from oracle_service.backends.base import Answer
-from oracle_service.backends.cache import AnswerCache, deferring_writes
+from oracle_service.cache import AnswerCache
 from oracle_service.errors import StorageFull
 from oracle_service.schemas import Action
 from oracle_service.storage import DiskFullNotice, is_disk_full, needs_space
@@ -38,35 +39,55 @@ def test_the_notice_counts_every_lost_write_and_logs_once_an_interval(caplog):
     assert len(caplog.records) == 1 and "disk full: answers not written" in caplog.text
 
 
-def test_deferred_writes_reach_the_disk_and_llm_answers_never_wait(tmp_path):
-    cache = AnswerCache(tmp_path)
-    other = AnswerCache(tmp_path, memory_entries=0)  # another process's view: the disk only
-    heuristic = Answer(Action.SLOWER, source="heuristic", model="heuristic")
-    claude = Answer(Action.IDLE, source="claude", model="claude:m")
-    with deferring_writes():
+def test_answers_are_written_behind_many_to_a_write_and_the_request_never_waits(tmp_path):
+    """A burst of answers (a label job's) is in the memory front at once and reaches the disk
+    in a few writes of many answers, made off the request's path; another process finds them."""
+
+    async def body() -> None:
+        cache = AnswerCache(tmp_path)
+        other = AnswerCache(tmp_path, memory_entries=0)  # another process's view: the disk only
+        assert cache._store is not None
+        writes: list[int] = []
+        put = cache._store.put_many
+
+        async def counted(records):
+            writes.append(len(records))
+            await put(records)
+
+        cache._store.put_many = counted
+        heuristic = Answer(Action.SLOWER, source="heuristic", model="heuristic")
         for i in range(300):
             cache.set(f"h{i}", heuristic)
-        cache.set("c", claude)
-        assert other.get("c") == claude  # written before set() returned
-        assert cache.get("h299") == heuristic  # served from memory meanwhile
-    cache.close()  # flushes what is queued
-    assert all(other.get(f"h{i}") == heuristic for i in range(300))
-    other.close()
+        cache.set("c", Answer(Action.IDLE, source="claude", model="claude:m"))
+        assert writes == []  # set() returned before anything was written
+        assert (await cache.aget_many(["h299"]))[0] == heuristic  # from memory meanwhile
+        await cache.flush()
+        assert sum(writes) == 301 and len(writes) <= 2  # many answers to a write
+        found = await other.aget_many([f"h{i}" for i in range(300)] + ["c"])
+        assert all(a is not None for a in found) and found[-1].source == "claude"
+        await cache.aclose()
+        await other.aclose()
+
+    asyncio.run(body())
 
 
 def test_batched_writes_reach_the_disk_at_the_end_in_one_go(tmp_path):
     """Within ``batched()`` nothing is written (no lock held while the block computes); at its
     end every answer is on disk, where another process's cache finds it."""
-    cache = AnswerCache(tmp_path)
-    other = AnswerCache(tmp_path, memory_entries=0)  # reads the disk only, as another process
-    answers = {
-        f"sha256:{i:x}": Answer(Action.FASTER, source="heuristic", model="h") for i in range(5)
-    }
-    with cache.batched():
-        for key, answer in answers.items():
-            cache.set(key, answer)
-        assert cache.get("sha256:0") is not None  # the process's own memory has it at once
-        assert all(other.get(key) is None for key in answers)  # the disk does not, yet
-    assert all(other.get(key).action is Action.FASTER for key in answers)
-    cache.close()
-    other.close()
+
+    async def body() -> None:
+        cache = AnswerCache(tmp_path)
+        other = AnswerCache(tmp_path, memory_entries=0)  # reads the disk only, as another process
+        answers = {
+            f"sha256:{i:x}": Answer(Action.FASTER, source="heuristic", model="h") for i in range(5)
+        }
+        async with cache.batched():
+            for key, answer in answers.items():
+                cache.set(key, answer)
+            assert cache.cached("sha256:0") is not None  # the process's memory has it at once
+            assert await other.aget_many(list(answers)) == [None] * 5  # the disk not yet
+        assert all(a.action is Action.FASTER for a in await other.aget_many(list(answers)))
+        await cache.aclose()
+        await other.aclose()
+
+    asyncio.run(body())

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from oracle_service.app import build_links
-from oracle_service.backends.cache import AnswerCache
+from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
 from oracle_service.metrics import Metrics
@@ -90,7 +90,9 @@ async def test_a_low_confidence_guess_answers_when_every_later_link_passes(
         assert [a.fallback for a in answers] == [bool(c < threshold) for c in confidence]
     assert any(a.fallback for a in together) and not all(a.fallback for a in together)
     # Guesses are not the teacher's: nothing was cached for the LLM to be shadowed by.
-    assert chain.cache is not None and len(chain.cache) == 0
+    assert chain.cache is not None
+    await chain.cache.flush()
+    assert chain.cache._store is not None and await chain.cache._store.count() == 0
     without = chain_with(tmp_path / "2", model_file, "cache,claude", threshold)
     with pytest.raises(BackendUnavailable, match="claude"):
         await without.recommend(items[0])

@@ -12,15 +12,18 @@ import pytest
 
 from oracle_service.budget import BudgetLedger, Ledger
 from oracle_service.budget.redis import RedisBudgetLedger
+from oracle_service.cache import AnswerStore, DiskAnswers
+from oracle_service.cache.redis import SharedAnswers
 
 ROOT = Path(__file__).resolve().parents[3]
 
 #: protocol -> its implementations (embedded first)
 PROTOCOLS: dict[type, tuple[type, ...]] = {
     Ledger: (BudgetLedger, RedisBudgetLedger),
+    AnswerStore: (DiskAnswers, SharedAnswers),
 }
 #: the packages whose modules are held to mypy's strict flags (pyproject.toml)
-STORE_PACKAGES = ("oracle_service/budget", "oracle_service/store")
+STORE_PACKAGES = ("oracle_service/budget", "oracle_service/cache", "oracle_service/store")
 
 
 def _members(protocol: type) -> dict[str, object]:
@@ -44,14 +47,19 @@ def test_each_implementation_satisfies_its_protocol_by_composition(protocol: typ
                 assert inspect.iscoroutinefunction(got), f"{impl.__name__}.{name} is not async"
             wanted = list(inspect.signature(member).parameters)
             assert list(inspect.signature(got).parameters) == wanted, (impl.__name__, name)
-        for name in typing.get_type_hints(protocol):  # the protocol's attributes
-            assert name in vars(impl) or name in impl.__init__.__code__.co_names, (impl, name)
+        attributes = list(typing.get_type_hints(protocol))
+        attributes += [n for n, v in vars(protocol).items() if isinstance(v, property)]
+        for name in attributes:  # set in __init__, or a class attribute or property
+            assert name in dir(impl) or name in impl.__init__.__code__.co_names, (impl, name)
 
 
 @pytest.mark.parametrize("protocol", list(PROTOCOLS), ids=lambda p: p.__name__)
 def test_no_any_in_a_protocols_signatures(protocol: type) -> None:
     hints = [typing.get_type_hints(protocol)]
     hints += [typing.get_type_hints(member) for member in _members(protocol).values()]
+    hints += [
+        typing.get_type_hints(v.fget) for v in vars(protocol).values() if isinstance(v, property)
+    ]
     for hint in hints:
         for name, annotation in hint.items():
             assert "Any" not in repr(annotation), (protocol.__name__, name, annotation)
