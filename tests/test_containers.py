@@ -39,6 +39,7 @@ def compose_config():
     return yaml.safe_load(out.stdout)
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_oracle_service(compose_config):
     oracle = compose_config["services"]["oracle"]
     assert oracle["build"]["target"] == "oracle"
@@ -59,6 +60,7 @@ def test_oracle_service(compose_config):
     assert "/health" in " ".join(oracle["healthcheck"]["test"])
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_redis_keeps_every_acknowledged_write(compose_config):
     redis = compose_config["services"]["redis"]
     assert re.fullmatch(r"redis:7(\.\d+)*(-\w+)?", redis["image"])  # the official image
@@ -70,6 +72,7 @@ def test_redis_keeps_every_acknowledged_write(compose_config):
     assert "ports" not in redis  # reached by the replicas only, on compose's network
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_balancer_publishes_the_port_and_runs_the_repository_config(compose_config):
     """The oracle's old port, published by nginx; its config is deploy/nginx/ of the repository,
     the same nginx.conf that tests/test_balancer.py runs with Debian's nginx."""
@@ -107,6 +110,7 @@ def test_dockerfile_uses_the_test_install_steps_and_no_root():
     assert ".venv" in ignored and ".git" in ignored
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_compose_passes_every_setting_through(compose_config):
     """Every environment variable the service reads can be set through compose."""
     from oracle_service.settings import Settings
@@ -122,6 +126,7 @@ def test_compose_passes_every_setting_through(compose_config):
     assert not missing, f"docker-compose.yml does not pass {missing}"
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_trainer_service_scales_against_the_oracle(compose_config):
     trainer = compose_config["services"]["trainer"]
     assert trainer["build"]["target"] == "trainer"
@@ -152,6 +157,7 @@ def test_the_service_image_ships_no_testing_tools():
     assert set(tools) <= set(ignored), f".dockerignore lacks {set(tools) - set(ignored)}"
 
 
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
 def test_distiller_service_runs_beside_the_oracle_on_its_files(compose_config):
     """The distiller watches the oracle's log (read only) and writes models where the oracle
     reads them, at the same paths: the path it sends with a swap is valid in the oracle."""

@@ -4,21 +4,19 @@ check what it measures against the service's own code and a fake Anthropic serve
 
 from __future__ import annotations
 
-import contextlib
 import itertools
 import math
 from collections.abc import Iterator
 
-import httpx
 import pytest
 
 from fakes import FakeAnthropic
 from oracle_service import heuristic
-from oracle_service.app import create_app
 from oracle_service.prompts import build_prompt, highway, roundabout
 from oracle_service.scene import analyse
 from oracle_service.schemas import ACTION_NAMES, BatchRequest, LinkPrice, Observation
 from oracle_service.settings import Settings
+from tests.helpers.app import async_app
 from trainer.client import OracleClient
 from trainer.envs import EnvConfig
 from trainer.study.cost import (
@@ -61,19 +59,11 @@ def tokens(static: int, dynamic: float) -> PromptTokens:
 # -- the prompts: what the claude link really sends ------------------------------------------------
 
 
-@contextlib.asynccontextmanager
-async def claude_oracle(tmp_path, fake):
-    settings = Settings(
-        chain="claude,heuristic",  # no answer cache: every body is sent
-        cache_dir=tmp_path / "cache",
-        anthropic_api_key="sk-test",
-        anthropic_base_url=fake.url,
+def claude_oracle(tmp_path, fake):
+    """The app in-process; no answer cache: every body is sent."""
+    return async_app(
+        tmp_path, chain="claude,heuristic", anthropic_api_key="sk-test", anthropic_base_url=fake.url
     )
-    app = create_app(settings)
-    async with app.router.lifespan_context(app):
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://oracle") as http:
-            yield http
 
 
 @pytest.mark.slow  # the teacher's oracle: a process
@@ -83,7 +73,7 @@ async def test_measured_parts_are_those_of_the_request_the_claude_link_sends(
     tmp_path, client, bodies, variant
 ):
     with FakeAnthropic() as fake:
-        async with claude_oracle(tmp_path, fake) as http:
+        async with claude_oracle(tmp_path, fake) as (http, _app):
             for body in bodies[:4]:
                 answer = await http.post("/recommend", json={**body, "prompt": variant})
                 assert answer.json()["source"] == "claude"

@@ -167,10 +167,8 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
     import asyncio
     import threading
 
-    from fastapi.testclient import TestClient
-
-    from oracle_service.app import create_app
     from oracle_service.backends import surrogate
+    from tests.helpers.app import sync_app
 
     seen: dict[str, object] = {}
     real_import, real_load = surrogate.import_libraries, surrogate.SurrogateLink.load
@@ -190,8 +188,8 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
 
     monkeypatch.setattr(surrogate, "import_libraries", recording_import)
     monkeypatch.setattr(surrogate.SurrogateLink, "load", recording_load)
-    settings = Settings(chain="cache,heuristic", cache_dir=tmp_path / "c", admin_key="k")
-    with TestClient(create_app(settings)) as client:
+    settings = {"chain": "cache,heuristic", "cache_dir": tmp_path / "c", "admin_key": "k"}
+    with sync_app(tmp_path, **settings) as client:
         put = {"chain": ["surrogate", "heuristic"], "surrogate_path": str(model_file)}
         r = client.put("/backend", json=put, headers={"X-Admin-Key": "k"})
     assert r.status_code == 200, r.text
