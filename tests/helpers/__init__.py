@@ -6,7 +6,11 @@
   or skipped (failed under CI) when not installed;
 * :mod:`tests.helpers.app` — the oracle app in-process, its real lifespan and middleware, behind
   an ``httpx`` client (async) or Starlette's ``TestClient`` (sync);
-* :mod:`tests.helpers.jobs` — ``wait_done``: poll a ``/label`` job until it ends;
-* :mod:`tests.helpers.tiers` — which tests are ``slow`` (they start processes or servers), and
+* :mod:`tests.helpers.llm` — the fake Claude as the tests point the oracle at it: model, answer,
+  settings and environment, the app with the LLM tests' defaults, the fake's cost;
+* :mod:`tests.helpers.jobs` — ``wait_done`` and ``results`` of a ``/label`` job, sync and async;
+* :mod:`tests.helpers.study` — a finished evaluation's folder, for the study's readers;
+* :mod:`tests.helpers.browser` — headless Chromium over the DevTools protocol;
+* :mod:`tests.helpers.tiers` — which tests are ``slow`` (they start processes or train), and
   the check that a test left in the fast tier starts none.
 """
