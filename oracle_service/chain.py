@@ -24,7 +24,7 @@ not sure of is worth more to a trainer than no answer. Without one the request f
 
 Asynchronous mode (``ChainConfig.mode == "async"``). An item that reaches an available LLM link
 is not sent to it on the request's path: it is offered to the
-:class:`~oracle_service.teacher_queue.TeacherQueue` (which asks the LLM in the background and
+:class:`~oracle_service.teacher.protocol.TeacherQueue` (which asks the LLM in the background and
 writes its answer to the cache) and answered at once by a stand-in: the surrogate's tentative
 guess when it had one, else the heuristic's answer, flagged ``deferred`` (not ``fallback``:
 nothing failed). Stand-in answers are not cached: the teacher's own answer will be.
@@ -45,7 +45,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.cache import AnswerCache
@@ -53,10 +53,17 @@ from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import analyse
-from oracle_service.schemas import LINK_NAMES, Observation, Recommendation
+from oracle_service.schemas import (
+    ACTION_NAMES,
+    LINK_NAMES,
+    Action,
+    ActionName,
+    Observation,
+    Recommendation,
+)
 
 if TYPE_CHECKING:
-    from oracle_service.teacher_queue import TeacherQueue
+    from oracle_service.teacher import TeacherQueue
 
 log = logging.getLogger(__name__)
 
@@ -152,51 +159,59 @@ class AnswerChain:
         model = self.teacher_model()
         return prompt, model, prompt_id(model, prompt)
 
-    def _query(self, observation: Observation, config: ChainConfig, model: str) -> Query:
-        return Query.of(observation, model, config.surrogate_min_confidence)
-
-    def _record(self, name: str, result: Answer | Pass, reasons: list[str]) -> None:
-        """Count one link's result (and say why it passed)."""
+    def _record(self, name: str, result: Pass, reasons: list[str]) -> None:
+        """Count one link's pass and say why (an answer is counted when it is settled)."""
         if name == "cache":
-            self.metrics.cache_lookup(isinstance(result, Answer))
-        if isinstance(result, Pass):
-            self.metrics.passes.labels(name, result.reason).inc()
-            reasons.append(f"{name}: {result.reason}")
+            self.metrics.cache_lookup(False)
+        self.metrics.passes.labels(name, result.reason).inc()
+        reasons.append(f"{name}: {result.reason}")
 
     def _settle(
         self,
         name: str,
         link: Link,
-        query: Query,
-        result: Answer,
-        fallback: bool,
+        answered: Sequence[tuple[_Walk, Answer]],
         start: float,
+        *,
+        fallback: bool | None = None,  # None: each walk's own flag
         deferred: bool = False,
-    ) -> Recommendation:
-        """Cache a teacher's answer under its own model and build the recommendation (a
-        ``deferred`` stand-in is not cached)."""
+    ) -> None:
+        """Cache a teacher's answers under its own model and give each walk its
+        recommendation (a ``deferred`` stand-in is not cached). They were answered together:
+        one latency, counted once for the lot."""
         if link.teacher and not deferred and self.cache is not None:
-            same = link.model == query.teacher_model
-            key = query.prompt_id if same else prompt_id(link.model, query.prompt)
-            self.cache.set(key, _stamped(result, name, link.model))
+            for walk, result in answered:
+                query = walk.query
+                same = link.model == query.teacher_model
+                key = query.prompt_id if same else prompt_id(link.model, query.prompt)
+                self.cache.set(key, _stamped(result, name, link.model))
         elapsed = time.perf_counter() - start
-        self.metrics.answered(name, fallback, elapsed)
-        self.answer_counts[name] += 1
+        flags = [walk.fallback if fallback is None else fallback for walk, _ in answered]
+        failed = sum(flags)
+        for flag, count in ((False, len(flags) - failed), (True, failed)):
+            if count:
+                self.metrics.answered_many(name, flag, elapsed, count)
+        self.answer_counts[name] += len(answered)
         if deferred:
-            self.deferred_counts[name] += 1
-            self.metrics.deferred.labels(name).inc()
-        return Recommendation.model_construct(
-            action=int(result.action),
-            label=result.action.name,
-            source=name,
-            confidence=result.confidence,
-            prompt_id=query.prompt_id_if_built,  # None: no cache needed the key
-            latency_ms=elapsed * 1000.0,
-            rationale=result.rationale,
-            fallback=fallback,
-            deferred=deferred,
-            unsafe=query.unsafe,
-        )
+            self.deferred_counts[name] += len(answered)
+            self.metrics.deferred.labels(name).inc(len(answered))
+        latency_ms = elapsed * 1000.0
+        for (walk, result), flag in zip(answered, flags, strict=True):
+            query = walk.query
+            walk.answer = _recommendation(
+                {
+                    "action": int(result.action),
+                    "label": _LABELS[result.action],
+                    "source": name,
+                    "confidence": result.confidence,
+                    "prompt_id": query.prompt_id_if_built,  # None: no cache needed the key
+                    "latency_ms": latency_ms,
+                    "rationale": result.rationale,
+                    "fallback": flag,
+                    "deferred": deferred,
+                    "unsafe": query.unsafe,
+                }
+            )
 
     @staticmethod
     def _unavailable(config: ChainConfig, reasons: list[str]) -> BackendUnavailable:
@@ -223,7 +238,8 @@ class AnswerChain:
         # Read once: a concurrent swap does not affect this request.
         config = config if config is not None else self._config
         model = self.teacher_model(config)
-        walks = [_Walk(self._query(o, config, model)) for o in observations]
+        threshold = config.surrogate_min_confidence
+        walks = [_Walk(Query(o, model, threshold)) for o in observations]
         if not walks:
             return []
         pending = walks
@@ -245,12 +261,14 @@ class AnswerChain:
             still: list[_Walk] = []
             answered: list[tuple[_Walk, Answer]] = []
             for walk, result in zip(pending, results, strict=True):
-                self._record(name, result, walk.reasons)
                 if isinstance(result, Pass):
+                    self._record(name, result, walk.reasons)
                     walk.passed(name, result)
                     still.append(walk)
                 else:
                     answered.append((walk, result))
+            if name == "cache" and answered:
+                self.metrics.cache_lookup(True, len(answered))
             # What settling reads, for all answers at once: their unsafe actions (from the
             # scene, or for scene-less highway items the batch's analysis) and, for a teacher's
             # answers that go to the cache, the prompt id.
@@ -258,19 +276,21 @@ class AnswerChain:
             if link.teacher and self.cache is not None:
                 Query.derive(settled, "prompt_id")
             Query.derive_unsafe(settled)
-            for walk, result in answered:
-                walk.answer = self._settle(name, link, walk.query, result, walk.fallback, start)
+            if answered:
+                self._settle(name, link, answered, start)
             if not still:
                 return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
             pending = still
-        unanswered: _Walk | None = None
-        Query.derive_unsafe([walk.query for walk in pending if walk.tentative is not None])
-        for walk in pending:  # last resort: a tentative answer, flagged fallback
-            if walk.tentative is None:
-                unanswered = unanswered or walk
-                continue
-            name, guess = walk.tentative
-            walk.answer = self._settle(name, self.links[name], walk.query, guess, True, start)
+        # Last resort: a tentative answer, flagged fallback.
+        guesses: dict[str, list[tuple[_Walk, Answer]]] = {}
+        for walk in pending:
+            if walk.tentative is not None:
+                source, guess = walk.tentative
+                guesses.setdefault(source, []).append((walk, guess))
+        Query.derive_unsafe([walk.query for group in guesses.values() for walk, _ in group])
+        for source, group in guesses.items():
+            self._settle(source, self.links[source], group, start, fallback=True)
+        unanswered = next((walk for walk in pending if walk.tentative is None), None)
         if unanswered is not None:
             raise self._unavailable(config, unanswered.reasons)
         return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
@@ -293,6 +313,7 @@ class AnswerChain:
                 if isinstance(guess, Answer):
                     walk.tentative = ("heuristic", guess)
         Query.derive_unsafe([walk.query for walk in walks])
+        stand_ins: dict[str, list[tuple[_Walk, Answer]]] = {}
         for walk in walks:
             margin = walk.tentative[1].margin if walk.tentative is not None else None
             # Most uncertain first: a small surrogate margin; without one, all alike (FIFO).
@@ -300,9 +321,9 @@ class AnswerChain:
             if walk.tentative is None:  # pragma: no cover - the heuristic always answers
                 raise self._unavailable(self._config, [*walk.reasons, "heuristic: no answer"])
             source, guess = walk.tentative
-            walk.answer = self._settle(
-                source, self.links[source], walk.query, guess, walk.fallback, start, deferred=True
-            )
+            stand_ins.setdefault(source, []).append((walk, guess))
+        for source, answered in stand_ins.items():
+            self._settle(source, self.links[source], answered, start, deferred=True)
 
     async def aclose(self) -> None:
         for link in self.links.values():
@@ -336,6 +357,32 @@ def _failed(link: Link, walks: list[_Walk], exc: Exception) -> list[Answer | Pas
     log.exception("link %s raised on %s", link.name, what)
     failed = Pass(reason="error", failed=True, detail=f"{type(exc).__name__}: {exc}")
     return [failed] * len(walks)
+
+
+_LABELS: dict[Action, ActionName] = dict(zip(Action, ACTION_NAMES, strict=True))
+_FIELDS = tuple(Recommendation.model_fields)
+if (
+    Recommendation.__private_attributes__
+    or Recommendation.__pydantic_post_init__
+    or Recommendation.model_config.get("extra") == "allow"
+    or any(f.alias or f.validation_alias for f in Recommendation.model_fields.values())
+):  # pragma: no cover - a schema edit that _recommendation would get wrong
+    raise ImportError("Recommendation needs model_construct: see chain._recommendation")
+_new = Recommendation.__new__
+_set = object.__setattr__
+
+
+def _recommendation(fields: dict[str, Any]) -> Recommendation:
+    """``Recommendation.model_construct(**fields)``, ``fields`` naming every field: what
+    pydantic's model_construct does for a model without aliases, private attributes, extras or a
+    post-init hook (checked above), without its walk over the fields for names, aliases and
+    defaults, which was a tenth of a surrogate batch item's cost."""
+    recommendation = _new(Recommendation)
+    _set(recommendation, "__dict__", fields)
+    _set(recommendation, "__pydantic_fields_set__", set(_FIELDS))
+    _set(recommendation, "__pydantic_extra__", None)
+    _set(recommendation, "__pydantic_private__", None)
+    return recommendation
 
 
 def _stamped(answer: Answer, source: str, model: str) -> Answer:

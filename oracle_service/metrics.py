@@ -85,7 +85,9 @@ class Metrics:
         total = hits + self._miss._value.get()
         return hits / total if total else 0.0
 
-    def answered(self, source: str, fallback: bool, seconds: float) -> None:
+    def answered_many(self, source: str, fallback: bool, seconds: float, count: int) -> None:
+        """``count`` answers by ``source``, each after ``seconds`` (a batch's items answered
+        together): counted at once, not one locked increment per item and series."""
         children = self._children.get((source, fallback))
         if children is None:  # label lookups cost; keep the children per (source, fallback)
             children = (
@@ -93,16 +95,36 @@ class Metrics:
                 self.latency.labels(source),
             )
             self._children[(source, fallback)] = children
-        children[0].inc()
-        children[1].observe(seconds)
+        children[0].inc(count)
+        _observe(children[1], seconds, count)
 
     def answered_elsewhere(self, source: str, count: int) -> None:
         """``count`` answers by ``source`` given by another process (the label worker), whose
         latencies this process did not see."""
         self.answers.labels(source, "false").inc(count)
 
-    def cache_lookup(self, hit: bool) -> None:
-        (self._hit if hit else self._miss).inc()
+    def cache_lookup(self, hit: bool, count: int = 1) -> None:
+        (self._hit if hit else self._miss).inc(count)
 
     def render(self) -> bytes:
         return generate_latest(self.registry)
+
+
+def _observe(histogram: Any, amount: float, count: int) -> None:
+    """``count`` observations of ``amount`` in a histogram's child: what ``count`` calls of its
+    ``observe`` would count (its sum up to rounding), in one increment of its sum and one of its
+    bucket. prometheus_client's ``observe`` takes no count; this reads the child's buckets as
+    its ``observe`` does (tests/oracle_service/test_metrics.py holds the two alike), and falls
+    back to ``observe`` where a version keeps them otherwise."""
+    try:
+        bounds, buckets, total = histogram._upper_bounds, histogram._buckets, histogram._sum
+    except AttributeError:  # pragma: no cover - another prometheus_client
+        for _ in range(count):
+            histogram.observe(amount)
+        return
+    total.inc(amount * count)
+    for bound, bucket in zip(bounds, buckets, strict=True):
+        if amount <= bound:
+            bucket.inc(count)
+            return
+    buckets[-1].inc(count)  # NaN, as observe counts it

@@ -59,9 +59,10 @@ class Query:
         self._prompt: Prompt | None = None
         self._prompt_id = prompt_id
         self._unsafe: list[ActionName] | None = None
-        #: The observation's rows as a [15, 5] array (``features.Batch``), where a link that
-        #: stacked them (the surrogate) kept them: the unsafe analysis of the batch reuses them.
-        self.rows: Any = None
+        #: Where a link stacked the observation's rows (the surrogate: ``features.Batch``):
+        #: the [N, 15, 5] array and this observation's index in it. The unsafe analysis of the
+        #: batch reads them there.
+        self.rows: tuple[Any, int] | None = None
 
     @classmethod
     def of(

@@ -163,32 +163,39 @@ class SurrogateLink(Link):
             return [Pass(reason="unavailable", detail=self._error or NO_MODEL)] * len(queries)
         from oracle_service.features import Batch
 
-        results: list[Answer | Pass] = [
-            Pass(reason="env", detail=f"{q.observation.env} is not in the surrogate's data")
-            for q in queries
-        ]
         envs = model.envs
-        covered = [i for i, q in enumerate(queries) if q.observation.env in envs]
+        covered = [q for q in queries if q.observation.env in envs]
         if not covered:
-            return results
-        batch = Batch.of([queries[i].observation for i in covered])
-        for i, rows in zip(covered, batch.rows, strict=True):
-            queries[i].rows = rows  # the batch's unsafe analysis reads them (Query.derive_unsafe)
+            return [_not_covered(q) for q in queries]
+        batch = Batch.of([q.observation for q in covered])
+        rows = batch.rows
+        for k, query in enumerate(covered):
+            query.rows = (rows, k)  # the batch's unsafe analysis reads them (Query.derive_unsafe)
         actions, confidences, margins = model.predict_with_margin(batch)
-        for i, action, confidence, margin in zip(
+        results: list[Answer | Pass] = []  # of the covered queries, in order
+        for query, action, confidence, margin in zip(
             covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True
         ):
-            threshold = queries[i].surrogate_min_confidence
+            threshold = query.surrogate_min_confidence
             guess = Answer(action=_ACTIONS[action], confidence=confidence, margin=margin)
             if confidence >= threshold:
-                results[i] = guess
+                results.append(guess)
             else:
-                results[i] = Pass(
-                    reason="low_confidence",
-                    detail=f"p={confidence:.2f} < {threshold:.2f}",
-                    tentative=guess,
+                results.append(
+                    Pass(
+                        reason="low_confidence",
+                        detail=f"p={confidence:.2f} < {threshold:.2f}",
+                        tentative=guess,
+                    )
                 )
-        return results
+        if len(covered) == len(queries):
+            return results
+        by_query = {id(q): result for q, result in zip(covered, results, strict=True)}
+        return [by_query[id(q)] if id(q) in by_query else _not_covered(q) for q in queries]
+
+
+def _not_covered(query: Query) -> Pass:
+    return Pass(reason="env", detail=f"{query.observation.env} is not in the surrogate's data")
 
 
 def _swap(model: SurrogateModel) -> dict[str, Any]:

@@ -72,12 +72,20 @@ def highway_unsafe(
     return [list(_NAMES[mask]) for mask in (unsafe @ _BITS).tolist()]
 
 
-def stacked(rows: Sequence[NDArray[Any] | None]) -> NDArray[Any] | None:
-    """The rows that links kept for a batch's observations (``Query.rows``), stacked; None
-    unless every one was kept (:func:`highway_unsafe` then stacks the observations itself)."""
-    if not rows or any(r is None for r in rows):
+def stacked(rows: Sequence[tuple[NDArray[Any], int] | None]) -> NDArray[Any] | None:
+    """The rows that links kept for a batch's observations (``Query.rows``: an array and an
+    index in it), as one array; None unless every one was kept (:func:`highway_unsafe` then
+    stacks the observations itself)."""
+    kept = [r for r in rows if r is not None]
+    if not kept or len(kept) < len(rows):
         return None
-    return np.stack(rows)  # type: ignore[arg-type]
+    array = kept[0][0]
+    if any(r[0] is not array for r in kept):
+        return np.stack([a[k] for a, k in kept])
+    index = [k for _, k in kept]
+    if index == list(range(len(array))):
+        return array  # the surrogate's whole batch, in its order
+    return array[index]
 
 
 class Ego(NamedTuple):

@@ -236,13 +236,19 @@ def test_a_batch_of_both_envs_is_analysed_as_each_item_alone() -> None:
 def test_the_rows_a_surrogate_stacked_are_used_as_they_are() -> None:
     rng = np.random.default_rng(8)
     many = [random_highway(rng) for _ in range(64)]
-    batch = Batch.of(many)
+    rows = Batch.of(many).rows
     queries = [Query.of(o, "heuristic") for o in many]
-    for query, rows in zip(queries, batch.rows, strict=True):
-        query.rows = rows
-    assert stacked([q.rows for q in queries]) is not None
+    for k, query in enumerate(queries):
+        query.rows = (rows, k)
+    assert stacked([q.rows for q in queries]) is rows  # the whole batch in its order: as is
     Query.derive_unsafe(queries)
     assert [q.unsafe for q in queries] == [unsafe_actions(analyse(o)) for o in many]
+    # Part of the batch, or rows from two batches: the right rows, in the queries' order.
+    some = [queries[k].rows for k in (5, 2, 40)]
+    np.testing.assert_array_equal(stacked(some), rows[[5, 2, 40]])
+    other = Batch.of(many[:3]).rows
+    mixed = [(rows, 9), (other, 1), (rows, 0)]
+    np.testing.assert_array_equal(stacked(mixed), np.stack([rows[9], other[1], rows[0]]))
     assert stacked([None, *[q.rows for q in queries[1:]]]) is None
 
 
