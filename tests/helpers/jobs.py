@@ -9,17 +9,25 @@ import asyncio
 import json
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import httpx
 
 __all__ = ["results", "results_async", "submit", "wait_done", "wait_done_async"]
 
-#: A server to ask: a client with its base URL, or the base URL itself.
-Target = httpx.Client | str
+
+class Client(Protocol):
+    """A client with its base URL: ``httpx.Client``, or Starlette's ``TestClient`` (whose
+    ``httpx`` may be another copy of it)."""
+
+    def get(self, url: str) -> Any: ...
 
 
-def _get(target: Target, path: str) -> httpx.Response:
+#: A server to ask: a client, or the base URL itself.
+Target = Client | str
+
+
+def _get(target: Target, path: str) -> Any:
     if isinstance(target, str):
         return httpx.get(target + path, timeout=30)
     return target.get(path)
@@ -35,7 +43,7 @@ class _Watch:
         self.done = 0
         self.status: dict[str, Any] = {}
 
-    def ended(self, response: httpx.Response) -> bool:
+    def ended(self, response: Any) -> bool:
         assert response.status_code == 200, f"GET /label/{self.job_id}: {response.text}"
         status = response.json()
         assert status["done"] >= self.done, f"job {self.job_id}: done went down: {status}"
@@ -53,7 +61,8 @@ def wait_done(
 ) -> dict[str, Any]:
     """The status of job ``job_id`` once it has ended, asking ``http`` (or each of several: the
     replicas, in turn) every ``poll`` seconds; AssertionError after ``timeout`` seconds."""
-    targets = [http] if isinstance(http, httpx.Client | str) else list(http)
+    one = isinstance(http, str) or not isinstance(http, Sequence)
+    targets = [http] if one else list(http)
     watch = _Watch(job_id, timeout)
     while True:
         for target in targets:
@@ -72,7 +81,7 @@ async def wait_done_async(
     return watch.status
 
 
-def _lines(response: httpx.Response) -> list[dict[str, Any]]:
+def _lines(response: Any) -> list[dict[str, Any]]:
     assert response.status_code == 200, response.text
     assert response.headers["content-type"].startswith("application/x-ndjson")
     return [json.loads(line) for line in response.text.splitlines()]

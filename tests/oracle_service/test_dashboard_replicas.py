@@ -6,35 +6,23 @@ the figures of one process (``/stats``, ``/backend/swaps``) name the replica tha
 
 from __future__ import annotations
 
-import time
+import contextlib
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 
-from oracle_service.app import create_app
-from oracle_service.settings import Settings
 from tests.conftest import distinct_observations
+from tests.helpers.app import sync_app
+from tests.helpers.jobs import wait_done
 
 pytestmark = [pytest.mark.slow, pytest.mark.integration]  # Redis, the label worker's pool
 
 
-def replica(tmp_path: Path, name: str, url: str) -> TestClient:
-    settings = Settings(
-        store=url, cache_dir=tmp_path / name, chain=["cache", "heuristic"], budget_calls=7
-    )
-    return TestClient(create_app(settings))
-
-
-def wait_done(http: TestClient, job_id: str) -> dict[str, Any]:
-    deadline = time.monotonic() + 60
-    while True:
-        status = http.get(f"/label/{job_id}").json()
-        if status["state"] != "running":
-            return status
-        assert time.monotonic() < deadline, status
-        time.sleep(0.1)
+def replica(tmp_path: Path, name: str, url: str) -> contextlib.AbstractContextManager[TestClient]:
+    settings = {"store": url, "cache_dir": tmp_path / name, "chain": "cache,heuristic"}
+    return sync_app(tmp_path, **settings, budget_calls=7)
 
 
 def test_shared_figures_are_the_stores_and_the_others_name_their_replica(
@@ -49,7 +37,7 @@ def test_shared_figures_are_the_stores_and_the_others_name_their_replica(
         first = a.post("/label", json={"items": distinct_observations(4), "backend": "heuristic"})
         second = a.post("/label", json={"items": distinct_observations(2), "backend": "heuristic"})
         for job in (first.json(), second.json()):
-            assert wait_done(b, job["job_id"])["done"] == job["total"]
+            assert wait_done(b, job["job_id"], timeout=60, poll=0.1)["done"] == job["total"]
         on_a, on_b = a.get("/label").json(), b.get("/label").json()
         assert on_a == on_b
         assert [j["job_id"] for j in on_b["jobs"]] == [

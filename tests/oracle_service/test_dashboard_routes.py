@@ -5,6 +5,7 @@ page and its files need no key, hold none and name no other site.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -18,10 +19,10 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 from pydantic import ValidationError
 
-from oracle_service.app import create_app
 from oracle_service.job_store import JobStore
 from oracle_service.settings import Settings
 from tests.conftest import distinct_observations
+from tests.helpers.app import sync_app
 
 KEY, ADMIN = "k-dash", "a-dash"
 
@@ -48,10 +49,9 @@ def model_file(path: Path, data: str, scores: dict[str, float]) -> Path:
     return save(path, model, meta)
 
 
-def client(tmp_path: Path, **settings: Any) -> TestClient:
-    settings.setdefault("cache_dir", tmp_path / "cache")
+def client(tmp_path: Path, **settings: Any) -> contextlib.AbstractContextManager[TestClient]:
     settings.setdefault("chain", "cache,heuristic")
-    return TestClient(create_app(Settings(**settings)))
+    return sync_app(tmp_path, **settings)
 
 
 def metrics_of(text: str) -> dict[str, list[tuple[dict[str, str], float]]]:

@@ -3,40 +3,26 @@
 
 from __future__ import annotations
 
-import contextlib
 import json
-from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import Any
 
-import httpx
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service.app import create_app
 from oracle_service.schemas import BackendState
-from oracle_service.settings import Settings
+from tests.helpers.app import async_app
 
 BODY = {"env": "highway", "kinematics": [[1, 100, 4, 25, 0], [1, 20, 0, -3, 0]]}
 
 
-@contextlib.asynccontextmanager
-async def oracle(tmp_path: Path, **settings: Any) -> AsyncIterator[httpx.AsyncClient]:
-    app = create_app(Settings(cache_dir=tmp_path / "cache", **settings))
-    async with app.router.lifespan_context(app):
-        transport = httpx.ASGITransport(app=app)
-        async with httpx.AsyncClient(transport=transport, base_url="http://oracle") as http:
-            yield http
-
-
 @pytest.mark.anyio
 async def test_each_llm_link_has_its_models_price_and_the_others_none(tmp_path: Path) -> None:
-    async with oracle(
+    async with async_app(
         tmp_path,
         claude_model="claude-haiku-4-5-x",
         openai_model="llama-hosted",
         prices={"llama": {"input": 0.5, "output": 2.0}},
-    ) as http:
+    ) as (http, _app):
         state = (await http.get("/backend")).json()
     BackendState.model_validate(state)
     links = state["links"]
@@ -63,14 +49,14 @@ async def test_each_llm_link_has_its_models_price_and_the_others_none(tmp_path: 
 @pytest.mark.anyio
 async def test_the_price_shown_is_the_one_the_budget_is_charged(tmp_path: Path) -> None:
     with FakeAnthropic() as fake:
-        async with oracle(
+        async with async_app(
             tmp_path,
             chain="claude,heuristic",
             anthropic_api_key="sk-test",
             anthropic_base_url=fake.url,
             claude_model="claude-test-1",
             prices=json.loads('{"claude-test": {"input": 7.0, "output": 11.0, "cache_read": 0.2}}'),
-        ) as http:
+        ) as (http, _app):
             price = (await http.get("/backend")).json()["links"]["claude"]["price"]
             answer = (await http.post("/recommend", json=BODY)).json()
             budget = (await http.get("/budget")).json()
