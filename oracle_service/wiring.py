@@ -1,24 +1,23 @@
 """Which label job runner and teacher queue the service builds: the embedded ones (SQLite in
 ``ORACLE_CACHE_DIR``, the queue in memory) or, with ``ORACLE_STORE=redis://...``, the ones
 shared by every replica on that Redis (:mod:`oracle_service.redis_jobs`,
-:mod:`oracle_service.redis_queue`) over the replica's one
+:mod:`oracle_service.teacher.redis`) over the replica's one
 :class:`~oracle_service.store.connection.RedisStore` (``shared.store``, from
 :func:`~oracle_service.replicas.open_shared`): one replica id, one connection policy. Called
 from the app's lifespan."""
 
 from __future__ import annotations
 
-from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING
 
 from oracle_service.job_store import JobStore
 from oracle_service.jobs import JobRunner
 from oracle_service.label_worker import LabelWorker
-from oracle_service.teacher_queue import Store, TeacherQueue
+from oracle_service.teacher import LocalTeacherQueue, Store, TeacherQueue
+from oracle_service.teacher.protocol import BudgetReader
 
 if TYPE_CHECKING:
     from oracle_service.backends.base import Link
-    from oracle_service.budget import BudgetState
     from oracle_service.chain import AnswerChain
     from oracle_service.metrics import Metrics
     from oracle_service.replicas import Shared
@@ -55,24 +54,37 @@ def teacher_queue(
     links: dict[str, Link],
     metrics: Metrics,
     store: Store | None,
-    budget: Callable[[], Awaitable[BudgetState]] | None,
+    budget: BudgetReader | None,
     shared: Shared | None = None,
 ) -> TeacherQueue:
     """The asynchronous teacher's queue: in this process's memory, or shared in Redis."""
-    options = {
-        "capacity": settings.async_queue_size,
-        "concurrency": settings.llm_concurrency,
-        "calls_per_window": settings.async_calls_per_window,
-        "window_s": settings.async_window_s,
-        "budget": budget,
-    }
+    capacity, concurrency = settings.async_queue_size, settings.llm_concurrency
+    pace, window_s = settings.async_calls_per_window, settings.async_window_s
     if shared is None:
-        return TeacherQueue(links, metrics, store, **options)  # type: ignore[arg-type]
-    from oracle_service.redis_queue import SharedTeacherQueue
+        return LocalTeacherQueue(
+            links,
+            metrics,
+            store,
+            capacity=capacity,
+            concurrency=concurrency,
+            calls_per_window=pace,
+            window_s=window_s,
+            budget=budget,
+        )
+    from oracle_service.teacher.redis import SharedTeacherQueue
 
     # An ask holds its in-flight entry (which keeps its prompt from being queued again) at most
     # as long as the link can take: every try timing out, plus a margin for the backoff.
     ask_ttl = settings.llm_timeout * (settings.llm_retries + 1) + ASK_TTL_MARGIN_S
     return SharedTeacherQueue(
-        links, metrics, store, redis_store=shared.store, ask_ttl_s=ask_ttl, **options
+        links,
+        metrics,
+        store,
+        redis_store=shared.store,
+        ask_ttl_s=ask_ttl,
+        capacity=capacity,
+        concurrency=concurrency,
+        calls_per_window=pace,
+        window_s=window_s,
+        budget=budget,
     )

@@ -13,7 +13,7 @@ on other answers would visit slightly other ones. The loop, per scenario (:data:
 * **queue**: every step is offered with the serving model's margin (the chain's async mode at
   threshold 1.0, as bench-calls runs it): one entry per prompt, the :data:`QUEUE` most uncertain
   kept (``ORACLE_ASYNC_QUEUE_SIZE``'s default) in the oracle's own order
-  (:class:`oracle_service.teacher_order.Backlog`, the uncertainty ``1 - margin`` as the chain
+  (:class:`oracle_service.teacher.order.Backlog`, the uncertainty ``1 - margin`` as the chain
   offers it), a prompt asked once;
 * **pace**: every ``tranche`` steps the budget grows by a fixed share of the calls after the
   bootstrap, spread over the first ``pace`` of the run (1.0: all of it; the formula of
@@ -50,7 +50,7 @@ import numpy as np
 from benchmarks._util import publish
 from benchmarks.async_teacher.scored_steps import Steps, features_of, load_steps, prompt_key
 from benchmarks.async_teacher.sim_models import Fitter, label_frame, predict
-from oracle_service.teacher_order import Backlog
+from oracle_service.teacher.order import Backlog
 from trainer.study.asynchronous import tranche_limit
 
 QUEUE = 10_000  # the oracle's default ORACLE_ASYNC_QUEUE_SIZE

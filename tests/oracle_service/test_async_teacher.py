@@ -232,7 +232,7 @@ def test_sigkill_mid_queue_loses_nothing_of_the_ledger_or_the_log(oracle_server,
 
 def test_a_queue_with_no_room_is_refused():
     from oracle_service.metrics import Metrics
-    from oracle_service.teacher_queue import TeacherQueue
+    from oracle_service.teacher import LocalTeacherQueue
 
     for kwargs, message in [
         ({"capacity": 0}, "room for at least 1"),
@@ -240,4 +240,4 @@ def test_a_queue_with_no_room_is_refused():
         ({"window_s": 0.0}, "window_s"),
     ]:
         with pytest.raises(ValueError, match=message):
-            TeacherQueue({}, Metrics(), None, **kwargs)
+            LocalTeacherQueue({}, Metrics(), None, **kwargs)

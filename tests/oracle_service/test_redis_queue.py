@@ -1,5 +1,6 @@
-"""The shared teacher queue on a real redis-server: priority, eviction, dedup and pacing across
-queues (each standing for a replica) on one Redis, and the shared view."""
+"""The shared teacher queue on a real redis-server, what only it has beyond the contract both
+queues keep (``tests/oracle_service/contracts/test_teacher_queue.py``): dedup and pacing across
+queues (each standing for a replica) on one Redis, the shared view, a killed replica's ask."""
 
 from __future__ import annotations
 
@@ -8,13 +9,10 @@ import contextlib
 
 import pytest
 
-from oracle_service.backends.base import Query
 from oracle_service.metrics import Metrics
-from oracle_service.redis_queue import SharedTeacherQueue
-from oracle_service.schemas import Observation
 from oracle_service.store.connection import RedisStore
-from tests.conftest import highway_obs
-from tests.oracle_service.test_teacher_queue import GatedLink, queries
+from oracle_service.teacher.redis import SharedTeacherQueue
+from tests.oracle_service.contracts.test_teacher_queue import GatedLink, queries
 
 MODEL = "claude:test"
 pytestmark = [pytest.mark.anyio, pytest.mark.integration]
@@ -54,41 +52,6 @@ async def wait_for(predicate, timeout: float = 20.0) -> None:
     while not await predicate():
         assert loop.time() < deadline, "condition not reached in time"
         await asyncio.sleep(0.02)
-
-
-async def test_the_most_uncertain_is_asked_first_and_the_least_is_evicted(redis_server):
-    async with replicas(redis_server.url, capacity=3, concurrency=1) as (made, start):
-        queue, link, stored = made[0]
-        qs = queries(5)
-        for query, uncertainty in zip(qs, [0.2, 0.9, 0.5, 0.1, 0.7], strict=True):
-            assert queue.offer("claude", query, uncertainty) == "offered"
-        await queue._send()  # all in Redis before the worker pops
-        view = (await queue.refresh(), queue.view())[1]
-        assert view["depth"] == 3 and view["queued"] == 4
-        assert view["dropped"] == 1 and view["evicted"] == 1  # 0.1 dropped; 0.7 evicts 0.2
-        start()
-        await wait_for(lambda: queue.drained(0))
-        view = (await queue.refresh(), queue.view())[1]
-    assert link.asked == [qs[1].prompt_id, qs[4].prompt_id, qs[2].prompt_id]
-    assert stored == link.asked
-    assert (view["asked"], view["answered"], view["depth"], view["in_flight"]) == (3, 3, 0, 0)
-
-
-async def test_equal_uncertainty_goes_oldest_first_and_passes_count_by_reason(redis_server):
-    async with replicas(redis_server.url, concurrency=1) as (made, start):
-        queue, link, stored = made[0]
-        qs = queries(4)
-        refused = Query.of(Observation.model_validate(highway_obs(last_action="SLOWER")), MODEL)
-        for query in [*qs, refused]:  # the link passes on SLOWER ("budget")
-            queue.offer("claude", query, 0.0)
-        await queue._send()
-        start()
-        await wait_for(lambda: queue.drained(0))
-        await queue.refresh()
-        view = queue.view()
-    assert link.asked == [q.prompt_id for q in qs] + [refused.prompt_id]
-    assert stored == [q.prompt_id for q in qs]
-    assert view["answered"] == 4 and view["failed"] == {"budget": 1} and view["asked"] == 5
 
 
 async def test_a_prompt_is_asked_once_across_replicas(redis_server):

@@ -1,4 +1,4 @@
-"""``oracle_service.teacher_order``: the asynchronous teacher's order, alone (no queue, no loop).
+"""``oracle_service.teacher.order``: the asynchronous teacher's order, alone (no queue, no loop).
 
 The backlog is checked against a plain model of the rule: a list of (uncertainty, offer number,
 key), searched whole for the item to ask and the item to give up."""
@@ -9,7 +9,7 @@ import random
 
 import pytest
 
-from oracle_service.teacher_order import Backlog, ask_rank, displaces, evict_rank
+from oracle_service.teacher.order import Backlog, ask_rank, displaces, evict_rank
 
 
 def test_the_most_uncertain_is_asked_first_then_the_oldest():

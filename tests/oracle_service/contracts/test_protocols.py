@@ -14,6 +14,8 @@ from oracle_service.budget import BudgetLedger, Ledger
 from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.cache import AnswerStore, DiskAnswers
 from oracle_service.cache.redis import SharedAnswers
+from oracle_service.teacher import LocalTeacherQueue, TeacherQueue
+from oracle_service.teacher.redis import SharedTeacherQueue
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -21,9 +23,15 @@ ROOT = Path(__file__).resolve().parents[3]
 PROTOCOLS: dict[type, tuple[type, ...]] = {
     Ledger: (BudgetLedger, RedisBudgetLedger),
     AnswerStore: (DiskAnswers, SharedAnswers),
+    TeacherQueue: (LocalTeacherQueue, SharedTeacherQueue),
 }
 #: the packages whose modules are held to mypy's strict flags (pyproject.toml)
-STORE_PACKAGES = ("oracle_service/budget", "oracle_service/cache", "oracle_service/store")
+STORE_PACKAGES = (
+    "oracle_service/budget",
+    "oracle_service/cache",
+    "oracle_service/store",
+    "oracle_service/teacher",
+)
 
 
 def _members(protocol: type) -> dict[str, object]:

@@ -1,8 +1,10 @@
 """The asynchronous teacher's queue shared by replicas (``ORACLE_STORE=redis://...``).
 
-:class:`SharedTeacherQueue` is the :class:`~oracle_service.teacher_queue.TeacherQueue` with its
-waiting items, its in-flight set, its pacing and its counters in Redis, so that any number of
-replicas ask no more and no faster than one:
+:class:`SharedTeacherQueue` satisfies :class:`~oracle_service.teacher.protocol.TeacherQueue`
+with the rules of the embedded queue and its waiting items, its in-flight set, its pacing and
+its counters in Redis, so that any number of replicas ask no more and no faster than one (every
+command awaited on the store's asyncio client; the asking itself is the same
+:class:`~oracle_service.teacher.asking.Asker` as the embedded queue's):
 
 * ``oracle:{tq}:prio``, a sorted set: one member per waiting item, scored by its uncertainty;
   the member is ``<15 digits>|<link>|<prompt_id>``, the digits falling as items arrive, so that
@@ -23,8 +25,10 @@ makes room by evicting or drops, and queues in one step; a pop checks the window
 most uncertain item, marks it being asked and counts the start in one step, so two replicas
 never take the same item or pass the pace between them.
 
-:meth:`offer` is called on a request's path and never waits: the offer goes to a local outbox
-that a task sends to Redis at once (many offers a round trip). Each replica's worker pops
+:meth:`~SharedTeacherQueue.offer` is called on a request's path and never waits: the offer goes
+to a local outbox that a task sends to Redis at once (many offers a round trip); its future
+gets the offer script's outcome (``queued``, ``duplicate`` or ``dropped``, as the embedded
+queue's), or ``dropped`` when the offer cannot reach Redis. Each replica's worker pops
 while it has a free concurrency slot (``ORACLE_LLM_CONCURRENCY`` is per replica; the pace and
 the budget are shared). ``GET /budget`` and ``/metrics`` show the shared queue (depth, in
 flight, calls in the window, counters), refreshed every :data:`POLL_S`.
@@ -42,16 +46,20 @@ the same breaker as the cache, the ledger and the label jobs.
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import logging
-from typing import Any
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+from typing import TypedDict, cast
 
-from oracle_service.backends.base import Query
+from oracle_service.backends.base import Link, Query
 from oracle_service.errors import StoreUnavailable
-from oracle_service.prompts import prompt_id
+from oracle_service.metrics import Metrics
 from oracle_service.schemas import Observation
-from oracle_service.store.connection import RedisStore, key
-from oracle_service.teacher_queue import BUDGET_POLL_S, TeacherQueue, _Item
+from oracle_service.store.connection import Client, RedisStore, key
+from oracle_service.teacher.asking import Asker, Item, QueueOptions
+from oracle_service.teacher.protocol import OUTCOMES, BudgetReader, Outcome, QueueView, Store
 
 log = logging.getLogger(__name__)
 
@@ -140,34 +148,44 @@ def _honour_cancel() -> None:
         raise asyncio.CancelledError
 
 
-class SharedTeacherQueue(TeacherQueue):
+class SharedTeacherQueue:
     """The teacher queue in Redis, shared by every replica on it."""
 
     def __init__(
         self,
-        *args: Any,
+        links: dict[str, Link],
+        metrics: Metrics,
+        store: Store | None,
+        *,
         redis_store: RedisStore,
         ask_ttl_s: float = 300.0,
-        **kwargs: Any,
+        capacity: int = 10_000,
+        concurrency: int = 8,
+        calls_per_window: int | None = None,
+        window_s: float = 60.0,
+        budget: BudgetReader | None = None,
     ) -> None:
-        super().__init__(*args, **kwargs)
         if ask_ttl_s <= 0:
             raise ValueError(f"ask_ttl_s must be positive, got {ask_ttl_s}")
+        self.options = QueueOptions(capacity, concurrency, calls_per_window, window_s)
+        self.links = links
+        self.metrics = metrics
+        self.asker = Asker(links, metrics, store, concurrency, budget)
         self.redis_store = redis_store
-        self.redis = client = redis_store.aio
         self.ask_ttl_s = ask_ttl_s
         names = ("prio", "items", "asking", "seq", "counts", "starts", "startseq")
         # One hash tag: a script's keys must share a slot on a Redis Cluster.
         self.keys = {name: key("{tq}", name) for name in names}
-        self._offer_script = client.register_script(_OFFER)
-        self._pop_script = client.register_script(_POP)
-        self._stats_script = client.register_script(_STATS)
-        self._outbox: list[tuple[str, float, str]] = []  # (key, uncertainty, payload) to send
+        self._offer_script = redis_store.script(_OFFER)
+        self._pop_script = redis_store.script(_POP)
+        self._stats_script = redis_store.script(_STATS)
+        self._outbox: list[_Offer] = []  # offers to send
         self._in_transit = 0  # offers taken from the outbox whose script has not answered
         self._sent = asyncio.Event()
-        self._shared: dict[str, Any] = {"depth": 0, "in_flight": 0, "calls": 0, "counts": {}}
+        self._wake = asyncio.Event()
+        self._shared = SharedState(depth=0, in_flight=0, calls=0, counts={})
         self._unreachable = False
-        metrics = self.metrics
+        self._ending: set[asyncio.Future[None]] = set()  # ends of asks being written
         metrics.queue_depth.set_function(lambda: self._shared["depth"])
         metrics.queue_calls_in_window.set_function(lambda: self._shared["calls"])
 
@@ -175,35 +193,37 @@ class SharedTeacherQueue(TeacherQueue):
 
     @property
     def depth(self) -> int:
-        return int(self._shared["depth"])
+        return self._shared["depth"]
 
     @property
     def in_flight(self) -> int:
-        return int(self._shared["in_flight"])
+        return self._shared["in_flight"]
 
     def calls_in_window(self) -> int:
-        return int(self._shared["calls"])
+        return self._shared["calls"]
 
-    def offer(self, link: str, query: Query, uncertainty: float) -> str:
-        """Send ``query`` for ``link`` to the shared queue (the shared script decides whether
-        it is queued, a duplicate or dropped; the view counts it). Never waits; ``offered``, or
-        ``dropped`` when the local outbox already holds :data:`OUTBOX_LIMIT` unsent offers
-        (Redis too slow or unreachable)."""
-        model = self.links[link].model
-        pid = query.prompt_id if model == query.teacher_model else prompt_id(model, query.prompt)
+    def offer(self, link: str, query: Query, uncertainty: float) -> asyncio.Future[Outcome]:
+        """Send ``query`` for ``link`` to the shared queue; never waits. The future gets what
+        the shared script decided (``queued``, ``duplicate`` or ``dropped``), or ``dropped`` at
+        once when the local outbox already holds :data:`OUTBOX_LIMIT` unsent offers (Redis too
+        slow or unreachable), or when the offer could not be sent."""
+        outcome: asyncio.Future[Outcome] = asyncio.get_running_loop().create_future()
         if len(self._outbox) >= OUTBOX_LIMIT:
             self.metrics.queue_events.labels("dropped").inc()
-            return "dropped"
+            outcome.set_result("dropped")
+            return outcome
         payload = {
             "link": link,
             "observation": query.observation.model_dump_json(),
             "teacher_model": query.teacher_model,
             "min_confidence": query.surrogate_min_confidence,
         }
-        self._outbox.append((f"{link}|{pid}", uncertainty, json.dumps(payload)))
+        self._outbox.append(
+            _Offer(self.asker.key_of(link, query), uncertainty, json.dumps(payload), outcome)
+        )
         self._sent.set()  # the sender
         self._wake.set()  # the worker, if it waits for an item
-        return "offered"
+        return outcome
 
     async def _send(self) -> None:
         """Send the outbox, many offers to a round trip."""
@@ -213,22 +233,32 @@ class SharedTeacherQueue(TeacherQueue):
         keys = [self.keys[n] for n in ("prio", "items", "asking", "seq", "counts")]
         self._in_transit = len(batch)
 
-        async def send(client: Any) -> Any:
+        async def send(client: Client) -> list[str]:
             async with client.pipeline(transaction=False) as pipe:
-                for item_key, uncertainty, payload in batch:
-                    args: list[str | float] = [item_key, uncertainty, payload, self.capacity]
+                for offer in batch:
+                    args: list[str | float] = [
+                        offer.key, offer.uncertainty, offer.payload, self.options.capacity
+                    ]  # fmt: skip
                     await self._offer_script(keys=keys, args=args, client=pipe)
-                return await pipe.execute()
+                replies: list[str] = await pipe.execute()
+                return replies
 
         try:
             outcomes = await self.redis_store.arun("queueing for the teacher", send)
+        except BaseException:
+            for offer in batch:  # not sent: dropped (the chain sends the prompt again later)
+                if not offer.outcome.done():
+                    offer.outcome.set_result("dropped")
+            raise
         finally:
             self._in_transit = 0
-        for outcome in outcomes:
-            if outcome == "evicted":
+        for offer, reply in zip(batch, outcomes, strict=True):
+            if reply == "evicted":
                 self.metrics.queue_events.labels("evicted").inc()
-                outcome = "queued"
+            outcome: Outcome = "queued" if reply in ("queued", "evicted") else _outcome(reply)
             self.metrics.queue_events.labels(outcome).inc()
+            if not offer.outcome.done():
+                offer.outcome.set_result(outcome)
 
     # ------------------------------------------------------------------ worker
 
@@ -244,11 +274,15 @@ class SharedTeacherQueue(TeacherQueue):
         finally:
             for task in helpers:
                 task.cancel()
-            for task in list(self._tasks):
-                task.cancel()
-            await asyncio.gather(*helpers, *self._tasks, return_exceptions=True)
+            await asyncio.gather(*helpers, return_exceptions=True)
+            await self.asker.stop()
+            for offer in self._outbox:
+                if not offer.outcome.done():
+                    offer.outcome.set_result("dropped")
 
-    async def _forever(self, step: Any, what: str, every: float | None = None) -> None:
+    async def _forever(
+        self, step: Callable[[], Awaitable[object]], what: str, every: float | None = None
+    ) -> None:
         while True:
             _honour_cancel()
             if every is None:  # the sender: as soon as something is offered
@@ -257,7 +291,7 @@ class SharedTeacherQueue(TeacherQueue):
                     await self._sent.wait()
             try:
                 await step()
-            except self._errors() as exc:
+            except _errors() as exc:
                 self._say_unreachable(what, exc)
                 await asyncio.sleep(POLL_S)
             else:
@@ -270,35 +304,26 @@ class SharedTeacherQueue(TeacherQueue):
             log.error("teacher queue: Redis does not answer %s (retrying): %s", what, exc)
             self._unreachable = True
 
-    @staticmethod
-    def _errors() -> tuple[type[Exception], ...]:
-        import redis
-
-        return (StoreUnavailable, redis.RedisError, OSError)
-
     async def _work(self) -> None:
-        pace = self.calls_per_window or 0
-        window_ms = int(self.window_s * 1000)
+        pace = self.options.calls_per_window or 0
+        window_ms = int(self.options.window_s * 1000)
         keys = [self.keys[n] for n in ("prio", "items", "asking", "starts", "counts", "startseq")]
         args = [pace, window_ms, int(self.ask_ttl_s * 1000)]
         while True:
             _honour_cancel()
-            await self._slots.acquire()
-            if await self._spent():
-                self._slots.release()
-                await asyncio.sleep(BUDGET_POLL_S)
+            if not await self.asker.slot():
                 continue
             try:
-                reply = await self.redis_store.arun(
-                    "a pop", lambda c: self._pop_script(keys=keys, args=args)
+                reply: list[str] = await self.redis_store.arun(
+                    "a pop", lambda c: self._pop_script(keys=keys, args=args, client=c)
                 )
-            except self._errors() as exc:
-                self._slots.release()
+            except _errors() as exc:
+                self.asker.slots.release()
                 self._say_unreachable("a pop", exc)
                 await asyncio.sleep(POLL_S)
                 continue
             if reply[0] != "item":
-                self._slots.release()
+                self.asker.slots.release()
                 if reply[0] == "wait":  # the window's asks have started: until one leaves it
                     await asyncio.sleep(max(float(reply[1]) / 1000, 0.001))
                 else:  # nothing waits: look again soon, or as soon as this replica offers
@@ -312,14 +337,12 @@ class SharedTeacherQueue(TeacherQueue):
                 continue
             item = self._item(reply[1], reply[2])
             if item is None:
-                self._slots.release()
+                self.asker.slots.release()
                 continue
-            self._asking.add(item.key)
-            task = asyncio.create_task(self._ask_shared(item))
-            self._tasks.add(task)
-            task.add_done_callback(self._tasks.discard)
+            asking = self.asker.start(item)
+            asking.add_done_callback(functools.partial(self._ended, item))
 
-    def _item(self, item_key: str, raw: str | None) -> _Item | None:
+    def _item(self, item_key: str, raw: str | None) -> Item | None:
         try:
             payload = json.loads(raw or "")
             observation = Observation.model_validate_json(payload["observation"])
@@ -329,13 +352,20 @@ class SharedTeacherQueue(TeacherQueue):
         except Exception as exc:  # another version's item, or a corrupt one: never asked
             log.error("teacher queue: skipping an item it cannot read (%s): %s", item_key, exc)
             return None
-        return _Item(item_key, payload["link"], query, 0.0, 0)
+        return Item(item_key, payload["link"], query, 0.0, 0)
 
-    async def _ask_shared(self, item: _Item) -> None:
-        outcome = await self._ask(item)
+    def _ended(self, item: Item, asking: asyncio.Task[str]) -> None:
+        """An ask ended here: take it out of the shared in-flight set and count it there."""
+        if asking.cancelled():
+            return  # shutting down: its in-flight entry expires by itself
+        outcome = asking.result()
         field = "answered" if outcome == "answered" else f"failed:{outcome}"
+        ending = asyncio.ensure_future(self._end(item, field))
+        self._ending.add(ending)
+        ending.add_done_callback(self._ending.discard)
 
-        async def end(client: Any) -> None:
+    async def _end(self, item: Item, field: str) -> None:
+        async def end(client: Client) -> None:
             async with client.pipeline(transaction=False) as pipe:
                 pipe.zrem(self.keys["asking"], item.key)
                 pipe.hincrby(self.keys["counts"], field, 1)
@@ -343,20 +373,23 @@ class SharedTeacherQueue(TeacherQueue):
 
         try:
             await self.redis_store.arun("the end of an ask", end)
-        except self._errors() as exc:  # its in-flight entry expires by itself
+        except _errors() as exc:  # its in-flight entry expires by itself
             self._say_unreachable("the end of an ask", exc)
 
     # ------------------------------------------------------------------ view
 
-    async def refresh(self) -> dict[str, Any]:
+    async def refresh(self) -> SharedState:
         """Read the shared queue's depth, in-flight count, window and counters."""
         keys = [self.keys[n] for n in ("items", "asking", "starts", "counts")]
+        window = int(self.options.window_s * 1000)
         depth, asking, calls, flat = await self.redis_store.arun(
             "reading the teacher's queue",
-            lambda c: self._stats_script(keys=keys, args=[int(self.window_s * 1000)]),
+            lambda c: self._stats_script(keys=keys, args=[window], client=c),
         )
-        counts = {flat[i]: int(flat[i + 1]) for i in range(0, len(flat), 2)}
-        self._shared = {"depth": depth, "in_flight": asking, "calls": calls, "counts": counts}
+        counts = {str(flat[i]): int(flat[i + 1]) for i in range(0, len(flat), 2)}
+        self._shared = SharedState(
+            depth=int(depth), in_flight=int(asking), calls=int(calls), counts=counts
+        )
         return self._shared
 
     async def drained(self, timeout: float | None = None) -> bool:
@@ -366,34 +399,68 @@ class SharedTeacherQueue(TeacherQueue):
         deadline = None if timeout is None else loop.time() + timeout
         while True:
             shared = await self.refresh()
-            here = self._outbox or self._in_transit or self._asking
+            here = self._outbox or self._in_transit or self.asker.asking or self._ending
             if not (here or shared["depth"] or shared["in_flight"]):
                 return True
             if deadline is not None and loop.time() >= deadline:
                 return False
             await asyncio.sleep(0.02)
 
-    def view(self) -> dict[str, Any]:
+    def view(self) -> QueueView:
         """The shared queue for ``GET /budget`` (as of the last refresh, at most
         :data:`POLL_S` old): every replica shows the same numbers."""
         counts = self._shared["counts"]
         failed = {
             name.split(":", 1)[1]: n for name, n in counts.items() if name.startswith("failed:")
         }
-        return {
-            "held_for_budget": self.held_for_budget,
-            "depth": self.depth,
-            "capacity": self.capacity,
-            "in_flight": self.in_flight,
-            **{
-                name: counts.get(name, 0)
-                for name in ("queued", "duplicates", "dropped", "evicted", "asked", "answered")
-            },
-            "failed": failed,
-            "calls_in_window": self.calls_in_window(),
-            "calls_per_window": self.calls_per_window,
-            "window_s": self.window_s,
-        }
+        return QueueView(
+            held_for_budget=self.asker.held_for_budget,
+            depth=self.depth,
+            capacity=self.options.capacity,
+            in_flight=self.in_flight,
+            queued=counts.get("queued", 0),
+            duplicates=counts.get("duplicates", 0),
+            dropped=counts.get("dropped", 0),
+            evicted=counts.get("evicted", 0),
+            asked=counts.get("asked", 0),
+            answered=counts.get("answered", 0),
+            failed=failed,
+            calls_in_window=self.calls_in_window(),
+            calls_per_window=self.options.calls_per_window,
+            window_s=self.options.window_s,
+        )
 
     async def aclose(self) -> None:
-        """Nothing to close: the connection is the replica's store's (closed with it)."""
+        """The ends of asks still being written; the connection is the replica's store's."""
+        if self._ending:
+            await asyncio.gather(*self._ending, return_exceptions=True)
+
+
+@dataclass(slots=True)
+class _Offer:
+    key: str
+    uncertainty: float
+    payload: str
+    outcome: asyncio.Future[Outcome]
+
+
+class SharedState(TypedDict):
+    """The shared queue as last read: waiting, being asked, asks started in the window, and
+    the counters (``queued``, ..., ``failed:<reason>``)."""
+
+    depth: int
+    in_flight: int
+    calls: int
+    counts: dict[str, int]
+
+
+def _outcome(reply: str) -> Outcome:
+    if reply in OUTCOMES:
+        return cast(Outcome, reply)
+    raise ValueError(f"the offer script answered {reply!r}")
+
+
+def _errors() -> tuple[type[Exception], ...]:
+    import redis
+
+    return (StoreUnavailable, redis.RedisError, OSError)

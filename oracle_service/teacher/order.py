@@ -8,9 +8,9 @@ queue gives up for a new offer.
 
 :class:`Backlog` keeps the waiting keys in that order. It is pure: no I/O, no clock, no event
 loop, no counters; it knows keys and their uncertainty only. The embedded queue
-(:class:`oracle_service.teacher_queue.TeacherQueue`) orders its items with it, and so does the
-offline simulation of the benchmark (``benchmarks.async_teacher.what_if``). The queue shared in
-Redis (:mod:`oracle_service.redis_queue`) keeps the same order in a sorted set.
+(:class:`oracle_service.teacher.embedded.LocalTeacherQueue`) orders its items with it, and so
+does the offline simulation of the benchmark (``benchmarks.async_teacher.what_if``). The queue
+shared in Redis (:mod:`oracle_service.teacher.redis`) keeps the same order in a sorted set.
 """
 
 from __future__ import annotations
