@@ -49,6 +49,7 @@ nav:
   - Benchmarks:
       - Benchmarks: benchmarks.md
       - Superseded runs: benchmarks-history.md
+      - Earlier runs, as written: benchmarks-notebook.md
   - Reference:
       - HTTP: reference/http.md
       - Settings: reference/settings.md

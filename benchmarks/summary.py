@@ -187,6 +187,7 @@ def _heuristic(r: dict[str, Any], source: str) -> Iterator[Row]:
             else ""
         )
         success, speed = mine["success_rate"], mine["mean_speed"]
+        # Issue 2's target (issue 2 ended blocked on it); no ended or open issue states another.
         if env == "highway":
             target, met = "≥ 95% at ≥ 20 m/s", success >= 0.95 and speed >= 20.0
         else:
@@ -354,8 +355,9 @@ def write(markdown: Path, results: Path) -> str:
     block = (
         f"{BEGIN}\n\n## Summary\n\nThe headline figure of every benchmark, from "
         f"`benchmarks/results/*.json`, against its current target; the runs that newer ones "
-        f"replaced are in benchmarks/HISTORY.md. The sections below give the method and the "
-        f"details.\n\n"
+        f"replaced are in benchmarks/HISTORY.md, and the earlier runs' accounts, as written at "
+        f"the time, in benchmarks/NOTEBOOK.md. The sections below give each benchmark's method, "
+        f"command, current conditions and what limits it.\n\n"
         f"{table(results)}\n\n{END}"
     )
     if BEGIN in text and END in text:

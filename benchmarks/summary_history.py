@@ -4,8 +4,8 @@ The summary at the top of BENCHMARKS.md holds one row per current figure, judged
 current target. A result file listed in :data:`SUPERSEDED` is a run that a newer run, with
 another setting or on changed code, replaced as the answer to its question; its rows go to
 ``benchmarks/HISTORY.md`` with the reason, written by the same ``python -m benchmarks.summary``
-(``make bench-summary``). The result files themselves stay: the sections of BENCHMARKS.md cite
-them.
+(``make bench-summary``). The result files themselves stay; the accounts of those runs, as
+written at the time, are in the hand-written ``benchmarks/NOTEBOOK.md``.
 """
 
 from __future__ import annotations
@@ -65,7 +65,8 @@ def page(rows: list[Row], metas: dict[str, dict[str, Any]]) -> str:
         "",
         "Runs that a newer run replaced as the answer to their question, judged against the "
         "targets of their time. The current figures are in the summary at the top of "
-        "BENCHMARKS.md; its sections describe each run.",
+        "BENCHMARKS.md; the accounts of these runs, as written at the time, are in "
+        "benchmarks/NOTEBOOK.md.",
         "",
     ]
     for source in dict.fromkeys(r.source for r in old):

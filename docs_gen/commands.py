@@ -280,7 +280,8 @@ class _Discard:
 
 
 def documents() -> list[Path]:
-    """The documents whose commands must work as written: the README, the root's pages that
-    the site includes, and every page of docs/."""
+    """The documents whose commands must work as written: the README, the hand-written pages
+    that the site includes, and every page of docs/."""
     return [ROOT / "README.md", ROOT / "RESULTS.md", ROOT / "BENCHMARKS.md",
+            ROOT / "benchmarks" / "NOTEBOOK.md",
             *sorted((ROOT / "docs").rglob("*.md"))]  # fmt: skip

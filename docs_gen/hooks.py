@@ -5,8 +5,8 @@
 * ``reference/http.md``, ``reference/settings.md``, ``reference/commands.md`` and
   ``reference/make.md``, written from the code at this build (:mod:`docs_gen.http`,
   :mod:`docs_gen.settings`, :mod:`docs_gen.commands`, :mod:`docs_gen.make`);
-* the pages of :mod:`docs_gen.included` (RESULTS.md, BENCHMARKS.md, the benchmarks' history)
-  and the repository files they link to.
+* the pages of :mod:`docs_gen.included` (RESULTS.md, BENCHMARKS.md, the benchmarks' history
+  and notebook) and the repository files they link to.
 
 ``on_page_markdown`` fills the design page's generated parts (:mod:`docs_gen.layout`).
 

@@ -1,5 +1,6 @@
 """Pages whose source stays outside docs/: RESULTS.md and BENCHMARKS.md at the root (the
-studies and the benchmarks write them), the benchmarks' history, and what they link to.
+studies and the benchmarks write them), the benchmarks' history (generated) and notebook (the
+earlier runs' accounts, by hand), and what they link to.
 
 A page keeps its source's relative links: it is placed at the source's own path relative to
 the root (one level down, docs/ mirrors the repository), and every repository file it links to
@@ -20,6 +21,7 @@ PAGES = {
     "results.md": "RESULTS.md",
     "benchmarks.md": "BENCHMARKS.md",
     "benchmarks-history.md": "benchmarks/HISTORY.md",
+    "benchmarks-notebook.md": "benchmarks/NOTEBOOK.md",
 }
 _LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)")
 

@@ -4,6 +4,7 @@ which only the benchmarks measure)."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 from benchmarks import summary
@@ -174,3 +175,31 @@ def test_the_committed_summary_and_history_are_the_results_as_written(tmp_path: 
     assert copy.read_text() == (root / "BENCHMARKS.md").read_text()
     found, metas = summary.rows(root / "benchmarks" / "results")
     assert summary_history.page(found, metas) == summary_history.HISTORY.read_text()
+
+
+def test_a_superseded_run_is_told_in_the_notebook_not_in_benchmarks_md() -> None:
+    """BENCHMARKS.md holds each benchmark's current figure: the account of a run that a newer
+    one replaced (its result file cited) is in benchmarks/NOTEBOOK.md, dated, and nowhere in
+    BENCHMARKS.md."""
+    from benchmarks import summary_history
+
+    root = Path(summary.__file__).resolve().parent.parent
+    current = (root / "BENCHMARKS.md").read_text()
+    notebook = (root / "benchmarks" / "NOTEBOOK.md").read_text()
+    for name in summary_history.SUPERSEDED:
+        cited = f"benchmarks/results/{name}.json"
+        assert cited not in current, name
+        assert cited in notebook, name
+    # Every passage of the notebook is dated: its heading or one above it names the day.
+    dated: dict[int, bool] = {}
+    undated, passages = [], 0
+    for block in re.split(r"\n(?=#{2,4} )", notebook)[1:]:
+        heading, _, body = block.partition("\n")
+        level = len(heading) - len(heading.lstrip("#"))
+        dated = {k: v for k, v in dated.items() if k < level}
+        dated[level] = any(dated.values()) or bool(re.search(r"\b20\d\d-\d\d-\d\d\b", heading))
+        if body.strip():
+            passages += 1
+            if not dated[level]:
+                undated.append(heading)
+    assert passages >= 8 and not undated, undated

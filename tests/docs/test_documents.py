@@ -1,8 +1,8 @@
 """Every command a document shows works as written: its program exists and its parser takes
 the line; every variable it sets is a setting; every make target it names is in the Makefile.
 
-The documents are the README, RESULTS.md, BENCHMARKS.md and every page of docs/
-(``docs_gen.commands.documents``).
+The documents are the README, RESULTS.md, BENCHMARKS.md, benchmarks/NOTEBOOK.md and every page
+of docs/ (``docs_gen.commands.documents``).
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ def shown() -> list[tuple[str, commands.Shown]]:
 
 
 def test_every_command_line_a_document_shows_is_accepted_by_its_program() -> None:
+    assert ROOT / "benchmarks" / "NOTEBOOK.md" in commands.documents()  # the earlier runs' page
     found = shown()
     assert len(found) >= 100  # the documents show many: the extraction did not go blind
     assert {line.module for _, line in found} >= {

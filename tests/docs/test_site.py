@@ -50,6 +50,9 @@ def test_the_site_builds_strict_and_every_page_is_in_it(tmp_path: Path) -> None:
     assert "Q1: does oracle shaping make a better driver?" in results
     for figure in ("thesis-highway-learning.png", "async_teacher-highway-dilu.png"):
         assert (tmp_path / "site" / "results" / "figures" / figure).is_file()
+    # The benchmarks' earlier runs, as written at the time (benchmarks/NOTEBOOK.md, by hand).
+    notebook = (tmp_path / "site" / "benchmarks-notebook" / "index.html").read_text()
+    assert "Before <code>trainer.overlap</code> (2026-12-14)" in notebook
 
 
 def test_a_broken_link_or_a_page_outside_the_navigation_fails_the_build(tmp_path: Path) -> None:
