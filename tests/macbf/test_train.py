@@ -154,9 +154,12 @@ def test_sigterm_stops_after_the_update_and_resume_is_exact(tmp_path, monkeypatc
         return stats
 
     monkeypatch.setattr(train.Trainer, "update", update_then_signal)
+    # Whatever handler was there before (another test in this process may have left the
+    # trainer's, as trainer.train.main installs it for its program's life) is put back.
+    before = signal.getsignal(signal.SIGTERM)
     stopped, history = train.train(small(tmp_path / "b", train_steps=24))
     assert stopped.step == 7 and len(history) == 7
-    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler is put back
+    assert signal.getsignal(signal.SIGTERM) is before
     latest = tmp_path / "b" / "run" / "checkpoints" / "latest.pt"
     assert torch.load(latest, weights_only=False)["step"] == 7
     resumed, _ = train.train(small(tmp_path / "b", train_steps=24, resume="auto"))
