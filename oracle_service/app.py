@@ -35,6 +35,7 @@ from oracle_service.budget import BudgetLedger, Ledger
 from oracle_service.budget.pricing import DEFAULT_PRICES, parse_prices, price_for
 from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.chain_config import ChainConfigStore, LocalChainConfig
 from oracle_service.distill import DistillationLog
 from oracle_service.docs import add_docs
 from oracle_service.errors import (
@@ -181,8 +182,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         )
         teacher_worker = asyncio.create_task(chain.queue.run(), name="teacher-queue")
         app.state.chain = chain
-        if shared is not None:
-            await shared.follow(chain)  # PUT /backend on any replica reaches this one
+        # With a shared store, PUT /backend on any replica reaches this one.
+        chain_config: ChainConfigStore = (
+            shared.chain_config(chain) if shared is not None else LocalChainConfig(chain)
+        )
+        app.state.chain_config = chain_config
+        await chain_config.start()
         app.state.jobs = None
         # The embedded jobs live in the cache directory; with a store nothing in them needs it.
         if shared is not None or cache.available:
@@ -212,6 +217,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             teacher_worker.cancel()  # what still waits is lost (documented); asks in flight
             await asyncio.gather(teacher_worker, return_exceptions=True)  # settle as maybe billed
             await chain.queue.aclose()
+            await chain_config.aclose()
             await chain.aclose()
             if ledger is not None:
                 await ledger.aclose()

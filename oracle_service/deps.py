@@ -16,6 +16,7 @@ from fastapi.security import APIKeyHeader
 
 from oracle_service.budget import Ledger
 from oracle_service.chain import AnswerChain
+from oracle_service.chain_config import ChainConfigStore
 from oracle_service.jobs import JobRunner
 from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings
@@ -64,6 +65,12 @@ AdminKey = Depends(require_admin_key)
 def chain_of(request: Request) -> AnswerChain:
     """The answer chain; the request-only hot routes call this directly (see ``_route``)."""
     return request.app.state.chain
+
+
+def chain_config_of(request: Request) -> ChainConfigStore:
+    """Where ``PUT /backend`` stores the chain's configuration (this process's, or shared)."""
+    stored: ChainConfigStore = request.app.state.chain_config
+    return stored
 
 
 async def get_chain(request: Request) -> AnswerChain:

@@ -5,7 +5,7 @@ a :class:`Shared` whose parts stand in for their embedded twins: the answers und
 :class:`~oracle_service.backends.cache.AnswerCache`, the
 :class:`~oracle_service.budget.redis.RedisBudgetLedger` for the SQLite ledger, the
 :class:`~oracle_service.store.flight.Flights` beside each LLM link's own single-flight, and,
-once the chain exists, the :class:`~oracle_service.redis_chain.SharedChain` behind
+once the chain exists, the :class:`~oracle_service.chain_config.redis.SharedChain` behind
 ``PUT /backend``. The label jobs and the teacher's queue are built on the same
 :attr:`Shared.store` (:mod:`oracle_service.wiring`): one replica id, one breaker. Nothing here
 talks to Redis at once: a replica starts while Redis is away, and each part works as soon as
@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.cache.redis import SharedAnswers
 from oracle_service.chain import AnswerChain
-from oracle_service.redis_chain import SharedChain
+from oracle_service.chain_config.redis import SharedChain
 from oracle_service.settings import Settings
 from oracle_service.store.connection import RedisStore
 from oracle_service.store.flight import Flights
@@ -30,22 +30,17 @@ class Shared:
     store: RedisStore
     answers: SharedAnswers
     flights: Flights
-    chain: SharedChain | None = None
 
     def ledger(self, settings: Settings) -> RedisBudgetLedger:
         return RedisBudgetLedger(
             self.store, limit_usd=settings.budget_usd, limit_calls=settings.budget_calls
         )
 
-    async def follow(self, chain: AnswerChain) -> SharedChain:
-        """Adopt the stored chain configuration and keep to it (see ``redis_chain``)."""
-        self.chain = SharedChain(self.store, chain)
-        await self.chain.start()
-        return self.chain
+    def chain_config(self, chain: AnswerChain) -> SharedChain:
+        """The stored chain configuration that ``chain`` follows once started."""
+        return SharedChain(self.store, chain)
 
     async def aclose(self) -> None:
-        if self.chain is not None:
-            await self.chain.aclose()
         await self.answers.aclose()
         await self.flights.aclose()
         await self.store.aclose()

@@ -9,7 +9,7 @@ from oracle_service.backends.llm import LLMLink
 from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.budget import Usage
 from oracle_service.chain import ChainConfig
-from oracle_service.deps import AdminKey, ChainDep
+from oracle_service.deps import AdminKey, ChainDep, chain_config_of
 from oracle_service.errors import ModelRefused
 from oracle_service.routers._route import body_schema, oracle_router, read_body
 from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail, LinkPrice, LinkState
@@ -48,9 +48,7 @@ def _link_state(link: Link) -> LinkState:
 async def get_backend(request: Request, chain: ChainDep) -> BackendState:
     """The answer chain, the surrogate threshold and the status of every link (with a shared
     store: the chain last stored by any replica)."""
-    shared = getattr(request.app.state, "shared", None)
-    if shared is not None and shared.chain is not None:
-        await shared.chain.refresh()
+    await chain_config_of(request).refresh()
     return _state(chain)
 
 
@@ -83,11 +81,10 @@ async def put_backend(request: Request, chain: ChainDep) -> BackendState:
         surrogate_min_confidence=config.surrogate_min_confidence,
         mode=config.mode or chain.config.mode,
     )  # validated before anything is loaded
-    shared = getattr(request.app.state, "shared", None)
-    if shared is not None and shared.chain is not None:
-        # Before a model is loaded here: a store that cannot take the change (away, or
-        # refusing writes) gets none of it made.
-        await shared.chain.check_writable()
+    stored = chain_config_of(request)
+    # Before a model is loaded here: a store that cannot take the change (away, or refusing
+    # writes) gets none of it made.
+    await stored.check_writable()
     if config.surrogate_path is not None:
         link = chain.links["surrogate"]
         if not isinstance(link, SurrogateLink):  # pragma: no cover - tests may replace links
@@ -96,8 +93,5 @@ async def put_backend(request: Request, chain: ChainDep) -> BackendState:
             await link.load_off_loop(config.surrogate_path)
         except ModelRefused as exc:
             raise HTTPException(422, str(exc)) from exc
-    if shared is not None and shared.chain is not None:
-        await shared.chain.publish(new, config.surrogate_path)
-    else:
-        chain.swap(new)
+    await stored.publish(new, config.surrogate_path)
     return _state(chain)

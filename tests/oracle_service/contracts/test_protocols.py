@@ -14,6 +14,8 @@ from oracle_service.budget import BudgetLedger, Ledger
 from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.cache import AnswerStore, DiskAnswers
 from oracle_service.cache.redis import SharedAnswers
+from oracle_service.chain_config import ChainConfigStore, LocalChainConfig
+from oracle_service.chain_config.redis import SharedChain
 from oracle_service.teacher import LocalTeacherQueue, TeacherQueue
 from oracle_service.teacher.redis import SharedTeacherQueue
 
@@ -24,11 +26,13 @@ PROTOCOLS: dict[type, tuple[type, ...]] = {
     Ledger: (BudgetLedger, RedisBudgetLedger),
     AnswerStore: (DiskAnswers, SharedAnswers),
     TeacherQueue: (LocalTeacherQueue, SharedTeacherQueue),
+    ChainConfigStore: (LocalChainConfig, SharedChain),
 }
 #: the packages whose modules are held to mypy's strict flags (pyproject.toml)
 STORE_PACKAGES = (
     "oracle_service/budget",
     "oracle_service/cache",
+    "oracle_service/chain_config",
     "oracle_service/store",
     "oracle_service/teacher",
 )

@@ -1,14 +1,16 @@
 """The answer chain's configuration in the shared store: one ``PUT /backend`` reaches all replicas.
 
-The store holds one hash, ``chain``: ``config`` (the chain, the surrogate's threshold, the mode
-and the surrogate model file, as JSON), ``version`` (raised by every change) and ``env`` (the
-configuration of the environment last applied). ``PUT /backend`` checks the change on the
-replica that takes it (a refused model file is a 422 there, and nothing is stored), writes it
-and raises the version; every replica looks at the version every :data:`POLL_S` seconds (a
-version, not pub/sub: a message published while a replica or Redis was restarting would be
-missed, a version is seen at the next look) and installs a newer configuration with the same
-single reference swap as a local ``PUT``, loading the model file first when it names another.
-``GET /backend`` looks at the version before it answers, so any replica shows the current chain.
+:class:`SharedChain` satisfies :class:`~oracle_service.chain_config.protocol.ChainConfigStore`;
+every command is awaited on the store's asyncio client. The store holds one hash, ``chain``:
+``config`` (the chain, the surrogate's threshold, the mode and the surrogate model file, as JSON),
+``version`` (raised by every change) and ``env`` (the configuration of the environment last
+applied). ``PUT /backend`` checks the change on the replica that takes it (a refused model file is a
+422 there, and nothing is stored), writes it and raises the version; every replica looks at the
+version every :data:`POLL_S` seconds (a version, not pub/sub: a message published while a replica or
+Redis was restarting would be missed, a version is seen at the next look) and installs a newer
+configuration with the same single reference swap as a local ``PUT``, loading the model file first
+when it names another. ``GET /backend`` looks at the version before it answers, so any replica shows
+the current chain.
 
 At start a replica adopts the stored configuration, unless its environment's (``ORACLE_CHAIN``,
 ``ORACLE_SURROGATE_*``, ``ORACLE_CHAIN_MODE``) changed since the last start that applied one:
@@ -102,11 +104,11 @@ class SharedChain:
         if version is not None and int(version) > self.version and raw is not None:
             await self._install(int(version), raw)
 
-    async def check_writable(self, what: str = "changing the chain") -> None:
+    async def check_writable(self) -> None:
         """Raise StoreUnavailable (StoreRefused) unless the store takes a write now: a write
         that changes nothing (the version raised by 0), so that a change the store could not
         take is refused before anything of it is made here."""
-        await self.store.arun(what, lambda c: c.hincrby(self.key, "version", 0))
+        await self.store.arun("changing the chain", lambda c: c.hincrby(self.key, "version", 0))
 
     async def publish(self, config: ChainConfig, surrogate_path: str | None) -> None:
         """Store ``config`` (already checked here) for every replica and install it here."""
