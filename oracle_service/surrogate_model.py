@@ -58,6 +58,7 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from oracle_service import features as F
 from oracle_service.errors import ModelRefused
 from oracle_service.surrogate_checks import CHECKED_LIBRARIES, check, library_versions
+from oracle_service.surrogate_imports import import_imbalanced_learn
 
 __all__ = [
     "CHECKED_LIBRARIES",
@@ -105,7 +106,9 @@ def trusted_types() -> tuple[str, ...]:
     are the only estimators this oracle trusts: skops's own list of every scikit-learn estimator
     is never built (:func:`skops_io`). Computed from the classes, so a library moving a class to
     another private module keeps loading; importing them costs little beside imbalanced-learn's
-    pipeline, which every model needs and which imports those modules already."""
+    pipeline, which every model needs and which imports those modules already (scikit-learn's
+    test utilities apart: :mod:`oracle_service.surrogate_imports`)."""
+    import_imbalanced_learn()
     from imblearn.over_sampling import SMOTE, RandomOverSampler
     from imblearn.pipeline import Pipeline
     from imblearn.under_sampling import RandomUnderSampler

@@ -24,8 +24,12 @@ pytestmark = [
 ]  # fresh Python processes and an oracle process
 ADMIN = {"X-Admin-Key": "admin-secret"}
 #: Modules only skops's list of every estimator imports (and PyTorch, through scikit-learn's
-#: array-API shims, where it is installed).
-UNNEEDED = ("sklearn.kernel_ridge", "sklearn.gaussian_process", "torch")
+#: array-API shims, where it is installed), and scikit-learn's test utilities (and pytest) that
+#: imbalanced-learn's shim imports (oracle_service.surrogate_imports defers them).
+UNNEEDED = (
+    "sklearn.kernel_ridge", "sklearn.gaussian_process", "torch",
+    "pytest", "sklearn.utils.estimator_checks",
+)  # fmt: skip
 
 
 def run(code: str) -> str:
