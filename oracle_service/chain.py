@@ -360,7 +360,7 @@ def _failed(link: Link, walks: list[_Walk], exc: Exception) -> list[Answer | Pas
 
 
 _LABELS: dict[Action, ActionName] = dict(zip(Action, ACTION_NAMES, strict=True))
-_FIELDS = tuple(Recommendation.model_fields)
+_FIELDS = set(Recommendation.model_fields)
 if (
     Recommendation.__private_attributes__
     or Recommendation.__pydantic_post_init__
@@ -379,7 +379,7 @@ def _recommendation(fields: dict[str, Any]) -> Recommendation:
     defaults, which was a tenth of a surrogate batch item's cost."""
     recommendation = _new(Recommendation)
     _set(recommendation, "__dict__", fields)
-    _set(recommendation, "__pydantic_fields_set__", set(_FIELDS))
+    _set(recommendation, "__pydantic_fields_set__", _FIELDS.copy())
     _set(recommendation, "__pydantic_extra__", None)
     _set(recommendation, "__pydantic_private__", None)
     return recommendation

@@ -252,6 +252,19 @@ class SurrogateModel:
         """Short identity for logs and rationales: the kind of model and its data hash."""
         return f"{self.meta.get('model', '?')}/{self.feature_set}@{self.meta['data_sha256'][7:15]}"
 
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """``pipeline.predict_proba(X)``, step by step: each step that transforms at predict time
+        (not a sampler, not ``passthrough``) then the model's ``predict_proba``, as the pipeline
+        does it without metadata routing, less the pipeline's own checks on every call (a tenth
+        of a 256-row prediction)."""
+        steps = getattr(self.pipeline, "steps", None)
+        if steps is None:
+            return self.pipeline.predict_proba(X)
+        for _, step in steps[:-1]:
+            if step is not None and step != "passthrough" and not hasattr(step, "fit_resample"):
+                X = step.transform(X)
+        return steps[-1][1].predict_proba(X)
+
     def predict(self, batch: F.Batch) -> tuple[np.ndarray, np.ndarray]:
         """The most probable action of every row and its probability."""
         actions, confidences, _ = self.predict_with_margin(batch)
@@ -262,7 +275,7 @@ class SurrogateModel:
         model of one class). A small margin is a state the model hesitates between two actions
         on, the first the asynchronous teacher asks about."""
         X = F.features(batch, self.feature_set)
-        proba = self.pipeline.predict_proba(X)
+        proba = self.predict_proba(X)
         rows = np.arange(len(proba))
         best = np.argmax(proba, axis=1)
         classes = np.asarray(self.meta["classes"], dtype=np.int64)

@@ -155,6 +155,8 @@ def test_every_model_the_writer_makes_loads(tmp_path: Path, model: str, preset: 
     meta = {"feature_set": "scene", "classes": [1, 3, 4], "data_sha256": "sha256:0", "model": model}
     loaded = load(save(tmp_path / "m.skops", pipeline, meta))
     np.testing.assert_allclose(loaded.pipeline.predict_proba(X), pipeline.predict_proba(X))
+    # The oracle's step-by-step prediction is the pipeline's, to the last bit.
+    np.testing.assert_array_equal(loaded.predict_proba(X), loaded.pipeline.predict_proba(X))
 
 
 def doubled(X: np.ndarray) -> np.ndarray:
