@@ -27,6 +27,13 @@ gets the system/developer messages joined by newlines and the last user message.
 ``n > 1`` are refused with a 400. ``Authorization: Bearer <key>`` is required unless
 ``require_key=False`` (Ollama ignores keys); ``api_key`` pins the one key that is accepted.
 
+Structured answers (:mod:`fakes.constrained`): a request's ``response_format`` (``json_schema``
+or ``json_object`` with a ``schema``) or top-level ``grammar`` whose answer is an object with an
+``action`` enum is answered ``{"action": "<value>"}``, the value the answer function's text names
+last. ``server="llama-cpp-python"`` refuses ``json_schema`` with a 500, as that server does;
+``constrain=False`` takes the fields and answers freely, as a server without constrained
+decoding does. A ``"garbage"`` fault answers the garbage text whatever the constraint.
+
 Faults: ``"429"`` → 429 ``rate_limit_exceeded``; ``"500"`` → 500 ``server_error``; ``"503"`` and
 ``"529"`` → 503 "overloaded" (OpenAI-compatible servers have no 529; the alias lets a fault
 schedule be shared with :class:`~fakes.anthropic.FakeAnthropic`).
@@ -44,6 +51,7 @@ from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 
 from fakes.answers import count_tokens, truncate
+from fakes.constrained import SERVERS, Refused, constrained_text, constraint_of
 from fakes.server import FakeLLMServer
 
 USAGE_KEYS = ("prompt_tokens", "completion_tokens", "total_tokens")
@@ -133,8 +141,10 @@ class FakeOpenAI(FakeLLMServer):
 
     Arguments beyond :class:`~fakes.server.FakeLLMServer`'s: ``require_key`` (default
     True: a missing ``Authorization: Bearer`` is a 401) and ``models`` (ids listed by
-    ``GET /v1/models``; any model name is answered). ``usage`` totals ``prompt_tokens``,
-    ``completion_tokens`` and ``total_tokens``.
+    ``GET /v1/models``; any model name is answered), ``server`` (``"generic"`` or
+    ``"llama-cpp-python"``: which structured-answer forms it takes) and ``constrain`` (default
+    True: honour them). ``usage`` totals ``prompt_tokens``, ``completion_tokens`` and
+    ``total_tokens``.
     """
 
     provider = "openai"
@@ -144,11 +154,17 @@ class FakeOpenAI(FakeLLMServer):
         *args: Any,
         require_key: bool = True,
         models: Sequence[str] = ("fake-model",),
+        server: str = "generic",
+        constrain: bool = True,
         **kwargs: Any,
     ) -> None:
+        if server not in SERVERS:
+            raise ValueError(f"server must be one of {SERVERS}, got {server!r}")
         super().__init__(*args, **kwargs)
         self.require_key = require_key
         self.models = tuple(models)
+        self.server = server
+        self.constrain = constrain
         self._seq = 0
 
     @property
@@ -191,8 +207,12 @@ class FakeOpenAI(FakeLLMServer):
             return "401", denied
         try:
             parse_chat(body)
+            constraint_of(body, self.server)
         except InvalidRequest as exc:
             return "400", self.error_response(400, str(exc))
+        except Refused as exc:
+            type_ = "internal_server_error" if exc.status >= 500 else "invalid_request_error"
+            return str(exc.status), self.error_response(exc.status, str(exc), type_=type_)
         return None
 
     def _fault_response(self, kind: str) -> Response:
@@ -206,6 +226,9 @@ class FakeOpenAI(FakeLLMServer):
     def _complete(self, body: dict[str, Any], *, garbage: bool) -> tuple[dict[str, Any], dict]:
         system_text, user_text, prompt_tokens, max_tokens = parse_chat(body)
         text = self._answer_text(system_text, user_text, garbage=garbage)
+        constraint = constraint_of(body, self.server)
+        if constraint is not None and self.constrain and not garbage:
+            text = constrained_text(constraint, text)
         finish_reason = "stop"
         if max_tokens is not None:
             text, cut = truncate(text, max_tokens)

@@ -29,6 +29,7 @@ from oracle_service.backends.claude import ClaudeLink
 from oracle_service.backends.heuristic import HeuristicLink
 from oracle_service.backends.llm import LLMLink, LLMOptions
 from oracle_service.backends.openai_compat import OpenAICompatLink
+from oracle_service.backends.structured import model_id
 from oracle_service.backends.surrogate import SurrogateLink, import_libraries
 from oracle_service.backends.unavailable import UnavailableLink
 from oracle_service.budget import BudgetLedger, Ledger
@@ -76,7 +77,8 @@ def build_links(
     if ledger is None:  # no ledger, no LLM: the budget is a promise
         why = f"no budget ledger ({ledger_error or 'not opened'}); LLM calls are off"
         links["claude"] = UnavailableLink("claude", why, model=f"claude:{settings.claude_model}")
-        links["openai"] = UnavailableLink("openai", why, model=f"openai:{settings.openai_model}")
+        openai_model = model_id(settings.openai_model, settings.llm_structured)
+        links["openai"] = UnavailableLink("openai", why, model=openai_model)
         return links
     overrides = parse_prices(settings.prices)
     limiter = asyncio.Semaphore(settings.llm_concurrency)  # shared by both LLM links
@@ -104,6 +106,7 @@ def build_links(
         base_url=settings.openai_base_url,
         model_name=settings.openai_model,
         price=price_for(settings.openai_model, overrides),
+        structured=settings.llm_structured,
         **common,
     )
     return links

@@ -22,10 +22,20 @@ meanings the prompts themselves give: ``ACCELERATE`` = FASTER and ``DECELERATE``
 other guessing: numbers, prose without an action name, an unknown word or the unfilled
 ``<final decision>`` placeholder raise :class:`~oracle_service.errors.UnparsableAnswer`, whose
 message quotes the offending text (truncated).
+
+A **structured answer** (``ORACLE_LLM_STRUCTURED``, :mod:`oracle_service.backends.structured`)
+is read by :func:`parse_structured_action`, strictly: the whole text is one JSON object
+(whitespace around it, as JSON allows, but no code fence or prose) whose ``action`` member is
+exactly one of the five names (case and spelling as the schema's enum: a server that honoured
+the constraint cannot write anything else). Other members are ignored. Anything else raises
+:class:`~oracle_service.errors.UnparsableAnswer`, and the link reads the text with
+:func:`parse_action` instead: a server that ignored the constraint still ends with the prompt's
+``Final decision:`` line.
 """
 
 from __future__ import annotations
 
+import json
 import re
 from typing import NamedTuple
 
@@ -134,6 +144,27 @@ def parse_action(text: str) -> Action:
     return action
 
 
+def parse_structured_action(text: str) -> Action:
+    """The action of a structured answer ``{"action": "<name>"}``; :class:`UnparsableAnswer`
+    when ``text`` is not exactly such a JSON object (see the module docstring)."""
+    try:
+        value = json.loads(text)
+    except (ValueError, RecursionError):  # RecursionError: nested too deep to be an answer
+        raise UnparsableAnswer(f"not a JSON object: {_quote(text)}", text) from None
+    if not isinstance(value, dict):
+        raise UnparsableAnswer(f"not a JSON object: {_quote(text)}", text)
+    if "action" not in value:
+        raise UnparsableAnswer(f"no 'action' member in {_quote(text)}", text)
+    action = value["action"]
+    if not isinstance(action, str) or action not in Action.__members__:
+        shown = _quote(action, 40) if isinstance(action, str) else type(action).__name__
+        names = ", ".join(a.name for a in Action)
+        raise UnparsableAnswer(
+            f"the answer's action {shown} is not one of {names} in {_quote(text)}", text
+        )
+    return Action[action]
+
+
 def extract_rationale(text: str) -> str | None:
     """The text before the last decision line, stripped and truncated; None when there is none."""
     decision = _last_decision(text)
@@ -147,4 +178,4 @@ def extract_rationale(text: str) -> str | None:
     return rationale
 
 
-__all__ = ["extract_rationale", "parse_action"]
+__all__ = ["extract_rationale", "parse_action", "parse_structured_action"]

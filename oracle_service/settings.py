@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AliasChoices, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from oracle_service.backends.structured import StructuredMode
 from oracle_service.schemas import LINK_NAMES
 
 DEFAULT_CLAUDE_MODEL = "claude-sonnet-5-5"  # the current Sonnet (the thesis used Sonnet)
@@ -146,6 +147,18 @@ class Settings(BaseSettings):
         ge=16,
         le=8192,
         description="[tokens] output tokens per LLM answer (reasoning, then the decision)",
+    )
+    llm_structured: StructuredMode = Field(
+        default="off",
+        description='the openai link asks for a structured answer, {"action": <one of the '
+        "five action names>}: json_schema (response_format json_schema: OpenAI, vLLM, "
+        "llama.cpp's llama-server), json_object (response_format json_object with the schema: "
+        "llama-cpp-python's server), grammar (a GBNF grammar in the request's grammar field: "
+        "llama.cpp); off: a free answer. The prompt is unchanged and its Final decision line is "
+        "the fallback. The mode enters the cache key: the answers are recorded as model "
+        "openai:<model>+<mode>, since an answer held to the five names, without the reasoning "
+        "the prompt asks for, is not the free answer, and a restart in another mode over the "
+        "same cache must not serve the other mode's answers as its own",
     )
     prices: dict[str, dict[str, float]] = Field(
         default_factory=dict,

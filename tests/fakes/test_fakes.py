@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 import socket
 import time
 from typing import Any
@@ -371,6 +372,96 @@ def test_openai_auth() -> None:
         models = httpx.get(fake.base_url + "/models").json()
         assert models["data"][0]["id"] == "fake-model"
         assert fake.outcomes == ["401", "401", "ok"]
+
+
+NAMES = ["LANE_LEFT", "IDLE", "LANE_RIGHT", "FASTER", "SLOWER"]
+ACTION_OBJECT = {
+    "type": "object",
+    "properties": {"action": {"type": "string", "enum": NAMES}},
+    "required": ["action"],
+    "additionalProperties": False,
+}
+GRAMMAR = 'root ::= "{\\"action\\": " ( ' + " | ".join(f'"\\"{n}\\""' for n in NAMES) + ' ) "}"'
+FORMS: dict[str, dict[str, Any]] = {
+    "json_schema": {
+        "response_format": {
+            "type": "json_schema",
+            "json_schema": {"name": "decision", "strict": True, "schema": ACTION_OBJECT},
+        }
+    },
+    "json_object": {"response_format": {"type": "json_object", "schema": ACTION_OBJECT}},
+    "grammar": {"extra_body": {"grammar": GRAMMAR}},
+}
+
+
+@pytest.mark.parametrize("form", sorted(FORMS))
+def test_openai_constrained_answer_is_held_to_the_enum(form: str) -> None:
+    with FakeOpenAI(answer="LANE_LEFT is blocked, so: Final decision: SLOWER") as fake:
+        done = ask_openai(openai_client(fake), **FORMS[form])
+        held = ask_openai(openai_client(fake), **FORMS[form], max_tokens=3)
+        fake.answer = "no action named at all"
+        unnamed = ask_openai(openai_client(fake), **FORMS[form])
+        fake.constrain = False  # a server that takes the field and answers freely
+        free = ask_openai(openai_client(fake), **FORMS[form])
+    assert done.choices[0].message.content == '{"action": "SLOWER"}'  # the name written last
+    assert held.choices[0].finish_reason == "length"  # still cut at max_tokens
+    assert unnamed.choices[0].message.content == '{"action": "LANE_LEFT"}'  # the enum's first
+    assert free.choices[0].message.content == "no action named at all"
+    assert fake.calls == fake.ok_calls == 4
+
+
+def test_openai_json_mode_without_a_schema_answers_json() -> None:
+    with FakeOpenAI(answer="Final decision: IDLE") as fake:
+        done = ask_openai(openai_client(fake), response_format={"type": "json_object"})
+    assert done.choices[0].message.content == '{"answer": "Final decision: IDLE"}'
+
+
+def test_openai_llama_cpp_python_refuses_json_schema_with_a_500() -> None:
+    with FakeOpenAI(server="llama-cpp-python") as fake:
+        with pytest.raises(openai.InternalServerError) as info:
+            ask_openai(openai_client(fake), **FORMS["json_schema"])
+        for form in ("json_object", "grammar"):
+            done = ask_openai(openai_client(fake), **FORMS[form])
+            assert done.choices[0].message.content == '{"action": "IDLE"}'  # DEFAULT_ANSWER's
+        assert fake.outcomes == ["500", "ok", "ok"]
+    assert info.value.type == "internal_server_error" and "json_object" in info.value.message
+    with pytest.raises(ValueError, match="server must be one of"):
+        FakeOpenAI(server="vllm")
+
+
+@pytest.mark.parametrize(
+    ("extra", "says"),
+    [
+        ({"response_format": {"type": "xml"}}, "response_format.type"),
+        ({"response_format": {"type": "json_schema"}}, "json_schema: required"),
+        (
+            {"response_format": {"type": "json_schema", "json_schema": {"name": "bad name!"}}},
+            "json_schema.name",
+        ),
+        (
+            {
+                "response_format": {
+                    "type": "json_schema",
+                    "json_schema": {
+                        "name": "d",
+                        "strict": True,
+                        "schema": {**ACTION_OBJECT, "additionalProperties": True},
+                    },
+                }
+            },
+            "'additionalProperties' must be false",
+        ),
+        ({"response_format": {"type": "json_object", "schema": {"type": "array"}}}, "string enum"),
+        ({"extra_body": {"grammar": 'root ::= "yes"'}}, "no quoted action literal"),
+        ({"extra_body": {"grammar": 3}}, "grammar: expected a GBNF string"),
+        ({**FORMS["json_object"], **FORMS["grammar"]}, "not both"),
+    ],
+)
+def test_openai_constraints_it_cannot_take_are_a_400(extra: dict[str, Any], says: str) -> None:
+    with FakeOpenAI() as fake:
+        with pytest.raises(openai.BadRequestError, match=re.escape(says)):
+            ask_openai(openai_client(fake), **extra)
+        assert fake.outcomes == ["400"]
 
 
 # ------------------------------------------------------------------------------- both fakes

@@ -9,7 +9,12 @@ from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from oracle_service.errors import LLMError, UnparsableAnswer
-from oracle_service.parsing import RATIONALE_MAX_CHARS, extract_rationale, parse_action
+from oracle_service.parsing import (
+    RATIONALE_MAX_CHARS,
+    extract_rationale,
+    parse_action,
+    parse_structured_action,
+)
 from oracle_service.schemas import Action
 
 A = Action
@@ -260,3 +265,37 @@ def test_any_text_parses_or_raises_unparsable(text: str) -> None:
         assert error.text == text
     else:
         assert isinstance(action, Action)
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ('{"action": "SLOWER"}', A.SLOWER),
+        ('{ "action": "LANE_LEFT"}', A.LANE_LEFT),  # as llama-cpp-python's server wrote it
+        ('\n  {"action":"IDLE"}  \n', A.IDLE),  # whitespace around it, as JSON allows
+        ('{"action": "FASTER", "why": "free road"}', A.FASTER),  # other members are ignored
+    ],
+)
+def test_parse_structured_action_reads_the_action_member(text: str, expected: Action) -> None:
+    assert parse_structured_action(text) is expected
+
+
+@pytest.mark.parametrize(
+    ("text", "reason"),
+    [
+        ('```json\n{"action": "SLOWER"}\n```', "not a JSON object"),  # fenced: not constrained
+        ('Sure: {"action": "SLOWER"}', "not a JSON object"),
+        ('{"action": "SLOWER"', "not a JSON object"),  # cut at max_tokens
+        ('["SLOWER"]', "not a JSON object"),
+        ('"SLOWER"', "not a JSON object"),
+        ('{"decision": "SLOWER"}', "no 'action' member"),
+        ('{"action": "slower"}', "'slower' is not one of"),  # the enum's spelling only
+        ('{"action": "ACCELERATE"}', "'ACCELERATE' is not one of"),  # no synonyms either
+        ('{"action": 4}', "int is not one of"),
+        ("[" * 100_000, "not a JSON object"),  # too deep to parse
+        ("Final decision: SLOWER", "not a JSON object"),
+    ],
+)
+def test_parse_structured_action_is_strict(text: str, reason: str) -> None:
+    with pytest.raises(UnparsableAnswer, match=re.escape(reason)):
+        parse_structured_action(text)

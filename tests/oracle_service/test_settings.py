@@ -39,6 +39,7 @@ VALUES: dict[str, tuple[str, str]] = {
     "ORACLE_LLM_TIMEOUT": ("4.5", "llm_timeout"),
     "ORACLE_LLM_RETRIES": ("1", "llm_retries"),
     "ORACLE_LLM_MAX_TOKENS": ("64", "llm_max_tokens"),
+    "ORACLE_LLM_STRUCTURED": ("json_object", "llm_structured"),
     "ORACLE_LABEL_CONCURRENCY": ("2", "label_concurrency"),
     "ORACLE_JOB_LEASE_S": ("2.5", "job_lease_s"),
     "ORACLE_FLIGHT_LOCK_S": ("3", "flight_lock_s"),
