@@ -4,7 +4,8 @@
 SQLite underneath, persistent across restarts and safe to share between processes: every oracle
 process on one cache directory serves the answers of all. Its lookups and its count **complete
 inline** (local SQLite reads, a fraction of a millisecond); a write commits in a worker thread,
-since a commit now and then waits for the disk (a checkpoint).
+since a commit now and then waits for the disk (a checkpoint), except :meth:`DiskAnswers.write_now`
+(an answer that cost money, written before it is returned: a crash right after must not lose it).
 """
 
 from __future__ import annotations
@@ -44,6 +45,10 @@ class DiskAnswers:
     async def put_many(self, records: Mapping[str, AnswerRecord]) -> None:
         if records:
             await asyncio.to_thread(self._write, dict(records))
+
+    def write_now(self, records: dict[str, AnswerRecord]) -> None:
+        """Commit ``records`` before returning (inline: one short local transaction)."""
+        self._write(records)
 
     def _write(self, records: dict[str, AnswerRecord]) -> None:
         with self._disk.transact():

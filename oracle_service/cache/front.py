@@ -11,12 +11,14 @@ logged and the cache reports itself unavailable: the service still starts and an
 it. Writes are best effort: one refused by a full disk is counted (``AnswerCache.full_disk``)
 and logged at most once a minute, and the answer is still given.
 
-Writes never wait on the request's path. :meth:`AnswerCache.set` puts the answer in the memory
-front at once and hands its record to a writer task on the event loop, which sends what was
-handed to it since its last write as one transaction (one command to Redis): a burst of answers
-(a ``/label`` job answering thousands of items) is written many to a transaction, and no commit
-holds the loop. An answer is in the memory front at once, in the store a moment later; a crash
-in between loses it there (the heuristic gives it again; an LLM answer is asked again). Within
+Writes. :meth:`AnswerCache.set` puts the answer in the memory front at once. An answer that
+cost money (an LLM's) in the diskcache is committed before ``set`` returns (one short local
+transaction: a crash right after the answer was given must not lose it). Every other write is
+handed to a writer task on the event loop, which sends what was handed to it since its last
+write as one transaction (one command to Redis): a burst of answers (a ``/label`` job answering
+thousands of items) is written many to a transaction, and no Redis command holds the loop; such
+an answer is in the store a moment later, and a crash in between loses it there (the heuristic
+gives it again; with the shared store, an LLM answer is asked again). Within
 :meth:`AnswerCache.batched` (the label worker's pages) the block's writes go to the store at its
 end, in one transaction, before the block is done.
 """
@@ -34,7 +36,7 @@ from pathlib import Path
 
 from oracle_service.backends.base import Answer
 from oracle_service.cache.embedded import DiskAnswers
-from oracle_service.cache.protocol import AnswerRecord, AnswerStore
+from oracle_service.cache.protocol import RECOMPUTABLE_SOURCES, AnswerRecord, AnswerStore
 from oracle_service.errors import StoreUnavailable
 from oracle_service.schemas import Action
 from oracle_service.storage import DiskFullNotice, is_disk_full, without_paths
@@ -177,6 +179,12 @@ class AnswerCache:
         batch = _batch.get()
         if batch is not None:
             batch[key] = record
+            return
+        if isinstance(self._store, DiskAnswers) and answer.source not in RECOMPUTABLE_SOURCES:
+            try:
+                self._store.write_now({key: record})
+            except Exception as exc:
+                self._lost(key, exc)
             return
         self._pending[key] = record
         if self._writer is None or self._writer.done():

@@ -41,7 +41,8 @@ def test_the_notice_counts_every_lost_write_and_logs_once_an_interval(caplog):
 
 def test_answers_are_written_behind_many_to_a_write_and_the_request_never_waits(tmp_path):
     """A burst of answers (a label job's) is in the memory front at once and reaches the disk
-    in a few writes of many answers, made off the request's path; another process finds them."""
+    in a few writes of many answers, made off the request's path; an LLM's answer is on disk
+    before set() returns (it cost money); another process finds them all."""
 
     async def body() -> None:
         cache = AnswerCache(tmp_path)
@@ -59,10 +60,12 @@ def test_answers_are_written_behind_many_to_a_write_and_the_request_never_waits(
         for i in range(300):
             cache.set(f"h{i}", heuristic)
         cache.set("c", Answer(Action.IDLE, source="claude", model="claude:m"))
-        assert writes == []  # set() returned before anything was written
+        assert writes == []  # set() returned before any heuristic answer was written
+        (paid,) = await other.aget_many(["c"])  # the LLM's: on disk before set() returned
+        assert paid is not None and paid.source == "claude"
         assert (await cache.aget_many(["h299"]))[0] == heuristic  # from memory meanwhile
         await cache.flush()
-        assert sum(writes) == 301 and len(writes) <= 2  # many answers to a write
+        assert sum(writes) == 300 and len(writes) <= 2  # many answers to a write
         found = await other.aget_many([f"h{i}" for i in range(300)] + ["c"])
         assert all(a is not None for a in found) and found[-1].source == "claude"
         await cache.aclose()
