@@ -199,7 +199,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             except Exception as exc:
                 log.error("label jobs are off: %s", exc)
             else:
-                app.state.jobs.resume()
+                await app.state.jobs.resume()
         for name in config.chain:
             status = links[name].status()
             log.info(

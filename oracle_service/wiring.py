@@ -1,6 +1,6 @@
 """Which label job runner and teacher queue the service builds: the embedded ones (SQLite in
 ``ORACLE_CACHE_DIR``, the queue in memory) or, with ``ORACLE_STORE=redis://...``, the ones
-shared by every replica on that Redis (:mod:`oracle_service.redis_jobs`,
+shared by every replica on that Redis (:mod:`oracle_service.jobs.leases`,
 :mod:`oracle_service.teacher.redis`) over the replica's one
 :class:`~oracle_service.store.connection.RedisStore` (``shared.store``, from
 :func:`~oracle_service.replicas.open_shared`): one replica id, one connection policy. Called
@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from oracle_service.job_store import JobStore
-from oracle_service.jobs import JobRunner
+from oracle_service.jobs import JobRunner, SqliteJobStore
 from oracle_service.label_worker import LabelWorker
 from oracle_service.teacher import LocalTeacherQueue, Store, TeacherQueue
 from oracle_service.teacher.protocol import BudgetReader
@@ -32,20 +31,24 @@ def job_runner(settings: Settings, chain: AnswerChain, shared: Shared | None = N
     worker = LabelWorker(settings.cache_dir, settings.memory_cache_entries, settings.store)
     poll = settings.batch_poll_seconds
     if shared is None:
-        store = JobStore(settings.cache_dir)
         return JobRunner(
-            store, chain, settings.label_concurrency, batch_poll_interval=poll, worker=worker
+            SqliteJobStore(settings.cache_dir),
+            chain,
+            settings.label_concurrency,
+            batch_poll_interval=poll,
+            worker=worker,
         )
-    from oracle_service.redis_job_store import RedisJobStore
-    from oracle_service.redis_jobs import LeasedJobRunner
+    from oracle_service.jobs.leases import LeasedJobs
+    from oracle_service.jobs.redis import RedisJobStore
 
-    return LeasedJobRunner(
-        RedisJobStore(shared.store),
+    store = RedisJobStore(shared.store)
+    return JobRunner(
+        store,
         chain,
         settings.label_concurrency,
-        lease_s=settings.job_lease_s,
         batch_poll_interval=poll,
         worker=worker,
+        schedule=LeasedJobs(store, lease_s=settings.job_lease_s),
     )
 
 

@@ -11,7 +11,6 @@ nothing here adds work to an answer.
 
 from __future__ import annotations
 
-import asyncio
 import os
 import socket
 import time
@@ -190,7 +189,7 @@ async def list_jobs(
     """The label jobs created last, newest first, with every job still running, and their
     progress (with ORACLE_STORE: every replica's, from the store)."""
     try:
-        ids = await asyncio.to_thread(runner.store.recent, limit)
+        ids = await runner.store.recent(limit)
     except runner.retry_later as exc:  # a shared store that does not answer
         raise BackendUnavailable(f"the label job store does not answer: {exc}") from exc
     jobs = []

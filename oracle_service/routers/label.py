@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import asyncio
 from typing import Any
 
 from fastapi import HTTPException, Request
@@ -102,7 +101,7 @@ async def job_results(job_id: str, runner: JobsDep) -> StreamingResponse:
     """NDJSON, one ``{"index", "action", "label", "source"}`` per labeled item, by index."""
     store = runner.store
     try:
-        job = await asyncio.to_thread(store.job, job_id)
+        job = await store.job(job_id)
     except runner.retry_later as exc:  # a shared store that does not answer
         raise BackendUnavailable(f"the label job store does not answer: {exc}") from exc
     if job is None:

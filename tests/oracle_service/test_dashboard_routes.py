@@ -5,6 +5,7 @@ page and its files need no key, hold none and name no other site.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import math
 import os
@@ -19,7 +20,7 @@ from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 from pydantic import ValidationError
 
-from oracle_service.job_store import JobStore
+from oracle_service.jobs import JobStore
 from oracle_service.settings import Settings
 from tests.conftest import distinct_observations
 from tests.helpers.app import sync_app
@@ -104,11 +105,13 @@ def test_label_lists_the_last_jobs_and_every_running_one(tmp_path: Path) -> None
     with client(tmp_path) as http:
         store: JobStore = http.app.state.jobs.store  # type: ignore[attr-defined]
         item = '{"env": "highway", "kinematics": [[1, 100, 4, 25, 0]]}'
-        oldest = store.create([item] * 3, "heuristic", "online")  # left running
-        ids = [store.create([item] * (2 + i), None, "online") for i in range(3)]
+        # The embedded store's methods run in threads: any event loop of this thread drives them.
+        oldest = asyncio.run(store.create([item] * 3, "heuristic", "online"))  # left running
+        ids = [asyncio.run(store.create([item] * (2 + i), None, "online")) for i in range(3)]
         for job_id in ids:
-            store.finish(job_id, "done")
-        store.record(ids[2], done=[(0, 4, "SLOWER", "heuristic")], failed=[(1, "no answer")])
+            asyncio.run(store.finish(job_id, "done"))
+        done, failed = [(0, 4, "SLOWER", "heuristic")], [(1, "no answer")]
+        asyncio.run(store.record(ids[2], done=done, failed=failed))
         listed = http.get("/label", params={"limit": 2}).json()
         assert [job["job_id"] for job in listed["jobs"]] == [ids[2], ids[1], oldest]
         assert listed["running"] == 1

@@ -150,10 +150,10 @@ async def test_batch_job_resumes_the_same_batch_after_a_restart(tmp_path):
             job = (await http.post("/label", json=body)).json()
             store = app.state.jobs.store
             for _ in range(200):
-                if store.job(job["job_id"])["batch_id"]:
+                if (await store.job(job["job_id"]))["batch_id"]:
                     break
                 await asyncio.sleep(0.02)
-            assert store.job(job["job_id"])["batch_id"]
+            assert (await store.job(job["job_id"]))["batch_id"]
         # The service stopped with the batch in progress; it ends while the service is down.
         fake.batch_pending_polls = 0
         async with llm_app(tmp_path, **settings) as (http, _app):

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service.redis_jobs import LeasedJobRunner
+from oracle_service.jobs.leases import LeasedJobs
 from tests.conftest import distinct_observations
 from tests.helpers.jobs import results_async, wait_done_async
 from tests.helpers.llm import DECIDE, claude_settings, llm_app
@@ -20,8 +20,14 @@ pytestmark = [pytest.mark.anyio, pytest.mark.integration]
 
 
 async def until(predicate, timeout: float = 30.0) -> None:
+    """Wait for ``predicate()`` (a value, or an awaitable of one) to be true."""
+
+    async def holds() -> bool:
+        value = predicate()
+        return bool(await value if asyncio.iscoroutine(value) else value)
+
     deadline = time.monotonic() + timeout
-    while not predicate():
+    while not await holds():
         assert time.monotonic() < deadline, "condition not reached in time"
         await asyncio.sleep(0.02)
 
@@ -36,26 +42,31 @@ async def test_a_replica_that_loses_its_lease_stops_and_a_free_lease_is_taken_up
         )
         async with llm_app(tmp_path, **settings) as (http, app):
             runner = app.state.jobs
-            assert isinstance(runner, LeasedJobRunner)
+            assert isinstance(runner.schedule, LeasedJobs)
             store = runner.store
+
+            async def done() -> int:
+                return (await store.status(job_id)).done
+
             items = distinct_observations(40)
             job_id = (await http.post("/label", json={"items": items, "backend": "claude"})).json()[
                 "job_id"
             ]
-            await until(lambda: store.status(job_id).done >= 4)
-            assert store.holder(job_id) == runner.replica == app.state.shared.store.replica
+            await until(lambda: _at_least(done(), 4))
+            holder = await store.holder(job_id)
+            assert holder == runner.schedule.replica == app.state.shared.store.replica
             # Another replica takes the lease (this one's expired, say, during a long pause).
             lease = store._key(job_id, "lease")
-            store.redis.set(lease, "thief", px=60_000)
+            await store.redis_store.aio.set(lease, "thief", px=60_000)
             await until(lambda: job_id not in runner._tasks)  # noticed at its next renewal
-            stopped_at = store.status(job_id).done
+            stopped_at = await done()
             await asyncio.sleep(3 * lease_s)  # it does not work on the job any more
             asks = fake.calls
-            assert store.status(job_id).done == stopped_at < 40 and store.holder(job_id) == "thief"
+            assert await done() == stopped_at < 40 and await store.holder(job_id) == "thief"
             await asyncio.sleep(3 * lease_s)
             assert fake.calls == asks
             # The thief dies: its lease goes, and this replica's next look takes the job up.
-            store.redis.delete(lease)
+            await store.redis_store.aio.delete(lease)
             status = await wait_done_async(http, job_id)
             labeled = await results_async(http, job_id)
     assert (status["state"], status["done"], status["failed"]) == ("done", 40, 0)
@@ -74,7 +85,7 @@ async def test_a_batch_job_taken_over_polls_the_same_batch(tmp_path, redis_serve
             body = {"items": items, "backend": "claude", "mode": "batch"}
             job_id = (await http.post("/label", json=body)).json()["job_id"]
             store = app.state.jobs.store
-            await until(lambda: store.job(job_id)["batch_id"] is not None)
+            await until(lambda: _batch_id(store, job_id))
         # That replica stopped (its lease given back) with the batch in progress; another
         # replica, with a cache directory of its own, takes the job over from Redis.
         fake.batch_pending_polls = 0
@@ -117,17 +128,26 @@ async def test_a_job_that_ended_since_it_was_listed_stays_ended(tmp_path, redis_
         runner = app.state.jobs
         store = runner.store
         items = [o.model_dump_json() for o in map(_observation, distinct_observations(5))]
-        job_id = store.create(items, "heuristic", "online")
-        store.finish(job_id, "failed", "StorageFull: no room")  # ended by its holder
+        job_id = await store.create(items, "heuristic", "online")
+        await store.finish(job_id, "failed", "StorageFull: no room")  # ended by its holder
         runner.start(job_id)  # as a look that listed it before the end
         await until(lambda: job_id not in runner._tasks)
         status = (await http.get(f"/label/{job_id}")).json()
+        assert len(await store.pending(job_id)) == 5 and await store.holder(job_id) is None
     assert (status["state"], status["done"], status["error"]) == (
         "failed",
         0,
         "StorageFull: no room",
     )
-    assert len(store.pending(job_id)) == 5 and store.holder(job_id) is None
+
+
+async def _at_least(value, n: int) -> bool:
+    return await value >= n
+
+
+async def _batch_id(store, job_id: str) -> bool:
+    job = await store.job(job_id)
+    return job is not None and job["batch_id"] is not None
 
 
 def _observation(body: dict):

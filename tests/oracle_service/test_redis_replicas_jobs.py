@@ -15,8 +15,7 @@ import httpx
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service.redis_job_store import RedisJobStore
-from oracle_service.store.connection import RedisStore
+from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations
 from tests.helpers.jobs import results, wait_done
 from tests.helpers.llm import DECIDE, claude_env
@@ -87,13 +86,13 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
         job_id = httpx.post(
             f"{three[0].url}/label", json={"items": items, "backend": "claude"}, timeout=30
         ).json()["job_id"]
-        redis = RedisStore(redis_server.url)
-        store = RedisJobStore(redis)
+        redis = connect(redis_server.url, decode_responses=True)
+        lease = key("job", "{" + job_id + "}", "lease")  # as oracle_service.jobs.redis names it
         deadline = time.monotonic() + 60
         while status(three[1].url, job_id)["done"] < 8:  # mid-job: seen from another replica
             assert time.monotonic() < deadline
             time.sleep(0.02)
-        holder = store.holder(job_id)
+        holder = redis.get(lease)
         assert holder is not None, "a running job has a lease"
         pid = int(holder.rsplit("-", 2)[1])  # the replica id: host-pid-random
         (running,) = [r for r in three if r.proc is not None and r.proc.pid == pid]
@@ -103,7 +102,7 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
         survivors = [r.url for r in three if r is not running]
 
         final = wait_done(survivors, job_id, timeout=90)
-        successor = store.holder(job_id)  # released when the job ended
+        successor = redis.get(lease)  # released when the job ended
         labeled = [results(url, job_id) for url in survivors]
         time.sleep(0.3)  # calls the killed replica left on the fake finish there
         redis.close()

@@ -16,6 +16,9 @@ from oracle_service.cache import AnswerStore, DiskAnswers
 from oracle_service.cache.redis import SharedAnswers
 from oracle_service.chain_config import ChainConfigStore, LocalChainConfig
 from oracle_service.chain_config.redis import SharedChain
+from oracle_service.jobs import JobStore, OwnJobs, Schedule, SqliteJobStore
+from oracle_service.jobs.leases import LeasedJobs
+from oracle_service.jobs.redis import RedisJobStore
 from oracle_service.teacher import LocalTeacherQueue, TeacherQueue
 from oracle_service.teacher.redis import SharedTeacherQueue
 
@@ -27,12 +30,15 @@ PROTOCOLS: dict[type, tuple[type, ...]] = {
     AnswerStore: (DiskAnswers, SharedAnswers),
     TeacherQueue: (LocalTeacherQueue, SharedTeacherQueue),
     ChainConfigStore: (LocalChainConfig, SharedChain),
+    JobStore: (SqliteJobStore, RedisJobStore),
+    Schedule: (OwnJobs, LeasedJobs),
 }
 #: the packages whose modules are held to mypy's strict flags (pyproject.toml)
 STORE_PACKAGES = (
     "oracle_service/budget",
     "oracle_service/cache",
     "oracle_service/chain_config",
+    "oracle_service/jobs",
     "oracle_service/store",
     "oracle_service/teacher",
 )

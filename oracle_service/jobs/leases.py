@@ -1,8 +1,10 @@
 """Label jobs shared by replicas (``ORACLE_STORE=redis://...``): one replica at a time runs a
 job, under a lease that it renews; a killed replica's jobs are taken over.
 
-:class:`LeasedJobRunner` is the :class:`~oracle_service.jobs.JobRunner` over a
-:class:`~oracle_service.redis_job_store.RedisJobStore`, with three differences:
+:class:`LeasedJobs` satisfies :class:`~oracle_service.jobs.protocol.Schedule`: the
+:class:`~oracle_service.jobs.runner.JobRunner` runs the jobs of a
+:class:`~oracle_service.jobs.redis.RedisJobStore` with it, and three things differ from the
+embedded schedule (:class:`~oracle_service.jobs.schedule.OwnJobs`):
 
 * **A job runs under a lease.** Before it runs a job a replica takes the job's lease key
   (``SET NX PX``, ``ORACLE_JOB_LEASE_S``) with its replica id (its
@@ -13,7 +15,7 @@ job, under a lease that it renews; a killed replica's jobs are taken over.
   On a clean shutdown the lease is given back, so another replica takes the job up at its next
   look rather than a lease later.
 * **Every replica looks for work.** Instead of resuming its own jobs once at start, each
-  replica looks every third of a lease (first :data:`~oracle_service.jobs.RESUME_DELAY` after
+  replica looks every third of a lease (first :data:`~oracle_service.jobs.runner.RESUME_DELAY` after
   its start) for running jobs whose lease nobody holds, and takes them: a job whose replica was
   SIGKILLed is taken over at most about ``1⅓`` leases after the kill, by whichever replica
   comes first. ``POST /label`` on a replica takes the new job's lease itself, so the job starts
@@ -33,17 +35,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from contextlib import contextmanager
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from oracle_service.errors import BackendUnavailable, StoreUnavailable
-from oracle_service.jobs import RESUME_DELAY, JobRunner, JobStatus
-from oracle_service.redis_job_store import RedisJobStore
-
-if TYPE_CHECKING:
-    from oracle_service.chain import AnswerChain
-    from oracle_service.label_worker import ParsedLabel
+from oracle_service.jobs.protocol import JobStarter
+from oracle_service.jobs.redis import RedisJobStore
 
 log = logging.getLogger(__name__)
 
@@ -57,23 +55,15 @@ def _redis_errors() -> tuple[type[Exception], ...]:
     return (StoreUnavailable, redis.RedisError)
 
 
-class LeasedJobRunner(JobRunner):
+class LeasedJobs:
     """Runs the shared jobs of a :class:`RedisJobStore`, each under a lease."""
 
     def __init__(
-        self,
-        store: RedisJobStore,
-        chain: AnswerChain,
-        concurrency: int,
-        *,
-        lease_s: float = DEFAULT_LEASE_S,
-        replica: str | None = None,
-        **options: Any,
+        self, store: RedisJobStore, *, lease_s: float = DEFAULT_LEASE_S, replica: str | None = None
     ) -> None:
         if lease_s <= 0:
             raise ValueError(f"a job lease must be positive, got {lease_s}")
-        super().__init__(store, chain, concurrency, **options)  # type: ignore[arg-type]
-        self.store: RedisJobStore = store  # type: ignore[assignment]
+        self.store = store
         self.retry_later = _redis_errors()
         self.lease_s = lease_s
         self.replica = replica or store.redis_store.replica
@@ -85,30 +75,30 @@ class LeasedJobRunner(JobRunner):
     def _ttl_ms(self) -> int:
         return max(int(self.lease_s * 1000), 1)
 
-    def resume(self, delay: float = RESUME_DELAY) -> list[str]:
+    async def resume(self, runner: JobStarter, delay: float) -> list[str]:
         """Start looking for jobs to run, ``delay`` seconds from now and then every third of a
         lease. Returns nothing: jobs are taken as they are found (their ids are logged)."""
         if self._scanner is None:
             self._scanner = asyncio.get_running_loop().create_task(
-                self._scan(delay), name="label-job-scan"
+                self._scan(runner, delay), name="label-job-scan"
             )
         return []
 
-    async def scan_once(self) -> list[str]:
+    async def scan_once(self, runner: JobStarter) -> list[str]:
         """Start every running job that no task of this replica runs; those the lease of
         which is free are taken (the others' tasks end at once). Their ids."""
-        jobs = await asyncio.to_thread(self.store.running)
-        started = [job_id for job_id in jobs if job_id not in self._tasks]
+        jobs = await self.store.running()
+        started = [job_id for job_id in jobs if not runner.runs(job_id)]
         for job_id in started:
-            self.start(job_id)
+            runner.start(job_id)
         return started
 
-    async def _scan(self, delay: float) -> None:
+    async def _scan(self, runner: JobStarter, delay: float) -> None:
         if delay > 0:
             await asyncio.sleep(delay)
         while True:
             try:
-                await self.scan_once()
+                await self.scan_once(runner)
             except self.retry_later as exc:
                 self._say_unreachable(exc)
             else:
@@ -130,23 +120,10 @@ class LeasedJobRunner(JobRunner):
                 f"the label job store (Redis, ORACLE_STORE) does not answer: {exc}"
             ) from exc
 
-    async def submit(self, job: ParsedLabel) -> str:
-        with self.answering():
-            return await super().submit(job)
-
-    async def status(self, job_id: str) -> JobStatus | None:
-        with self.answering():
-            return await super().status(job_id)
-
-    async def resume_job(self, job_id: str) -> JobStatus | None:
-        with self.answering():
-            return await super().resume_job(job_id)
-
-    async def _run(self, job_id: str, delay: float) -> None:
-        if delay > 0:
-            await asyncio.sleep(delay)
+    async def run(self, job_id: str, body: Callable[[], Awaitable[None]]) -> None:
+        """``body`` under the job's lease, if this replica takes it; a lost lease stops it."""
         try:
-            if not await asyncio.to_thread(self.store.acquire, job_id, self.replica, self._ttl_ms):
+            if not await self.store.acquire(job_id, self.replica, self._ttl_ms):
                 return  # another replica runs it
         except self.retry_later as exc:
             self._say_unreachable(exc)
@@ -156,13 +133,11 @@ class LeasedJobRunner(JobRunner):
             raise RuntimeError("a label job must run in an asyncio task (its lease cancels it)")
         keeper = asyncio.get_running_loop().create_task(self._keep_lease(job_id, me))
         try:
-            # A job's holder writes its end before it gives the lease back: read under the
-            # lease, a job that is no longer running (it ended since it was listed) stays ended.
-            job = await asyncio.to_thread(self.store.job, job_id)
-            if job is None or job["state"] != "running":
-                return
             log.info("label job %s: lease taken by %s", job_id, self.replica)
-            await super()._run(job_id, 0.0)
+            # A job's holder writes its end before it gives the lease back: read under the
+            # lease (the body does), a job no longer running (it ended since it was listed)
+            # stays ended.
+            await body()
         except asyncio.CancelledError:
             if job_id in self._lost and me.uncancel() == 0:
                 return  # the lease is lost: another replica runs the job now
@@ -174,7 +149,7 @@ class LeasedJobRunner(JobRunner):
             keeper.cancel()
             await asyncio.gather(keeper, return_exceptions=True)
             try:
-                await asyncio.to_thread(self.store.release, job_id, self.replica)
+                await self.store.release(job_id, self.replica)
             except self.retry_later:
                 pass  # it expires by itself
 
@@ -186,7 +161,7 @@ class LeasedJobRunner(JobRunner):
             await asyncio.sleep(self.lease_s / 3)
             asked_at = time.monotonic()
             try:
-                held = await asyncio.to_thread(self.store.renew, job_id, self.replica, self._ttl_ms)
+                held = await self.store.renew(job_id, self.replica, self._ttl_ms)
             except self.retry_later as exc:
                 log.warning("label job %s: lease not renewed: %s", job_id, exc)
                 if time.monotonic() < held_until:
@@ -201,7 +176,8 @@ class LeasedJobRunner(JobRunner):
             return
 
     async def aclose(self) -> None:
+        """Stop looking for jobs (each job's task gives its lease back as it ends)."""
         if self._scanner is not None:
             self._scanner.cancel()
             await asyncio.gather(self._scanner, return_exceptions=True)
-        await super().aclose()  # each job's task gives its lease back as it ends
+            self._scanner = None

@@ -1,9 +1,11 @@
 """``/label`` jobs: persisted, resumable dataset labeling, run beside the hot routes.
 
 A job is a list of observations to label with one backend (or the current chain), kept in a
-:class:`~oracle_service.job_store.JobStore`. ``POST /label`` writes the job (off the event
-loop) and returns; a background task answers the pending items, at most
-``ORACLE_LABEL_CONCURRENCY`` at a time.
+:class:`~oracle_service.jobs.protocol.JobStore` and run as its
+:class:`~oracle_service.jobs.protocol.Schedule` says (the embedded one: this process's jobs, resumed
+at its start; the shared one: under a lease, :mod:`oracle_service.jobs.leases`). ``POST /label``
+writes the job (off the event loop) and returns; a background task answers the pending items, at
+most ``ORACLE_LABEL_CONCURRENCY`` at a time.
 
 A job never stalls the hot routes. A job whose links are the cache and the heuristic alone is
 answered by the :class:`~oracle_service.label_worker.LabelWorker` process, a page at a time (a
@@ -34,7 +36,7 @@ The batch id is stored with the job, so a restart polls the same batch instead o
 one.
 
 With ``ORACLE_STORE`` the jobs live in Redis and each runs under a lease, on one replica at a
-time: :mod:`oracle_service.redis_jobs`.
+time: :mod:`oracle_service.jobs.leases`.
 """
 
 from __future__ import annotations
@@ -45,21 +47,22 @@ import json
 import logging
 import time
 from collections import Counter
-from collections.abc import Iterator
-from typing import TYPE_CHECKING, Any
+from collections.abc import AsyncIterator
+from typing import TYPE_CHECKING
 
 from oracle_service.backends.base import Answer
 from oracle_service.backends.batch import BatchLabeler, BatchSink
 from oracle_service.body import OFF_LOOP_BYTES
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
-from oracle_service.job_store import Done, Failed, JobStatus, JobStore
+from oracle_service.jobs.protocol import Done, Failed, JobRecord, JobStatus, JobStore, Schedule
+from oracle_service.jobs.schedule import OwnJobs
 from oracle_service.label_worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
     from oracle_service.chain import AnswerChain, ChainConfig
 
-__all__ = ["JobRunner", "JobStatus", "JobStore", "Pacer", "dump_results"]
+__all__ = ["JobRunner", "Pacer", "dump_results"]
 
 log = logging.getLogger(__name__)
 
@@ -119,22 +122,12 @@ class _Results:
     async def flush(self) -> None:
         done, failed = self._take()
         if done or failed:
-            await asyncio.to_thread(self.store.record, self.job_id, done, failed)
-
-    def flush_now(self) -> None:
-        """Write what is left from the loop itself (shutting down: no thread to wait for)."""
-        done, failed = self._take()
-        if done or failed:
-            self.store.record(self.job_id, done, failed)
+            await self.store.record(self.job_id, done, failed)
 
 
 class JobRunner:
     """Runs the jobs of a :class:`JobStore` from the service's event loop (cache-and-heuristic
-    jobs answered by ``worker``, the others in the loop)."""
-
-    #: Errors that stop a job's task but leave the job running, to be taken up again (a shared
-    #: store that is unreachable: :class:`~oracle_service.redis_jobs.LeasedJobRunner`).
-    retry_later: tuple[type[Exception], ...] = ()
+    jobs answered by ``worker``, the others in the loop), as its :class:`Schedule` says."""
 
     def __init__(
         self,
@@ -144,8 +137,13 @@ class JobRunner:
         batch_poll_interval: float = 30.0,  # [s] between polls of a Message Batch
         pacer: Pacer | None = None,
         worker: LabelWorker | None = None,
+        schedule: Schedule | None = None,
     ) -> None:
         self.store = store
+        self.schedule: Schedule = schedule or OwnJobs(store)
+        #: Errors that stop a job's task but leave the job running, to be taken up again (a
+        #: shared store that is unreachable).
+        self.retry_later = self.schedule.retry_later
         self.chain = chain
         self.concurrency = concurrency
         self.batch_poll_interval = batch_poll_interval
@@ -155,14 +153,13 @@ class JobRunner:
         #: jobs that ended while the store could not record it (a full disk): state, error
         self._unrecorded: dict[str, tuple[str, str | None]] = {}
 
-    def resume(self, delay: float = RESUME_DELAY) -> list[str]:
-        """Resume every running job ``delay`` seconds from now (the server opens its port
-        first); returns their ids."""
-        jobs = self.store.running()
-        for job_id in jobs:
-            log.info("resuming label job %s in %.1fs", job_id, delay)
-            self.start(job_id, delay)
-        return jobs
+    async def resume(self, delay: float = RESUME_DELAY) -> list[str]:
+        """Take up the jobs this process runs, ``delay`` seconds from now (the server opens
+        its port first); the ids started at once."""
+        return await self.schedule.resume(self, delay)
+
+    def runs(self, job_id: str) -> bool:
+        return job_id in self._tasks
 
     def _batch_labeler(self, backend: str | None) -> BatchLabeler:
         link = self.chain.links.get(backend or "")
@@ -193,13 +190,15 @@ class JobRunner:
         link = self.chain.links.get(job.backend or "")
         if link is not None and not link.available:
             raise ConfigError(f"backend {job.backend!r} cannot label here: {link.status().detail}")
-        job_id = await asyncio.to_thread(self.store.create, job.items, job.backend, job.mode)
+        with self.schedule.answering():
+            job_id = await self.store.create(job.items, job.backend, job.mode)
         self.start(job_id)
         return job_id
 
     async def status(self, job_id: str) -> JobStatus | None:
-        """The job's progress (counted in a thread: a job may have many items)."""
-        status = await asyncio.to_thread(self.store.status, job_id)
+        """The job's progress."""
+        with self.schedule.answering():
+            status = await self.store.status(job_id)
         unrecorded = self._unrecorded.get(job_id)
         if status is None or unrecorded is None:
             return status
@@ -216,10 +215,13 @@ class JobRunner:
             raise ConfigError(f"label job {job_id} is {status.state}; only a failed job resumes")
         if job_id in self._unrecorded:  # the store never heard it ended: it is still running
             # Only the files' store cannot record an end (a full disk): room for the rest first.
-            await asyncio.to_thread(self.store.check_room, job_id)
+            await self.store.check_room(job_id)
             self._unrecorded.pop(job_id)
-        elif not await asyncio.to_thread(self.store.reopen, job_id):
-            raise ConfigError(f"label job {job_id} is no longer failed")
+        else:
+            with self.schedule.answering():
+                reopened = await self.store.reopen(job_id)
+            if not reopened:
+                raise ConfigError(f"label job {job_id} is no longer failed")
         log.info("label job %s resumed on request", job_id)
         self.start(job_id)
         return await self.status(job_id)
@@ -238,9 +240,16 @@ class JobRunner:
     async def _run(self, job_id: str, delay: float) -> None:
         if delay > 0:
             await asyncio.sleep(delay)
-        job = await asyncio.to_thread(self.store.job, job_id)
-        if job is None:
+        await self.schedule.run(job_id, lambda: self._run_job(job_id))
+
+    async def _run_job(self, job_id: str) -> None:
+        try:
+            job = await self.store.job(job_id)
+        except self.retry_later as exc:
+            log.warning("label job %s not read, to be taken up again: %s", job_id, exc)
             return
+        if job is None or job["state"] != "running":
+            return  # ended since it was listed
         try:
             if job["mode"] == "batch":
                 await self._run_batch(job_id, job)
@@ -261,7 +270,7 @@ class JobRunner:
             return
         try:
             await self._end(job_id, "done")
-            status = await asyncio.to_thread(self.store.status, job_id)
+            status = await self.store.status(job_id)
         except self.retry_later as exc:  # its next run finds nothing pending and ends it
             log.warning("label job %s done but its end not recorded yet: %s", job_id, exc)
             return
@@ -270,7 +279,7 @@ class JobRunner:
 
     async def _end(self, job_id: str, state: str, error: str | None = None) -> None:
         try:
-            await asyncio.to_thread(self.store.finish, job_id, state, error)
+            await self.store.finish(job_id, state, error)
         except StorageFull as exc:  # GET /label says so; the store resumes it at the next start
             log.error(
                 "label job %s ended %s but the store cannot record it: %s", job_id, state, exc
@@ -286,9 +295,9 @@ class JobRunner:
         # The cache serves the backend's own earlier answers; nothing else stands in for it.
         return ChainConfig(("cache", backend), current.surrogate_min_confidence)
 
-    async def _run_batch(self, job_id: str, job: dict[str, Any]) -> None:
+    async def _run_batch(self, job_id: str, job: JobRecord) -> None:
         labeler = self._batch_labeler(job["backend"])
-        pending = await asyncio.to_thread(self.store.pending, job_id)
+        pending = await self.store.pending(job_id)
         await labeler.label_batch(
             [(idx, Observation.model_validate_json(raw)) for idx, raw in pending],
             _JobBatch(self.store, job_id, job["batch_id"]),
@@ -305,7 +314,7 @@ class JobRunner:
 
         async def feed() -> None:
             last = -1
-            while page := await asyncio.to_thread(self.store.pending, job_id, last, PAGE):
+            while page := await self.store.pending(job_id, last, PAGE):
                 for item in page:
                     await queue.put(item)
                 last = page[-1][0]
@@ -334,9 +343,10 @@ class JobRunner:
                 for _ in range(self.concurrency):
                     group.create_task(work())
         except asyncio.CancelledError:
-            try:
-                results.flush_now()  # keep what was answered
-            except StorageFull as exc:  # those items are asked again at the next start
+            lost: tuple[type[Exception], ...] = (StorageFull, *self.retry_later)
+            try:  # keep what was answered (shielded: the shutdown does not cut it short)
+                await asyncio.shield(results.flush())
+            except lost as exc:  # those items are asked again at the next start
                 log.error("label job %s: results lost at shutdown: %s", job_id, exc)
             raise
         except BaseExceptionGroup as group_error:  # the first fault is the job's
@@ -349,11 +359,11 @@ class JobRunner:
         writing: asyncio.Future[None] | None = None
         last = -1
         try:
-            while page := await asyncio.to_thread(self.store.pending, job_id, last, PAGE):
+            while page := await self.store.pending(job_id, last, PAGE):
                 rows = await worker.answer(config, page)
                 if writing is not None:
                     await writing
-                writing = asyncio.ensure_future(asyncio.to_thread(self.store.record, job_id, rows))
+                writing = asyncio.ensure_future(self.store.record(job_id, rows))
                 for source, count in Counter(row[3] for row in rows).items():
                     self.chain.metrics.answered_elsewhere(source, count)
                 last = page[-1][0]
@@ -362,13 +372,14 @@ class JobRunner:
                 await writing
 
     async def aclose(self) -> None:
+        await self.schedule.aclose()
         tasks = list(self._tasks.values())
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
         if self.worker is not None:
             self.worker.close()
-        self.store.close()
+        await self.store.aclose()
 
 
 class _JobBatch(BatchSink):
@@ -378,17 +389,17 @@ class _JobBatch(BatchSink):
         self.store, self.job_id, self.batch_id = store, job_id, batch_id
 
     async def sent(self, batch_id: str) -> None:
-        await asyncio.to_thread(self.store.set_batch, self.job_id, batch_id)
+        await self.store.set_batch(self.job_id, batch_id)
         self.batch_id = batch_id
 
     async def done(self, items: list[tuple[int, Answer]]) -> None:
         rows = [(idx, int(a.action), a.action.name, a.source) for idx, a in items]
-        await asyncio.to_thread(self.store.record, self.job_id, rows)
+        await self.store.record(self.job_id, rows)
 
     async def failed(self, items: list[tuple[int, str]]) -> None:
-        await asyncio.to_thread(self.store.record, self.job_id, [], items)
+        await self.store.record(self.job_id, [], items)
 
 
-def dump_results(store: JobStore, job_id: str) -> Iterator[bytes]:
-    for record in store.results(job_id):
+async def dump_results(store: JobStore, job_id: str) -> AsyncIterator[bytes]:
+    async for record in store.results(job_id):
         yield (json.dumps(record, separators=(",", ":")) + "\n").encode()

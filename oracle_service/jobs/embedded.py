@@ -1,30 +1,27 @@
-"""Where ``/label`` jobs live: ``<cache dir>/jobs.sqlite3``.
+"""The embedded label job store: ``<cache dir>/jobs.sqlite3``.
 
-One row per job (``running``, ``done`` or ``failed``, with the error of a failed one and the id
-of its Message Batch, if any) and one per item: ``pending``, ``done`` (with its action, label
-and source) or ``failed`` (with why). Item results are written in transactions of many items
-(:meth:`JobStore.record`), each item at most once (``AND state = 'pending'``), whatever happens
-around it. Every write that fails for want of space raises
-:class:`~oracle_service.errors.StorageFull`, with nothing half-written kept (not even in the
-write-ahead log), and a failed job is set running again (:meth:`JobStore.reopen`) only when the
-disk has room for the rest of its results.
-
-The store is one connection behind a lock, safe to use from the event loop and from threads
-(the job runner writes from a thread, off the loop).
+:class:`SqliteJobStore` satisfies :class:`~oracle_service.jobs.protocol.JobStore`; each of its
+methods runs one transaction in a worker thread (a job may have many items, and a commit may
+wait for the disk), so none holds the event loop. One row per job and one per item; item
+results are written in transactions of many items, each item at most once
+(``AND state = 'pending'``), whatever happens around it. Every write that fails for want of
+space raises :class:`~oracle_service.errors.StorageFull`, with nothing half-written kept (not
+even in the write-ahead log), and a failed job is set running again
+(:meth:`SqliteJobStore.reopen`) only when the disk has room for the rest of its results.
 """
 
 from __future__ import annotations
 
+import asyncio
 import sqlite3
 import threading
 import time
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import AsyncIterator, Sequence
 from contextlib import AbstractContextManager
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
+from oracle_service.jobs.protocol import Done, Failed, ItemResult, JobRecord, JobStatus
 from oracle_service.storage import immediate_transaction, needs_room, needs_space
 
 #: [bytes] free space a job's run needs beyond its results: the write-ahead log grows up to
@@ -45,27 +42,10 @@ CREATE TABLE IF NOT EXISTS items (
 );
 """
 
-#: (index, action, label, source) of an item labeled
-Done = tuple[int, int, str, str]
-#: (index, why) of an item that got no answer
-Failed = tuple[int, str]
 
+class _Files:
+    """The synchronous store: one connection behind a lock, used from worker threads."""
 
-@dataclass(frozen=True, slots=True)
-class JobStatus:
-    job_id: str
-    state: str  # running | done | failed
-    total: int
-    done: int
-    failed: int
-    backend: str | None
-    mode: str
-    created: float
-    finished: float | None
-    error: str | None
-
-
-class JobStore:
     FILENAME = "jobs.sqlite3"
 
     def __init__(self, directory: Path) -> None:
@@ -119,7 +99,7 @@ class JobStore:
             ).fetchall()
         return [r[0] for r in rows]
 
-    def job(self, job_id: str) -> dict[str, Any] | None:
+    def job(self, job_id: str) -> JobRecord | None:
         with self._lock:
             row = self._db.execute(
                 "SELECT id, state, total, backend, mode, created, finished, error, batch_id "
@@ -128,8 +108,17 @@ class JobStore:
             ).fetchone()
         if row is None:
             return None
-        keys = ("id", "state", "total", "backend", "mode", "created", "finished", "error")
-        return {**dict(zip(keys, row[:8], strict=True)), "batch_id": row[8]}
+        return JobRecord(
+            id=row[0],
+            state=row[1],
+            total=row[2],
+            backend=row[3],
+            mode=row[4],
+            created=row[5],
+            finished=row[6],
+            error=row[7],
+            batch_id=row[8],
+        )
 
     def status(self, job_id: str) -> JobStatus | None:
         job = self.job(job_id)
@@ -158,11 +147,12 @@ class JobStore:
         """``(index, observation JSON)`` of pending items past index ``after``, in order; at
         most ``limit`` of them (all when negative)."""
         with self._lock:
-            return self._db.execute(
+            rows: list[tuple[int, str]] = self._db.execute(
                 "SELECT idx, observation FROM items WHERE job_id = ? AND state = 'pending' "
                 "AND idx > ? ORDER BY idx LIMIT ?",
                 (job_id, after, limit),
             ).fetchall()
+        return rows
 
     def record(self, job_id: str, done: Sequence[Done] = (), failed: Sequence[Failed] = ()) -> None:
         """Write the results of many items in one transaction; an item already written keeps
@@ -214,22 +204,71 @@ class JobStore:
             )
         return cursor.rowcount == 1
 
-    def results(self, job_id: str) -> Iterator[dict[str, Any]]:
-        """Labeled items in index order, read in pages (a job may be large)."""
-        last = -1
-        while True:
-            with self._lock:
-                rows = self._db.execute(
-                    "SELECT idx, action, label, source FROM items "
-                    "WHERE job_id = ? AND state = 'done' AND idx > ? ORDER BY idx LIMIT 1000",
-                    (job_id, last),
-                ).fetchall()
-            if not rows:
-                return
-            for idx, action, label, source in rows:
-                yield {"index": idx, "action": action, "label": label, "source": source}
-            last = rows[-1][0]
+    def page(self, job_id: str, after: int) -> list[ItemResult]:
+        """Up to 1000 labeled items past index ``after``, in index order."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT idx, action, label, source FROM items "
+                "WHERE job_id = ? AND state = 'done' AND idx > ? ORDER BY idx LIMIT 1000",
+                (job_id, after),
+            ).fetchall()
+        return [ItemResult(index=i, action=a, label=lb, source=s) for i, a, lb, s in rows]
 
     def close(self) -> None:
         with self._lock:
             self._db.close()
+
+
+class SqliteJobStore:
+    """Label jobs in ``jobs.sqlite3`` of the cache directory (a
+    :class:`~oracle_service.jobs.protocol.JobStore`): each method's transaction runs in a worker
+    thread, off the event loop."""
+
+    def __init__(self, directory: Path) -> None:
+        self._files = _Files(directory)
+        self.path = self._files.path
+
+    async def create(self, items: Sequence[str], backend: str | None, mode: str) -> str:
+        return await asyncio.to_thread(self._files.create, items, backend, mode)
+
+    async def running(self) -> list[str]:
+        return await asyncio.to_thread(self._files.running)
+
+    async def recent(self, limit: int) -> list[str]:
+        return await asyncio.to_thread(self._files.recent, limit)
+
+    async def job(self, job_id: str) -> JobRecord | None:
+        return await asyncio.to_thread(self._files.job, job_id)
+
+    async def status(self, job_id: str) -> JobStatus | None:
+        return await asyncio.to_thread(self._files.status, job_id)
+
+    async def pending(self, job_id: str, after: int = -1, limit: int = -1) -> list[tuple[int, str]]:
+        return await asyncio.to_thread(self._files.pending, job_id, after, limit)
+
+    async def record(
+        self, job_id: str, done: Sequence[Done] = (), failed: Sequence[Failed] = ()
+    ) -> None:
+        await asyncio.to_thread(self._files.record, job_id, done, failed)
+
+    async def set_batch(self, job_id: str, batch_id: str) -> None:
+        await asyncio.to_thread(self._files.set_batch, job_id, batch_id)
+
+    async def finish(self, job_id: str, state: str, error: str | None = None) -> None:
+        await asyncio.to_thread(self._files.finish, job_id, state, error)
+
+    async def check_room(self, job_id: str) -> None:
+        await asyncio.to_thread(self._files.check_room, job_id)
+
+    async def reopen(self, job_id: str) -> bool:
+        return await asyncio.to_thread(self._files.reopen, job_id)
+
+    async def results(self, job_id: str) -> AsyncIterator[ItemResult]:
+        after = -1
+        while page := await asyncio.to_thread(self._files.page, job_id, after):
+            for item in page:
+                yield item
+            after = page[-1]["index"]
+
+    async def aclose(self) -> None:
+        self._files.close()
