@@ -15,6 +15,9 @@ It also reports the model file's size (target <= 50 MB) and its load time in a f
     .venv/bin/python -m benchmarks.surrogate_throughput --model MODEL.skops
     .venv/bin/python -m benchmarks.surrogate_throughput --data labels.parquet   # fits one
     .venv/bin/python -m benchmarks.surrogate_throughput                        # labels 3000 first
+
+On a busy machine, compare checkouts by CPU time instead: ``benchmarks.surrogate_throughput_cpu``
+(the same batches through the ASGI app, in process, interleaved rounds).
 """
 
 from __future__ import annotations
