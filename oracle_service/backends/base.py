@@ -61,7 +61,7 @@ class Query:
         self._unsafe: list[ActionName] | None = None
         #: Where a link stacked the observation's rows (the surrogate: ``features.Batch``):
         #: the [N, 15, 5] array and this observation's index in it. The unsafe analysis of the
-        #: batch reads them there.
+        #: batch reads them there, then lets go of them.
         self.rows: tuple[Any, int] | None = None
 
     @classmethod
@@ -128,6 +128,7 @@ class Query:
                     query._unsafe = unsafe
         for query in queries:
             query.unsafe  # noqa: B018 - computed and kept
+            query.rows = None  # read: a query the teacher queue keeps holds no batch's array
 
     @staticmethod
     def derive(queries: Sequence[Query], what: Reads) -> None:

@@ -240,11 +240,14 @@ def test_the_rows_a_surrogate_stacked_are_used_as_they_are() -> None:
     queries = [Query.of(o, "heuristic") for o in many]
     for k, query in enumerate(queries):
         query.rows = (rows, k)
-    assert stacked([q.rows for q in queries]) is rows  # the whole batch in its order: as is
+    kept = [q.rows for q in queries]
+    assert stacked(kept) is rows  # the whole batch in its order: as is
     Query.derive_unsafe(queries)
     assert [q.unsafe for q in queries] == [unsafe_actions(analyse(o)) for o in many]
+    # Read, the rows are let go: a query kept afterwards (the teacher queue's) holds no array.
+    assert all(q.rows is None for q in queries)
     # Part of the batch, or rows from two batches: the right rows, in the queries' order.
-    some = [queries[k].rows for k in (5, 2, 40)]
+    some = [kept[k] for k in (5, 2, 40)]
     np.testing.assert_array_equal(stacked(some), rows[[5, 2, 40]])
     other = Batch.of(many[:3]).rows
     mixed = [(rows, 9), (other, 1), (rows, 0)]
