@@ -1,6 +1,6 @@
 """Writes that must reach the shared store, kept in memory while it is away and replayed in order
-once it answers: :class:`Backlog` on the event loop (the ledger's settlements, the single-flight
-locks' give-backs), :class:`ThreadBacklog` for writers off the loop (the answer cache's).
+once it answers: :class:`Backlog`, on the event loop (the ledger's settlements, the single-flight
+locks' give-backs, the answers that cost money).
 
 Each entry is an idempotent command (a script keyed by an id of its own), so replaying one
 whose first try Redis applied before the connection dropped changes nothing.
@@ -11,16 +11,13 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
-import threading
-import time
-from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from oracle_service.errors import StoreUnavailable
 from oracle_service.store.connection import Command, RedisStore
 
 if TYPE_CHECKING:
-    import redis as sync_redis
+    pass
 
 log = logging.getLogger(__name__)
 
@@ -100,79 +97,6 @@ class Backlog:
             if await self.replay() == 0:
                 break
             await asyncio.sleep(self.store.retry_interval)
-        if self._entries:
-            log.error(
-                "%d %s writes not made: %s is unreachable", len(self), self.what, self.store.where
-            )
-
-
-class ThreadBacklog:
-    """:class:`Backlog` for writers off the event loop (the answer cache's, which writes from
-    the cache's own thread and from the label worker's process): synchronous commands
-    (:meth:`RedisStore.run`), replayed in order by a thread of its own."""
-
-    def __init__(self, store: RedisStore, what: str, limit: int = 100_000) -> None:
-        self.store = store
-        self.what = what
-        self.limit = limit  # entries kept at most; beyond, the oldest is dropped (and logged)
-        self._entries: collections.deque[tuple[str, Callable[[sync_redis.Redis], object]]] = (
-            collections.deque()
-        )
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.dropped = 0
-
-    def __len__(self) -> int:
-        return len(self._entries)
-
-    def add(self, what: str, command: Callable[[sync_redis.Redis], object]) -> None:
-        with self._lock:
-            if len(self._entries) >= self.limit:
-                lost, _ = self._entries.popleft()
-                self.dropped += 1
-                log.error("%s backlog full: %s dropped", self.what, lost)
-            self._entries.append((what, command))
-            if self._thread is None:
-                self._thread = threading.Thread(
-                    target=self._replay_loop, name=f"{self.what}-backlog", daemon=True
-                )
-                self._thread.start()
-        self._wake.set()
-
-    def replay(self) -> int:
-        """Run what waits, oldest first, until the store refuses; returns how many remain."""
-        while True:
-            with self._lock:
-                if not self._entries:
-                    return 0
-                what, command = self._entries[0]
-            try:
-                self.store.run(what, command)
-            except StoreUnavailable:
-                return len(self._entries)
-            except Exception:
-                log.exception("%s: %s failed and is dropped", self.what, what)
-            with self._lock:
-                self._entries.popleft()
-
-    def _replay_loop(self) -> None:
-        while not self._stop.is_set():
-            self._wake.wait(self.store.retry_interval)
-            self._wake.clear()
-            if self._entries and self.replay() == 0:
-                log.info("%s backlog replayed", self.what)
-
-    def close(self, timeout: float = 5.0) -> None:
-        """Replay what can be within ``timeout`` seconds (from a thread); say what could not."""
-        deadline = time.monotonic() + timeout
-        while self._entries and time.monotonic() < deadline:
-            if self.replay() == 0:
-                break
-            time.sleep(self.store.retry_interval)
-        self._stop.set()
-        self._wake.set()
         if self._entries:
             log.error(
                 "%d %s writes not made: %s is unreachable", len(self), self.what, self.store.where

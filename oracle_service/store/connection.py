@@ -13,10 +13,9 @@ that never sets ``ORACLE_STORE`` does not need it.
 :meth:`RedisStore.arun`, with redis-py's asyncio client (:attr:`RedisStore.aio`): a Redis that
 does not answer holds the requests that wait on it, for at most about twice
 :data:`SOCKET_TIMEOUT_S` (one try and the client's one quick retry), never the loop, so
-``/health`` and the answers held in memory keep answering. Only two callers use the synchronous
-client, and never from the loop: the heartbeat, a thread of its own (a busy loop must not make a
-live replica look dead), and what runs in threads or in the label worker's process
-(:meth:`RedisStore.run`).
+``/health`` and the answers held in memory keep answering. One caller uses the synchronous client
+(:meth:`RedisStore.run`): the heartbeat, a thread of its own (a busy loop must not make a live
+replica look dead); ``run`` refuses to run on a thread that runs an event loop.
 
 One :class:`RedisStore` per process (``replicas.open_shared``) serves them all: one replica id,
 one breaker, one policy.
@@ -144,8 +143,7 @@ class RedisStore:
 
     Two clients share those options: :attr:`aio` (``redis.asyncio``, strings), the stores'
     client, whose connections belong to the event loop that first uses them, and :attr:`text`
-    (synchronous, strings) for the heartbeat's thread and :meth:`run`'s callers in threads and
-    in the label worker's process. Both are opened at first use.
+    (synchronous, strings) for the heartbeat's thread. Both are opened at first use.
     """
 
     def __init__(
@@ -231,8 +229,15 @@ class RedisStore:
         return result
 
     def run(self, what: str, command: Callable[[sync_redis.Redis], T]) -> T:
-        """``command(text)`` with the same breaker, for a thread or another process (never the
-        event loop: :meth:`arun` is the way there)."""
+        """``command(text)`` with the same breaker, for a thread of its own (the heartbeat's);
+        on a thread that runs an event loop it raises RuntimeError: :meth:`arun` is the way
+        there, so that no Redis command ever holds the loop."""
+        try:
+            asyncio.get_running_loop()
+        except RuntimeError:
+            pass
+        else:
+            raise RuntimeError(f"{what}: a synchronous Redis command on the event loop")
         self.health.check(what)
         try:
             result = command(self.text)
@@ -298,18 +303,6 @@ class RedisStore:
         if self._aio is not None:
             await self._aio.aclose()
             self._aio = None
-        if self._text is not None:
-            self._text.close()
-            self._text = None
-
-    def close(self) -> None:
-        """:meth:`aclose` for a process with no event loop (the label worker's): the
-        heartbeat, if any, and the synchronous client."""
-        if self._stop_heartbeat():
-            try:
-                self.run("leaving", lambda c: c.zrem(key("replicas"), self.replica))
-            except StoreUnavailable:
-                pass
         if self._text is not None:
             self._text.close()
             self._text = None

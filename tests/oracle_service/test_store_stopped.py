@@ -12,6 +12,7 @@ loop, each ``/health`` waited out those commands' timeouts (4.0 s, measured).
 
 from __future__ import annotations
 
+import asyncio
 import signal
 import threading
 import time
@@ -21,6 +22,7 @@ import httpx
 import pytest
 
 from fakes import FakeAnthropic
+from oracle_service.store.connection import RedisStore
 from tests.conftest import OracleProcess, highway_obs
 from tests.helpers.llm import DECIDE, claude_env
 
@@ -86,3 +88,17 @@ def test_a_replica_on_a_redis_that_stops_answering_keeps_answering_from_memory(
                 time.sleep(0.1)
     finally:
         replica.stop()
+
+
+def test_no_synchronous_redis_command_runs_on_an_event_loop(redis_server: Any) -> None:
+    """The store's synchronous path (the heartbeat's thread) refuses to run on a loop's thread:
+    a store that called it there would hold every request while Redis is slow."""
+    store = RedisStore(redis_server.url)
+    assert store.run("a read", lambda c: c.get("oracle:nothing")) is None  # a thread: fine
+
+    async def on_the_loop() -> None:
+        with pytest.raises(RuntimeError, match="synchronous Redis command on the event loop"):
+            store.run("a read", lambda c: c.get("oracle:nothing"))
+        await store.aclose()
+
+    asyncio.run(on_the_loop())
