@@ -52,7 +52,7 @@ class Metrics:
         self.chain_swaps = Counter(
             "oracle_chain_swaps", "Answer chain changes through PUT /backend", registry=r
         )
-        # The asynchronous teacher (oracle_service.teacher_queue).
+        # The asynchronous teacher (oracle_service.teacher).
         self.deferred = Counter(
             "oracle_deferred_answers",
             "Answers given at once by a stand-in while the teacher was asked in the background, "
