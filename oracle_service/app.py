@@ -234,6 +234,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
         docs_url=None,  # served with their files by the oracle itself (oracle_service.docs)
         redoc_url=None,
+        # FastAPI's own OpenTelemetry hooks look up their providers on every request.
+        telemetry=None
+        if settings.telemetry
+        else {"tracing": False, "metrics": False, "logs": False},
     )
     app.state.settings = settings
     app.state.metrics = metrics

@@ -273,6 +273,13 @@ class Settings(BaseSettings):
         description="the logging level: debug, info, warning, error (python -m oracle_service "
         "--log-level sets it too)",
     )
+    telemetry: bool = Field(
+        default=False,
+        description="[on/off] FastAPI's own OpenTelemetry instrumentation (spans, metrics and "
+        "logs to the process's global OpenTelemetry providers, which FastAPI turns on by "
+        "default); off by default: its check on every request costs about 8-12 us of CPU, and "
+        "the oracle's figures are GET /metrics and GET /stats",
+    )
     tensorboard_url: str | None = Field(
         default="http://localhost:6006/",
         description="the TensorBoard of the trainers' curves (`tensorboard --logdir runs`), as "
