@@ -150,6 +150,8 @@ class Observation(BaseModel):
         return self
 
     def _check_highway_lanes(self, lanes: int) -> None:
+        if self._highway_lanes_agree(lanes):
+            return  # the common case: no message to build
         rows = self.kinematics
         ego_y = rows[0][2]
         half = LANE_WIDTH / 2 + LANE_TOLERANCE
@@ -178,6 +180,38 @@ class Observation(BaseModel):
                     f"with {what} at y = {y:g} m (lane {lane_of_y(y)}; lanes are "
                     f"{LANE_WIDTH:g} m wide)"
                 )
+
+    def _highway_lanes_agree(self, lanes: int) -> bool:
+        """Whether :meth:`_check_highway_lanes` finds nothing wrong, decided in one tight loop
+        with no message to build; when it says no, the full check finds the first problem and
+        names it. It answers exactly as the full check does (tests/oracle_service/
+        test_observation_contract.py): ``abs(d) <= half`` is written ``-half <= d <= half``."""
+        rows = self.kinematics
+        half = LANE_WIDTH / 2 + LANE_TOLERANCE
+        top = (lanes - 1) * LANE_WIDTH + half
+        ego_y = rows[0][2]  # row 0 has presence 1 (checked before)
+        lane_list = self.vehicle_lanes
+        ego_lane = lane_list[0] if lane_list is not None else self.ego_lane
+        if not -half <= ego_y <= top or (
+            ego_lane is not None
+            and ego_lane >= 0
+            and not -half <= ego_y - ego_lane * LANE_WIDTH <= half
+        ):
+            return False
+        if lane_list is None:
+            for row in rows[1:]:
+                if row[0] == 1.0 and not -half <= ego_y + row[2] <= top:
+                    return False
+            return True
+        # With a lane for every row, each present row's lane is a lane of the road (checked
+        # before), and ``-half <= y - lane * LANE_WIDTH <= half`` then implies that ``y`` is on
+        # the road, in floating point too: below it, taking a lane's offset (>= 0) away cannot
+        # lift ``y`` to ``-half``; above it, ``y - lane * LANE_WIDTH`` is exact (a multiple of
+        # 4 m taken from a larger double) and so above ``half``.
+        for row, lane in zip(rows[1:], lane_list[1:], strict=True):
+            if row[0] == 1.0 and not -half <= ego_y + row[2] - lane * LANE_WIDTH <= half:
+                return False
+        return True
 
     @property
     def road_lanes(self) -> int:
