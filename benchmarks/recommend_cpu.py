@@ -47,7 +47,7 @@ def _worker(bodies_file: Path, loop: str) -> None:
     """Serve the app of the ``oracle_service`` on ``sys.path``: ``measure N`` on stdin times N
     passes over the bodies and answers the CPU microseconds per request on stdout."""
     import oracle_service
-    from oracle_service.app import create_app
+    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
 
     bodies = [line.encode() for line in bodies_file.read_text().splitlines()]

@@ -45,7 +45,7 @@ def _worker(bodies_file: Path, model: Path) -> None:
     passes over the bodies on each chain and answers a JSON line of CPU microseconds per
     observation by chain."""
     import oracle_service
-    from oracle_service.app import create_app
+    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
 
     bodies = [line.encode() for line in bodies_file.read_text().splitlines()]

@@ -19,7 +19,7 @@ from docs_gen import cell
 def app() -> Any:
     """The oracle's app as ``python -m oracle_service`` builds it (nothing opened: the
     lifespan, which opens the stores, does not run)."""
-    from oracle_service.app import create_app
+    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
 
     return create_app(Settings(cache_dir=Path(tempfile.gettempdir()) / "oracle-docs-unused"))

@@ -27,8 +27,8 @@ def main(argv: list[str] | None = None) -> int:
     import uvicorn
     from pydantic import ValidationError
 
-    from oracle_service.app import create_app
-    from oracle_service.serving import (
+    from oracle_service.http.app import create_app
+    from oracle_service.http.serving import (
         DESCRIPTORS_KEPT,
         ConnectionLimits,
         fit_descriptors,

@@ -12,7 +12,7 @@ gave it, so a fallback answer (say the heuristic's while the LLM's budget is spe
 served later as if the LLM had said it.
 
 Prompts are built only where a key is needed. Each link says what it reads of a query
-(:attr:`Link.reads <oracle_service.backends.base.Link.reads>`) and the chain derives that for
+(:attr:`Link.reads <oracle_service.links.base.Link.reads>`) and the chain derives that for
 the items it hands the link, step by step over the batch; the prompt text and its id are made
 for the items that a cache or an LLM reads and for a teacher's answers that go to the cache.
 An item the surrogate answers before any of those has ``prompt_id`` null: its prompt would cost
@@ -35,7 +35,7 @@ fallback's included), names the actions that the scene analysis of
 the recommendation is built, never stored in the cache: it is a function of the scene, not of
 the answerer. Items whose scene no link built (the surrogate's answers) are analysed together
 from their observations' rows (:meth:`Query.derive_unsafe
-<oracle_service.backends.base.Query.derive_unsafe>`), with the same names.
+<oracle_service.links.base.Query.derive_unsafe>`), with the same names.
 """
 
 from __future__ import annotations
@@ -47,9 +47,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Literal
 
-from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.cache import AnswerCache
 from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.scene import analyse

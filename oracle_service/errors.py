@@ -24,7 +24,7 @@
         ├── LLMRejected         4xx: the request itself is wrong (bad key, model); not retried
         └── UnparsableAnswer    the answer names no action in the required format
 
-Domain code raises these; ``oracle_service.app`` maps the few that reach HTTP to status codes.
+Domain code raises these; ``oracle_service.http.app`` maps the few that reach HTTP to status codes.
 """
 
 from __future__ import annotations

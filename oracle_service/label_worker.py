@@ -31,14 +31,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from oracle_service.backends.base import Link
-from oracle_service.backends.cache import CacheLink
-from oracle_service.backends.heuristic import HeuristicLink
-from oracle_service.backends.unavailable import UnavailableLink
-from oracle_service.body import validate_body
 from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable
+from oracle_service.http.body import validate_body
+from oracle_service.links.base import Link
+from oracle_service.links.cache import CacheLink
+from oracle_service.links.heuristic import HeuristicLink
+from oracle_service.links.unavailable import UnavailableLink
 from oracle_service.metrics import Metrics
 from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation, Recommendation
 

@@ -23,7 +23,7 @@ other guessing: numbers, prose without an action name, an unknown word or the un
 ``<final decision>`` placeholder raise :class:`~oracle_service.errors.UnparsableAnswer`, whose
 message quotes the offending text (truncated).
 
-A **structured answer** (``ORACLE_LLM_STRUCTURED``, :mod:`oracle_service.backends.structured`)
+A **structured answer** (``ORACLE_LLM_STRUCTURED``, :mod:`oracle_service.links.structured`)
 is read by :func:`parse_structured_action`, strictly: the whole text is one JSON object
 (whitespace around it, as JSON allows, but no code fence or prose) whose ``action`` member is
 exactly one of the five names (case and spelling as the schema's enum: a server that honoured

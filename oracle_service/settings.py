@@ -3,7 +3,7 @@
 One pydantic-settings class, every field read from ``ORACLE_<FIELD NAME>`` (the SDKs' own
 ``ANTHROPIC_*`` and ``OPENAI_*`` keep their names). :func:`get_settings` reads the environment
 once; ``create_app(settings)`` takes one directly, and routes reach it through
-``oracle_service.deps``.
+``oracle_service.http.deps``.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from typing import Annotated, Any, Literal
 from pydantic import AliasChoices, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from oracle_service.backends.structured import StructuredMode
+from oracle_service.links.structured import StructuredMode
 from oracle_service.schemas import LINK_NAMES
 
 DEFAULT_CLAUDE_MODEL = "claude-sonnet-5-5"  # the current Sonnet (the thesis used Sonnet)

@@ -7,7 +7,7 @@
 * :mod:`~oracle_service.cache.redis`: ``SharedAnswers``, one hash in the shared store
   (``ORACLE_STORE``; imported by its module path only);
 * :mod:`~oracle_service.cache.front`: :class:`AnswerCache`, the memory front over a store and
-  its writer (the ``cache`` link, :mod:`oracle_service.backends.cache`, reads through it).
+  its writer (the ``cache`` link, :mod:`oracle_service.links.cache`, reads through it).
 """
 
 from oracle_service.cache.embedded import DiskAnswers

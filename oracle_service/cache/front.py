@@ -34,10 +34,10 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 
-from oracle_service.backends.base import Answer
 from oracle_service.cache.embedded import DiskAnswers
 from oracle_service.cache.protocol import RECOMPUTABLE_SOURCES, AnswerRecord, AnswerStore
 from oracle_service.errors import StoreUnavailable
+from oracle_service.links.base import Answer
 from oracle_service.schemas import Action
 from oracle_service.storage import DiskFullNotice, is_disk_full, without_paths
 

@@ -25,9 +25,9 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ConfigError, ModelRefused, StoreUnavailable
+from oracle_service.links.surrogate import SurrogateLink
 from oracle_service.store.connection import RedisStore, key
 
 log = logging.getLogger(__name__)

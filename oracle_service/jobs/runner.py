@@ -30,7 +30,7 @@ write even that); ``POST /label/{job_id}/resume`` (:meth:`JobRunner.resume_job`)
 again once there is space, with its done items kept.
 
 With ``"mode": "batch"`` the job's backend must be a link that offers a batch API
-(:class:`~oracle_service.backends.batch.BatchLabeler`: ``claude``, the Message Batches API);
+(:class:`~oracle_service.links.batch.BatchLabeler`: ``claude``, the Message Batches API);
 the runner hands it the pending items and the job's store as the sink of the batch's progress.
 The batch id is stored with the job, so a restart polls the same batch instead of sending a new
 one.
@@ -50,13 +50,13 @@ from collections import Counter
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING
 
-from oracle_service.backends.base import Answer
-from oracle_service.backends.batch import BatchLabeler, BatchSink
-from oracle_service.body import OFF_LOOP_BYTES
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
+from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.jobs.protocol import Done, Failed, JobRecord, JobStatus, JobStore, Schedule
 from oracle_service.jobs.schedule import OwnJobs
 from oracle_service.label_worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
+from oracle_service.links.base import Answer
+from oracle_service.links.batch import BatchLabeler, BatchSink
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:

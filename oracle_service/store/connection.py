@@ -17,8 +17,8 @@ does not answer holds the requests that wait on it, for at most about twice
 (:meth:`RedisStore.run`): the heartbeat, a thread of its own (a busy loop must not make a live
 replica look dead); ``run`` refuses to run on a thread that runs an event loop.
 
-One :class:`RedisStore` per process (``replicas.open_shared``) serves them all: one replica id,
-one breaker, one policy.
+One :class:`RedisStore` per process (``http.composition.open_shared``) serves them all: one
+replica id, one breaker, one policy.
 """
 
 from __future__ import annotations

@@ -36,7 +36,7 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-from oracle_service.backends.base import Link, Query
+from oracle_service.links.base import Link, Query
 from oracle_service.metrics import Metrics
 from oracle_service.teacher.asking import Asker, Item, QueueOptions
 from oracle_service.teacher.order import Backlog

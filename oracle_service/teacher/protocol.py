@@ -24,8 +24,8 @@ import asyncio
 from collections.abc import Awaitable, Callable
 from typing import Literal, Protocol, TypedDict
 
-from oracle_service.backends.base import Answer, Query
 from oracle_service.budget import BudgetState
+from oracle_service.links.base import Answer, Query
 
 #: What became of an offer: ``queued`` (waiting now; it may have evicted a less uncertain item),
 #: ``duplicate`` (its prompt waits or is being asked already) or ``dropped`` (the queue is full

@@ -53,8 +53,8 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import TypedDict, cast
 
-from oracle_service.backends.base import Link, Query
 from oracle_service.errors import StoreUnavailable
+from oracle_service.links.base import Link, Query
 from oracle_service.metrics import Metrics
 from oracle_service.schemas import Observation
 from oracle_service.store.connection import Client, RedisStore, key

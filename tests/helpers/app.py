@@ -19,7 +19,7 @@ import httpx
 from fastapi import FastAPI
 from fastapi.testclient import TestClient
 
-from oracle_service.app import create_app
+from oracle_service.http.app import create_app
 from oracle_service.settings import Settings
 
 __all__ = ["async_app", "sync_app"]

@@ -13,7 +13,7 @@ import pytest
 from fastapi import Request
 
 from oracle_service import heuristic
-from oracle_service.backends import heuristic as heuristic_link
+from oracle_service.links import heuristic as heuristic_link
 from oracle_service.scene import analyse
 from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
@@ -273,7 +273,7 @@ def test_service_imports_no_torch_sb3_or_highway_env(tmp_path):
     code = (
         "import sys\n"
         "from fastapi.testclient import TestClient\n"
-        "from oracle_service.app import create_app\n"
+        "from oracle_service.http.app import create_app\n"
         "from oracle_service.settings import Settings\n"
         f"app = create_app(Settings(cache_dir={str(tmp_path / 'c')!r}))\n"
         "with TestClient(app) as c:\n"
@@ -337,7 +337,7 @@ def test_one_route_per_operation_and_the_hot_ones_call_their_endpoint(client):
     from fastapi.routing import APIRoute
     from starlette.routing import Match
 
-    from oracle_service.routers._route import OracleRoute
+    from oracle_service.http.routers._route import OracleRoute
 
     app = client.app
     operations = [
@@ -364,7 +364,7 @@ def test_one_route_per_operation_and_the_hot_ones_call_their_endpoint(client):
 
 
 def test_an_exception_no_handler_takes_is_a_counted_json_500(make_client, caplog):
-    from oracle_service.routers._route import OracleRoute
+    from oracle_service.http.routers._route import OracleRoute
 
     client = make_client(chain="cache,heuristic")
 
@@ -383,7 +383,7 @@ def test_an_exception_no_handler_takes_is_a_counted_json_500(make_client, caplog
 
 def test_a_full_disk_is_507_with_the_reason(make_client):
     from oracle_service.errors import StorageFull
-    from oracle_service.routers._route import OracleRoute
+    from oracle_service.http.routers._route import OracleRoute
 
     client = make_client(chain="cache,heuristic")
 

@@ -1,6 +1,6 @@
-"""The body deadline of :class:`~oracle_service.middleware.ServiceMiddleware` (issue 27, item 4)
-at the ASGI level, where its timing can be held to tens of milliseconds: the real middleware in
-front of a small app that reads its whole body, given messages the way uvicorn gives them. The
+"""The body deadline of :class:`~oracle_service.http.middleware.ServiceMiddleware` (issue 27, item
+4) at the ASGI level, where its timing can be held to tens of milliseconds: the real middleware
+in front of a small app that reads its whole body, given messages the way uvicorn gives them. The
 same deadline over real sockets, fixed-length and chunked, is ``test_slow_clients``.
 
 What it must do is what ``asyncio.timeout_at(deadline)`` around each ``receive`` did; what it
@@ -21,8 +21,8 @@ from typing import Any
 
 import pytest
 
+from oracle_service.http.middleware import ServiceMiddleware
 from oracle_service.metrics import Metrics
-from oracle_service.middleware import ServiceMiddleware
 
 TIMEOUT = 0.5  # [s] ORACLE_BODY_TIMEOUT of these tests
 
@@ -122,7 +122,7 @@ def test_a_body_late_at_its_deadline_is_408_and_one_on_time_is_answered(caplog):
     bodies stall, the one whose body is finished before its deadline is answered, each other
     one is answered 408 (connection closed) at its own deadline."""
     mw = middleware()
-    caplog.set_level(logging.INFO, logger="oracle_service.middleware")
+    caplog.set_level(logging.INFO, logger="oracle_service.http.middleware")
 
     async def main() -> tuple[list[Client], list[float]]:
         clients, began, tasks = [], [], []

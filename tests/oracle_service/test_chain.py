@@ -6,12 +6,12 @@ import asyncio
 
 import pytest
 
-from oracle_service.app import build_links
-from oracle_service.backends import heuristic as heuristic_link
-from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.http.composition import build_links
+from oracle_service.links import heuristic as heuristic_link
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
 from oracle_service.prompts import build_prompt, prompt_id
 from oracle_service.scene import analyse

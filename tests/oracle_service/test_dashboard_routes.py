@@ -196,7 +196,7 @@ def test_the_page_and_its_files_are_package_data() -> None:
     import fnmatch
     import tomllib
 
-    from oracle_service.routers.dashboard import ASSETS
+    from oracle_service.http.routers.dashboard import ASSETS
 
     root = Path(__file__).resolve().parents[2]
     pyproject = tomllib.loads((root / "pyproject.toml").read_text())

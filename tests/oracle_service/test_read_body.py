@@ -1,4 +1,4 @@
-"""How the routes read a body (``oracle_service.routers._route.read_body``): what Starlette's
+"""How the routes read a body (``oracle_service.http.routers._route.read_body``): what Starlette's
 ``Request.body()`` gives, without its stream (an async generator the event loop registers on
 every request), given messages the way uvicorn gives them. The body rules over real HTTP are
 ``test_http_rules``."""
@@ -13,7 +13,7 @@ from typing import Any
 import pytest
 from starlette.requests import ClientDisconnect, Request
 
-from oracle_service.routers._route import read_body, whole_body
+from oracle_service.http.routers._route import read_body, whole_body
 from oracle_service.schemas import Observation
 from tests.conftest import highway_obs
 

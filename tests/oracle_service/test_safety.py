@@ -216,7 +216,7 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env(tmp_path) -> 
     pytest.importorskip("highway_env")
     from fastapi.testclient import TestClient
 
-    from oracle_service.app import create_app
+    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
     from trainer.envs import EnvConfig, make_env
     from trainer.observation import OracleObserver

@@ -19,7 +19,6 @@ import highway_env  # noqa: F401 - registers the envs
 import numpy as np
 import pytest
 
-from oracle_service.backends.base import VECTOR_MIN, Query
 from oracle_service.features import Batch
 from oracle_service.heuristic.corridor import own_band
 from oracle_service.heuristic.safety import (
@@ -38,6 +37,7 @@ from oracle_service.heuristic.safety_arrays import (
     highway_unsafe,
     stacked,
 )
+from oracle_service.links.base import VECTOR_MIN, Query
 from oracle_service.scene import Scene, analyse
 from oracle_service.schemas import (
     ACTION_NAMES,

@@ -19,7 +19,7 @@ import uvicorn
 from fastapi import FastAPI
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
-from oracle_service.serving import ConnectionLimits, uvicorn_options
+from oracle_service.http.serving import ConnectionLimits, uvicorn_options
 from tests.conftest import ROOT, free_port
 
 TIMEOUT = 0.5  # [s]
@@ -195,7 +195,7 @@ FIT = """
 import resource, logging
 logging.basicConfig()
 resource.setrlimit(resource.RLIMIT_NOFILE, ({soft}, {hard}))
-from oracle_service.serving import fit_descriptors
+from oracle_service.http.serving import fit_descriptors
 print(fit_descriptors(1024, 256), resource.getrlimit(resource.RLIMIT_NOFILE)[0])
 """
 

@@ -139,7 +139,7 @@ async def test_a_malformed_structured_answer_is_asked_once_more_then_passes(tmp_
 
 
 async def test_llama_cpp_python_refuses_json_schema_and_the_chain_falls_back(tmp_path, caplog):
-    caplog.set_level(logging.WARNING, logger="oracle_service.backends.openai_compat")
+    caplog.set_level(logging.WARNING, logger="oracle_service.links.openai_compat")
     with FakeOpenAI(answer=REASONED, server="llama-cpp-python") as fake:
         settings = openai_settings(fake, "json_schema", llm_retries=1)
         async with async_app(tmp_path, **settings) as (http, _app):

@@ -11,8 +11,8 @@ from __future__ import annotations
 import pytest
 
 from fakes import FakeAnthropic, FakeOpenAI
-from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.heuristic.safety import unsafe_actions
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.scene import analyse
 from oracle_service.schemas import ACTION_NAMES, Action, LinkStatus, Observation
 from tests.conftest import highway_obs

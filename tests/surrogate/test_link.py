@@ -8,10 +8,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from oracle_service.app import build_links
 from oracle_service.cache import AnswerCache
 from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
+from oracle_service.http.composition import build_links
 from oracle_service.metrics import Metrics
 from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
@@ -132,7 +132,7 @@ def test_the_service_alone_imports_no_numpy(tmp_path: Path) -> None:
     import sys
 
     code = (
-        "import sys; from oracle_service.app import create_app; create_app(); "
+        "import sys; from oracle_service.http.app import create_app; create_app(); "
         "print(json.dumps(sorted(m for m in ('numpy', 'sklearn', 'xgboost') if m in sys.modules)))"
     )
     out = subprocess.run(
@@ -150,7 +150,7 @@ def test_a_chain_naming_the_surrogate_imports_its_libraries_at_start(tmp_path: P
 
     code = (
         "import json, sys; from fastapi.testclient import TestClient\n"
-        "from oracle_service.app import create_app\n"
+        "from oracle_service.http.app import create_app\n"
         "from oracle_service.settings import Settings\n"
         f"s = Settings(chain='cache,surrogate,heuristic', cache_dir={str(tmp_path / 'c')!r})\n"
         "with TestClient(create_app(s)) as c:\n"
@@ -167,7 +167,7 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
     import asyncio
     import threading
 
-    from oracle_service.backends import surrogate
+    from oracle_service.links import surrogate
     from tests.helpers.app import sync_app
 
     seen: dict[str, object] = {}
@@ -200,7 +200,7 @@ def test_put_backend_imports_the_libraries_on_the_event_loop_and_loads_on_a_thre
 def test_a_library_that_fails_to_import_is_logged_and_not_tried_again(
     monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
 ) -> None:
-    from oracle_service.backends import surrogate
+    from oracle_service.links import surrogate
 
     asked: list[str] = []
 

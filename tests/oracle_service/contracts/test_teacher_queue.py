@@ -18,7 +18,7 @@ from typing import Any
 
 import pytest
 
-from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
 from oracle_service.schemas import Action, LinkStatus, Observation
 from oracle_service.store.connection import RedisStore

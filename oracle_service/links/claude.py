@@ -8,13 +8,13 @@ No ``temperature``: the thesis asked for 0, but the Messages API version that th
 (2026-10-21) refuses every sampling parameter with a 400, and the SDK no longer accepts them.
 Repeatability comes from the answer cache instead: one prompt, one answer, asked once.
 ``ANTHROPIC_BASE_URL`` and ``ANTHROPIC_API_KEY`` are honoured as the SDK does. The SDK's own
-retries are off (``max_retries=0``): :mod:`oracle_service.backends.llm` retries, so that every
+retries are off (``max_retries=0``): :mod:`oracle_service.links.llm` retries, so that every
 request that reaches the provider passes through the budget ledger.
 
 The link also labels through Anthropic's Message Batches API (:meth:`ClaudeLink.label_batch`,
 half price, answered within a day): one batch per ``/label`` job in ``"mode": "batch"``, each
 distinct prompt once (``custom_id`` = the prompt id's hex), the protocol of
-:mod:`oracle_service.backends.batch`.
+:mod:`oracle_service.links.batch`.
 """
 
 from __future__ import annotations
@@ -25,9 +25,6 @@ import logging
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from oracle_service.backends.base import Answer, Query
-from oracle_service.backends.batch import BatchLabeler, BatchSink
-from oracle_service.backends.llm import Completion, LLMLink, retry_after_seconds
 from oracle_service.budget import Reservation, Usage
 from oracle_service.errors import (
     ConfigError,
@@ -37,6 +34,9 @@ from oracle_service.errors import (
     LLMTimeout,
     UnparsableAnswer,
 )
+from oracle_service.links.base import Answer, Query
+from oracle_service.links.batch import BatchLabeler, BatchSink
+from oracle_service.links.llm import Completion, LLMLink, retry_after_seconds
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:

@@ -2,7 +2,7 @@
 
 Each state dependency reads what the lifespan put on ``app.state``; one that a broken cache
 directory left missing answers 503 saying why. ``X-API-Key`` is checked by
-:mod:`oracle_service.middleware` (cheaply, before routing); :data:`api_key_header` declares it
+:mod:`oracle_service.http.middleware` (cheaply, before routing); :data:`api_key_header` declares it
 on the routes that need it, which is what the OpenAPI schema and the middleware read.
 """
 

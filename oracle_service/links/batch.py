@@ -20,7 +20,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from oracle_service.backends.base import Answer
+from oracle_service.links.base import Answer
 from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:

@@ -8,8 +8,8 @@ standard handler. Both are described by /docs and /openapi.json alike:
 ``openapi_extra=body_schema(Model)`` declares the body an endpoint reads itself.
 
 Routers are made by :func:`oracle_router`. Every route of a router that is not ``open``
-declares the API key (:data:`oracle_service.deps.api_key_header`, shown by the schema); the
-middleware checks it for the routes that declare it (``oracle_service.middleware``), so a route
+declares the API key (:data:`oracle_service.http.deps.api_key_header`, shown by the schema); the
+middleware checks it for the routes that declare it (``oracle_service.http.middleware``), so a route
 that carries the declaration still counts as taking only the request.
 
 The body rules, the same on every route with a body: over ``ORACLE_MAX_BODY_BYTES`` → 413
@@ -31,8 +31,8 @@ from pydantic import BaseModel
 from starlette.requests import ClientDisconnect
 from starlette.routing import request_response
 
-from oracle_service.body import OFF_LOOP_BYTES, validate_body
-from oracle_service.deps import ApiKey, api_key_header
+from oracle_service.http.body import OFF_LOOP_BYTES, validate_body
+from oracle_service.http.deps import ApiKey, api_key_header
 from oracle_service.schemas import ErrorDetail
 
 M = TypeVar("M", bound=BaseModel)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from fastapi import Request
 
-from oracle_service.deps import ChainDep
-from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.http.deps import ChainDep
+from oracle_service.http.routers._route import body_schema, oracle_router, read_body
 from oracle_service.schemas import ErrorDetail, Observation, PromptResponse
 
 router = oracle_router("prompt")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.schemas import LinkStatus
 
 

@@ -35,8 +35,8 @@ from collections import deque
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.errors import ModelRefused
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.schemas import Action, LinkStatus
 
 if TYPE_CHECKING:

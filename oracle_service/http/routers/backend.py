@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from fastapi import HTTPException, Request
 
-from oracle_service.backends.base import Link
-from oracle_service.backends.llm import LLMLink
-from oracle_service.backends.surrogate import SurrogateLink
 from oracle_service.budget import Usage
 from oracle_service.chain import ChainConfig
-from oracle_service.deps import AdminKey, ChainDep, chain_config_of
 from oracle_service.errors import ModelRefused
-from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.http.deps import AdminKey, ChainDep, chain_config_of
+from oracle_service.http.routers._route import body_schema, oracle_router, read_body
+from oracle_service.links.base import Link
+from oracle_service.links.llm import LLMLink
+from oracle_service.links.surrogate import SurrogateLink
 from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail, LinkPrice, LinkState
 
 router = oracle_router("backend")

@@ -31,10 +31,10 @@ from oracle_service.dashboard_schemas import (
     SurrogateSwap,
     SurrogateSwaps,
 )
-from oracle_service.deps import ChainDep, JobsDep, MetricsDep, SettingsDep
 from oracle_service.errors import BackendUnavailable
+from oracle_service.http.deps import ChainDep, JobsDep, MetricsDep, SettingsDep
+from oracle_service.http.routers._route import oracle_router
 from oracle_service.metrics import Metrics
-from oracle_service.routers._route import oracle_router
 from oracle_service.schemas import ErrorDetail
 
 router = oracle_router("dashboard")

@@ -5,7 +5,7 @@ a counted JSON 500).
 Plain ASGI (not ``BaseHTTPMiddleware``, not a dependency resolved on every route), so the checks
 cost microseconds on the hot path. Which routes need the API key and what label a request is
 counted under come from the app's own routes (:class:`RouteTable`): a route needs the key when
-it declares ``oracle_service.deps.api_key_header`` (``create_app`` gives it to every router but
+it declares ``oracle_service.http.deps.api_key_header`` (``create_app`` gives it to every router but
 the open one); a path no route declares (``/docs``, ``/openapi.json``, unknown paths) needs it.
 """
 

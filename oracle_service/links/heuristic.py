@@ -6,7 +6,7 @@ It always answers, so it ends the default chain, and offline it stands in for th
 from __future__ import annotations
 
 from oracle_service import heuristic
-from oracle_service.backends.base import Answer, Link, Pass, Query
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.schemas import LinkStatus
 
 # Part of the cache key: bump it whenever the driver's rules change, so that answers cached

@@ -30,7 +30,6 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
-from oracle_service.backends.base import Answer, Link, Pass, Query
 from oracle_service.budget import Ledger, Price, Usage
 from oracle_service.distill import DistillationLog, LogRecord, TokenUsage
 from oracle_service.errors import (
@@ -41,6 +40,7 @@ from oracle_service.errors import (
     StoreUnavailable,
     UnparsableAnswer,
 )
+from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.parsing import extract_rationale, parse_action
 from oracle_service.prompts import prompt_id
 from oracle_service.schemas import ACTION_NAMES, LinkStatus

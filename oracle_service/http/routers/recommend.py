@@ -1,7 +1,7 @@
 """``POST /recommend`` and ``POST /recommend/batch``: the hot routes.
 
 Both take only the request and read their body with ``read_body``, so ``OracleRoute`` calls
-them directly (see ``oracle_service.routers._route``); the answer is serialized once.
+them directly (see ``oracle_service.http.routers._route``); the answer is serialized once.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from typing import Any
 
 from fastapi import Request, Response
 
-from oracle_service.deps import chain_of
-from oracle_service.routers._route import body_schema, oracle_router, read_body
+from oracle_service.http.deps import chain_of
+from oracle_service.http.routers._route import body_schema, oracle_router, read_body
 from oracle_service.schemas import (
     MAX_BATCH,
     BatchRequest,

@@ -1,5 +1,5 @@
 """The body rules of every route, as one function of the body's bytes (see
-:mod:`oracle_service.routers._route` for the rules): what the routes call, and what the label
+:mod:`oracle_service.http.routers._route` for the rules): what the routes call, and what the label
 worker process calls on a big ``POST /label`` body."""
 
 from __future__ import annotations

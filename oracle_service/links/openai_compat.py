@@ -6,7 +6,7 @@ it) and ``ORACLE_OPENAI_MODEL``. The static prompt part goes first as the system
 providers with automatic prefix caching reuse it.
 
 With ``ORACLE_LLM_STRUCTURED`` other than ``off`` each request also asks for a structured answer
-(:mod:`oracle_service.backends.structured`), read first; the ``Final decision:`` line of a free
+(:mod:`oracle_service.links.structured`), read first; the ``Final decision:`` line of a free
 answer is the fallback. A server that refuses the mode's field fails every call the way any
 HTTP error does (a 5xx is retried, a 4xx is not; then the link passes and the chain's next link
 answers, ``fallback: true``); the error it logs names the setting.
@@ -17,9 +17,6 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from oracle_service.backends.base import Answer, Query
-from oracle_service.backends.llm import Completion, LLMLink, retry_after_seconds
-from oracle_service.backends.structured import StructuredMode, model_id, request_fields
 from oracle_service.budget import Usage
 from oracle_service.errors import (
     LLMError,
@@ -28,6 +25,9 @@ from oracle_service.errors import (
     LLMTimeout,
     UnparsableAnswer,
 )
+from oracle_service.links.base import Answer, Query
+from oracle_service.links.llm import Completion, LLMLink, retry_after_seconds
+from oracle_service.links.structured import StructuredMode, model_id, request_fields
 from oracle_service.parsing import parse_structured_action
 
 log = logging.getLogger(__name__)

@@ -17,9 +17,9 @@ connection's request head, and on the number of connections.
   wait; when every connection has a request in progress the newcomer is answered 503 and
   closed. :func:`fit_descriptors` keeps the bound below the process's ``RLIMIT_NOFILE``.
 
-The body deadline is the middleware's (:mod:`oracle_service.middleware`), where bodies are read:
-it answers 408. uvicorn's ``limit_concurrency`` is not used: it counts the connection of the
-request it judges (at its bound every request is refused), and only once a head is complete,
+The body deadline is the middleware's (:mod:`oracle_service.http.middleware`), where bodies are
+read: it answers 408. uvicorn's ``limit_concurrency`` is not used: it counts the connection of
+the request it judges (at its bound every request is refused), and only once a head is complete,
 after a slow client has held its descriptor as long as it liked.
 """
 

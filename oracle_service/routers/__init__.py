@@ -1,2 +1,0 @@
-"""One router per route module, made by ``_route.oracle_router``; ``oracle_service.app`` adds
-their routes to the app."""
