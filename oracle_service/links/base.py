@@ -109,7 +109,7 @@ class Query:
     def derive_unsafe(queries: Sequence[Query]) -> None:
         """Compute :attr:`unsafe` for every query. Where at least :data:`VECTOR_MIN` highway
         queries have no scene (the surrogate answered them), they are analysed together from
-        their observations' rows (:func:`~oracle_service.heuristic.safety_arrays.highway_unsafe`:
+        their observations' rows (:func:`~oracle_service.links.safety_arrays.highway_unsafe`:
         the same names, in a fraction of a scene's cost); the others from their scenes."""
         bare = [
             q
@@ -118,7 +118,7 @@ class Query:
         ]
         if len(bare) >= VECTOR_MIN:
             try:  # numpy: installed wherever a surrogate is (the `serve` extra)
-                from oracle_service.heuristic.safety_arrays import highway_unsafe, stacked
+                from oracle_service.links.safety_arrays import highway_unsafe, stacked
             except ImportError:  # pragma: no cover - an oracle without numpy
                 pass
             else:

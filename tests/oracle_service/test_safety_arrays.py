@@ -27,7 +27,8 @@ from oracle_service.heuristic.safety import (
     highway_gaps,
     unsafe_actions,
 )
-from oracle_service.heuristic.safety_arrays import (
+from oracle_service.links.base import VECTOR_MIN, Query
+from oracle_service.links.safety_arrays import (
     Ego,
     Near,
     _ego,
@@ -37,7 +38,6 @@ from oracle_service.heuristic.safety_arrays import (
     highway_unsafe,
     stacked,
 )
-from oracle_service.links.base import VECTOR_MIN, Query
 from oracle_service.scene import Scene, analyse
 from oracle_service.schemas import (
     ACTION_NAMES,

@@ -17,7 +17,8 @@ and gives the same names, item for item, as ``unsafe_actions(analyse(observation
 
 The roundabout is not done here: no link that answers it skips the scene
 (:func:`~oracle_service.heuristic.safety.unsafe_actions` stays its analysis).
-Imported only where numpy is (the surrogate's libraries): the service starts without it.
+Imported only where numpy is (the surrogate's libraries), and so a module of the links, not of
+the heuristic package, which imports no numpy: the service starts without it.
 """
 
 from __future__ import annotations
