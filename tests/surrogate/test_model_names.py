@@ -20,5 +20,7 @@ def test_benchmarks_name_model_files_skops() -> None:
         for m in MODEL_NAME.finditer(path.read_text())
     }
     assert found, "no model file name found in benchmarks/: the pattern no longer matches"
-    wrong = sorted(k for k, ext in found.items() if ext != "skops")
+    # A .json named after a model is a marker or its metadata (the async benchmark's
+    # first_model.json says the first round is done), never the model: no loader reads it as one.
+    wrong = sorted(k for k, ext in found.items() if ext not in ("skops", "json"))
     assert wrong == [], f"model files not named .skops: {wrong}"
