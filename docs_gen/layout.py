@@ -38,7 +38,10 @@ def _constant(name: str) -> object:
 
 def packages() -> tuple[str, ...]:
     found = _constant("PACKAGES")
-    assert isinstance(found, tuple)
+    if not isinstance(found, tuple):
+        raise TypeError(
+            f"tests/test_layers.py's PACKAGES must be a tuple, not {type(found).__name__}"
+        )
     return found
 
 
@@ -46,7 +49,8 @@ def layering() -> str:
     """The table of ``ALLOWED``: each prefix, what its modules may use beyond their own package,
     and the comment the test gives it."""
     node = _assignment("ALLOWED")
-    assert isinstance(node, ast.Dict)
+    if not isinstance(node, ast.Dict):
+        raise TypeError("tests/test_layers.py's ALLOWED must be a dict literal")
     source = LAYERS.read_text(encoding="utf-8").splitlines()
     lines = ["| modules | may use, of the project's packages | why |", "|---|---|---|"]
     for key, value in zip(node.keys, node.values, strict=True):
