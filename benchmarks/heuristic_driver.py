@@ -35,9 +35,9 @@ import highway_env
 import httpx
 
 from benchmarks._util import save_result
-from oracle_service.heuristic import decide
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, Action, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, ENV_NAMES, Action, Observation
+from oracle_service.domain.heuristic import decide
+from oracle_service.domain.scene import Scene, analyse
 from trainer.client import OracleClient
 from trainer.envs import EnvConfig, preset
 from trainer.evaluation.driving import evaluate

@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 TRIVIAL_APP = textwrap.dedent(
     """
     from fastapi import FastAPI
-    from oracle_service.schemas import Observation, Recommendation
+    from oracle_service.contract.schemas import Observation, Recommendation
 
     app = FastAPI()
     CONST = Recommendation(action=1, label="IDLE", source="cache", confidence=1.0,

@@ -46,10 +46,10 @@ from benchmarks.recommend_throughput import wrk
 from fakes.servers import Balancer, RedisProcess, find_nginx
 from oracle_service.budget import Usage
 from oracle_service.cache import AnswerCache
+from oracle_service.contract.schemas import Observation
 from oracle_service.http.composition import build_links, open_ledger, open_shared
 from oracle_service.links.base import Answer, Query
 from oracle_service.links.llm import Completion, LLMLink
-from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
 from oracle_service.store.connection import connect, key
 from trainer.oracle_process import spawn, stop

@@ -25,7 +25,7 @@ from typing import Any
 from benchmarks import summary_history, summary_scale
 from benchmarks._util import RESULTS
 from benchmarks.summary_row import Row, spread
-from oracle_service.schemas import ENV_NAMES
+from oracle_service.contract.schemas import ENV_NAMES
 
 ROOT = Path(__file__).resolve().parent.parent
 BEGIN = "<!-- summary:begin (written by `python -m benchmarks.summary`) -->"

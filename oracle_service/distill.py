@@ -10,7 +10,7 @@ File: ``<cache dir>/distill/llm-answers.jsonl``. One :class:`LogRecord` per line
 :class:`LogRecord` is the one schema of a line: the service writes it (the LLM links, through
 :meth:`DistillationLog.append`) and every reader reads it back through
 :meth:`DistillationLog.records`, which validates each line against it as the service validates
-a request body (strictly, :class:`~oracle_service.schemas.Observation` included). A reader
+a request body (strictly, :class:`~oracle_service.contract.schemas.Observation` included). A reader
 therefore sees the observation as the service read it: ``lanes_count`` may be ``null`` and means
 the env's default (:attr:`Observation.road_lanes`, as the service's own features and scene use).
 
@@ -45,7 +45,7 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from oracle_service.schemas import ACTION_NAMES, ActionName, Observation, PromptVariant
+from oracle_service.contract.schemas import ACTION_NAMES, ActionName, Observation, PromptVariant
 from oracle_service.storage import DiskFullNotice, is_disk_full
 
 log = logging.getLogger(__name__)

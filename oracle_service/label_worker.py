@@ -4,8 +4,8 @@ The cache and the heuristic answer an item in a fraction of a millisecond, all o
 in the service's event loop (or in a thread, which holds the GIL while it works) that competes
 with every request of the hot routes. A job whose chain is the cache and the heuristic alone
 therefore hands its items, a page at a time, to one worker process, which answers them on
-another core with the same chain code: its own :class:`~oracle_service.chain.AnswerChain` over
-the same cache directory (diskcache is process-safe; answers never change, so the service's
+another core with the same chain code: its own :class:`~oracle_service.domain.chain.AnswerChain`
+over the same cache directory (diskcache is process-safe; answers never change, so the service's
 in-memory front stays valid; an item is in the cache before its page's results come back) and
 the heuristic. The service's loop only sends pages and
 receives their results, which the job writes as before.
@@ -32,7 +32,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from oracle_service.cache import AnswerCache
-from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.contract.schemas import LINK_NAMES, LabelRequest, Observation, Recommendation
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable
 from oracle_service.http.body import validate_body
 from oracle_service.links.base import Link
@@ -40,7 +41,6 @@ from oracle_service.links.cache import CacheLink
 from oracle_service.links.heuristic import HeuristicLink
 from oracle_service.links.unavailable import UnavailableLink
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import LINK_NAMES, LabelRequest, Observation, Recommendation
 
 #: The links a worker process can run: those that need neither the network nor the budget.
 CPU_LINKS = frozenset({"cache", "heuristic"})

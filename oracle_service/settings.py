@@ -15,8 +15,8 @@ from typing import Annotated, Any, Literal
 from pydantic import AliasChoices, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from oracle_service.contract.schemas import LINK_NAMES
 from oracle_service.links.structured import StructuredMode
-from oracle_service.schemas import LINK_NAMES
 
 DEFAULT_CLAUDE_MODEL = "claude-sonnet-5-5"  # the current Sonnet (the thesis used Sonnet)
 DEFAULT_OPENAI_MODEL = "phi3"

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 from sklearn.base import BaseEstimator
 
-from oracle_service import features as F
+from oracle_service.contract.schemas import ENV_NAMES, Action
+from oracle_service.domain import features as F
 from oracle_service.errors import ModelRefused
-from oracle_service.schemas import ENV_NAMES, Action
 
 #: Libraries whose version must match between fitting and serving (major.minor).
 CHECKED_LIBRARIES = ("scikit-learn", "imbalanced-learn", "xgboost", "numpy")

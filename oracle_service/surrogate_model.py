@@ -22,7 +22,7 @@ directory, a name too long) is refused in the same words: a refusal does not tel
 something exists there.
 
 ``meta`` holds the feature set and the exact feature names it was fitted on (with
-:data:`oracle_service.features.FEATURE_VERSION`), the classes as action indices, the library
+:data:`oracle_service.domain.features.FEATURE_VERSION`), the classes as action indices, the library
 versions it was fitted with, the envs its data came from, the sha256 of its training data, and
 its held-out scores. :func:`load` refuses a file — with a message naming the mismatch — when any
 of that disagrees with this oracle (another feature definition, another scikit-learn, …), since
@@ -55,7 +55,7 @@ from typing import Any, BinaryIO
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 
-from oracle_service import features as F
+from oracle_service.domain import features as F
 from oracle_service.errors import ModelRefused
 from oracle_service.surrogate_checks import CHECKED_LIBRARIES, check, library_versions
 from oracle_service.surrogate_imports import import_imbalanced_learn

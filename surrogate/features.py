@@ -1,6 +1,6 @@
 """Feature matrices of a labeled dataset: ``raw`` (the thesis's 50) and ``scene``.
 
-The definitions live in :mod:`oracle_service.features`, which the oracle's ``surrogate`` link
+The definitions live in :mod:`oracle_service.domain.features`, which the oracle's ``surrogate`` link
 uses too, so a model sees the same numbers in training and in service.
 """
 
@@ -13,8 +13,8 @@ import numpy as np
 import pandas as pd
 from pydantic import ValidationError
 
-from oracle_service.features import FEATURE_NAMES, FEATURE_SETS, LANE_COLUMN, Batch, features
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.features import FEATURE_NAMES, FEATURE_SETS, LANE_COLUMN, Batch, features
 from surrogate.errors import DatasetUnreadable
 
 __all__ = ["FEATURE_NAMES", "FEATURE_SETS", "LANE_COLUMN", "batch_of", "load", "matrix"]

@@ -23,7 +23,7 @@ import pandas as pd
 from sklearn.metrics import accuracy_score, balanced_accuracy_score, f1_score, recall_score
 from sklearn.model_selection import GroupShuffleSplit
 
-from oracle_service.schemas import Action
+from oracle_service.contract.schemas import Action
 from surrogate.pipeline import SCENE, THESIS, Preprocessing, build_pipeline, encode
 
 ACTIONS = [a.name for a in Action]

@@ -37,7 +37,7 @@ from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 from xgboost import XGBClassifier
 
-from oracle_service.features import FEATURE_NAMES, LANE_COLUMN
+from oracle_service.domain.features import FEATURE_NAMES, LANE_COLUMN
 from oracle_service.surrogate_model import LaneOneHot
 
 Model = Literal["rf", "xgb", "voting", "mlp", "svc"]

@@ -33,8 +33,8 @@ from pydantic import ValidationError
 from common.cli import add_arguments, from_args, option
 from common.files import replacing
 from oracle_service import surrogate_model
+from oracle_service.contract.schemas import Observation
 from oracle_service.distill import DistillationLog, LogRecord, Skipped
-from oracle_service.schemas import Observation
 from surrogate import features as sf
 from surrogate import fit
 from surrogate.errors import DatasetUnreadable, SurrogateError

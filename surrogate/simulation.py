@@ -20,9 +20,9 @@ from typing import Any, Literal
 import numpy as np
 
 from common.cli import option
-from oracle_service.heuristic import decide
-from oracle_service.scene import analyse
-from oracle_service.schemas import Action, Observation
+from oracle_service.contract.schemas import Action, Observation
+from oracle_service.domain.heuristic import decide
+from oracle_service.domain.scene import analyse
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver
 

@@ -18,8 +18,8 @@ from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.distill import DistillationLog, LogRecord, Skipped
-from oracle_service.schemas import Observation
 from surrogate.errors import DistillerStateMismatch
 from surrogate.refit import canonical, is_label
 

@@ -12,7 +12,7 @@ import json
 import time
 from typing import Any
 
-from oracle_service.schemas import ACTION_NAMES, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, Observation
 
 TEACHER = "claude:test"
 

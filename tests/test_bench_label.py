@@ -8,9 +8,9 @@ from pathlib import Path
 
 from benchmarks import summary
 from benchmarks.label_latency import job_bodies, random_scenes
-from oracle_service.prompts import build_prompt
-from oracle_service.scene import analyse
-from oracle_service.schemas import LabelRequest, Observation
+from oracle_service.contract.schemas import LabelRequest, Observation
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.scene import analyse
 
 
 def test_jobs_stay_under_the_body_limit_and_keep_every_item():

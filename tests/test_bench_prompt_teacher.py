@@ -20,7 +20,7 @@ from benchmarks.prompt_teacher.diagnose import (
 )
 from benchmarks.prompt_teacher.driving import Episode, env_config, summarize
 from benchmarks.prompt_teacher.states import DEFAULT_OUT
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
 
 # The ego mid lane change (y 5.1 in Lane-1, moving left), a Lane-2 car straddling towards Lane-1,
 # two cars ahead in Lane-1.

@@ -38,7 +38,7 @@ ALLOWED: dict[str, set[str]] = {
     "oracle_service": set(),
     "macbf": {"common"},
     # The wire contract, and the service's command: a trainer starts an oracle and talks HTTP.
-    "trainer": {"common", "oracle_service.schemas", "oracle_service.__main__"},
+    "trainer": {"common", "oracle_service.contract.schemas", "oracle_service.__main__"},
     # The study and the demo run the whole system: the surrogate's commands (label, fit,
     # distill) and the fake teachers, each as its own process.
     "trainer.study": {"surrogate.dataset", "surrogate.fit", "surrogate.distill", "fakes.teacher"},

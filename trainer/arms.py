@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-from oracle_service.schemas import LINK_NAMES
+from oracle_service.contract.schemas import LINK_NAMES
 from trainer.config import TrainConfig
 
 REFERENCE = "llm"  # the teacher driving itself: evaluated beside the arms, never trained

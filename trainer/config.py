@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from common.cli import comma_ints, comma_list, option
-from oracle_service.schemas import PROMPT_VARIANTS, PromptVariant
+from oracle_service.contract.schemas import PROMPT_VARIANTS, PromptVariant
 from trainer.client import url_list
 from trainer.envs import EnvConfig
 

@@ -35,7 +35,7 @@ import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
 from common.cli import option
-from oracle_service.schemas import ENV_NAMES, EnvName
+from oracle_service.contract.schemas import ENV_NAMES, EnvName
 
 Range = tuple[float, float]
 

@@ -61,7 +61,7 @@ from pathlib import Path
 from typing import Any
 
 from common.cli import add_arguments, from_args, option
-from oracle_service.schemas import EnvName, PromptVariant
+from oracle_service.contract.schemas import EnvName, PromptVariant
 from trainer.arms import REFERENCE
 from trainer.client import OracleClient, url_list
 from trainer.envs import PRESETS, EnvConfig, preset

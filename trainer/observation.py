@@ -1,4 +1,5 @@
-"""Build wire-contract observations (``oracle_service.schemas.Observation``) from a highway-env env.
+"""Build wire-contract observations (``oracle_service.contract.schemas.Observation``) from a
+highway-env env.
 
 The agent may learn from any observation; the oracle is always asked with the contract's own:
 highway-env's ``Kinematics`` observer with ``features=["presence","x","y","vx","vy"]``,
@@ -12,7 +13,7 @@ from typing import Any
 
 from highway_env.envs.common.observation import KinematicObservation
 
-from oracle_service.schemas import ACTION_NAMES, ENV_NAMES, EnvName
+from oracle_service.contract.schemas import ACTION_NAMES, ENV_NAMES, EnvName
 
 ORACLE_ROWS = 15  # the contract's maximum: ego + 14 nearest vehicles
 FEATURES = ["presence", "x", "y", "vx", "vy"]

@@ -26,7 +26,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 from trainer.client import OracleClient
 from trainer.errors import OracleMissed, OracleRequestFailed
 from trainer.observation import OracleObserver

@@ -26,7 +26,7 @@ def heuristic_labels(data: Path, labels: int, seed: int) -> Path:
 
     from benchmarks.async_teacher.score import heuristic_actions
     from benchmarks.async_teacher.states import bootstrap_rows
-    from oracle_service.schemas import ACTION_NAMES
+    from oracle_service.contract.schemas import ACTION_NAMES
     from surrogate.dataset import COLUMNS
 
     if has_labels(data, labels):

@@ -38,8 +38,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from benchmarks.async_teacher.score import prompt_teacher, teacher_actions
     from benchmarks.async_teacher.states import bootstrap_rows
-    from oracle_service.features import Batch
-    from oracle_service.schemas import ACTION_NAMES, Observation
+    from oracle_service.contract.schemas import ACTION_NAMES, Observation
+    from oracle_service.domain.features import Batch
     from oracle_service.surrogate_model import load
     from surrogate.dataset import COLUMNS
 

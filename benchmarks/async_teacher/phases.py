@@ -29,7 +29,7 @@ from typing import Any
 
 from benchmarks.async_teacher import record
 from fakes import FakeAnthropic
-from oracle_service.schemas import PromptVariant
+from oracle_service.contract.schemas import PromptVariant
 from trainer.client import OracleClient
 from trainer.oracle_process import local_oracle
 from trainer.study import async_run

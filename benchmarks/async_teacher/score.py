@@ -3,7 +3,7 @@ that step's prompt.
 
 The teacher is a pure function of the prompt text (:class:`fakes.teacher.PromptTeacher`), so
 "what the teacher answers" is known for every step, asked or not: the prompt is rebuilt from the
-recorded request exactly as the oracle builds it (``oracle_service.prompts.build_prompt`` of
+recorded request exactly as the oracle builds it (``oracle_service.domain.prompts.build_prompt`` of
 the request's scene, in the request's variant) and given to the teacher. A step the trainer
 trained on without an answer (action ``-1``) counts as a disagreement.
 """
@@ -15,9 +15,9 @@ from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from typing import Any
 
-from oracle_service.prompts import build_prompt
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, Observation
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.scene import analyse
 
 Decide = Callable[[str], int]
 """``user text -> action index``: a teacher's decision for a prompt's user part."""
@@ -52,7 +52,7 @@ def teacher_actions(observations: Iterable[str], decide: Decide) -> list[int]:
 def heuristic_actions(observations: Iterable[str]) -> list[int]:
     """The heuristic driver's action for each recorded request body (JSON text): how far the
     teacher is from it on these states (the free labels' teacher)."""
-    from oracle_service.heuristic import decide
+    from oracle_service.domain.heuristic import decide
 
     return [
         int(decide(analyse(Observation.model_validate_json(text))).action) for text in observations
@@ -103,7 +103,7 @@ def breakdown(frame: Any, truth: Sequence[int]) -> dict[str, Any]:
 def model_agreement(model_path: Any, observations: Sequence[str], truth: Sequence[int]) -> float:
     """Agreement of a surrogate model file served alone (its most probable action at every
     step: a chain ``surrogate,heuristic`` at threshold 0) on the recorded steps."""
-    from oracle_service.features import Batch
+    from oracle_service.domain.features import Batch
     from oracle_service.surrogate_model import load
 
     model = load(model_path)

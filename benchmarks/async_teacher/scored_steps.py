@@ -28,9 +28,9 @@ class Steps:
 def prompt_key(text: str) -> str:
     """The prompt the oracle writes for a request (JSON text): what the cache and the queue key
     on (the oracle's ``prompt_id`` hashes it with the model and the variant, both fixed here)."""
-    from oracle_service.prompts import build_prompt
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import Observation
+    from oracle_service.contract.schemas import Observation
+    from oracle_service.domain.prompts import build_prompt
+    from oracle_service.domain.scene import analyse
 
     observation = Observation.model_validate_json(text)
     return _digest(build_prompt(analyse(observation), observation.prompt).user)
@@ -50,10 +50,10 @@ def load_steps(observations: Sequence[str], profile: str, cache: Path | None = N
             return Steps(list(observations), held["keys"].tolist(), held["truth"],
                          held["heuristic"], held["X"])  # fmt: skip
     from benchmarks.async_teacher.score import prompt_teacher
-    from oracle_service.heuristic import decide
-    from oracle_service.prompts import build_prompt
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import Observation
+    from oracle_service.contract.schemas import Observation
+    from oracle_service.domain.heuristic import decide
+    from oracle_service.domain.prompts import build_prompt
+    from oracle_service.domain.scene import analyse
     from surrogate.features import batch_of
     from surrogate.features import features as feature_matrix
 

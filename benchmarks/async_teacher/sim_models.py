@@ -51,7 +51,7 @@ def label_frame(observations: Sequence[str], actions: Sequence[int], source: str
     ``surrogate.refit.label_rows`` makes them of the log."""
     import pandas as pd
 
-    from oracle_service.schemas import ACTION_NAMES
+    from oracle_service.contract.schemas import ACTION_NAMES
 
     return pd.DataFrame({
         "episode": [-1 - i for i in range(len(actions))], "step": 0,

@@ -46,9 +46,9 @@ from benchmarks.prompt_teacher.states import read
 from benchmarks.prompt_teacher.tally import PROFILES, Tally, report, tallies
 from fakes import FakeAnthropic
 from fakes.teacher import PromptTeacher
-from oracle_service.prompts import build_prompt
-from oracle_service.scene import analyse
-from oracle_service.schemas import PROMPT_VARIANTS, Observation
+from oracle_service.contract.schemas import PROMPT_VARIANTS, Observation
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.scene import analyse
 
 DRIVERS = ("heuristic", *PROFILES)
 

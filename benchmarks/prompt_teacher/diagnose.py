@@ -26,9 +26,9 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from oracle_service.heuristic import decide
-from oracle_service.scene import VEHICLE_LENGTH, analyse
-from oracle_service.schemas import LANE_WIDTH, Observation
+from oracle_service.contract.schemas import LANE_WIDTH, Observation
+from oracle_service.domain.heuristic import decide
+from oracle_service.domain.scene import VEHICLE_LENGTH, analyse
 
 Body = dict[str, Any]
 

@@ -22,7 +22,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
-from oracle_service.schemas import Action
+from oracle_service.contract.schemas import Action
 from trainer.envs import EnvConfig, make_env, preset
 from trainer.observation import OracleObserver
 

@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.async_teacher.states import bootstrap_rows
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
 
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "tests/fakes/teacher/training_states.json"
 

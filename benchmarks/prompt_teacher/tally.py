@@ -8,9 +8,9 @@ from typing import Any
 
 from benchmarks.prompt_teacher.diagnose import KINDS, heuristic_action, kind
 from fakes.teacher import PromptTeacher
-from oracle_service.prompts import build_prompt
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.scene import analyse
 
 Body = dict[str, Any]
 PROFILES = ("careful", "assertive")

@@ -1,7 +1,7 @@
 """The teacher's two driving styles: thresholds of its highway and roundabout rules.
 
 * ``careful``: the numbers of the oracle's rule-based heuristic (``HighwayParams`` and
-  ``RoundaboutParams`` in :mod:`oracle_service.heuristic`; a test keeps them equal). Reading
+  ``RoundaboutParams`` in :mod:`oracle_service.domain.heuristic`; a test keeps them equal). Reading
   only the prompt with these numbers, the teacher should decide as the heuristic does wherever
   the prompt carries what the heuristic looks at: a test of the prompt.
 * ``assertive``: shorter accepted gaps and time gaps, a higher cruise speed, keener to

@@ -1,5 +1,6 @@
 """The v1 wire contract of ``GET /budget`` and ``PUT /budget``: the shared LLM budget and the
-asynchronous teacher's queue (the rest of the contract is in ``oracle_service.schemas``)."""
+asynchronous teacher's queue (the rest of the contract is in
+``oracle_service.contract.schemas``)."""
 
 from __future__ import annotations
 

@@ -36,9 +36,9 @@ from pathlib import Path
 
 from oracle_service.cache.embedded import DiskAnswers
 from oracle_service.cache.protocol import RECOMPUTABLE_SOURCES, AnswerRecord, AnswerStore
+from oracle_service.contract.schemas import Action
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Answer
-from oracle_service.schemas import Action
 from oracle_service.storage import DiskFullNotice, is_disk_full, without_paths
 
 log = logging.getLogger(__name__)

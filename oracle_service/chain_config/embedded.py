@@ -2,13 +2,13 @@
 
 :class:`LocalChainConfig` satisfies :class:`~oracle_service.chain_config.protocol.ChainConfigStore`
 with no I/O (every method completes inline): ``PUT /backend`` swaps the chain of this process
-(:meth:`~oracle_service.chain.AnswerChain.swap`, one reference), and a restart starts from the
-environment's configuration again.
+(:meth:`~oracle_service.domain.chain.AnswerChain.swap`, one reference), and a restart starts from
+the environment's configuration again.
 """
 
 from __future__ import annotations
 
-from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 
 
 class LocalChainConfig:

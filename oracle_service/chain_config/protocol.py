@@ -2,8 +2,8 @@
 ``GET /backend`` go through, whichever store the service runs.
 
 A configuration is the chain, the surrogate's threshold, the mode and the surrogate model file
-(:class:`~oracle_service.chain.ChainConfig` and a path). Two implementations, each used through
-this protocol alone:
+(:class:`~oracle_service.domain.chain.ChainConfig` and a path). Two implementations, each used
+through this protocol alone:
 
 * :class:`~oracle_service.chain_config.embedded.LocalChainConfig`: this process's chain, in
   memory (no I/O: every method completes inline); a restart starts from the environment's
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from oracle_service.chain import ChainConfig
+from oracle_service.domain.chain import ChainConfig
 
 
 class ChainConfigStore(Protocol):

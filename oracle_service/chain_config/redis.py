@@ -25,7 +25,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ConfigError, ModelRefused, StoreUnavailable
 from oracle_service.links.surrogate import SurrogateLink
 from oracle_service.store.connection import RedisStore, key

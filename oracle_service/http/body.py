@@ -9,8 +9,8 @@ from typing import TypeVar
 from fastapi.exceptions import RequestValidationError
 from pydantic import BaseModel, ValidationError
 
+from oracle_service.contract.schemas import batch_too_large
 from oracle_service.errors import BodyNotUTF8
-from oracle_service.schemas import batch_too_large
 
 M = TypeVar("M", bound=BaseModel)
 _BOM = b"\xef\xbb\xbf"

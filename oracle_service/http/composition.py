@@ -35,10 +35,10 @@ from oracle_service.budget.pricing import DEFAULT_PRICES, parse_prices, price_fo
 from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.cache import AnswerCache
 from oracle_service.cache.redis import SharedAnswers
-from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.chain_config import ChainConfigStore, LocalChainConfig
 from oracle_service.chain_config.redis import SharedChain
 from oracle_service.distill import DistillationLog
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
 from oracle_service.jobs import JobRunner, SqliteJobStore
 from oracle_service.label_worker import LabelWorker

@@ -15,8 +15,8 @@ from fastapi import Depends, HTTPException, Request, status
 from fastapi.security import APIKeyHeader
 
 from oracle_service.budget import Ledger
-from oracle_service.chain import AnswerChain
 from oracle_service.chain_config import ChainConfigStore
+from oracle_service.domain.chain import AnswerChain
 from oracle_service.jobs import JobRunner
 from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings

@@ -50,6 +50,7 @@ from collections import Counter
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.jobs.protocol import Done, Failed, JobRecord, JobStatus, JobStore, Schedule
@@ -57,10 +58,9 @@ from oracle_service.jobs.schedule import OwnJobs
 from oracle_service.label_worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
 from oracle_service.links.base import Answer
 from oracle_service.links.batch import BatchLabeler, BatchSink
-from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
-    from oracle_service.chain import AnswerChain, ChainConfig
+    from oracle_service.domain.chain import AnswerChain, ChainConfig
 
 __all__ = ["JobRunner", "Pacer", "dump_results"]
 
@@ -287,7 +287,7 @@ class JobRunner:
             self._unrecorded[job_id] = (state, error)
 
     def _config_for(self, backend: str | None) -> ChainConfig:
-        from oracle_service.chain import ChainConfig
+        from oracle_service.domain.chain import ChainConfig
 
         current = self.chain.synchronous()  # a label is the teacher's answer, never a stand-in
         if backend is None:

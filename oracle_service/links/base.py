@@ -9,10 +9,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
-from oracle_service.heuristic.safety import unsafe_actions
-from oracle_service.prompts import Prompt, build_prompt, prompt_id
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import Action, ActionName, LinkStatus, Observation
+from oracle_service.contract.schemas import Action, ActionName, LinkStatus, Observation
+from oracle_service.domain.heuristic.safety import unsafe_actions
+from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
+from oracle_service.domain.scene import Scene, analyse
 
 log = logging.getLogger(__name__)
 

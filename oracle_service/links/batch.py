@@ -20,8 +20,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.links.base import Answer
-from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
     from oracle_service.cache import AnswerCache

@@ -5,8 +5,8 @@ diskcache of the cache directory or the shared store's answers)."""
 from __future__ import annotations
 
 from oracle_service.cache.front import AnswerCache
+from oracle_service.contract.schemas import LinkStatus
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.schemas import LinkStatus
 
 
 class CacheLink(Link):

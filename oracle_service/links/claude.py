@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from oracle_service.budget import Reservation, Usage
+from oracle_service.contract.schemas import Observation
 from oracle_service.errors import (
     ConfigError,
     LLMError,
@@ -37,7 +38,6 @@ from oracle_service.errors import (
 from oracle_service.links.base import Answer, Query
 from oracle_service.links.batch import BatchLabeler, BatchSink
 from oracle_service.links.llm import Completion, LLMLink, retry_after_seconds
-from oracle_service.schemas import Observation
 
 if TYPE_CHECKING:
     from oracle_service.cache import AnswerCache

@@ -1,13 +1,13 @@
-"""The ``heuristic`` link: the rule-based careful driver of :mod:`oracle_service.heuristic`.
+"""The ``heuristic`` link: the rule-based careful driver of :mod:`oracle_service.domain.heuristic`.
 
 It always answers, so it ends the default chain, and offline it stands in for the LLM.
 """
 
 from __future__ import annotations
 
-from oracle_service import heuristic
+from oracle_service.contract.schemas import LinkStatus
+from oracle_service.domain import heuristic
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.schemas import LinkStatus
 
 # Part of the cache key: bump it whenever the driver's rules change, so that answers cached
 # under the old rules are not served for the new ones.

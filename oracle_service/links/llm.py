@@ -31,7 +31,10 @@ from typing import TYPE_CHECKING, Any
 from pydantic import ValidationError
 
 from oracle_service.budget import Ledger, Price, Usage
+from oracle_service.contract.schemas import ACTION_NAMES, LinkStatus
 from oracle_service.distill import DistillationLog, LogRecord, TokenUsage
+from oracle_service.domain.parsing import extract_rationale, parse_action
+from oracle_service.domain.prompts import prompt_id
 from oracle_service.errors import (
     LLMError,
     LLMRateLimited,
@@ -41,9 +44,6 @@ from oracle_service.errors import (
     UnparsableAnswer,
 )
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.parsing import extract_rationale, parse_action
-from oracle_service.prompts import prompt_id
-from oracle_service.schemas import ACTION_NAMES, LinkStatus
 
 if TYPE_CHECKING:
     from oracle_service.store.flight import Flights

@@ -18,6 +18,7 @@ import logging
 from typing import Any
 
 from oracle_service.budget import Usage
+from oracle_service.domain.parsing import parse_structured_action
 from oracle_service.errors import (
     LLMError,
     LLMRateLimited,
@@ -28,7 +29,6 @@ from oracle_service.errors import (
 from oracle_service.links.base import Answer, Query
 from oracle_service.links.llm import Completion, LLMLink, retry_after_seconds
 from oracle_service.links.structured import StructuredMode, model_id, request_fields
-from oracle_service.parsing import parse_structured_action
 
 log = logging.getLogger(__name__)
 

@@ -1,13 +1,13 @@
 """The safety analysis of :mod:`.safety` over a batch of highway observations at once (numpy).
 
-:func:`~oracle_service.heuristic.safety.unsafe_actions` reads a
-:class:`~oracle_service.scene.Scene`, and analysing an observation into one costs several times
-what a surrogate's answer does. A link that answers without reading the scene (the surrogate,
+:func:`~oracle_service.domain.heuristic.safety.unsafe_actions` reads a
+:class:`~oracle_service.domain.scene.Scene`, and analysing an observation into one costs several
+times what a surrogate's answer does. A link that answers without reading the scene (the surrogate,
 whose features come from the observation) leaves the batch's ``unsafe`` fields to
 :func:`highway_unsafe`, which reads the observations' rows as one ``(batch, rows, 5)`` array
 and gives the same names, item for item, as ``unsafe_actions(analyse(observation))``:
 
-* every step of :func:`~oracle_service.heuristic.safety.highway_gaps` is done on arrays, with
+* every step of :func:`~oracle_service.domain.heuristic.safety.highway_gaps` is done on arrays, with
   the same floating-point operations in the same order, so that every gap is the same number;
 * what numpy would round differently from Python's :mod:`math` (``hypot``, ``atan2``, ``sin``,
   ``exp``, ``log`` differ in the last bit for some arguments) is computed with :mod:`math`:
@@ -16,7 +16,7 @@ and gives the same names, item for item, as ``unsafe_actions(analyse(observation
   vehicles that have one. Every other exponential is one of three constants.
 
 The roundabout is not done here: no link that answers it skips the scene
-(:func:`~oracle_service.heuristic.safety.unsafe_actions` stays its analysis).
+(:func:`~oracle_service.domain.heuristic.safety.unsafe_actions` stays its analysis).
 Imported only where numpy is (the surrogate's libraries), and so a module of the links, not of
 the heuristic package, which imports no numpy: the service starts without it.
 """
@@ -29,15 +29,21 @@ from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
-from oracle_service.heuristic.safety import LIMITS, SafetyLimits
-from oracle_service.scene import (
+from oracle_service.contract.schemas import (
+    ACTION_NAMES,
+    LANE_WIDTH,
+    Action,
+    ActionName,
+    Observation,
+)
+from oracle_service.domain.heuristic.safety import LIMITS, SafetyLimits
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LATERAL_LOOKAHEAD,
     SETTLED_LATERAL_SPEED,
     SETTLED_OFFSET,
     VEHICLE_LENGTH,
 )
-from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH, Action, ActionName, Observation
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -62,7 +68,7 @@ def highway_unsafe(
     if not observations:
         return []
     if rows is None:
-        from oracle_service.features import Batch
+        from oracle_service.domain.features import Batch
 
         rows = Batch.of(observations).rows
     gaps = _gaps(_ego(observations, rows), rows, limits)
@@ -90,7 +96,7 @@ def stacked(rows: Sequence[tuple[NDArray[Any], int] | None]) -> NDArray[Any] | N
 
 
 class Ego(NamedTuple):
-    """Per item, what :func:`~oracle_service.scene.analyse` says of the ego, as arrays."""
+    """Per item, what :func:`~oracle_service.domain.scene.analyse` says of the ego, as arrays."""
 
     vx: NDArray[np.float64]  # [m/s] its row's vx and vy
     vy: NDArray[np.float64]

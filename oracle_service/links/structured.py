@@ -10,8 +10,8 @@ that the server can only answer ``{"action": "<one of the five action names>"}``
 * ``grammar``: a GBNF grammar in the request's top-level ``grammar`` field (llama.cpp's servers),
   sent through the SDK's ``extra_body``.
 
-The answer is read by :func:`oracle_service.parsing.parse_structured_action`; the prompt's own
-``Final decision:`` line is the fallback. A mode is part of the teacher's identity: the link's
+The answer is read by :func:`oracle_service.domain.parsing.parse_structured_action`; the prompt's
+own ``Final decision:`` line is the fallback. A mode is part of the teacher's identity: the link's
 model is ``openai:<model>+<mode>`` (``openai:<model>`` when off), so the answers of each mode have
 their own cache keys, single-flight, and distillation-log ``model``.
 """
@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from typing import Any, Literal, get_args
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 
 StructuredMode = Literal["off", "json_schema", "json_object", "grammar"]
 STRUCTURED_MODES: tuple[StructuredMode, ...] = get_args(StructuredMode)

@@ -35,9 +35,9 @@ from collections import deque
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from oracle_service.contract.schemas import Action, LinkStatus
 from oracle_service.errors import ModelRefused
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.schemas import Action, LinkStatus
 
 if TYPE_CHECKING:
     from oracle_service.surrogate_model import SurrogateModel
@@ -161,7 +161,7 @@ class SurrogateLink(Link):
         model = self._model  # read once: a swap mid-batch does not mix two models
         if model is None:
             return [Pass(reason="unavailable", detail=self._error or NO_MODEL)] * len(queries)
-        from oracle_service.features import Batch
+        from oracle_service.domain.features import Batch
 
         envs = model.envs
         covered = [q for q in queries if q.observation.env in envs]

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from oracle_service.contract.schemas import LinkStatus
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.schemas import LinkStatus
 
 
 class UnavailableLink(Link):

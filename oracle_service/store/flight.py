@@ -27,9 +27,9 @@ import secrets
 from collections.abc import Awaitable, Callable
 from typing import Any
 
+from oracle_service.contract.schemas import Action
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Answer, Pass
-from oracle_service.schemas import Action
 from oracle_service.store.backlog import Backlog
 from oracle_service.store.connection import Client, RedisStore, key
 

@@ -11,10 +11,10 @@ import asyncio
 import logging
 from dataclasses import dataclass, field
 
+from oracle_service.domain.prompts import prompt_id
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Answer, Link, Query
 from oracle_service.metrics import Metrics
-from oracle_service.prompts import prompt_id
 from oracle_service.teacher.protocol import BudgetReader, Store
 
 log = logging.getLogger(__name__)

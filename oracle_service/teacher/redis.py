@@ -53,10 +53,10 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import TypedDict, cast
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Link, Query
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import Observation
 from oracle_service.store.connection import Client, RedisStore, key
 from oracle_service.teacher.asking import Asker, Item, QueueOptions
 from oracle_service.teacher.protocol import OUTCOMES, BudgetReader, Outcome, QueueView, Store

@@ -12,10 +12,10 @@ from pathlib import Path
 import pytest
 from fastapi import Request
 
-from oracle_service import heuristic
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain import heuristic
+from oracle_service.domain.scene import analyse
 from oracle_service.links import heuristic as heuristic_link
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
 from tests.conftest import ROOT, distinct_observations, highway_obs
 

@@ -7,15 +7,15 @@ import asyncio
 import pytest
 
 from oracle_service.cache import AnswerCache
-from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.contract.schemas import Action, LinkStatus, Observation
+from oracle_service.domain.chain import AnswerChain, ChainConfig
+from oracle_service.domain.prompts import build_prompt, prompt_id
+from oracle_service.domain.scene import analyse
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.http.composition import build_links
 from oracle_service.links import heuristic as heuristic_link
 from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
-from oracle_service.prompts import build_prompt, prompt_id
-from oracle_service.scene import analyse
-from oracle_service.schemas import Action, LinkStatus, Observation
 from oracle_service.settings import Settings
 from tests.conftest import distinct_observations
 

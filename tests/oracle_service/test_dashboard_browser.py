@@ -46,7 +46,7 @@ def model_file(path: Path, data: str, macro_f1: float) -> Path:
     """A small decision tree the oracle serves, with the held-out scores surrogate.fit writes."""
     from sklearn.tree import DecisionTreeClassifier
 
-    from oracle_service import features as F
+    from oracle_service.domain import features as F
     from oracle_service.surrogate_model import save
 
     rng = np.random.default_rng(0)

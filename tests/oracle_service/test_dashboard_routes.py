@@ -32,7 +32,7 @@ def model_file(path: Path, data: str, scores: dict[str, float]) -> Path:
     """A small decision tree the oracle serves, with ``scores`` in its metadata."""
     from sklearn.tree import DecisionTreeClassifier
 
-    from oracle_service import features as F
+    from oracle_service.domain import features as F
     from oracle_service.surrogate_model import save
 
     rng = np.random.default_rng(1)

@@ -11,9 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.distill import DistillationLog, LogRecord, Skipped, TokenUsage
-from oracle_service.features import Batch, features
-from oracle_service.schemas import Observation
+from oracle_service.domain.features import Batch, features
 from tests.conftest import highway_obs
 from tests.distill_lines import BAD_LINES, log_line
 

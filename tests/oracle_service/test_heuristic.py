@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-from oracle_service.heuristic import HIGHWAY, Decision, decide
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import Action, Observation
+from oracle_service.contract.schemas import Action, Observation
+from oracle_service.domain.heuristic import HIGHWAY, Decision, decide
+from oracle_service.domain.scene import Scene, analyse
 
 LANE = 4.0  # [m]
 
@@ -203,7 +203,7 @@ def test_heuristic_package_imports_no_simulator() -> None:
     import ast
     import pathlib
 
-    import oracle_service.heuristic as package
+    import oracle_service.domain.heuristic as package
 
     files = sorted(pathlib.Path(package.__file__).parent.glob("*.py"))
     assert {f.name for f in files} >= {"__init__.py", "highway.py", "roundabout.py"}

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service.schemas import BackendState
+from oracle_service.contract.schemas import BackendState
 from tests.helpers.app import async_app
 
 BODY = {"env": "highway", "kinematics": [[1, 100, 4, 25, 0], [1, 20, 0, -3, 0]]}

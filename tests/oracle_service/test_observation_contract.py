@@ -103,7 +103,7 @@ def outcome(text: str) -> list[list[Any]]:
     else every error's type, location and message."""
     from pydantic import ValidationError
 
-    from oracle_service.schemas import Observation
+    from oracle_service.contract.schemas import Observation
 
     try:
         Observation.model_validate_json(text, strict=True)

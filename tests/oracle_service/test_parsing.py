@@ -8,14 +8,14 @@ import pytest
 from hypothesis import assume, given
 from hypothesis import strategies as st
 
-from oracle_service.errors import LLMError, UnparsableAnswer
-from oracle_service.parsing import (
+from oracle_service.contract.schemas import Action
+from oracle_service.domain.parsing import (
     RATIONALE_MAX_CHARS,
     extract_rationale,
     parse_action,
     parse_structured_action,
 )
-from oracle_service.schemas import Action
+from oracle_service.errors import LLMError, UnparsableAnswer
 
 A = Action
 

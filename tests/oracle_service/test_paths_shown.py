@@ -22,7 +22,7 @@ def tiny_model(path: Path) -> Path:
     surrogate.fit writes, so one the oracle trusts)."""
     from sklearn.tree import DecisionTreeClassifier
 
-    from oracle_service import features as F
+    from oracle_service.domain import features as F
     from oracle_service.surrogate_model import save
 
     rng = np.random.default_rng(0)

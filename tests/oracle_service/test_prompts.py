@@ -10,14 +10,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oracle_service.prompts import (
+from oracle_service.contract.schemas import ENV_NAMES, PROMPT_VARIANTS, Observation
+from oracle_service.domain.prompts import (
     Prompt,
     build_prompt,
     describe_variants,
     prompt_id,
 )
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS, Observation
+from oracle_service.domain.scene import Scene, analyse
 
 FORMAT_LINE = "Final decision: <final decision>"
 ENVS = ENV_NAMES

@@ -13,8 +13,8 @@ from typing import Any
 import pytest
 from starlette.requests import ClientDisconnect, Request
 
+from oracle_service.contract.schemas import Observation
 from oracle_service.http.routers._route import read_body, whole_body
-from oracle_service.schemas import Observation
 from tests.conftest import highway_obs
 
 SCOPE = {"type": "http", "method": "POST", "path": "/recommend", "headers": []}

@@ -10,8 +10,8 @@ import pytest
 
 from oracle_service.cache import AnswerCache
 from oracle_service.cache.redis import SharedAnswers
+from oracle_service.contract.schemas import Action
 from oracle_service.links.base import Answer, Pass
-from oracle_service.schemas import Action
 from oracle_service.store.connection import RedisStore, connect, key
 from oracle_service.store.flight import Flights
 from tests.conftest import highway_obs
@@ -68,9 +68,9 @@ async def test_a_shared_cache_that_does_not_answer_holds_its_lookup_not_the_even
     loop goes on (the cache link reads the shared store with ``redis.asyncio``)."""
     import socket
 
+    from oracle_service.contract.schemas import Observation
     from oracle_service.links.base import Query
     from oracle_service.links.cache import CacheLink
-    from oracle_service.schemas import Observation
 
     hole = socket.socket()  # the kernel completes the handshakes; nothing ever reads or replies
     hole.bind(("127.0.0.1", 0))

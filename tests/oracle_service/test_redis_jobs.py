@@ -151,6 +151,6 @@ async def _batch_id(store, job_id: str) -> bool:
 
 
 def _observation(body: dict):
-    from oracle_service.schemas import Observation
+    from oracle_service.contract.schemas import Observation
 
     return Observation.model_validate(body)

@@ -9,10 +9,15 @@ import random
 
 import pytest
 
-from oracle_service import heuristic
-from oracle_service.heuristic.safety import LIMITS, SafetyLimits, highway_gaps, unsafe_actions
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import ACTION_NAMES, Action, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, Action, Observation
+from oracle_service.domain import heuristic
+from oracle_service.domain.heuristic.safety import (
+    LIMITS,
+    SafetyLimits,
+    highway_gaps,
+    unsafe_actions,
+)
+from oracle_service.domain.scene import Scene, analyse
 from tests.oracle_service.test_heuristic import highway
 
 ALL = set(ACTION_NAMES)

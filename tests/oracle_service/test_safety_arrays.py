@@ -19,14 +19,23 @@ import highway_env  # noqa: F401 - registers the envs
 import numpy as np
 import pytest
 
-from oracle_service.features import Batch
-from oracle_service.heuristic.corridor import own_band
-from oracle_service.heuristic.safety import (
+from oracle_service.contract.schemas import (
+    ACTION_NAMES,
+    LANE_WIDTH,
+    MAX_LANES,
+    MAX_ROWS,
+    ActionName,
+    Observation,
+)
+from oracle_service.domain.features import Batch
+from oracle_service.domain.heuristic.corridor import own_band
+from oracle_service.domain.heuristic.safety import (
     LIMITS,
     _future_gap,
     highway_gaps,
     unsafe_actions,
 )
+from oracle_service.domain.scene import Scene, analyse
 from oracle_service.links.base import VECTOR_MIN, Query
 from oracle_service.links.safety_arrays import (
     Ego,
@@ -37,15 +46,6 @@ from oracle_service.links.safety_arrays import (
     _near,
     highway_unsafe,
     stacked,
-)
-from oracle_service.scene import Scene, analyse
-from oracle_service.schemas import (
-    ACTION_NAMES,
-    LANE_WIDTH,
-    MAX_LANES,
-    MAX_ROWS,
-    ActionName,
-    Observation,
 )
 from trainer.observation import OracleObserver
 

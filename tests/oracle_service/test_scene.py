@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from oracle_service.scene import VEHICLE_LENGTH, analyse
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.scene import VEHICLE_LENGTH, analyse
 
 
 def scene_of(rows, **kw):

@@ -8,8 +8,7 @@ import math
 import pytest
 from pydantic import ValidationError
 
-from oracle_service.errors import BatchTooLarge
-from oracle_service.schemas import (
+from oracle_service.contract.schemas import (
     ACTION_NAMES,
     MAX_BATCH,
     Action,
@@ -21,6 +20,7 @@ from oracle_service.schemas import (
     batch_too_large,
     lane_of_y,
 )
+from oracle_service.errors import BatchTooLarge
 
 EGO = [1.0, 100.0, 8.0, 25.0, 0.0]
 

@@ -7,9 +7,9 @@ import concurrent.futures
 import httpx
 import pytest
 
-from oracle_service.heuristic.safety import unsafe_actions
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.heuristic.safety import unsafe_actions
+from oracle_service.domain.scene import analyse
 from tests.conftest import distinct_observations, highway_obs
 
 pytestmark = pytest.mark.integration

@@ -8,9 +8,9 @@ from typing import Any
 
 from prometheus_client.parser import text_string_to_metric_families
 
-from oracle_service.chain import _recommendation
+from oracle_service.contract.schemas import Action, LinkStatus, Observation, Recommendation
+from oracle_service.domain.chain import _recommendation
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.schemas import Action, LinkStatus, Observation, Recommendation
 from tests.conftest import distinct_observations
 from tests.oracle_service.test_chain import make_chain
 

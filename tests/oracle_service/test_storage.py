@@ -11,9 +11,9 @@ import sqlite3
 import pytest
 
 from oracle_service.cache import AnswerCache
+from oracle_service.contract.schemas import Action
 from oracle_service.errors import StorageFull
 from oracle_service.links.base import Answer
-from oracle_service.schemas import Action
 from oracle_service.storage import DiskFullNotice, is_disk_full, needs_space
 
 

@@ -17,8 +17,8 @@ from pydantic import ValidationError
 from fakes import FakeOpenAI
 from oracle_service.budget import Usage
 from oracle_service.budget.pricing import parse_prices, price_for
+from oracle_service.contract.schemas import ACTION_NAMES
 from oracle_service.distill import DistillationLog
-from oracle_service.schemas import ACTION_NAMES
 from oracle_service.settings import Settings
 from tests.conftest import highway_obs
 from tests.helpers.app import async_app

@@ -11,10 +11,10 @@ from __future__ import annotations
 import pytest
 
 from fakes import FakeAnthropic, FakeOpenAI
-from oracle_service.heuristic.safety import unsafe_actions
+from oracle_service.contract.schemas import ACTION_NAMES, Action, LinkStatus, Observation
+from oracle_service.domain.heuristic.safety import unsafe_actions
+from oracle_service.domain.scene import analyse
 from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, Action, LinkStatus, Observation
 from tests.conftest import highway_obs
 from tests.helpers.llm import ADMIN, DECIDE, claude_settings, llm_app
 from tests.oracle_service.test_chain import make_chain

@@ -11,10 +11,10 @@ from collections.abc import Iterator
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service import heuristic
-from oracle_service.prompts import build_prompt, highway, roundabout
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, BatchRequest, LinkPrice, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, BatchRequest, LinkPrice, Observation
+from oracle_service.domain import heuristic
+from oracle_service.domain.prompts import build_prompt, highway, roundabout
+from oracle_service.domain.scene import analyse
 from oracle_service.settings import Settings
 from tests.helpers.app import async_app
 from trainer.client import OracleClient

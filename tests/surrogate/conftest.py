@@ -14,9 +14,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from oracle_service.heuristic import decide
-from oracle_service.scene import analyse
-from oracle_service.schemas import Action, Observation
+from oracle_service.contract.schemas import Action, Observation
+from oracle_service.domain.heuristic import decide
+from oracle_service.domain.scene import analyse
 
 ACTIONS = [a.name for a in Action]
 

@@ -9,8 +9,8 @@ import pandas as pd
 import pytest
 
 from fakes import FakeAnthropic
-from oracle_service.features import Batch
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.features import Batch
 from oracle_service.surrogate_model import load
 from tests.helpers.llm import DECIDE, claude_settings, llm_app
 

@@ -17,8 +17,8 @@ import httpx
 import pandas as pd
 import pytest
 
-from oracle_service.features import Batch
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.features import Batch
 from oracle_service.surrogate_model import load
 
 pytestmark = pytest.mark.integration

@@ -24,10 +24,10 @@ import pandas as pd
 import pytest
 
 from docs_gen.commands import documents, shown_command_lines
+from oracle_service.contract.schemas import Observation
 from oracle_service.distill import LogRecord
-from oracle_service.heuristic import decide
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
+from oracle_service.domain.heuristic import decide
+from oracle_service.domain.scene import analyse
 from surrogate import distill, refit
 from surrogate.distill_options import DistillOptions
 from surrogate.distill_state import State, Workdir

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from oracle_service.features import FAR, FEATURE_NAMES, MAX_HEADWAY, Batch, features
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.features import FAR, FEATURE_NAMES, MAX_HEADWAY, Batch, features
 from surrogate.errors import DatasetUnreadable
 from surrogate.features import batch_of
 

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from oracle_service.cache import AnswerCache
-from oracle_service.chain import AnswerChain, ChainConfig
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
 from oracle_service.http.composition import build_links
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import Observation
 from oracle_service.settings import Settings
 from oracle_service.surrogate_model import load
 
@@ -40,7 +40,7 @@ async def test_answers_only_at_or_above_the_threshold(
 ) -> None:
     chain = chain_with(tmp_path, model_file, "surrogate,heuristic", threshold)
     items = observations(labeled_frame)
-    from oracle_service.features import Batch
+    from oracle_service.domain.features import Batch
 
     _, confidence = load(model_file).predict(Batch.of(items))
     answers = await chain.recommend_many(items)
@@ -75,8 +75,8 @@ async def test_a_low_confidence_guess_answers_when_every_later_link_passes(
     """``claude`` has no key here, so it passes on everything: the surrogate's own guess answers
     the items below the threshold, flagged ``fallback``, alone and in a batch; a chain without
     the surrogate still fails them."""
+    from oracle_service.domain.features import Batch
     from oracle_service.errors import BackendUnavailable
-    from oracle_service.features import Batch
 
     items = observations(labeled_frame, 80)
     actions, confidence = load(model_file).predict(Batch.of(items))

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import skops.io as sio
 
-from oracle_service import features as F
+from oracle_service.domain import features as F
 from oracle_service.errors import ModelRefused
 from oracle_service.surrogate_model import library_versions, load, save, trusted_types
 from surrogate.features import batch_of

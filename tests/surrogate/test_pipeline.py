@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from sklearn.base import BaseEstimator, ClassifierMixin
 
-from oracle_service.features import FEATURE_NAMES
+from oracle_service.domain.features import FEATURE_NAMES
 from oracle_service.surrogate_model import LaneOneHot
 from surrogate import features as sf
 from surrogate.fitting import make_splits

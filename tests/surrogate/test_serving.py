@@ -11,9 +11,9 @@ import httpx
 import pandas as pd
 import pytest
 
-from oracle_service.heuristic.safety import unsafe_actions
-from oracle_service.scene import analyse
-from oracle_service.schemas import Observation
+from oracle_service.contract.schemas import Observation
+from oracle_service.domain.heuristic.safety import unsafe_actions
+from oracle_service.domain.scene import analyse
 from surrogate import refit
 from tests.distill_lines import log_line
 

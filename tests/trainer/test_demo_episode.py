@@ -9,9 +9,9 @@ import math
 import gymnasium as gym
 import pytest
 
-from oracle_service import heuristic
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, Observation
+from oracle_service.domain import heuristic
+from oracle_service.domain.scene import analyse
 from trainer.demo_episode import DEMO_CONFIG, ego_view
 from trainer.observation import OracleObserver
 

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 from tests.trainer.test_evaluate import ENV, make_run, read_csv
 from trainer.evaluate import main, parse_args
 from trainer.evaluation.driving import evaluate

@@ -9,9 +9,9 @@ pytest.importorskip("highway_env")
 
 import numpy as np  # noqa: E402
 
-from oracle_service.prompts import build_prompt  # noqa: E402
-from oracle_service.scene import analyse  # noqa: E402
-from oracle_service.schemas import Observation  # noqa: E402
+from oracle_service.contract.schemas import Observation  # noqa: E402
+from oracle_service.domain.prompts import build_prompt  # noqa: E402
+from oracle_service.domain.scene import analyse  # noqa: E402
 from trainer.observation import OracleObserver  # noqa: E402
 
 

@@ -11,7 +11,7 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 from trainer.config import TrainConfig
 from trainer.envs import EnvConfig, make_env
 from trainer.teaching.buffer import TeacherReplayBuffer

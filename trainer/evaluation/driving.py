@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from oracle_service.schemas import ACTION_NAMES, MAX_BATCH
+from oracle_service.contract.schemas import ACTION_NAMES, MAX_BATCH
 from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
 from trainer.errors import OracleUnavailable

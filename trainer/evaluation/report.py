@@ -9,7 +9,7 @@ import statistics
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 from trainer.envs import EnvConfig
 from trainer.evaluation.results import EPISODE_METRIC, METRICS, EpisodeResult, PolicySummary
 from trainer.evaluation.runs import Run

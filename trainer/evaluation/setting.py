@@ -8,7 +8,7 @@ import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from oracle_service.schemas import ENV_NAMES
+from oracle_service.contract.schemas import ENV_NAMES
 from trainer.envs import EnvConfig
 from trainer.envs import preset as named_preset
 from trainer.errors import RunError

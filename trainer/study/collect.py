@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from common.files import write_atomically
-from oracle_service.schemas import LinkPrice
+from oracle_service.contract.schemas import LinkPrice
 from trainer.launch import read_progress
 from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.cost import (

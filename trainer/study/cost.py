@@ -39,7 +39,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, BackendState, LinkPrice
+from oracle_service.contract.schemas import ACTION_NAMES, PROMPT_VARIANTS, BackendState, LinkPrice
 from trainer.client import OracleClient
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver

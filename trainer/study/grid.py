@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from oracle_service.schemas import ENV_NAMES
+from oracle_service.contract.schemas import ENV_NAMES
 from trainer.arms import Arm
 from trainer.config import TrainConfig
 from trainer.envs import EnvConfig

@@ -79,7 +79,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from oracle_service.schemas import PROMPT_VARIANTS
+from oracle_service.contract.schemas import PROMPT_VARIANTS
 from trainer import arms as registry
 from trainer.arms import Arm
 from trainer.envs import EnvConfig, preset

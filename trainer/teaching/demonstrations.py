@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from common.files import write_atomically
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 from trainer.envs import EnvConfig, make_env
 from trainer.observation import OracleObserver
 from trainer.teaching.rewards import RewardTerm

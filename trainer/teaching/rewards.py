@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 
 
 def _matches(action: Any, rec: Mapping[str, Any] | None) -> float:

@@ -15,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any
 
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
 
 # When the recommendation is unsafe too: the most conservative action that is not marked
 # (braking first, then holding, then the lane changes, speeding up last).

@@ -31,9 +31,9 @@ from pydantic import BaseModel
 from starlette.requests import ClientDisconnect
 from starlette.routing import request_response
 
+from oracle_service.contract.schemas import ErrorDetail
 from oracle_service.http.body import OFF_LOOP_BYTES, validate_body
 from oracle_service.http.deps import ApiKey, api_key_header
-from oracle_service.schemas import ErrorDetail
 
 M = TypeVar("M", bound=BaseModel)
 

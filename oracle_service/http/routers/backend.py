@@ -5,14 +5,20 @@ from __future__ import annotations
 from fastapi import HTTPException, Request
 
 from oracle_service.budget import Usage
-from oracle_service.chain import ChainConfig
+from oracle_service.contract.schemas import (
+    BackendConfig,
+    BackendState,
+    ErrorDetail,
+    LinkPrice,
+    LinkState,
+)
+from oracle_service.domain.chain import ChainConfig
 from oracle_service.errors import ModelRefused
 from oracle_service.http.deps import AdminKey, ChainDep, chain_config_of
 from oracle_service.http.routers._route import body_schema, oracle_router, read_body
 from oracle_service.links.base import Link
 from oracle_service.links.llm import LLMLink
 from oracle_service.links.surrogate import SurrogateLink
-from oracle_service.schemas import BackendConfig, BackendState, ErrorDetail, LinkPrice, LinkState
 
 router = oracle_router("backend")
 

@@ -8,10 +8,10 @@ from fastapi import Request
 
 from oracle_service.budget import BudgetState
 from oracle_service.budget.schemas import BudgetUpdate, BudgetView, TeacherQueueView, Tokens
-from oracle_service.chain import AnswerChain
+from oracle_service.contract.schemas import ErrorDetail
+from oracle_service.domain.chain import AnswerChain
 from oracle_service.http.deps import AdminKey, ChainDep, LedgerDep
 from oracle_service.http.routers._route import body_schema, oracle_router, read_body
-from oracle_service.schemas import ErrorDetail
 
 router = oracle_router("budget")
 _NO_LEDGER: dict[int | str, dict[str, Any]] = {

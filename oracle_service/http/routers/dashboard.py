@@ -21,7 +21,7 @@ from typing import Annotated, Any
 from fastapi import Query, Request, Response
 
 from oracle_service import __version__
-from oracle_service.dashboard_schemas import (
+from oracle_service.contract.dashboard import (
     CacheCounts,
     LabelJob,
     LabelJobs,
@@ -31,11 +31,11 @@ from oracle_service.dashboard_schemas import (
     SurrogateSwap,
     SurrogateSwaps,
 )
+from oracle_service.contract.schemas import ErrorDetail
 from oracle_service.errors import BackendUnavailable
 from oracle_service.http.deps import ChainDep, JobsDep, MetricsDep, SettingsDep
 from oracle_service.http.routers._route import oracle_router
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import ErrorDetail
 
 router = oracle_router("dashboard")
 #: The page and its files: no key (they hold no secret and no figure).

@@ -7,9 +7,9 @@ from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from oracle_service import __version__
+from oracle_service.contract.schemas import Health, Ready
 from oracle_service.http.deps import ChainDep, MetricsDep
 from oracle_service.http.routers._route import oracle_router
-from oracle_service.schemas import Health, Ready
 
 router = oracle_router("health")
 #: The routes that answer without the API key.

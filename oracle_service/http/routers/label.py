@@ -8,11 +8,11 @@ from typing import Any
 from fastapi import HTTPException, Request
 from fastapi.responses import StreamingResponse
 
+from oracle_service.contract.schemas import ErrorDetail, LabelAccepted, LabelRequest, LabelStatus
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.http.deps import JobsDep
 from oracle_service.http.routers._route import body_schema, oracle_router
 from oracle_service.jobs import JobStatus, dump_results
-from oracle_service.schemas import ErrorDetail, LabelAccepted, LabelRequest, LabelStatus
 
 router = oracle_router("label")
 

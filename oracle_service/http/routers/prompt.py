@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from fastapi import Request
 
+from oracle_service.contract.schemas import ErrorDetail, Observation, PromptResponse
 from oracle_service.http.deps import ChainDep
 from oracle_service.http.routers._route import body_schema, oracle_router, read_body
-from oracle_service.schemas import ErrorDetail, Observation, PromptResponse
 
 router = oracle_router("prompt")
 

@@ -10,9 +10,7 @@ from typing import Any
 
 from fastapi import Request, Response
 
-from oracle_service.http.deps import chain_of
-from oracle_service.http.routers._route import body_schema, oracle_router, read_body
-from oracle_service.schemas import (
+from oracle_service.contract.schemas import (
     MAX_BATCH,
     BatchRequest,
     BatchResponse,
@@ -20,6 +18,8 @@ from oracle_service.schemas import (
     Observation,
     Recommendation,
 )
+from oracle_service.http.deps import chain_of
+from oracle_service.http.routers._route import body_schema, oracle_router, read_body
 
 router = oracle_router("recommend")
 

@@ -6,7 +6,7 @@ from typing import Any
 
 from hypothesis import strategies as st
 
-from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH
+from oracle_service.contract.schemas import ACTION_NAMES, LANE_WIDTH
 
 LAST_ACTIONS = st.sampled_from([None, *ACTION_NAMES])
 # Relative longitudinal offsets include the band where a vehicle overlaps the ego (|dx| < 5 m).

@@ -10,11 +10,11 @@ from hypothesis import given, settings
 
 from fakes.teacher import HighwayScene, PromptTeacher, RoundaboutScene, read_scene
 from fakes.teacher.scene import TTC_OVER
-from oracle_service.parsing import parse_action
-from oracle_service.prompts import build_prompt
-from oracle_service.prompts.highway import _reaching_in
-from oracle_service.scene import Scene, analyse, lane_change_target
-from oracle_service.schemas import ACTION_NAMES, PROMPT_VARIANTS, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, PROMPT_VARIANTS, Observation
+from oracle_service.domain.parsing import parse_action
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.prompts.highway import _reaching_in
+from oracle_service.domain.scene import Scene, analyse, lane_change_target
 from tests.fakes.teacher.scenes import highway_bodies, roundabout_bodies
 
 TEACHERS = [PromptTeacher("careful"), PromptTeacher("assertive")]

@@ -18,10 +18,10 @@ import pytest
 from benchmarks.prompt_teacher.states import DEFAULT_OUT, read
 from fakes.teacher import ASSERTIVE, CAREFUL, PromptTeacher
 from fakes.teacher import scene as teacher_scene
-from oracle_service.heuristic import HIGHWAY, ROUNDABOUT, decide
-from oracle_service.prompts import build_prompt
-from oracle_service.scene import analyse
-from oracle_service.schemas import ACTION_NAMES, Observation
+from oracle_service.contract.schemas import ACTION_NAMES, Observation
+from oracle_service.domain.heuristic import HIGHWAY, ROUNDABOUT, decide
+from oracle_service.domain.prompts import build_prompt
+from oracle_service.domain.scene import analyse
 from tests.conftest import highway_obs
 
 TEACHER_DIR = Path(__file__).resolve().parents[3] / "fakes" / "teacher"

@@ -88,9 +88,9 @@ def test_the_command_serves_the_teacher_until_sigterm() -> None:
     import subprocess
     import sys
 
-    from oracle_service.prompts import build_prompt
-    from oracle_service.scene import analyse
-    from oracle_service.schemas import Observation
+    from oracle_service.contract.schemas import Observation
+    from oracle_service.domain.prompts import build_prompt
+    from oracle_service.domain.scene import analyse
     from tests.conftest import free_port
 
     port = free_port()

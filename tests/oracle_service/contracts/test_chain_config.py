@@ -17,9 +17,9 @@ from typing import Any
 import pytest
 
 from oracle_service.cache import AnswerCache
-from oracle_service.chain import AnswerChain, ChainConfig
 from oracle_service.chain_config import ChainConfigStore, LocalChainConfig
 from oracle_service.chain_config.redis import SharedChain
+from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import StoreUnavailable
 from oracle_service.http.composition import build_links
 from oracle_service.metrics import Metrics

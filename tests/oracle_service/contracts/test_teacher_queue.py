@@ -18,9 +18,9 @@ from typing import Any
 
 import pytest
 
+from oracle_service.contract.schemas import Action, LinkStatus, Observation
 from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
-from oracle_service.schemas import Action, LinkStatus, Observation
 from oracle_service.store.connection import RedisStore
 from oracle_service.teacher import LocalTeacherQueue, TeacherQueue
 from oracle_service.teacher.redis import SharedTeacherQueue

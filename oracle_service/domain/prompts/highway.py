@@ -4,8 +4,8 @@
   mature-driving-assistant sentence, the two highway rules, the five actions and how to read the
   numbers of the scene.
 * Part 2, the scene description (Listing 2, whose body the report leaves out), is built from the
-  :class:`~oracle_service.scene.Scene`: the lanes that exist and which are left / right of the
-  ego, the ego lane and speed, whether the ego is still in the middle of a lane change (and into
+  :class:`~oracle_service.domain.scene.Scene`: the lanes that exist and which are left / right of
+  the ego, the ego lane and speed, whether the ego is still in the middle of a lane change (and into
   which lane), then for every lane the vehicles ahead and behind with the closest one's gap,
   relative speed, time gap and time to collision, and a vehicle of another lane reaching into
   the lane (over the lane line or moving across it) where it is nearer than the lane's own
@@ -28,8 +28,9 @@ from __future__ import annotations
 import math
 from functools import lru_cache
 
-from oracle_service.prompts._format import signed_half, time_gap, ttc
-from oracle_service.scene import (
+from oracle_service.contract.schemas import ACTION_NAMES, LANE_WIDTH
+from oracle_service.domain.prompts._format import signed_half, time_gap, ttc
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LATERAL_LOOKAHEAD,
     VEHICLE_LENGTH,
@@ -38,7 +39,6 @@ from oracle_service.scene import (
     Vehicle,
     lane_change_target,
 )
-from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH
 
 ACTIONS_TEXT = """Your available actions are:
 - LANE_LEFT: change to the lane on your left
@@ -233,7 +233,7 @@ def _reaching_in(scene: Scene) -> dict[tuple[int, str], Vehicle]:
 def _numbers(gap: Gap, ahead: bool, ego_speed: float) -> tuple[int, float, float, float]:
     """The rounded gap and relative speed, and the time gap and TTC computed from them.
 
-    The times follow :mod:`oracle_service.scene`'s definitions but from the *rounded* gap and
+    The times follow :mod:`oracle_service.domain.scene`'s definitions but from the *rounded* gap and
     speeds, so the text is a function of the rounded numbers alone: a 0.1 m/s change of a
     2 m/s closing speed would otherwise move the TTC by 5 % and split the cache.
     """

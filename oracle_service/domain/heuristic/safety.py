@@ -19,16 +19,16 @@ while the others keep their speeds:
   highway-env (the ego keeps its lane and speed): it is judged as IDLE;
 * the **roundabout** (:func:`_roundabout_gaps`): before the ring, the ego's arrival at its
   entry at the action's speed is timed against the outer lane's ring traffic
-  (:func:`~oracle_service.heuristic.roundabout.ring_arrivals`, as the careful driver yields, with
-  hard windows); every other vehicle by the clearance at its closest approach (constant
+  (:func:`~oracle_service.domain.heuristic.roundabout.ring_arrivals`, as the careful driver yields,
+  with hard windows); every other vehicle by the clearance at its closest approach (constant
   velocities: bumper to bumper along the ego's heading, side to side across it). A lane change
   is one only on the ring (else it is judged as IDLE), and not with somebody alongside in the
   target lane.
 
 ``unsafe_actions`` never names all five actions: when every one is unsafe the least risky (the
 largest of the smallest gaps) is left out, so that a shield always has an action to take. Like
-the careful driver it is a pure function of the :class:`~oracle_service.scene.Scene` (``math``
-only) and takes a few microseconds: it runs for every item of every answer. A batch whose
+the careful driver it is a pure function of the :class:`~oracle_service.domain.scene.Scene`
+(``math`` only) and takes a few microseconds: it runs for every item of every answer. A batch whose
 scenes no link built (the surrogate's answers) is analysed at once from its observations' rows
 by :mod:`.safety_arrays` (numpy), to the same gaps and names.
 """
@@ -38,16 +38,17 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from oracle_service.heuristic.corridor import own_band
-from oracle_service.heuristic.decision import INF
-from oracle_service.heuristic.roundabout import (
+from oracle_service.contract.schemas import ACTION_NAMES, LANE_WIDTH, Action, ActionName
+from oracle_service.domain.heuristic.corridor import own_band
+from oracle_service.domain.heuristic.decision import INF
+from oracle_service.domain.heuristic.roundabout import (
     ROUNDABOUT,
     RoundaboutParams,
     approaching,
     entry_distance,
     ring_arrivals,
 )
-from oracle_service.scene import (
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LATERAL_LOOKAHEAD,
     VEHICLE_LENGTH,
@@ -55,7 +56,6 @@ from oracle_service.scene import (
     Vehicle,
     closest_approach,
 )
-from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH, Action, ActionName
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,7 @@
 """The v1 wire contract of the figures ``GET /dashboard`` shows that no other route had:
 ``GET /stats`` (the counters of ``/metrics`` as JSON), ``GET /label`` (the recent label jobs) and
 ``GET /backend/swaps`` (the served surrogate's swaps). The rest of the contract is in
-``oracle_service.schemas`` and ``oracle_service.budget.schemas``.
+``oracle_service.contract.schemas`` and ``oracle_service.budget.schemas``.
 
 Figures of one process carry its ``replica``; the label jobs are the shared store's (with
 ``ORACLE_STORE``, every replica's).
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pydantic import BaseModel, Field
 
-from oracle_service.schemas import LabelStatus
+from oracle_service.contract.schemas import LabelStatus
 
 REPLICA = (
     "the process that answered: with ORACLE_STORE its id in the store (host-pid-nonce), "

@@ -2,11 +2,11 @@
 
 ``Scene.lanes`` only knows each vehicle's lane index. A corridor is the band the ego body sweeps
 (now, or during a lane change) widened by
-:data:`~oracle_service.scene.CORRIDOR_HALF_WIDTH` either side, and a vehicle is in it when its
-own band, now or within :data:`~oracle_service.scene.LATERAL_LOOKAHEAD`, meets it: a vehicle
-straddling two lanes or already moving into the ego's lane counts as being in it. The careful
-driver (:mod:`~oracle_service.heuristic.highway`) and the safety analysis
-(:mod:`~oracle_service.heuristic.safety`) read the road through the same corridors.
+:data:`~oracle_service.domain.scene.CORRIDOR_HALF_WIDTH` either side, and a vehicle is in it when
+its own band, now or within :data:`~oracle_service.domain.scene.LATERAL_LOOKAHEAD`, meets it: a
+vehicle straddling two lanes or already moving into the ego's lane counts as being in it. The
+careful driver (:mod:`~oracle_service.domain.heuristic.highway`) and the safety analysis
+(:mod:`~oracle_service.domain.heuristic.safety`) read the road through the same corridors.
 """
 
 from __future__ import annotations
@@ -15,8 +15,9 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from oracle_service.heuristic.decision import INF
-from oracle_service.scene import (
+from oracle_service.contract.schemas import LANE_WIDTH
+from oracle_service.domain.heuristic.decision import INF
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LATERAL_LOOKAHEAD,
     SETTLED_LATERAL_SPEED,
@@ -25,7 +26,6 @@ from oracle_service.scene import (
     Scene,
     Vehicle,
 )
-from oracle_service.schemas import LANE_WIDTH
 
 _new = tuple.__new__  # NamedTuple construction without its Python-level __new__ (see scene.py)
 

@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from oracle_service.schemas import LANE_WIDTH, Observation, lane_of_y
+from oracle_service.contract.schemas import LANE_WIDTH, Observation, lane_of_y
 
 VEHICLE_LENGTH = 5.0  # [m] highway-env's Vehicle.LENGTH; gaps are measured bumper to bumper
 CPA_HORIZON = 5.0  # [s] look-ahead for the closest point of approach

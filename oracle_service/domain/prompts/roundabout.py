@@ -28,10 +28,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-from oracle_service.prompts._format import half, metres
-from oracle_service.prompts.highway import ACTIONS_TEXT, ANSWER_FORMAT
-from oracle_service.scene import Scene, Vehicle
-from oracle_service.schemas import ACTION_NAMES
+from oracle_service.contract.schemas import ACTION_NAMES
+from oracle_service.domain.prompts._format import half, metres
+from oracle_service.domain.prompts.highway import ACTIONS_TEXT, ANSWER_FORMAT
+from oracle_service.domain.scene import Scene, Vehicle
 
 BASIC_INFO = """You are now acting as a mature driving assistant, who can give accurate and \
 correct advice for human drivers in complex urban driving scenarios.

@@ -4,10 +4,10 @@ A :class:`Prompt` has a static ``system`` part (basic info, task description, ru
 the same for every scene of one env and variant, so providers can cache it) and a ``user`` part
 (the scene description, the safety-verification attention points, the last action and the
 answer format ``Final decision: <final decision>``). The env's texts live in
-:mod:`~oracle_service.prompts.highway` and :mod:`~oracle_service.prompts.roundabout`. Both
-round their numbers (distances to 1 m, speeds to 0.5 m/s, times to 0.1 s, the highway's times
-computed from the rounded distances and speeds; see :mod:`~oracle_service.prompts._format`) so
-that near-identical scenes share one text, one ``prompt_id`` and one cache entry.
+:mod:`~oracle_service.domain.prompts.highway` and :mod:`~oracle_service.domain.prompts.roundabout`.
+Both round their numbers (distances to 1 m, speeds to 0.5 m/s, times to 0.1 s, the highway's times
+computed from the rounded distances and speeds; see :mod:`~oracle_service.domain.prompts._format`)
+so that near-identical scenes share one text, one ``prompt_id`` and one cache entry.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import hashlib
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
-from oracle_service.prompts import highway, roundabout
-from oracle_service.scene import Scene
-from oracle_service.schemas import ENV_NAMES, PROMPT_VARIANTS
+from oracle_service.contract.schemas import ENV_NAMES, PROMPT_VARIANTS
+from oracle_service.domain.prompts import highway, roundabout
+from oracle_service.domain.scene import Scene
 
 _DESCRIPTIONS = {
     "full": "the thesis's prompt: basic info and rules, scene description, safety-verification "

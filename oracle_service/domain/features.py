@@ -4,8 +4,8 @@ Two feature sets, both for the highway (the surrogate passes on the roundabout):
 
 * ``raw`` — the thesis's 50 features: presence, x, y, vx, vy of the first 10 rows of the
   observation, as the wire contract carries them (row 0 absolute, the others relative).
-* ``scene`` — what :mod:`oracle_service.scene` describes, as numbers: for the ego's lane and the
-  lanes to its left and right, whether the lane exists, the nearest vehicle ahead (gap, relative
+* ``scene`` — what :mod:`oracle_service.domain.scene` describes, as numbers: for the ego's lane and
+  the lanes to its left and right, whether the lane exists, the nearest vehicle ahead (gap, relative
   speed, inverse time to collision, time headway) and the second one ahead, the nearest vehicle
   behind; the nearest vehicle in the ego's *path* (its lateral band now or one second ahead,
   which catches a car cutting in); the ego's speed, lane, offset from the lane centre and lateral
@@ -28,13 +28,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from oracle_service.scene import (
+from oracle_service.contract.schemas import ACTION_NAMES, LANE_WIDTH, Observation
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LANE_HORIZON,
     LATERAL_LOOKAHEAD,
     VEHICLE_LENGTH,
 )
-from oracle_service.schemas import ACTION_NAMES, LANE_WIDTH, Observation
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from oracle_service.schemas import Action
+from oracle_service.contract.schemas import Action
 
 INF = math.inf
 

@@ -31,7 +31,7 @@ nothing failed). Stand-in answers are not cached: the teacher's own answer will 
 
 Unsafe actions. Every recommendation, whichever link gave it (the cache's, a stand-in's, a
 fallback's included), names the actions that the scene analysis of
-:mod:`oracle_service.heuristic.safety` finds unsafe in the item's scene. It is computed where
+:mod:`oracle_service.domain.heuristic.safety` finds unsafe in the item's scene. It is computed where
 the recommendation is built, never stored in the cache: it is a function of the scene, not of
 the answerer. Items whose scene no link built (the surrogate's answers) are analysed together
 from their observations' rows (:meth:`Query.derive_unsafe
@@ -48,12 +48,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any, Literal
 
 from oracle_service.cache import AnswerCache
-from oracle_service.errors import BackendUnavailable, ConfigError
-from oracle_service.links.base import Answer, Link, Pass, Query
-from oracle_service.metrics import Metrics
-from oracle_service.prompts import Prompt, build_prompt, prompt_id
-from oracle_service.scene import analyse
-from oracle_service.schemas import (
+from oracle_service.contract.schemas import (
     ACTION_NAMES,
     LINK_NAMES,
     Action,
@@ -61,6 +56,11 @@ from oracle_service.schemas import (
     Observation,
     Recommendation,
 )
+from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
+from oracle_service.domain.scene import analyse
+from oracle_service.errors import BackendUnavailable, ConfigError
+from oracle_service.links.base import Answer, Link, Pass, Query
+from oracle_service.metrics import Metrics
 
 if TYPE_CHECKING:
     from oracle_service.teacher import TeacherQueue

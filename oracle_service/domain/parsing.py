@@ -1,4 +1,4 @@
-"""LLM answer text → :class:`~oracle_service.schemas.Action`.
+"""LLM answer text → :class:`~oracle_service.contract.schemas.Action`.
 
 The prompts ask for ``Final decision: <final decision>``. :func:`parse_action` reads:
 
@@ -39,8 +39,8 @@ import json
 import re
 from typing import NamedTuple
 
+from oracle_service.contract.schemas import Action
 from oracle_service.errors import UnparsableAnswer
-from oracle_service.schemas import Action
 
 RATIONALE_MAX_CHARS = 2000
 QUOTE_MAX_CHARS = 120

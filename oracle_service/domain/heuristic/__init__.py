@@ -15,24 +15,25 @@ comes, not what they are now. On a highway-env road the ego also cannot brake ha
 one speed step per second, so "slow down" has to start early.
 
 The rules of each env live in their own module, as the prompts do:
-:mod:`~oracle_service.heuristic.highway` and :mod:`~oracle_service.heuristic.roundabout`, both
-answering a :class:`~oracle_service.heuristic.decision.Decision`; both read the highway
-through the lateral corridors of :mod:`~oracle_service.heuristic.corridor`. Beside them,
-:mod:`~oracle_service.heuristic.safety` is not a driver: it names the actions that would lead to
-a collision (every answer's ``unsafe``), with hard limits rather than the driver's margins.
+:mod:`~oracle_service.domain.heuristic.highway` and
+:mod:`~oracle_service.domain.heuristic.roundabout`, both answering a
+:class:`~oracle_service.domain.heuristic.decision.Decision`; both read the highway through the
+lateral corridors of :mod:`~oracle_service.domain.heuristic.corridor`. Beside them,
+:mod:`~oracle_service.domain.heuristic.safety` is not a driver: it names the actions that would lead
+to a collision (every answer's ``unsafe``), with hard limits rather than the driver's margins.
 
-``decide`` is a pure function of the :class:`~oracle_service.scene.Scene` (``math`` only; no
+``decide`` is a pure function of the :class:`~oracle_service.domain.scene.Scene` (``math`` only; no
 numpy) and takes a few microseconds.
 """
 
 from __future__ import annotations
 
-from oracle_service.heuristic import highway as _highway
-from oracle_service.heuristic import roundabout as _roundabout
-from oracle_service.heuristic.decision import Decision
-from oracle_service.heuristic.highway import HIGHWAY, HighwayParams
-from oracle_service.heuristic.roundabout import ROUNDABOUT, RoundaboutParams
-from oracle_service.scene import Scene
+from oracle_service.domain.heuristic import highway as _highway
+from oracle_service.domain.heuristic import roundabout as _roundabout
+from oracle_service.domain.heuristic.decision import Decision
+from oracle_service.domain.heuristic.highway import HIGHWAY, HighwayParams
+from oracle_service.domain.heuristic.roundabout import ROUNDABOUT, RoundaboutParams
+from oracle_service.domain.scene import Scene
 
 
 def decide(

@@ -10,9 +10,9 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from oracle_service.heuristic.decision import Decision
-from oracle_service.scene import VEHICLE_LENGTH, Scene, Vehicle
-from oracle_service.schemas import Action
+from oracle_service.contract.schemas import Action
+from oracle_service.domain.heuristic.decision import Decision
+from oracle_service.domain.scene import VEHICLE_LENGTH, Scene, Vehicle
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,7 +1,7 @@
 """The careful driver on the highway: safe distance, rare and double-checked lane changes.
 
 Gaps are recomputed here from ``scene.vehicles`` over a lateral *corridor*
-(:mod:`~oracle_service.heuristic.corridor`: the band the ego body sweeps now or during a lane
+(:mod:`~oracle_service.domain.heuristic.corridor`: the band the ego body sweeps now or during a lane
 change), so that a vehicle straddling two lanes or already moving into the ego's lane counts as
 being in it; ``Scene.lanes`` only knows each vehicle's lane index.
 """
@@ -10,9 +10,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from oracle_service.heuristic.corridor import Corridor, Other, corridor, own_band
-from oracle_service.heuristic.decision import INF, Decision
-from oracle_service.scene import (
+from oracle_service.contract.schemas import LANE_WIDTH, Action
+from oracle_service.domain.heuristic.corridor import Corridor, Other, corridor, own_band
+from oracle_service.domain.heuristic.decision import INF, Decision
+from oracle_service.domain.scene import (
     CORRIDOR_HALF_WIDTH,
     LANE_HORIZON,
     LATERAL_LOOKAHEAD,
@@ -20,7 +21,6 @@ from oracle_service.scene import (
     SETTLED_OFFSET,
     Scene,
 )
-from oracle_service.schemas import LANE_WIDTH, Action
 
 LANE_CHANGES = (Action.LANE_LEFT.name, Action.LANE_RIGHT.name)
 
@@ -65,7 +65,7 @@ HIGHWAY = HighwayParams()
 
 
 def _corridor(scene: Scene, low: float, high: float, p: HighwayParams) -> Corridor:
-    """:func:`~oracle_service.heuristic.corridor.corridor` with ``p``'s lateral geometry."""
+    """:func:`~oracle_service.domain.heuristic.corridor.corridor` with ``p``'s lateral geometry."""
     return corridor(scene, low, high, p.corridor_half_width, p.lateral_lookahead)
 
 
