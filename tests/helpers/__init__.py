@@ -8,6 +8,8 @@
   an ``httpx`` client (async) or Starlette's ``TestClient`` (sync);
 * :mod:`tests.helpers.llm` — the fake Claude as the tests point the oracle at it: model, answer,
   settings and environment, the app with the LLM tests' defaults, the fake's cost;
+* :mod:`tests.helpers.stores` — the fixture of a store's contract suite that yields both its
+  implementations, the embedded one and the Redis one on a real ``redis-server``;
 * :mod:`tests.helpers.jobs` — ``wait_done`` and ``results`` of a ``/label`` job, sync and async;
 * :mod:`tests.helpers.study` — a finished evaluation's folder, for the study's readers;
 * :mod:`tests.helpers.browser` — headless Chromium over the DevTools protocol;

@@ -21,6 +21,7 @@ from oracle_service.cache import AnswerRecord, AnswerStore, DiskAnswers
 from oracle_service.cache.redis import SharedAnswers
 from oracle_service.errors import StoreUnavailable
 from oracle_service.store.connection import RedisStore, connect, key
+from tests.helpers.stores import both_implementations
 
 
 def record(action: int = 1, source: str = "claude", rationale: str | None = "why") -> AnswerRecord:
@@ -85,10 +86,9 @@ class Stores:
         asyncio.run(main())
 
 
-@pytest.fixture(params=["diskcache", pytest.param("redis", marks=pytest.mark.slow)])
-def stores(request: pytest.FixtureRequest, tmp_path: Path) -> Stores:
-    server = request.getfixturevalue("redis_server") if request.param == "redis" else None
-    return Stores(request.param, tmp_path / "cache", server)
+stores = both_implementations(
+    "diskcache", lambda kind, tmp, server: Stores(kind, tmp / "cache", server)
+)
 
 
 def test_what_is_put_is_got_in_order_and_counted(stores: Stores) -> None:

@@ -25,6 +25,7 @@ from oracle_service.http.composition import build_links
 from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings
 from oracle_service.store.connection import RedisStore
+from tests.helpers.stores import both_implementations
 
 ENV = ChainConfig(("cache", "heuristic"))  # what every process's environment says
 
@@ -70,10 +71,7 @@ class Processes:
         asyncio.run(main())
 
 
-@pytest.fixture(params=["memory", pytest.param("redis", marks=pytest.mark.slow)])
-def processes(request: pytest.FixtureRequest, tmp_path: Path) -> Processes:
-    server = request.getfixturevalue("redis_server") if request.param == "redis" else None
-    return Processes(request.param, tmp_path, server)
+processes = both_implementations("memory", Processes)
 
 
 def test_a_change_is_installed_here_and_reaches_the_others_as_documented(

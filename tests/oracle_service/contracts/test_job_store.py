@@ -22,6 +22,7 @@ from oracle_service.errors import StoreUnavailable
 from oracle_service.jobs import JobStore, SqliteJobStore
 from oracle_service.jobs.redis import RedisJobStore
 from oracle_service.store.connection import RedisStore
+from tests.helpers.stores import both_implementations
 
 
 def items(n: int) -> list[str]:
@@ -68,10 +69,9 @@ class Stores:
         asyncio.run(main())
 
 
-@pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.slow)])
-def stores(request: pytest.FixtureRequest, tmp_path: Path) -> Stores:
-    server = request.getfixturevalue("redis_server") if request.param == "redis" else None
-    return Stores(request.param, tmp_path / "cache", server)
+stores = both_implementations(
+    "sqlite", lambda kind, tmp, server: Stores(kind, tmp / "cache", server)
+)
 
 
 def test_a_job_is_stored_paged_recorded_finished_and_reopened(stores: Stores) -> None:

@@ -19,6 +19,7 @@ import pytest
 from oracle_service.budget import BudgetLedger, Ledger, Usage
 from oracle_service.budget.redis import RedisBudgetLedger
 from oracle_service.store.connection import RedisStore
+from tests.helpers.stores import both_implementations
 
 
 class Ledgers:
@@ -73,10 +74,9 @@ async def close_ledger(ledger: Ledger) -> None:
         await ledger.store.aclose()
 
 
-@pytest.fixture(params=["sqlite", pytest.param("redis", marks=pytest.mark.slow)])
-def ledgers(request: pytest.FixtureRequest, tmp_path: Path) -> Ledgers:
-    server = request.getfixturevalue("redis_server") if request.param == "redis" else None
-    return Ledgers(request.param, tmp_path / "cache", server)
+ledgers = both_implementations(
+    "sqlite", lambda kind, tmp, server: Ledgers(kind, tmp / "cache", server)
+)
 
 
 def test_reserve_settle_and_state_return_what_was_done(ledgers: Ledgers) -> None:

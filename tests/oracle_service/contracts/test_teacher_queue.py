@@ -25,6 +25,7 @@ from oracle_service.store.connection import RedisStore
 from oracle_service.teacher import LocalTeacherQueue, TeacherQueue
 from oracle_service.teacher.redis import SharedTeacherQueue
 from tests.conftest import distinct_observations
+from tests.helpers.stores import both_implementations
 
 MODEL = "claude:test"
 
@@ -107,10 +108,7 @@ class Queues:
         asyncio.run(body(self))
 
 
-@pytest.fixture(params=["memory", pytest.param("redis", marks=pytest.mark.slow)])
-def queues(request: pytest.FixtureRequest) -> Queues:
-    server = request.getfixturevalue("redis_server") if request.param == "redis" else None
-    return Queues(request.param, server)
+queues = both_implementations("memory", lambda kind, tmp, server: Queues(kind, server))
 
 
 @contextlib.asynccontextmanager
