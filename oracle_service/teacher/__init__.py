@@ -7,7 +7,9 @@
 * :mod:`~oracle_service.teacher.asking`: what both queues do once an item is taken;
 * :mod:`~oracle_service.teacher.embedded`: :class:`LocalTeacherQueue`, in this process's memory;
 * :mod:`~oracle_service.teacher.redis`: ``SharedTeacherQueue``, one queue in the shared store for
-  every replica (``ORACLE_STORE``; imported by its module path only).
+  every replica (``ORACLE_STORE``; imported by its module path only);
+* :mod:`~oracle_service.teacher.redis_scripts`: the Lua scripts that queue (``OFFER``), take
+  (``POP``) and count (``STATS``) in that shared queue, each atomic in Redis.
 """
 
 from oracle_service.teacher.embedded import LocalTeacherQueue

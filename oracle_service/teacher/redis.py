@@ -20,10 +20,12 @@ command awaited on the store's asyncio client; the asking itself is the same
   (at most ``calls_per_window`` asks start in any ``window_s``), shared by every replica;
 * ``oracle:{tq}:counts``, a hash: the queue's counters (queued, ..., ``failed:<reason>``).
 
-Offering and popping are Lua scripts (atomic; one clock, Redis's ``TIME``): an offer dedups,
-makes room by evicting or drops, and queues in one step; a pop checks the window, takes the
-most uncertain item, marks it being asked and counts the start in one step, so two replicas
-never take the same item or pass the pace between them.
+Offering and popping are Lua scripts, in :mod:`oracle_service.teacher.redis_scripts` (atomic;
+one clock, Redis's ``TIME``): an offer dedups, makes room by evicting or drops, and queues in
+one step; a pop checks the window, takes the most uncertain item, marks it being asked and
+counts the start in one step, so two replicas never take the same item or pass the pace
+between them. This module holds the queue that runs them: the outbox and its sender, the
+worker that pops and asks, and the view.
 
 :meth:`~SharedTeacherQueue.offer` is called on a request's path and never waits: the offer goes
 to a local outbox that a task sends to Redis at once (many offers a round trip); its future
@@ -60,83 +62,12 @@ from oracle_service.metrics import Metrics
 from oracle_service.store.connection import Client, RedisStore, key
 from oracle_service.teacher.asking import Asker, Item, QueueOptions
 from oracle_service.teacher.protocol import OUTCOMES, BudgetReader, Outcome, QueueView, Store
+from oracle_service.teacher.redis_scripts import OFFER, POP, STATS
 
 log = logging.getLogger(__name__)
 
 POLL_S = 0.2  # [s] between looks at an empty shared queue, and between refreshes of the view
 OUTBOX_LIMIT = 10_000  # offers kept unsent (Redis slow or unreachable) before more are dropped
-_NOW = "local t = redis.call('TIME') local now = t[1] * 1000 + math.floor(t[2] / 1000)\n"
-_SEQ_TOP = 999_999_999_999_999  # 15 digits, below 2^53: exact as a Lua number
-
-# KEYS: prio, items, asking, seq, counts. ARGV: key, uncertainty, payload, capacity.
-_OFFER = (
-    _NOW
-    + """
-redis.call('ZREMRANGEBYSCORE', KEYS[3], '-inf', now)
-if redis.call('HEXISTS', KEYS[2], ARGV[1]) == 1 or redis.call('ZSCORE', KEYS[3], ARGV[1]) then
-  redis.call('HINCRBY', KEYS[5], 'duplicates', 1)
-  return 'duplicate'
-end
-local u = tonumber(ARGV[2])
-local outcome = 'queued'
-if redis.call('HLEN', KEYS[2]) >= tonumber(ARGV[4]) then
-  local worst = redis.call('ZRANGE', KEYS[1], 0, 0, 'WITHSCORES')
-  if #worst == 0 or tonumber(worst[2]) >= u then
-    redis.call('HINCRBY', KEYS[5], 'dropped', 1)
-    return 'dropped'
-  end
-  redis.call('ZREM', KEYS[1], worst[1])
-  redis.call('HDEL', KEYS[2], string.sub(worst[1], 17))
-  redis.call('HINCRBY', KEYS[5], 'evicted', 1)
-  outcome = 'evicted'
-end
-local seq = redis.call('INCR', KEYS[4])
-local member = string.format('%015d', """
-    + str(_SEQ_TOP)
-    + """ - seq) .. '|' .. ARGV[1]
-redis.call('ZADD', KEYS[1], u, member)
-redis.call('HSET', KEYS[2], ARGV[1], ARGV[3])
-redis.call('HINCRBY', KEYS[5], 'queued', 1)
-return outcome
-"""
-)
-
-# KEYS: prio, items, asking, starts, counts, seq. ARGV: calls_per_window (0: no pace),
-# window [ms], ask ttl [ms]. {'item', key, payload} | {'wait', ms} | {'empty'}.
-_POP = (
-    _NOW
-    + """
-redis.call('ZREMRANGEBYSCORE', KEYS[3], '-inf', now)
-local limit, window = tonumber(ARGV[1]), tonumber(ARGV[2])
-if limit > 0 then
-  redis.call('ZREMRANGEBYSCORE', KEYS[4], '-inf', now - window)
-  if redis.call('ZCARD', KEYS[4]) >= limit then
-    local first = redis.call('ZRANGE', KEYS[4], 0, 0, 'WITHSCORES')
-    return {'wait', tostring(tonumber(first[2]) + window - now)}
-  end
-end
-local top = redis.call('ZPOPMAX', KEYS[1])
-if #top == 0 then return {'empty'} end
-local k = string.sub(top[1], 17)
-local payload = redis.call('HGET', KEYS[2], k)
-redis.call('HDEL', KEYS[2], k)
-redis.call('ZADD', KEYS[3], now + tonumber(ARGV[3]), k)
-redis.call('ZADD', KEYS[4], now, now .. ':' .. redis.call('INCR', KEYS[6]))
-redis.call('PEXPIRE', KEYS[4], math.max(window, 1000))
-redis.call('HINCRBY', KEYS[5], 'asked', 1)
-return {'item', k, payload}
-"""
-)
-
-# KEYS: items, asking, starts, counts. ARGV: window [ms].
-_STATS = (
-    _NOW
-    + """
-return {redis.call('HLEN', KEYS[1]), redis.call('ZCOUNT', KEYS[2], '(' .. now, '+inf'),
-        redis.call('ZCOUNT', KEYS[3], '(' .. (now - tonumber(ARGV[1])), '+inf'),
-        redis.call('HGETALL', KEYS[4])}
-"""
-)
 
 
 def _honour_cancel() -> None:
@@ -176,9 +107,9 @@ class SharedTeacherQueue:
         names = ("prio", "items", "asking", "seq", "counts", "starts", "startseq")
         # One hash tag: a script's keys must share a slot on a Redis Cluster.
         self.keys = {name: key("{tq}", name) for name in names}
-        self._offer_script = redis_store.script(_OFFER)
-        self._pop_script = redis_store.script(_POP)
-        self._stats_script = redis_store.script(_STATS)
+        self._offer_script = redis_store.script(OFFER)
+        self._pop_script = redis_store.script(POP)
+        self._stats_script = redis_store.script(STATS)
         self._outbox: list[_Offer] = []  # offers to send
         self._in_transit = 0  # offers taken from the outbox whose script has not answered
         self._sent = asyncio.Event()
