@@ -109,6 +109,15 @@ class Metrics:
     def render(self) -> bytes:
         return generate_latest(self.registry)
 
+    def samples(self) -> dict[str, list[tuple[dict[str, str], float]]]:
+        """Every sample of the registry by sample name (``oracle_answers_total``, ...), with
+        its labels: what :meth:`render` writes, as values (``GET /stats``, the history)."""
+        out: dict[str, list[tuple[dict[str, str], float]]] = {}
+        for family in self.registry.collect():
+            for sample in family.samples:
+                out.setdefault(sample.name, []).append((sample.labels, sample.value))
+        return out
+
 
 def _observe(histogram: Any, amount: float, count: int) -> None:
     """``count`` observations of ``amount`` in a histogram's child: what ``count`` calls of its

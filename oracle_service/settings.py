@@ -285,6 +285,13 @@ class Settings(BaseSettings):
         description="the TensorBoard of the trainers' curves (`tensorboard --logdir runs`), as "
         "the browser opens it: GET /dashboard links to it; empty: no link",
     )
+    history_every_s: float = Field(
+        default=10.0,
+        ge=0.05,
+        le=3600.0,
+        description="[s] between two samples of the counters that GET /stats/history keeps for "
+        "the dashboard's charts (the last 360: an hour at the default)",
+    )
 
     @field_validator("chain", mode="before")
     @classmethod

@@ -1,6 +1,7 @@
 """The v1 wire contract of the figures ``GET /dashboard`` shows that no other route had:
-``GET /stats`` (the counters of ``/metrics`` as JSON), ``GET /label`` (the recent label jobs) and
-``GET /backend/swaps`` (the served surrogate's swaps). The rest of the contract is in
+``GET /stats`` (the counters of ``/metrics`` as JSON), ``GET /stats/history`` (those counters
+sampled over the last hour), ``GET /label`` (the recent label jobs) and ``GET /backend/swaps``
+(the served surrogate's swaps). The rest of the contract is in
 ``oracle_service.contract.schemas`` and ``oracle_service.budget.schemas``.
 
 Figures of one process carry its ``replica``; the label jobs are the shared store's (with
@@ -61,6 +62,37 @@ class Stats(BaseModel):
     tensorboard_url: str | None = Field(
         description="where the training curves are (ORACLE_TENSORBOARD_URL); null: not set"
     )
+
+
+class HistorySample(BaseModel):
+    """The counters at one moment: totals since the process started (a rate is the change
+    between two samples over the time between them)."""
+
+    t: float = Field(description="[s since the epoch] when the sample was taken")
+    answers: dict[str, int] = Field(description="recommendations by answering link")
+    fallback: int = Field(description="of all answers, given after an earlier link failed")
+    deferred: int = Field(description="of all answers, stand-ins while the teacher was asked")
+    cache_hits: int
+    cache_misses: int
+    llm_calls: int | None = Field(
+        description="LLM calls the budget counted (shared by every replica with ORACLE_STORE); "
+        "null: the ledger did not answer"
+    )
+    spent_usd: float | None = Field(description="[USD] spent of the budget; null: as llm_calls")
+    refused: int | None = Field(description="LLM calls the budget refused; null: as llm_calls")
+    queue_depth: int = Field(description="observations waiting for the asynchronous teacher")
+    queue_dropped: int = Field(description="offers the teacher queue dropped, full")
+
+
+class StatsHistory(BaseModel):
+    """``GET /stats/history``: the counters of ``GET /stats`` and ``GET /budget`` sampled every
+    ``every_s`` seconds by the process that answered (``replica``), oldest first, at most
+    ``keep`` samples: the last hour at the default ``ORACLE_HISTORY_EVERY_S`` of 10 s."""
+
+    replica: str = Field(description=REPLICA)
+    every_s: float = Field(description="[s] between two samples (ORACLE_HISTORY_EVERY_S)")
+    keep: int = Field(description="samples kept at most; older ones are dropped")
+    samples: list[HistorySample]
 
 
 class LabelJob(LabelStatus):

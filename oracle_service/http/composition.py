@@ -40,6 +40,7 @@ from oracle_service.chain_config.redis import SharedChain
 from oracle_service.distill import DistillationLog
 from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
+from oracle_service.history import RateHistory
 from oracle_service.jobs import JobRunner, SqliteJobStore
 from oracle_service.label_worker import LabelWorker
 from oracle_service.links.base import Link
@@ -122,6 +123,14 @@ def lifespan(
                 "ready" if status.available else "UNAVAILABLE",
                 status.detail,
             )
+        # The dashboard's charts: the counters sampled by one task, nothing per request.
+        history = app.state.history = RateHistory(
+            metrics,
+            settings.history_every_s,
+            budget=ledger.state if ledger is not None else None,
+            queue=chain.queue.view,
+        )
+        history_task = asyncio.create_task(history.run(), name="rate-history")
         # Everything built so far lives as long as the service: keep it out of the garbage
         # collector's full passes, which otherwise walk it again and again under load.
         gc.collect()
@@ -129,6 +138,8 @@ def lifespan(
         try:
             yield
         finally:
+            history_task.cancel()
+            await asyncio.gather(history_task, return_exceptions=True)
             if app.state.jobs is not None:
                 await app.state.jobs.aclose()
             teacher_worker.cancel()  # what still waits is lost (documented); asks in flight

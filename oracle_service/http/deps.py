@@ -17,6 +17,7 @@ from fastapi.security import APIKeyHeader
 from oracle_service.budget import Ledger
 from oracle_service.chain_config import ChainConfigStore
 from oracle_service.domain.chain import AnswerChain
+from oracle_service.history import RateHistory
 from oracle_service.jobs import JobRunner
 from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings
@@ -95,7 +96,12 @@ async def get_metrics(request: Request) -> Metrics:
     return request.app.state.metrics
 
 
+async def get_history(request: Request) -> RateHistory:
+    return request.app.state.history
+
+
 ChainDep = Annotated[AnswerChain, Depends(get_chain)]
 LedgerDep = Annotated[Ledger, Depends(get_ledger)]
 JobsDep = Annotated[JobRunner, Depends(get_jobs)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+HistoryDep = Annotated[RateHistory, Depends(get_history)]

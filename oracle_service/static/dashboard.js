@@ -1,4 +1,6 @@
 // The oracle's dashboard: reads the JSON routes every few seconds and draws what they say.
+// Its rates and charts start from the oracle's own samples of its counters (/stats/history,
+// the last hour), read once, and go on with every read since the page opened.
 // No library, no build step: the charts are SVG drawn here. The page holds no secret: when a
 // route answers 401 the key is asked for once and kept in this tab's sessionStorage only.
 "use strict";
@@ -8,7 +10,7 @@
   const params = new URLSearchParams(window.location.search);
   const EVERY = Math.max(0.5, Number(params.get("every")) || 2); // [s] between reads
   const WINDOW = 5 * 60; // [s] rates over the last five minutes (or since the page opened)
-  const KEEP = 30 * 60; // [s] of reads the charts show
+  const KEEP = 60 * 60; // [s] of reads the charts show: as long as /stats/history keeps
   const SOURCES = ["cache", "surrogate", "claude", "openai", "heuristic"];
   const COLORS = {
     cache: "#4c78a8", surrogate: "#72b7b2", claude: "#e45756", openai: "#f58518",
@@ -29,6 +31,7 @@
   let asked = false; // the key was asked for once already
   let polls = 0;
   let lastAnswer = null; // [s] when some route last answered
+  let history = "wanted"; // /stats/history: "wanted" until read once ("read"), or "absent"
 
   class RouteError extends Error {
     constructor(route, status, detail) {
@@ -423,6 +426,29 @@
     while (reads.length && now - reads[0].t > KEEP) reads.shift();
   }
 
+  // The oracle's samples of its counters (GET /stats/history) as reads of this page, on the
+  // page's clock: the server's is turned into it with /stats's `now` when the same replica
+  // answered both in this poll.
+  function rememberHistory(h, stats, now) {
+    const offset = stats && stats.replica === h.replica ? stats.now - now : 0;
+    for (const s of h.samples) {
+      const r = {
+        t: s.t - offset, replica: h.replica, answers: { ...s.answers },
+        total: sum(Object.values(s.answers)), fallback: s.fallback, deferred: s.deferred,
+        depth: s.queue_depth, dropped: s.queue_dropped, sampled: true,
+      };
+      if (s.llm_calls !== null) {
+        r.calls = s.llm_calls;
+        r.usd = s.spent_usd;
+        r.refused = s.refused;
+      }
+      if (r.t < now && now - r.t <= KEEP) reads.push(r);
+    }
+    reads.sort((a, b) => a.t - b.t);
+    document.body.dataset.history = String(h.samples.length);
+    document.body.dataset.since = reads.length ? String(reads[0].t) : "";
+  }
+
   function header(got, errors, routes, now, spent) {
     if (got.stats) {
       figure("version", got.stats.version);
@@ -458,7 +484,10 @@
     const names = Object.keys(ROUTES).filter(
       (n) => !(n in readAt) || start - readAt[n] >= (SLOWEST[n] || 0) - 0.05);
     for (const n of names) readAt[n] = start;
-    const settled = await Promise.allSettled(names.map((n) => read(ROUTES[n])));
+    const past = history === "wanted" ? read("stats/history") : Promise.resolve(null);
+    const [settled, sampled] = await Promise.all([
+      Promise.allSettled(names.map((n) => read(ROUTES[n]))), Promise.allSettled([past]),
+    ]);
     const now = Date.now() / 1000;
     const got = {};
     const errors = {};
@@ -467,6 +496,12 @@
       else errors[name] = settled[i].reason;
     });
     if (Object.keys(got).length) lastAnswer = now;
+    if (history === "wanted" && sampled[0].status === "fulfilled") {
+      rememberHistory(sampled[0].value, got.stats, now);
+      history = "read";
+    } else if (history === "wanted" && sampled[0].reason.status === 404) {
+      history = "absent"; // an oracle from before /stats/history: the reads alone
+    }
     if (got.stats || got.budget) remember(now, got);
     const spent = panel("budget", errors.budget, () => showBudget(got.budget), now);
     panel("answers", errors.stats, () => showAnswers(got.stats), now);

@@ -159,6 +159,7 @@ def test_the_dashboard_shows_what_the_routes_say(
         ORACLE_ADMIN_KEY=ADMIN,
         ORACLE_SURROGATE_PATH=str(first),
         ORACLE_TENSORBOARD_URL=TENSORBOARD,
+        ORACLE_HISTORY_EVERY_S="0.2",
     )
     http = httpx.Client(base_url=server.url, headers={"X-API-Key": KEY}, timeout=30)
     observations = distinct_observations(150)
@@ -190,6 +191,7 @@ def test_the_dashboard_shows_what_the_routes_say(
 
         page.on("Page.javascriptDialogOpening", answer_the_prompt)
         page.call("Log.enable")  # the browser's own complaints (a refused load, say)
+        opened = time.time()
         page.call("Page.navigate", url=server.url + "/dashboard?every=0.5")
         # A wrong key: every panel says why it has no figures; the page does not ask again.
         page.wait_for("document.body && Number(document.body.dataset.polls) >= 4", timeout=60)
@@ -205,6 +207,12 @@ def test_the_dashboard_shows_what_the_routes_say(
         page.evaluate("document.getElementById('key-button').click()")
         page.wait_for(f"{PANELS}.every((s) => s === 'ok')", timeout=30)
         assert page.evaluate("document.getElementById('key-button').hidden") is True
+        # Opened after the asks, the page draws them from the oracle's history (the samples
+        # taken since it started), not only from its own reads.
+        page.wait_for("document.body.dataset.history !== undefined", timeout=30)
+        assert int(page.evaluate("document.body.dataset.history")) >= 5
+        since = float(page.evaluate("document.body.dataset.since"))
+        assert since < opened - 1.0, (since, opened)
         for body in observations:  # 150 more while the page reads: LLM answers now cached
             assert http.post("/recommend", json=body).status_code == 200
             time.sleep(0.01)

@@ -205,3 +205,102 @@ def test_the_page_and_its_files_are_package_data() -> None:
     assert files == sorted(["dashboard.html", *ASSETS])
     for name in files:
         assert any(fnmatch.fnmatch(f"static/{name}", glob) for glob in globs), name
+
+
+def history_of(http: TestClient, *, after: float = 0.0, count: int = 1) -> dict[str, Any]:
+    """``GET /stats/history`` once it holds ``count`` samples taken after ``after``."""
+    deadline = time.monotonic() + 30
+    while True:
+        got = http.get("/stats/history")
+        assert got.status_code == 200, got.text
+        history = got.json()
+        if sum(s["t"] > after for s in history["samples"]) >= count:
+            return history
+        assert time.monotonic() < deadline, f"fewer than {count} samples after {after}: {history}"
+        time.sleep(0.02)
+
+
+def test_the_history_samples_the_counters_and_the_budget_from_the_start(tmp_path: Path) -> None:
+    """A page opened late draws the past: the service samples its counters by itself."""
+    with client(tmp_path, history_every_s=0.05, budget_calls=9) as http:
+        first = history_of(http)["samples"][0]  # taken at start, before any ask
+        assert first["answers"] == {} and first["llm_calls"] == 0 and first["refused"] == 0
+        for body in distinct_observations(5) * 2:
+            assert http.post("/recommend", json=body).status_code == 200
+        asked = time.time()
+        history = history_of(http, after=asked, count=2)
+        stats, budget = http.get("/stats").json(), http.get("/budget").json()
+        paths = http.get("/openapi.json").json()
+    samples = history["samples"]
+    assert history["replica"] == stats["replica"]
+    assert history["every_s"] == 0.05 and history["keep"] == 360
+    times = [s["t"] for s in samples]
+    assert times == sorted(times) and len(samples) >= 3
+    documented = paths["components"]["schemas"]["HistorySample"]["properties"]
+    assert all(set(s) == set(documented) for s in samples)
+    last = samples[-1]
+    assert last["answers"] == {k: v["answered"] for k, v in stats["answers"].items()}
+    assert last["answers"] == {"cache": 5, "heuristic": 5}
+    assert (last["cache_hits"], last["cache_misses"]) == (5, 5)
+    assert (last["fallback"], last["deferred"]) == (0, 0)
+    assert (last["llm_calls"], last["spent_usd"]) == (budget["calls"], budget["spent_usd"])
+    assert (last["queue_depth"], last["queue_dropped"]) == (0, 0)
+    assert "get" in paths["paths"]["/stats/history"]
+
+
+def test_the_history_keeps_its_last_samples_only(tmp_path: Path) -> None:
+    from oracle_service.history import RateHistory
+    from oracle_service.metrics import Metrics
+
+    metrics = Metrics()
+    clock = iter(range(100, 200))
+    views = [{"depth": 0, "dropped": 0}] * 20
+
+    history = RateHistory(
+        metrics,
+        10.0,
+        budget=None,
+        queue=lambda: views[0],  # type: ignore[arg-type,return-value]
+        keep=4,
+        clock=lambda: float(next(clock)),
+    )
+    for n in range(7):
+        metrics.answered_many("heuristic", n % 2 == 1, 0.001, 1)
+        asyncio.run(history.sample())
+    assert [s.t for s in history.samples] == [103.0, 104.0, 105.0, 106.0]
+    assert [s.answers["heuristic"] for s in history.samples] == [4, 5, 6, 7]
+    assert [s.fallback for s in history.samples] == [2, 2, 3, 3]
+    assert history.samples[-1].llm_calls is None  # no ledger: no budget figures
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        RateHistory(metrics, 1.0, budget=None, queue=lambda: views[0], keep=1)  # type: ignore[arg-type,return-value]
+    with pytest.raises(ValueError, match="interval must be over 0 s"):
+        RateHistory(metrics, 0.0, budget=None, queue=lambda: views[0])  # type: ignore[arg-type,return-value]
+
+
+def test_a_budget_that_does_not_answer_leaves_nulls_and_the_history_goes_on(
+    tmp_path: Path,
+) -> None:
+    """The shared store away: its figures are null in the samples taken meanwhile."""
+    from oracle_service.errors import StoreUnavailable
+    from oracle_service.history import RateHistory
+    from oracle_service.metrics import Metrics
+
+    with client(tmp_path) as http:
+        ledger = http.app.state.ledger  # type: ignore[attr-defined]
+        away = [False]
+
+        async def state() -> Any:
+            if away[0]:
+                raise StoreUnavailable("the store does not answer (test)")
+            return await ledger.state()
+
+        history = RateHistory(
+            Metrics(),
+            1.0,
+            budget=state,
+            queue=http.app.state.chain.queue.view,  # type: ignore[attr-defined]
+        )
+        for down in (False, True, True, False):
+            away[0] = down
+            http.portal.call(history.sample)  # type: ignore[union-attr]
+    assert [s.llm_calls for s in history.samples] == [0, None, None, 0]

@@ -53,6 +53,7 @@ VALUES: dict[str, tuple[str, str]] = {
     "ORACLE_MAX_CONNECTIONS": ("20", "max_connections"),
     "ORACLE_LOG_LEVEL": ("debug", "log_level"),
     "ORACLE_TENSORBOARD_URL": ("https://tb.example:6006/", "tensorboard_url"),
+    "ORACLE_HISTORY_EVERY_S": ("2.5", "history_every_s"),
     "ORACLE_TELEMETRY": ("True", "telemetry"),
 }
 

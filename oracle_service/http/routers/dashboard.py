@@ -1,12 +1,14 @@
 """``GET /dashboard``: a live page of the budget, the answers and the jobs, and the JSON routes
-it reads that no other router has: ``GET /stats``, ``GET /label`` and ``GET /backend/swaps``.
+it reads that no other router has: ``GET /stats``, ``GET /stats/history``, ``GET /label`` and
+``GET /backend/swaps``.
 
 The page (``oracle_service/static``: HTML, a script, a style sheet) is served as it is, with no
 build step, and loads nothing from elsewhere (its Content-Security-Policy says so to the
 browser). It needs no key, and holds none: its script reads the JSON routes, which need
 ``X-API-Key`` like every route, and asks for the key when one answers 401 (kept in the tab's
-``sessionStorage``). Every figure is read when the page polls, from counters that exist anyway:
-nothing here adds work to an answer.
+``sessionStorage``). Every figure is read when the page polls, from counters that exist anyway,
+or from the samples of them that one task takes (:mod:`oracle_service.history`): nothing here
+adds work to an answer.
 """
 
 from __future__ import annotations
@@ -28,12 +30,13 @@ from oracle_service.contract.dashboard import (
     QueueCounts,
     SourceCounts,
     Stats,
+    StatsHistory,
     SurrogateSwap,
     SurrogateSwaps,
 )
 from oracle_service.contract.schemas import ErrorDetail
 from oracle_service.errors import BackendUnavailable
-from oracle_service.http.deps import ChainDep, JobsDep, MetricsDep, SettingsDep
+from oracle_service.http.deps import ChainDep, HistoryDep, JobsDep, MetricsDep, SettingsDep
 from oracle_service.http.routers._route import oracle_router
 from oracle_service.metrics import Metrics
 
@@ -102,15 +105,6 @@ def replica_of(request: Request) -> str:
     return shared.store.replica if shared is not None else _HOST_PID
 
 
-def _samples(metrics: Metrics) -> dict[str, list[tuple[dict[str, str], float]]]:
-    """Every sample of the registry by sample name (``oracle_answers_total``, ...)."""
-    out: dict[str, list[tuple[dict[str, str], float]]] = {}
-    for family in metrics.registry.collect():
-        for sample in family.samples:
-            out.setdefault(sample.name, []).append((sample.labels, sample.value))
-    return out
-
-
 def _by(samples: list[tuple[dict[str, str], float]], *labels: str) -> dict[str, Any]:
     """Counts nested by ``labels`` (``route`` then ``status``, ...)."""
     out: dict[str, Any] = {}
@@ -123,7 +117,7 @@ def _by(samples: list[tuple[dict[str, str], float]], *labels: str) -> dict[str, 
 
 
 def stats(request: Request, metrics: Metrics, tensorboard_url: str | None) -> Stats:
-    s = _samples(metrics)
+    s = metrics.samples()
     answers: dict[str, dict[str, Any]] = {}
     for labels, count in s.get("oracle_answers_total", []):
         row = answers.setdefault(labels["source"], {"answered": 0, "fallback": 0})
@@ -170,6 +164,19 @@ async def get_stats(request: Request, metrics: MetricsDep, settings: SettingsDep
     ``replica``): answers by source with their fallbacks and stand-ins, cache lookups, passes,
     requests, the teacher queue's offers and asks; and the TensorBoard URL to link to."""
     return stats(request, metrics, settings.tensorboard_url)
+
+
+@router.get("/stats/history", response_model=StatsHistory)
+async def get_history(request: Request, history: HistoryDep) -> StatsHistory:
+    """The counters of ``GET /stats`` and the budget's totals sampled every
+    ``ORACLE_HISTORY_EVERY_S`` seconds (10 s) by the process that answered (``replica``), oldest
+    first, over the last 360 samples: the dashboard draws its charts from them when it opens."""
+    return StatsHistory(
+        replica=replica_of(request),
+        every_s=history.every_s,
+        keep=history.keep,
+        samples=history.samples,
+    )
 
 
 @router.get(
