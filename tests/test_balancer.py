@@ -216,3 +216,63 @@ def test_only_pure_routes_are_resent_after_a_replica_read_them(
     assert any('"GET /label/nope ' in x and f"upstream={dead}, " in x for x in lines)
     label_lines = [x for x in lines if '"POST /label ' in x]
     assert len(label_lines) == 6 and not any(f"upstream={dead}, " in x for x in label_lines)
+
+
+def test_the_dashboard_its_files_and_its_routes_pass_the_balancer(
+    oracle_server: Callable[..., OracleProcess], tmp_path: Path
+) -> None:
+    """``GET /dashboard`` through the repository's nginx, at the HTTP level (no browser): the
+    page, the files it names and every route its script reads, each URL resolved against the
+    page's own as a browser resolves it, come back as the replica answers them, with its
+    headers (the Content-Security-Policy) and its own 401 for a missing key."""
+    from urllib.parse import urljoin
+
+    replica = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_API_KEY=KEY)
+    nginx = nginx_balancer([replica.url], tmp_path / "nginx")
+    with nginx, httpx.Client(timeout=30) as http:
+        page_url = nginx.url + "/dashboard"
+        page = http.get(page_url)
+        direct = httpx.get(replica.url + "/dashboard", timeout=10)
+        assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+        assert page.text == direct.text
+        for name in ("content-security-policy", "x-content-type-options", "cache-control"):
+            assert page.headers[name] == direct.headers[name], name
+        files = re.findall(r'<(?:script src|link rel="stylesheet" href)="([^"]+)"', page.text)
+        assert len(files) == 2 and not any(f.startswith(("/", "http")) for f in files), files
+        script = ""
+        for name in files:
+            got = http.get(urljoin(page_url, name))
+            assert got.status_code == 200, (name, got.status_code)
+            assert got.content == httpx.get(urljoin(replica.url + "/dashboard", name)).content
+            script = got.text if name.endswith(".js") else script
+        # The routes the script reads: its ROUTES table and the history it reads at start.
+        table = re.search(r"const ROUTES = \{(.*?)\};", script, re.S)
+        assert table, "the script's ROUTES table"
+        routes = [*re.findall(r'"([^"]+)"', table.group(1)), "stats/history"]
+        assert 'read("stats/history")' in script
+        assert len(routes) == 6 and not any(r.startswith("/") for r in routes), routes
+        for route in routes:
+            url = urljoin(page_url, route)
+            refused = http.get(url)
+            assert refused.status_code == 401, (route, refused.text)
+            assert (
+                refused.json()["detail"] == httpx.get(urljoin(replica.url, route)).json()["detail"]
+            )
+            got = http.get(url, headers={"X-API-Key": KEY})
+            assert got.status_code == 200, (route, got.text)
+            assert got.headers["content-type"] == "application/json", route
+        history = http.get(urljoin(page_url, "stats/history"), headers={"X-API-Key": KEY})
+        assert history.json()["samples"], "the replica's first sample, taken at start"
+        # /dashboard/ (no key) is sent back to the page, where the relative URLs resolve as
+        # above; a route with a trailing slash, to the route on the balancer's own port (the
+        # Host nginx passes on keeps it).
+        slash = http.get(page_url + "/", follow_redirects=False)
+        assert slash.status_code == 307, (slash.status_code, slash.text)
+        assert urljoin(str(slash.url), slash.headers["location"]) == page_url
+        followed = http.get(page_url + "/", follow_redirects=True)
+        assert str(followed.url) == page_url and followed.text == page.text
+        stats = http.get(nginx.url + "/stats/", headers={"X-API-Key": KEY}, follow_redirects=False)
+        assert stats.status_code == 307 and stats.headers["location"] == nginx.url + "/stats"
+    lines = nginx.access_lines()
+    assert sum('"GET /dashboard' in x and " 200 " in x for x in lines) == 4  # page (2), 2 files
+    assert sum('"GET /dashboard/ ' in x and " 307 " in x for x in lines) == 2

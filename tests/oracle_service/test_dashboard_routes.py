@@ -175,6 +175,8 @@ def test_the_page_needs_no_key_holds_none_and_names_no_other_site(tmp_path: Path
         for path in ("/stats", "/label", "/backend/swaps"):
             assert http.get(path).status_code == 401, path
             assert http.get(path, headers={"X-API-Key": KEY}).status_code == 200, path
+        slash = http.get("/dashboard/", follow_redirects=False)  # no key: back to the page
+        assert slash.status_code == 307 and slash.headers["location"] == "../dashboard"
         html = http.get("/dashboard").text
         assert 'src="dashboard/dashboard.js"' in html and 'href="dashboard/dashboard.css"' in html
         paths = http.get("/openapi.json", headers={"X-API-Key": KEY}).json()["paths"]

@@ -87,6 +87,14 @@ async def dashboard(request: Request) -> Response:
     return _serve("dashboard.html", "text/html; charset=utf-8")
 
 
+@open_router.get("/dashboard/", include_in_schema=False)
+async def dashboard_slash(request: Request) -> Response:
+    """``/dashboard/`` → the page, by a relative redirect (``../dashboard``): the browser keeps
+    whatever prefix, host and port a proxy in front serves it under, and the page's relative
+    URLs then resolve as at ``/dashboard``. Needs no key, as the page."""
+    return Response(status_code=307, headers={"Location": "../dashboard"})
+
+
 def _asset(name: str) -> Any:
     async def asset(request: Request) -> Response:
         return _serve(name, ASSETS[name])
