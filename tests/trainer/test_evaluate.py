@@ -10,6 +10,7 @@ from pathlib import Path
 import imageio.v2 as imageio
 import pytest
 from stable_baselines3 import DQN
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.monitor import Monitor
 
 from tests.conftest import free_port
@@ -47,6 +48,8 @@ def make_run(root: Path, name: str, shaping: str, seed: int, env: EnvConfig = EN
         seed=seed,
         device="cpu",
     )
+    # A logger of no output: SB3's own, without a tensorboard_log, makes an SB3-* dir in /tmp.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     model.learn(60)
     model.save(run / "model.zip")
     monitored.close()

@@ -152,9 +152,10 @@ def _taught_model(losses: Losses) -> TeachingDQN:
     )  # fmt: skip
     model.losses = losses
     model._current_progress_remaining = 1.0
-    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.logger import Logger
 
-    model.set_logger(configure(None, []))
+    # configure(None, []) would make an empty SB3-* dir in /tmp: a logger with no folder.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     return model
 
 
