@@ -22,17 +22,18 @@ on (uvicorn takes it when it is installed); the default is asyncio's own loop, t
 figures in BENCHMARKS.md before 2026-12-24 17:00 UTC. Timers, tasks and futures cost less on
 uvloop, so what the loop does per request weighs less there.
 
-Nothing is written unless ``--json`` names a file.
+Nothing is written unless ``--json`` names a file. The workers, their rounds and their
+protocol are :mod:`benchmarks._checkouts`.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -40,16 +41,20 @@ from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
 
+if __spec__ is None:  # a checkout's worker, this file run as a script: see benchmarks._checkouts
+    import _checkouts
+else:
+    from benchmarks import _checkouts
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
 def _worker(bodies_file: Path, loop: str) -> None:
     """Serve the app of the ``oracle_service`` on ``sys.path``: ``measure N`` on stdin times N
     passes over the bodies and answers the CPU microseconds per request on stdout."""
-    import oracle_service
-    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
 
+    create_app = _checkouts.create_app()
     bodies = [line.encode() for line in bodies_file.read_text().splitlines()]
     with tempfile.TemporaryDirectory(prefix="bench-recommend-cpu-") as work:
         settings = Settings(chain=["cache", "heuristic"], cache_dir=Path(work) / "cache")
@@ -101,18 +106,14 @@ def _worker(bodies_file: Path, loop: str) -> None:
                     source = json.loads(answer["body"]).get("source")
                     if start["status"] != 200 or source != "cache":
                         raise RuntimeError(f"not a cached answer: {start['status']} {source}")
-                print(f"ready {Path(oracle_service.__file__).parent}", flush=True)
-                for line in sys.stdin:
-                    command, _, count = line.partition(" ")
-                    if command != "measure":
-                        break
-                    passes = int(count)
-                    t0 = time.process_time()
-                    for _ in range(passes):
-                        for body in bodies:
-                            await post(body)
-                    spent = time.process_time() - t0
-                    print(spent / (passes * len(bodies)) * 1e6, flush=True)
+
+                async def one_pass() -> None:
+                    for body in bodies:
+                        await post(body)
+
+                await _checkouts.serve(
+                    lambda passes: _checkouts.cpu_us(one_pass, passes, len(bodies))
+                )
 
         if loop == "uvloop":
             import uvloop
@@ -120,30 +121,6 @@ def _worker(bodies_file: Path, loop: str) -> None:
             uvloop.run(serve())
         else:
             asyncio.run(serve())
-
-
-def _start(tree: Path, bodies_file: Path, loop: str) -> tuple[subprocess.Popen[str], str]:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    worker = subprocess.Popen(
-        [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file),
-         "--loop", loop],
-        cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    if worker.stdout is None or worker.stdin is None:
-        raise RuntimeError("the worker was started without pipes")
-    ready = worker.stdout.readline().split(" ", 1)
-    if ready[0] != "ready":
-        worker.kill()
-        raise RuntimeError(f"the worker of {tree} did not start (exit {worker.wait()})")
-    return worker, ready[1].strip()
-
-
-def _measure(worker: subprocess.Popen[str], passes: int) -> float:
-    if worker.stdin is None or worker.stdout is None:
-        raise RuntimeError("the worker was started without pipes")
-    worker.stdin.write(f"measure {passes}\n")
-    worker.stdin.flush()
-    return float(worker.stdout.readline())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -173,23 +150,11 @@ def main(argv: list[str] | None = None) -> int:
         bodies_file = Path(work) / "bodies.ndjson"
         bodies = observations(args.bodies, seed=5)
         bodies_file.write_text("".join(json.dumps(b, separators=(",", ":")) + "\n" for b in bodies))
-        workers, packages = [], []
-        try:
-            for tree in trees:
-                worker, package = _start(tree, bodies_file, args.loop)
-                workers.append(worker)
-                packages.append(package)
-                print(f"  {tree}: oracle_service from {package}", file=sys.stderr)
-            spent: list[list[float]] = [[] for _ in trees]
-            for round_ in range(args.rounds):
-                order = range(len(trees)) if round_ % 2 == 0 else reversed(range(len(trees)))
-                for i in order:
-                    spent[i].append(_measure(workers[i], args.reps))
-        finally:
-            for worker in workers:
-                if worker.stdin is not None:
-                    worker.stdin.close()
-                worker.wait(timeout=30)
+        worker_args = ["--worker", str(bodies_file), "--loop", args.loop]
+        with _checkouts.started(Path(__file__).resolve(), trees, worker_args, wait_s=30) as workers:
+            measures = [functools.partial(worker.measure, args.reps) for worker in workers]
+            spent: list[list[float]] = _checkouts.in_turn(measures, args.rounds)
+        packages = [worker.package for worker in workers]
 
     first = spent[0]
     report: dict[str, Any] = {
