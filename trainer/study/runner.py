@@ -45,8 +45,10 @@ __all__ = [  # the evaluations and the layout are their modules', kept here for 
 
 log = logging.getLogger(__name__)
 
-# Fields of config.json that may differ between the starts of one run.
-VOLATILE = {"oracle_url", "progress_every", "progress_bar", "oracle_api_key"}
+# Fields of config.json that may differ between the starts of one run. ``out`` is where the run
+# directory was when it started: the directory checked is the run's wherever it is now (a study
+# directory moved, carried to another machine or given as another --out spelling of itself).
+VOLATILE = {"oracle_url", "progress_every", "progress_bar", "oracle_api_key", "out"}
 # Fields the trainer fills in where the study leaves them None (the teacher of an arm that asks
 # no oracle, e.g. the placebo's description): compared only where the study sets them.
 FILLED_IN = {"teacher"}
