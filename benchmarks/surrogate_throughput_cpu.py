@@ -17,23 +17,29 @@ first one taken round by round::
         --tree /tmp/wt-old --tree .
 
 Without ``--model`` a model is fitted first, as the HTTP benchmark fits one (3,000 labels).
-Nothing is written unless ``--json`` names a file.
+Nothing is written unless ``--json`` names a file. The workers, their rounds and their protocol
+are :mod:`benchmarks._checkouts`.
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import json
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import MutableMapping
 from pathlib import Path
 from typing import Any
+
+if __spec__ is None:  # a checkout's worker, this file run as a script: see benchmarks._checkouts
+    import _checkouts
+else:
+    from benchmarks import _checkouts
 
 ROOT = Path(__file__).resolve().parent.parent
 ADMIN = "bench-admin"
@@ -44,10 +50,9 @@ def _worker(bodies_file: Path, model: Path) -> None:
     """Serve the app of the ``oracle_service`` on ``sys.path``: ``measure N`` on stdin times N
     passes over the bodies on each chain and answers a JSON line of CPU microseconds per
     observation by chain."""
-    import oracle_service
-    from oracle_service.http.app import create_app
     from oracle_service.settings import Settings
 
+    create_app = _checkouts.create_app()
     bodies = [line.encode() for line in bodies_file.read_text().splitlines()]
     items = len(json.loads(bodies[0])["items"])
     with tempfile.TemporaryDirectory(prefix="bench-surrogate-cpu-") as work:
@@ -107,50 +112,25 @@ def _worker(bodies_file: Path, model: Path) -> None:
                         sources = {item["source"] for item in json.loads(answer)["items"]}
                         if status != 200 or (name == "surrogate" and sources != {"surrogate"}):
                             raise RuntimeError(f"{name}: {status}, answered by {sources}")
-                print(f"ready {Path(oracle_service.__file__).parent}", flush=True)
-                for line in sys.stdin:
-                    command, _, count = line.partition(" ")
-                    if command != "measure":
-                        break
+
+                async def one_pass() -> None:
+                    for body in bodies:
+                        await call("POST", "/recommend/batch", body)
+
+                async def measure(passes: int) -> dict[str, float]:
                     spent: dict[str, float] = {}
                     for name, chain in CHAINS.items():
                         await use(chain)
-                        t0 = time.process_time()
-                        for _ in range(int(count)):
-                            for body in bodies:
-                                await call("POST", "/recommend/batch", body)
-                        seconds = time.process_time() - t0
-                        spent[name] = seconds / (int(count) * len(bodies) * items) * 1e6
-                    print(json.dumps(spent), flush=True)
+                        spent[name] = await _checkouts.cpu_us(one_pass, passes, len(bodies) * items)
+                    return spent
+
+                await _checkouts.serve(measure)
 
         asyncio.run(serve())
 
 
-def _start(tree: Path, bodies_file: Path, model: Path) -> tuple[subprocess.Popen[str], str]:
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    worker = subprocess.Popen(
-        [sys.executable, str(Path(__file__).resolve()), "--worker", str(bodies_file),
-         "--model", str(model)],
-        cwd=tree, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    if worker.stdout is None or worker.stdin is None:
-        raise RuntimeError("the worker was started without pipes")
-    ready = worker.stdout.readline().split(" ", 1)
-    if ready[0] != "ready":
-        worker.kill()
-        raise RuntimeError(f"the worker of {tree} did not start (exit {worker.wait()})")
-    return worker, ready[1].strip()
-
-
-def _measure(worker: subprocess.Popen[str], reps: int) -> dict[str, float]:
-    if worker.stdin is None or worker.stdout is None:
-        raise RuntimeError("the worker was started without pipes")
-    worker.stdin.write(f"measure {reps}\n")
-    worker.stdin.flush()
-    line = worker.stdout.readline()
-    if not line:
-        raise RuntimeError(f"a worker ended (exit {worker.wait()})")
-    return {name: float(us) for name, us in json.loads(line).items()}
+def _measure(worker: _checkouts.Worker, reps: int) -> dict[str, float]:
+    return {name: float(us) for name, us in worker.measure(reps).items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -187,23 +167,11 @@ def main(argv: list[str] | None = None) -> int:
                 for i in range(args.batches)
             )
         )
-        workers, packages = [], []
-        try:
-            for tree in trees:
-                worker, package = _start(tree, bodies_file, model)
-                workers.append(worker)
-                packages.append(package)
-                print(f"  {tree}: oracle_service from {package}", file=sys.stderr)
-            spent: list[list[dict[str, float]]] = [[] for _ in trees]
-            for round_ in range(args.rounds):
-                order = range(len(trees)) if round_ % 2 == 0 else reversed(range(len(trees)))
-                for i in order:
-                    spent[i].append(_measure(workers[i], args.reps))
-        finally:
-            for worker in workers:
-                if worker.stdin is not None:
-                    worker.stdin.close()
-                worker.wait(timeout=60)
+        worker_args = ["--worker", str(bodies_file), "--model", str(model)]
+        with _checkouts.started(Path(__file__).resolve(), trees, worker_args, wait_s=60) as workers:
+            measures = [functools.partial(_measure, worker, args.reps) for worker in workers]
+            spent: list[list[dict[str, float]]] = _checkouts.in_turn(measures, args.rounds)
+        packages = [worker.package for worker in workers]
 
     report: dict[str, Any] = {
         "date": time.strftime("%Y-%m-%d"),
