@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from trainer.evaluation.report import write_csv, write_episodes_csv
+from trainer.evaluation.results import EpisodeResult, summarize
+from trainer.study.evaluations import eval_done
 from trainer.study.runner import Layout, check_same_config
 from trainer.study.spec import StudyError, load
 
@@ -49,3 +52,27 @@ def test_a_changed_setting_of_a_moved_run_is_still_refused(tmp_path):
     shutil.copytree(started.out, moved.out)
     with pytest.raises(StudyError, match="learning_rate"):
         check_same_config(run, moved.run_dir(run))
+
+
+def _episode(seed: int, actions: list[int]) -> EpisodeResult:
+    return EpisodeResult(
+        policy="rl+llm", member="highway-rl-llm-s0", seed=seed, decisions=len(actions),
+        driving_s=float(len(actions)), env_return=1.0, crashed=False, mean_speed=25.0,
+        lane_changes=0, speed_flips=0, agreed=1, actions=actions,
+    )  # fmt: skip
+
+
+def test_an_evaluation_stopped_while_writing_its_episodes_is_not_done(tmp_path):
+    """A study counts an evaluation done once its ``results.csv`` and ``episodes.csv`` exist
+    (``eval_done``) and never redoes it: an ``episodes.csv`` cut short by a stop while it is
+    written (here: the second row's error) must not be left there."""
+    folder = tmp_path / "eval" / "val-dilu" / "highway-rl-llm-s0"
+    write_csv(summarize([_episode(1_300_000, [1])]), folder / "results.csv")
+    broken = [_episode(1_300_000, [1, 3]), _episode(1_300_001, [9])]  # no action 9
+    with pytest.raises(IndexError):
+        write_episodes_csv(broken, folder / "episodes.csv")
+    assert not (folder / "episodes.csv").exists()
+    assert not eval_done(folder)
+    write_episodes_csv(broken[:1], folder / "episodes.csv")
+    assert eval_done(folder)
+    assert len((folder / "episodes.csv").read_text().splitlines()) == 2

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import math
 import statistics
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from common.files import write_atomically
 from oracle_service.contract.schemas import ACTION_NAMES
 from trainer.envs import EnvConfig
 from trainer.evaluation.results import EPISODE_METRIC, METRICS, EpisodeResult, PolicySummary
@@ -59,24 +61,29 @@ def curve_runs(runs: Mapping[str, Sequence[Run]]) -> tuple[dict[str, list[Path]]
 
 
 def write_csv(summaries: Sequence[PolicySummary], path: Path) -> Path:
+    """``results.csv``: one row per policy; written whole or not at all (a study counts an
+    evaluation done once its ``results.csv`` and ``episodes.csv`` exist)."""
     fields = [f.name for f in dataclasses.fields(PolicySummary)]
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        writer.writeheader()
-        writer.writerows(dataclasses.asdict(s) for s in summaries)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(dataclasses.asdict(s) for s in summaries)
+    write_atomically(Path(path), text.getvalue())
     return Path(path)
 
 
 def write_episodes_csv(results: Sequence[EpisodeResult], path: Path) -> Path:
+    """``episodes.csv``: one row per episode; written whole or not at all, as ``results.csv``."""
     fields = [f.name for f in dataclasses.fields(EpisodeResult) if f.name != "actions"]
     extra = ["success", "agreement", "lane_changes_per_min", "flips_per_min", "actions"]
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
-        writer = csv.DictWriter(f, fieldnames=fields + extra)
-        writer.writeheader()
-        for r in results:
-            row = {name: getattr(r, name) for name in fields + extra[:-1]}
-            row["actions"] = " ".join(ACTION_NAMES[a] for a in r.actions)
-            writer.writerow(row)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fields + extra)
+    writer.writeheader()
+    for r in results:
+        row = {name: getattr(r, name) for name in fields + extra[:-1]}
+        row["actions"] = " ".join(ACTION_NAMES[a] for a in r.actions)
+        writer.writerow(row)
+    write_atomically(Path(path), text.getvalue())
     return Path(path)
 
 
