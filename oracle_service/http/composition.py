@@ -42,7 +42,7 @@ from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
 from oracle_service.history import RateHistory
 from oracle_service.jobs import JobRunner, SqliteJobStore
-from oracle_service.label_worker import LabelWorker
+from oracle_service.jobs.worker import LabelWorker
 from oracle_service.links.base import Link
 from oracle_service.links.cache import CacheLink
 from oracle_service.links.claude import ClaudeLink

@@ -8,7 +8,8 @@
   :mod:`~oracle_service.jobs.leases`: ``LeasedJobs``, one replica at a time per job (both
   imported by their module paths only);
 * :mod:`~oracle_service.jobs.runner`: :class:`JobRunner`, which runs a store's jobs as its
-  schedule says.
+  schedule says; :mod:`~oracle_service.jobs.worker`: the worker process that answers a job's
+  pages when its links need only the CPU (the cache and the heuristic).
 """
 
 from oracle_service.jobs.embedded import SqliteJobStore

@@ -8,7 +8,7 @@ writes the job (off the event loop) and returns; a background task answers the p
 most ``ORACLE_LABEL_CONCURRENCY`` at a time.
 
 A job never stalls the hot routes. A job whose links are the cache and the heuristic alone is
-answered by the :class:`~oracle_service.label_worker.LabelWorker` process, a page at a time (a
+answered by the :class:`~oracle_service.jobs.worker.LabelWorker` process, a page at a time (a
 big ``POST /label`` body is validated there too); the loop only hands pages over and writes
 their results. Any other job is answered in the event loop (the chain is async): its items are
 read from the store in pages and their results written in transactions of up to
@@ -55,7 +55,7 @@ from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
 from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.jobs.protocol import Done, Failed, JobRecord, JobStatus, JobStore, Schedule
 from oracle_service.jobs.schedule import OwnJobs
-from oracle_service.label_worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
+from oracle_service.jobs.worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker
 from oracle_service.links.base import Answer
 from oracle_service.links.batch import BatchLabeler, BatchSink
 

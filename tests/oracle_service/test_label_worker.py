@@ -11,7 +11,7 @@ import httpx
 import pytest
 
 from oracle_service.domain.chain import ChainConfig
-from oracle_service.label_worker import runs_in_worker
+from oracle_service.jobs.worker import runs_in_worker
 from tests.conftest import distinct_observations
 from tests.helpers.jobs import results_async, wait_done_async
 from tests.helpers.llm import llm_app
