@@ -5,7 +5,9 @@ one)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -15,7 +17,9 @@ from trainer.evaluation.report import write_csv, write_episodes_csv
 from trainer.evaluation.results import EpisodeResult, summarize
 from trainer.study.evaluations import eval_done
 from trainer.study.runner import Layout, check_same_config
+from trainer.study.sections import target_lines
 from trainer.study.spec import StudyError, load
+from trainer.study.stats import ratio_of_sums
 
 ROOT = Path(__file__).resolve().parents[2]
 TEACHING = ROOT / "studies" / "teaching.toml"
@@ -76,3 +80,36 @@ def test_an_evaluation_stopped_while_writing_its_episodes_is_not_done(tmp_path):
     write_episodes_csv(broken[:1], folder / "episodes.csv")
     assert eval_done(folder)
     assert len((folder / "episodes.csv").read_text().splitlines()) == 2
+
+
+def _row(arm: str, seed: int | str, episode: int, decisions: int, speed: float) -> dict:
+    return {
+        "env": "highway", "setting": "dilu", "shield": False, "arm": arm, "seed": seed,
+        "episode_seed": 1_100_000 + episode, "decisions": decisions, "mean_speed": speed,
+        "success": decisions == 30, "crashed": decisions < 30,
+    }  # fmt: skip
+
+
+def test_the_speed_target_is_over_decisions_as_issue_26_declares_it():
+    """ "Mean per-seed speed (trainer.evaluate's, over decisions) at least the teacher's": a run
+    that drives one long episode below the bar and crashes fast in a short one is below it over
+    its decisions (24.86 m/s against 25), though the mean of its two episodes' speeds (27) is
+    above."""
+    study = dataclasses.replace(load(TEACHING), chosen="rl+dqfd")
+    rows = [
+        _row("llm", "", 0, 30, 25.0), _row("llm", "", 1, 30, 25.0),
+        _row("rl+dqfd", 0, 0, 30, 24.0), _row("rl+dqfd", 0, 1, 5, 30.0),
+    ]  # fmt: skip
+    speed = next(line for line in target_lines(study, rows) if line.startswith("| mean speed"))
+    cells = [cell.strip() for cell in speed.strip("|").split("|")]
+    assert cells[1:3] == ["25.00", "24.86"] and cells[4] == "not met"
+    assert cells[3].startswith("24.86 [")  # the mean over seeds with its interval
+
+
+def test_a_ratio_of_sums_per_seed_and_its_interval():
+    ratios, mean = ratio_of_sums([[720.0, 150.0], [600.0]], [[30.0, 5.0], [30.0]], reps=2000)
+    assert ratios == pytest.approx([870 / 35, 20.0])
+    assert mean.point == pytest.approx((870 / 35 + 20.0) / 2)
+    assert mean.low <= mean.point <= mean.high and mean.low >= 20.0 and mean.high <= 30.0
+    ratios, mean = ratio_of_sums([[math.nan]], [[0.0]])  # an episode without decisions
+    assert math.isnan(ratios[0]) and math.isnan(mean.point)

@@ -15,12 +15,15 @@ from trainer.study.choice import Choice, definition, means, per_seed_scores
 from trainer.study.compare import compare
 from trainer.study.errors import StudyError
 from trainer.study.spec import Study
-from trainer.study.stats import ArmStat, arm_stats
+from trainer.study.stats import ArmStat, Interval, arm_stats, ratio_of_sums, to_float, training_seed
 from trainer.study.tables import PAIRED, UNPAIRED, fmt, interval, table
 
 Block = Callable[[Sequence[Mapping[str, Any]], str, str], list[str]]  # rows, heading, figure
 # The chosen method's targets, declared with the teaching study (issue 26): (setting, metric,
-# the bar, what it says). A bar of None is the teacher's own mean over the same episodes.
+# the bar, what it says). A bar of None is the teacher's own mean over the same episodes. The
+# speed is issue 26's "mean per-seed speed (trainer.evaluate's, over decisions)": per run the
+# ego's speed after each decision averaged over all the run's decisions (an episode weighs by
+# its length), the bar the teacher's averaged over all its decisions (:func:`_over_decisions`).
 TARGETS: tuple[tuple[str, str, float | None, str], ...] = (
     ("dilu", "success", 0.95, "success in DiLu's setting"),
     ("dilu", "mean_speed", None, "mean speed [m/s] in DiLu's setting, against the teacher's"),
@@ -115,9 +118,34 @@ def _placebo_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     return [f"- {a} − {b} on the validation episodes: " + "; ".join(parts), ""]
 
 
-def _chosen(rows: Sequence[Mapping[str, Any]], arm: str, metric: str) -> ArmStat | None:
+OVER_DECISIONS = "mean_speed"  # the target metric averaged over decisions, not episodes
+
+
+def _over_decisions(rows: Sequence[Mapping[str, Any]]) -> tuple[list[float], Interval]:
+    """Per training seed (in order; the reference's alone) the mean speed over all its
+    decisions, ``sum(mean_speed x decisions) / sum(decisions)`` of its episodes (as
+    ``trainer.evaluate``'s summary), and the mean over seeds with its 95% interval."""
+    by_seed: dict[int | None, tuple[list[float], list[float]]] = {}
+    for row in rows:
+        nums, dens = by_seed.setdefault(training_seed(row["seed"]), ([], []))
+        decisions = to_float(row["decisions"])
+        nums.append(to_float(row["mean_speed"]) * decisions)
+        dens.append(decisions)
+    order = sorted(by_seed, key=lambda s: -1 if s is None else s)
+    return ratio_of_sums([by_seed[s][0] for s in order], [by_seed[s][1] for s in order])
+
+
+def _chosen(
+    rows: Sequence[Mapping[str, Any]], arm: str, metric: str
+) -> tuple[list[float], Interval] | None:
+    """The chosen arm's per-seed values of ``metric`` and their mean with its interval."""
     own = [r for r in rows if r["arm"] == arm]
-    return arm_stats(own, metric)[0] if own else None
+    if not own:
+        return None
+    if metric == OVER_DECISIONS:
+        return _over_decisions(own)
+    stat: ArmStat = arm_stats(own, metric)[0]
+    return list(stat.per_seed.values()), stat.interval
 
 
 def _bar(rows: Sequence[Mapping[str, Any]], metric: str, bar: float | None) -> float | None:
@@ -126,6 +154,8 @@ def _bar(rows: Sequence[Mapping[str, Any]], metric: str, bar: float | None) -> f
     reference = [r for r in rows if r["arm"] == REFERENCE]
     if not reference:
         return None
+    if metric == OVER_DECISIONS:
+        return _over_decisions(reference)[0][0]
     return next(iter(composite.teacher_mean_speeds(reference).values()))
 
 
@@ -147,13 +177,14 @@ def target_lines(study: Study, episodes: Sequence[Mapping[str, Any]]) -> list[st
         for shield in shields:
             rows = [r for r in episodes if (r["env"], r["setting"], r["shield"]) ==
                     (spec.env, setting, shield)]  # fmt: skip
-            stat, level = _chosen(rows, chosen, metric), _bar(rows, metric, bar)
-            if stat is None or level is None:
+            found, level = _chosen(rows, chosen, metric), _bar(rows, metric, bar)
+            if found is None or level is None:
                 cells += ["–", "–", "–", "not evaluated yet"]
                 continue
-            per_seed = ", ".join(fmt(v, metric) for v in stat.per_seed.values())
-            met = not math.isnan(stat.interval.point) and stat.interval.point >= level
-            cells += [fmt(level, metric), per_seed, interval(stat.interval, metric),
+            values, mean = found
+            per_seed = ", ".join(fmt(v, metric) for v in values)
+            met = not math.isnan(mean.point) and mean.point >= level
+            cells += [fmt(level, metric), per_seed, interval(mean, metric),
                       "**met**" if met else "not met"]  # fmt: skip
         body.append(cells)
     header = ["target"]
@@ -163,9 +194,11 @@ def target_lines(study: Study, episodes: Sequence[Mapping[str, Any]]) -> list[st
     return [
         f"## Targets: the chosen arm, {chosen}, on the test episodes",
         "",
-        "Each target against the mean over the chosen arm's seeds of its per-seed values (the "
-        "speed bar: the teacher's, the llm reference's mean of per-episode mean speeds over the "
-        "same episodes); the per-seed values first, then the mean with its 95% interval:",
+        "Each target against the mean over the chosen arm's seeds of its per-seed values; the "
+        "speed is trainer.evaluate's, over decisions (per run the ego's speed after each "
+        "decision averaged over all its decisions, so that an episode weighs by its length), "
+        "its bar the teacher's (the llm reference's) over all its decisions on the same "
+        "episodes; the per-seed values first, then the mean with its 95% interval:",
         "",
         *table(header, body),
         "",

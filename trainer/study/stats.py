@@ -160,6 +160,57 @@ def seeds_then_episodes(
     return _interval(_point(seeds), means, confidence)
 
 
+def ratio_of_sums(
+    numerators_by_seed: Sequence[Sequence[float]],
+    denominators_by_seed: Sequence[Sequence[float]],
+    *,
+    reps: int = DEFAULT_REPS,
+    confidence: float = DEFAULT_CONFIDENCE,
+    seed: int = 0,
+) -> tuple[list[float], Interval]:
+    """Per seed the ratio of its episodes' sums, ``sum(numerators) / sum(denominators)``, and
+    the mean over seeds of those ratios with the two-level percentile bootstrap interval of
+    :func:`seeds_then_episodes` (seeds with replacement, then episodes within each drawn seed,
+    each drawn episode's numerator and denominator together). A decision-weighted mean per run:
+    numerators ``mean_speed x decisions``, denominators ``decisions``, as ``trainer.evaluate``'s
+    summary speed averages over all decisions. Episodes with a NaN numerator or a denominator
+    that is not positive are dropped, then seeds with none (their ratio NaN in the list)."""
+    _check(reps, confidence)
+    if len(numerators_by_seed) != len(denominators_by_seed):
+        raise ValueError("numerators and denominators must have one sequence per seed each")
+    seeds: list[tuple[np.ndarray, np.ndarray]] = []
+    ratios = []
+    for nums, dens in zip(numerators_by_seed, denominators_by_seed, strict=True):
+        n, d = np.asarray(nums, dtype=float).ravel(), np.asarray(dens, dtype=float).ravel()
+        if n.shape != d.shape:
+            raise ValueError(f"a seed has {n.size} numerators and {d.size} denominators")
+        keep = ~np.isnan(n) & (d > 0)
+        n, d = n[keep], d[keep]
+        ratios.append(float(n.sum() / d.sum()) if n.size else math.nan)
+        if n.size:
+            seeds.append((n, d))
+    if not seeds:
+        return ratios, NAN_INTERVAL
+    rng = np.random.default_rng(seed)
+    counts = np.array([n.size for n, _ in seeds])
+    width = int(counts.max())
+    nums_table, dens_table = np.zeros((len(seeds), width)), np.zeros((len(seeds), width))
+    for i, (n, d) in enumerate(seeds):
+        nums_table[i, : n.size], dens_table[i, : d.size] = n, d
+    out = np.empty(reps)
+    chunk = max(1, _CHUNK // (len(seeds) * width))
+    for start in range(0, reps, chunk):
+        k = min(chunk, reps - start)
+        drawn = rng.integers(0, len(seeds), size=(k, len(seeds)))
+        picks = (rng.random((k, len(seeds), width)) * counts[drawn][..., None]).astype(np.intp)
+        used = np.arange(width) < counts[drawn][..., None]
+        num = np.where(used, nums_table[drawn[..., None], picks], 0.0).sum(axis=-1)
+        den = np.where(used, dens_table[drawn[..., None], picks], 0.0).sum(axis=-1)
+        out[start : start + k] = (num / den).mean(axis=1)
+    point = float(np.mean([n.sum() / d.sum() for n, d in seeds]))
+    return ratios, _interval(point, out, confidence)
+
+
 def over_episodes(
     values: Sequence[float],
     *,
