@@ -227,13 +227,19 @@ class AnswerChain:
         return (await self.recommend_many((observation,), config))[0]
 
     async def recommend_many(
-        self, observations: Sequence[Observation], config: ChainConfig | None = None
+        self,
+        observations: Sequence[Observation],
+        config: ChainConfig | None = None,
+        *,
+        rows: Any = None,
     ) -> list[Recommendation]:
         """Answer a batch in order, link by link: each link gets every item that the links
         before it passed on, at once (:meth:`Link.answer_many`: one prediction for the whole
         batch on the surrogate, concurrent calls on an LLM). Each item still walks the chain in
         order, so it gets the answer it would get alone. Raises :class:`BackendUnavailable` when
-        an item finds no answer (the first such item's reasons)."""
+        an item finds no answer (the first such item's reasons). ``rows``: the observations'
+        kinematics already stacked as ``features.Batch.rows`` (the batch route's reader has
+        them), kept on the queries for the surrogate's features and the unsafe analysis."""
         start = time.perf_counter()
         # Read once: a concurrent swap does not affect this request.
         config = config if config is not None else self._config
@@ -242,6 +248,9 @@ class AnswerChain:
         walks = [_Walk(Query(o, model, threshold)) for o in observations]
         if not walks:
             return []
+        if rows is not None:
+            for k, walk in enumerate(walks):
+                walk.query.rows = (rows, k)
         pending = walks
         queue = self.queue if config.mode == "async" else None
         for name in config.chain:

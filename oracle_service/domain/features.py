@@ -85,6 +85,9 @@ LANE_COLUMN: dict[str, tuple[str, float]] = {
 }
 
 
+_ACTION_INDEX: dict[str | None, int] = {name: j for j, name in enumerate(ACTION_NAMES)}
+
+
 class Batch:
     """Observations stacked into arrays: ``rows`` [N, 15, 5] (zeros where a row is missing),
     ``lanes_count`` [N], ``last_action`` [N] (-1 for none)."""
@@ -100,11 +103,22 @@ class Batch:
         return int(self.rows.shape[0])
 
     @classmethod
-    def of(cls, observations: Sequence[Observation]) -> Batch:
-        return cls.from_records(
-            [o.kinematics for o in observations],
-            [o.road_lanes for o in observations],
-            [o.last_action for o in observations],
+    def of(cls, observations: Sequence[Observation], rows: NDArray[Any] | None = None) -> Batch:
+        """The batch of ``observations``; ``rows``: their kinematics, already stacked as
+        :meth:`from_records` stacks them (not stacked again)."""
+        if rows is None:
+            return cls.from_records(
+                [o.kinematics for o in observations],
+                [o.road_lanes for o in observations],
+                [o.last_action for o in observations],
+            )
+        if rows.shape != (len(observations), ROWS, 5):
+            raise ValueError(f"rows of shape {rows.shape} for {len(observations)} observations")
+        index: dict[str | None, int] = _ACTION_INDEX
+        return cls(
+            rows,
+            np.array([o.road_lanes for o in observations], dtype=np.int64),
+            np.array([index.get(o.last_action, -1) for o in observations], dtype=np.int64),
         )
 
     @classmethod
@@ -130,7 +144,7 @@ class Batch:
                 item = np.repeat(np.arange(n), counts)
                 row = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
                 rows[item, row] = flat
-        index: dict[str, int] = {name: j for j, name in enumerate(ACTION_NAMES)}
+        index = _ACTION_INDEX
         last = np.array([index.get(a, -1) if a else -1 for a in last_action], dtype=np.int64)
         return cls(rows, np.asarray(lanes_count, dtype=np.int64), last)
 

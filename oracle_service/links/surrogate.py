@@ -162,12 +162,14 @@ class SurrogateLink(Link):
         if model is None:
             return [Pass(reason="unavailable", detail=self._error or NO_MODEL)] * len(queries)
         from oracle_service.domain.features import Batch
+        from oracle_service.links.safety_arrays import stacked
 
         envs = model.envs
         covered = [q for q in queries if q.observation.env in envs]
         if not covered:
             return [_not_covered(q) for q in queries]
-        batch = Batch.of([q.observation for q in covered])
+        # The rows the chain was handed (the batch route's reader stacked them), else stacked here.
+        batch = Batch.of([q.observation for q in covered], stacked([q.rows for q in covered]))
         rows = batch.rows
         for k, query in enumerate(covered):
             query.rows = (rows, k)  # the batch's unsafe analysis reads them (Query.derive_unsafe)

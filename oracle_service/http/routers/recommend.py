@@ -1,11 +1,14 @@
 """``POST /recommend`` and ``POST /recommend/batch``: the hot routes.
 
-Both take only the request and read their body with ``read_body``, so ``OracleRoute`` calls
-them directly (see ``oracle_service.http.routers._route``); the answer is serialized once.
+Both take only the request, so ``OracleRoute`` calls them directly (see
+``oracle_service.http.routers._route``); ``/recommend`` reads its body with ``read_body``, the batch
+route with :func:`~oracle_service.http.batch_body.read_batch` (the same rules and answers, less
+CPU, and the batch's rows stacked for the surrogate); the answer is serialized once.
 """
 
 from __future__ import annotations
 
+import asyncio
 from typing import Any
 
 from fastapi import Request, Response
@@ -18,8 +21,10 @@ from oracle_service.contract.schemas import (
     Observation,
     Recommendation,
 )
+from oracle_service.http.batch_body import read_batch
+from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.http.deps import chain_of
-from oracle_service.http.routers._route import body_schema, oracle_router, read_body
+from oracle_service.http.routers._route import body_schema, oracle_router, read_body, whole_body
 
 router = oracle_router("recommend")
 
@@ -57,8 +62,13 @@ async def recommend(request: Request) -> Response:
     description=f"Up to {MAX_BATCH} observations → their recommendations, in the same order.",
 )
 async def recommend_batch(request: Request) -> Response:
-    batch = await read_body(request, BatchRequest)
-    items = await chain_of(request).recommend_many(batch.items)
+    body = await whole_body(request)  # read_body's rules, by read_batch's fast way
+    batch = (
+        await asyncio.to_thread(read_batch, body)
+        if len(body) > OFF_LOOP_BYTES
+        else read_batch(body)
+    )
+    items = await chain_of(request).recommend_many(batch.items, rows=batch.rows)
     return Response(
         BatchResponse.model_construct(items=items).model_dump_json(), media_type="application/json"
     )

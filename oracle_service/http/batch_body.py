@@ -1,0 +1,198 @@
+"""A ``POST /recommend/batch`` body read the fast way: the same answer as
+``validate_body(body, BatchRequest)`` (:mod:`oracle_service.http.body`), for a fraction of its CPU.
+
+Strict validation of a batch spends most of its time on each observation's kinematics: every
+number is checked against its constraints one at a time, and the Python validators of
+:class:`~oracle_service.contract.schemas.Observation` walk every row again (the presence of each,
+each row's lane). :func:`read_batch` validates the body instead against a *light* copy of the
+contract, every field as ``Observation`` declares it (types, constraints, strictness) except the
+kinematics, which are taken as plain lists of floats; it then checks what it left out over the
+whole batch at once, on the ``[N, 15, 5]`` array the surrogate's features read
+(:class:`~oracle_service.domain.features.Batch`):
+
+* 1 to 15 rows of five numbers each, every number finite and within ``MAX_ABS_VALUE``;
+* presences 0 or 1, the ego's 1 (``Observation._check_rows``);
+* the lanes (``Observation._check_lanes``): a roundabout's ``ego_lane`` and ``vehicle_lanes``,
+  ``ego_lane`` below the road's lanes, one lane per row that is a lane of the road (-1 only for
+  padding), ``ego_lane`` equal to ``vehicle_lanes[0]``, and on the highway every present vehicle
+  where its lane says (the floating-point operations of ``_highway_lanes_agree``, in its order).
+
+A body that passes all of them is valid, and its observations are built as validation builds
+them (the light model's values, which are the contract's: the same types and fields set). Any
+doubt, whatever it is, sends the body through ``validate_body`` with the contract's own model:
+a refused body is told exactly what it was told before, status, locations and messages
+(tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the contract's
+recorded bodies). The fast path needs numpy (the surrogate's libraries); without it every body
+takes the contract's way.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from itertools import chain
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+
+from oracle_service.contract.schemas import (
+    DEFAULT_LANES,
+    LANE_TOLERANCE,
+    LANE_WIDTH,
+    MAX_ABS_VALUE,
+    MAX_BATCH,
+    MAX_ROWS,
+    ROW_WIDTH,
+    BatchRequest,
+    Observation,
+)
+from oracle_service.http.body import validate_body
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
+_BOM = b"\xef\xbb\xbf"
+_flat = chain.from_iterable
+
+#: ``Observation`` with its kinematics as plain lists of floats and none of its validators.
+_LightObservation: type[BaseModel] = create_model(
+    "_LightObservation",
+    __config__=ConfigDict(extra="forbid", frozen=True),
+    **{  # type: ignore[call-overload]
+        name: (list[list[float]], ...) if name == "kinematics" else (field.annotation, field)
+        for name, field in Observation.model_fields.items()
+    },
+)
+_LightBatch: type[BaseModel] = create_model(
+    "_LightBatch",
+    __config__=ConfigDict(extra="forbid"),
+    items=(list[_LightObservation], Field(min_length=1, max_length=MAX_BATCH)),  # type: ignore[valid-type]
+)
+if (
+    Observation.__private_attributes__
+    or Observation.__pydantic_post_init__
+    or set(_LightObservation.model_fields) != set(Observation.model_fields)
+    or set(_LightBatch.model_fields) != set(BatchRequest.model_fields)
+):  # pragma: no cover - a contract edit this module would get wrong
+    raise ImportError("the batch body's light models no longer mirror the contract")
+
+_new = Observation.__new__
+_set = object.__setattr__
+
+
+@dataclass(frozen=True, slots=True)
+class ReadBatch:
+    """A valid batch: its observations and, where the fast path read it, their kinematics
+    stacked as ``features.Batch.rows`` stacks them ([N, 15, 5], zeros past an item's rows)."""
+
+    items: list[Observation]
+    rows: NDArray[Any] | None = None
+
+
+def read_batch(body: bytes) -> ReadBatch:
+    """``body`` as a :class:`~oracle_service.contract.schemas.BatchRequest`'s items; what
+    ``validate_body(body, BatchRequest)`` answers, refusals included (see the module)."""
+    fast = _fast(body[3:] if body.startswith(_BOM) else body)
+    if fast is not None:
+        return fast
+    return ReadBatch(validate_body(body, BatchRequest).items)
+
+
+def _fast(body: bytes) -> ReadBatch | None:
+    try:
+        from oracle_service.domain.features import Batch
+    except ImportError:  # no numpy: the contract's way
+        return None
+    try:
+        light = _LightBatch.model_validate_json(body, strict=True)
+    except ValidationError:
+        return None
+    items: list[Any] = light.items  # type: ignore[attr-defined]
+    kinematics = [item.kinematics for item in items]
+    if not all(1 <= len(k) <= MAX_ROWS for k in kinematics) or set(map(len, _flat(kinematics))) != {
+        ROW_WIDTH
+    }:
+        return None
+    lanes = [
+        item.lanes_count if item.lanes_count is not None else DEFAULT_LANES[item.env]
+        for item in items
+    ]
+    rows = Batch.from_records(kinematics, lanes, [None] * len(items)).rows
+    if not _agrees(items, rows, lanes):
+        return None
+    observations = []
+    for item in items:
+        observation = _new(Observation)
+        _set(observation, "__dict__", item.__dict__)
+        _set(observation, "__pydantic_fields_set__", item.__pydantic_fields_set__)
+        _set(observation, "__pydantic_extra__", None)
+        _set(observation, "__pydantic_private__", None)
+        observations.append(observation)
+    return ReadBatch(observations, rows)
+
+
+def _agrees(items: Sequence[Any], rows: NDArray[Any], lanes: list[int]) -> bool:
+    """Whether every check the light model left out passes for every item (module docstring)."""
+    import numpy as np
+
+    if not bool((np.abs(rows) <= MAX_ABS_VALUE).all()):  # NaN and infinities fail too
+        return False
+    presence = rows[:, :, 0]
+    if not bool(((presence == 0.0) | (presence == 1.0)).all() and (presence[:, 0] == 1.0).all()):
+        return False
+    n = len(items)
+    highway = np.array([item.env == "highway" for item in items])
+    stated = [item.ego_lane for item in items]
+    listed = [item.vehicle_lanes for item in items]
+    if not highway.all() and any(
+        stated[k] is None or listed[k] is None for k in np.flatnonzero(~highway).tolist()
+    ):
+        return False  # a roundabout needs both
+    count = np.array(lanes, dtype=np.int64)
+    has_list = np.array([v is not None for v in listed])
+    stated_lane = np.array([-1 if e is None else e for e in stated], dtype=np.int64)
+    has_stated = stated_lane >= 0  # ego_lane's constraint: None or 0..9
+    if (has_stated & (stated_lane >= count)).any():
+        return False
+    if has_list.all():
+        lists: list[list[int]] = listed
+    else:
+        lists = [v if v is not None else [] for v in listed]
+    sizes = [len(v) for v in lists]
+    rows_given = np.array([len(item.kinematics) for item in items])
+    if (has_list & (np.array(sizes) != rows_given)).any():
+        return False
+    if min(sizes) == max(sizes) == MAX_ROWS:
+        vehicle = np.array(lists, dtype=np.int64)
+    else:  # zeros past each list's end (and for an item without one)
+        filled = [v + [0] * (MAX_ROWS - len(v)) for v in lists]
+        vehicle = np.fromiter(_flat(filled), dtype=np.int64, count=n * MAX_ROWS)
+        vehicle = vehicle.reshape(n, MAX_ROWS)
+    ego_lane = np.where(has_list, vehicle[:, 0], stated_lane)  # -1 where neither says
+    if (has_list & has_stated & (vehicle[:, 0] != stated_lane)).any():
+        return False
+    # Each listed lane a lane of the road; -1 (unknown) only for a padding row. Rows past an
+    # item's own are zeros in both arrays, which pass.
+    present = presence == 1.0
+    if not bool(
+        ((vehicle >= -1) & (vehicle < count[:, None]) & ~((vehicle == -1) & present)).all()
+    ):
+        return False
+    if not highway.any():
+        return True
+    # Observation._highway_lanes_agree, its operations in its order, on the highway items.
+    half = LANE_WIDTH / 2 + LANE_TOLERANCE
+    top = (count - 1) * LANE_WIDTH + half
+    ego_y = rows[:, 0, 2]
+    own = (-half <= ego_y) & (ego_y <= top)
+    off = ego_y - ego_lane * LANE_WIDTH
+    own &= (ego_lane < 0) | ((-half <= off) & (off <= half))
+    y = ego_y[:, None] + rows[:, 1:, 2]
+    lane_off = y - vehicle[:, 1:] * LANE_WIDTH
+    ok = np.where(
+        has_list[:, None],
+        (-half <= lane_off) & (lane_off <= half),
+        (-half <= y) & (y <= top[:, None]),
+    )
+    others = (ok | ~present[:, 1:]).all(axis=1)
+    return bool((own & others | ~highway).all())

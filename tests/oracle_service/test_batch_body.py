@@ -1,0 +1,117 @@
+"""``read_batch`` (the batch route's fast reader) against ``validate_body(body, BatchRequest)``,
+the contract's own way: on batches made of the contract test's 4,000 generated bodies (valid
+ones, and ones that break each rule, many right at a lane's edge), both give the same
+observations, or the same refusal (status, locations, messages). In process: no server."""
+
+from __future__ import annotations
+
+import json
+import random
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.exceptions import RequestValidationError
+
+from oracle_service.contract.schemas import BatchRequest
+from oracle_service.domain.features import Batch
+from oracle_service.errors import BatchTooLarge, BodyNotUTF8
+from oracle_service.http import batch_body
+from oracle_service.http.batch_body import read_batch
+from oracle_service.http.body import validate_body
+from tests.oracle_service.test_observation_contract import cases
+
+
+def _outcome(read: Any, body: bytes) -> tuple[str, Any]:
+    try:
+        result = read(body)
+    except RequestValidationError as exc:  # each error as the 422 body shows it
+        return "422", [
+            {
+                **e,
+                "input": repr(e["input"]),
+                "ctx": {k: str(v) for k, v in e.get("ctx", {}).items()},
+            }
+            for e in exc.errors()
+        ]
+    except (BatchTooLarge, BodyNotUTF8) as exc:
+        return type(exc).__name__, str(exc)
+    items = result.items
+    return "ok", [(o.model_dump(), sorted(o.model_fields_set), type(o).__name__) for o in items]
+
+
+def _contract(body: bytes) -> Any:
+    return validate_body(body, BatchRequest)
+
+
+def _bodies() -> list[bytes]:
+    """Every case alone, then batches of 2..40 consecutive cases (valid and broken mixed), a
+    batch of only valid cases, written compactly and as json.dumps writes them."""
+    texts = cases()
+    bodies = [b'{"items": [%s]}' % t.encode() for t in texts]
+    rng = random.Random(3)
+    start = 0
+    while start < len(texts):
+        size = rng.randint(2, 40)
+        bodies.append(b'{"items":[%s]}' % ",".join(texts[start : start + size]).encode())
+        start += size
+    return bodies
+
+
+def test_the_fast_reader_answers_every_body_as_the_contract_does() -> None:
+    bodies = _bodies()
+    fast = 0
+    for i, body in enumerate(bodies):
+        expected = _outcome(_contract, body)
+        assert _outcome(read_batch, body) == expected, f"body {i}: {body[:300]!r}"
+        fast += batch_body._fast(body) is not None
+    # The fast path is taken for the valid bodies (not every body sent the contract's way).
+    valid = sum(_outcome(_contract, b)[0] == "ok" for b in bodies)
+    assert fast == valid > 400
+
+
+def test_the_rows_are_those_the_surrogate_would_stack() -> None:
+    texts = cases()[:400]
+    valid = [t for t in texts if _outcome(_contract, b'{"items":[%s]}' % t.encode())[0] == "ok"]
+    body = b'{"items":[%s]}' % ",".join(valid).encode()
+    read = read_batch(body)
+    assert read.rows is not None
+    stacked = Batch.of(read.items).rows
+    assert read.rows.shape == stacked.shape == (len(valid), 15, 5)
+    assert np.array_equal(read.rows, stacked)
+
+
+@pytest.mark.parametrize(
+    ("body", "status"),
+    [
+        (b'\xef\xbb\xbf{"items": [%s]}', "ok"),  # a BOM is skipped
+        (b'{"items": [%s], "items": []}', "422"),  # last wins: an empty batch
+        (b'{"items": [%s, %s]}', "ok"),
+        (b'{"items": [%s]', "422"),  # not JSON
+        (b'{"items": [%s], "x": 1}', "422"),
+        (b'{"items": ["\xff"]}', "BodyNotUTF8"),
+    ],
+)
+def test_the_body_rules_hold(body: bytes, status: str) -> None:
+    one = json.dumps({"env": "highway", "kinematics": [[1.0, 0.0, 4.0, 25.0, 0.0]]}).encode()
+    text = body.replace(b"%s", one)
+    assert _outcome(read_batch, text)[0] == status
+    assert _outcome(read_batch, text) == _outcome(_contract, text)
+
+
+def test_a_batch_over_the_limit_is_413_before_any_item_is_read() -> None:
+    one = json.dumps({"env": "highway", "kinematics": [[1.0, 0.0, 4.0, 25.0, 0.0]]})
+    body = ('{"items": [' + ",".join([one] * 1025) + "]}").encode()
+    with pytest.raises(BatchTooLarge):
+        read_batch(body)
+
+
+def test_numbers_the_contract_refuses_in_rows_go_the_contract_way() -> None:
+    """NaN and infinities (which the JSON parser reads), and numbers out of range, are told
+    what the contract tells them."""
+    for bad in ("NaN", "Infinity", "-Infinity", "1e400", "100000.0001", "true", '"1"'):
+        row = f"[1.0, {bad}, 4.0, 25.0, 0.0]"
+        body = ('{"items": [{"env": "highway", "kinematics": [' + row + "]}]}").encode()
+        expected = _outcome(_contract, body)
+        assert expected[0] == "422", bad
+        assert _outcome(read_batch, body) == expected, bad
