@@ -11,14 +11,18 @@ import math
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from oracle_service.contract.schemas import LinkPrice
 from trainer.evaluation.report import write_csv, write_episodes_csv
 from trainer.evaluation.results import EpisodeResult, summarize
+from trainer.study import collect
+from trainer.study.cost import PromptTokens, TeacherModel
 from trainer.study.evaluations import eval_done
 from trainer.study.runner import Layout, check_same_config
 from trainer.study.sections import target_lines
-from trainer.study.spec import StudyError, load
+from trainer.study.spec import StudyError, load, resolve
 from trainer.study.stats import ratio_of_sums
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -113,3 +117,25 @@ def test_a_ratio_of_sums_per_seed_and_its_interval():
     assert mean.low <= mean.point <= mean.high and mean.low >= 20.0 and mean.high <= 30.0
     ratios, mean = ratio_of_sums([[math.nan]], [[0.0]])  # an episode without decisions
     assert math.isnan(ratios[0]) and math.isnan(mean.point)
+
+
+def test_the_share_of_steps_asked_counts_the_demonstrations_steps(tmp_path):
+    """rl+dqfd's teacher calls are its training's answers plus its demonstration steps: its
+    share of the steps the oracle was asked at counts both (the teaching study's first runs.csv
+    showed 103%)."""
+    study = resolve({"arms": ["rl+dqfd"], "env": {"highway": {"seeds": [0], "timesteps": 100}}})
+    layout = Layout(tmp_path)
+    (run,) = study.runs
+    folder = layout.run_dir(run)
+    folder.mkdir(parents=True)
+    (folder / "model.zip").write_bytes(b"")
+    progress = {"done": True, "timesteps": 100, "total": 100, "oracle_asked": 100,
+                "oracle_sources": {"heuristic": 96, "cache": 4}}  # fmt: skip
+    (folder / "progress.json").write_text(json.dumps(progress))
+    np.savez(folder / "demonstrations.npz", actions=np.zeros(20, dtype=np.int64))
+    price = LinkPrice(model="m", input=3.0, output=15.0, cache_write=3.75, cache_read=0.3)
+    tokens = PromptTokens("highway", 300, 500.0, 10, "full", "test")
+    prices = collect.Pricing(TeacherModel(), price, {("highway", "full"): tokens})
+    (row,) = collect.arm_costs(study, collect.runs(study, layout, prices), prices)
+    assert row["teacher_calls_per_run"] == 116 and row["steps_asked"] == 120
+    assert row["teacher_share"] == pytest.approx(116 / 120)

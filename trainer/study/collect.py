@@ -208,7 +208,9 @@ def arm_costs(
             )
             fit = counterfactual(fit_calls, tokens, prices.price, prices.teacher)
             total = counterfactual(sum(calls) + fit_calls, tokens, prices.price, prices.teacher)
-            asked = sum(int(r["oracle_asked"]) for r in done)
+            # The steps the oracle was asked at: the training's and the demonstrations' (each
+            # demonstration step is a teacher call, so a share of the training's alone tops 100%).
+            asked = sum(int(r["oracle_asked"]) + int(r.get("demo_calls") or 0) for r in done)
             out.append({
                 "env": env,
                 "arm": label,
