@@ -22,12 +22,13 @@ them (the light model's values, which are the contract's: the same types and fie
 doubt, whatever it is, sends the body through ``validate_body`` with the contract's own model:
 a refused body is told exactly what it was told before, status, locations and messages
 (tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the contract's
-recorded bodies). The fast path needs numpy (the surrogate's libraries); without it every body
-takes the contract's way.
+recorded bodies). The fast path needs numpy, and takes it only where it is loaded already (a
+surrogate's model loads it); until then every body takes the contract's way.
 """
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import chain
@@ -99,10 +100,12 @@ def read_batch(body: bytes) -> ReadBatch:
 
 
 def _fast(body: bytes) -> ReadBatch | None:
-    try:
-        from oracle_service.domain.features import Batch
-    except ImportError:  # no numpy: the contract's way
+    # Only where numpy is loaded already (a surrogate's model loads it): never imported here,
+    # on a request's path or its thread (see oracle_service.links.surrogate on such imports).
+    features = sys.modules.get("oracle_service.domain.features")
+    if features is None:
         return None
+    Batch = features.Batch
     try:
         light = _LightBatch.model_validate_json(body, strict=True)
     except ValidationError:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import random
+import sys
 from typing import Any
 
 import numpy as np
@@ -115,3 +116,17 @@ def test_numbers_the_contract_refuses_in_rows_go_the_contract_way() -> None:
         expected = _outcome(_contract, body)
         assert expected[0] == "422", bad
         assert _outcome(read_batch, body) == expected, bad
+
+
+def test_without_numpy_loaded_a_body_takes_the_contracts_way(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """numpy is never imported on a request's path: until a model has loaded it, the reader is
+    the contract's (the same items, no rows)."""
+    one = json.dumps({"env": "highway", "kinematics": [[1.0, 0.0, 4.0, 25.0, 0.0]]})
+    body = ('{"items": [' + one + "]}").encode()
+    assert read_batch(body).rows is not None
+    monkeypatch.delitem(sys.modules, "oracle_service.domain.features")
+    read = read_batch(body)
+    assert read.rows is None
+    assert read.items == validate_body(body, BatchRequest).items
