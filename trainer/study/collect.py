@@ -17,6 +17,7 @@ from oracle_service.contract.schemas import LinkPrice
 from trainer.launch import read_progress
 from trainer.study.asynchronous import TEACHER_CALLS
 from trainer.study.cost import (
+    Counterfactual,
     PromptTokens,
     TeacherModel,
     claude_price,
@@ -28,6 +29,7 @@ from trainer.study.cost import (
 from trainer.study.evaluations import eval_done, evaluations
 from trainer.study.layout import Layout, run_done
 from trainer.study.spec import Study
+from trainer.study.usage import AT_MOST, EXACT, used_calls
 from trainer.teaching.demonstrations import FILE as DEMONSTRATIONS
 
 EPISODE_COLUMNS = (  # the study's episodes.csv: who, where, then trainer.evaluate's columns
@@ -107,7 +109,8 @@ RUN_COLUMNS = (
     "env", "arm", "prompt", "seed", "run", "done", "timesteps", "total", "steps_per_s", "episodes",
     "oracle_asked", "oracle_missed", "oracle_agreement", "teacher_calls", "demo_calls",
     "cache_answers", "surrogate_answers", "deferred_answers", "bootstrap_calls", "ledger_spent_usd",
-    "distiller_rounds", "distiller_swaps", "teacher_time_s", "teacher_cost_usd",
+    "distiller_rounds", "distiller_swaps", "teacher_time_s", "teacher_cost_usd", "used_calls",
+    "used_count", "used_time_s", "used_cost_usd",
 )  # fmt: skip
 
 
@@ -138,19 +141,20 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
     (``teacher_calls.json``), the bootstrap's labels and the background asks, since the trainer
     got its answers from the stand-ins and the cache. A run with demonstrations adds their
     calls (``demo_calls``). An arm that asks no oracle (``rl``, ``rl+placebo``) has no teacher
-    calls."""
+    calls. ``used_calls``: those of them its method uses (:mod:`trainer.study.usage`; exact or
+    at most, ``used_count``), priced the same way."""
     rows = []
     for run in study.runs:
         folder = layout.run_dir(run)
         progress = read_progress(folder)
         sources = progress.get("oracle_sources", {}) or {}
         demo_calls = demonstration_calls(folder)
-        calls = int(sources.get(study.teacher_link, 0)) + demo_calls
+        training_calls = int(sources.get(study.teacher_link, 0))
         extra: dict[str, Any] = {"demo_calls": demo_calls} if demo_calls else {}
         arm = run.definition
         if arm.asynchronous:
             own = ledger(folder)
-            calls = int(own.get("calls", 0))
+            training_calls, demo_calls = int(own.get("calls", 0)), 0
             distiller = own.get("distiller") or {}
             extra = {
                 "bootstrap_calls": own.get("bootstrap_calls"),
@@ -158,6 +162,9 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
                 "distiller_rounds": distiller.get("rounds"),
                 "distiller_swaps": (distiller.get("decisions") or {}).get("swapped", 0),
             }
+        calls = training_calls + demo_calls if arm.asks_oracle else 0
+        cache = int(sources.get("cache", 0))
+        used = used_calls(run.config(folder, None), progress, training_calls, demo_calls, cache)
         row: dict[str, Any] = {
             "env": run.env,
             "arm": run.label,
@@ -172,8 +179,10 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
             "oracle_asked": progress.get("oracle_asked", 0),
             "oracle_missed": progress.get("oracle_missed", 0),
             "oracle_agreement": progress.get("oracle_agreement"),
-            "teacher_calls": calls if arm.asks_oracle else 0,
-            "cache_answers": int(sources.get("cache", 0)),
+            "teacher_calls": calls,
+            "used_calls": used.calls,
+            "used_count": used.count,
+            "cache_answers": cache,
             "surrogate_answers": int(sources.get("surrogate", 0)),
             "deferred_answers": int(progress.get("oracle_deferred", 0)),
             **extra,
@@ -182,6 +191,8 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
             tokens = prices.tokens[run.env, run.prompt or study.prompt]
             cf = counterfactual(calls, tokens, prices.price, prices.teacher)
             row.update(teacher_time_s=cf.time_s, teacher_cost_usd=cf.cost_usd)
+            cf = counterfactual(used.calls, tokens, prices.price, prices.teacher)
+            row.update(used_time_s=cf.time_s, used_cost_usd=cf.cost_usd)
         rows.append(row)
     return rows
 
@@ -189,34 +200,43 @@ def runs(study: Study, layout: Layout, prices: Pricing | None) -> list[dict[str,
 def arm_costs(
     study: Study, run_rows: Sequence[Mapping[str, Any]], prices: Pricing
 ) -> list[dict[str, Any]]:
-    """Per env and arm that asks the oracle: teacher calls and their counterfactual time and
-    cost, per run (mean over its finished runs) and in all; the surrogate's fitting labels
-    count once (an ``rl+async`` run's bootstrap is in its own calls: every run pays its own)."""
+    """Per env and arm: teacher calls made and those its method uses (:mod:`trainer.study.
+    usage`), with their counterfactual time and cost, per run (mean over its finished runs) and
+    in all; the surrogate's fitting labels count once, in both (an ``rl+async`` run's bootstrap
+    is in its own calls: every run pays its own). An arm that asks no oracle (``rl``,
+    ``rl+placebo``) has a row of 0 calls. ``used_count`` is ``at most`` where any run's count
+    is a bound, else ``exact``."""
     out = []
     for env in study.envs():
-        asking = [run for run in study.runs if run.env == env and run.definition.asks_oracle]
-        for label in dict.fromkeys(run.label for run in asking):
-            first = next(run for run in asking if run.label == label)
+        here = [run for run in study.runs if run.env == env]
+        for label in dict.fromkeys(run.label for run in here):
+            first = next(run for run in here if run.label == label)
             tokens = prices.tokens[env, first.prompt or study.prompt]
             done = [r for r in run_rows if r["env"] == env and r["arm"] == label and r["done"]]
             if not done:
                 continue
             fit_calls = study.surrogate.labels if first.definition.surrogate else 0
+
+            def priced(calls: int, tokens: PromptTokens = tokens) -> Counterfactual:
+                return counterfactual(calls, tokens, prices.price, prices.teacher)
+
             calls = [int(r["teacher_calls"]) for r in done]
-            per_run = counterfactual(
-                round(sum(calls) / len(calls)), tokens, prices.price, prices.teacher
-            )
-            fit = counterfactual(fit_calls, tokens, prices.price, prices.teacher)
-            total = counterfactual(sum(calls) + fit_calls, tokens, prices.price, prices.teacher)
+            used = [int(r["used_calls"]) for r in done]
+            per_run, used_per_run = priced(round(_mean(calls))), priced(round(_mean(used)))
+            fit = priced(fit_calls)
+            total, used_total = priced(sum(calls) + fit_calls), priced(sum(used) + fit_calls)
             # The steps the oracle was asked at: the training's and the demonstrations' (each
             # demonstration step is a teacher call, so a share of the training's alone tops 100%).
+            asking = first.definition.asks_oracle
             asked = sum(int(r["oracle_asked"]) + int(r.get("demo_calls") or 0) for r in done)
+            asked = asked if asking else 0
+            bound = any(r["used_count"] == AT_MOST for r in done)
             out.append({
                 "env": env,
                 "arm": label,
                 "runs": len(done),
                 "steps_asked": asked,
-                "teacher_calls_per_run": sum(calls) / len(calls),
+                "teacher_calls_per_run": _mean(calls),
                 "teacher_share": sum(calls) / asked if asked else math.nan,
                 "fit_calls": fit_calls,
                 "time_per_run_s": per_run.time_s,
@@ -225,5 +245,15 @@ def arm_costs(
                 "total_calls": sum(calls) + fit_calls,
                 "total_time_s": total.time_s,
                 "total_cost_usd": total.cost_usd,
+                "used_calls_per_run": _mean(used),
+                "used_count": AT_MOST if bound else EXACT,
+                "used_time_per_run_s": used_per_run.time_s,
+                "used_cost_per_run_usd": used_per_run.cost_usd,
+                "used_total_calls": sum(used) + fit_calls,
+                "used_total_cost_usd": used_total.cost_usd,
             })  # fmt: skip
     return out
+
+
+def _mean(values: Sequence[int]) -> float:
+    return sum(values) / len(values)

@@ -34,14 +34,31 @@ from trainer.study.tables import (
     setting_section,
     table,
 )
+from trainer.study.usage import AT_MOST
 
 __all__ = ["comparisons", "mark", "metrics_of", "noninferiority_lines", "write_report"]
 
 COST_COLUMNS = (
     "env", "arm", "runs", "steps_asked", "teacher_calls_per_run", "teacher_share", "fit_calls",
     "time_per_run_s", "cost_per_run_usd", "fit_cost_usd", "total_calls", "total_time_s",
-    "total_cost_usd",
+    "total_cost_usd", "used_calls_per_run", "used_count", "used_time_per_run_s",
+    "used_cost_per_run_usd", "used_total_calls", "used_total_cost_usd",
 )  # fmt: skip
+# Why the calls a method uses differ from those its runs made (trainer.study.usage).
+USED_CALLS = (
+    "Calls made are the answers the runs got from the teacher and paid for: every arm that asks "
+    "the oracle asks it at every training step (and a run with demonstrations at each of their "
+    "steps). The calls the method uses are those whose answers its learning reads "
+    "(`trainer.study.usage`): every one for the match term, the look-back advice and the "
+    "shield; for the jump-start only the decisions its guide drove (`guided` in the run's "
+    "progress.json); for demonstrations only the demonstration steps; for distillation only "
+    "the steps collected while its weight lambda_t is above 0, the first `teach_fraction` of "
+    "the run. The two differ because those methods' runs asked at steps whose answers they "
+    "never read: a run that asked only where its method reads would pay the second figure. "
+    "A figure marked ≤ is a bound: a transition of the distillation's window may leave the "
+    "replay buffer, or never be sampled, before lambda_t reaches 0, and a guided decision "
+    "the oracle's cache answered was not paid. An arm that asks no oracle shows 0."
+)
 Group = tuple[Any, Any, Any]  # (env, setting, shield) of episode rows
 
 
@@ -83,30 +100,36 @@ def _cost_lines(
 ) -> list[str]:
     lines = ["## Teacher calls and what they would cost with an LLM teacher", ""]
     if not costs:
-        return [*lines, "No shaped run has finished yet.", ""]
-    body = [
-        [
+        return [*lines, "No run has finished yet.", ""]
+    body = []
+    for c in costs:
+        at_most = "≤ " if c["used_count"] == AT_MOST else ""
+        body.append([
             c["env"], c["arm"], str(c["runs"]), f"{c['teacher_calls_per_run']:,.0f}",
             fmt(c["teacher_share"], "success"), f"{c['fit_calls']:,}",
             f"{c['time_per_run_s'] / 3600:.1f} h", f"${c['cost_per_run_usd']:,.2f}",
+            f"{at_most}{c['used_calls_per_run']:,.0f}",
+            f"{at_most}${c['used_cost_per_run_usd']:,.2f}",
             f"{c['total_calls']:,}", f"{c['total_time_s'] / 3600:.1f} h",
-            f"${c['total_cost_usd']:,.2f}",
-        ]
-        for c in costs
-    ]  # fmt: skip
+            f"${c['total_cost_usd']:,.2f}", f"{at_most}{c['used_total_calls']:,}",
+            f"{at_most}${c['used_total_cost_usd']:,.2f}",
+        ])  # fmt: skip
     lines += table(
-        ["env", "arm", "runs", "teacher calls per run", "share of steps", "fit labels",
-         "teacher time per run", "cost per run", "calls in all", "time in all", "cost in all"],
+        ["env", "arm", "runs", "teacher calls made per run", "share of steps", "fit labels",
+         "teacher time per run", "cost per run", "teacher calls the method uses per run",
+         "their cost per run", "calls made in all", "time in all", "cost in all",
+         "calls used in all", "their cost in all"],
         body,
     )  # fmt: skip
     lines += ["", describe(prices.price, prices.teacher, tokens=prices.tokens.values())]
+    lines += ["", USED_CALLS]
     if study.references:
-        lines[-1] += (
+        lines[-3] += (
             " The reference runs' teacher calls were made by the study that trained them "
             "(its runs.csv); this one only evaluated them."
         )
     if any(study.arm(c["arm"]).asynchronous for c in costs):
-        lines[-1] += (
+        lines[-3] += (
             " An rl+async run's teacher calls are its own oracle's ledger (`teacher_calls.json`"
             ": its bootstrap labels and the background asks, each run paying its own "
             "bootstrap), not its trainer's answers, which came from the stand-ins and the "
