@@ -200,7 +200,8 @@ def _crashes(env, action: int, seconds: int) -> bool:
 
 
 DENSITY = 2.5  # highway-env's vehicles_density: dense traffic, so that risky states occur
-STATES = 100  # recorded states, 5 actions each
+STATES = 70  # recorded states, 5 actions each: 63 marked samples (>= 50 with a margin), 287
+# unmarked; their rates' 95% Wilson bounds 0.75 and 0.080, 9x apart where 5x is asked
 EPISODE_STEPS = 20  # [s] at most per episode (one state per decision)
 RANDOM_SHARE = 0.4  # of the driving actions; the rest are the careful driver's
 CRASH_WINDOW = 3  # [s] the candidate action for 1 s, then IDLE
@@ -212,12 +213,12 @@ def test_actions_marked_unsafe_crash_far_more_often_in_highway_env(tmp_path) -> 
     each one execute every action on a copy of the env, then IDLE, for 3 s: the actions the
     analysis marks unsafe must lead to a crash far more often than the others.
 
-    Measured (these seeds; 15 s on two cores): 100 states, 99 marked samples crash 0.87, 401
-    unmarked crash 0.06. Over 2,000 states recorded the same way (density 2.5, 15 vehicles):
-    2,005 marked crash 0.87, 7,995 unmarked 0.059; per action 0.80 (SLOWER) to 0.92
-    (FASTER). The same recording on roundabout-v0 (1,000 states, too slow for a test, and the
-    one its merge windows were chosen on, so in-sample): 337 marked crash 0.31, 4,663
-    unmarked 0.019."""
+    Measured (these seeds): 70 states, 63 marked samples crash 0.86, 287 unmarked crash 0.049
+    (100 states, 40 % more CPU: 99 marked crash 0.87, 401 unmarked 0.06). Over 2,000 states
+    recorded the same way (density 2.5, 15 vehicles): 2,005 marked crash 0.87, 7,995 unmarked
+    0.059; per action 0.80 (SLOWER) to 0.92 (FASTER). The same recording on roundabout-v0
+    (1,000 states, too slow for a test, and the one its merge windows were chosen on, so
+    in-sample): 337 marked crash 0.31, 4,663 unmarked 0.019."""
     pytest.importorskip("highway_env")
     from fastapi.testclient import TestClient
 

@@ -107,11 +107,11 @@ def test_roundabout_lanes_come_from_the_request():
 
 
 @pytest.mark.slow  # the real simulator over hundreds of steps (14 s on CI)
-@pytest.mark.parametrize(("env_id", "steps_wanted"), [("highway-fast-v0", 200), ("highway-v0", 60)])
+@pytest.mark.parametrize(("env_id", "steps_wanted"), [("highway-fast-v0", 200), ("highway-v0", 30)])
 def test_lanes_match_highway_env_over_random_driving(env_id, steps_wanted):
     """Over random steps, every observed vehicle gets the lane highway-env reports. highway-v0
-    simulates 15 frames an action (highway-fast-v0: 5): fewer of its steps keep the test within
-    its timeout on a busy box."""
+    simulates 15 frames an action (highway-fast-v0: 5), 0.3 s of CPU a step: 30 of its steps
+    (14 vehicles each, 420 compared, over 7 episodes of these seeds) beside the fast env's 200."""
     gym = pytest.importorskip("gymnasium")
     pytest.importorskip("highway_env")
     import numpy as np

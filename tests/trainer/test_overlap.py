@@ -41,10 +41,10 @@ def test_deferred_work_runs_after_the_actions_went_out_and_before_the_results() 
 def _config(tmp_path, overlap: bool) -> TrainConfig:
     return TrainConfig(
         env=EnvConfig(duration=15),
-        timesteps=240,
+        timesteps=160,
         n_envs=2,
         overlap=overlap,
-        learning_starts=60,
+        learning_starts=40,
         net_arch=(16,),
         buffer_size=500,
         out=tmp_path / ("on" if overlap else "off"),
@@ -54,17 +54,26 @@ def _config(tmp_path, overlap: bool) -> TrainConfig:
 
 
 @pytest.mark.slow  # SB3's subprocess envs
-def test_overlap_takes_as_many_gradient_steps_as_sb3(tmp_path) -> None:
+def test_overlap_takes_as_many_gradient_steps_as_sb3(tmp_path, monkeypatch) -> None:
+    import trainer.train
+
+    built: list[bool] = []  # whether the vector env each training ran on overlaps
+
+    def build_and_record(*args, **kwargs):
+        venv = build_vec_env(*args, **kwargs)
+        built.append(find(venv) is not None)
+        return venv
+
+    # The training's own vector env is checked (not one built beside it: two more processes).
+    monkeypatch.setattr(trainer.train, "build_vec_env", build_and_record)
     counts = {}
     for overlap in (True, False):
         config = _config(tmp_path, overlap)
-        venv = build_vec_env(config)
-        assert (find(venv) is not None) is overlap
-        venv.close()
         model = DQN.load(train(config), device="cpu")
         counts[overlap] = model._n_updates
-    # (240 - 60) / 2 vector steps after learning starts, one gradient step each.
-    assert counts[True] == counts[False] >= 80
+    assert built == [True, False]
+    # (160 - 40) / 2 vector steps after learning starts, one gradient step each.
+    assert counts[True] == counts[False] >= 50
     assert (tmp_path / "on" / "checkpoints").is_dir()
 
 
