@@ -14,7 +14,8 @@ teacher itself as the ``llm`` reference), ``report`` (``report.md``, ``runs.csv`
 ``validate`` (every screening run and the reference on the choice's validation episodes),
 ``choose`` (the best candidate by the declared score, written once to ``choice.json``) and
 ``confirm`` (the chosen arm's runs on ``confirm_seeds``); its ``evaluate`` tests the chosen arm's
-runs, the references and the ``llm`` reference only (trainer.study.choice). Run the same command
+runs, the screening runs of ``[choice] also_test``, the references and the ``llm`` reference
+only (trainer.study.choice). Run the same command
 again after a crash or a stop: nothing finished is redone. Ctrl-C stops cleanly.
 ``--runner ray`` trains the runs as Ray Tune trials instead (``trainer.sweep.jobs``: a run whose
 process dies is retried from its checkpoint; ``--address auto`` joins a running cluster); the

@@ -8,6 +8,7 @@ file before the runs and measured on validation episodes apart from the test epi
     seed0 = 1300000                # their seeds: seed0 + k, apart from every test setting's
     among = ["rl+llm", "rl+dqfd"]  # the candidate arms (default: every arm of the study)
     confirm_seeds = [3, 4]         # the chosen arm's further runs
+    also_test = ["rl+llm", "rl+placebo"]  # screening arms also tested (default: none)
 
 An arm's score is the mean over its screening runs (its seeds of the grid) of each run's mean
 over the validation episodes (:func:`per_seed_scores`; for ``success_at_speed`` every episode
@@ -17,6 +18,16 @@ direction wins, ties to the first in the study's ``arms`` order (:func:`best`). 
 written once to ``<out>/choice.json`` (:class:`Choice`) and never recomputed; a study file
 whose ``[choice]`` changed since is refused (:func:`check_declared`). The phases that use it
 are in :mod:`trainer.study.confirmation`.
+
+The test episodes are for the chosen arm's runs (its screening and confirmation runs), the
+references and the ``llm`` reference; the other screening arms are reported on their
+validation figures. ``also_test`` names screening arms whose screening runs are tested too,
+like the chosen arm's (every test setting, with and without the shield), for comparisons the
+study declares before the runs are evaluated: the teaching study's ``rl+llm − rl+placebo`` in
+the training setting as well as DiLu's. It takes no part in the choice, and a run of an arm
+that is both chosen and named there is tested once. Declared like the rest of ``[choice]``: a
+study file whose ``also_test`` changed after the choice was made is refused (an empty one is
+left out of ``choice.json``'s declaration, as before the key existed).
 """
 
 from __future__ import annotations
@@ -35,7 +46,7 @@ from trainer.study.grid import SETTINGS
 from trainer.study.stats import METRICS, to_float, training_seed
 
 CHOICE_JSON = "choice.json"  # in the study directory
-_KEYS = {"score", "setting", "episodes", "seed0", "among", "confirm_seeds"}
+_KEYS = {"score", "setting", "episodes", "seed0", "among", "confirm_seeds", "also_test"}
 MIN_SEED0 = 10_000  # episode seeds below it are the training episodes' (reset(seed=seed))
 
 
@@ -67,6 +78,7 @@ class ChoiceSpec:
     confirm_seeds: tuple[int, ...]  # the chosen arm's further runs
     score: str = composite.SUCCESS_AT_SPEED  # an episode column of the report
     setting: str = "dilu"  # of trainer.study.grid.SETTINGS
+    also_test: tuple[str, ...] = ()  # screening arms tested too, in the study's arms order
 
     @property
     def tag(self) -> str:
@@ -80,6 +92,8 @@ class ChoiceSpec:
     def declared(self) -> dict[str, Any]:
         """What ``choice.json`` records of it, to refuse a changed ``[choice]`` later."""
         data = dataclasses.asdict(self)
+        if not self.also_test:  # as a choice.json written before the key existed has it
+            del data["also_test"]
         return {k: list(v) if isinstance(v, tuple) else v for k, v in data.items()}
 
 
@@ -151,6 +165,15 @@ def parse(
         raise StudyError(f"[choice] confirm_seeds must be distinct integers, got {confirm!r}")
     for seed in confirm:
         _int("[choice] confirm_seeds", seed, 0)
+    also = table.get("also_test", [])
+    if not isinstance(also, list) or len(set(also)) != len(also):
+        raise StudyError(f"[choice] also_test must be a list of distinct arms, got {also!r}")
+    bad = [a for a in also if a not in arms]
+    if bad:
+        raise StudyError(f"[choice] also_test {bad}: not arms of the study {list(arms)}")
+    idle = [a for a in also if not seeds.get(a)]
+    if idle:
+        raise StudyError(f"[choice] also_test {idle}: no screening runs of theirs in {envs[0]}")
     for arm in among:
         taken = sorted(set(confirm) & set(seeds.get(arm, ())))
         if taken:
@@ -166,6 +189,7 @@ def parse(
         confirm_seeds=tuple(confirm),
         score=score,
         setting=setting,
+        also_test=tuple(a for a in arms if a in also),
     )
 
 

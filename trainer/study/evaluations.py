@@ -5,10 +5,12 @@ held-out seeded episodes of each setting, with ``[evaluation] shield`` also with
 A study with a ``[choice]`` (:mod:`trainer.study.choice`) has two kinds: the **validation**
 evaluations, every screening run and the reference unshielded on the choice's validation
 episodes in its setting (``eval/val-<setting>/``, tagged ``val-<setting>``), and the **test**
-evaluations, of the chosen arm's runs (screening and confirmation), the study's committed
-reference runs (:mod:`trainer.study.references`) and the ``llm`` reference only; the other
-screening arms are reported on their validation figures. Without a ``[choice]`` every run is
-tested, and the references beside them.
+evaluations, of the chosen arm's runs (screening and confirmation), the screening runs of the
+arms ``[choice] also_test`` names (the teaching study's ``rl+llm`` and ``rl+placebo``, so that
+their difference is measured in every test setting), the study's committed reference runs
+(:mod:`trainer.study.references`) and the ``llm`` reference; the other screening arms are
+reported on their validation figures. A run of the chosen arm that ``also_test`` names too is
+tested once. Without a ``[choice]`` every run is tested, and the references beside them.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ def _tests(study: Study) -> list[Evaluation]:
         for setting, episodes in study.settings_of(env).items():
             seed0 = study.eval_seed0(setting)
             for run in (r for r in study.runs if r.env == env):
-                if choice is not None and run.arm != study.chosen:
+                if choice is not None and not _tested(study, run.arm):
                     continue  # reported on its validation figures
                 prompt = run.prompt or study.prompt
                 found.append(Evaluation(setting, run.name, env, run.label, run.seed, episodes,
@@ -109,6 +111,13 @@ def _tests(study: Study) -> list[Evaluation]:
             if study.reference:
                 found += _llm(study, env, setting, episodes, seed0)
     return found
+
+
+def _tested(study: Study, arm: str) -> bool:
+    """Whether a study with a ``[choice]`` tests the runs of ``arm``: the chosen arm's (once
+    chosen) and those of ``[choice] also_test``."""
+    choice = study.choice
+    return arm == study.chosen or (choice is not None and arm in choice.also_test)
 
 
 def _validations(study: Study) -> list[Evaluation]:

@@ -4,7 +4,9 @@ of improvement (paired by episode seed where both arms met the same episodes), s
 beside success wherever the ``llm`` reference drove the same episodes, learning curves and
 metric panels (``figures/``), the teacher's calls and their counterfactual cost, and the CSVs
 behind them (``episodes.csv``, ``runs.csv``, ``costs.csv``); for a study with a ``[choice]``
-also its Choice (the validation figures) and Targets sections (:mod:`trainer.study.sections`)."""
+also its Choice (the validation figures) and Targets sections (:mod:`trainer.study.sections`);
+every setting's section where both ``rl+llm`` and ``rl+placebo`` drove (``[choice] also_test``)
+starts with their paired difference."""
 
 from __future__ import annotations
 
@@ -297,7 +299,11 @@ def write_report(study: Study, layout: Layout) -> list[Path]:
                 rows = [r for r in episodes if (r["env"], r["setting"], r["shield"]) == key]
                 on = ", with the shield" if shield else ""
                 heading = f"### {env}, `{setting}` setting{on} ({n} episodes per run)"
-                lines += block(rows, heading, f"{env}-{setting}{'-shield' if shield else ''}.png")
+                section = block(rows, heading, f"{env}-{setting}{'-shield' if shield else ''}.png")
+                # match − placebo first: how much of the match term's gain is the teacher's
+                # information, in this setting (tested there by [choice] also_test)
+                placebo = sections.placebo_lines(rows, f"on these test episodes{on}")
+                lines += [*section[:2], *placebo, *section[2:]]
     if study.chosen is not None:
         lines += sections.target_lines(study, episodes)
     lines += _cost_lines(study, costs, prices)

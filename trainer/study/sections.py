@@ -29,7 +29,10 @@ TARGETS: tuple[tuple[str, str, float | None, str], ...] = (
     ("dilu", "mean_speed", None, "mean speed [m/s] in DiLu's setting, against the teacher's"),
     ("train", "success", 0.97, "success in the training setting"),
 )
-PLACEBO_PAIR = ("rl+llm", "rl+placebo")  # the shaping against its placebo, on validation
+# The shaping against its placebo (issue 26: how much of the match term's gain is the teacher's
+# information), on the validation episodes and, where [choice] also_test names both, on the
+# test episodes of every setting, with and without the shield (:func:`placebo_lines`).
+PLACEBO_PAIR = ("rl+llm", "rl+placebo")
 
 
 def _scores_table(scores: Mapping[str, Mapping[int, float]], among: Sequence[str],
@@ -63,7 +66,14 @@ def choice_lines(
         f"`{spec.setting}` setting, seeds {spec.seed0}..{last} (apart from every test "
         f"episode), unshielded; candidates {', '.join(spec.among)}; the chosen arm trained "
         f"again on seeds {', '.join(map(str, spec.confirm_seeds))} and tested with the "
-        "references; the other arms are reported here on their validation figures only",
+        "references; "
+        + (
+            f"{', '.join(spec.also_test)} tested on the test episodes too (`also_test`, "
+            "no part of the choice; the study file says when it was declared); "
+            if spec.also_test
+            else ""
+        )
+        + "the other arms are reported here on their validation figures only",
     ]
     if choice is None:
         lines += ["- **not made yet**: it waits for every candidate's validation episodes", ""]
@@ -94,13 +104,16 @@ def choice_lines(
             *_scores_table(choice.scores, spec.among, choice.chosen, spec.score),
             "",
         ]
-    lines += _placebo_lines(rows)
+    lines += placebo_lines(rows, "on the validation episodes")
     heading = f"### {spec.env}, validation episodes in the `{spec.setting}` setting (`{spec.tag}`"
     heading += f", {spec.episodes} episodes per run)"
     return [*lines, *block(rows, heading, f"{spec.env}-{spec.tag}.png")]
 
 
-def _placebo_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+def placebo_lines(rows: Sequence[Mapping[str, Any]], where: str) -> list[str]:
+    """``rl+llm − rl+placebo`` of success (and success at speed where marked) on ``rows``, the
+    episodes of one env, setting and shield (``where`` says which), paired by episode seed
+    where both arms drove the same episodes; [] unless both arms are in them."""
     a, b = PLACEBO_PAIR
     arms = {r["arm"] for r in rows}
     if a not in arms or b not in arms:
@@ -115,7 +128,7 @@ def _placebo_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
             f"{metric} {interval(found.difference, metric, True)} (P({a} better) "
             f"{interval(found.improvement, 'success')}; {PAIRED if found.paired else UNPAIRED})"
         )
-    return [f"- {a} − {b} on the validation episodes: " + "; ".join(parts), ""]
+    return [f"- {a} − {b} {where}: " + "; ".join(parts), ""]
 
 
 OVER_DECISIONS = "mean_speed"  # the target metric averaged over decisions, not episodes

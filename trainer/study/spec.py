@@ -52,6 +52,7 @@ A study file::
     seed0 = 1300000                # validation episode k: seed0 + k, apart from the test seeds
     among = ["rl+llm", "rl+dqfd"]  # the candidates (default: every arm of the study)
     confirm_seeds = [3, 4]         # the chosen arm trained on these too, then tested
+    also_test = ["rl+llm", "rl+placebo"]  # optional: screening arms tested beside it
 
     [references."rl (thesis)"]     # committed runs evaluated as an arm (trainer.study.references)
     runs = ["results/models/thesis/highway-rl-s0", "results/models/thesis/highway-rl-s1"]
@@ -61,8 +62,9 @@ A study file::
 With a ``[choice]`` the grid's runs are the screening runs; every one of them (and the ``llm``
 reference) is evaluated unshielded on the validation episodes (``eval/val-<setting>/``), the
 best candidate by ``score`` is written to ``<out>/choice.json`` once, trained on
-``confirm_seeds``, and only it, the references and the ``llm`` reference are evaluated on the
-test episodes of ``evaluate`` (with the shield too under ``[evaluation] shield``).
+``confirm_seeds``, and only it, the screening runs of the arms ``also_test`` names, the
+references and the ``llm`` reference are evaluated on the test episodes of ``evaluate`` (with
+the shield too under ``[evaluation] shield``).
 
 A **fake teacher** (``teacher = "fake:<profile>"``) is the offline stand-in for a real LLM
 (:mod:`trainer.study.teachers`: ``python -m fakes.teacher`` servers behind the ``claude`` link).
