@@ -31,6 +31,7 @@ import numpy as np
 
 from oracle_service.contract.schemas import (
     ACTION_NAMES,
+    DEFAULT_LANES,
     LANE_WIDTH,
     Action,
     ActionName,
@@ -110,16 +111,20 @@ class Ego(NamedTuple):
 
 
 def _ego(observations: Sequence[Observation], rows: NDArray[Any]) -> Ego:
-    given: list[int] = []
-    lanes: list[int] = []
-    for o in observations:
-        if o.env != "highway":
-            raise ValueError(f"highway_unsafe analyses highway observations only, not {o.env}")
-        lanes.append(o.road_lanes)
-        if o.vehicle_lanes is not None:
-            given.append(o.vehicle_lanes[0])
-        else:
-            given.append(o.ego_lane if o.ego_lane is not None else -1)
+    other = next((o.env for o in observations if o.env != "highway"), None)
+    if other is not None:
+        raise ValueError(f"highway_unsafe analyses highway observations only, not {other}")
+    # Observation.road_lanes, and the ego's lane as the scene takes it, by comprehensions.
+    road = DEFAULT_LANES["highway"]
+    lanes = [road if (stated := o.lanes_count) is None else stated for o in observations]
+    given = [
+        listed[0]
+        if (listed := o.vehicle_lanes) is not None
+        else -1
+        if (ego_lane := o.ego_lane) is None
+        else ego_lane
+        for o in observations
+    ]
     ego = rows[:, 0, :]
     y, vx, vy = ego[:, 2], ego[:, 3], ego[:, 4]
     # Straight along the road: the speed is vx and the heading 0, exactly as math has them.
