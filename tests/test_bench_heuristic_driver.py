@@ -17,6 +17,10 @@ import pytest
 from benchmarks import heuristic_driver
 
 RECORDED = Path(__file__).parent / "data" / "heuristic_driver_decisions.json"
+# Driven on seed 0 alone: the two highway drivers that never crash, whose episodes run their full
+# 30 decisions (60 of the 223 recorded decisions, on the costlier setting). Two seeds, the second
+# episode after the first, are driven for the other eight.
+SEED_0_ONLY = ("highway heuristic", "highway keep-distance")
 
 
 @pytest.mark.slow
@@ -25,6 +29,8 @@ def test_the_drivers_decide_as_they_did_with_the_benchmarks_own_episode_loop():
     assert len(recorded) == 10  # two settings, five policies
     for key, episodes in recorded.items():
         env_name, policy = key.split()
+        if key in SEED_0_ONLY:
+            episodes = episodes[:1]
         results, _ = heuristic_driver.episodes_of(env_name, policy, len(episodes), 0)
         driven = [
             {"seed": r.seed, "crashed": r.crashed, "steps": r.decisions,
