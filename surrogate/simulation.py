@@ -126,13 +126,13 @@ def simulate_chunk(config: DatasetConfig, chunk: int) -> list[dict[str, Any]]:
     """The rows (without labels) of the episodes of ``chunk``; a pure function of its inputs."""
     env = make_env(config.env_config())
     observer = OracleObserver(env)
-    _skip_agent_observation(env)
     rows: list[dict[str, Any]] = []
     try:
         for episode in range(chunk * config.chunk_episodes, (chunk + 1) * config.chunk_episodes):
             env_seed = config.seed * 1_000_003 + episode
             rng = np.random.default_rng(env_seed)
             _, info = env.reset(seed=env_seed)
+            _skip_agent_observation(env)  # after the reset, which makes a new observation type
             knobs = info["knobs"]
             last: int | None = None
             for step in range(config.duration):
@@ -162,7 +162,8 @@ def simulate_chunk(config: DatasetConfig, chunk: int) -> list[dict[str, Any]]:
 
 def _skip_agent_observation(env: Any) -> None:
     """Nothing here reads the agent's normalized observation, which highway-env builds through
-    pandas at every step (a third of the simulation time): return zeros of its shape instead."""
+    pandas at every step (a third of the simulation time): return zeros of its shape instead.
+    Until the next ``reset``: highway-env's ``reset`` builds its observation type anew."""
     observation_type = env.unwrapped.observation_type
     zeros = np.zeros(observation_type.space().shape, dtype=np.float32)
     observation_type.observe = lambda: zeros
