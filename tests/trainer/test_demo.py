@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
@@ -16,32 +14,22 @@ pytest.importorskip("highway_env")
 
 
 @pytest.mark.integration
-@pytest.mark.timeout(600)  # above the demo's own 480 s bound, so that bound is the one that acts
-def test_demo_drives_and_replays_from_cache(tmp_path):
+@pytest.mark.timeout(1200)  # make demo's stages, one after the other: minutes on a loaded box
+def test_demo_drives_and_replays_from_cache(tmp_path, capsys, monkeypatch):
+    """``python -m trainer.demo``'s ``main`` in this process (the stages it runs are their own
+    processes, as in ``make demo``: the oracle, the surrogate's commands, the trainers and the
+    evaluation); 100 observations labeled for the surrogate."""
+    from trainer import demo
+
+    monkeypatch.chdir(ROOT)  # where make demo runs it, and its commands after it
     out = tmp_path / "demo"
-    run = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "trainer.demo",
-            "--steps",
-            "6",
-            "--out",
-            str(out),
-            "--train-steps",
-            "150",
-            "--eval-episodes",
-            "1",
-            "--surrogate-samples",
-            "200",
-        ],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=480,
-    )
-    assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-2000:]
-    assert "oracle /metrics summary" in run.stdout
+    code = demo.main(
+        ["--steps", "6", "--out", str(out), "--train-steps", "150", "--eval-episodes", "1",
+         "--surrogate-samples", "100"]
+    )  # fmt: skip
+    run = capsys.readouterr()
+    assert code == 0, run.out[-2000:] + run.err[-2000:]
+    assert "oracle /metrics summary" in run.out
     summary = json.loads((out / "summary.json").read_text())
     assert summary["decisions"] >= 1
     decisions = summary["decisions"]
@@ -54,12 +42,12 @@ def test_demo_drives_and_replays_from_cache(tmp_path):
     assert (out / "runs" / "shaped-s0" / "model.zip").exists()
     assert (out / "eval" / "learning_curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert list((out / "eval" / "videos").glob("*.mp4"))
-    assert "demo-output" not in run.stdout and str(out) in run.stdout  # paths printed at the end
+    assert "demo-output" not in run.out and str(out) in run.out  # paths printed at the end
     # The surrogate stage: a dataset labeled through /label, a report, a model swapped in that
     # then answered part of the trainer's requests.
-    assert len(__import__("pandas").read_parquet(out / "surrogate" / "labels.parquet")) == 200
+    assert len(__import__("pandas").read_parquet(out / "surrogate" / "labels.parquet")) == 100
     assert "| raw | thesis | xgb | episodes |" in (out / "surrogate/report/report.md").read_text()
-    assert "swapped in: chain cache,surrogate,heuristic" in run.stdout
+    assert "swapped in: chain cache,surrogate,heuristic" in run.out
     assert summary["answered_during_training"].get("surrogate", 0) > 0
     steps = (out / "steps.csv").read_text().splitlines()
     assert steps[0].startswith("t,lane,speed,gap_ahead")

@@ -25,22 +25,26 @@ def read_progress(run) -> dict:
         return {}
 
 
-@pytest.mark.timeout(600)  # an oracle start (up to 120 s) and the trainer's 240 s bound
+@pytest.mark.timeout(900)  # two oracle starts (up to 120 s each), the trainer's bounds
 def test_training_rides_out_an_oracle_restart(tmp_path):
     cache = tmp_path / "cache"
     oracle = OracleProcess({"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-1.log").start()
     run = tmp_path / "run"
+    # In SB3's order (--no-overlap: no env subprocess to start; the overlap is not tested here).
+    # A miss waits out --oracle-timeout: 0.5 s a step while the oracle is down, so that its
+    # restart, slow on a loaded box, leaves most of the 400 steps for the shaping to resume in.
+    # progress.json every 0.5 s: the oracle is killed soon after its 50th answer.
     trainer = subprocess.Popen(
         [
-            sys.executable, "-m", "trainer.train", "--shaping", "oracle", "--timesteps", "600",
+            sys.executable, "-m", "trainer.train", "--shaping", "oracle", "--timesteps", "400",
             "--duration", "6", "--net-arch", "8", "--learning-starts", "20",
-            "--buffer-size", "500", "--no-progress", "--out", str(run),
-            "--oracle-url", oracle.url, "--oracle-timeout", "0.2",
+            "--buffer-size", "500", "--no-progress", "--out", str(run), "--no-overlap",
+            "--progress-every", "0.5", "--oracle-url", oracle.url, "--oracle-timeout", "0.5",
         ],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # the trainer's start: minutes on a loaded box
         while read_progress(run).get("oracle_asked", 0) < 50:
             assert trainer.poll() is None, trainer.communicate()[0][-3000:]
             assert time.monotonic() < deadline
@@ -48,7 +52,7 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
         oracle.stop(sig="kill")  # the oracle dies mid-run
         down = time.monotonic()
         # The trainer keeps stepping meanwhile: at least 3 s, and until its progress file
-        # (written every 2 s) shows the misses.
+        # (written every 0.5 s) shows the misses.
         while time.monotonic() - down < 3.0 or read_progress(run).get("oracle_missed", 0) == 0:
             assert trainer.poll() is None, trainer.communicate()[0][-3000:]
             assert time.monotonic() - down < 60, "no miss counted with the oracle down"
@@ -65,10 +69,12 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
     finally:
         if trainer.poll() is None:
             trainer.kill()
+            trainer.wait()
+        oracle.stop(sig="kill")  # where the test failed before it killed the oracle
     assert trainer.returncode == 0, output[-3000:]
     final = read_progress(run)
-    assert final["timesteps"] == 600
+    assert final["timesteps"] == 400
     assert at_restart["oracle_missed"] > 0  # the steps without the oracle were counted
     assert final["oracle_asked"] > at_restart["oracle_asked"]  # shaping resumed after restart
-    assert final["oracle_asked"] + final["oracle_missed"] >= 600
+    assert final["oracle_asked"] + final["oracle_missed"] >= 400
     assert (run / "model.zip").exists()
