@@ -148,6 +148,10 @@ def test_every_run_is_evaluated_by_its_arm_and_with_the_shield_too(tmp_path):
     assert cmd[cmd.index("--policies") + 1] == COMBO and "--shield" in cmd
     plain = next(e for e in evs if e.name == run.name and not e.shield)
     assert "--shield" not in _eval_command(study, layout, plain, "http://127.0.0.1:1")
+    # The teacher driving itself, with the shield too.
+    reference = next(e for e in shielded if e.seed is None)
+    cmd = _eval_command(study, layout, reference, "http://127.0.0.1:1")
+    assert cmd[cmd.index("--policies") + 1] == "llm" and "--shield" in cmd
     # A run started before config.json named its arm: by its shaping, as trainer.evaluate does.
     (run_dir / "config.json").write_text(json.dumps({"env": {}, "shaping": "oracle"}))
     cmd = _eval_command(study, layout, plain, "http://127.0.0.1:1")
@@ -192,19 +196,26 @@ def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
 @pytest.mark.slow  # a whole study in its own process
 @pytest.mark.timeout(1200)
 def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(tmp_path):
-    """The new arms end to end: a placebo, a tuned jump-start and a combination of the study
-    file's own, trained on their oracles, evaluated as trained and with the shield, reported."""
+    """The new arms end to end: a tuned placebo (it asks no oracle) and a combination of the
+    study file's own (demonstrations, the shield: its guide beside the overlap's subprocess
+    envs), trained on their oracles, evaluated as trained and with the shield, reported.
+
+    Kept to two runs, for the suite's time: the study's other machinery (a registered arm tuned
+    in the file, the ``llm`` reference both ways, the evaluation commands, the report) is the
+    in-process tests' above, and tests/study/test_study.py runs the whole path with the
+    reference; every teaching method trains in tests/trainer/test_teaching_runs.py."""
     import subprocess
     import sys
 
     out = tmp_path / "study"
     overrides = [
-        "arms=['rl+placebo', 'rl+jsrl', 'rl+llm+dqfd+shield']",
-        "arm.'rl+jsrl'.train.jump_start=5",
-        f"arm.'{COMBO}'.train={{shaping='oracle', demonstrations=60, demo_pretrain=10, "
+        f"arms=['rl+placebo', '{COMBO}']",
+        "arm.'rl+placebo'.train.llm_weight=0.5",
+        f"arm.'{COMBO}'.train={{shaping='oracle', demonstrations=30, demo_pretrain=10, "
         "shield=true}",
+        "reference=false",
         "env.highway.seeds=[0]",
-        "env.highway.timesteps=200",
+        "env.highway.timesteps=100",
         "train.checkpoint_every=100",
         "env.highway.evaluate={train = 1, dilu = 0}",
         "evaluation.shield=true",
@@ -215,20 +226,22 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
     assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
     configs = {
         run: json.loads((out / "runs" / run / "config.json").read_text())
-        for run in ("highway-rl-placebo-s0", "highway-rl-jsrl-s0", "highway-rl-llm-dqfd-shield-s0")
+        for run in ("highway-rl-placebo-s0", "highway-rl-llm-dqfd-shield-s0")
     }
     assert {c["arm"]: c["method"] for c in configs.values()} == {
         "rl+placebo": "rl+placebo",
-        "rl+jsrl": "rl+jsrl",
         COMBO: COMBO,
     }
-    assert configs["highway-rl-jsrl-s0"]["teacher"] == "heuristic via cache,heuristic"
-    assert configs["highway-rl-jsrl-s0"]["jump_start"] == 5
+    placebo, combo = configs["highway-rl-placebo-s0"], configs["highway-rl-llm-dqfd-shield-s0"]
+    assert placebo["llm_weight"] == 0.5  # the file's tuning reached the trainer
+    assert placebo["teacher"] == "placebo: uniformly random actions, no oracle asked"
+    assert combo["teacher"] == "heuristic via cache,heuristic" and combo["demonstrations"] == 30
     with (out / "episodes.csv").open() as f:
         episodes = list(csv.DictReader(f))
     tagged = {(r["shield"], r["arm"]) for r in episodes}
-    for arm in ("rl+placebo", "rl+jsrl", COMBO, "llm"):
-        assert {("True", arm), ("False", arm)} <= tagged
+    assert tagged == {
+        (shield, arm) for shield in ("True", "False") for arm in ("rl+placebo", COMBO)
+    }
     assert all(r["shield_interventions"] == "0" for r in episodes if r["shield"] == "False")
     assert all(int(r["shield_interventions"]) >= 0 for r in episodes)
     report = (out / "report.md").read_text()
@@ -236,7 +249,8 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
     assert f"| {COMBO} − rl+llm |" not in report  # rl+llm is not an arm of this study
     with (out / "runs.csv").open() as f:
         runs = {r["arm"]: r for r in csv.DictReader(f)}
-    assert runs["rl+placebo"]["teacher_calls"] == "0" and int(runs["rl+jsrl"]["teacher_calls"]) > 0
+    assert runs["rl+placebo"]["teacher_calls"] == "0"
+    assert runs[COMBO]["demo_calls"] == "30" and int(runs[COMBO]["teacher_calls"]) > 30
 
 
 def test_a_runs_demonstrations_count_as_teacher_calls(tmp_path):
