@@ -18,6 +18,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from trainer.config import TrainConfig
+from trainer.envs import EnvConfig
 from trainer.study.asynchronous import TEACHER_CALLS, AsyncRun, AsyncSpec
 
 pytestmark = pytest.mark.slow  # a study run in its own process, killed and resumed
@@ -63,9 +64,10 @@ def test_an_async_run_killed_mid_training_resumes_without_redoing_its_bootstrap(
     run_dir, work = tmp_path / "run", tmp_path / "oracle"
     spec = AsyncSpec(latency_s=0.05, bootstrap=30, calls=60, tranche_every=100, distill_every=10)
     config = TrainConfig(
-        shaping="oracle", timesteps=300, seed=0, out=run_dir, progress_bar=False,
+        shaping="oracle", timesteps=200, seed=0, out=run_dir, progress_bar=False,
         net_arch=(8,), learning_starts=50, buffer_size=1000, checkpoint_every=100,
-        progress_every=0.5,
+        progress_every=0.5, overlap=False,  # no env subprocess beside the trainer
+        env=EnvConfig(vehicles_count=5, duration=20),  # cheap steps: five other vehicles
     )  # fmt: skip
     planned, job_file, log = tmp_path / "planned.json", tmp_path / "async.json", tmp_path / "log"
     planned.write_text(json.dumps(config.to_dict(), default=str))
@@ -102,7 +104,7 @@ def test_an_async_run_killed_mid_training_resumes_without_redoing_its_bootstrap(
     assert {p: p.stat().st_mtime_ns for p in made} == made
     assert "resuming" in (text.split("bootstrap: done before")[1])
     progress = json.loads((run_dir / "progress.json").read_text())
-    assert progress["done"] and progress["timesteps"] == 300
+    assert progress["done"] and progress["timesteps"] == 200
     # The trainer never waited for the teacher: its answers came from the cache or a stand-in.
     assert "claude" not in progress["oracle_sources"]
     assert progress["oracle_deferred"] > 0

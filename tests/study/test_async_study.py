@@ -22,8 +22,10 @@ TINY = [
     "arms=['rl+llm', 'rl+async']",
     "train.checkpoint_every=100",
     "train.net_arch=[8]",
+    "train.overlap=false",  # no env subprocess beside each trainer
     "env.highway.seeds=[0]",
-    "env.highway.timesteps=300",
+    "env.highway.timesteps=200",
+    "env.highway.config={vehicles_count = 5, duration = 20}",  # cheap steps: 5 others, 20 s
     "env.highway.evaluate={train = 2, dilu = 0}",
     "async.latency_s=0.05",
     "async.bootstrap=30",

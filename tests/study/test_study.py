@@ -21,10 +21,17 @@ ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "studies" / "smoke.toml"
 SMALL = [  # smaller than the file: the test's budget (one seed: three runs)
     "env.highway.seeds=[0]",
+    # No env subprocess beside each shaped trainer: a process less per shaped run and start
+    # (the overlap's kill and resume: tests/trainer/test_teaching_runs.py, test_train.py).
+    "train.overlap=false",
+    # Five other vehicles (not 20) and 20 s episodes in the training setting: its steps, the
+    # runs' and their evaluations', cost under half as much (DiLu's setting is its preset's).
+    "env.highway.config={vehicles_count = 5, duration = 20}",
     "train.checkpoint_every=100",
     "env.highway.timesteps=200",
     "env.highway.evaluate={train = 2, dilu = 1}",
     "surrogate.labels=200",
+    "cost.samples=5",  # the prompt sizes the cost table prices on: any number will do here
 ]
 
 

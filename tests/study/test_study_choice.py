@@ -13,8 +13,10 @@ import pytest
 
 from tests.helpers.study import episode, write_evaluation
 from trainer.study import choice as choosing
-from trainer.study import confirmation
+from trainer.study import collect, confirmation
+from trainer.study import report as report_module
 from trainer.study.choice import Choice, best, per_seed_scores
+from trainer.study.collect import pricing
 from trainer.study.evaluations import _eval_command, evaluations
 from trainer.study.layout import Layout
 from trainer.study.report import write_report
@@ -247,16 +249,49 @@ def test_the_phases_ask_for_validations_then_the_chosen_arms_tests(tmp_path, cap
         confirmation.choose(changed, layout)
 
 
+def _panels_listed(monkeypatch) -> dict[str, set[str]]:
+    """The report's metric panels recorded, not drawn (``tests/study/test_figures.py`` draws
+    them; six of them drawn here were most of this test's time): figure name -> its arms."""
+    listed: dict[str, set[str]] = {}
+
+    def listing(stats, path: Path, *, title: str) -> Path:
+        assert stats and title
+        listed[path.name] = {s.arm for s in stats}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"")
+        return path
+
+    monkeypatch.setattr(report_module, "metric_panels", listing)
+    return listed
+
+
+def _priced_once(monkeypatch) -> None:
+    """The study's counterfactual pricing (its own oracle process, the prompts measured on
+    ``[cost] samples`` observations) measured by the first report, reused by the second: the
+    two studies price alike (the same ``[cost]``, envs and settings)."""
+    measured = []
+
+    def once(study):
+        if not measured:
+            measured.append(pricing(study))
+        return measured[0]
+
+    monkeypatch.setattr(collect, "pricing", once)
+
+
 @pytest.mark.slow  # the report's cost table asks an oracle process
-def test_the_report_has_the_choice_the_targets_and_paired_differences(tmp_path):
+def test_the_report_has_the_choice_the_targets_and_paired_differences(tmp_path, monkeypatch):
     references = _references(str(THESIS / "highway-rl-s0"), str(THESIS / "highway-rl-s1"))
     study = load(SMOKE, [*CHOICE, "evaluation.shield=true", references])
     layout = Layout(tmp_path)
+    panels = _panels_listed(monkeypatch)
+    _priced_once(monkeypatch)
     _trained(layout, study)
     _finish(study, layout, "validation")
     write_report(study, layout)  # before the choice
     report = (tmp_path / "report.md").read_text()
     assert "- **not made yet**" in report and "Validation scores so far" in report
+    assert panels == {"highway-val-dilu.png": {"rl+llm", "rl+placebo", "rl+jsrl", "llm"}}
     confirmation.choose(study, layout)
     study = confirmation.confirmed(study, layout)
     _trained(layout, study)
@@ -286,6 +321,14 @@ def test_the_report_has_the_choice_the_targets_and_paired_differences(tmp_path):
     assert {r["arm"] for r in rows if r["setting"] == "val-dilu"} == {
         "rl+llm", "rl+placebo", "rl+jsrl", "llm"
     }  # fmt: skip
+    # A panel per section, each linked from the report: the chosen arm's, the references' and
+    # the teacher's on the test episodes.
+    tested = {"rl+jsrl", "rl (thesis)", "llm"}
+    assert panels == {
+        "highway-val-dilu.png": {"rl+llm", "rl+placebo", "rl+jsrl", "llm"},
+        **{f"highway-{s}.png": tested for s in ("train", "dilu", "train-shield", "dilu-shield")},
+    }
+    assert all(f"![metrics](figures/{name})" in report for name in panels)
 
 
 def test_a_choice_reads_back_what_it_wrote():

@@ -38,6 +38,8 @@ def test_a_study_screens_chooses_confirms_and_tests_beside_committed_runs(tmp_pa
         # episodes (test_study_choice.py reports them); two training-setting episodes a run.
         "evaluation.shield=false",
         "env.highway.evaluate={train = 2, dilu = 0}",
+        "train.overlap=false",  # no env subprocess beside each shaped trainer
+        "env.highway.config={vehicles_count = 5, duration = 20}",  # cheap steps: 5 others, 20 s
     ]
     out = tmp_path / "study"
     done = _study(out, *same)
