@@ -112,9 +112,9 @@ def _fast(body: bytes) -> ReadBatch | None:
         return None
     items: list[Any] = light.items  # type: ignore[attr-defined]
     kinematics = [item.kinematics for item in items]
-    if not all(1 <= len(k) <= MAX_ROWS for k in kinematics) or set(map(len, _flat(kinematics))) != {
-        ROW_WIDTH
-    }:
+    if not all(1 <= len(k) <= MAX_ROWS for k in kinematics):
+        return None
+    if set(map(len, _flat(kinematics))) != {ROW_WIDTH}:  # every row of five numbers
         return None
     lanes = [
         item.lanes_count if item.lanes_count is not None else DEFAULT_LANES[item.env]

@@ -38,7 +38,9 @@ def _outcome(read: Any, body: bytes) -> tuple[str, Any]:
     except (BatchTooLarge, BodyNotUTF8) as exc:
         return type(exc).__name__, str(exc)
     items = result.items
-    return "ok", [(o.model_dump(), sorted(o.model_fields_set), type(o).__name__) for o in items]
+    return "ok", [
+        (o.model_dump_json(), repr(o), sorted(o.model_fields_set), type(o).__name__) for o in items
+    ]
 
 
 def _contract(body: bytes) -> Any:
@@ -130,3 +132,86 @@ def test_without_numpy_loaded_a_body_takes_the_contracts_way(
     read = read_batch(body)
     assert read.rows is None
     assert read.items == validate_body(body, BatchRequest).items
+
+
+_BASE: dict[str, Any] = {
+    "env": "highway",
+    "lanes_count": 3,
+    "ego_lane": 1,
+    "vehicle_lanes": [1, 0, 2],
+    "kinematics": [[1.0, 100.0, 4.0, 25.0, 0.0], [1.0, 20.0, -4.0, -2.0, 0.0], [0.0, 0, 0, 0, 0]],
+}
+
+
+def _broken(rule: str) -> dict[str, Any]:
+    body = json.loads(json.dumps(_BASE))
+    rows, lanes = body["kinematics"], body["vehicle_lanes"]
+    if rule == "ego presence 0":
+        rows[0][0] = 0.0
+    elif rule == "presence 0.5":
+        rows[1][0] = 0.5
+    elif rule == "rows of 4 and 6":  # as many numbers as 2 rows of 5
+        rows[1].append(0.0)
+        rows[2].pop()
+    elif rule == "16 rows":
+        rows += [[0.0, 0, 0, 0, 0]] * 13
+        lanes += [0] * 13
+    elif rule == "no rows":
+        rows.clear()
+        body.pop("vehicle_lanes")
+    elif rule == "a number over 1e5":
+        rows[1][1] = 100000.5
+    elif rule == "ego_lane beyond the road":
+        body["ego_lane"], lanes[0] = 3, 3
+    elif rule == "fewer lanes than rows":
+        lanes.pop()
+    elif rule == "lane -1 for a present row":
+        lanes[1] = -1
+    elif rule == "a lane beyond the road":
+        lanes[1] = 3
+    elif rule == "ego_lane against vehicle_lanes[0]":
+        body["ego_lane"] = 2
+    elif rule == "a vehicle in another lane than listed":
+        rows[1][2] = 0.0  # lane 1, listed 0
+    elif rule == "ego off its stated lane":
+        body.pop("vehicle_lanes")
+        rows[0][2] = 8.0
+    elif rule == "a vehicle off the road":
+        body.pop("vehicle_lanes")
+        rows[1][2] = -7.0
+    elif rule == "a roundabout without vehicle_lanes":
+        body["env"], body["lanes_count"] = "roundabout", 3
+        body.pop("vehicle_lanes")
+    return body
+
+
+@pytest.mark.parametrize(
+    "rule",
+    [
+        "ego presence 0",
+        "presence 0.5",
+        "rows of 4 and 6",
+        "16 rows",
+        "no rows",
+        "a number over 1e5",
+        "ego_lane beyond the road",
+        "fewer lanes than rows",
+        "lane -1 for a present row",
+        "a lane beyond the road",
+        "ego_lane against vehicle_lanes[0]",
+        "a vehicle in another lane than listed",
+        "ego off its stated lane",
+        "a vehicle off the road",
+        "a roundabout without vehicle_lanes",
+    ],
+)
+def test_each_rule_alone_is_refused_as_the_contract_refuses_it(rule: str) -> None:
+    """Each rule broken alone, in an item between two valid ones: the fast reader doubts it
+    and the contract's refusal follows (its location the middle item)."""
+    good = json.dumps(_BASE)
+    assert _outcome(read_batch, ('{"items": [' + good + "]}").encode())[0] == "ok"
+    body = ('{"items": [' + ",".join([good, json.dumps(_broken(rule)), good]) + "]}").encode()
+    assert batch_body._fast(body) is None
+    expected = _outcome(_contract, body)
+    assert expected[0] == "422" and all(e["loc"][:3] == ("body", "items", 1) for e in expected[1])
+    assert _outcome(read_batch, body) == expected
