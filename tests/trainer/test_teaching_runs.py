@@ -253,41 +253,57 @@ def _scalars(run_dir: Path, tag: str, pid: int | None = None) -> list[tuple[int,
     return found
 
 
-@pytest.mark.parametrize("name", RESUMED)
-def test_a_methods_own_state_continues_after_sigkill(name, taught):
+def _resumed(taught: dict[str, Any], name: str) -> tuple[Run, dict[str, Any], dict[str, Any]]:
+    """The run, the shaping's counts at its checkpoint, and at its end."""
     run = taught["resumed"][name]
     assert run.killed is not None and run.exit == 0, run.log()[-3000:]
-    log = run.log()
-    assert f"resuming {run.out} at {FIRST} steps" in log
-    at_kill = run.killed["stats"]
-    progress = json.loads((run.out / "progress.json").read_text())
+    return run, run.killed["stats"], json.loads((run.out / "progress.json").read_text())
+
+
+@pytest.mark.parametrize("name", RESUMED)
+def test_a_killed_run_resumes_from_its_checkpoint(name, taught):
+    run, at_kill, progress = _resumed(taught, name)
+    assert f"resuming {run.out} at {FIRST} steps" in run.log()
     # Every step asked once across the kill: the counts continued from the checkpoint.
     assert at_kill["oracle_asked"] == FIRST and progress["oracle_asked"] == TOTAL
-    if name == "rl+placebo":
-        # Call k draws from default_rng([seed, k]) (trainer.teaching.rewards.PlaceboTeacher):
-        # the resumed run went on from call 30, not 0 (which would repeat the first draws and
-        # count 60 calls).
-        assert at_kill["placebo_calls"] == FIRST and progress["placebo_calls"] == TOTAL
-        assert progress["oracle_sources"] == {"placebo": TOTAL}
-    if name == COMBO:
-        # The guide's schedule went on from the checkpoint (the shield's steps here; the
-        # jump-start's horizon is a function of it, tests/trainer/test_teaching.py).
-        assert at_kill["teach_steps"] == FIRST and progress["teach_steps"] == TOTAL
-        # The demonstrations were not asked for again, nor pretrained on again.
-        assert (run.out / "demonstrations.npz").stat().st_mtime_ns == run.killed["demos_mtime"]
-        resumed_log = log.split("resuming ")[1]
-        assert "demonstrations:" not in resumed_log and "pretraining on" not in resumed_log
-        assert log.count("pretraining on 30 demonstrations") == 1
-        # The decaying schedules over the whole run (--teach-fraction 1.0): a gradient step
-        # after step s uses 1 - s / 90, logged at the next step's episode end; had the resume
-        # restarted them, the resumed process's values would be 1 - (s - 30) / 60.
-        for tag, start in (("teach/distill_lambda", 1.0), ("teach/demo_share", 0.25)):
-            resumed = _scalars(run.out, tag, run.resumed_pid)
-            assert resumed, f"the resumed process logged no {tag}"
-            for step, value in _scalars(run.out, tag):
-                assert step > 20 and value == pytest.approx(
-                    start * (1 - (step - 1) / TOTAL), abs=start * 1.01 / TOTAL
-                ), (tag, step, value)
+
+
+def test_the_placebos_generator_continues_after_sigkill(taught):
+    """Call k draws from default_rng([seed, k]) (trainer.teaching.rewards.PlaceboTeacher): the
+    resumed run went on from call 30, not 0 (which would repeat the first draws, counting 60)."""
+    _, at_kill, progress = _resumed(taught, "rl+placebo")
+    assert at_kill["placebo_calls"] == FIRST and progress["placebo_calls"] == TOTAL
+    assert progress["oracle_sources"] == {"placebo": TOTAL}
+
+
+def test_the_guides_schedule_continues_after_sigkill(taught):
+    """The shield's steps here; the jump-start's horizon is a function of them
+    (tests/trainer/test_teaching.py)."""
+    _, at_kill, progress = _resumed(taught, COMBO)
+    assert at_kill["teach_steps"] == FIRST and progress["teach_steps"] == TOTAL
+
+
+def test_the_demonstrations_are_not_asked_for_again_after_sigkill(taught):
+    run, _, _ = _resumed(taught, COMBO)
+    assert (run.out / "demonstrations.npz").stat().st_mtime_ns == run.killed["demos_mtime"]
+    log = run.log()
+    resumed_log = log.split(f"resuming {run.out} at")[1]
+    assert "demonstrations:" not in resumed_log and "pretraining on" not in resumed_log
+    assert log.count("pretraining on 30 demonstrations") == 1
+
+
+def test_the_decaying_schedules_continue_after_sigkill(taught):
+    """Over the whole run (--teach-fraction 1.0): a gradient step after step s uses
+    1 - s / 90 of the demonstration share and the distillation weight, logged at the next
+    step's episode end; had the resume restarted them, the resumed process's values would be
+    1 - (s - 30) / 60."""
+    run, _, _ = _resumed(taught, COMBO)
+    for tag, start in (("teach/distill_lambda", 1.0), ("teach/demo_share", 0.25)):
+        assert _scalars(run.out, tag, run.resumed_pid), f"the resumed process logged no {tag}"
+        for step, value in _scalars(run.out, tag):
+            assert step > 20 and value == pytest.approx(
+                start * (1 - (step - 1) / TOTAL), abs=start * 1.01 / TOTAL
+            ), (tag, step, value)
 
 
 @pytest.mark.parametrize("shield", [False, True])
