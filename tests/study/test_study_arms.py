@@ -196,9 +196,10 @@ def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
 @pytest.mark.slow  # a whole study in its own process
 @pytest.mark.timeout(1200)
 def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(tmp_path):
-    """The new arms end to end: a tuned placebo (it asks no oracle) and a combination of the
-    study file's own (demonstrations, the shield: its guide beside the overlap's subprocess
-    envs), trained on their oracles, evaluated as trained and with the shield, reported.
+    """The new arms end to end: a tuned placebo (it asks no oracle; its env in its trainer's
+    process) and a combination of the study file's own (demonstrations, the shield: its guide
+    beside the overlap's subprocess envs, as a study trains by default), trained on their
+    oracles, evaluated as trained and with the shield, reported.
 
     Kept to two runs, for the suite's time: the study's other machinery (a registered arm tuned
     in the file, the ``llm`` reference both ways, the evaluation commands, the report) is the
@@ -211,6 +212,7 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
     overrides = [
         f"arms=['rl+placebo', '{COMBO}']",
         "arm.'rl+placebo'.train.llm_weight=0.5",
+        "arm.'rl+placebo'.train.overlap=false",
         f"arm.'{COMBO}'.train={{shaping='oracle', demonstrations=30, demo_pretrain=10, "
         "shield=true}",
         "reference=false",
@@ -233,7 +235,8 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
         COMBO: COMBO,
     }
     placebo, combo = configs["highway-rl-placebo-s0"], configs["highway-rl-llm-dqfd-shield-s0"]
-    assert placebo["llm_weight"] == 0.5  # the file's tuning reached the trainer
+    assert placebo["llm_weight"] == 0.5 and placebo["overlap"] is False  # the file's tuning
+    assert combo["overlap"] is None  # the default: overlapped, being shaped
     assert placebo["teacher"] == "placebo: uniformly random actions, no oracle asked"
     assert combo["teacher"] == "heuristic via cache,heuristic" and combo["demonstrations"] == 30
     with (out / "episodes.csv").open() as f:
