@@ -1,14 +1,17 @@
-"""``python -m trainer.sweep`` on a real local Ray cluster with real tiny ``trainer.train`` runs
-(highway-env, SB3, the sweep's own heuristic oracle): a grid of four trials with one trainer
-SIGKILLed and retried from its checkpoint, a sweep SIGKILLed mid-way and resumed by rerunning
-it, a sweep on a cluster it joins (``--address``), the study's runs as Tune trials
-(``--runner ray``), and bad grids refused before Ray starts.
+"""``python -m trainer.sweep`` on real Ray clusters with real tiny ``trainer.train`` runs
+(highway-env, SB3, the sweep's own heuristic oracle): a sweep SIGKILLed mid-way and resumed by
+rerunning it, on a local cluster of its own that the rerun stops at the end; a grid of two
+trials on a cluster it joins (``--address``), one trainer SIGKILLed and retried from its
+checkpoint, the cluster left running; the study's runs as Tune trials (``--runner ray``) on that
+same cluster; bad grids refused before Ray starts (the seeds x grid product is shown in process:
+test_a_sweep_file_and_the_command_line_give_one_grid).
 
-Each sweep runs as its own process with its own Ray temp directory; whatever is left of a
-cluster afterwards is found by that directory and killed by pid."""
+Each sweep runs as its own process and each cluster with its own Ray temp directory; whatever
+is left of a cluster afterwards is found by that directory and killed by pid."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -31,9 +34,12 @@ pytest.importorskip("ray.tune", reason="the sweep extra: pip install 'llm-reward
 # One Ray cluster at a time: under pytest-xdist (``make test``) these tests share one worker.
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("ray")]  # Ray and trainer processes
 
-# A few hundred steps, a checkpoint every 50, progress.json every 0.3 s.
+# A few hundred steps, a checkpoint every 50, progress.json every 0.3 s; a cheap road (2 lanes,
+# 5 other cars) and the env in the trainer's own process (--no-overlap: a shaped run would start
+# a SubprocVecEnv worker that imports highway-env again; tests/trainer/test_overlap.py has that).
 TINY = ["--checkpoint-every", "50", "--progress-every", "0.3", "--learning-starts", "50",
-        "--net-arch", "32,32", "--buffer-size", "2000"]  # fmt: skip
+        "--net-arch", "32,32", "--buffer-size", "2000", "--no-overlap", "--lanes", "2",
+        "--vehicles-count", "5"]  # fmt: skip
 RAY_BIN = Path(sys.executable).parent / "ray"
 
 
@@ -73,6 +79,14 @@ def alive(pid: int) -> bool:
         return False
 
 
+def parent_of(pid: int) -> int | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return int(f.read().split(")")[-1].split()[1])
+    except OSError:
+        return None
+
+
 @pytest.fixture
 def ray_temp() -> Iterator[Path]:
     """A short temp directory of the sweep's own Ray cluster (socket paths are short)."""
@@ -108,7 +122,7 @@ def wait_for(what: str, cond: Callable[[], Any], proc: subprocess.Popen[bytes], 
         if proc.poll() is not None:
             tail = log_of(out)[-4000:]
             pytest.fail(f"the sweep ended ({proc.returncode}) before {what}:\n{tail}")
-        time.sleep(0.2)
+        time.sleep(0.1)
     proc.kill()
     pytest.fail(f"no {what} within {timeout:.0f} s:\n{log_of(out)[-4000:]}")
 
@@ -155,161 +169,59 @@ def assert_finished_run(run_dir: Path, total: int, seed: int, shaping: str) -> N
         assert "oracle_asked" not in p
 
 
-@pytest.mark.timeout(900)
-def test_a_grid_of_four_trials_runs_and_a_killed_trainer_is_retried_from_its_checkpoint(
-    tmp_path, ray_temp
-):
-    out, total = tmp_path / "sweep", 300
-    args = ["--seeds", "0,1", "--grid", "shaping=none,oracle", "--max-failures", "1",
-            "--", "--timesteps", str(total), *TINY]  # fmt: skip
-    proc = start_sweep(args, out, ray_temp)
-    names = [f"seed-{s}_shaping-{sh}" for s in (0, 1) for sh in ("none", "oracle")]
-
-    def running_with_checkpoint() -> str | None:
-        for name in names:
-            run_dir = out / "runs" / name
-            p = progress(run_dir)
-            if has_checkpoint(run_dir) and 0 < p.get("timesteps", 0) < total - 100:
-                return name
-        return None
-
-    victim = wait_for("a trial with a checkpoint", running_with_checkpoint, proc, out, 400)
-    run_dir = out / "runs" / victim
-    killed = json.loads((run_dir / "trainer.pid").read_text())["pid"]
-    os.kill(killed, signal.SIGKILL)
-    finish(proc, out, 600)
-
-    for seed in (0, 1):
-        for shaping in ("none", "oracle"):
-            assert_finished_run(out / "runs" / f"seed-{seed}_shaping-{shaping}", total, seed,
-                                shaping)  # fmt: skip
-    # The victim was started again by Tune, resumed from its newest checkpoint, and finished.
-    log = (run_dir / "train.log").read_text()
-    starts = re.findall(r"^# sweep: (.*)$", log, re.M)
-    assert len(starts) == 2 and "--resume" not in starts[0] and starts[1].endswith("--resume")
-    resumed_at = int(re.search(r"resuming \S+ at (\d+) steps", log).group(1))
-    assert 50 <= resumed_at < total
-    assert json.loads((run_dir / "trainer.pid").read_text())["pid"] != killed
-    # Tune saw the failure, retried the trial once, and every trial's progress as metrics.
-    from ray.tune import ExperimentAnalysis
-
-    trials = {str(t): t for t in ExperimentAnalysis(str(out / "tune")).trials}
-    assert set(trials) == set(names)
-    assert {n: (t.status, t.num_failures) for n, t in trials.items()} == {
-        n: ("TERMINATED", 1 if n == victim else 0) for n in names
-    }
-    for name in names:
-        rows = tune_results(out, name)
-        steps = [r["timesteps"] for r in rows]
-        assert len(rows) >= 3 and steps[0] < total and steps[-1] == total, steps
-        assert rows[-1]["trainer_done"] == 1 and rows[-1]["total"] == total
-        assert rows[-1]["episodes"] > 0 and "steps_per_s" in rows[-1]
-        assert rows[-1]["config"]["shaping"] == name.split("shaping-")[1]
-        resumed = [r["attempt_resumed"] for r in rows]
-        assert (1 in resumed) == (name == victim)
-        again = [r["timesteps"] for r in rows if r["attempt_resumed"]]
-        assert again == sorted(again)  # nothing of the killed attempt reported again
-        if name == victim:
-            assert again[0] > resumed_at
-    summary = (out / "results.csv").read_text().splitlines()
-    assert len(summary) == 5 and all(",done," in line for line in summary[1:])
-    # The local cluster was stopped at the end.
-    deadline = time.monotonic() + 30
-    while processes_of(ray_temp) and time.monotonic() < deadline:
-        time.sleep(1)
-    assert processes_of(ray_temp) == []
-
-
 def files_of(folder: Path) -> dict[str, int]:
     return {str(p): p.stat().st_mtime_ns for p in folder.rglob("*") if p.is_file()}
 
 
 @pytest.mark.timeout(900)
 def test_a_killed_sweep_resumes_when_run_again_and_keeps_its_finished_trials(tmp_path, ray_temp):
+    """On a local cluster of its own (--num-cpus, --ray-temp-dir), stopped at the end."""
     out = tmp_path / "sweep"
-    # The long trial has 450 steps to go when the short one is done, if they start together:
-    # enough that a trial started a little late still runs when the short one is done (CI once
-    # saw 400 against 150 end before the poll found the short one done and the long under 300).
-    args = ["--grid", "timesteps=150,600", "--", "--shaping", "oracle", *TINY]
-    short, long = out / "runs" / "seed-0_timesteps-150", out / "runs" / "seed-0_timesteps-600"
+    args = ["--grid", "timesteps=50,200", "--", "--shaping", "oracle", *TINY]
+    short, long = out / "runs" / "seed-0_timesteps-50", out / "runs" / "seed-0_timesteps-200"
     proc = start_sweep(args, out, ray_temp)
-    wait_for(
-        "the short trial done while the long one runs",
-        lambda: progress(short).get("done")
-        and has_checkpoint(long)
-        and not progress(long).get("done")
-        and progress(long).get("timesteps", 0) < 500,
-        proc, out, 400,
-    )  # fmt: skip
+    # The long trial's trainer is frozen (SIGSTOP) at its first checkpoint, then the short one
+    # is let finish: the kill finds a finished trial and one mid-way whichever Tune started first
+    # and however fast they train (a wait for a window of steps raced on CI's slow 2 cores).
+    wait_for("a checkpoint of the long trial", lambda: has_checkpoint(long), proc, out, 400)
     trainer = json.loads((long / "trainer.pid").read_text())["pid"]
-    proc.send_signal(signal.SIGKILL)  # the sweep's own process: Tune saves nothing more
-    proc.wait()
-    deadline = time.monotonic() + 60  # its trainer ends with its cluster
+    os.kill(trainer, signal.SIGSTOP)
+    try:
+        assert not progress(long).get("done"), progress(long)  # 150 steps to go at a checkpoint
+        wait_for("the short trial done", lambda: progress(short).get("done"), proc, out, 400)
+        worker = parent_of(trainer)  # the trial's Ray worker
+        proc.send_signal(signal.SIGKILL)  # the sweep's own process: Tune saves nothing more
+        proc.wait()
+        deadline = time.monotonic() + 60  # the worker ends with the sweep's cluster
+        while parent_of(trainer) == worker and time.monotonic() < deadline:
+            time.sleep(0.1)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(trainer, signal.SIGCONT)
+    deadline = time.monotonic() + 60  # and the trainer with its worker (it saves and stops)
     while alive(trainer) and time.monotonic() < deadline:
-        time.sleep(0.5)
+        time.sleep(0.1)
     assert not alive(trainer), "a trainer outlived its killed sweep"
     kill_processes_of(ray_temp)  # Ray 2.61's agents outlive a SIGKILLed driver
     before = files_of(short)
-    assert progress(long)["timesteps"] < 600
+    assert not progress(long).get("done") and progress(long)["timesteps"] < 200
 
     proc = start_sweep(args, out, ray_temp)
     finish(proc, out, 600)
     assert "resuming the sweep" in log_of(out)
     assert files_of(short) == before  # the finished trial was not run again
     assert len(re.findall(r"^# sweep: ", (short / "train.log").read_text(), re.M)) == 1
-    assert_finished_run(long, 600, 0, "oracle")  # the restored trials ask the new oracle
+    assert_finished_run(long, 200, 0, "oracle")  # the restored trials ask the new oracle
     log = (long / "train.log").read_text()
     assert re.findall(r"^# sweep: .*--resume$", log, re.M)
-    assert 50 <= int(re.search(r"resuming \S+ at (\d+) steps", log).group(1)) < 600
+    assert 50 <= int(re.search(r"resuming \S+ at (\d+) steps", log).group(1)) < 200
     summary = (out / "results.csv").read_text().splitlines()
     assert len(summary) == 3 and all(",done," in line for line in summary[1:])
-
-
-@pytest.fixture
-def ray_head(ray_temp) -> str:
-    """A Ray cluster started with ``ray start --head`` (killed by ``ray_temp``'s cleanup)."""
-    port = free_port()
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
-    head = [str(RAY_BIN), "start", "--head", f"--port={port}", "--num-cpus=2",
-            f"--temp-dir={ray_temp}", "--include-dashboard=false",
-            "--disable-usage-stats"]  # fmt: skip
-    started = subprocess.run(head, env=env, capture_output=True, text=True, timeout=240)
-    assert started.returncode == 0, started.stdout + started.stderr
-    return f"127.0.0.1:{port}"
-
-
-@pytest.mark.timeout(600)
-def test_a_sweep_joins_a_running_cluster_with_address_and_leaves_it_running(
-    tmp_path, ray_temp, ray_head
-):
-    out = tmp_path / "sweep"
-    proc = start_sweep(["--address", ray_head, "--", "--timesteps", "100", *TINY], out, None)
-    finish(proc, out, 400)
-    assert_finished_run(out / "runs" / "seed-0", 100, 0, "none")
-    assert processes_of(ray_temp), "the sweep stopped a cluster it had only joined"
-
-
-@pytest.mark.timeout(600)
-def test_the_study_trains_its_runs_as_tune_trials_with_runner_ray(tmp_path, ray_head):
-    out = tmp_path / "study"
-    cmd = [sys.executable, "-m", "trainer.study", "studies/smoke.toml", "--out", str(out),
-           "--phase", "train", "--runner", "ray", "--address", ray_head, "--parallel", "2",
-           "--set", 'arms=["rl"]', "--set", "env.highway.timesteps=150"]  # fmt: skip
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
-    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=500)
-    assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
-    for seed in (0, 1):
-        run_dir = out / "runs" / f"highway-rl-s{seed}"
-        p = progress(run_dir)
-        assert p["done"] and p["timesteps"] == p["total"] == 150, p
-        assert (run_dir / "model.zip").is_file()
-        assert "--config" in (run_dir / "train.log").read_text()
-    from ray.tune import ExperimentAnalysis
-
-    (experiment,) = (out / "tune").glob("train-*")
-    trials = ExperimentAnalysis(str(experiment)).trials
-    assert sorted((str(t), t.status) for t in trials) == [
-        ("highway-rl-s0", "TERMINATED"), ("highway-rl-s1", "TERMINATED")]  # fmt: skip
+    # The rerun's local cluster was stopped at the end.
+    deadline = time.monotonic() + 30
+    while processes_of(ray_temp) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert processes_of(ray_temp) == []
 
 
 def run_main(argv: list[str], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -470,9 +382,135 @@ def test_the_readme_examples_are_valid_sweeps(tmp_path, monkeypatch, capsys):
     assert "seed-1_prompt-minimal_shaping-oracle" in {t.name for t in trials}
 
 
+def test_a_trials_ray_worker_does_not_import_the_simulator():
+    """Each trial's Ray worker imports the trainable (trainer.sweep.trial), not the grid's
+    trainer.train: its highway-env, gymnasium, pandas and matplotlib cost every worker of every
+    trial about 1.5 s of CPU, for a process that only watches its trainer."""
+    heavy = ["trainer.train", "trainer.sweep.grid", "highway_env", "gymnasium", "pandas",
+             "matplotlib", "torch", "stable_baselines3"]  # fmt: skip
+    code = (
+        "import sys, pickle\n"
+        "from trainer.sweep.trial import Command, Setup, run_trial\n"
+        "setup = Setup({'a': Command('/r', ['-m', 'x'])}, None, 1.0)\n"
+        "pickle.loads(pickle.dumps((run_trial, setup)))\n"
+        f"print(sorted(m for m in {heavy!r} if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]", done.stdout
+
+
 def test_an_oracle_on_the_loopback_keeps_the_trials_on_this_host():
     from trainer.sweep.trial import is_loopback
 
     assert is_loopback("http://127.0.0.1:8000") and is_loopback("http://localhost:1")
     assert is_loopback("http://oracle-a:8000,http://[::1]:9")  # one of several URLs
     assert not is_loopback("http://oracle:8000") and not is_loopback("http://10.0.0.7:8000")
+
+
+@pytest.fixture(scope="module")
+def ray_head() -> Iterator[tuple[str, Path]]:
+    """A Ray cluster started with ``ray start --head`` and its temp directory, shared by the
+    tests that join one (a sweep leaves it running, the study's trials then run on it; these
+    tests are last in the module, so that it idles through nothing else); killed at the end by
+    that directory."""
+    path = Path(tempfile.mkdtemp(prefix="rh-", dir="/tmp"))
+    try:
+        port = free_port()
+        env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
+        head = [str(RAY_BIN), "start", "--head", f"--port={port}", "--num-cpus=2",
+                f"--temp-dir={path}", "--include-dashboard=false",
+                "--disable-usage-stats"]  # fmt: skip
+        started = subprocess.run(head, env=env, capture_output=True, text=True, timeout=240)
+        assert started.returncode == 0, started.stdout + started.stderr
+        yield f"127.0.0.1:{port}", path
+    finally:
+        kill_processes_of(path)
+        shutil.rmtree(path, ignore_errors=True)
+
+
+@pytest.mark.timeout(900)
+def test_a_grid_on_a_cluster_it_joins_retries_a_killed_trainer_and_leaves_the_cluster_running(
+    tmp_path, ray_head
+):
+    address, head_temp = ray_head
+    out, total = tmp_path / "sweep", 200
+    # 1 seed x 2 shapings on the cluster's 2 CPUs (a trial holds 1): the seed is --seeds', one
+    # trial asks the sweep's own oracle and the other does not.
+    args = ["--seeds", "3", "--grid", "shaping=none,oracle", "--max-failures", "1",
+            "--address", address, "--", "--timesteps", str(total), *TINY]  # fmt: skip
+    proc = start_sweep(args, out, None)
+    names = [f"seed-3_shaping-{sh}" for sh in ("none", "oracle")]
+
+    def running_with_checkpoint() -> str | None:
+        for name in names:
+            run_dir = out / "runs" / name
+            p = progress(run_dir)
+            if has_checkpoint(run_dir) and 0 < p.get("timesteps", 0) < total - 50:
+                return name
+        return None
+
+    victim = wait_for("a trial with a checkpoint", running_with_checkpoint, proc, out, 400)
+    run_dir = out / "runs" / victim
+    killed = json.loads((run_dir / "trainer.pid").read_text())["pid"]
+    os.kill(killed, signal.SIGKILL)
+    finish(proc, out, 600)
+
+    for shaping in ("none", "oracle"):
+        assert_finished_run(out / "runs" / f"seed-3_shaping-{shaping}", total, 3, shaping)
+    # The victim was started again by Tune, resumed from its newest checkpoint, and finished.
+    log = (run_dir / "train.log").read_text()
+    starts = re.findall(r"^# sweep: (.*)$", log, re.M)
+    assert len(starts) == 2 and "--resume" not in starts[0] and starts[1].endswith("--resume")
+    resumed_at = int(re.search(r"resuming \S+ at (\d+) steps", log).group(1))
+    assert 50 <= resumed_at < total
+    assert json.loads((run_dir / "trainer.pid").read_text())["pid"] != killed
+    # Tune saw the failure, retried the trial once, and every trial's progress as metrics.
+    from ray.tune import ExperimentAnalysis
+
+    trials = {str(t): t for t in ExperimentAnalysis(str(out / "tune")).trials}
+    assert set(trials) == set(names)
+    assert {n: (t.status, t.num_failures) for n, t in trials.items()} == {
+        n: ("TERMINATED", 1 if n == victim else 0) for n in names
+    }
+    for name in names:
+        rows = tune_results(out, name)
+        steps = [r["timesteps"] for r in rows]
+        assert len(rows) >= 3 and steps[0] < total and steps[-1] == total, steps
+        assert rows[-1]["trainer_done"] == 1 and rows[-1]["total"] == total
+        assert rows[-1]["episodes"] > 0 and "steps_per_s" in rows[-1]
+        assert rows[-1]["config"]["shaping"] == name.split("shaping-")[1]
+        resumed = [r["attempt_resumed"] for r in rows]
+        assert (1 in resumed) == (name == victim)
+        again = [r["timesteps"] for r in rows if r["attempt_resumed"]]
+        assert again == sorted(again)  # nothing of the killed attempt reported again
+        if name == victim:
+            assert again[0] > resumed_at
+    summary = (out / "results.csv").read_text().splitlines()
+    assert len(summary) == 3 and all(",done," in line for line in summary[1:])
+    assert processes_of(head_temp), "the sweep stopped a cluster it had only joined"
+
+
+@pytest.mark.timeout(600)
+def test_the_study_trains_its_runs_as_tune_trials_with_runner_ray(tmp_path, ray_head):
+    address, _ = ray_head
+    out = tmp_path / "study"
+    cmd = [sys.executable, "-m", "trainer.study", "studies/smoke.toml", "--out", str(out),
+           "--phase", "train", "--runner", "ray", "--address", address, "--parallel", "2",
+           "--set", 'arms=["rl"]', "--set", "env.highway.timesteps=60"]  # fmt: skip
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "PYTHONPATH": str(ROOT)}
+    done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=500)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-4000:]
+    for seed in (0, 1):
+        run_dir = out / "runs" / f"highway-rl-s{seed}"
+        p = progress(run_dir)
+        assert p["done"] and p["timesteps"] == p["total"] == 60, p
+        assert (run_dir / "model.zip").is_file()
+        assert "--config" in (run_dir / "train.log").read_text()
+    from ray.tune import ExperimentAnalysis
+
+    (experiment,) = (out / "tune").glob("train-*")
+    trials = ExperimentAnalysis(str(experiment)).trials
+    assert sorted((str(t), t.status) for t in trials) == [
+        ("highway-rl-s0", "TERMINATED"), ("highway-rl-s1", "TERMINATED")]  # fmt: skip

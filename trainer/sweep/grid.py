@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import difflib
 import itertools
-import re
 import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from typing import Any
 
 from common.cli import add_arguments, from_args
 from trainer.launch import train_command
+from trainer.sweep.names import trial_name
 from trainer.train import TrainConfig
 
 # Set by the sweep for every trial, never by the grid or the train options.
@@ -179,17 +179,6 @@ def _check_options(parser: _Parser, options: Sequence[str], where: str) -> None:
             raise SweepError(f"{where}: {flag} is set by the sweep: {OWNED[flag]}")
         if flag not in parser._option_string_actions:
             _action(parser, flag)  # raises with the nearest names
-
-
-def slug(value: Any) -> str:
-    """A grid value in a directory name: letters, digits and ``.,:+-`` kept."""
-    return re.sub(r"[^A-Za-z0-9.,:+-]", "_", str(value)) or "_"
-
-
-def trial_name(values: dict[str, Any]) -> str:
-    """``seed-0_shaping-oracle``: the seed first, then the grid keys in sorted order."""
-    keys = sorted(values, key=lambda k: (k != "seed", k))
-    return "_".join(f"{slug(k.replace('_', '-'))}-{slug(values[k])}" for k in keys)
 
 
 def expand(sweep: Sweep) -> list[Trial]:

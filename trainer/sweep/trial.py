@@ -24,13 +24,16 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 from urllib.parse import urlsplit
 
 from common.files import write_atomically
 from trainer.checkpoints import latest_checkpoint
 from trainer.launch import die_with_parent, is_done, read_progress, stop_processes
-from trainer.sweep.grid import Trial, trial_name
+from trainer.sweep.names import trial_name
+
+if TYPE_CHECKING:  # the grid imports trainer.train (highway-env): not in a Ray worker
+    from trainer.sweep.grid import Trial
 
 LOCK = ".sweep.lock"  # in the run directory, held by the trainer process
 PID = "trainer.pid"  # the trainer process of the trial's current attempt

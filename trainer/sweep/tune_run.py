@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from trainer.launch import is_done, read_progress
-from trainer.sweep.grid import Sweep, SweepError, Trial, trial_name
+from trainer.sweep.grid import Sweep, SweepError, Trial
+from trainer.sweep.names import trial_name
 from trainer.sweep.trial import Command, Setup, is_loopback, run_trial
 
 log = logging.getLogger(__name__)
