@@ -51,15 +51,18 @@ class OracleProcess:
             )
         headers = {"X-API-Key": self.env["ORACLE_API_KEY"]} if "ORACLE_API_KEY" in self.env else {}
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"oracle exited with {self.proc.returncode}:\n{self.log()}")
-            try:
-                if httpx.get(self.url + "/ready", headers=headers, timeout=1).status_code == 200:
-                    return self
-            except httpx.TransportError:
-                pass
-            time.sleep(0.05)
+        # One client for every poll: httpx.get makes a client (its SSL context) each time, about
+        # 45 ms of CPU, against 1 ms on one client; 20 polls a second while the oracle starts.
+        with httpx.Client(headers=headers, timeout=1) as http:
+            while time.monotonic() < deadline:
+                if self.proc.poll() is not None:
+                    raise RuntimeError(f"oracle exited with {self.proc.returncode}:\n{self.log()}")
+                try:
+                    if http.get(self.url + "/ready").status_code == 200:
+                        return self
+                except httpx.TransportError:
+                    pass
+                time.sleep(0.05)
         raise RuntimeError(f"oracle not ready after {timeout}s:\n{self.log()}")
 
     def stop(self, sig: str = "term") -> None:
