@@ -196,23 +196,22 @@ def test_the_report_shows_every_setting_with_and_without_the_shield(tmp_path):
 @pytest.mark.slow  # a whole study in its own process
 @pytest.mark.timeout(1200)
 def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(tmp_path):
-    """The new arms end to end: a tuned placebo (it asks no oracle; its env in its trainer's
-    process) and a combination of the study file's own (demonstrations, the shield: its guide
-    beside the overlap's subprocess envs, as a study trains by default), trained on their
-    oracles, evaluated as trained and with the shield, reported.
+    """A teaching arm end to end: a combination of the study file's own (demonstrations, the
+    shield: its guide beside the overlap's subprocess envs, as a study trains by default),
+    trained on its oracle, evaluated as trained and with the shield, reported both ways.
 
-    Kept to two runs, for the suite's time: the study's other machinery (a registered arm tuned
-    in the file, the ``llm`` reference both ways, the evaluation commands, the report) is the
-    in-process tests' above, and tests/study/test_study.py runs the whole path with the
-    reference; every teaching method trains in tests/trainer/test_teaching_runs.py."""
+    One run, for the suite's time (each run is a trainer and two evaluations, processes that
+    import SB3 and highway-env). The rest of the teaching arms' study path is the in-process
+    tests' above: a registered arm tuned in the file and what its run is told, the placebo that
+    asks no oracle and has no teacher calls, the ``llm`` reference's evaluation with the shield,
+    the report of several arms both ways; tests/study/test_study.py runs the whole path with the
+    reference and a resume; every teaching method trains in tests/trainer/test_teaching_runs.py."""
     import subprocess
     import sys
 
     out = tmp_path / "study"
     overrides = [
-        f"arms=['rl+placebo', '{COMBO}']",
-        "arm.'rl+placebo'.train.llm_weight=0.5",
-        "arm.'rl+placebo'.train.overlap=false",
+        f"arms=['{COMBO}']",
         f"arm.'{COMBO}'.train={{shaping='oracle', demonstrations=30, demo_pretrain=10, "
         "shield=true}",
         "reference=false",
@@ -226,33 +225,23 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
            "2", "--refresh", "5", *(a for o in overrides for a in ("--set", o))]  # fmt: skip
     done = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=1100)
     assert done.returncode == 0, (done.stdout + done.stderr)[-3000:]
-    configs = {
-        run: json.loads((out / "runs" / run / "config.json").read_text())
-        for run in ("highway-rl-placebo-s0", "highway-rl-llm-dqfd-shield-s0")
-    }
-    assert {c["arm"]: c["method"] for c in configs.values()} == {
-        "rl+placebo": "rl+placebo",
-        COMBO: COMBO,
-    }
-    placebo, combo = configs["highway-rl-placebo-s0"], configs["highway-rl-llm-dqfd-shield-s0"]
-    assert placebo["llm_weight"] == 0.5 and placebo["overlap"] is False  # the file's tuning
-    assert combo["overlap"] is None  # the default: overlapped, being shaped
-    assert placebo["teacher"] == "placebo: uniformly random actions, no oracle asked"
-    assert combo["teacher"] == "heuristic via cache,heuristic" and combo["demonstrations"] == 30
+    config = json.loads(
+        (out / "runs" / "highway-rl-llm-dqfd-shield-s0" / "config.json").read_text()
+    )
+    assert (config["arm"], config["method"]) == (COMBO, COMBO)
+    assert config["teacher"] == "heuristic via cache,heuristic" and config["demonstrations"] == 30
+    assert config["overlap"] is None  # the default: overlapped, being shaped
     with (out / "episodes.csv").open() as f:
         episodes = list(csv.DictReader(f))
-    tagged = {(r["shield"], r["arm"]) for r in episodes}
-    assert tagged == {
-        (shield, arm) for shield in ("True", "False") for arm in ("rl+placebo", COMBO)
-    }
+    assert {(r["shield"], r["arm"]) for r in episodes} == {("True", COMBO), ("False", COMBO)}
     assert all(r["shield_interventions"] == "0" for r in episodes if r["shield"] == "False")
     assert all(int(r["shield_interventions"]) >= 0 for r in episodes)
     report = (out / "report.md").read_text()
+    assert "### highway, `train` setting (1 episodes per run)" in report
     assert "### highway, `train` setting, with the shield (1 episodes per run)" in report
     assert f"| {COMBO} − rl+llm |" not in report  # rl+llm is not an arm of this study
     with (out / "runs.csv").open() as f:
         runs = {r["arm"]: r for r in csv.DictReader(f)}
-    assert runs["rl+placebo"]["teacher_calls"] == "0"
     assert runs[COMBO]["demo_calls"] == "30" and int(runs[COMBO]["teacher_calls"]) > 30
 
 
