@@ -61,7 +61,7 @@ METHODS = {  # the method's trainer.train options, as a study arm sets them
 }  # fmt: skip
 RESUMED = ("rl+placebo", COMBO)  # killed at their first checkpoint and resumed
 ONCE = tuple(name for name in METHODS if name not in RESUMED)  # trained once, in one process
-TOTAL, FIRST = 90, 30  # [steps] of every run; its first checkpoint
+TOTAL, FIRST = 60, 30  # [steps] of every run; its first checkpoint
 TINY = [
     "--timesteps", str(TOTAL), "--checkpoint-every", str(FIRST), "--duration", "6",
     "--net-arch", "8", "--learning-starts", "20", "--buffer-size", "500", "--no-progress",
@@ -270,7 +270,7 @@ def test_a_killed_run_resumes_from_its_checkpoint(name, taught):
 
 def test_the_placebos_generator_continues_after_sigkill(taught):
     """Call k draws from default_rng([seed, k]) (trainer.teaching.rewards.PlaceboTeacher): the
-    resumed run went on from call 30, not 0 (which would repeat the first draws, counting 60)."""
+    resumed run went on from call 30, not 0 (which would repeat the first draws, counting 30)."""
     _, at_kill, progress = _resumed(taught, "rl+placebo")
     assert at_kill["placebo_calls"] == FIRST and progress["placebo_calls"] == TOTAL
     assert progress["oracle_sources"] == {"placebo": TOTAL}
@@ -294,15 +294,15 @@ def test_the_demonstrations_are_not_asked_for_again_after_sigkill(taught):
 
 def test_the_decaying_schedules_continue_after_sigkill(taught):
     """Over the whole run (--teach-fraction 1.0): a gradient step after step s uses
-    1 - s / 90 of the demonstration share and the distillation weight, logged at the next
+    1 - s / 60 of the demonstration share and the distillation weight, logged at the next
     step's episode end; had the resume restarted them, the resumed process's values would be
-    1 - (s - 30) / 60."""
+    1 - (s - 30) / 30."""
     run, _, _ = _resumed(taught, COMBO)
     for tag, start in (("teach/distill_lambda", 1.0), ("teach/demo_share", 0.25)):
         assert _scalars(run.out, tag, run.resumed_pid), f"the resumed process logged no {tag}"
         for step, value in _scalars(run.out, tag):
             assert step > 20 and value == pytest.approx(
-                start * (1 - (step - 1) / TOTAL), abs=start * 1.01 / TOTAL
+                start * (1 - (step - 1) / TOTAL), abs=1e-4
             ), (tag, step, value)
 
 
