@@ -3,21 +3,21 @@ carries state of their own continue it after SIGKILL: small real runs (real high
 SB3, a real oracle process on loopback).
 
 The runs are made once for the module, each env in its trainer's process (``--no-overlap``: the
-overlap's subprocess envs are tests/trainer/test_overlap.py's, and tests/study/test_study_arms.py
-trains teaching arms with them). The methods of :data:`RESUMED` are ``python -m trainer.train``
-processes killed at their first checkpoint and resumed in a new one, and their state is checked
-where it shows: the placebo's generator; the guide's schedule (``teach_steps``, which drives the
-jump-start's horizon and counts the shield's steps), the demonstrations (not asked again, not
-pretrained on again) and the decaying schedules of the demonstration share and the distillation
-weight, all in the combination. The others carry nothing of their own across a resume but the
-guide's counts (advice's look-back potential restarts with the episode the resumed envs reset)
-and train once, one after the other through ``trainer.train``'s command line in one process,
-for the suite's time (a process start imports highway-env and SB3: seconds). The resume every
-run shares is tests/trainer/test_train.py's (``test_train_shaped_and_resume``),
-tests/trainer/test_teaching.py's (the envs' streams) and tests/study/test_study.py's (a study
-killed mid-training). Then all runs are evaluated together, in this process, through
-``trainer.evaluate``'s command line once per shield setting (``python -m trainer.evaluate``
-itself runs in every study test)."""
+overlap's subprocess envs are tests/trainer/test_overlap.py's) but the combination's, which is
+killed and resumed with the overlap on (a study's default for shaped runs). The methods of
+:data:`RESUMED` are ``python -m trainer.train`` processes killed at their first checkpoint and
+resumed in a new one, and their state is checked where it shows: the placebo's generator; the
+guide's schedule (``teach_steps``, which drives the jump-start's horizon and counts the shield's
+steps), the demonstrations (not asked again, not pretrained on again) and the decaying schedules
+of the demonstration share and the distillation weight, all in the combination. The others carry
+nothing of their own across a resume but the guide's counts (advice's look-back potential
+restarts with the episode the resumed envs reset) and train once, one after the other through
+``trainer.train``'s command line in one process, for the suite's time (a process start imports
+highway-env and SB3: seconds). The resume every run shares is tests/trainer/test_train.py's
+(``test_train_shaped_and_resume``), tests/trainer/test_teaching.py's (the envs' streams) and
+tests/study/test_study.py's (a study killed mid-training). Then all runs are evaluated together,
+in this process, through ``trainer.evaluate``'s command line once per shield setting
+(``python -m trainer.evaluate`` itself runs in every study test)."""
 
 from __future__ import annotations
 
@@ -65,12 +65,14 @@ TOTAL, FIRST = 60, 30  # [steps] of every run; its first checkpoint
 TINY = [
     "--timesteps", str(TOTAL), "--checkpoint-every", str(FIRST), "--duration", "6",
     "--net-arch", "8", "--learning-starts", "20", "--buffer-size", "500", "--no-progress",
-    "--no-overlap",
 ]  # fmt: skip
+OVERLAPPED = COMBO  # the one run whose env steps in a subprocess beside the gradient step
 
 
 def _train_argv(name: str, out: Path, url: str) -> list[str]:
-    return [*TINY, *METHODS[name], "--out", str(out), "--oracle-url", url, "--oracle-required"]
+    overlap = [] if name == OVERLAPPED else ["--no-overlap"]
+    return [*TINY, *METHODS[name], *overlap, "--out", str(out), "--oracle-url", url,
+            "--oracle-required"]  # fmt: skip
 
 
 # trainer.train's command line for each run of argv[1] ({name: argv}), one after the other.
