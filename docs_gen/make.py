@@ -45,7 +45,9 @@ def targets() -> list[Target]:
         k = i + 1
         while k < len(lines) and lines[k].startswith("\t"):
             step = lines[k].strip()
-            if "$(BIN)" in step or "$(MAKE)" in step or step.startswith(("rm ", "PYTHON=")):
+            if any(v in step for v in ("$(BIN)", "$(MAKE)", "$(LLM_VENV)")) or step.startswith(
+                ("rm ", "PYTHON=")
+            ):
                 recipe.append(step)
             k += 1
         needs = tuple(n for n in match.group(2).split() if not n.startswith("$"))
