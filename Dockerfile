@@ -1,5 +1,5 @@
-# The reward oracle service (small: it needs no torch, SB3 or highway-env), the distiller and the
-# trainer.
+# The reward oracle service (small: it needs no torch, SB3 or highway-env), the distiller, the
+# local LLM and the trainer.
 # The oracle serves a surrogate model from /models (ORACLE_SURROGATE_PATH=/models/<file>.skops).
 #   docker build --target oracle -t llm-reward-oracle .       docker compose up balancer
 #   docker compose up --scale oracle=3 balancer                 three replicas on one Redis
@@ -43,6 +43,37 @@ RUN sh scripts/install.sh /opt/venv llm,surrogate
 USER oracle
 HEALTHCHECK NONE
 CMD ["python", "-m", "surrogate.distill", "--help"]
+
+# The local LLM (issue 30; `docker compose --profile llm up llm`): llama-cpp-python's
+# OpenAI-compatible server on the shipped SmolLM2-135M weights, through the same two scripts as
+# `make llm-server`, in a venv of its own (its FastAPI and uvicorn ranges are not the oracle's).
+# PyPI has llama-cpp-python as source only: llama.cpp is compiled in a stage with the compilers
+# (10-20 minutes on two cores; Docker's layer cache keeps it), and the image gets the venv alone.
+FROM python:3.11-slim AS llm-build
+ENV PIP_DISABLE_PIP_VERSION_CHECK=1
+WORKDIR /build
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends build-essential cmake \
+ && rm -rf /var/lib/apt/lists/*
+COPY scripts/install_llm.sh scripts/install_llm.sh
+RUN sh scripts/install_llm.sh /opt/llm
+
+FROM python:3.11-slim AS llm
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1
+# libgomp1: llama.cpp's threads (OpenMP), which the slim image lacks.
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libgomp1 \
+ && rm -rf /var/lib/apt/lists/* \
+ && useradd --create-home --uid 10002 --shell /usr/sbin/nologin llm
+COPY --from=llm-build /opt/llm /opt/llm
+WORKDIR /app
+COPY scripts/llm_server.py scripts/llm_server.py
+USER llm
+EXPOSE 8080
+HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \
+  CMD ["/opt/llm/bin/python", "-c", "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8080/v1/models', timeout=2).status != 200)"]
+CMD ["/opt/llm/bin/python", "scripts/llm_server.py", "--host", "0.0.0.0", "--port", "8080"]
 
 # The trainer: the oracle image plus torch, SB3, highway-env, and the surrogate's tools
 # (dataset, fit, refit) and MACBF. torch==2.13.0 from PyPI is a CUDA

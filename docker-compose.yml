@@ -13,6 +13,8 @@
 #   surrogate from the oracle's distillation log and swaps it in when it is not worse (needs
 #   ORACLE_ADMIN_KEY in your shell; DISTILL_ARGS are more `python -m surrogate.distill` options,
 #   e.g. "--every 500 --data /models/labels.parquet"); its files are in /models/distiller.
+# docker compose --profile llm up balancer llm → the oracle and a local LLM (SmolLM2-135M) for its
+#   openai link (opt-in: without the profile nothing changes; see the llm service below).
 services:
   # The store every oracle replica shares. Append-only file fsynced on every write: a budget
   # reservation Redis acknowledged survives a crash of Redis itself.
@@ -147,6 +149,40 @@ services:
       - oracle-cache:/data/cache:ro  # the distillation log, read only
       - models:/models  # writes /models/distiller/models/*.skops, which the oracle loads
     stop_grace_period: 2m  # SIGTERM ends it after the round in progress (fit, swap, state)
+    restart: unless-stopped
+
+  # The local LLM (issue 30), opt-in: only with `--profile llm`. llama-cpp-python's server on the
+  # shipped SmolLM2-135M weights (the image's; none downloaded), for the openai link:
+  #   OPENAI_BASE_URL=http://llm:8080/v1 ORACLE_OPENAI_MODEL=smollm2 ORACLE_LLM_STRUCTURED=json_object \
+  #   ORACLE_CHAIN=cache,openai,heuristic docker compose --profile llm up balancer llm
+  # LLM_ARGS are more `scripts/llm_server.py` options (--threads 4; --model /models/own.gguf
+  # serves weights of your own from the models volume).
+  llm:
+    profiles: ["llm"]
+    build:
+      context: .
+      target: llm
+    image: llm-reward-oracle-llm:latest
+    expose:
+      - "8080"
+    environment:
+      - LLM_ARGS=${LLM_ARGS:-}
+    command:
+      - sh
+      - -c
+      - exec /opt/llm/bin/python scripts/llm_server.py --host 0.0.0.0 --port 8080 $$LLM_ARGS
+    volumes:
+      - models:/models:ro
+    healthcheck:
+      test:
+        - CMD
+        - /opt/llm/bin/python
+        - -c
+        - "import sys, urllib.request; sys.exit(urllib.request.urlopen('http://127.0.0.1:8080/v1/models', timeout=2).status != 200)"
+      interval: 10s
+      timeout: 3s
+      start_period: 20s
+      retries: 3
     restart: unless-stopped
 
   trainer:

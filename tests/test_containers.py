@@ -104,7 +104,7 @@ def test_dockerfile_uses_the_test_install_steps_and_no_root():
     assert user and user[-1] not in {"root", "0"}
     assert "EXPOSE 8000" in text and "HEALTHCHECK" in text
     assert '"-m", "oracle_service"' in text
-    for path in re.findall(r"^COPY (\S+) ", text, re.M):
+    for path in re.findall(r"^COPY (?!--from=)(\S+) ", text, re.M):
         assert (ROOT / path).exists(), f"Dockerfile copies {path}, which does not exist"
     ignored = (ROOT / ".dockerignore").read_text().split()
     assert ".venv" in ignored and ".git" in ignored
@@ -150,7 +150,7 @@ def test_trainer_service_scales_against_the_oracle(compose_config):
 def test_the_service_image_ships_no_testing_tools():
     """The fake LLM servers (``fakes/``), the tests and the benchmarks stay out of the image."""
     text = (ROOT / "Dockerfile").read_text()
-    copied = re.findall(r"^COPY (\S+) ", text, re.M)
+    copied = re.findall(r"^COPY (?!--from=)(\S+) ", text, re.M)
     tools = ("fakes", "tests", "benchmarks")
     assert not [p for p in copied if p.split("/")[0] in tools], f"Dockerfile copies {copied}"
     ignored = (ROOT / ".dockerignore").read_text().split()
@@ -187,3 +187,48 @@ def test_distiller_service_runs_beside_the_oracle_on_its_files(compose_config):
     assert re.search(r"^FROM oracle AS distiller$", dockerfile, re.M)
     # Fitting needs the surrogate extra (pandas, pyarrow), not the trainer's torch.
     assert "scripts/install.sh /opt/venv llm,surrogate\n" in dockerfile
+
+
+@pytest.mark.slow  # docker-compose config (the module's compose_config)
+def test_llm_service_is_opt_in_and_serves_the_shipped_weights(compose_config):
+    """The local LLM (issue 30) under the ``llm`` profile: built as ``make llm-server`` builds it
+    (scripts/install_llm.sh into a venv of its own), started through scripts/llm_server.py with
+    options its parser takes, unpublished, and nothing of the offline default depends on it."""
+    import importlib.util
+    import shlex
+
+    services = compose_config["services"]
+    llm = services["llm"]
+    assert llm["profiles"] == ["llm"]  # `docker compose up balancer` does not start it
+    for name, service in services.items():
+        if name != "llm":
+            assert "profiles" not in service, name
+            assert "llm" not in service.get("depends_on", {}), f"{name} needs the opt-in llm"
+    # The oracle is pointed at it by the shell alone: bare pass-throughs, no default naming it.
+    written = yaml.safe_load((ROOT / "docker-compose.yml").read_text())["services"]["oracle"]
+    assert {
+        "OPENAI_BASE_URL",
+        "ORACLE_OPENAI_MODEL",
+        "ORACLE_LLM_STRUCTURED",
+        "ORACLE_CHAIN",
+    } <= set(written["environment"])
+    assert not [e for e in written["environment"] if "=" in e and "llm" in e.split("=")[1]]
+    assert llm["build"]["target"] == "llm" and "ports" not in llm
+    assert [str(p) for p in llm["expose"]] == ["8080"]
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim AS llm$", dockerfile, re.M)
+    assert "RUN sh scripts/install_llm.sh /opt/llm" in dockerfile
+    assert "COPY --from=llm-build /opt/llm /opt/llm" in dockerfile
+    command = " ".join(llm["command"])
+    program, words = command.split("exec ", 1)[1].split(" ", 1)
+    assert program == "/opt/llm/bin/python"  # the server's venv, not the oracle's
+    script, *options = shlex.split(words)
+    assert script == "scripts/llm_server.py" and options[-1] == "$$LLM_ARGS"
+    assert (ROOT / script).is_file() and f"COPY {script} {script}" in dockerfile
+    spec = importlib.util.spec_from_file_location("llm_server", ROOT / script)
+    assert spec is not None and spec.loader is not None
+    server = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(server)
+    args = server.parse(options[:-1])
+    assert (args.host, args.port, args.model) == ("0.0.0.0", 8080, None)  # the shipped weights
+    assert "8080/v1/models" in " ".join(llm["healthcheck"]["test"])
