@@ -74,8 +74,8 @@ class Settings(BaseSettings):
         default=0.9,
         ge=0.0,
         le=1.0,
-        description="the surrogate answers only at or above this class probability (its fit "
-        "report recommends one); PUT /backend changes it",
+        description="[probability] the surrogate answers only at or above this class "
+        "probability (its fit report recommends one); PUT /backend changes it",
     )
     claude_model: str = Field(
         default=DEFAULT_CLAUDE_MODEL,
@@ -139,8 +139,8 @@ class Settings(BaseSettings):
         default=3,
         ge=0,
         le=10,
-        description="retries of a failed LLM request (429/529/5xx/timeout), with a backoff "
-        "that honours retry-after",
+        description="[requests] retries of a failed LLM request (429/529/5xx/timeout), with a "
+        "backoff that honours retry-after",
     )
     llm_max_tokens: int = Field(
         default=300,

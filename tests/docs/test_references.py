@@ -59,6 +59,15 @@ def test_every_setting_is_in_the_settings_reference_with_its_description() -> No
     assert (timeout.unit, timeout.default, timeout.bounds) == ("s", "`30`", "> 0")
 
 
+def test_every_number_among_the_settings_has_its_unit() -> None:
+    """A number's unit is the leading ``[unit]`` of its field's description (seconds, calls,
+    bytes, a probability...): the reference's unit column is never empty for one."""
+    numbers = [e for e in settings.entries() if {"integer", "number"} & set(e.type.split(" or "))]
+    assert len(numbers) >= 20
+    unitless = [e.variable for e in numbers if not e.unit]
+    assert not unitless, f"numbers without a [unit] in their description: {unitless}"
+
+
 def test_a_setting_added_to_the_class_appears_by_itself() -> None:
     class More(Settings):
         added_for_this_test_s: float = Field(default=2.5, ge=1.0, description="[s] a new one")
