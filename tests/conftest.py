@@ -14,9 +14,10 @@ from typing import Any
 import pytest
 from fastapi.testclient import TestClient
 
+from fakes.local_llm import LocalLLM
 from tests.helpers.app import sync_app
 from tests.helpers.processes import ROOT, OracleProcess, free_port
-from tests.helpers.servers import RedisServer
+from tests.helpers.servers import RedisServer, need_local_llm
 
 __all__ = ["ROOT", "OracleProcess", "distinct_observations", "free_port", "highway_obs"]
 
@@ -82,6 +83,18 @@ def oracle_server(tmp_path: Path) -> Iterator[Callable[..., OracleProcess]]:
 def redis_server(tmp_path: Path) -> Iterator[RedisServer]:
     """A fresh redis-server of this test's own; stopped at the end."""
     server = RedisServer(tmp_path / "redis").start()
+    try:
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def local_llm(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalLLM]:
+    """The local LLM (SmolLM2-135M behind llama-cpp-python's OpenAI-compatible server), one for
+    the module's tests, on a free port; stopped after them. Its users are slow (tiers.py) and
+    belong in one xdist_group, so that one worker starts it once."""
+    server = need_local_llm(tmp_path_factory.mktemp("local-llm")).start()
     try:
         yield server
     finally:

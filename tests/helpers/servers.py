@@ -1,10 +1,13 @@
-"""Real servers the tests start themselves: Debian's ``redis-server`` and ``nginx``.
+"""Real servers the tests start themselves: Debian's ``redis-server`` and ``nginx``, and the local
+LLM (llama-cpp-python's server on the shipped SmolLM2-135M weights, :mod:`fakes.local_llm`).
 
-``make test`` installs both (its ``servers-tool`` step). Each test starts its own server on a
-free loopback port in the test's temporary directory and stops it afterwards (the
-``redis_server`` fixture of ``tests/conftest.py``, or :class:`RedisServer` where a test owns and
-kills it), so tests never share one. On a machine without the binary the test fails under CI
-(``CI=true``: the install step is broken) and is skipped elsewhere, saying what to install.
+``make test`` installs them (its ``servers-tool`` and ``llm-tool`` steps). Each test starts its
+own Redis or nginx on a free loopback port in the test's temporary directory and stops it
+afterwards (the ``redis_server`` fixture of ``tests/conftest.py``, or :class:`RedisServer` where
+a test owns and kills it), so tests never share one; the local LLM, which holds no state between
+calls but its prompt cache, is one per module (the ``local_llm`` fixture). On a machine without
+the binary the test fails under CI (``CI=true``: the install step is broken) and is skipped
+elsewhere, saying what to install.
 """
 
 from __future__ import annotations
@@ -17,10 +20,11 @@ from typing import Any
 
 import pytest
 
+from fakes.local_llm import LocalLLM, why_missing
 from fakes.servers import SEARCH, Balancer, RedisProcess
 from tests.helpers.processes import free_port
 
-__all__ = ["RedisServer", "need_binary", "nginx_balancer"]
+__all__ = ["RedisServer", "need_binary", "need_local_llm", "nginx_balancer"]
 
 
 def need_binary(name: str, *extra: str) -> str:
@@ -64,3 +68,15 @@ def nginx_balancer(upstreams: list[str], directory: Path, **options: Any) -> Bal
     :func:`need_binary`; not started yet."""
     nginx = need_binary("nginx", *SEARCH)
     return Balancer(upstreams, directory, free_port(), binary=nginx, **options)
+
+
+def need_local_llm(directory: Path) -> LocalLLM:
+    """The local LLM (:class:`fakes.local_llm.LocalLLM`) on a free port, its log in
+    ``directory``, not started yet; skipped, or failed under CI, where ``make llm-tool`` has not
+    installed it (``.venv-llm``, or ``$LLM_VENV``)."""
+    why = why_missing()
+    if why is not None:
+        if os.environ.get("CI"):
+            pytest.fail(why)
+        pytest.skip(why)
+    return LocalLLM(directory, free_port())

@@ -29,7 +29,7 @@ from typing import Any
 import pytest
 
 #: Fixtures that start a process; a test using one (directly or through another fixture) is slow.
-SLOW_FIXTURES = frozenset({"oracle_server", "redis_server"})
+SLOW_FIXTURES = frozenset({"oracle_server", "redis_server", "local_llm"})
 
 __all__ = ["SLOW_FIXTURES"]
 
