@@ -40,7 +40,9 @@ def find_nginx() -> str | None:
 
 class Balancer:
     """nginx with the repository's config on ``127.0.0.1:port`` in front of ``upstreams``
-    (``http://host:port`` URLs); ``start()`` then ``stop()``."""
+    (``http://host:port`` URLs); ``start()`` then ``stop()``. ``config`` is another main config
+    written as the repository's is (paths under the run's directory, ``include upstream.conf``
+    and ``listen.conf``): a proxy of the tests' own in front of the balancer, say."""
 
     def __init__(
         self,
@@ -51,6 +53,7 @@ class Balancer:
         binary: str | None = None,
         access_log: bool = True,
         server_options: str = "max_fails=1 fail_timeout=5s",
+        config: Path = CONFIG,
     ) -> None:
         if not upstreams:
             raise ValueError("the balancer needs at least one upstream")
@@ -64,6 +67,7 @@ class Balancer:
         self.url = f"http://127.0.0.1:{self.port}"
         self.access_log = access_log
         self.server_options = server_options  # of each `server` line, as compose's upstream.conf
+        self.config = Path(config)
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -84,7 +88,7 @@ class Balancer:
         main = self.directory / "nginx.conf"
         if main.is_symlink() or main.exists():
             main.unlink()
-        main.symlink_to(CONFIG)  # the repository's file itself, not a copy
+        main.symlink_to(self.config)  # the repository's file itself, not a copy
         return main
 
     def command(self) -> list[str]:
@@ -103,7 +107,7 @@ class Balancer:
         """``nginx -t`` on the config: RuntimeError with nginx's words when it is refused."""
         out = subprocess.run([*self.command(), "-t"], capture_output=True, text=True)
         if out.returncode != 0:
-            raise RuntimeError(f"nginx refuses {CONFIG}:\n{out.stderr}")
+            raise RuntimeError(f"nginx refuses {self.config}:\n{out.stderr}")
 
     def start(self, timeout: float = 15.0) -> Balancer:
         command = self.command()

@@ -218,61 +218,107 @@ def test_only_pure_routes_are_resent_after_a_replica_read_them(
     assert len(label_lines) == 6 and not any(f"upstream={dead}, " in x for x in label_lines)
 
 
+#: A site's own proxy in front of the balancer, serving the oracle under ``/oracle/``: the
+#: trailing slash of ``proxy_pass`` strips the prefix, so the balancer and the replicas see the
+#: paths they serve (``/dashboard``, ``/stats``). Written as the repository's config is (paths
+#: under the run's directory, its ``include``\ s), for :class:`fakes.servers.Balancer`.
+PREFIX_PROXY = """
+pid nginx.pid;
+error_log stderr warn;
+worker_processes 1;
+events { worker_connections 64; }
+http {
+    client_body_temp_path client_temp;
+    proxy_temp_path proxy_temp;
+    fastcgi_temp_path fastcgi_temp;
+    uwsgi_temp_path uwsgi_temp;
+    scgi_temp_path scgi_temp;
+    access_log /dev/stdout;
+    upstream balancer { include upstream.conf; }
+    server {
+        include listen.conf;
+        location /oracle/ {
+            proxy_pass http://balancer/;
+            proxy_set_header Host $http_host;
+        }
+    }
+}
+"""
+
+
+def the_page_is_served_whole(http: httpx.Client, page_url: str, replica: OracleProcess) -> None:
+    """The page at ``page_url``, the files it names and every route its script reads, each URL
+    resolved against the page's own as a browser resolves it, come back as ``replica`` answers
+    them at its own ``/dashboard``, with its headers (the Content-Security-Policy) and its own
+    401 for a missing key; ``<page>/`` sends the browser back to ``page_url``."""
+    from urllib.parse import urljoin
+
+    page = http.get(page_url)
+    direct = httpx.get(replica.url + "/dashboard", timeout=10)
+    assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
+    assert page.text == direct.text
+    for name in ("content-security-policy", "x-content-type-options", "cache-control"):
+        assert page.headers[name] == direct.headers[name], name
+    files = re.findall(r'<(?:script src|link rel="stylesheet" href)="([^"]+)"', page.text)
+    assert len(files) == 2 and not any(f.startswith(("/", "http")) for f in files), files
+    script = ""
+    for name in files:
+        got = http.get(urljoin(page_url, name))
+        assert got.status_code == 200, (name, got.status_code)
+        assert got.content == httpx.get(urljoin(replica.url + "/dashboard", name)).content
+        script = got.text if name.endswith(".js") else script
+    # The routes the script reads: its ROUTES table and the history it reads at start.
+    table = re.search(r"const ROUTES = \{(.*?)\};", script, re.S)
+    assert table, "the script's ROUTES table"
+    routes = [*re.findall(r'"([^"]+)"', table.group(1)), "stats/history"]
+    assert 'read("stats/history")' in script
+    assert len(routes) == 6 and not any(r.startswith("/") for r in routes), routes
+    for route in routes:
+        url = urljoin(page_url, route)
+        refused = http.get(url)
+        assert refused.status_code == 401, (route, refused.text)
+        assert refused.json()["detail"] == httpx.get(urljoin(replica.url, route)).json()["detail"]
+        got = http.get(url, headers={"X-API-Key": KEY})
+        assert got.status_code == 200, (route, got.text)
+        assert got.headers["content-type"] == "application/json", route
+    history = http.get(urljoin(page_url, "stats/history"), headers={"X-API-Key": KEY})
+    assert history.json()["samples"], "the replica's first sample, taken at start"
+    # <page>/ (no key) is sent back to the page, where the relative URLs resolve as above.
+    slash = http.get(page_url + "/", follow_redirects=False)
+    assert slash.status_code == 307, (slash.status_code, slash.text)
+    assert urljoin(str(slash.url), slash.headers["location"]) == page_url
+    followed = http.get(page_url + "/", follow_redirects=True)
+    assert str(followed.url) == page_url and followed.text == page.text
+
+
 def test_the_dashboard_its_files_and_its_routes_pass_the_balancer(
     oracle_server: Callable[..., OracleProcess], tmp_path: Path
 ) -> None:
-    """``GET /dashboard`` through the repository's nginx, at the HTTP level (no browser): the
-    page, the files it names and every route its script reads, each URL resolved against the
-    page's own as a browser resolves it, come back as the replica answers them, with its
-    headers (the Content-Security-Policy) and its own 401 for a missing key."""
-    from urllib.parse import urljoin
-
+    """``GET /dashboard`` through the repository's nginx, at the HTTP level (no browser), at the
+    root and under a path prefix that a proxy in front strips (``/oracle/dashboard``): the page
+    needs no setting for either (:func:`the_page_is_served_whole`)."""
     replica = oracle_server(ORACLE_CHAIN="cache,heuristic", ORACLE_API_KEY=KEY)
     nginx = nginx_balancer([replica.url], tmp_path / "nginx")
+    (tmp_path / "prefix.conf").write_text(PREFIX_PROXY)
     with nginx, httpx.Client(timeout=30) as http:
-        page_url = nginx.url + "/dashboard"
-        page = http.get(page_url)
-        direct = httpx.get(replica.url + "/dashboard", timeout=10)
-        assert page.status_code == 200 and page.headers["content-type"].startswith("text/html")
-        assert page.text == direct.text
-        for name in ("content-security-policy", "x-content-type-options", "cache-control"):
-            assert page.headers[name] == direct.headers[name], name
-        files = re.findall(r'<(?:script src|link rel="stylesheet" href)="([^"]+)"', page.text)
-        assert len(files) == 2 and not any(f.startswith(("/", "http")) for f in files), files
-        script = ""
-        for name in files:
-            got = http.get(urljoin(page_url, name))
-            assert got.status_code == 200, (name, got.status_code)
-            assert got.content == httpx.get(urljoin(replica.url + "/dashboard", name)).content
-            script = got.text if name.endswith(".js") else script
-        # The routes the script reads: its ROUTES table and the history it reads at start.
-        table = re.search(r"const ROUTES = \{(.*?)\};", script, re.S)
-        assert table, "the script's ROUTES table"
-        routes = [*re.findall(r'"([^"]+)"', table.group(1)), "stats/history"]
-        assert 'read("stats/history")' in script
-        assert len(routes) == 6 and not any(r.startswith("/") for r in routes), routes
-        for route in routes:
-            url = urljoin(page_url, route)
-            refused = http.get(url)
-            assert refused.status_code == 401, (route, refused.text)
-            assert (
-                refused.json()["detail"] == httpx.get(urljoin(replica.url, route)).json()["detail"]
-            )
-            got = http.get(url, headers={"X-API-Key": KEY})
-            assert got.status_code == 200, (route, got.text)
-            assert got.headers["content-type"] == "application/json", route
-        history = http.get(urljoin(page_url, "stats/history"), headers={"X-API-Key": KEY})
-        assert history.json()["samples"], "the replica's first sample, taken at start"
-        # /dashboard/ (no key) is sent back to the page, where the relative URLs resolve as
-        # above; a route with a trailing slash, to the route on the balancer's own port (the
+        the_page_is_served_whole(http, nginx.url + "/dashboard", replica)
+        # A route with a trailing slash is sent to the route on the balancer's own port (the
         # Host nginx passes on keeps it).
-        slash = http.get(page_url + "/", follow_redirects=False)
-        assert slash.status_code == 307, (slash.status_code, slash.text)
-        assert urljoin(str(slash.url), slash.headers["location"]) == page_url
-        followed = http.get(page_url + "/", follow_redirects=True)
-        assert str(followed.url) == page_url and followed.text == page.text
         stats = http.get(nginx.url + "/stats/", headers={"X-API-Key": KEY}, follow_redirects=False)
         assert stats.status_code == 307 and stats.headers["location"] == nginx.url + "/stats"
+        front = nginx_balancer([nginx.url], tmp_path / "prefix", config=tmp_path / "prefix.conf")
+        with front:
+            the_page_is_served_whole(http, front.url + "/oracle/dashboard", replica)
+            # FastAPI's redirect of a trailing slash is absolute: it leaves the prefix (the
+            # page asks for no such path).
+            stats = http.get(
+                front.url + "/oracle/stats/", headers={"X-API-Key": KEY}, follow_redirects=False
+            )
+            assert stats.status_code == 307 and stats.headers["location"] == front.url + "/stats"
+        asked = [x.split('"')[1] for x in front.access_lines()]
     lines = nginx.access_lines()
-    assert sum('"GET /dashboard' in x and " 200 " in x for x in lines) == 4  # page (2), 2 files
-    assert sum('"GET /dashboard/ ' in x and " 307 " in x for x in lines) == 2
+    # page (2 at each URL), its 2 files (1 each); /dashboard/ sent back (2 each)
+    assert sum('"GET /dashboard' in x and " 200 " in x for x in lines) == 8
+    assert sum('"GET /dashboard/ ' in x and " 307 " in x for x in lines) == 4
+    # Every request the page's URLs made of the prefix stayed under it (19, and stats/).
+    assert len(asked) == 20 and all(a.split()[1].startswith("/oracle/") for a in asked), asked
