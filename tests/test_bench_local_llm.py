@@ -1,0 +1,206 @@
+"""``benchmarks.local_llm`` and ``benchmarks.prompt_variants``: the record files, how the
+oracle's link read each answer, the figures, and a resumed run, on the prompt-reading fakes
+behind a fake llama-cpp-python server (in this process); the driving through real oracles and
+the local model itself are the slow tests at the end."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from benchmarks.local_llm import __main__ as bench
+from benchmarks.local_llm import driving
+from benchmarks.local_llm.answers import FIELDS, HEURISTIC, Endpoint, Job, answers, run_endpoint
+from benchmarks.local_llm.figures import answer_figures, driving_figures
+from benchmarks.local_llm.record import Record
+from benchmarks.prompt_teacher.diagnose import heuristic_action
+from benchmarks.prompt_teacher.states import DEFAULT_OUT, read
+from benchmarks.prompt_variants import variant_figures
+from fakes import FakeOpenAI
+from fakes.teacher import PromptTeacher
+from oracle_service.links.llm import LLMOptions
+from oracle_service.metrics import Metrics
+
+STATES = read(DEFAULT_OUT)[:8]
+OPTIONS = LLMOptions(max_tokens=300, timeout=10.0, retries=0)
+
+
+@pytest.fixture
+def careful() -> Iterator[tuple[FakeOpenAI, Endpoint]]:
+    with FakeOpenAI(
+        answer=PromptTeacher("careful"), server="llama-cpp-python", require_key=False
+    ) as fake:
+        yield fake, Endpoint("careful", fake.base_url, "fake-careful")
+
+
+def _quiet(_: str) -> None:
+    pass
+
+
+def test_a_record_drops_the_line_a_crash_cut_short(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    record = Record(path, ("k",))
+    record.add({"k": 1, "v": "a"})
+    record.add({"k": 2, "v": "b"})
+    with path.open("a") as f:
+        f.write('{"k": 3, "v"')  # killed mid-line
+    again = Record(path, ("k",))
+    assert sorted(k for (k,) in again.items) == [1, 2] and (3,) not in again
+    again.add({"k": 3, "v": "c"})
+    assert [json.loads(line)["k"] for line in path.read_text().splitlines()] == [1, 2, 3]
+    assert Record(path, ("k",)).items[(3,)]["v"] == "c"
+    path.write_text('{"k": 1}\nnot json\n{"k": 2}\n')
+    with pytest.raises(ValueError, match=r"r\.jsonl:2 is not a JSON line"):
+        Record(path, ("k",))
+    path.write_text('{"k": 1}\n')
+    with pytest.raises(ValueError, match="lacks \\['other'\\]"):
+        Record(path, ("other",))
+
+
+def test_answers_are_read_as_the_oracles_link_reads_them(tmp_path: Path, careful) -> None:
+    fake, endpoint = careful
+    record = Record(tmp_path / "answers.jsonl", FIELDS)
+    structured = Job("fixture", STATES, "careful", "json_object")
+    assert run_endpoint(structured, endpoint, record, _quiet, options=OPTIONS) == len(STATES)
+    items = list(answers(record, structured))
+    assert [i["how"] for i in items] == ["structured"] * len(STATES)
+    assert [i["action"] for i in items] == [heuristic_action(dict(b)) for b in STATES]
+    assert all(len(i["seconds"]) == 1 and i["seconds"][0] > 0 for i in items)
+    assert all(r["response_format"]["type"] == "json_object" for r in fake.requests)
+
+    teacher = PromptTeacher("careful")
+    # The reminder turn's last message is the reminder, which the prompt teacher cannot read.
+    fake.answer = lambda system, user: (
+        "Final decision: IDLE"
+        if user.startswith("Your answer did not end")
+        else teacher(system, user)
+    )
+    free = Job("fixture", STATES, "careful", "off")
+    fake.faults = ["garbage", "ok", "garbage", "garbage", "500"]
+    run_endpoint(free, endpoint, record, _quiet, options=OPTIONS, indices=range(4))
+    got = {i["index"]: i for i in answers(record, free)}
+    assert got[0]["how"] == "reminder" and len(got[0]["seconds"]) == 2  # garbage, then read
+    assert got[0]["action"] == "IDLE"
+    assert got[1]["how"] == "unparsable" and got[1]["action"] is None  # garbage twice
+    assert got[2]["how"] == "error:error" and got[2]["action"] is None  # a 500, no retry
+    assert got[3]["how"] == "decision" and got[3]["action"] == heuristic_action(dict(STATES[3]))
+    assert "response_format" not in fake.requests[-1]
+
+
+def test_a_rerun_asks_only_the_states_not_recorded(tmp_path: Path, careful) -> None:
+    fake, endpoint = careful
+    path = tmp_path / "answers.jsonl"
+    job = Job("fixture", STATES, "careful", "json_object", "minimal")
+    run_endpoint(job, endpoint, Record(path, FIELDS), _quiet, options=OPTIONS, indices=range(3))
+    assert fake.calls == 3
+    record = Record(path, FIELDS)
+    assert run_endpoint(job, endpoint, record, _quiet, options=OPTIONS) == len(STATES) - 3
+    assert fake.calls == len(STATES)
+    assert [i["index"] for i in answers(record, job)] == list(range(len(STATES)))
+    past = time.monotonic() - 1.0
+    other = Job("fixture", STATES, "careful", "off")
+    assert run_endpoint(other, endpoint, record, _quiet, options=OPTIONS, deadline=past) == 0
+    with pytest.raises(ValueError, match="not in set 'fixture' of 8"):
+        run_endpoint(job, endpoint, record, _quiet, options=OPTIONS, indices=[8])
+
+
+def test_the_figures_count_an_unread_answer_as_a_disagreement() -> None:
+    items: list[dict[str, Any]] = [
+        {"index": 0, "action": "IDLE", "how": "structured", "seconds": [0.1]},
+        {"index": 1, "action": "SLOWER", "how": "reminder", "seconds": [0.2, 0.4]},
+        {"index": 2, "action": None, "how": "unparsable", "seconds": [0.3, 0.3]},
+        {"index": 3, "action": "FASTER", "how": "decision", "seconds": [1.0]},
+    ]
+    figures = answer_figures(items, {0: "IDLE", 1: "SLOWER", 2: "IDLE", 3: "IDLE"})
+    assert figures["answered"] == 4 and figures["latency"]["calls"] == 6
+    assert figures["latency"]["p50_s"] == pytest.approx(0.3)
+    assert figures["parsed"]["point"] == 0.75 and figures["parsed_first_answer"]["point"] == 0.5
+    assert figures["agreement_with_heuristic"]["point"] == 0.5
+    assert figures["distribution"] == {"LANE_LEFT": 0, "IDLE": 1, "LANE_RIGHT": 0, "FASTER": 1,
+                                       "SLOWER": 1, "none": 1}  # fmt: skip
+    with pytest.raises(ValueError, match="no heuristic answer for states \\[3\\]"):
+        answer_figures(items, {0: "IDLE", 1: "SLOWER", 2: "IDLE"})
+
+
+def test_the_driving_figures_weigh_speed_by_decisions_and_changes_by_minutes() -> None:
+    episodes = [
+        {"seed": 0, "crashed": False, "mean_speed": 20.0, "decisions": 30, "lane_changes": 2,
+         "driving_s": 30.0},
+        {"seed": 1, "crashed": True, "mean_speed": 10.0, "decisions": 10, "lane_changes": 0,
+         "driving_s": 10.0},
+    ]  # fmt: skip
+    figures = driving_figures(episodes, driving.Counter({"openai": 38, "heuristic (fallback)": 2}))
+    assert figures["success"]["point"] == 0.5 and figures["crashed_seeds"] == [1]
+    assert figures["mean_speed"]["point"] == pytest.approx((20 * 30 + 10 * 10) / 40)
+    assert figures["lane_changes_per_min"]["point"] == pytest.approx(2 / (40 / 60))
+    assert figures["fallback_share"] == 0.05
+
+
+def test_the_variants_are_compared_on_the_states_all_answered() -> None:
+    by_variant: dict[str, dict[int, str | None]] = {
+        "full": {0: "IDLE", 1: "SLOWER", 2: "FASTER", 3: "IDLE"},
+        "minimal": {0: "IDLE", 1: "IDLE", 2: None, 3: "IDLE"},
+        "no_verification": {0: "IDLE", 1: "SLOWER", 2: "FASTER"},  # state 3 not yet asked
+    }
+    figures = variant_figures(by_variant, {0: "IDLE", 1: "SLOWER", 2: "FASTER", 3: "IDLE"})
+    assert figures["states"] == 3
+    full = figures["variants"]["full"]
+    assert full["distribution"]["IDLE"]["point"] == pytest.approx(1 / 3, abs=1e-4)
+    assert figures["variants"]["minimal"]["distribution"]["none"]["point"] == pytest.approx(
+        1 / 3, abs=1e-4
+    )
+    assert figures["variants"]["minimal"]["read"]["point"] == pytest.approx(2 / 3, abs=1e-4)
+    pairs = {(p["a"], p["b"]): p for p in figures["pairs"]}
+    assert pairs[("full", "minimal")]["states"] == 2  # state 2: minimal's answer not read
+    assert pairs[("full", "minimal")]["agreement"]["point"] == 0.5
+    assert pairs[("full", "no_verification")]["agreement"]["point"] == 1.0
+
+
+def test_answer_counts_read_the_oracles_metrics() -> None:
+    metrics = Metrics()
+    metrics.answered_many("openai", False, 0.2, 5)
+    metrics.answered_many("heuristic", True, 0.001, 2)
+    counts = driving.answer_counts(metrics.render().decode())
+    assert counts == {"openai": 5, "heuristic (fallback)": 2}
+    assert driving.chunks([7, 3, 4, 5, 6, 9], 3) == [[3, 4, 5], [6, 7], [9]]
+
+
+def test_the_benchmark_on_the_fakes_resumes_and_reports(tmp_path: Path, monkeypatch) -> None:
+    saved: list[dict] = []
+    monkeypatch.setattr(bench, "publish", lambda name, result, *_: saved.append(result))
+    argv = ["--teachers", "careful,assertive", "--sets", "fixture", "--first", "6",
+            "--free-states", "2", "--episodes", "0", "--workdir", str(tmp_path)]  # fmt: skip
+    assert bench.main(argv) == 0
+    lines = (tmp_path / "answers.jsonl").read_text().splitlines()
+    assert len(lines) == 6 + 2 * (6 + 2)  # the heuristic, then each fake in both modes
+    assert bench.main(argv) == 0  # nothing left to ask
+    assert (tmp_path / "answers.jsonl").read_text().splitlines() == lines
+    by = {(a["teacher"], a["mode"]): a for a in saved[-1]["answers"]}
+    assert by[("careful", "off")]["answered"] == 2 and by[("careful", "off")]["asked"] == 2
+    assert by[("careful", "json_object")]["parsed"]["point"] == 1.0
+    assert by[(HEURISTIC, "-")]["answered"] == 6
+    assert saved[-1]["driving"] == [] and "first 6" in saved[-1]["state_sets"]["fixture"]
+    with pytest.raises(SystemExit):
+        bench.parse_args([*argv, "--teachers", "claude"])  # not a teacher of the benchmark
+
+
+@pytest.mark.slow
+def test_driving_records_its_chunks_and_a_rerun_drives_nothing(tmp_path: Path, careful) -> None:
+    fake, endpoint = careful
+    record = Record(tmp_path / "driving.jsonl", driving.FIELDS)
+    servers = {"careful": endpoint}
+    assert driving.drive("careful", ["train"], [0], servers, record, _quiet, chunk=1) == 1
+    (item,) = record.items.values()
+    assert item["setting"] == "train" and item["mode"] == "json_object"
+    (episode,) = item["episodes"]
+    assert episode["seed"] == 0 and episode["policy"] == "llm"
+    assert item["sources"] == {"openai": episode["decisions"]}  # every decision the fake's
+    assert fake.calls == episode["decisions"]
+    again = Record(tmp_path / "driving.jsonl", driving.FIELDS)
+    assert driving.drive("careful", ["train"], [0], servers, again, _quiet) == 0
+    assert fake.calls == episode["decisions"]  # no oracle started, nothing asked
