@@ -137,3 +137,25 @@ def test_the_launcher_says_what_is_missing(tmp_path):
     }
     with pytest.raises(ValueError, match="threads must be at least 1, not 0"):
         LocalLLM(tmp_path, 8124, threads=0)
+
+
+def test_make_builds_the_local_llm_for_the_tests_and_the_server_only():
+    """Its own stamp: ``make llm-server`` and ``make test`` (through ``llm-tool``) install it,
+    ``make demo`` and the oracle's venv never do."""
+    import re
+
+    text = (ROOT / "Makefile").read_text()
+
+    def needs(target: str) -> list[str]:
+        match = re.search(rf"^{re.escape(target)}:(?!=)(.*)$", text, re.M)
+        assert match is not None, target
+        return match.group(1).split()
+
+    assert "$(LLM_STAMP)" in needs("llm-server") and "llm-tool" in needs("test")
+    assert not {"$(LLM_STAMP)", "llm-tool", "llm-server"} & set(needs("demo"))
+    assert "$(LLM_STAMP)" not in needs("$(STAMP)")
+    assert re.search(r"^LLM_VENV := \.venv-llm$", text, re.M)
+    recipe = text.split("$(LLM_STAMP): scripts/install_llm.sh\n", 1)[1].split("\n\n", 1)[0]
+    assert "sh scripts/install_llm.sh $(LLM_VENV)" in recipe and "touch $(LLM_STAMP)" in recipe
+    install = (ROOT / "scripts" / "install.sh").read_text()
+    assert "llama" not in install  # the oracle's venv never gets the server
