@@ -137,6 +137,13 @@ def _validations(study: Study) -> list[Evaluation]:
     return found
 
 
+def agreement_oracle(study: Study, ev: Evaluation) -> str:
+    """The evaluation oracle ``ev`` asks: ``eval`` (``cache,<teacher>``) for the llm reference,
+    the teacher driving, and for every run unless ``[evaluation] agreement = "heuristic"``,
+    which sends the trained and committed runs to ``eval-heuristic`` (``cache,heuristic``)."""
+    return "eval-heuristic" if study.agreement == "heuristic" and ev.seed is not None else "eval"
+
+
 def eval_done(folder: Path) -> bool:
     return (folder / "episodes.csv").is_file() and (folder / "results.csv").is_file()
 
@@ -201,28 +208,33 @@ def evaluate(
             done = sum(eval_done(layout.evaluation_dir(ev)) for ev in evaluations(study, kind))
             print(f"{what}: {done} done, {len(waiting)} waiting for their run", flush=True)
         return []
-    # The evaluation's own oracle: the reference driver and every policy's agreement.
+    # The evaluation's own oracle: the reference driver and every policy's agreement; with
+    # [evaluation] agreement = "heuristic", the trained and committed runs ask a heuristic one.
     latency = study.teacher_latency_s
-    with (
-        teacher_env(study.fake_profile, [latency], layout.oracles) as teachers,
-        oracles.started(
-            {"eval": oracles.OracleSpec(f"cache,{study.teacher_link}", teachers[latency])},
-            layout.oracles,
-        ) as urls,
-    ):
-        jobs = [
-            Job(ev.job, layout.evaluation_dir(ev), _eval_command(study, layout, ev, urls["eval"]))
-            for ev in todo
-        ]  # fmt: skip
+    with teacher_env(study.fake_profile, [latency], layout.oracles) as teachers:
+        specs = {"eval": oracles.OracleSpec(f"cache,{study.teacher_link}", teachers[latency])}
+        if study.agreement == "heuristic":
+            specs["eval-heuristic"] = oracles.OracleSpec("cache,heuristic")
+        with oracles.started(specs, layout.oracles) as urls:
+            jobs = []
+            for ev in todo:
+                url = urls[agreement_oracle(study, ev)]
+                jobs.append(Job(ev.job, layout.evaluation_dir(ev),
+                                _eval_command(study, layout, ev, url)))  # fmt: skip
+            return _run(jobs, kind, parallel, refresh, len(todo))
 
-        verb = {None: "evaluating", "validation": "validating", "test": "testing"}[kind]
 
-        def render(rows: Sequence[tuple[str, dict[str, Any], str]]) -> str:
-            done = sum(state == "done" for _, _, state in rows)
-            running = [name for name, _, state in rows if state == "running"]
-            return f"{what}: {done}/{len(rows)} done; running {', '.join(running) or '-'}"
+def _run(jobs: list[Job], kind: Kind | None, parallel: int, refresh: float, n: int) -> list[str]:
+    """Run the evaluation jobs, a progress line every ``refresh`` seconds; the failed ones."""
+    what = {None: "evaluations", "validation": "validations", "test": "test evaluations"}[kind]
+    verb = {None: "evaluating", "validation": "validating", "test": "testing"}[kind]
 
-        return run_jobs(
-            jobs, parallel, refresh=refresh, render=render,
-            announce=f"{verb} {len(todo)} run(s) x setting(s), {parallel} at a time",
-        )  # fmt: skip
+    def render(rows: Sequence[tuple[str, dict[str, Any], str]]) -> str:
+        done = sum(state == "done" for _, _, state in rows)
+        running = [name for name, _, state in rows if state == "running"]
+        return f"{what}: {done}/{len(rows)} done; running {', '.join(running) or '-'}"
+
+    return run_jobs(
+        jobs, parallel, refresh=refresh, render=render,
+        announce=f"{verb} {n} run(s) x setting(s), {parallel} at a time",
+    )  # fmt: skip

@@ -184,6 +184,12 @@ def _header(study: Study, layout: Layout, run_rows: Sequence[Mapping[str, Any]])
             f"surrogate served at min_confidence {a.min_confidence:g}, refitted by the "
             f"distiller (`{a.model}`) every {a.distill_every:,} new labels"
         )
+    if study.agreement == "heuristic":
+        lines.append(
+            "- agreement: the trained runs' and the committed references' is with the heuristic "
+            "(`[evaluation] agreement`: their evaluations ask a `cache,heuristic` oracle, not "
+            "the teacher), the llm reference's with the teacher itself (1 by definition)"
+        )
     if study.shield:
         lines.append(
             "- every run and the reference are evaluated twice: as trained, and with the shield "

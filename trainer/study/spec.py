@@ -30,6 +30,7 @@ A study file::
     [evaluation]
     seed0 = 1000000                # held-out episodes: setting i, episode k is seed0 + i*100000 + k
     # shield = true                # every run (and the reference) evaluated with the shield too
+    # agreement = "heuristic"      # the runs' agreement asked of the heuristic, not the teacher
 
     [surrogate]                    # the rl+surrogate arm's model
     labels = 3000
@@ -96,6 +97,7 @@ from trainer.study.teachers import FAKE, FAKE_PROFILES, LLM_LINKS
 
 __all__ = ["AsyncSpec", "RunSpec", "Study", "StudyError", "SurrogateSpec", "load", "slug"]
 
+AGREEMENT = ("teacher", "heuristic")  # [evaluation] agreement: whom the runs' column asks
 SETTING_STRIDE = 100_000  # episode seeds of setting i start at seed0 + i * SETTING_STRIDE
 
 
@@ -131,6 +133,10 @@ class Study:
     choice: ChoiceSpec | None = None  # screen, choose one arm, confirm it (trainer.study.choice)
     references: tuple[Reference, ...] = ()  # committed runs evaluated as arms, never trained
     chosen: str | None = None  # the arm choice.json names (its confirmation runs are in runs)
+    # whom the trained runs' (and committed references') evaluations ask for their agreement
+    # column: "teacher" (the evaluation oracle, cache,<teacher>) or "heuristic" (cache,heuristic:
+    # a slow LLM teacher is then asked only by the llm reference, the teacher driving)
+    agreement: str = "teacher"
 
     def is_confirmation(self, run: RunSpec) -> bool:
         """Whether ``run`` is one of the chosen arm's confirmation runs (not a screening run)."""
@@ -275,10 +281,13 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
     for env, table in envs.items():
         runs += env_runs(env, table, definitions, teaching, catalog)
     evaluation = dict(data.get("evaluation", {}))
-    _check_keys("[evaluation]", evaluation, {"seed0", "batch", "shield"})
+    _check_keys("[evaluation]", evaluation, {"seed0", "batch", "shield", "agreement"})
     shield = evaluation.get("shield", False)
     if not isinstance(shield, bool):
         raise StudyError(f"[evaluation] shield must be true or false, got {shield!r}")
+    agreement = evaluation.get("agreement", "teacher")
+    if agreement not in AGREEMENT:
+        raise StudyError(f"[evaluation] agreement: one of {list(AGREEMENT)}, not {agreement!r}")
     surrogate = dict(data.get("surrogate", {}))
     _check_keys("[surrogate]", surrogate, {f.name for f in dataclasses.fields(SurrogateSpec)})
     spec = SurrogateSpec(**surrogate)
@@ -332,6 +341,7 @@ def resolve(data: dict[str, Any], default_name: str = "study") -> Study:
         shield=shield,
         choice=choice,
         references=references,
+        agreement=agreement,
     )
 
 
