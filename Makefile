@@ -14,7 +14,7 @@ LLM_PORT ?= 8080
 LLM_THREADS ?= 2
 MODEL ?=
 
-.PHONY: demo test test-fast fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-async bench-teacher bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool llm-tool llm-server wrk-tool docs-screenshot clean help
+.PHONY: demo test test-fast fuzz lint docs docs-serve bench bench-summary bench-heuristic bench-recommend bench-llm bench-calls bench-what-if bench-async bench-teacher bench-local-llm bench-prompt-variants bench-train bench-surrogate bench-macbf bench-label bench-replicas compose-tool servers-tool llm-tool llm-server wrk-tool docs-screenshot clean help
 
 # What the main targets do.
 help:
@@ -25,6 +25,7 @@ help:
 	@echo "make docs   - the documentation site into site/ (make docs-serve: on http://127.0.0.1:8001)"
 	@echo "make llm-server - a local LLM (SmolLM2-135M, llama-cpp-python) on http://127.0.0.1:8080/v1"
 	@echo "make bench  - every benchmark of benchmarks/ (about 3 h), then their figures into BENCHMARKS.md"
+	@echo "             (the local model's are apart: make bench-local-llm, make bench-prompt-variants)"
 
 $(STAMP): pyproject.toml scripts/install.sh
 	@test -n "$(PYTHON)" || { echo "Python 3.11 not found: install it or set PYTHON=..."; exit 1; }
@@ -179,6 +180,20 @@ bench-async: $(STAMP)
 # setting, the training setting and the roundabout (resumable with --record).
 bench-teacher: $(STAMP)
 	$(BIN)/python -m benchmarks.prompt_teacher --episodes 25 --settings dilu,train,roundabout
+
+# The local model (SmolLM2-135M, its own server on 2 threads) beside the heuristic and the careful
+# and assertive fakes: latency, answers parsed free and constrained, agreement with the heuristic
+# on the scene test set and the training states, and driving 25 episodes per driver of the
+# training setting and DiLu's. Hours on two busy cores (BENCHMARKS.md, part 3: the estimate);
+# resumable: rerun to continue (BENCH_ARGS="--minutes N" stops after N minutes). Not part of make
+# bench: it needs the local model's own build (make llm-server's).
+bench-local-llm: $(STAMP) $(LLM_STAMP)
+	$(BIN)/python -m benchmarks.local_llm $(BENCH_ARGS)
+
+# Q3 without RL: the local model's answers on 1,000 training states in each prompt variant, their
+# distributions and agreement (results/prompt_variants/); resumable as bench-local-llm.
+bench-prompt-variants: $(STAMP) $(LLM_STAMP)
+	$(BIN)/python -m benchmarks.prompt_variants $(BENCH_ARGS)
 
 # About 5 min: /recommend from the Redis store vs the disk cache, three replicas behind the nginx
 # balancer vs one direct, and the ledger + lock per LLM call on SQLite vs Redis (issue 16).

@@ -2,7 +2,7 @@
 
 On one fixed set of states from real episodes (``--states``, default 1,000, of the LLM
 benchmark's recipe: ``benchmarks.async_teacher.states.bootstrap_rows(n, seed)``, simulated once
-into ``--workdir``), the teacher (default the local model, ``make llm-server``) answers every
+into ``--workdir``), the teacher (default the local model, started here as ``make llm-server`` starts it) answers every
 state in each prompt variant (``full``, ``no_verification``, ``minimal``: the oracle's prompts,
 through its own ``openai`` link, ``benchmarks.local_llm.answers``), constrained to the five action
 names (``--mode json_object``; at temperature 0, so each prompt has one answer). Then:
@@ -19,7 +19,9 @@ next (variant by variant within it: a server that caches the prompt's common pre
 system part), so that a stopped run (``--minutes``) leaves comparable variants; every answer is
 appended to ``<workdir>/answers.jsonl`` as it comes, and a rerun asks only what is missing::
 
-    .venv/bin/python -m benchmarks.prompt_variants --minutes 50
+    .venv/bin/python -m benchmarks.prompt_variants --minutes 50    # starts the local model
+
+(``make bench-prompt-variants``; ``--llm-url`` asks a server already running instead).
 
 Writes ``<out>/prompt_variants.csv`` (one row per variant and action share, and per pair of
 variants) and ``<out>/prompt_variants.png``, and ``benchmarks/results/prompt_variants.json``.
@@ -48,7 +50,7 @@ from benchmarks.local_llm.answers import (
 )
 from benchmarks.local_llm.figures import pct, share
 from benchmarks.local_llm.record import Record
-from benchmarks.local_llm.servers import FAKES, LLM_URL, LOCAL, endpoints, progress
+from benchmarks.local_llm.servers import FAKES, LLM_URL, LOCAL, THREADS, endpoints, progress
 from benchmarks.local_llm.states import state_set
 from benchmarks.prompt_teacher.states import read
 from oracle_service.contract.schemas import ACTION_NAMES, PROMPT_VARIANTS
@@ -164,7 +166,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add = parser.add_argument
     add("--teacher", default=LOCAL, choices=(LOCAL, *FAKES), help="who answers")
-    add("--llm-url", default=LLM_URL, help="the local model's /v1 URL")
+    add(
+        "--llm-url",
+        default=None,
+        help=f"a running local model's /v1 URL (make llm-server: "
+        f"{LLM_URL}); default: start one here, {THREADS} threads",
+    )
     add("--llm-model", default=None, help="model name to send (default: the server's first)")
     add("--mode", default="json_object", choices=STRUCTURED_MODES, help="ORACLE_LLM_STRUCTURED")
     add("--variants", default=",".join(PROMPT_VARIANTS), help="prompt variants compared")
@@ -199,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             source, bodies = state_set(STATES, args.states, args.seed, args.workdir)
         run_heuristic(Job(STATES, bodies, HEURISTIC, "-"), record, progress)
-        with endpoints([args.teacher], args.llm_url, args.llm_model) as servers:
+        with endpoints([args.teacher], args.llm_url, args.llm_model, args.workdir) as servers:
             endpoint = servers[args.teacher]
             _answer(args, bodies, endpoint, record, options, deadline)
         model = endpoint.model

@@ -22,7 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from benchmarks import summary_history, summary_scale
+from benchmarks import summary_history, summary_local_llm, summary_scale
 from benchmarks._util import RESULTS
 from benchmarks.summary_row import Row, spread
 from oracle_service.contract.schemas import ENV_NAMES
@@ -292,6 +292,7 @@ SINGLE: dict[str, Figures] = {
     "label_latency": _label_latency,
     "macbf_bench": _macbf,
     **summary_scale.FIGURES,
+    **summary_local_llm.FIGURES,
 }
 ORDER = (
     "recommend_throughput",
@@ -307,6 +308,8 @@ ORDER = (
     "replicas",
     "heuristic_driver",
     "prompt_teacher",
+    "local_llm",
+    "prompt_variants",
     "macbf_bench",
 )
 

@@ -204,3 +204,37 @@ def test_driving_records_its_chunks_and_a_rerun_drives_nothing(tmp_path: Path, c
     again = Record(tmp_path / "driving.jsonl", driving.FIELDS)
     assert driving.drive("careful", ["train"], [0], servers, again, _quiet) == 0
     assert fake.calls == episode["decisions"]  # no oracle started, nothing asked
+
+
+def test_the_summary_rows_set_the_local_model_beside_the_fakes_and_the_heuristic() -> None:
+    from benchmarks.summary_local_llm import local_llm, prompt_variants
+
+    def answered(teacher: str, mode: str, agree: float, p50: float) -> dict[str, Any]:
+        share = {"point": agree, "low": agree - 0.05, "high": agree + 0.05}
+        return {"states": "training", "teacher": teacher, "mode": mode, "answered": 600,
+                "latency": {"calls": 600, "p50_s": p50, "p99_s": 2 * p50},
+                "parsed": {"point": 1.0, "low": 1.0, "high": 1.0},
+                "agreement_with_heuristic": share}  # fmt: skip
+
+    episode = {"seed": 0, "crashed": False, "mean_speed": 20.0, "decisions": 30,
+               "lane_changes": 1, "driving_s": 30.0}  # fmt: skip
+    result = {
+        "answers": [answered("local", "json_object", 0.4, 0.35), answered("local", "off", 0.1, 3.0),
+                    answered("careful", "json_object", 0.99, 0.08)],
+        "driving": [
+            {"setting": "dilu", "driver": d, **driving_figures([episode], driving.Counter())}
+            for d in ("heuristic", "local")
+        ],
+    }  # fmt: skip
+    rows = {r.figure: r for r in local_llm(result)}
+    lat = rows["local model per call, `training` states, json_object (p50 / p99)"]
+    assert lat.measured.startswith("350 ms / 700 ms") and "careful fake" in lat.baseline
+    agree = rows["local model = heuristic, `training` states (600), json_object"]
+    assert agree.measured == "40.0% [35.0%, 45.0%]" and "careful fake: 99.0%" in agree.baseline
+    drive = rows["local model driving `dilu` via the oracle (success, speed; 1 episodes)"]
+    assert drive.measured.startswith("100% [100%, 100%] at 20.0") and "heuristic" in drive.baseline
+    pairs = {"a": "full", "b": "minimal", "states": 1000,
+             "agreement": {"point": 0.7, "low": 0.67, "high": 0.73}}  # fmt: skip
+    (row,) = prompt_variants({"teacher": "local", "mode": "json_object",
+                              "figures": {"states": 1000, "pairs": [pairs]}})  # fmt: skip
+    assert row.measured == "full vs minimal 70.0% [67.0%, 73.0%]" and "1,000 states" in row.figure

@@ -21,8 +21,10 @@ Everything measured is appended to ``--workdir``'s record files as it comes (``a
 ``driving.jsonl``) and skipped by a rerun, so a measurement longer than one sitting is run in
 parts (``--minutes`` stops starting new work after that long); the last part reports it all::
 
-    make llm-server &     # the local model on http://127.0.0.1:8080/v1
-    .venv/bin/python -m benchmarks.local_llm --minutes 50
+    .venv/bin/python -m benchmarks.local_llm --minutes 50    # starts the local model itself
+
+(``make bench-local-llm``; ``--llm-url http://127.0.0.1:8080/v1`` asks one already running,
+``make llm-server``'s, instead). The server it starts runs on 2 threads, beside this process.
 
 Writes ``benchmarks/results/local_llm.json`` (``local_llm-TAG.json`` with ``--tag``).
 """
@@ -47,7 +49,7 @@ from benchmarks.local_llm.answers import (
 )
 from benchmarks.local_llm.figures import answer_figures, driving_figures, num, pct
 from benchmarks.local_llm.record import Record
-from benchmarks.local_llm.servers import LLM_URL, LOCAL, TEACHERS, endpoints, progress
+from benchmarks.local_llm.servers import LLM_URL, LOCAL, TEACHERS, THREADS, endpoints, progress
 from benchmarks.local_llm.states import SETS, state_set
 from oracle_service.links.llm import LLMOptions
 from oracle_service.links.structured import STRUCTURED_MODES
@@ -133,7 +135,12 @@ def _names(text: str, known: tuple[str, ...], what: str, parser: argparse.Argume
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add = parser.add_argument
-    add("--llm-url", default=LLM_URL, help="the local model's /v1 URL")
+    add(
+        "--llm-url",
+        default=None,
+        help=f"a running local model's /v1 URL (make llm-server: "
+        f"{LLM_URL}); default: start one here, {THREADS} threads",
+    )
     add("--llm-model", default=None, help="model name to send (default: the server's first)")
     add("--teachers", default=",".join(TEACHERS), help=f"answering states, of {TEACHERS}")
     add("--modes", default="off,json_object", help="ORACLE_LLM_STRUCTURED modes to answer in")
@@ -179,7 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sources, all_jobs = jobs(args)
         names = {*args.teachers, *(d for d in args.drivers if d != HEURISTIC and args.episodes)}
-        with endpoints(names, args.llm_url, args.llm_model) as servers:
+        with endpoints(names, args.llm_url, args.llm_model, args.workdir) as servers:
             for job in all_jobs:
                 if job.teacher == HEURISTIC:
                     run_heuristic(job, answers_record, progress)
