@@ -2,10 +2,11 @@
 
 On one fixed set of states from real episodes (``--states``, default 1,000, of the LLM
 benchmark's recipe: ``benchmarks.async_teacher.states.bootstrap_rows(n, seed)``, simulated once
-into ``--workdir``), the teacher (default the local model, started here as ``make llm-server`` starts it) answers every
-state in each prompt variant (``full``, ``no_verification``, ``minimal``: the oracle's prompts,
-through its own ``openai`` link, ``benchmarks.local_llm.answers``), constrained to the five action
-names (``--mode json_object``; at temperature 0, so each prompt has one answer). Then:
+into ``--workdir``), the teacher (default the local model, started here as ``make llm-server``
+starts it) answers every state in each prompt variant (``full``, ``no_verification``,
+``minimal``: the oracle's prompts, through its own ``openai`` link,
+``benchmarks.local_llm.answers``), constrained to the five action names (``--mode
+json_object``; at temperature 0, so each prompt has one answer). Then:
 
 * each variant's **answer distribution**: the share of each action (and of answers not read),
   with a 95% percentile bootstrap interval over the states (``trainer.study.stats``);
