@@ -10,6 +10,11 @@
   own CLI module that way); a function's deferred import is not counted.
 * **One size limit**, generous: :data:`MAX_LINES`. Some 400 lines is where a review looks for a
   second concept in a module; past the limit the test fails.
+* **The service by concept.** It holds only what it serves (every module of ``oracle_service``
+  is imported, through some chain, by its command or its app: a helper that only the other
+  packages use belongs in ``common``); a module at its top level serves more than one of its
+  folders (one that a single folder uses belongs in it); and one composition root per process
+  chooses each store's shared implementation (:data:`COMPOSITION_ROOTS`).
 
 The checker is tested at the end on synthetic packages, so that a check that silently sees
 nothing (a cycle under ``TYPE_CHECKING``, a command started by name) cannot pass.
@@ -58,6 +63,23 @@ ALLOWED: dict[str, set[str]] = {
     },
 }
 MAX_LINES = 500  # where the test fails; ~400 is where to look for a second concept
+
+#: What runs the service: its command (python -m oracle_service) and the app it serves.
+SERVICE_ROOTS = ("oracle_service.__main__", "oracle_service.http.app")
+#: The store concepts: each folder's ``redis`` module is its shared implementation.
+STORES = ("budget", "cache", "chain_config", "jobs", "teacher")
+#: The modules that choose a store's implementation, one per process that opens stores.
+COMPOSITION_ROOTS = {
+    "oracle_service.http.composition": "the service's (the app's lifespan)",
+    "oracle_service.jobs.worker": "the label worker process's (its answer cache)",
+}
+#: Top-level modules of the service that one folder alone uses, left where they are while
+#: another change moves them (issue 28): none of these may gain a second folder's use unseen.
+MOVING = {
+    "oracle_service.docs": "the /docs pages, the HTTP layer's (issue 29's change)",
+    "oracle_service.history": "the dashboard's history, the HTTP layer's (issue 29's change)",
+    "oracle_service.surrogate_model": "the surrogate model file, grouped with its checks",
+}
 
 
 def modules(root: Path, packages: Iterable[str]) -> dict[str, Path]:
@@ -196,6 +218,72 @@ def find_cycle(graph: Mapping[str, set[str]]) -> list[str] | None:
     return None
 
 
+def users(known_modules: Mapping[str, Path], package: str) -> dict[str, set[str]]:
+    """Each module of ``package`` -> the modules of ``package`` that import it, anywhere in
+    them (a name imported from a module counts as the module)."""
+    own = {m: p for m, p in known_modules.items() if m.split(".")[0] == package}
+    found: dict[str, set[str]] = {m: set() for m in own}
+    for module, path in own.items():
+        for name in imports(path, module, [package], at_import=False):
+            while name not in own and "." in name:
+                name = name.rsplit(".", 1)[0]
+            if name in own and name != module:
+                found[name].add(module)
+    return found
+
+
+def unused(known_modules: Mapping[str, Path], package: str, roots: Iterable[str]) -> list[str]:
+    """The modules of ``package`` that no chain of imports from ``roots`` reaches (importing
+    ``a.b.c`` imports the packages ``a`` and ``a.b`` too)."""
+    used_by = users(known_modules, package)
+    uses: dict[str, set[str]] = {m: set() for m in used_by}
+    for module, importers in used_by.items():
+        for importer in importers:
+            uses[importer].add(module)
+    reached: set[str] = set()
+    todo = list(roots)
+    while todo:
+        module = todo.pop()
+        if module in reached or module not in uses:
+            continue
+        reached.add(module)
+        parts = module.split(".")
+        todo += [".".join(parts[:i]) for i in range(1, len(parts))]
+        todo += uses[module]
+    return sorted(set(uses) - reached)
+
+
+def _folder(module: str, path: Path) -> str:
+    """The folder of the service a module is in ('' at the top level)."""
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 or path.name == "__init__.py" else ""
+
+
+def one_folders(known_modules: Mapping[str, Path], package: str) -> dict[str, str]:
+    """Top-level modules of ``package`` (not its ``__main__``) that the modules of a single
+    folder of it use, and nothing else of it: module -> that folder."""
+    found = {}
+    for module, importers in users(known_modules, package).items():
+        path = known_modules[module]
+        if module.count(".") != 1 or path.name in ("__init__.py", "__main__.py"):
+            continue
+        folders = {_folder(m, known_modules[m]) for m in importers}
+        if len(folders) == 1 and "" not in folders:
+            found[module] = folders.pop()
+    return found
+
+
+def store_choosers(known_modules: Mapping[str, Path], package: str) -> set[str]:
+    """The modules of ``package`` outside a store's folder that import its ``redis`` module."""
+    importers = users(known_modules, package)
+    return {
+        m
+        for store in STORES
+        for m in importers.get(f"{package}.{store}.redis", ())
+        if not _under(m, f"{package}.{store}")
+    }
+
+
 MODULES = modules(ROOT, PACKAGES)
 
 
@@ -218,6 +306,42 @@ def test_no_module_past_the_size_limit() -> None:
         if (n := len(path.read_text().splitlines())) > MAX_LINES
     }
     assert not big, f"modules over {MAX_LINES} lines (split them along their concepts): {big}"
+
+
+def test_the_service_holds_only_what_it_serves() -> None:
+    found = unused(MODULES, "oracle_service", SERVICE_ROOTS)
+    assert not found, (
+        f"{found}: no module that runs the service ({', '.join(SERVICE_ROOTS)}) imports them; "
+        "what only the other packages use belongs in common/"
+    )
+
+
+def test_a_top_level_module_of_the_service_serves_more_than_one_folder() -> None:
+    found = {m: f for m, f in one_folders(MODULES, "oracle_service").items() if m not in MOVING}
+    assert not found, "used by one folder alone, so they belong in it: " + ", ".join(
+        f"{m} -> oracle_service/{f}/" for m, f in sorted(found.items())
+    )
+
+
+def test_no_module_at_the_services_top_is_named_by_its_storage() -> None:
+    """A concept's embedded and Redis implementations stand side by side in its folder, not at
+    the top as ``redis_budget``, ``redis_jobs``, ... beside ``budget``, ``jobs``."""
+    found = [
+        m
+        for m in MODULES
+        if m.count(".") == 1
+        and m.startswith("oracle_service.")
+        and m.split(".")[1].startswith(("redis_", "sqlite_", "disk_", "shared_"))
+    ]
+    assert not found, f"{found}: put each in its concept's folder ({', '.join(STORES)}, ...)"
+
+
+def test_one_composition_root_a_process_chooses_the_stores() -> None:
+    found = store_choosers(MODULES, "oracle_service")
+    assert found <= set(COMPOSITION_ROOTS), (
+        f"{sorted(found - set(COMPOSITION_ROOTS))} choose a store's implementation; only the "
+        f"composition roots may ({', '.join(COMPOSITION_ROOTS)})"
+    )
 
 
 # -- the checker on synthetic packages ------------------------------------------------------------
@@ -291,3 +415,40 @@ def test_commands_and_type_only_imports_are_held_to_the_table(tmp_path: Path) ->
     assert wrong_uses("low.runner", found["low.runner"], found, table) == [
         "starts python -m, no module of the project: low.gone"
     ]
+
+
+def test_the_service_checks_see_unused_misplaced_modules_and_other_roots(tmp_path: Path) -> None:
+    """The shape of the service before issue 28: a CLI helper in it that only a trainer
+    imported, a module at the top that one folder used, and stores chosen in three modules."""
+    found = _package(
+        tmp_path,
+        {
+            "svc/__init__.py": "",
+            "svc/__main__.py": "from svc.http import app\n",
+            "svc/cli.py": "",
+            "svc/owner.py": "",
+            "svc/errors.py": "",
+            "svc/http/__init__.py": "",
+            "svc/http/app.py": (
+                "from svc.budget import Ledger\nfrom svc import errors\n\n"
+                "def later():\n    from svc.budget.redis import RedisLedger\n"
+            ),
+            "svc/http/wiring.py": "from svc.cache.redis import Shared\n",
+            "svc/budget/__init__.py": "from svc.budget.embedded import Ledger\n",
+            "svc/budget/embedded.py": "from svc.owner import Owner\nfrom svc import errors\n",
+            "svc/budget/redis.py": "from svc.budget.embedded import Ledger\n",
+            "svc/cache/__init__.py": "",
+            "svc/cache/redis.py": "",
+            "tool/__init__.py": "",
+            "tool/run.py": "from svc import cli\n",
+        },
+    )
+    # (the cache, which only the unused wiring imports, is unused with it)
+    assert unused(found, "svc", ["svc.__main__"]) == [
+        "svc.cache",
+        "svc.cache.redis",
+        "svc.cli",
+        "svc.http.wiring",
+    ]
+    assert one_folders(found, "svc") == {"svc.owner": "budget"}
+    assert store_choosers(found, "svc") == {"svc.http.app", "svc.http.wiring"}

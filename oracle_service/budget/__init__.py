@@ -3,7 +3,8 @@
 * :mod:`~oracle_service.budget.protocol`: :class:`Ledger`, the protocol both ledgers satisfy,
   and its values (:class:`Usage`, :class:`Reservation`, :class:`BudgetState`);
 * :mod:`~oracle_service.budget.embedded`: :class:`BudgetLedger`, a SQLite file in the cache
-  directory;
+  directory; :mod:`~oracle_service.budget.owner`: :class:`Owner`, the lock by which that ledger
+  tells a killed process's reservations from those of a process that still runs;
 * :mod:`~oracle_service.budget.redis`: ``RedisBudgetLedger``, in the shared store
   (``ORACLE_STORE``; imported by its module path only, so that the embedded service never
   loads the Redis client);

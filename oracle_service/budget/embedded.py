@@ -8,7 +8,7 @@ The ledger is one SQLite file (``budget.sqlite3``) whose updates run in ``BEGIN 
 transactions, so any number of oracle processes on one cache directory share one budget and
 can never together reserve past it. A reservation remembers its owner: the start nonce of the
 ledger that made it, alive while that process holds its lock in ``budget.owners/``
-(:mod:`oracle_service.owner`; a process id is reused, PID 1 in a container after every
+(:mod:`oracle_service.budget.owner`; a process id is reused, PID 1 in a container after every
 restart). Reservations of owners that died (SIGKILL mid-call) become uncertain spend (the calls
 may have been billed) when the ledger is next opened or read. A write refused by a full disk
 raises :class:`~oracle_service.errors.StorageFull` (``PUT /budget`` answers 507; an LLM link
@@ -25,8 +25,8 @@ import time
 from contextlib import AbstractContextManager
 from pathlib import Path
 
+from oracle_service.budget.owner import Owner
 from oracle_service.budget.protocol import NO_USAGE, UNSET, BudgetState, Reservation, Unset, Usage
-from oracle_service.owner import Owner
 from oracle_service.storage import immediate_transaction, needs_space
 
 log = logging.getLogger(__name__)

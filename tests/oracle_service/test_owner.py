@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from oracle_service.owner import Owner
+from oracle_service.budget.owner import Owner
 from tests.conftest import ROOT
 
 
@@ -26,7 +26,7 @@ def test_alive_until_closed_and_told_apart_in_one_process(tmp_path):
 def test_a_killed_process_is_dead_and_its_file_is_swept(tmp_path):
     code = (
         "import os, sys\n"
-        "from oracle_service.owner import Owner\n"
+        "from oracle_service.budget.owner import Owner\n"
         f"print(Owner({str(tmp_path)!r}).nonce, flush=True)\n"
         "os.kill(os.getpid(), 9)\n"
     )

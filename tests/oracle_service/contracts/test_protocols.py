@@ -1,10 +1,12 @@
 """The store protocols themselves: each implementation has every member of its protocol, the
 I/O ones ``async`` as declared, by composition (neither implementation derives from the other),
-no ``Any`` in a protocol's signatures, and no ``type: ignore`` in the store packages."""
+no ``Any`` in a protocol's signatures, no ``type: ignore`` in the store packages, and mypy's
+``--strict`` on them (``make lint`` runs mypy with pyproject.toml's configuration)."""
 
 from __future__ import annotations
 
 import inspect
+import tomllib
 import typing
 from pathlib import Path
 
@@ -92,3 +94,64 @@ def test_no_type_ignore_in_the_store_packages() -> None:
         if "type: ignore" in line
     ]
     assert not found, found
+
+
+#: What ``mypy --strict`` turns on (mypy 1.10 to 2.x): the flags a module's section may set, and
+#: those mypy takes only from its global section.
+STRICT_PER_MODULE = (
+    "disallow_any_generics",
+    "disallow_subclassing_any",
+    "disallow_untyped_calls",
+    "disallow_untyped_defs",
+    "disallow_incomplete_defs",
+    "check_untyped_defs",
+    "disallow_untyped_decorators",
+    "warn_return_any",
+    "no_implicit_reexport",
+    "strict_equality",
+    "extra_checks",
+)
+STRICT_GLOBAL = ("warn_unused_ignores", "warn_redundant_casts")
+
+
+def strict_gaps(mypy: dict[str, typing.Any], packages: tuple[str, ...]) -> list[str]:
+    """What keeps ``packages`` (folders) from mypy's --strict in a ``[tool.mypy]`` table: each
+    package or its modules left out of every override that sets all the strict flags, each
+    global flag not set, each package mypy does not check."""
+    gaps = [
+        f"[tool.mypy] {flag} is not true" for flag in STRICT_GLOBAL if mypy.get(flag) is not True
+    ]
+    strict: set[str] = set()
+    for override in mypy.get("overrides", []):
+        modules = override.get("module", [])
+        if all(override.get(flag) is True for flag in STRICT_PER_MODULE):
+            strict.update([modules] if isinstance(modules, str) else modules)
+    checked = mypy.get("packages", [])
+    for folder in packages:
+        name = folder.replace("/", ".")
+        gaps += [
+            f"{m} is not under every strict flag" for m in (name, f"{name}.*") if m not in strict
+        ]
+        if not any(name == p or name.startswith(p + ".") for p in checked):
+            gaps.append(f"{name} is not in [tool.mypy] packages")
+    return gaps
+
+
+def test_mypy_is_strict_on_the_store_packages() -> None:
+    mypy = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mypy"]
+    assert strict_gaps(mypy, STORE_PACKAGES) == []
+    # The check itself: a flag dropped from the override, a package left out, a global unset.
+    loose = {**mypy, "warn_redundant_casts": False}
+    loose["overrides"] = [
+        {**o, "module": [m for m in o["module"] if not m.startswith("oracle_service.teacher")]}
+        for o in mypy["overrides"]
+    ]
+    assert strict_gaps(loose, ("oracle_service/budget", "oracle_service/teacher")) == [
+        "[tool.mypy] warn_redundant_casts is not true",
+        "oracle_service.teacher is not under every strict flag",
+        "oracle_service.teacher.* is not under every strict flag",
+    ]
+    one_less = {**mypy, "overrides": [{**o, "extra_checks": False} for o in mypy["overrides"]]}
+    assert "oracle_service.budget is not under every strict flag" in strict_gaps(
+        one_less, ("oracle_service/budget",)
+    )
