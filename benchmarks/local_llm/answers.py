@@ -9,10 +9,11 @@ reminder turn after an unparsable answer, its timeout and retries. Each request 
 own (:class:`TimedLink`): the latency of a call is one request's, a reminder turn is a second
 call.
 
-Every answer is one record item (:mod:`benchmarks.local_llm.record`), with ``how`` it was
-read: ``structured`` (the JSON answer), ``decision`` (the ``Final decision:`` line of the first
-answer), ``reminder`` (parsed after the reminder turn), ``unparsable`` (neither turn), or
-``error:<reason>`` (the link passed for another reason: a timeout, a refused request).
+Every answer is one record item (:mod:`benchmarks.local_llm.record`), with the seconds of each
+request, the server's CPU seconds (``server_cpu_s``, when the server is a process started here)
+and ``how`` it was read: ``structured`` (the JSON answer), ``decision`` (the ``Final decision:``
+line of the first answer), ``reminder`` (parsed after the reminder turn), ``unparsable`` (neither
+turn), or ``error:<reason>`` (the link passed for another reason: a timeout, a refused request).
 
 The heuristic is the in-process rule-based driver (:func:`heuristic_action`), timed the same
 way per call (its "latency" is its decision's CPU time, microseconds: no network).
@@ -24,7 +25,7 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from benchmarks.local_llm.record import Record
@@ -54,6 +55,10 @@ class Endpoint:
     base_url: str  # e.g. http://127.0.0.1:8080/v1
     model: str  # the model name sent (a llama-cpp-python server serves any name)
     api_key: str = "not-needed"
+    #: The server process's CPU seconds so far, when it is a process of ours (the local model
+    #: started here): each answer then records the CPU it cost the server, a figure a busy
+    #: machine does not inflate as it does the wall time.
+    cpu_seconds: Callable[[], float] | None = field(default=None, compare=False)
 
 
 class TimedLink(OpenAICompatLink):
@@ -183,8 +188,12 @@ def run_endpoint(
             for i in todo:
                 if time.monotonic() > deadline:
                     break
+                cpu = endpoint.cpu_seconds() if endpoint.cpu_seconds else None
                 action, how, seconds = await _ask(link, job.bodies[i], job.variant)
-                record.add(_item(job, i, action, how, seconds))
+                item = _item(job, i, action, how, seconds)
+                if endpoint.cpu_seconds is not None and cpu is not None:
+                    item["server_cpu_s"] = round(endpoint.cpu_seconds() - cpu, 3)
+                record.add(item)
                 done += 1
                 if done % every == 0 or done == len(todo):
                     progress(f"{job.states}: {endpoint.name} {job.mode} {job.variant}: "

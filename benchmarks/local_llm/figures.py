@@ -37,13 +37,18 @@ def share(flags: Sequence[bool]) -> dict[str, float | None]:
     return interval(over_episodes([float(f) for f in flags]))
 
 
-def latency(items: Iterable[dict[str, Any]]) -> dict[str, Any]:
-    """p50 and p99 [s] of every request of ``items`` (a reminder turn is a request of its own)."""
+def latency(items: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """p50 and p99 [s] of every request of ``items`` (a reminder turn is a request of its own),
+    and, where recorded, the server's mean CPU seconds per answer (reminder turns included)."""
     seconds = [s for item in items for s in item["seconds"]]
-    if not seconds:
-        return {"calls": 0, "p50_s": None, "p99_s": None}
-    p50, p99 = np.percentile(seconds, [50, 99])
-    return {"calls": len(seconds), "p50_s": round(float(p50), 6), "p99_s": round(float(p99), 6)}
+    cpu = [item["server_cpu_s"] for item in items if "server_cpu_s" in item]
+    out: dict[str, Any] = {"calls": len(seconds), "p50_s": None, "p99_s": None}
+    if seconds:
+        p50, p99 = np.percentile(seconds, [50, 99])
+        out |= {"p50_s": round(float(p50), 6), "p99_s": round(float(p99), 6)}
+    if cpu:
+        out["server_cpu_s_per_answer"] = round(float(np.mean(cpu)), 4)
+    return out
 
 
 def distribution(actions: Iterable[str | None]) -> dict[str, int]:

@@ -68,7 +68,9 @@ def endpoints(
                 stack.enter_context(llm)
             except (OSError, RuntimeError) as exc:
                 raise ValueError(f"the local model did not start: {exc}") from exc
-            found[LOCAL] = Endpoint(LOCAL, llm.base_url, llm.model_name)
+            found[LOCAL] = Endpoint(
+                LOCAL, llm.base_url, llm.model_name, cpu_seconds=llm.cpu_seconds
+            )
         elif LOCAL in wanted and llm_url is not None:
             found[LOCAL] = Endpoint(LOCAL, llm_url, llm_model or served_model(llm_url))
         for profile in (p for p in FAKES if p in wanted):
