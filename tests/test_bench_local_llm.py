@@ -238,3 +238,30 @@ def test_the_summary_rows_set_the_local_model_beside_the_fakes_and_the_heuristic
     (row,) = prompt_variants({"teacher": "local", "mode": "json_object",
                               "figures": {"states": 1000, "pairs": [pairs]}})  # fmt: skip
     assert row.measured == "full vs minimal 70.0% [67.0%, 73.0%]" and "1,000 states" in row.figure
+
+
+def test_the_servers_cpu_is_recorded_per_answer_when_its_clock_is_known(tmp_path, careful):
+    _, endpoint = careful
+    ticks = iter([0.0, 0.25, 1.0, 1.5])  # the server's CPU seconds, read before and after a call
+    clocked = Endpoint("careful", endpoint.base_url, endpoint.model, cpu_seconds=ticks.__next__)
+    record = Record(tmp_path / "answers.jsonl", FIELDS)
+    job = Job("fixture", STATES, "careful", "json_object")
+    run_endpoint(job, clocked, record, _quiet, options=OPTIONS, indices=range(2))
+    items = list(answers(record, job))
+    assert [i["server_cpu_s"] for i in items] == [0.25, 0.5]
+    assert answer_figures(items, {0: "x", 1: "y"})["latency"]["server_cpu_s_per_answer"] == 0.375
+
+
+@pytest.mark.slow
+@pytest.mark.xdist_group("local-llm")
+def test_the_local_model_answers_the_benchmarks_states_constrained(tmp_path, local_llm) -> None:
+    """The real SmolLM2-135M, held to the five names: every answer read as the JSON one."""
+    endpoint = Endpoint("local", local_llm.base_url, local_llm.model_name,
+                        cpu_seconds=local_llm.cpu_seconds)  # fmt: skip
+    record = Record(tmp_path / "answers.jsonl", FIELDS)
+    job = Job("fixture", STATES, "local", "json_object", "minimal")
+    options = LLMOptions(max_tokens=300, timeout=60.0, retries=0)
+    assert run_endpoint(job, endpoint, record, _quiet, options=options, indices=range(3)) == 3
+    items = list(answers(record, job))
+    assert [i["how"] for i in items] == ["structured"] * 3
+    assert all(i["server_cpu_s"] > 0 and len(i["seconds"]) == 1 for i in items)
