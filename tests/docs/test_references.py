@@ -10,7 +10,7 @@ from pathlib import Path
 from fastapi.routing import APIRoute
 from pydantic import Field
 
-from docs_gen import ROOT, commands, http, make, settings
+from docs_gen import ROOT, commands, http, layout, make, settings
 from oracle_service.settings import Settings
 
 
@@ -109,6 +109,17 @@ def test_a_flag_added_to_a_parser_is_a_row() -> None:
     parser.add_argument("--added-for-this-test", type=int, default=7, help="a new flag")
     rows = commands._rows(parser)
     assert "| `--added-for-this-test ADDED_FOR_THIS_TEST` | a new flag (default: 7) |" in rows
+
+
+def test_every_module_of_the_design_page_says_what_it_holds() -> None:
+    """The design page's module tables list every module of every package (found, not
+    listed), each with the first paragraph of its docstring: none may be empty."""
+    tables = layout.modules()
+    rows = [line for line in tables.splitlines() if line.startswith("| `")]
+    modules = [p for package in layout.packages() for p in (ROOT / package).rglob("*.py")]
+    assert len(rows) >= len(modules) - len(layout.packages()) > 100
+    empty = [row.split("`")[1] for row in rows if row.rstrip().endswith("|  |")]
+    assert not empty, f"modules without a docstring on the design page: {empty}"
 
 
 def test_every_make_target_is_in_the_make_reference() -> None:
