@@ -204,6 +204,9 @@ def test_driving_records_its_chunks_and_a_rerun_drives_nothing(tmp_path: Path, c
     again = Record(tmp_path / "driving.jsonl", driving.FIELDS)
     assert driving.drive("careful", ["train"], [0], servers, again, _quiet) == 0
     assert fake.calls == episode["decisions"]  # no oracle started, nothing asked
+    costs = driving.costs_of(again, "train", "careful")
+    assert costs["decisions"] == episode["decisions"] and costs["driver_cpu_s"] > 0
+    assert "server_cpu_s" not in costs  # the fake is no process of ours
 
 
 def test_the_summary_rows_set_the_local_model_beside_the_fakes_and_the_heuristic() -> None:

@@ -100,7 +100,8 @@ def driving_report(args: argparse.Namespace, record: Record) -> list[dict[str, A
                 sources = driving.sources_of(record, setting, driver)
                 mode = "-" if driver == HEURISTIC else args.drive_mode
                 out.append({"setting": setting, "driver": driver, "mode": mode,
-                            **driving_figures(episodes, sources)})  # fmt: skip
+                            **driving_figures(episodes, sources),
+                            "costs": driving.costs_of(record, setting, driver)})  # fmt: skip
     return out
 
 

@@ -13,7 +13,8 @@ speed and lane changes per minute), ``chunk`` episodes at a time (side by side, 
 ``/recommend/batch`` per decision), seeds ``seed0 + k``: ``train`` is the trainer's training
 setting (``EnvConfig`` defaults, the thesis study's), ``dilu`` DiLu's preset. Every chunk is a
 record item (:mod:`benchmarks.local_llm.record`) written when it ends, so that a rerun drives
-only the seeds not yet driven.
+only the seeds not yet driven; it keeps its wall time, this process's CPU (the envs and the
+evaluation) and, for the local model started here, the server's CPU (:func:`costs_of`).
 """
 
 from __future__ import annotations
@@ -125,7 +126,9 @@ def drive(
                 if time.monotonic() > deadline:
                     return driven
                 before = answer_counts(client.metrics())
-                start = time.monotonic()
+                start, cpu = time.monotonic(), time.process_time()
+                clock = endpoints[driver].cpu_seconds if driver in endpoints else None
+                server = clock() if clock is not None else None
                 results = evaluate({"llm": OraclePolicy()}, env_config, len(run), run[0],
                                    client, prompt="full", batch=len(run))  # fmt: skip
                 sources = answer_counts(client.metrics()) - before
@@ -133,10 +136,14 @@ def drive(
                     {k: v for k, v in dataclasses.asdict(r).items() if k != "actions"}
                     for r in results
                 ]
-                record.add({"setting": setting, "driver": driver, "seed0": run[0],
-                            "mode": mode if driver != HEURISTIC else "-",
-                            "episodes": episodes, "sources": dict(sources),
-                            "wall_s": round(time.monotonic() - start, 1)})  # fmt: skip
+                item = {"setting": setting, "driver": driver, "seed0": run[0],
+                        "mode": mode if driver != HEURISTIC else "-",
+                        "episodes": episodes, "sources": dict(sources),
+                        "wall_s": round(time.monotonic() - start, 1),
+                        "driver_cpu_s": round(time.process_time() - cpu, 2)}  # fmt: skip
+                if clock is not None and server is not None:  # the local model started here
+                    item["server_cpu_s"] = round(clock() - server, 2)
+                record.add(item)
                 driven += len(run)
                 crashed = sum(e["crashed"] for e in episodes)
                 progress(f"driving {driver} in {setting}: seeds {run[0]}..{run[-1]} "
@@ -159,3 +166,17 @@ def sources_of(record: Record, setting: str, driver: str) -> Counter[str]:
     for item in record.select(setting=setting, driver=driver):
         total.update(item["sources"])
     return total
+
+
+def costs_of(record: Record, setting: str, driver: str) -> dict[str, float]:
+    """Wall seconds, this process's CPU seconds and the server's (where recorded) over every
+    recorded chunk of ``driver`` in ``setting``, and the decisions they drove."""
+    items = list(record.select(setting=setting, driver=driver))
+    out = {
+        "wall_s": sum(i["wall_s"] for i in items),
+        "driver_cpu_s": sum(i.get("driver_cpu_s", 0.0) for i in items),
+        "decisions": sum(e["decisions"] for i in items for e in i["episodes"]),
+    }
+    if any("server_cpu_s" in i for i in items):
+        out["server_cpu_s"] = sum(i.get("server_cpu_s", 0.0) for i in items)
+    return {k: round(v, 2) for k, v in out.items()}
