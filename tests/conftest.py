@@ -32,7 +32,6 @@ LONGEST_FIRST = (
     "tests/trainer/test_demo.py",
     "tests/trainer/test_sweep.py",
     "tests/study/test_async_study.py",
-    "tests/study/test_async_run.py",
     "tests/trainer/test_resilience.py",
     "tests/trainer/test_overlap.py",
 )

@@ -1,6 +1,6 @@
 """The study's rl+async arm and fake teacher, without training: the keys of a study file and their
 errors, the budget pace, the driver's files, the ledger in runs.csv and the non-inferiority line.
-The end-to-end run is tests/study/test_async_run.py."""
+The end-to-end run is tests/study/test_async_study.py (a study killed mid-way and resumed)."""
 
 from __future__ import annotations
 

@@ -19,6 +19,8 @@ from trainer.study.spec import StudyError, load
 
 ROOT = Path(__file__).resolve().parents[2]
 SMOKE = ROOT / "studies" / "smoke.toml"
+TOTAL, CHECKPOINT = 100, 50  # [steps] of every run, and between its checkpoints
+DECISIONS = 20  # of a training episode at most (its duration, 20 s)
 SMALL = [  # smaller than the file: the test's budget (one seed: three runs)
     "env.highway.seeds=[0]",
     # No env subprocess beside each shaped trainer: a process less per shaped run and start
@@ -27,8 +29,8 @@ SMALL = [  # smaller than the file: the test's budget (one seed: three runs)
     # Five other vehicles (not 20) and 20 s episodes in the training setting: its steps, the
     # runs' and their evaluations', cost under half as much (DiLu's setting is its preset's).
     "env.highway.config={vehicles_count = 5, duration = 20}",
-    "train.checkpoint_every=100",
-    "env.highway.timesteps=200",
+    f"train.checkpoint_every={CHECKPOINT}",  # the kill: once the second run has its first
+    f"env.highway.timesteps={TOTAL}",
     "env.highway.evaluate={train = 2, dilu = 1}",
     "surrogate.labels=200",
     "cost.samples=5",  # the prompt sizes the cost table prices on: any number will do here
@@ -81,15 +83,18 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     first, second = runs / "highway-rl-s0", runs / "highway-rl-llm-s0"
     # One run at a time, killed once the first run is finished and the second has a checkpoint.
     proc = _study(out, "--phase", "train", parallel=1)
-    _wait_for(lambda: (second / "checkpoints" / "dqn_100_steps.zip").exists(), proc, 1200)
+    _wait_for(lambda: (second / "checkpoints" / f"dqn_{CHECKPOINT}_steps.zip").exists(), proc, 1200)
     trainers = subprocess.run(["pgrep", "-f", f"trainer.train --config {second}"],
                               capture_output=True, text=True).stdout.split()  # fmt: skip
     assert trainers, "the second run's trainer was not found"
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    time.sleep(2)
-    # Nothing the study started outlives it (no second trainer on the same run later).
-    assert all(_state(int(pid)) in ("gone", "Z") for pid in trainers)
+    # Nothing the study started outlives it (no second trainer on the same run later); a
+    # trainer SIGTERMed by its study's death saves first (seconds on a busy box).
+    deadline = time.monotonic() + 60
+    while not all(_state(int(pid)) in ("gone", "Z") for pid in trainers):
+        assert time.monotonic() < deadline, "the killed study's trainer lives on"
+        time.sleep(0.2)
     assert json.loads((first / "progress.json").read_text())["done"] is True
     finished_at = (first / "model.zip").stat().st_mtime_ns
 
@@ -100,13 +105,14 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     # The finished run was not trained again; the killed one continued from its checkpoint.
     assert (first / "model.zip").stat().st_mtime_ns == finished_at
     log = (second / "train.log").read_text()
-    assert "resuming" in log and "at 100 steps" in log
+    assert "resuming" in log and f"at {CHECKPOINT} steps" in log
     progress = json.loads((second / "progress.json").read_text())
-    assert progress["done"] and progress["timesteps"] == 200
+    assert progress["done"] and progress["timesteps"] == TOTAL
     # Every step was asked once across the kill: the counts continued from the checkpoint.
-    assert sum(progress["oracle_sources"].values()) + progress["oracle_missed"] == 200
-    # The episodes logged after the checkpoint were dropped, not counted twice.
-    assert 200 - 80 <= _episode_steps(second) <= 200
+    assert sum(progress["oracle_sources"].values()) + progress["oracle_missed"] == TOTAL
+    # The episodes logged after the checkpoint were dropped, not counted twice (those cut by
+    # the kill and by the end are not logged).
+    assert TOTAL - 2 * DECISIONS <= _episode_steps(second) <= TOTAL
 
     # Evaluation: every run in both settings, plus the reference, on held-out seeds.
     with (out / "episodes.csv").open() as f:
@@ -135,7 +141,7 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     assert int(run_rows["highway-rl-s0"]["teacher_calls"]) == 0
     surrogate = run_rows["highway-rl-surrogate-s0"]
     assert int(surrogate["surrogate_answers"]) > 0
-    assert int(surrogate["teacher_calls"]) < 200  # the surrogate answered some steps
+    assert int(surrogate["teacher_calls"]) < TOTAL  # the surrogate answered some steps
     with (out / "costs.csv").open() as f:
         costs = {r["arm"]: r for r in csv.DictReader(f)}
     assert int(costs["rl+surrogate"]["fit_calls"]) == 200
