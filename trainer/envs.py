@@ -9,8 +9,11 @@ other vehicle from the ego is multiplied by it (1 = highway-env's own placement,
 far apart).
 
 The agent learns from highway-env's 10 x 5 ``Kinematics`` (presence, x, y, vx, vy; highway-env's
-normalization). The oracle is asked with the wire contract's own unnormalized observation,
-built by :class:`trainer.observation.OracleObserver` from the same env.
+normalization), built after each reset by :class:`trainer.kinematics.NumpyKinematics`: the same
+arrays without highway-env's pandas round trip (``make_env(..., numpy_observation=False)`` keeps
+highway-env's own, which the tests compare it with). The oracle is asked with the wire
+contract's own unnormalized observation, built by :class:`trainer.observation.OracleObserver`
+from the same env.
 
 Named settings, defined once here and used by ``trainer.evaluate --preset``, the study and the
 driving benchmarks (:data:`PRESETS`, :func:`preset`):
@@ -36,6 +39,7 @@ import numpy as np
 
 from common.cli import option
 from oracle_service.contract.schemas import ENV_NAMES, EnvName
+from trainer.kinematics import numpy_kinematics
 
 Range = tuple[float, float]
 
@@ -220,10 +224,13 @@ def preset(name: str) -> EnvConfig:
 class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """Draws the thesis's knobs at every reset and applies ``initial_spacing``."""
 
-    def __init__(self, env: gym.Env, config: EnvConfig) -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, config=config)
+    def __init__(self, env: gym.Env, config: EnvConfig, numpy_observation: bool = True) -> None:
+        gym.utils.RecordConstructorArgs.__init__(
+            self, config=config, numpy_observation=numpy_observation
+        )
         gym.Wrapper.__init__(self, env)
         self.config = config
+        self.numpy_observation = numpy_observation
         self._rng = np.random.default_rng()
         self.episode_knobs: dict[str, float | int | None] = {}
 
@@ -270,6 +277,8 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
                 unwrapped.config[key] = knobs[key]
         self.episode_knobs = knobs
         obs, info = self.env.reset(seed=seed, options=options)
+        if self.numpy_observation:  # reset built highway-env's observation type anew
+            numpy_kinematics(self.env)
         spacing = knobs.get("initial_spacing", 1.0)
         if spacing != 1.0:
             highway: Any = self.env.unwrapped  # highway-env's AbstractEnv
@@ -283,11 +292,17 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
 
-def make_env(config: EnvConfig | None = None, render_mode: str | None = None) -> gym.Env:
-    """A highway-env env for ``config`` (default: the highway training setting)."""
+def make_env(
+    config: EnvConfig | None = None,
+    render_mode: str | None = None,
+    numpy_observation: bool = True,
+) -> gym.Env:
+    """A highway-env env for ``config`` (default: the highway training setting).
+    ``numpy_observation=False``: highway-env's own Kinematics code builds the agent's
+    observation at every step (the same arrays, through pandas; for comparisons)."""
     config = config or EnvConfig()
     env_config = config.highway_env_config()
     if render_mode is not None:
         env_config["offscreen_rendering"] = True
     env = gym.make(config.env_id, config=env_config, render_mode=render_mode)
-    return ThesisKnobs(env, config)
+    return ThesisKnobs(env, config, numpy_observation=numpy_observation)
