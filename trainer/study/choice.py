@@ -151,29 +151,17 @@ def parse(
                 f"{validation.stop - 1} overlap the test setting {name!r}'s episodes "
                 f"{used.start}..{used.stop - 1} ([evaluation] seed0 + i*100000 + k)"
             )
-    among = table.get("among", list(arms))
-    if not isinstance(among, list) or not among or len(set(among)) != len(among):
-        raise StudyError(f"[choice] among must be a list of distinct arms, got {among!r}")
-    bad = [a for a in among if a not in arms]
-    if bad:
-        raise StudyError(f"[choice] among {bad}: not arms of the study {list(arms)}")
-    idle = [a for a in among if not seeds.get(a)]
-    if idle:
-        raise StudyError(f"[choice] among {idle}: no screening runs of theirs in {envs[0]}")
+    among = _screened_arms("among", table.get("among", list(arms)), arms, seeds, envs[0])
+    if not among:
+        raise StudyError("[choice] among must be a list of distinct arms, got []")
     confirm = table["confirm_seeds"]
-    if not isinstance(confirm, list) or not confirm or len(set(confirm)) != len(confirm):
+    if not isinstance(confirm, list) or not confirm:
         raise StudyError(f"[choice] confirm_seeds must be distinct integers, got {confirm!r}")
     for seed in confirm:
         _int("[choice] confirm_seeds", seed, 0)
-    also = table.get("also_test", [])
-    if not isinstance(also, list) or len(set(also)) != len(also):
-        raise StudyError(f"[choice] also_test must be a list of distinct arms, got {also!r}")
-    bad = [a for a in also if a not in arms]
-    if bad:
-        raise StudyError(f"[choice] also_test {bad}: not arms of the study {list(arms)}")
-    idle = [a for a in also if not seeds.get(a)]
-    if idle:
-        raise StudyError(f"[choice] also_test {idle}: no screening runs of theirs in {envs[0]}")
+    if len(set(confirm)) != len(confirm):
+        raise StudyError(f"[choice] confirm_seeds must be distinct integers, got {confirm!r}")
+    also = _screened_arms("also_test", table.get("also_test", []), arms, seeds, envs[0])
     for arm in among:
         taken = sorted(set(confirm) & set(seeds.get(arm, ())))
         if taken:
@@ -185,12 +173,30 @@ def parse(
         env=envs[0],
         episodes=episodes,
         seed0=seed0,
-        among=tuple(a for a in arms if a in among),
+        among=among,
         confirm_seeds=tuple(confirm),
         score=score,
         setting=setting,
-        also_test=tuple(a for a in arms if a in also),
+        also_test=also,
     )
+
+
+def _screened_arms(
+    key: str, value: Any, arms: Sequence[str], seeds: Mapping[str, Sequence[int]], env: str
+) -> tuple[str, ...]:
+    """A ``[choice]`` list of arms (``among``, ``also_test``): distinct names of the study's
+    arms, each with screening runs in ``env``; returned in the study's ``arms`` order. Raises
+    StudyError naming ``key`` and what is wrong."""
+    names = value if isinstance(value, list) else None
+    if names is None or not all(isinstance(a, str) for a in names) or len(set(names)) < len(names):
+        raise StudyError(f"[choice] {key} must be a list of distinct arms, got {value!r}")
+    bad = [a for a in names if a not in arms]
+    if bad:
+        raise StudyError(f"[choice] {key} {bad}: not arms of the study {list(arms)}")
+    idle = [a for a in names if not seeds.get(a)]
+    if idle:
+        raise StudyError(f"[choice] {key} {idle}: no screening runs of theirs in {env}")
+    return tuple(a for a in arms if a in names)
 
 
 def per_seed_scores(rows: Sequence[Mapping[str, Any]], score: str) -> dict[str, dict[int, float]]:
