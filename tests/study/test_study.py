@@ -14,7 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from trainer.study.runner import Layout, check_same_config
+from tests.helpers.study import episode, write_evaluation
+from trainer.study.report import write_report
+from trainer.study.runner import Layout, _eval_command, check_same_config, evaluations
 from trainer.study.spec import StudyError, load
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -31,7 +33,9 @@ SMALL = [  # smaller than the file: the test's budget (one seed: three runs)
     "env.highway.config={vehicles_count = 5, duration = 20}",
     f"train.checkpoint_every={CHECKPOINT}",  # the kill: once the second run has its first
     f"env.highway.timesteps={TOTAL}",
-    "env.highway.evaluate={train = 2, dilu = 1}",
+    # The training setting only: DiLu's (its preset's 50 cars) cost 10 s of CPU an episode and
+    # evaluation; what the study does with it is test_every_run_is_planned_in_dilus_setting_too.
+    "env.highway.evaluate={train = 2, dilu = 0}",
     "surrogate.labels=200",
     "cost.samples=5",  # the prompt sizes the cost table prices on: any number will do here
 ]
@@ -114,24 +118,19 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     # the kill and by the end are not logged).
     assert TOTAL - 2 * DECISIONS <= _episode_steps(second) <= TOTAL
 
-    # Evaluation: every run in both settings, plus the reference, on held-out seeds.
+    # Evaluation: every run, plus the reference, on held-out seeds.
     with (out / "episodes.csv").open() as f:
         episodes = list(csv.DictReader(f))
     per = {(r["setting"], r["arm"]) for r in episodes}
-    for setting in ("train", "dilu"):
-        for arm in ("rl", "rl+llm", "rl+surrogate", "llm"):
-            assert (setting, arm) in per
-    train_rows = [r for r in episodes if r["setting"] == "train"]
-    assert len(train_rows) == 3 * 2 + 2  # 3 runs x 2 episodes + the reference
-    assert {int(r["episode_seed"]) for r in train_rows} == {1_000_000, 1_000_001}
-    assert {int(r["episode_seed"]) for r in episodes if r["setting"] == "dilu"} == {1_100_000}
+    assert per == {("train", arm) for arm in ("rl", "rl+llm", "rl+surrogate", "llm")}
+    assert len(episodes) == 3 * 2 + 2  # 3 runs x 2 episodes + the reference
+    assert {int(r["episode_seed"]) for r in episodes} == {1_000_000, 1_000_001}
     reference = [r for r in episodes if r["arm"] == "llm"]
     assert all(float(r["agreement"]) == 1.0 for r in reference)
 
     # The report: per-seed values, intervals, differences, costs, figures.
     report = (out / "report.md").read_text()
     assert "### highway, `train` setting (2 episodes per run)" in report
-    assert "### highway, `dilu` setting (1 episodes per run)" in report
     assert "| rl+llm | 1 |" in report and "| rl+llm − rl |" in report
     assert "P(rl+llm better than rl)" in report
     assert "two levels" in report  # the stated bootstrap method
@@ -146,7 +145,7 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
         costs = {r["arm"]: r for r in csv.DictReader(f)}
     assert int(costs["rl+surrogate"]["fit_calls"]) == 200
     assert float(costs["rl+llm"]["cost_per_run_usd"]) > 0
-    for name in ("highway-learning.png", "highway-train.png", "highway-dilu.png"):
+    for name in ("highway-learning.png", "highway-train.png"):
         assert (out / "figures" / name).stat().st_size > 5_000
 
     # A rerun has nothing left to do.
@@ -154,6 +153,53 @@ def test_a_study_killed_mid_training_resumes_and_reports(tmp_path):
     output, _ = proc.communicate(timeout=120)
     assert proc.returncode == 0 and "training" not in output.split("all 3")[0][-200:]
     assert (first / "model.zip").stat().st_mtime_ns == finished_at
+
+
+@pytest.mark.slow  # the report's cost table asks an oracle process
+def test_every_run_is_planned_in_dilus_setting_too(tmp_path):
+    """The killed study above evaluates in the training setting only: here a study with DiLu's
+    setting too evaluates every run and the reference there, on its own held-out seeds and in
+    DiLu's preset (``trainer.evaluate --preset dilu``: tests/trainer/test_evaluate.py), and
+    reports it beside the training setting."""
+    study = load(SMOKE, [*SMALL, "env.highway.evaluate={train = 2, dilu = 1}"])
+    layout = Layout(tmp_path / "study")
+    evs = evaluations(study)
+    dilu = [ev for ev in evs if ev.setting == "dilu"]
+    assert sorted(ev.name for ev in dilu) == sorted([*(r.name for r in study.runs), "highway-llm"])
+    assert {(ev.episodes, ev.seed0) for ev in dilu} == {(1, 1_100_000)}
+    assert {(ev.episodes, ev.seed0) for ev in evs if ev.setting == "train"} == {(2, 1_000_000)}
+    for run in study.runs:
+        folder = layout.run_dir(run)
+        folder.mkdir(parents=True)
+        (folder / "config.json").write_text(
+            json.dumps(run.config(folder, None).to_dict(), default=str)
+        )
+    for ev in evs:
+        cmd = _eval_command(study, layout, ev, "http://127.0.0.1:1")
+        options = {cmd[i]: cmd[i + 1] for i in range(len(cmd) - 1) if cmd[i].startswith("--")}
+        assert (options["--episodes"], options["--seed0"]) == (str(ev.episodes), str(ev.seed0))
+        assert options["--out"] == str(layout.evaluation_dir(ev))
+        # DiLu's is its preset's setting; the training one is the runs' own (the reference's
+        # given on its command line).
+        assert options.get("--preset") == ("dilu" if ev.setting == "dilu" else None)
+        assert ("--env-config" in cmd) == (ev.setting == "train" and ev.seed is None)
+        write_evaluation(layout.evaluation_dir(ev), [
+            episode("p", ev.seed0 + k, env_return=5.0 + k, crashed=k != 0)
+            for k in range(ev.episodes)
+        ])  # fmt: skip
+    write_report(study, layout)
+    with (layout.out / "episodes.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {(r["setting"], r["arm"]) for r in rows} == {
+        (setting, arm)
+        for setting in ("train", "dilu")
+        for arm in ("rl", "rl+llm", "rl+surrogate", "llm")
+    }
+    assert {int(r["episode_seed"]) for r in rows if r["setting"] == "dilu"} == {1_100_000}
+    report = (layout.out / "report.md").read_text()
+    assert "### highway, `train` setting (2 episodes per run)" in report
+    assert "### highway, `dilu` setting (1 episodes per run)" in report
+    assert (layout.out / "figures" / "highway-dilu.png").stat().st_size > 5_000
 
 
 def test_a_changed_setting_is_refused_for_a_started_run(tmp_path):
