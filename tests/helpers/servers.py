@@ -73,10 +73,15 @@ def nginx_balancer(upstreams: list[str], directory: Path, **options: Any) -> Bal
 def need_local_llm(directory: Path) -> LocalLLM:
     """The local LLM (:class:`fakes.local_llm.LocalLLM`) on a free port, its log in
     ``directory``, not started yet; skipped, or failed under CI, where ``make llm-tool`` has not
-    installed it (``.venv-llm``, or ``$LLM_VENV``)."""
+    installed it (``.venv-llm``, or ``$LLM_VENV``).
+
+    On one thread: the suite keeps both cores busy, and llama.cpp's threads wait for each other
+    at every step by spinning, so two of them on a loaded machine spend several times the CPU
+    of one (measured here, the teaching study running: over 20 s of CPU for a new prompt that
+    one thread evaluated in 7.6 s)."""
     why = why_missing()
     if why is not None:
         if os.environ.get("CI"):
             pytest.fail(why)
         pytest.skip(why)
-    return LocalLLM(directory, free_port())
+    return LocalLLM(directory, free_port(), threads=1)
