@@ -1,14 +1,18 @@
 """A ``/label`` job seen from outside: :func:`wait_done` polls ``GET /label/{id}`` until its state
 is no longer ``running`` and gives its last status (on every poll ``done`` may only grow);
 :func:`results` reads its NDJSON lines. The same rules for a real server (sync: a client, a
-base URL, or the replicas in turn) and for the app in-process (async, ``tests.helpers.app``)."""
+base URL, or the replicas in turn) and for the app in-process (async, ``tests.helpers.app``).
+
+A base URL is asked through one client for the whole wait, not ``httpx.get`` at every poll
+(which builds a client, its SSL context included: ~30 ms of CPU a poll against ~2 ms)."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, Protocol
 
 import httpx
@@ -27,10 +31,14 @@ class Client(Protocol):
 Target = Client | str
 
 
-def _get(target: Target, path: str) -> Any:
-    if isinstance(target, str):
-        return httpx.get(target + path, timeout=30)
-    return target.get(path)
+@contextlib.contextmanager
+def _clients(targets: Sequence[Target]) -> Iterator[list[Client]]:
+    """The targets as clients: a base URL gets one of its own, closed after."""
+    with contextlib.ExitStack() as stack:
+        yield [
+            stack.enter_context(httpx.Client(base_url=t, timeout=30)) if isinstance(t, str) else t
+            for t in targets
+        ]
 
 
 class _Watch:
@@ -61,14 +69,16 @@ def wait_done(
 ) -> dict[str, Any]:
     """The status of job ``job_id`` once it has ended, asking ``http`` (or each of several: the
     replicas, in turn) every ``poll`` seconds; AssertionError after ``timeout`` seconds."""
-    one = isinstance(http, str) or not isinstance(http, Sequence)
-    targets = [http] if one else list(http)
+    targets: list[Target] = (
+        [http] if isinstance(http, str) or not isinstance(http, Sequence) else list(http)
+    )
     watch = _Watch(job_id, timeout)
-    while True:
-        for target in targets:
-            if watch.ended(_get(target, f"/label/{job_id}")):
-                return watch.status
-        time.sleep(poll)
+    with _clients(targets) as clients:
+        while True:
+            for client in clients:
+                if watch.ended(client.get(f"/label/{job_id}")):
+                    return watch.status
+            time.sleep(poll)
 
 
 async def wait_done_async(
@@ -89,7 +99,8 @@ def _lines(response: Any) -> list[dict[str, Any]]:
 
 def results(http: Target, job_id: str) -> list[dict[str, Any]]:
     """``GET /label/{id}/results``, one dict a line."""
-    return _lines(_get(http, f"/label/{job_id}/results"))
+    with _clients([http]) as (client,):
+        return _lines(client.get(f"/label/{job_id}/results"))
 
 
 async def results_async(http: httpx.AsyncClient, job_id: str) -> list[dict[str, Any]]:

@@ -63,6 +63,7 @@ class OracleProcess:
                 except httpx.TransportError:
                     pass
                 time.sleep(0.05)
+        self.stop(sig="kill")  # not left running behind the test that gave up on it
         raise RuntimeError(f"oracle not ready after {timeout}s:\n{self.log()}")
 
     def stop(self, sig: str = "term") -> None:
