@@ -16,7 +16,9 @@ first one taken round by round::
     nice -n 19 .venv/bin/python -m benchmarks.surrogate_throughput_cpu --model M.skops \\
         --tree /tmp/wt-old --tree .
 
-Without ``--model`` a model is fitted first, as the HTTP benchmark fits one (3,000 labels).
+Without ``--model`` a model is fitted first, as the HTTP benchmark fits one (3,000 labels);
+``--bodies`` reuses an ndjson file of bodies (one a line) instead of driving highway-env for
+new ones.
 Nothing is written unless ``--json`` names a file. The workers, their rounds and their protocol
 are :mod:`benchmarks._checkouts`.
 """
@@ -143,6 +145,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--samples", type=int, default=3000, help="labels to fit one on")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--batches", type=int, default=8, help="distinct batch bodies cycled")
+    parser.add_argument(
+        "--bodies", type=Path, default=None,
+        help="an ndjson file of bodies (one JSON body a line) instead of new ones",
+    )  # fmt: skip
     parser.add_argument("--rounds", type=int, default=10, help="timed rounds per checkout")
     parser.add_argument("--reps", type=int, default=2, help="passes over the bodies a round")
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
@@ -159,14 +165,17 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-surrogate-cpu-") as work:
         fit = argparse.Namespace(model=args.model, data=None, samples=args.samples)
         model = make_model(fit, Path(work)).resolve()
-        items = observations(args.batch * args.batches, seed=17, last_action=None)
         bodies_file = Path(work) / "bodies.ndjson"
-        bodies_file.write_text(
-            "".join(
-                json.dumps({"items": items[i * args.batch : (i + 1) * args.batch]}) + "\n"
-                for i in range(args.batches)
+        if args.bodies is not None:
+            bodies_file = args.bodies.resolve()
+        else:
+            items = observations(args.batch * args.batches, seed=17, last_action=None)
+            bodies_file.write_text(
+                "".join(
+                    json.dumps({"items": items[i * args.batch : (i + 1) * args.batch]}) + "\n"
+                    for i in range(args.batches)
+                )
             )
-        )
         worker_args = ["--worker", str(bodies_file), "--model", str(model)]
         with _checkouts.started(Path(__file__).resolve(), trees, worker_args, wait_s=60) as workers:
             measures = [functools.partial(_measure, worker, args.reps) for worker in workers]

@@ -4,13 +4,16 @@
 Strict validation of a batch spends most of its time on each observation's kinematics: every
 number is checked against its constraints one at a time, and the Python validators of
 :class:`~oracle_service.contract.schemas.Observation` walk every row again (the presence of each,
-each row's lane). :func:`read_batch` validates the body instead against a *light* copy of the
-contract, every field as ``Observation`` declares it (types, constraints, strictness) except the
-kinematics, which are taken as plain lists of floats; it then checks what it left out over the
-whole batch at once, on the ``[N, 15, 5]`` array the surrogate's features read
+each row's lane). :func:`read_batch` decodes the body instead with msgspec into a *light* copy
+of the contract (:class:`_LightObservation`): every field as ``Observation`` declares it (types,
+strictness, lengths and ranges: 1 to 15 rows of five numbers each, every number within
+``MAX_ABS_VALUE``; no string for a number, no boolean for one; a repeated key last-wins, as in
+the contract's reader), none of its validators, at less than half of pydantic's cost for the
+same Python lists and floats. It then checks what it left out over the whole batch at once, on
+the ``[N, 15, 5]`` array the surrogate's features read
 (:class:`~oracle_service.domain.features.Batch`):
 
-* 1 to 15 rows of five numbers each, every number finite and within ``MAX_ABS_VALUE``;
+* every number finite and within ``MAX_ABS_VALUE`` (again, on the array);
 * presences 0 or 1, the ego's 1 (``Observation._check_rows``);
 * the lanes (``Observation._check_lanes``): a roundabout's ``ego_lane`` and ``vehicle_lanes``,
   ``ego_lane`` below the road's lanes, one lane per row that is a lane of the road (-1 only for
@@ -18,12 +21,13 @@ whole batch at once, on the ``[N, 15, 5]`` array the surrogate's features read
   where its lane says (the floating-point operations of ``_highway_lanes_agree``, in its order).
 
 A body that passes all of them is valid, and its observations are built as validation builds
-them (the light model's values, which are the contract's: the same types and fields set). Any
-doubt, whatever it is, sends the body through ``validate_body`` with the contract's own model:
-a refused body is told exactly what it was told before, status, locations and messages
-(tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the contract's
-recorded bodies). The fast path needs numpy, and takes it only where it is loaded already (a
-surrogate's model loads it); until then every body takes the contract's way.
+them (the light copy's values, which are the contract's: the same types, values and fields
+set). Any doubt, whatever it is, sends the body through ``validate_body`` with the contract's
+own model: a refused body is told exactly what it was told before, status, locations and
+messages (tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the
+contract's recorded bodies, and on numbers, repeated keys and spellings at the parsers' edges).
+The fast path needs numpy, and takes it only where it is loaded already (a surrogate's model
+loads it); until then every body takes the contract's way.
 """
 
 from __future__ import annotations
@@ -32,9 +36,10 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import chain
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+import msgspec
+from msgspec import UNSET, Meta, Struct, UnsetType
 
 from oracle_service.contract.schemas import (
     DEFAULT_LANES,
@@ -42,10 +47,14 @@ from oracle_service.contract.schemas import (
     LANE_WIDTH,
     MAX_ABS_VALUE,
     MAX_BATCH,
+    MAX_LANES,
     MAX_ROWS,
     ROW_WIDTH,
+    ActionName,
     BatchRequest,
+    EnvName,
     Observation,
+    PromptVariant,
 )
 from oracle_service.http.body import validate_body
 
@@ -54,28 +63,9 @@ if TYPE_CHECKING:
 
 _BOM = b"\xef\xbb\xbf"
 _flat = chain.from_iterable
-
-#: ``Observation`` with its kinematics as plain lists of floats and none of its validators.
-_LightObservation: type[BaseModel] = create_model(
-    "_LightObservation",
-    __config__=ConfigDict(extra="forbid", frozen=True),
-    **{  # type: ignore[call-overload]
-        name: (list[list[float]], ...) if name == "kinematics" else (field.annotation, field)
-        for name, field in Observation.model_fields.items()
-    },
-)
-_LightBatch: type[BaseModel] = create_model(
-    "_LightBatch",
-    __config__=ConfigDict(extra="forbid"),
-    items=(list[_LightObservation], Field(min_length=1, max_length=MAX_BATCH)),  # type: ignore[valid-type]
-)
-if (
-    Observation.__private_attributes__
-    or Observation.__pydantic_post_init__
-    or set(_LightObservation.model_fields) != set(Observation.model_fields)
-    or set(_LightBatch.model_fields) != set(BatchRequest.model_fields)
-):  # pragma: no cover - a contract edit this module would get wrong
-    raise ImportError("the batch body's light models no longer mirror the contract")
+#: A lane index the fast reader takes (the contract's own checks bound it by the road's lanes;
+#: a larger one, which no int64 array holds, goes the contract's way).
+_LANE_BOUND = 2**31
 
 _new = Observation.__new__
 _set = object.__setattr__
@@ -99,38 +89,76 @@ def read_batch(body: bytes) -> ReadBatch:
     return ReadBatch(validate_body(body, BatchRequest).items)
 
 
+_Number = Annotated[float, Meta(ge=-MAX_ABS_VALUE, le=MAX_ABS_VALUE)]
+_Row = Annotated[list[_Number], Meta(min_length=ROW_WIDTH, max_length=ROW_WIDTH)]
+_Lane = Annotated[int, Meta(ge=-_LANE_BOUND, le=_LANE_BOUND)]
+
+
+class _LightObservation(Struct, forbid_unknown_fields=True, gc=False):
+    """``Observation`` as msgspec types: every field as it declares it (its rows' lengths and
+    numbers' range included) but none of its validators; a field the body leaves out is
+    ``UNSET``, so that the fields set are known."""
+
+    env: EnvName
+    kinematics: Annotated[list[_Row], Meta(min_length=1, max_length=MAX_ROWS)]
+    lanes_count: Annotated[int, Meta(ge=1, le=MAX_LANES)] | UnsetType | None = UNSET
+    ego_lane: Annotated[int, Meta(ge=0, lt=MAX_LANES)] | UnsetType | None = UNSET
+    vehicle_lanes: Annotated[list[_Lane], Meta(max_length=MAX_ROWS)] | UnsetType | None = UNSET
+    last_action: ActionName | UnsetType | None = UNSET
+    prompt: PromptVariant | UnsetType = UNSET
+
+
+class _LightBatch(Struct, forbid_unknown_fields=True, gc=False):
+    items: Annotated[list[_LightObservation], Meta(min_length=1, max_length=MAX_BATCH)]
+
+
+if list(_LightObservation.__struct_fields__) != list(Observation.model_fields) or list(
+    _LightBatch.__struct_fields__
+) != list(BatchRequest.model_fields):  # pragma: no cover - a contract edit
+    raise ImportError("the batch body's light types no longer mirror the contract")
+_decode = msgspec.json.Decoder(_LightBatch).decode
+_asdict = msgspec.structs.asdict
+#: What the decoder raises for a body it doubts (UnicodeDecodeError is a ValueError).
+_DOUBTS = (msgspec.DecodeError, msgspec.ValidationError, ValueError)
+_DEFAULTS = {
+    name: field.get_default(call_default_factory=True)
+    for name, field in Observation.model_fields.items()
+    if not field.is_required()
+}
+
+
 def _fast(body: bytes) -> ReadBatch | None:
     # Only where numpy is loaded already (a surrogate's model loads it): never imported here,
     # on a request's path or its thread (see oracle_service.links.surrogate on such imports).
     features = sys.modules.get("oracle_service.domain.features")
     if features is None:
         return None
-    Batch = features.Batch
     try:
-        light = _LightBatch.model_validate_json(body, strict=True)
-    except ValidationError:
-        return None
-    items: list[Any] = light.items  # type: ignore[attr-defined]
-    kinematics = [item.kinematics for item in items]
-    if not all(1 <= len(k) <= MAX_ROWS for k in kinematics):
-        return None
-    if set(map(len, _flat(kinematics))) != {ROW_WIDTH}:  # every row of five numbers
-        return None
-    lanes = [
-        item.lanes_count if item.lanes_count is not None else DEFAULT_LANES[item.env]
-        for item in items
-    ]
-    rows = Batch.from_records(kinematics, lanes, [None] * len(items)).rows
-    if not _agrees(items, rows, lanes):
+        light = _decode(body)
+    except _DOUBTS:
         return None
     observations = []
-    for item in items:
+    for item in light.items:
+        values = _asdict(item)  # the fields in Observation's order (checked above)
+        if UNSET in values.values():
+            fields_set = {name for name, value in values.items() if value is not UNSET}
+            for name in values.keys() - fields_set:
+                values[name] = _DEFAULTS[name]
+        else:
+            fields_set = set(values)
         observation = _new(Observation)
-        _set(observation, "__dict__", item.__dict__)
-        _set(observation, "__pydantic_fields_set__", item.__pydantic_fields_set__)
+        _set(observation, "__dict__", values)
+        _set(observation, "__pydantic_fields_set__", fields_set)
         _set(observation, "__pydantic_extra__", None)
         _set(observation, "__pydantic_private__", None)
         observations.append(observation)
+    lanes = [
+        o.lanes_count if o.lanes_count is not None else DEFAULT_LANES[o.env] for o in observations
+    ]
+    kinematics = [o.kinematics for o in observations]
+    rows = features.Batch.from_records(kinematics, lanes, [None] * len(observations)).rows
+    if not _agrees(observations, rows, lanes):
+        return None
     return ReadBatch(observations, rows)
 
 

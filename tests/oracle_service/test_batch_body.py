@@ -215,3 +215,62 @@ def test_each_rule_alone_is_refused_as_the_contract_refuses_it(rule: str) -> Non
     expected = _outcome(_contract, body)
     assert expected[0] == "422" and all(e["loc"][:3] == ("body", "items", 1) for e in expected[1])
     assert _outcome(read_batch, body) == expected
+
+
+def test_a_lane_no_int64_holds_is_refused_as_the_contract_refuses_it() -> None:
+    """A lane index past any int64 (Python ints are unbounded) is doubted, not turned into an
+    array (an OverflowError, a 500, before): the contract's refusal names the lane."""
+    item = json.loads(json.dumps(_BASE))
+    item["vehicle_lanes"][1] = 10**30
+    body = json.dumps({"items": [_BASE, item]}).encode()
+    expected = _outcome(_contract, body)
+    assert expected[0] == "422" and expected[1][0]["loc"][:3] == ("body", "items", 1)
+    assert _outcome(read_batch, body) == expected
+
+
+def test_numbers_are_read_to_the_floats_the_contract_reads() -> None:
+    """Spellings of numbers at the parsers' edges (signed zeros, underflow, more digits than a
+    double holds, exponents) and 2,000 random long decimals: the same floats, to the sign of a
+    zero (compared by the observations' JSON and repr), whichever reader reads them."""
+    rng = random.Random(5)
+    spelled = [
+        "-0", "-0.0", "0e5", "5e-400", "-5e-400", "1E2", "1e+2", "2.5E-3", "99999.99999999999999",
+        "0.1000000000000000055511151231257827", "123456789012345678901234567890e-25",
+        "4.9406564584124654e-324", "2.2250738585072011e-308", "-100000", "100000.0",
+    ]  # fmt: skip
+    for _ in range(2000):
+        digits = "".join(rng.choice("0123456789") for _ in range(rng.randint(1, 25)))
+        spelled.append(f"{rng.choice(['', '-'])}{rng.randint(0, 99999)}.{digits}")
+        spelled.append(f"{rng.randint(1, 9)}.{digits}e{rng.randint(-30, 4)}")
+    rows = [f"[0, {a}, {b}, {c}, {d}]" for a, b, c, d in zip(*[iter(spelled)] * 4, strict=False)]
+    bodies = []
+    for start in range(0, len(rows), 14):
+        kinematics = ", ".join(["[1, 0, 4, 25, 0]", *rows[start : start + 14]])
+        bodies.append(f'{{"env": "highway", "kinematics": [{kinematics}]}}')
+    body = ('{"items": [' + ",".join(bodies) + "]}").encode()
+    expected = _outcome(_contract, body)
+    assert expected[0] == "ok"
+    assert batch_body._fast(body) is not None
+    assert _outcome(read_batch, body) == expected
+
+
+@pytest.mark.parametrize(
+    "item",
+    [
+        '{"env": "highway", "lanes_count": "x", "lanes_count": 4, "kinematics": [%s]}',
+        '{"env": "highway", "lanes_count": 4, "lanes_count": "x", "kinematics": [%s]}',
+        '{"env": "roundabout", "env": "highway", "kinematics": [%s]}',
+        '{"env": "highway", "kinematics": [[0, 0, 0, 0, 0]], "kinematics": [%s]}',
+        '{"env": "highway", "prompt": null, "kinematics": [%s]}',
+        '{"env": "highway", "last_action": null, "lanes_count": null, "kinematics": [%s]}',
+        '{"env": "highway", "lanes_count": 4.0, "kinematics": [%s]}',
+        '{"env": "highway", "lanes_count": true, "kinematics": [%s]}',
+        '{"env": "high\\u0077ay", "kinematics": [%s]}',
+        '{\n  "env" : "highway" ,\n  "kinematics" : [ %s ]\n}',
+    ],
+)
+def test_repeated_keys_nulls_and_spellings_are_read_as_the_contract_reads_them(item: str) -> None:
+    """Last wins, for a refused value too; null only where the contract allows it; no float or
+    boolean for an integer; escapes and whitespace anywhere JSON allows them."""
+    body = ('{"items": [' + item.replace("%s", "[1.0, 0.0, 4.0, 25.0, 0.0]") + "]}").encode()
+    assert _outcome(read_batch, body) == _outcome(_contract, body)
