@@ -37,7 +37,14 @@ from tests.helpers.app import async_app
 from tests.helpers.jobs import results_async, wait_done_async
 from tests.helpers.servers import need_local_llm
 
-pytestmark = [pytest.mark.anyio, pytest.mark.slow, pytest.mark.xdist_group("local-llm")]
+# The module's server evaluates a new prompt in about 8 s of CPU on one thread, a known one's
+# new part in under a second: minutes of wall time where the suite keeps the cores busy.
+pytestmark = [
+    pytest.mark.anyio,
+    pytest.mark.slow,
+    pytest.mark.xdist_group("local-llm"),
+    pytest.mark.timeout(900),
+]
 
 RATES = {"input": 3.0, "output": 15.0}  # [USD per million tokens]: a ledger of non-zeros
 
@@ -52,6 +59,7 @@ def settings(llm: LocalLLM, mode: str, **more: Any) -> dict[str, Any]:
         "llm_structured": mode,
         "prices": {llm.model_name: RATES},
         "llm_retries": 0,
+        "llm_timeout": 600.0,  # a new prompt on a busy machine: minutes (the default is 30 s)
         "admin_key": "adm",
         **more,
     }
@@ -100,7 +108,7 @@ async def test_a_structured_answer_comes_from_the_model_and_the_ledger_is_exact(
     assert budget["tokens"]["input"] == usage.input_tokens
     assert budget["tokens"]["output"] == usage.output_tokens
     cost = priced(usage.input_tokens, usage.output_tokens)
-    assert budget["spent_usd"] == pytest.approx(cost, rel=1e-9) > 0
+    assert budget["spent_usd"] == pytest.approx(cost, rel=1e-9) and cost > 0
     assert record.cost_usd == pytest.approx(cost, rel=1e-9)
 
 
@@ -146,7 +154,7 @@ async def test_a_label_job_is_answered_by_the_model(local_llm, tmp_path):
         job = await http.post("/label", json={"items": items, "backend": "openai"})
         assert job.status_code == 202, job.text
         job_id = job.json()["job_id"]
-        status = await wait_done_async(http, job_id, timeout=240)
+        status = await wait_done_async(http, job_id, timeout=600)
         lines = await results_async(http, job_id)
         budget = (await http.get("/budget")).json()
     assert (status["state"], status["done"], status["failed"]) == ("done", 2, 0), status
@@ -164,7 +172,7 @@ async def test_the_async_teacher_asks_the_model_off_the_request_path(local_llm, 
     async with async_app(tmp_path, **options) as (http, app):
         first = (await http.post("/recommend", json=body)).json()
         assert (first["source"], first["deferred"]) == ("heuristic", True)  # nothing waited
-        assert await app.state.chain.queue.drained(timeout=240)
+        assert await app.state.chain.queue.drained(timeout=600)
         second = (await http.post("/recommend", json=body)).json()
         queue = (await http.get("/budget")).json()["queue"]
     (record,) = DistillationLog(tmp_path / "cache")
@@ -229,8 +237,8 @@ async def test_a_malformed_answer_is_asked_again_then_falls_back(local_llm, tmp_
 
 
 async def test_a_timeout_falls_back_and_keeps_the_worst_case_as_uncertain(local_llm, tmp_path):
-    body = highway_obs(ego_y=0.0, last_action="IDLE")  # a prompt the server has not seen
-    more = {"llm_timeout": 0.05, "llm_max_tokens": 16}  # the server's work on it stays short
+    body = highway_obs(last_action="LANE_RIGHT")  # a new end to a known prompt: little work
+    more = {"llm_timeout": 0.01, "llm_max_tokens": 16}  # shorter than any answer of the model
     async with async_app(tmp_path, **settings(local_llm, "json_object", **more)) as (http, _app):
         rec = (await http.post("/recommend", json=body)).json()
         budget = (await http.get("/budget")).json()
