@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import sqlite3
 import time
 from collections import Counter
@@ -13,7 +12,7 @@ import pytest
 
 from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
-from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.jobs import results, results_async, wait_done, wait_done_async
 from tests.helpers.llm import DECIDE, claude_env, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
@@ -106,27 +105,19 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
         env = claude_env(fake, ORACLE_LABEL_CONCURRENCY="2")
         items = distinct_observations(30)
         first = oracle_server(**env)
-        job = httpx.post(
-            first.url + "/label", json={"items": items, "backend": "claude"}, timeout=30
-        ).json()
-        deadline = time.monotonic() + 30
-        while httpx.get(f"{first.url}/label/{job['job_id']}", timeout=30).json()["done"] < 8:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        with httpx.Client(base_url=first.url, timeout=30) as http:  # one client for the polls
+            job = http.post("/label", json={"items": items, "backend": "claude"}).json()
+            deadline = time.monotonic() + 30
+            while http.get(f"/label/{job['job_id']}").json()["done"] < 8:
+                assert time.monotonic() < deadline
+                time.sleep(0.02)
         first.stop(sig="kill")
         done_at_kill = fake.ok_calls
 
         second = oracle_server(**env)  # same cache directory: the job resumes by itself
-        deadline = time.monotonic() + 60
-        while (status := httpx.get(f"{second.url}/label/{job['job_id']}", timeout=30).json())[
-            "state"
-        ] == "running":
-            assert time.monotonic() < deadline
-            time.sleep(0.05)
-        labeled = [
-            json.loads(line)
-            for line in httpx.get(f"{second.url}/label/{job['job_id']}/results").text.splitlines()
-        ]
+        with httpx.Client(base_url=second.url, timeout=30) as http:
+            status = wait_done(http, job["job_id"], timeout=60)
+            labeled = results(http, job["job_id"])
         time.sleep(0.3)  # let calls that the killed process left behind finish on the fake
     assert (status["state"], status["done"], status["failed"]) == ("done", 30, 0)
     assert [r["index"] for r in labeled] == list(range(30))  # nothing lost, nothing twice

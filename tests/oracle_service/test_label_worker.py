@@ -13,7 +13,7 @@ import pytest
 from oracle_service.domain.chain import ChainConfig
 from oracle_service.jobs.worker import runs_in_worker
 from tests.conftest import distinct_observations
-from tests.helpers.jobs import results_async, wait_done_async
+from tests.helpers.jobs import results_async, wait_done, wait_done_async
 from tests.helpers.llm import llm_app
 
 pytestmark = [pytest.mark.slow, pytest.mark.anyio]  # the label worker's process pool
@@ -72,11 +72,9 @@ def _alive(pid: int) -> bool:
 def test_a_killed_service_leaves_no_worker_behind(oracle_server):
     server = oracle_server(ORACLE_CHAIN="cache,heuristic")
     before = _children(server.proc.pid)
-    job = httpx.post(server.url + "/label", json={"items": distinct_observations(20)}).json()
-    deadline = time.monotonic() + 30
-    while httpx.get(f"{server.url}/label/{job['job_id']}").json()["state"] == "running":
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    with httpx.Client(base_url=server.url) as http:
+        job = http.post("/label", json={"items": distinct_observations(20)}).json()
+        assert wait_done(http, job["job_id"], timeout=30)["state"] == "done"
     workers = {pid for pid in _children(server.proc.pid) - before if _alive(pid)}
     assert workers, "the job was not answered by a worker process"
     server.stop(sig="kill")

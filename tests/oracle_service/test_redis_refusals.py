@@ -166,34 +166,36 @@ def _refused_everywhere_but_answered(
     """Every route that writes to the store answers 503 with ``Retry-After``, the others
     answer, the LLM is not asked (fail closed), and the replica says nothing per request."""
     before, calls = _lines(log), fake.calls
-    for i in range(8):
-        for r in (
-            httpx.get(url + "/budget"),
-            httpx.put(url + "/budget", json={"limit_calls": 50}, headers=ADMIN),
-            httpx.put(url + "/backend", json={"chain": ["heuristic"]}, headers=ADMIN),
-            httpx.post(url + "/label", json={"items": observations(1, speed + i)}),
-        ):
-            assert r.status_code == 503, (r.request.url, r.status_code, r.text)
-            assert int(r.headers["Retry-After"]) >= 1
-        assert httpx.get(url + "/backend").status_code == 200  # reads still answer
-        r = httpx.post(url + "/recommend", json=observations(1, speed + 0.5 + i)[0])
-        assert r.status_code == 200 and r.json()["source"] == "heuristic", r.text
+    with httpx.Client(base_url=url) as http:  # one client for the 50 requests
+        for i in range(8):
+            for r in (
+                http.get("/budget"),
+                http.put("/budget", json={"limit_calls": 50}, headers=ADMIN),
+                http.put("/backend", json={"chain": ["heuristic"]}, headers=ADMIN),
+                http.post("/label", json={"items": observations(1, speed + i)}),
+            ):
+                assert r.status_code == 503, (r.request.url, r.status_code, r.text)
+                assert int(r.headers["Retry-After"]) >= 1
+            assert http.get("/backend").status_code == 200  # reads still answer
+            r = http.post("/recommend", json=observations(1, speed + 0.5 + i)[0])
+            assert r.status_code == 200 and r.json()["source"] == "heuristic", r.text
+        ready = http.get("/ready")  # ready, degraded, and why (once a write was refused)
     assert fake.calls == calls  # budgeted calls fail closed: nothing the ledger lacks
-    ready = httpx.get(url + "/ready")  # ready, degraded, and why (once a write was refused)
     assert ready.status_code == 200 and "refuses writes" in ready.json()["store"], ready.text
     assert _lines(log) - before <= 2, log.read_text()[-3000:]  # 32 refusals: said once
 
 
 def _recovered(url: str, fake: FakeAnthropic, speed: float) -> None:
     deadline = time.monotonic() + 10
-    while httpx.get(url + "/budget").status_code != 200:
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
-    while not httpx.get(url + "/ready").json()["store"].endswith(" answers"):
-        assert time.monotonic() < deadline  # a probe after a command finds it taking writes
-        time.sleep(0.1)
-    calls = fake.calls
-    r = httpx.post(url + "/recommend", json=observations(1, speed)[0])
+    with httpx.Client(base_url=url) as http:  # one client for the polls
+        while http.get("/budget").status_code != 200:
+            assert time.monotonic() < deadline
+            time.sleep(0.1)
+        while not http.get("/ready").json()["store"].endswith(" answers"):
+            assert time.monotonic() < deadline  # a probe after a command finds it taking writes
+            time.sleep(0.1)
+        calls = fake.calls
+        r = http.post("/recommend", json=observations(1, speed)[0])
     assert r.json()["source"] == "claude" and fake.calls == calls + 1
 
 

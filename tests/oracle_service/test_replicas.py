@@ -62,31 +62,36 @@ def burst(urls: list[str], bodies: list[dict[str, Any]]) -> list[httpx.Response 
     """Every body posted at once, item ``i`` to replica ``i % len(urls)``."""
     out: list[httpx.Response | Exception] = [RuntimeError("not sent")] * len(bodies)
     gate = threading.Barrier(len(bodies))
+    # One client, shared by the threads (httpx's are thread-safe), a connection for each body
+    # (all out at once as before); not httpx.post in each: ~30 ms of CPU to build a client.
+    limits = httpx.Limits(max_connections=len(bodies), max_keepalive_connections=len(bodies))
+    with httpx.Client(timeout=60, limits=limits) as http:
 
-    def ask(i: int) -> None:
-        gate.wait()
-        try:
-            out[i] = httpx.post(urls[i % len(urls)] + "/recommend", json=bodies[i], timeout=60)
-        except Exception as exc:
-            out[i] = exc
+        def ask(i: int) -> None:
+            gate.wait()
+            try:
+                out[i] = http.post(urls[i % len(urls)] + "/recommend", json=bodies[i])
+            except Exception as exc:
+                out[i] = exc
 
-    threads = [threading.Thread(target=ask, args=(i,)) for i in range(len(bodies))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+        threads = [threading.Thread(target=ask, args=(i,)) for i in range(len(bodies))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
     return out
 
 
 def settled_budget(url: str, timeout: float = 20.0) -> dict[str, Any]:
     """``GET /budget`` once nothing is reserved any more (settlements replayed)."""
     deadline = time.monotonic() + timeout
-    while True:
-        r = httpx.get(url + "/budget", timeout=10)
-        if r.status_code == 200 and r.json()["reserved_calls"] == 0:
-            return r.json()
-        assert time.monotonic() < deadline, f"budget not settled: {r.status_code} {r.text}"
-        time.sleep(0.1)
+    with httpx.Client(base_url=url, timeout=10) as http:  # one client for the polls
+        while True:
+            r = http.get("/budget")
+            if r.status_code == 200 and r.json()["reserved_calls"] == 0:
+                return r.json()
+            assert time.monotonic() < deadline, f"budget not settled: {r.status_code} {r.text}"
+            time.sleep(0.1)
 
 
 def assert_ledger_is_the_fakes(budget: dict[str, Any], fake: FakeAnthropic) -> None:
@@ -166,10 +171,11 @@ def test_a_backend_put_on_one_replica_is_served_by_all_three_within_a_second(clu
         state = httpx.get(url + "/backend").json()
         assert state["chain"] == ["heuristic"] and state["surrogate_min_confidence"] == 0.8
     pending = {url: obs for url, obs in zip(urls, observations(3, speed=27.0), strict=True)}
-    while pending and time.monotonic() - put_at < 1.0:  # the issue's bound: one second
-        for url, obs in list(pending.items()):
-            if httpx.post(url + "/recommend", json=obs).json()["source"] == "heuristic":
-                del pending[url]
+    with httpx.Client() as http:  # one client for the polls (httpx.post builds one a call)
+        while pending and time.monotonic() - put_at < 1.0:  # the issue's bound: one second
+            for url, obs in list(pending.items()):
+                if http.post(url + "/recommend", json=obs).json()["source"] == "heuristic":
+                    del pending[url]
     assert not pending, f"still on the old chain after 1 s: {sorted(pending)}"
     assert fake.calls == 0
     restore = {"chain": ["cache", "claude", "heuristic"], "surrogate_min_confidence": 0.9}
@@ -205,12 +211,13 @@ def test_redis_sigkilled_mid_burst_no_500_no_spend_unrecorded(tmp_path):
             assert {r.json()["source"] for r in down} <= {"heuristic"}  # type: ignore[union-attr]
             # Back within seconds of Redis: a new prompt is the LLM's again.
             fresh_obs = observations(1, speed=15.0)[0]
-            while True:
-                r = httpx.post(urls[0] + "/recommend", json=fresh_obs, timeout=30)
-                if r.json()["source"] == "claude":
-                    break
-                assert time.monotonic() - back_at < 10, r.json()
-                time.sleep(0.2)
+            with httpx.Client(base_url=urls[0], timeout=30) as http:  # one for the polls
+                while True:
+                    r = http.post("/recommend", json=fresh_obs)
+                    if r.json()["source"] == "claude":
+                        break
+                    assert time.monotonic() - back_at < 10, r.json()
+                    time.sleep(0.2)
             # Every call the fake answered is in the ledger, settlements made while Redis was
             # down included; every call the ledger counts reached the fake.
             assert_ledger_is_the_fakes(settled_budget(urls[1]), fake)
