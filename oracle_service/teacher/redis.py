@@ -53,7 +53,7 @@ import json
 import logging
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import TypedDict, cast
+from typing import TypedDict
 
 from oracle_service.contract.schemas import Observation
 from oracle_service.errors import StoreUnavailable
@@ -387,7 +387,7 @@ class SharedState(TypedDict):
 
 def _outcome(reply: str) -> Outcome:
     if reply in OUTCOMES:
-        return cast(Outcome, reply)
+        return reply  # narrowed to Outcome by the membership test
     raise ValueError(f"the offer script answered {reply!r}")
 
 
