@@ -102,7 +102,11 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
         survivors = [r.url for r in three if r is not running]
 
         final = wait_done(survivors, job_id, timeout=90)
-        successor = redis.get(lease)  # released when the job ended
+        # released when the job ended; the release can follow the final state a moment later
+        # (a read at once found the lease still held once, on a fresh clone under -n 3)
+        release_by = time.monotonic() + 5
+        while (successor := redis.get(lease)) is not None and time.monotonic() < release_by:
+            time.sleep(0.05)
         labeled = [results(url, job_id) for url in survivors]
         time.sleep(0.3)  # calls the killed replica left on the fake finish there
         redis.close()
