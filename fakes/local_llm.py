@@ -17,18 +17,17 @@ is cached; left free it mostly echoes the prompt.
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import json
 import os
 import signal
 import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
 from pathlib import Path
 from typing import Any
+
+from common.processes import die_with_parent
 
 ROOT = Path(__file__).resolve().parent.parent
 SERVER_SCRIPT = ROOT / "scripts" / "llm_server.py"
@@ -44,19 +43,13 @@ STARTUP_TIMEOUT = 120.0
 __all__ = ["MODEL_NAME", "STARTUP_TIMEOUT", "VENV", "LocalLLM", "server_python", "why_missing"]
 
 
-_PR_SET_PDEATHSIG = 1
-# Loaded here, not in the child between fork and exec, where only async-signal-safe work belongs.
-_LIBC = ctypes.CDLL(ctypes.util.find_library("c")) if sys.platform.startswith("linux") else None
-
-
 def _die_with_parent() -> None:
     """In the child before exec (Linux): SIGKILL it when the process that started it dies, even
     by SIGKILL, so that a crashed test run or benchmark leaves no server holding 100 MB, a port
     and, mid-call, the CPU (SIGKILL: uvicorn's SIGTERM waits for the call in progress, and the
     server holds nothing that a clean stop would keep). Linux ties this to the starting thread:
     start the server from a thread that outlives it. Elsewhere: nothing."""
-    if _LIBC is not None:
-        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    die_with_parent(signal.SIGKILL)
 
 
 def server_python(venv: Path | None = None) -> Path:

@@ -49,7 +49,7 @@ ALLOWED: dict[str, set[str]] = {
     "trainer.study": {"surrogate.dataset", "surrogate.fit", "surrogate.distill", "fakes.teacher"},
     "trainer.demo": {"surrogate.dataset", "surrogate.fit"},
     "surrogate": {"common", "oracle_service", "trainer"},
-    "fakes": {"oracle_service"},
+    "fakes": {"common", "oracle_service"},
     "benchmarks": {"common", "oracle_service", "trainer", "surrogate", "macbf", "fakes"},
     # The documentation's generators read the app, the settings and every program's parser.
     "docs_gen": {

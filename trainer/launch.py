@@ -16,7 +16,6 @@ worker that fails is reported with the end of its log.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import json
 import math
 import os
@@ -29,22 +28,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from common.processes import die_with_parent
 from trainer.client import url_list
 
-# Loaded here, not in the forked child: a child must not import or load libraries before exec.
-_LIBC = ctypes.CDLL(None, use_errno=True) if sys.platform.startswith("linux") else None
-_PR_SET_PDEATHSIG = 1
-
-
 POLL_S = 0.5  # [s] how often the scheduler looks for ended jobs between table refreshes
-
-
-def die_with_parent() -> None:
-    """In a child before exec (Linux): SIGTERM it when the process that started it dies, even
-    by SIGKILL, so that no worker or oracle outlives a killed supervisor (a rerun would then
-    train the same run twice at once). Elsewhere: nothing."""
-    if _LIBC is not None:
-        _LIBC.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def _interruptible() -> None:
