@@ -4,7 +4,6 @@ printed as a step table, and the picture strip of its frames."""
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -98,21 +97,23 @@ def drive(
 
 
 def save_strip(frames: list[Any], path: Path) -> bool:
-    """Stack the frames with their captions into one PNG; False when pygame cannot."""
+    """Stack the frames with their captions into one PNG; False when it cannot be drawn.
+    Pillow draws it, and nothing of pygame's or the process's environment is changed (an
+    ``SDL_VIDEODRIVER=dummy`` set here made every later highway-env viewer draw black)."""
     try:
-        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-        import pygame
+        from PIL import Image, ImageDraw, ImageFont
 
-        pygame.font.init()
-        font = pygame.font.Font(None, 22)
+        font = ImageFont.load_default()
         height, width = frames[0][0].shape[:2]
-        strip = pygame.Surface((width, (height + 4) * len(frames)))
-        strip.fill((255, 255, 255))
+        strip = Image.new("RGB", (width, (height + 4) * len(frames)), (255, 255, 255))
         for i, (frame, caption) in enumerate(frames):
-            surface = pygame.surfarray.make_surface(np.ascontiguousarray(frame.transpose(1, 0, 2)))
-            surface.blit(font.render(caption, True, (0, 0, 0), (255, 255, 255)), (6, 6))
-            strip.blit(surface, (0, i * (height + 4)))
-        pygame.image.save(strip, str(path))
+            image = Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8))
+            draw = ImageDraw.Draw(image)
+            left, top, right, bottom = draw.textbbox((6, 6), caption, font=font)
+            draw.rectangle((left - 2, top - 2, right + 2, bottom + 2), fill=(255, 255, 255))
+            draw.text((6, 6), caption, fill=(0, 0, 0), font=font)
+            strip.paste(image, (0, i * (height + 4)))
+        strip.save(path)
         return True
     except Exception as exc:  # a picture is a bonus; never fail the demo for it
         print(f"  (no picture: {type(exc).__name__}: {exc})")

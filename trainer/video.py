@@ -70,6 +70,13 @@ class EpisodeRecorder:
         if caption is not None:
             self.caption = caption
         frame = self.env.render()
+        viewer = getattr(self.env, "viewer", None)
+        if viewer is not None and not getattr(viewer, "enabled", True):
+            # highway-env's viewer draws nothing when SDL_VIDEODRIVER=dummy (a usual setting
+            # on headless machines), and its frames are black; offscreen frames need no
+            # display, so it draws them all the same.
+            viewer.enabled = True
+            frame = self.env.render()
         if frame is None:
             raise RuntimeError("env.render() returned no frame; is render_mode 'rgb_array'?")
         self.frames.append(self._annotate(np.asarray(frame, dtype=np.uint8)))

@@ -42,6 +42,7 @@ from typing import Any
 from oracle_service.errors import BackendUnavailable, StoreUnavailable
 from oracle_service.jobs.protocol import JobStarter
 from oracle_service.jobs.redis import RedisJobStore
+from oracle_service.store.connection import honour_cancel
 
 log = logging.getLogger(__name__)
 
@@ -100,9 +101,11 @@ class LeasedJobs:
             try:
                 await self.scan_once(runner)
             except self.retry_later as exc:
+                honour_cancel()  # aclose's cancel, turned into a Redis error by the client
                 self._say_unreachable(exc)
             else:
                 self._unreachable = False
+            honour_cancel()
             await asyncio.sleep(self.lease_s / 3)
 
     def _say_unreachable(self, exc: Exception) -> None:
@@ -163,10 +166,12 @@ class LeasedJobs:
             try:
                 held = await self.store.renew(job_id, self.replica, self._ttl_ms)
             except self.retry_later as exc:
+                honour_cancel()
                 log.warning("label job %s: lease not renewed: %s", job_id, exc)
                 if time.monotonic() < held_until:
                     continue  # Redis did not answer, but the lease still runs: try again
                 held = False
+            honour_cancel()
             if held:
                 held_until = asked_at + self.lease_s
                 continue

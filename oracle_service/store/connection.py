@@ -67,6 +67,17 @@ def key(*parts: str) -> str:
     return PREFIX + ":".join(parts)
 
 
+def honour_cancel() -> None:
+    """Raise this task's cancellation if one was requested and swallowed. redis-py's asyncio
+    client can end a command normally, or with one of its own errors, when the task was
+    cancelled during it (seen on 3.11 at shutdown: a pop, a scan of the label jobs); a loop
+    that goes on after it would never let the service stop. Every loop that talks to Redis
+    calls this once a turn."""
+    task = asyncio.current_task()
+    if task is not None and task.cancelling():
+        raise asyncio.CancelledError
+
+
 def _module(name: str) -> Any:
     try:
         return importlib.import_module(name)

@@ -31,7 +31,7 @@ from oracle_service.contract.schemas import Action
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Answer, Pass
 from oracle_service.store.backlog import Backlog
-from oracle_service.store.connection import Client, RedisStore, key
+from oracle_service.store.connection import Client, RedisStore, honour_cancel, key
 
 log = logging.getLogger(__name__)
 
@@ -180,3 +180,4 @@ class Flights:
                 pass
             except Exception:  # pragma: no cover - a bug must not end the call it guards
                 log.exception("renewing the single-flight lock %s failed", lock)
+            honour_cancel()

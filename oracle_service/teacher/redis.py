@@ -59,7 +59,7 @@ from oracle_service.contract.schemas import Observation
 from oracle_service.errors import StoreUnavailable
 from oracle_service.links.base import Link, Query
 from oracle_service.metrics import Metrics
-from oracle_service.store.connection import Client, RedisStore, key
+from oracle_service.store.connection import Client, RedisStore, honour_cancel, key
 from oracle_service.teacher.asking import Asker, Item, QueueOptions
 from oracle_service.teacher.protocol import OUTCOMES, BudgetReader, Outcome, QueueView, Store
 from oracle_service.teacher.redis_scripts import OFFER, POP, STATS
@@ -68,15 +68,6 @@ log = logging.getLogger(__name__)
 
 POLL_S = 0.2  # [s] between looks at an empty shared queue, and between refreshes of the view
 OUTBOX_LIMIT = 10_000  # offers kept unsent (Redis slow or unreachable) before more are dropped
-
-
-def _honour_cancel() -> None:
-    """Raise the cancellation of this task if one was requested and swallowed: redis-py's
-    asyncio client can end a command normally when the task was cancelled during it (seen on
-    3.11 with a pop at shutdown), and a loop that goes on would never let the service stop."""
-    task = asyncio.current_task()
-    if task is not None and task.cancelling():
-        raise asyncio.CancelledError
 
 
 class SharedTeacherQueue:
@@ -215,7 +206,7 @@ class SharedTeacherQueue:
         self, step: Callable[[], Awaitable[object]], what: str, every: float | None = None
     ) -> None:
         while True:
-            _honour_cancel()
+            honour_cancel()
             if every is None:  # the sender: as soon as something is offered
                 if not self._outbox:
                     self._sent.clear()
@@ -241,7 +232,7 @@ class SharedTeacherQueue:
         keys = [self.keys[n] for n in ("prio", "items", "asking", "starts", "counts", "startseq")]
         args = [pace, window_ms, int(self.ask_ttl_s * 1000)]
         while True:
-            _honour_cancel()
+            honour_cancel()
             if not await self.asker.slot():
                 continue
             try:

@@ -154,3 +154,44 @@ def _observation(body: dict):
     from oracle_service.contract.schemas import Observation
 
     return Observation.model_validate(body)
+
+
+class _SwallowsCancel:
+    """A job store whose listing turns its task's cancellation into a Redis error, as redis-py's
+    asyncio client does now and then at shutdown (the CI run of 728d8d2 hung 300 s in aclose)."""
+
+    redis_store = None
+
+    def __init__(self) -> None:
+        self.listed = 0
+
+    async def running(self) -> list[str]:
+        import redis
+
+        self.listed += 1
+        try:
+            await asyncio.sleep(60)
+        except asyncio.CancelledError:
+            raise redis.ConnectionError("Connection closed by server.") from None
+        return []
+
+
+async def test_aclose_stops_the_scan_even_when_the_client_swallows_the_cancel():
+    store = _SwallowsCancel()
+    jobs = LeasedJobs(store, lease_s=0.3, replica="r1")  # type: ignore[arg-type]
+
+    class Starter:
+        def start(self, job_id: str, delay: float = 0.0) -> None:
+            raise AssertionError("nothing is running")
+
+        def runs(self, job_id: str) -> bool:
+            return False
+
+    await jobs.resume(Starter(), 0.0)
+    await until(lambda: store.listed == 1, timeout=5.0)
+    scanner = jobs._scanner
+    assert scanner is not None
+    closing = asyncio.ensure_future(jobs.aclose())
+    await asyncio.wait([closing], timeout=5.0)
+    assert scanner.done() and closing.done(), "the scan went on after aclose"
+    assert store.listed == 1
