@@ -13,7 +13,8 @@
 * **The service by concept.** It holds only what it serves (every module of ``oracle_service``
   is imported, through some chain, by its command or its app: a helper that only the other
   packages use belongs in ``common``); a module at its top level serves more than one of its
-  folders (one that a single folder uses belongs in it); and one composition root per process
+  folders (one that a single folder uses belongs in it); no folder of it imports the HTTP layer,
+  its top (only its command does: :data:`HTTP_USERS`); and one composition root per process
   chooses each store's shared implementation (:data:`COMPOSITION_ROOTS`).
 
 The checker is tested at the end on synthetic packages, so that a check that silently sees
@@ -73,13 +74,9 @@ COMPOSITION_ROOTS = {
     "oracle_service.http.composition": "the service's (the app's lifespan)",
     "oracle_service.jobs.worker": "the label worker process's (its answer cache)",
 }
-#: Top-level modules of the service that one folder alone uses, left where they are while
-#: another change moves them (issue 28): none of these may gain a second folder's use unseen.
-MOVING = {
-    "oracle_service.docs": "the /docs pages, the HTTP layer's (issue 29's change)",
-    "oracle_service.history": "the dashboard's history, the HTTP layer's (issue 29's change)",
-    "oracle_service.surrogate_model": "the surrogate model file, grouped with its checks",
-}
+#: The service's top folder, what serves HTTP: its command alone imports it (to serve the app).
+HTTP_LAYER = "oracle_service.http"
+HTTP_USERS = {"oracle_service.__main__"}
 
 
 def modules(root: Path, packages: Iterable[str]) -> dict[str, Path]:
@@ -273,6 +270,20 @@ def one_folders(known_modules: Mapping[str, Path], package: str) -> dict[str, st
     return found
 
 
+def layer_users(known_modules: Mapping[str, Path], layer: str) -> dict[str, set[str]]:
+    """The modules of ``layer``'s package outside ``layer`` that import something of it, each
+    -> what they import of it."""
+    package = layer.split(".")[0]
+    found: dict[str, set[str]] = {}
+    for module, path in known_modules.items():
+        if module.split(".")[0] != package or _under(module, layer):
+            continue
+        used = {n for n in imports(path, module, [package], at_import=False) if _under(n, layer)}
+        if used:
+            found[module] = used
+    return found
+
+
 def store_choosers(known_modules: Mapping[str, Path], package: str) -> set[str]:
     """The modules of ``package`` outside a store's folder that import its ``redis`` module."""
     importers = users(known_modules, package)
@@ -317,9 +328,18 @@ def test_the_service_holds_only_what_it_serves() -> None:
 
 
 def test_a_top_level_module_of_the_service_serves_more_than_one_folder() -> None:
-    found = {m: f for m, f in one_folders(MODULES, "oracle_service").items() if m not in MOVING}
+    found = one_folders(MODULES, "oracle_service")
     assert not found, "used by one folder alone, so they belong in it: " + ", ".join(
         f"{m} -> oracle_service/{f}/" for m, f in sorted(found.items())
+    )
+
+
+def test_no_folder_of_the_service_uses_the_http_layer() -> None:
+    """The HTTP layer is the service's top: the jobs, the links, the stores and the domain never
+    import it (what both need, the body rules, is the contract's); only the command does."""
+    found = {m: u for m, u in layer_users(MODULES, HTTP_LAYER).items() if m not in HTTP_USERS}
+    assert not found, f"only {sorted(HTTP_USERS)} may import {HTTP_LAYER}: " + "; ".join(
+        f"{m} imports {', '.join(sorted(u))}" for m, u in sorted(found.items())
     )
 
 
@@ -452,3 +472,27 @@ def test_the_service_checks_see_unused_misplaced_modules_and_other_roots(tmp_pat
     ]
     assert one_folders(found, "svc") == {"svc.owner": "budget"}
     assert store_choosers(found, "svc") == {"svc.http.app", "svc.http.wiring"}
+
+
+def test_the_http_layers_users_are_found(tmp_path: Path) -> None:
+    """The shape of the label worker before this check: a job's module importing the HTTP
+    layer's body rules, at its top and in a function."""
+    found = _package(
+        tmp_path,
+        {
+            "svc/__init__.py": "",
+            "svc/__main__.py": "from svc.http import app\n",
+            "svc/errors.py": "",
+            "svc/http/__init__.py": "from svc.http import app\n",
+            "svc/http/app.py": "from svc.http.body import read\nfrom svc import errors\n",
+            "svc/http/body.py": "",
+            "svc/jobs/__init__.py": "",
+            "svc/jobs/worker.py": "from svc.http.body import read\n",
+            "svc/jobs/runner.py": "def later():\n    from svc import http\n",
+        },
+    )
+    assert layer_users(found, "svc.http") == {
+        "svc.__main__": {"svc.http", "svc.http.app"},
+        "svc.jobs.runner": {"svc.http"},
+        "svc.jobs.worker": {"svc.http.body", "svc.http.body.read"},
+    }

@@ -2,5 +2,7 @@
 
 :mod:`~oracle_service.contract.schemas` holds what a client sends and gets back (observations,
 recommendations, labels, batches); :mod:`~oracle_service.contract.dashboard` the dashboard's
-routes. The trainer and macbf import only this package of the service.
+routes; :mod:`~oracle_service.contract.body` the rules by which a request body is read, the same
+for the routes and the label worker. The trainer and macbf import only the schemas of the
+service.
 """

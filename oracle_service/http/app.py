@@ -18,7 +18,6 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from oracle_service import __version__
-from oracle_service.docs import add_docs
 from oracle_service.errors import (
     BackendUnavailable,
     BatchTooLarge,
@@ -29,6 +28,7 @@ from oracle_service.errors import (
     StoreUnavailable,
 )
 from oracle_service.http.composition import lifespan
+from oracle_service.http.docs import add_docs
 from oracle_service.http.middleware import ServiceMiddleware
 from oracle_service.http.routers import backend, budget, dashboard, health, label, prompt, recommend
 from oracle_service.metrics import Metrics
@@ -45,7 +45,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         version=__version__,
         summary="highway-env observations → the action a careful human driver would take",
         lifespan=lifespan(settings, metrics),
-        docs_url=None,  # served with their files by the oracle itself (oracle_service.docs)
+        docs_url=None,  # served with their files by the oracle itself (oracle_service.http.docs)
         redoc_url=None,
         # FastAPI's own OpenTelemetry hooks look up their providers on every request.
         telemetry=None

@@ -1,5 +1,6 @@
 """A ``POST /recommend/batch`` body read the fast way: the same answer as
-``validate_body(body, BatchRequest)`` (:mod:`oracle_service.http.body`), for a fraction of its CPU.
+``validate_body(body, BatchRequest)`` (:mod:`oracle_service.contract.body`), for a fraction of
+its CPU.
 
 Strict validation of a batch spends most of its time on each observation's kinematics: every
 number is checked against its constraints one at a time, and the Python validators of
@@ -41,6 +42,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import msgspec
 from msgspec import UNSET, Meta, Struct, UnsetType
 
+from oracle_service.contract.body import validate_body
 from oracle_service.contract.schemas import (
     DEFAULT_LANES,
     LANE_TOLERANCE,
@@ -56,7 +58,6 @@ from oracle_service.contract.schemas import (
     Observation,
     PromptVariant,
 )
-from oracle_service.http.body import validate_body
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray

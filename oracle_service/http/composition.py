@@ -40,7 +40,7 @@ from oracle_service.chain_config.redis import SharedChain
 from oracle_service.distill import DistillationLog
 from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import ModelRefused
-from oracle_service.history import RateHistory
+from oracle_service.http.history import RateHistory
 from oracle_service.jobs import JobRunner, SqliteJobStore
 from oracle_service.jobs.worker import LabelWorker
 from oracle_service.links.base import Link

@@ -17,7 +17,7 @@ from fastapi.security import APIKeyHeader
 from oracle_service.budget import Ledger
 from oracle_service.chain_config import ChainConfigStore
 from oracle_service.domain.chain import AnswerChain
-from oracle_service.history import RateHistory
+from oracle_service.http.history import RateHistory
 from oracle_service.jobs import JobRunner
 from oracle_service.metrics import Metrics
 from oracle_service.settings import Settings

@@ -50,9 +50,9 @@ from collections import Counter
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING
 
+from oracle_service.contract.body import OFF_LOOP_BYTES
 from oracle_service.contract.schemas import Observation
 from oracle_service.errors import BackendUnavailable, ConfigError, StorageFull
-from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.jobs.protocol import Done, Failed, JobRecord, JobStatus, JobStore, Schedule
 from oracle_service.jobs.schedule import OwnJobs
 from oracle_service.jobs.worker import LabelWorker, ParsedLabel, parse_label, runs_in_worker

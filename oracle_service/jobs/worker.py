@@ -32,10 +32,10 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 from oracle_service.cache import AnswerCache
+from oracle_service.contract.body import validate_body
 from oracle_service.contract.schemas import LINK_NAMES, LabelRequest, Observation, Recommendation
 from oracle_service.domain.chain import AnswerChain, ChainConfig
 from oracle_service.errors import BackendUnavailable
-from oracle_service.http.body import validate_body
 from oracle_service.links.base import Link
 from oracle_service.links.cache import CacheLink
 from oracle_service.links.heuristic import HeuristicLink

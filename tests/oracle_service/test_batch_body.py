@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from fastapi.exceptions import RequestValidationError
 
+from oracle_service.contract.body import validate_body
 from oracle_service.contract.schemas import BatchRequest
 from oracle_service.domain.features import Batch
 from oracle_service.errors import BatchTooLarge, BodyNotUTF8
 from oracle_service.http import batch_body
 from oracle_service.http.batch_body import read_batch
-from oracle_service.http.body import validate_body
 from tests.oracle_service.test_observation_contract import cases
 
 

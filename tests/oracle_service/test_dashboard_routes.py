@@ -251,7 +251,7 @@ def test_the_history_samples_the_counters_and_the_budget_from_the_start(tmp_path
 
 
 def test_the_history_keeps_its_last_samples_only(tmp_path: Path) -> None:
-    from oracle_service.history import RateHistory
+    from oracle_service.http.history import RateHistory
     from oracle_service.metrics import Metrics
 
     metrics = Metrics()
@@ -284,7 +284,7 @@ def test_a_budget_that_does_not_answer_leaves_nulls_and_the_history_goes_on(
 ) -> None:
     """The shared store away: its figures are null in the samples taken meanwhile."""
     from oracle_service.errors import StoreUnavailable
-    from oracle_service.history import RateHistory
+    from oracle_service.http.history import RateHistory
     from oracle_service.metrics import Metrics
 
     with client(tmp_path) as http:

@@ -87,7 +87,7 @@ def test_a_killed_service_leaves_no_worker_behind(oracle_server):
 async def test_a_big_label_body_is_read_by_the_same_rules_in_the_worker(tmp_path):
     """Over OFF_LOOP_BYTES a /label body is validated in the worker process: the same answers
     as a small body, refusals included."""
-    from oracle_service.http.body import OFF_LOOP_BYTES
+    from oracle_service.contract.body import OFF_LOOP_BYTES
 
     items = distinct_observations(1)
     small = json.dumps({"items": items}).encode()

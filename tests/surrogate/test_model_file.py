@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -175,3 +176,27 @@ def test_the_writer_refuses_a_pipeline_the_oracle_would_refuse(tmp_path: Path) -
     with pytest.raises(TypeError, match="types the oracle would refuse"):
         save(tmp_path / "m.skops", pipeline, meta)
     assert not (tmp_path / "m.skops").exists()
+
+
+def test_a_model_file_names_its_lane_step_where_the_files_written_before_do(
+    tmp_path: Path,
+) -> None:
+    """Every model file of the scene features holds the lane one-hot, recorded by its class's
+    module: the name the files already written carry, which must keep loading."""
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(100, len(F.FEATURE_NAMES["scene"])))
+    pipeline = build_pipeline("rf", "scene").fit(X, rng.integers(0, 3, 100))
+    meta = {"feature_set": "scene", "classes": [1, 3, 4], "data_sha256": "sha256:0"}
+    path = save(tmp_path / "m.skops", pipeline, meta)
+    with zipfile.ZipFile(path) as archive:
+        stack, named = [json.loads(archive.read("schema.json"))], set()
+    while stack:
+        node = stack.pop()
+        if isinstance(node, dict):
+            named.add((node.get("__module__"), node.get("__class__")))
+            stack.extend(node.values())
+        elif isinstance(node, list):
+            stack.extend(node)
+    assert ("oracle_service.surrogate_model", "LaneOneHot") in named
+    assert "oracle_service.surrogate_model.LaneOneHot" in trusted_types()
+    load(path)

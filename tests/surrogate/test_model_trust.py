@@ -25,7 +25,7 @@ pytestmark = [
 ADMIN = {"X-Admin-Key": "admin-secret"}
 #: Modules only skops's list of every estimator imports (and PyTorch, through scikit-learn's
 #: array-API shims, where it is installed), and scikit-learn's test utilities (and pytest) that
-#: imbalanced-learn's shim imports (oracle_service.surrogate_imports defers them).
+#: imbalanced-learn's shim imports (oracle_service.surrogate_model.imports defers them).
 UNNEEDED = (
     "sklearn.kernel_ridge", "sklearn.gaussian_process", "torch",
     "pytest", "sklearn.utils.estimator_checks",

@@ -27,7 +27,7 @@ def run(code: str) -> tuple[dict, str]:
 def test_the_test_utilities_wait_until_called() -> None:
     code = f"""
 import json, sys
-from oracle_service.surrogate_imports import import_imbalanced_learn
+from oracle_service.surrogate_model.imports import import_imbalanced_learn
 import_imbalanced_learn()
 import imblearn.pipeline
 before = [m for m in {HEAVY!r} if m in sys.modules]
@@ -53,7 +53,7 @@ def test_a_shim_that_needs_more_than_a_function_gets_the_ordinary_import() -> No
     import: deferred, its import fails, and the ordinary import follows."""
     code = """
 import json, sys
-from oracle_service import surrogate_imports
+from oracle_service.surrogate_model import imports as surrogate_imports
 surrogate_imports.TEST_UTILITIES = (*surrogate_imports.TEST_UTILITIES, "sklearn.pipeline")
 import sklearn.utils._test_common
 deferred_before = "sklearn.pipeline" not in sys.modules

@@ -31,8 +31,8 @@ from pydantic import BaseModel
 from starlette.requests import ClientDisconnect
 from starlette.routing import request_response
 
+from oracle_service.contract.body import OFF_LOOP_BYTES, validate_body
 from oracle_service.contract.schemas import ErrorDetail
-from oracle_service.http.body import OFF_LOOP_BYTES, validate_body
 from oracle_service.http.deps import ApiKey, api_key_header
 
 M = TypeVar("M", bound=BaseModel)

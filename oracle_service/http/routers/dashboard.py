@@ -7,7 +7,7 @@ build step, and loads nothing from elsewhere (its Content-Security-Policy says s
 browser). It needs no key, and holds none: its script reads the JSON routes, which need
 ``X-API-Key`` like every route, and asks for the key when one answers 401 (kept in the tab's
 ``sessionStorage``). Every figure is read when the page polls, from counters that exist anyway,
-or from the samples of them that one task takes (:mod:`oracle_service.history`): nothing here
+or from the samples of them that one task takes (:mod:`oracle_service.http.history`): nothing here
 adds work to an answer.
 """
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from fastapi import Request, Response
 
+from oracle_service.contract.body import OFF_LOOP_BYTES
 from oracle_service.contract.schemas import (
     MAX_BATCH,
     BatchRequest,
@@ -22,7 +23,6 @@ from oracle_service.contract.schemas import (
     Recommendation,
 )
 from oracle_service.http.batch_body import read_batch
-from oracle_service.http.body import OFF_LOOP_BYTES
 from oracle_service.http.deps import chain_of
 from oracle_service.http.routers._route import body_schema, oracle_router, read_body, whole_body
 

@@ -33,6 +33,14 @@ The pipeline's last step predicts encoded classes ``0..k-1``; ``meta["classes"][
 of column ``j`` of ``predict_proba``. Loading needs no code from ``surrogate/``.
 
 Imported only when a surrogate is used: it needs numpy, scikit-learn and skops.
+
+The folder holds the file's parts: :mod:`~oracle_service.surrogate_model.checks` (what a file's
+metadata and pipeline must agree on), :mod:`~oracle_service.surrogate_model.imports`
+(imbalanced-learn imported without scikit-learn's test utilities) and
+:mod:`~oracle_service.surrogate_model.predict` (the served prediction of the XGBoost pipelines).
+The file's own code is this package's: every model file written names :class:`LaneOneHot` by
+its module, ``oracle_service.surrogate_model.LaneOneHot``, and is refused once that name no
+longer is the class's (tests/surrogate/test_model_file.py holds it).
 """
 
 from __future__ import annotations
@@ -58,9 +66,9 @@ from sklearn.base import BaseEstimator, TransformerMixin
 
 from oracle_service.domain import features as F
 from oracle_service.errors import ModelRefused
-from oracle_service.surrogate_checks import CHECKED_LIBRARIES, check, library_versions
-from oracle_service.surrogate_imports import import_imbalanced_learn
-from oracle_service.surrogate_predict import fast_proba
+from oracle_service.surrogate_model.checks import CHECKED_LIBRARIES, check, library_versions
+from oracle_service.surrogate_model.imports import import_imbalanced_learn
+from oracle_service.surrogate_model.predict import fast_proba
 
 __all__ = [
     "CHECKED_LIBRARIES",
@@ -109,7 +117,7 @@ def trusted_types() -> tuple[str, ...]:
     is never built (:func:`skops_io`). Computed from the classes, so a library moving a class to
     another private module keeps loading; importing them costs little beside imbalanced-learn's
     pipeline, which every model needs and which imports those modules already (scikit-learn's
-    test utilities apart: :mod:`oracle_service.surrogate_imports`)."""
+    test utilities apart: :mod:`oracle_service.surrogate_model.imports`)."""
     import_imbalanced_learn()
     from imblearn.over_sampling import SMOTE, RandomOverSampler
     from imblearn.pipeline import Pipeline
@@ -272,7 +280,7 @@ class SurrogateModel:
 
     @functools.cached_property
     def _fast_proba(self) -> Callable[[np.ndarray], np.ndarray] | None:
-        """:func:`oracle_service.surrogate_predict.fast_proba` of the pipeline, made once."""
+        """:func:`oracle_service.surrogate_model.predict.fast_proba` of the pipeline, made once."""
         return fast_proba(self.pipeline)
 
     def predict(self, batch: F.Batch) -> tuple[np.ndarray, np.ndarray]:
