@@ -13,7 +13,7 @@ from typing import Any
 
 import httpx
 
-from trainer.oracle_process import free_port
+from common.processes import free_port
 
 __all__ = ["free_port", "observations", "save_result", "wait_ready"]
 

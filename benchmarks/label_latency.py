@@ -39,7 +39,8 @@ from typing import Any
 import httpx
 
 from benchmarks._util import observations, save_result, wait_ready
-from trainer.oracle_process import free_port, spawn, stop
+from common.processes import free_port, stop
+from trainer.oracle_process import spawn
 
 CLIENTS = 8
 RATE = 200.0  # [req/s] all clients together

@@ -43,6 +43,7 @@ import httpx
 
 from benchmarks._util import free_port, observations, publish, wait_ready
 from benchmarks.recommend_throughput import wrk
+from common.processes import stop
 from fakes.servers import Balancer, RedisProcess, find_nginx
 from oracle_service.budget import Usage
 from oracle_service.cache import AnswerCache
@@ -52,7 +53,7 @@ from oracle_service.links.base import Answer, Query
 from oracle_service.links.llm import Completion, LLMLink
 from oracle_service.settings import Settings
 from oracle_service.store.connection import connect, key
-from trainer.oracle_process import spawn, stop
+from trainer.oracle_process import spawn
 
 LLM_CALL_S = 1.5  # the latency of the fake Claude of the LLM benchmarks
 

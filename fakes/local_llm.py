@@ -20,14 +20,11 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import time
-import urllib.error
 import urllib.request
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
-from common.processes import die_with_parent
+from common.processes import ServerProcess
 
 ROOT = Path(__file__).resolve().parent.parent
 SERVER_SCRIPT = ROOT / "scripts" / "llm_server.py"
@@ -41,15 +38,6 @@ MODEL_NAME = "smollm2"
 STARTUP_TIMEOUT = 120.0
 
 __all__ = ["MODEL_NAME", "STARTUP_TIMEOUT", "VENV", "LocalLLM", "server_python", "why_missing"]
-
-
-def _die_with_parent() -> None:
-    """In the child before exec (Linux): SIGKILL it when the process that started it dies, even
-    by SIGKILL, so that a crashed test run or benchmark leaves no server holding 100 MB, a port
-    and, mid-call, the CPU (SIGKILL: uvicorn's SIGTERM waits for the call in progress, and the
-    server holds nothing that a clean stop would keep). Linux ties this to the starting thread:
-    start the server from a thread that outlives it. Elsewhere: nothing."""
-    die_with_parent(signal.SIGKILL)
 
 
 def server_python(venv: Path | None = None) -> Path:
@@ -70,10 +58,21 @@ def why_missing(venv: Path | None = None) -> str | None:
     return None
 
 
-class LocalLLM:
+class LocalLLM(ServerProcess):
     """``scripts/llm_server.py`` on ``127.0.0.1:port`` with the server's own Python, its log in
     ``directory``; ``model`` a GGUF file of one's own (default: the shipped weights).
-    ``start()`` then ``stop()``, or a ``with`` block; ``kill()`` for the tests that crash it."""
+    ``start()`` then ``stop()``, or a ``with`` block; ``kill()`` for the tests that crash it.
+
+    Started by the project's one launcher (:class:`common.processes.ServerProcess`), and
+    SIGKILLed when the process that started it dies, even by SIGKILL, so that a crashed test run
+    or benchmark leaves no server holding 100 MB, a port and, mid-call, the CPU (SIGKILL:
+    uvicorn's SIGTERM waits for the call in progress, and the server holds nothing that a clean
+    stop would keep). Linux ties this to the starting thread: start the server from a thread
+    that outlives it."""
+
+    what = "the local LLM"
+    startup_timeout = STARTUP_TIMEOUT
+    poll = 0.1
 
     def __init__(
         self,
@@ -96,11 +95,7 @@ class LocalLLM:
         self.url = f"http://127.0.0.1:{port}"
         self.base_url = f"{self.url}/v1"  # OPENAI_BASE_URL
         self.model_name = MODEL_NAME if model is None else Path(model).stem
-        self.proc: subprocess.Popen[bytes] | None = None
-
-    @property
-    def log_path(self) -> Path:
-        return self.directory / "llm-server.log"
+        super().__init__(self.directory / "llm-server.log", end_with_parent=signal.SIGKILL)
 
     def command(self) -> list[str]:
         cmd = [
@@ -113,33 +108,20 @@ class LocalLLM:
             cmd += ["--model", str(self.model)]
         return cmd
 
-    def start(self, timeout: float = STARTUP_TIMEOUT) -> LocalLLM:
-        """Start the server and wait until ``/v1/models`` lists its model; RuntimeError with the
-        log's tail when it exits or does not answer within ``timeout`` seconds."""
+    def start(self, timeout: float | None = None) -> Self:
+        """Start the server and wait until ``/v1/models`` lists its model:
+        :class:`~common.processes.StartError` (a RuntimeError) with the log's end when it exits
+        or does not answer within ``timeout`` seconds (default :data:`STARTUP_TIMEOUT`);
+        FileNotFoundError saying what to run when the server's Python is not installed."""
         if not self.python.exists():
             raise FileNotFoundError(why_missing(self.python.parent.parent) or str(self.python))
-        self.directory.mkdir(parents=True, exist_ok=True)
-        with self.log_path.open("ab") as log:
-            self.proc = subprocess.Popen(
-                self.command(),
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                preexec_fn=_die_with_parent,
-            )
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"the local LLM exited with {self.proc.returncode}:\n{self.log()}"
-                )
-            try:
-                if self.model_name in self.models():
-                    return self
-            except OSError:  # not listening yet (URLError and connection errors are OSErrors)
-                pass
-            time.sleep(0.1)
-        self.stop()
-        raise RuntimeError(f"the local LLM did not answer within {timeout}s:\n{self.log()}")
+        return super().start(timeout)
+
+    def answers(self) -> bool:
+        try:
+            return self.model_name in self.models()
+        except (OSError, ValueError):  # not listening yet (URLError is an OSError), half an answer
+            return False
 
     def get(self, path: str, timeout: float = 2.0) -> Any:
         """``GET path`` (``/v1/models``) decoded from JSON."""
@@ -149,25 +131,6 @@ class LocalLLM:
     def models(self) -> list[str]:
         """The model names the server lists on ``/v1/models``."""
         return [m["id"] for m in self.get("/v1/models").get("data", [])]
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def stop(self, timeout: float = 10.0) -> None:
-        """SIGTERM (uvicorn's clean shutdown), then SIGKILL after ``timeout`` seconds."""
-        if self.proc is None or not self.running():
-            return
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.kill()
-
-    def kill(self) -> None:
-        """SIGKILL at once: a crash, mid-call if a call is in flight."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-            self.proc.wait(10)
 
     def cpu_seconds(self) -> float:
         """The server's CPU time so far (user + system, Linux ``/proc``): 0 when not running.
@@ -181,10 +144,6 @@ class LocalLLM:
             return 0.0
         return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    def log(self) -> str:
-        path = self.log_path
-        return path.read_text(errors="replace")[-4000:] if path.exists() else ""
-
     def oracle_env(self, structured: str = "json_object") -> dict[str, str]:
         """The environment of an oracle whose ``openai`` link asks this server, held to the
         five action names by ``structured`` (``off`` for a free answer)."""
@@ -194,9 +153,3 @@ class LocalLLM:
             "ORACLE_OPENAI_MODEL": self.model_name,
             "ORACLE_LLM_STRUCTURED": structured,
         }
-
-    def __enter__(self) -> LocalLLM:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

@@ -3,8 +3,11 @@ balancer (``deploy/nginx/nginx.conf``) run by a local nginx in front of local or
 a ``redis-server`` run as compose runs it. Here beside the fakes because both the tests and the
 benchmarks use them (the benchmarks may not import the tests); the service never does.
 
-The caller picks the loopback port (``trainer.oracle_process.free_port``, which
+The caller picks the loopback port (``common.processes.free_port``, which
 ``tests.helpers.processes`` and ``benchmarks._util`` hand on), so that there is one way to pick one.
+Both are :class:`common.processes.ServerProcess` subclasses: the project's one launcher starts
+them with their logs, waits until they answer, stops them (SIGTERM, then SIGKILL) and ends them
+with the process that started them.
 
 The main config is the repository's own file, reached through a link in the run's directory, so
 that its ``include upstream.conf`` and ``include listen.conf`` find the files written there (one
@@ -16,14 +19,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import socket
 import subprocess
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import httpx
+
+from common.processes import ServerProcess, listening
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG = ROOT / "deploy" / "nginx" / "nginx.conf"
@@ -38,11 +41,16 @@ def find_nginx() -> str | None:
     return next((str(Path(d) / "nginx") for d in SEARCH if (Path(d) / "nginx").exists()), None)
 
 
-class Balancer:
+class Balancer(ServerProcess):
     """nginx with the repository's config on ``127.0.0.1:port`` in front of ``upstreams``
-    (``http://host:port`` URLs); ``start()`` then ``stop()``. ``config`` is another main config
-    written as the repository's is (paths under the run's directory, ``include upstream.conf``
-    and ``listen.conf``): a proxy of the tests' own in front of the balancer, say."""
+    (``http://host:port`` URLs); ``start()`` then ``stop()`` (SIGTERM: nginx's fast shutdown).
+    ``config`` is another main config written as the repository's is (paths under the run's
+    directory, ``include upstream.conf`` and ``listen.conf``): a proxy of the tests' own in
+    front of the balancer, say. nginx's stderr goes to ``error.log``, its access log (stdout)
+    to ``access.log`` unless ``access_log`` is False."""
+
+    what = "nginx"
+    startup_timeout = 15.0
 
     def __init__(
         self,
@@ -68,11 +76,14 @@ class Balancer:
         self.access_log = access_log
         self.server_options = server_options  # of each `server` line, as compose's upstream.conf
         self.config = Path(config)
-        self.proc: subprocess.Popen[bytes] | None = None
+        super().__init__(
+            self.directory / "error.log",
+            stdout=self.access_log_path if access_log else subprocess.DEVNULL,
+        )
 
     @property
     def error_log_path(self) -> Path:
-        return self.directory / "error.log"
+        return self.log_path
 
     @property
     def access_log_path(self) -> Path:
@@ -109,58 +120,25 @@ class Balancer:
         if out.returncode != 0:
             raise RuntimeError(f"nginx refuses {self.config}:\n{out.stderr}")
 
-    def start(self, timeout: float = 15.0) -> Balancer:
-        command = self.command()
-        stdout = self.access_log_path.open("ab") if self.access_log else subprocess.DEVNULL
-        with self.error_log_path.open("ab") as stderr:
-            self.proc = subprocess.Popen(command, stdout=stdout, stderr=stderr)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(
-                    f"nginx exited with {self.proc.returncode}:\n{self.error_log()[-3000:]}"
-                )
-            try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=0.5):
-                    return self
-            except OSError:
-                time.sleep(0.05)
-        self.stop()
-        raise RuntimeError(f"nginx did not listen on {self.port} within {timeout}s")
-
-    def running(self) -> bool:
-        return self.proc is not None and self.proc.poll() is None
-
-    def stop(self, timeout: float = 10.0) -> None:
-        """SIGTERM (nginx's fast shutdown), then SIGKILL after ``timeout`` seconds."""
-        if self.proc is None or not self.running():
-            return
-        self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout)
+    def answers(self) -> bool:
+        return listening(self.port)
 
     def error_log(self) -> str:
-        path = self.error_log_path
-        return path.read_text(errors="replace") if path.exists() else ""
+        return self.log(chars=1 << 30)
 
     def access_lines(self) -> list[str]:
         if not self.access_log_path.exists():
             return []
         return self.access_log_path.read_text(errors="replace").splitlines()
 
-    def __enter__(self) -> Balancer:
-        return self.start()
 
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
-
-
-class RedisProcess:
+class RedisProcess(ServerProcess):
     """``redis-server`` on loopback ``port`` in ``directory``, append-only file fsynced on every
-    write (as docker-compose.yml runs it); ``start()`` then ``stop()``."""
+    write (as docker-compose.yml runs it), its log ``redis.log`` there; ``start()`` then
+    ``stop()`` (SIGTERM: redis-server's clean shutdown)."""
+
+    what = "redis-server"
+    startup_timeout = 20.0
 
     def __init__(self, directory: Path, port: int, binary: str | None = None) -> None:
         found = (
@@ -174,29 +152,18 @@ class RedisProcess:
         self.directory = Path(directory)
         self.port = port
         self.url = f"redis://127.0.0.1:{self.port}/0"
-        self.proc: subprocess.Popen[bytes] | None = None
+        super().__init__(self.directory / "redis.log")
 
-    def start(self, timeout: float = 20.0) -> RedisProcess:
-        self.directory.mkdir(parents=True, exist_ok=True)
-        with (self.directory / "redis.log").open("ab") as log:
-            self.proc = subprocess.Popen(
-                [
-                    self.binary, "--port", str(self.port), "--bind", "127.0.0.1",
-                    "--dir", str(self.directory), "--appendonly", "yes",
-                    "--appendfsync", "always", "--save", "",
-                ],
-                stdout=log,
-                stderr=subprocess.STDOUT,
-            )  # fmt: skip
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"redis-server exited with {self.proc.returncode}")
-            if self.ping():
-                return self
-            time.sleep(0.05)
-        self.stop()
-        raise RuntimeError(f"redis-server on port {self.port} did not answer within {timeout}s")
+    def command(self) -> list[str]:
+        self.directory.mkdir(parents=True, exist_ok=True)  # its --dir
+        return [
+            self.binary, "--port", str(self.port), "--bind", "127.0.0.1",
+            "--dir", str(self.directory), "--appendonly", "yes",
+            "--appendfsync", "always", "--save", "",
+        ]  # fmt: skip
+
+    def answers(self) -> bool:
+        return self.ping()
 
     def ping(self) -> bool:
         """Whether the server answers PING now."""
@@ -206,19 +173,3 @@ class RedisProcess:
                 return s.recv(64).startswith(b"+PONG")
         except OSError:
             return False
-
-    def stop(self, timeout: float = 10.0) -> None:
-        if self.proc is None or self.proc.poll() is not None:
-            return
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout)
-
-    def __enter__(self) -> RedisProcess:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()

@@ -33,10 +33,11 @@ from typing import Any
 
 import highway_env  # noqa: F401  (registers the envs)
 
+from common.processes import free_port, stop
 from trainer.client import OracleClient
 from trainer.demo_episode import DEMO_CONFIG, FRAME_EVERY, drive, save_strip
 from trainer.errors import DemoStepFailed
-from trainer.oracle_process import STARTUP_TIMEOUT, free_port, spawn, stop
+from trainer.oracle_process import STARTUP_TIMEOUT, spawn
 
 ADMIN_KEY = secrets.token_hex(16)  # this demo's own oracle, for the surrogate swap
 

@@ -1,11 +1,12 @@
 """An oracle in a child process on a free loopback port: for the demo, for the command-line tools
-when no ``--oracle-url`` is given, and for the benchmarks."""
+when no ``--oracle-url`` is given, and for the benchmarks. Started, waited on and stopped by the
+project's one launcher, :mod:`common.processes`."""
 
 from __future__ import annotations
 
 import contextlib
 import os
-import socket
+import signal
 import subprocess
 import sys
 import tempfile
@@ -13,14 +14,12 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
-from trainer.client import OracleClient
-from trainer.launch import die_with_parent
+from common.processes import free_port, http_ok, start, stop, wait_until
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def command(port: int) -> list[str]:
+    """``python -m oracle_service`` on ``127.0.0.1:port``, with this process's Python."""
+    return [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)]
 
 
 def spawn(
@@ -47,32 +46,21 @@ def launch(
     """``python -m oracle_service`` on ``127.0.0.1:port`` with exactly the environment
     ``environ``, its output into ``log``, through ``prefix`` when given (a command, e.g.
     ``unshare --pid --fork``). The child ends with its parent
-    (:func:`~trainer.launch.die_with_parent`) unless ``with_parent`` is False: Linux ties that to
-    the starting *thread*, so a child started from a pool's thread that ends first needs False."""
-    command = [sys.executable, "-m", "oracle_service", "--host", "127.0.0.1", "--port", str(port)]
-    return subprocess.Popen(
-        [*prefix, *command],
-        env=dict(environ),
+    (:func:`~common.processes.die_with_parent`) unless ``with_parent`` is False: Linux ties that
+    to the starting *thread*, so a child started from a pool's thread that ends first needs
+    False."""
+    return start(
+        [*prefix, *command(port)],
+        log,
+        env=environ,
         cwd=cwd,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-        preexec_fn=die_with_parent if with_parent else None,
+        end_with_parent=signal.SIGTERM if with_parent else None,
     )
 
 
 #: [s] how long a starting oracle may take to be ready: one that loads a surrogate model imports
 #: scikit-learn and skops first (about 7 s here, several times that on a loaded machine).
 STARTUP_TIMEOUT = 120.0
-
-
-def stop(process: subprocess.Popen[bytes], timeout: float = 10.0) -> None:
-    """SIGTERM (uvicorn shuts down cleanly), then SIGKILL after ``timeout`` seconds."""
-    process.terminate()
-    try:
-        process.wait(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        process.wait()
 
 
 @contextlib.contextmanager
@@ -82,6 +70,8 @@ def local_oracle(
     """Start ``python -m oracle_service`` on a free loopback port; yields its URL.
 
     ``cache_dir`` defaults to a temporary directory (answers and jobs are then forgotten).
+    A start that fails raises :class:`~common.processes.StartError` (a ``RuntimeError``) naming
+    the oracle's log, ``cache_dir/oracle.log``, and quoting its end.
     """
     with contextlib.ExitStack() as stack:
         if cache_dir is None:
@@ -92,12 +82,13 @@ def local_oracle(
         process = spawn(port, cache_dir, stack.enter_context(log_path.open("ab")), chain, **env)
         url = f"http://127.0.0.1:{port}"
         try:
-            try:
-                with OracleClient(url) as client:
-                    client.wait_ready(STARTUP_TIMEOUT, process)
-            except Exception as exc:
-                tail = log_path.read_text(errors="replace")[-2000:]
-                raise RuntimeError(f"the local oracle did not start:\n{tail}") from exc
+            wait_until(
+                lambda: http_ok(f"{url}/ready"),
+                process,
+                what="the local oracle",
+                timeout=STARTUP_TIMEOUT,
+                log_path=log_path,
+            )
             yield url
         finally:
             stop(process)

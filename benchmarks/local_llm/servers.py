@@ -50,10 +50,10 @@ def endpoints(
     """name -> the server of each teacher of ``names`` (``local``: the one at ``llm_url``, whose
     model is ``llm_model`` or the first it lists, or with ``llm_url`` None one started here, its
     log in ``folder``; a profile of :data:`FAKES`: a fake started here)."""
+    from common.processes import free_port
     from fakes import FakeOpenAI
     from fakes.local_llm import LocalLLM
     from fakes.teacher import PromptTeacher
-    from trainer.oracle_process import free_port
 
     wanted = set(names)
     unknown = sorted(wanted - set(TEACHERS))

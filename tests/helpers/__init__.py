@@ -1,7 +1,8 @@
 """What the tests share, one concept a module (fixtures built on them are in ``tests/conftest.py``).
 
 * :mod:`tests.helpers.processes` — ``free_port`` and :class:`OracleProcess`, a real
-  ``python -m oracle_service`` on loopback started by the trainer's own launcher;
+  ``python -m oracle_service`` on loopback started by the project's one launcher
+  (:mod:`common.processes`) with the trainer's oracle command;
 * :mod:`tests.helpers.servers` — the real ``redis-server`` and nginx of ``fakes.servers``, found
   or skipped (failed under CI) when not installed;
 * :mod:`tests.helpers.app` — the oracle app in-process, its real lifespan and middleware, behind

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 from pathlib import Path
 from typing import Any
 
@@ -43,17 +42,11 @@ def need_binary(name: str, *extra: str) -> str:
 class RedisServer(RedisProcess):
     """``fakes.servers``' ``redis-server`` (append-only file fsynced on every write, as compose)
     on a free port, found or skipped/failed by :func:`need_binary`, and killable for the tests
-    that own it."""
+    that own it (``kill()``: what the append-only file holds is all that survives)."""
 
     def __init__(self, directory: Path) -> None:
         binary = need_binary("redis-server", "/usr/sbin", "/usr/bin")
         super().__init__(directory, free_port(), binary)
-
-    def kill(self) -> None:
-        """SIGKILL: what the append-only file holds is all that survives."""
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGKILL)
-            self.proc.wait(10)
 
     def restart(self) -> RedisServer:
         """Start again on the same port and directory (the append-only file is replayed)."""

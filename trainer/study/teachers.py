@@ -17,16 +17,13 @@ The fake is started as a process (``python -m``), never imported: ``trainer`` do
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
-import socket
-import subprocess
 import sys
-import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from trainer.launch import die_with_parent
-from trainer.oracle_process import free_port, stop
+from common.processes import StartError, free_port, listening, start, stop, wait_until
 from trainer.study.errors import StudyError
 
 log = logging.getLogger(__name__)
@@ -44,25 +41,6 @@ def oracle_env(url: str) -> dict[str, str]:
     return {"ANTHROPIC_BASE_URL": url, "ANTHROPIC_API_KEY": FAKE_API_KEY}
 
 
-def _listening(port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.5)
-        return s.connect_ex(("127.0.0.1", port)) == 0
-
-
-def _wait_listening(process: subprocess.Popen[bytes], port: int, log_path: Path) -> None:
-    deadline = time.monotonic() + START_TIMEOUT_S
-    while not _listening(port):
-        code = process.poll()
-        if code is not None or time.monotonic() > deadline:
-            if code is None:
-                stop(process)
-            tail = log_path.read_text(errors="replace")[-1500:]
-            why = f"exited with {code}" if code is not None else f"{START_TIMEOUT_S:g} s passed"
-            raise StudyError(f"the fake teacher did not start ({why}); end of {log_path}:\n{tail}")
-        time.sleep(0.1)
-
-
 @contextlib.contextmanager
 def fake_servers(
     profile: str, latencies: Iterable[float], folder: Path
@@ -78,14 +56,15 @@ def fake_servers(
         for latency in sorted(set(latencies)):
             port = free_port()
             log_path = folder / f"fake-teacher-{latency:g}s.log"
-            out = stack.enter_context(log_path.open("ab"))
             cmd = [sys.executable, "-m", "fakes.teacher", "--profile", profile,
                    "--port", str(port), "--latency", f"{latency:g}"]  # fmt: skip
-            process = subprocess.Popen(
-                cmd, stdout=out, stderr=subprocess.STDOUT, preexec_fn=die_with_parent
-            )
+            process = start(cmd, log_path)
             stack.callback(stop, process)
-            _wait_listening(process, port, log_path)
+            try:
+                wait_until(functools.partial(listening, port), process, what="the fake teacher",
+                           timeout=START_TIMEOUT_S, log_path=log_path, poll=0.1)  # fmt: skip
+            except StartError as exc:
+                raise StudyError(str(exc)) from None
             urls[latency] = f"http://127.0.0.1:{port}"
             log.info("fake teacher %s at %g s latency: %s (log %s)",
                      profile, latency, urls[latency], log_path)  # fmt: skip
