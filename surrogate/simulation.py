@@ -163,10 +163,14 @@ def simulate_chunk(config: DatasetConfig, chunk: int) -> list[dict[str, Any]]:
 def _skip_agent_observation(env: Any) -> None:
     """Nothing here reads the agent's normalized observation, which highway-env builds through
     pandas at every step (a third of the simulation time): return zeros of its shape instead.
-    Until the next ``reset``: highway-env's ``reset`` builds its observation type anew."""
+    Until the next ``reset``: highway-env's ``reset`` builds its observation type anew.
+
+    A new array each time: gymnasium's environment checker warns when two steps return the same
+    object (a ``UserWarning`` a user of ``surrogate.dataset`` sees), and a small new array costs
+    nothing beside the step."""
     observation_type = env.unwrapped.observation_type
-    zeros = np.zeros(observation_type.space().shape, dtype=np.float32)
-    observation_type.observe = lambda: zeros
+    shape = observation_type.space().shape
+    observation_type.observe = lambda: np.zeros(shape, dtype=np.float32)
 
 
 def _policy_action(config: DatasetConfig, body: dict[str, Any], rng: np.random.Generator) -> int:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import ClassVar
@@ -105,6 +106,16 @@ def test_simulation_is_deterministic() -> None:
     config = DatasetConfig(samples=5, **SMALL)
     a, b = simulate_chunk(config, 1), simulate_chunk(config, 1)
     assert a == b and a[0]["episode"] == 2
+
+
+def test_simulation_raises_no_environment_checker_warning() -> None:
+    # gymnasium's passive checker warned at every chunk that two steps return one object.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rows = simulate_chunk(DatasetConfig(samples=2, duration=2, chunk_episodes=1), 0)
+    assert len(rows) == 2
+    shared = [str(w.message) for w in caught if "share an object" in str(w.message)]
+    assert not shared, shared
 
 
 def test_bad_arguments_are_named(capsys) -> None:
