@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from benchmarks._record import Record
 from benchmarks._util import publish
 from benchmarks.local_llm.answers import (
     FIELDS,
@@ -50,7 +51,6 @@ from benchmarks.local_llm.answers import (
     run_heuristic,
 )
 from benchmarks.local_llm.figures import pct, share
-from benchmarks.local_llm.record import Record
 from benchmarks.local_llm.servers import FAKES, LLM_URL, LOCAL, THREADS, endpoints, progress
 from benchmarks.local_llm.states import state_set
 from benchmarks.prompt_teacher.states import read

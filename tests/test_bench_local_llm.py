@@ -5,7 +5,6 @@ the local model itself are the slow tests at the end."""
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -13,11 +12,11 @@ from typing import Any
 
 import pytest
 
+from benchmarks._record import Record
 from benchmarks.local_llm import __main__ as bench
 from benchmarks.local_llm import driving
 from benchmarks.local_llm.answers import FIELDS, HEURISTIC, Endpoint, Job, answers, run_endpoint
 from benchmarks.local_llm.figures import answer_figures, driving_figures
-from benchmarks.local_llm.record import Record
 from benchmarks.prompt_teacher.diagnose import heuristic_action
 from benchmarks.prompt_teacher.states import DEFAULT_OUT, read
 from benchmarks.prompt_variants import variant_figures
@@ -40,26 +39,6 @@ def careful() -> Iterator[tuple[FakeOpenAI, Endpoint]]:
 
 def _quiet(_: str) -> None:
     pass
-
-
-def test_a_record_drops_the_line_a_crash_cut_short(tmp_path: Path) -> None:
-    path = tmp_path / "r.jsonl"
-    record = Record(path, ("k",))
-    record.add({"k": 1, "v": "a"})
-    record.add({"k": 2, "v": "b"})
-    with path.open("a") as f:
-        f.write('{"k": 3, "v"')  # killed mid-line
-    again = Record(path, ("k",))
-    assert sorted(k for (k,) in again.items) == [1, 2] and (3,) not in again
-    again.add({"k": 3, "v": "c"})
-    assert [json.loads(line)["k"] for line in path.read_text().splitlines()] == [1, 2, 3]
-    assert Record(path, ("k",)).items[(3,)]["v"] == "c"
-    path.write_text('{"k": 1}\nnot json\n{"k": 2}\n')
-    with pytest.raises(ValueError, match=r"r\.jsonl:2 is not a JSON line"):
-        Record(path, ("k",))
-    path.write_text('{"k": 1}\n')
-    with pytest.raises(ValueError, match="lacks \\['other'\\]"):
-        Record(path, ("other",))
 
 
 def test_answers_are_read_as_the_oracles_link_reads_them(tmp_path: Path, careful) -> None:

@@ -121,6 +121,40 @@ def test_episodes_recorded_are_skipped_and_reported(tmp_path: Path, monkeypatch)
     assert row["visited"]["careful"]["confusion"] == {"IDLE->FASTER": 2}
 
 
+def test_an_episode_a_crash_cut_short_is_driven_again_and_its_line_rewritten(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """The record is :mod:`benchmarks._record`'s: a last line cut short by a crash is dropped
+    on reading, its episode driven again and appended in place of the cut line."""
+    record = tmp_path / "episodes.jsonl"
+    visited = {p: {"states": 3, "agree": 3, "confusion": {}, "kinds": {}} for p in bench.PROFILES}
+    first = Episode("train", "heuristic", 0, False, 3, 60.0, 1, visited, {})
+    record.write_text(json.dumps(dataclasses.asdict(first)) + "\n" + '{"setting": "train", "dr')
+    driven: list[int] = []
+
+    class Road:  # no simulator: the episode is made up, the record is what is tested
+        def __init__(self, setting: str) -> None:
+            self.setting = setting
+
+        def episode(self, label, driver, seed, visit) -> Episode:
+            driven.append(seed)
+            return Episode(self.setting, label, seed, True, 3, 30.0, 0)
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(bench, "Road", Road)
+    args = bench.parse_args(
+        ["--states-from", str(DEFAULT_OUT), "--episodes", "2", "--settings", "train",
+         "--drivers", "heuristic", "--record", str(record)]
+    )  # fmt: skip
+    bench.drive_all(args, bench.load(args.record))
+    assert driven == [1]  # seed 0 was recorded whole; seed 1's line was cut short
+    assert [json.loads(line)["seed"] for line in record.read_text().splitlines()] == [0, 1]
+    (row,) = bench.driving_report(args, bench.load(record))
+    assert (row["episodes"], row["crashed_seeds"]) == (2, [1])
+
+
 def test_unknown_driver_or_setting_is_refused(capsys) -> None:
     for argv in (["--drivers", "reckless"], ["--settings", "motorway"]):
         with pytest.raises(SystemExit):

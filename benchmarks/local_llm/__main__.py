@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks._record import Record
 from benchmarks._util import publish
 from benchmarks.local_llm import driving
 from benchmarks.local_llm.answers import (
@@ -48,7 +49,6 @@ from benchmarks.local_llm.answers import (
     run_heuristic,
 )
 from benchmarks.local_llm.figures import answer_figures, driving_figures, num, pct
-from benchmarks.local_llm.record import Record
 from benchmarks.local_llm.servers import LLM_URL, LOCAL, TEACHERS, THREADS, endpoints, progress
 from benchmarks.local_llm.states import SETS, state_set
 from oracle_service.links.llm import LLMOptions

@@ -9,7 +9,7 @@ reminder turn after an unparsable answer, its timeout and retries. Each request 
 own (:class:`TimedLink`): the latency of a call is one request's, a reminder turn is a second
 call.
 
-Every answer is one record item (:mod:`benchmarks.local_llm.record`), with the seconds of each
+Every answer is one record item (:mod:`benchmarks._record`), with the seconds of each
 request, the server's CPU seconds (``server_cpu_s``, when the server is a process started here)
 and ``how`` it was read: ``structured`` (the JSON answer), ``decision`` (the ``Final decision:``
 line of the first answer), ``reminder`` (parsed after the reminder turn), ``unparsable`` (neither
@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from benchmarks.local_llm.record import Record
+from benchmarks._record import Record
 from benchmarks.prompt_teacher.diagnose import heuristic_action
 from oracle_service.budget.pricing import FREE
 from oracle_service.contract.schemas import Observation

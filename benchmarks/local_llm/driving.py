@@ -12,7 +12,7 @@ The episodes are driven by :func:`trainer.evaluate.evaluate` (its definitions of
 speed and lane changes per minute), ``chunk`` episodes at a time (side by side, one
 ``/recommend/batch`` per decision), seeds ``seed0 + k``: ``train`` is the trainer's training
 setting (``EnvConfig`` defaults, the thesis study's), ``dilu`` DiLu's preset. Every chunk is a
-record item (:mod:`benchmarks.local_llm.record`) written when it ends, so that a rerun drives
+record item (:mod:`benchmarks._record`) written when it ends, so that a rerun drives
 only the seeds not yet driven; it keeps its wall time, this process's CPU (the envs and the
 evaluation) and, for the local model started here, the server's CPU (:func:`costs_of`).
 """
@@ -26,8 +26,8 @@ from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
+from benchmarks._record import Record
 from benchmarks.local_llm.answers import HEURISTIC, Endpoint
-from benchmarks.local_llm.record import Record
 from trainer.evaluate import OraclePolicy, connect, evaluate, resolve_env_config
 from trainer.oracle_process import local_oracle
 

@@ -15,9 +15,10 @@
    collision rate, mean speed, lane changes per minute; and on every state each driver visits,
    the careful teacher's match with the heuristic and the assertive one's disagreement.
 
-Episodes are appended to ``--record`` (JSON lines) as they end and skipped when a rerun finds
-them there, so a measurement longer than one sitting is run in parts (``--minutes`` stops
-starting episodes after that long) and the last part reports them all::
+Episodes are appended to ``--record`` (JSON lines, :mod:`benchmarks._record`: one episode a
+line, by its setting, driver and seed) as they end and skipped when a rerun finds them there, so
+a measurement longer than one sitting is run in parts (``--minutes`` stops starting episodes
+after that long; a line a crash cut short is run again) and the last part reports them all::
 
     .venv/bin/python -m benchmarks.prompt_teacher --states 600 --episodes 25 \\
         --settings dilu,train --record runs/prompt_teacher.jsonl --minutes 14
@@ -39,6 +40,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from benchmarks._record import Record
 from benchmarks._util import save_result
 from benchmarks.prompt_teacher.diagnose import heuristic_action
 from benchmarks.prompt_teacher.driving import SETTINGS, Body, Driver, Episode, Road, summarize
@@ -120,19 +122,22 @@ def _label(name: str, via: str) -> str:
     return name if name == "heuristic" else f"{name} teacher ({via})"
 
 
-def load(path: Path | None) -> list[Episode]:
-    if path is None or not path.exists():
-        return []
-    return [Episode(**json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
+#: An episode's identity in the record.
+FIELDS = ("setting", "driver", "seed")
 
 
-def drive_all(args: argparse.Namespace, done: list[Episode]) -> dict[str, Any]:
-    """Run the episodes not in ``done`` (appending each to ``--record``) until ``--minutes``."""
-    have = {(e.setting, e.driver, e.seed) for e in done}
+def load(path: Path | None) -> Record:
+    """The episodes recorded in ``path`` (none when it is None or not there yet)."""
+    return Record(path, FIELDS)
+
+
+def drive_all(args: argparse.Namespace, done: Record) -> dict[str, Any]:
+    """Run the episodes not in ``done`` (appending each to it, ``--record``) until
+    ``--minutes``."""
     seeds = range(args.seed0, args.seed0 + args.episodes)
     todo = [
         (s, d, seed) for s in args.settings for d in args.drivers for seed in seeds
-        if (s, _label(d, args.via), seed) not in have
+        if (s, _label(d, args.via), seed) not in done
     ]  # fmt: skip
     sources: Counter[str] = Counter()
     deadline = time.monotonic() + 60.0 * args.minutes
@@ -156,10 +161,7 @@ def drive_all(args: argparse.Namespace, done: list[Episode]) -> dict[str, Any]:
             episode = road.episode(label, drivers[name], seed, _visitor(seen, name == "heuristic"))
             episode.visited = {p: t.counts() for p, t in seen.items()}
             episode.sources = dict(Counter(sources) - before)
-            done.append(episode)
-            if args.record is not None:
-                with args.record.open("a") as f:
-                    f.write(json.dumps(dataclasses.asdict(episode)) + "\n")
+            done.add(dataclasses.asdict(episode))
             print(f"{n + 1}/{len(todo)} {setting} {label} seed {seed}: "
                   f"{'crashed' if episode.crashed else 'ok'}", file=sys.stderr)  # fmt: skip
         for road in roads.values():
@@ -167,14 +169,15 @@ def drive_all(args: argparse.Namespace, done: list[Episode]) -> dict[str, Any]:
     return dict(sources)
 
 
-def driving_report(args: argparse.Namespace, done: list[Episode]) -> list[dict[str, Any]]:
+def driving_report(args: argparse.Namespace, done: Record) -> list[dict[str, Any]]:
     seeds = set(range(args.seed0, args.seed0 + args.episodes))
     out = []
     for setting in args.settings:
         for name in args.drivers:
             label = _label(name, args.via)
-            key = (setting, label)
-            mine = [e for e in done if (e.setting, e.driver) == key and e.seed in seeds]
+            recorded = done.select(setting=setting, driver=label)
+            mine = [Episode(**e) for e in sorted(recorded, key=lambda e: e["seed"])
+                    if e["seed"] in seeds]  # fmt: skip
             if not mine:
                 continue
             visited = {

@@ -1,9 +1,12 @@
 """A measurement's record file: JSON lines appended as each item is measured, read back on a
 rerun so that nothing measured is measured again (a run longer than one sitting is done in
-parts, and a crash loses at most the item in flight).
+parts, and a crash loses at most the item in flight). The local model's benchmarks
+(``benchmarks.local_llm``, ``benchmarks.prompt_variants``) and the prompt teacher's
+(``benchmarks.prompt_teacher --record``) keep theirs in it.
 
-Each line is one JSON object; :func:`key` of its identifying fields says which item it is. A
-line cut short by a crash (the last one, unterminated) is ignored on reading and rewritten."""
+Each line is one JSON object; :func:`key` of its identifying fields says which item it is (an
+item recorded twice: the later line counts). A line cut short by a crash (the last one,
+unterminated) is ignored on reading and rewritten."""
 
 from __future__ import annotations
 
