@@ -1,8 +1,10 @@
 """The contract's rules for a request body, as one function of its bytes: a leading BOM skipped,
-validated strictly as the route's model, refused with 413, 400 or 422. The routes call it
-(:mod:`oracle_service.http.routers._route` reads a body and says the rules in full), and so does
-the label worker process (:mod:`oracle_service.jobs.worker`) on a big ``POST /label`` body: the
-rules are the contract's, so that the jobs need nothing of the HTTP layer."""
+validated strictly as the route's model, refused with 413, 400 or 422.
+
+The routes call it (:mod:`oracle_service.http.routers._route` reads a body and says the rules
+in full), and so does the label worker process (:mod:`oracle_service.jobs.worker`) on a big
+``POST /label`` body: the rules are the contract's, so that the jobs need nothing of the HTTP
+layer."""
 
 from __future__ import annotations
 
