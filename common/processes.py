@@ -188,7 +188,8 @@ def http_ok(url: str, headers: Mapping[str, str] | None = None, timeout: float =
     try:
         with _DIRECT.open(request, timeout=timeout) as response:
             return int(response.status) == 200
-    except urllib.error.HTTPError:  # a status that is not 2xx: not ready
+    except urllib.error.HTTPError as error:  # a status that is not 2xx: not ready
+        error.close()
         return False
     except (OSError, http.client.HTTPException):  # not listening yet, or cut off mid-answer
         return False
