@@ -61,6 +61,56 @@ def test_a_command_line_its_program_refuses_is_caught() -> None:
     assert check(ok) is None
 
 
+#: A line of a program's ``--help`` text that starts with a command: an example.
+HELP_EXAMPLE = re.compile(r"^\s*(?:\S*/)?python3? -m ")
+
+
+def helped(text: str) -> list[commands.Shown]:
+    """The example command lines a ``--help`` text shows (its description and epilog): each line
+    that starts with a ``python -m`` program, continuations joined, a usage-style optional group
+    (``[--items 100000]``) read as given."""
+    joined = re.sub(r"\\\n\s*", " ", text)
+    lines = [
+        re.sub(r"\[(--[^\[\]]*)\]", r"\1", line)
+        for line in joined.splitlines()
+        if HELP_EXAMPLE.match(line)
+    ]
+    return commands.shown_command_lines("```\n" + "\n".join(lines) + "\n```\n")
+
+
+def test_every_command_line_a_programs_help_shows_is_accepted_by_its_program() -> None:
+    # --help prints each program's description, its examples included; the documents' test
+    # above never reads them.
+    found = []
+    for command in commands.commands():
+        if command.parser is None:
+            continue
+        text = "\n\n".join(t for t in (command.parser.description, command.parser.epilog) if t)
+        found += [(command.name, line) for line in helped(text)]
+    assert len(found) >= 5  # the programs show some: the extraction did not go blind
+    refused = [
+        f"{name}: {why}" for name, line in found if (why := commands.check_command_line(line))
+    ]
+    assert not refused, "\n".join(refused)
+
+
+def test_a_help_example_its_program_refuses_is_caught() -> None:
+    text = """Run it:
+
+    python -m trainer.evaluate --episodes 3 \\
+        --prompt chatty
+    .venv/bin/python -m benchmarks.label_latency [--items 100000] [--duration 20]
+
+and see python -m trainer.train in a sentence, which is not an example.
+"""
+    lines = helped(text)
+    assert [line.module for line in lines] == ["trainer.evaluate", "benchmarks.label_latency"]
+    assert "refused by its parser" in (commands.check_command_line(lines[0]) or "")
+    assert commands.check_command_line(lines[1]) is None
+    (wrong,) = helped("    python -m benchmarks.label_latency [--no-such 100000]")
+    assert "refused by its parser" in (commands.check_command_line(wrong) or "")
+
+
 def test_every_variable_a_document_sets_is_a_setting() -> None:
     known = settings.documented(settings.page()) | set(OTHER_VARIABLES)
     wrong = []
