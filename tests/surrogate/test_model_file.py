@@ -179,16 +179,12 @@ def test_the_writer_refuses_a_pipeline_the_oracle_would_refuse(tmp_path: Path) -
 
 
 def test_a_model_file_names_its_lane_step_where_the_files_written_before_do(
-    tmp_path: Path,
+    model_file: Path,
 ) -> None:
-    """Every model file of the scene features holds the lane one-hot, recorded by its class's
-    module: the name the files already written carry, which must keep loading."""
-    rng = np.random.default_rng(0)
-    X = rng.normal(size=(100, len(F.FEATURE_NAMES["scene"])))
-    pipeline = build_pipeline("rf", "scene").fit(X, rng.integers(0, 3, 100))
-    meta = {"feature_set": "scene", "classes": [1, 3, 4], "data_sha256": "sha256:0"}
-    path = save(tmp_path / "m.skops", pipeline, meta)
-    with zipfile.ZipFile(path) as archive:
+    """A model of the scene preprocessing (``surrogate.fit``'s file) holds the lane one-hot,
+    recorded by its class's module: the name the files already written carry, which must keep
+    loading (the class stays in ``oracle_service/surrogate_model/__init__.py``)."""
+    with zipfile.ZipFile(model_file) as archive:
         stack, named = [json.loads(archive.read("schema.json"))], set()
     while stack:
         node = stack.pop()
@@ -199,4 +195,4 @@ def test_a_model_file_names_its_lane_step_where_the_files_written_before_do(
             stack.extend(node)
     assert ("oracle_service.surrogate_model", "LaneOneHot") in named
     assert "oracle_service.surrogate_model.LaneOneHot" in trusted_types()
-    load(path)
+    assert load(model_file).meta["feature_set"] == "scene"
