@@ -58,6 +58,7 @@ from oracle_service.contract.schemas import (
 )
 from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.domain.scene import analyse
+from oracle_service.domain.stacked import Stacked
 from oracle_service.errors import BackendUnavailable, ConfigError
 from oracle_service.links.base import Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
@@ -228,29 +229,31 @@ class AnswerChain:
 
     async def recommend_many(
         self,
-        observations: Sequence[Observation],
+        observations: Sequence[Observation] | Stacked,
         config: ChainConfig | None = None,
-        *,
-        rows: Any = None,
     ) -> list[Recommendation]:
         """Answer a batch in order, link by link: each link gets every item that the links
         before it passed on, at once (:meth:`Link.answer_many`: one prediction for the whole
         batch on the surrogate, concurrent calls on an LLM). Each item still walks the chain in
         order, so it gets the answer it would get alone. Raises :class:`BackendUnavailable` when
-        an item finds no answer (the first such item's reasons). ``rows``: the observations'
-        kinematics already stacked as ``features.Batch.rows`` (the batch route's reader has
-        them), kept on the queries for the surrogate's features and the unsafe analysis."""
+        an item finds no answer (the first such item's reasons). ``observations`` may be
+        :class:`~oracle_service.domain.stacked.Stacked` (the batch route's reader stacks its
+        body): each query then reads its observation there, built only where a link reads it,
+        and the surrogate's features and the unsafe analysis read the batch's arrays."""
         start = time.perf_counter()
         # Read once: a concurrent swap does not affect this request.
         config = config if config is not None else self._config
         model = self.teacher_model(config)
         threshold = config.surrogate_min_confidence
-        walks = [_Walk(Query(o, model, threshold)) for o in observations]
+        if isinstance(observations, Stacked):
+            stack = observations
+            walks = [
+                _Walk(Query(None, model, threshold, source=(stack, k))) for k in range(len(stack))
+            ]
+        else:
+            walks = [_Walk(Query(o, model, threshold)) for o in observations]
         if not walks:
             return []
-        if rows is not None:
-            for k, walk in enumerate(walks):
-                walk.query.rows = (rows, k)
         pending = walks
         queue = self.queue if config.mode == "async" else None
         for name in config.chain:
@@ -325,6 +328,7 @@ class AnswerChain:
         stand_ins: dict[str, list[tuple[_Walk, Answer]]] = {}
         for walk in walks:
             margin = walk.tentative[1].margin if walk.tentative is not None else None
+            walk.query.detach()  # kept by the queue: no batch's arrays with it
             # Most uncertain first: a small surrogate margin; without one, all alike (FIFO).
             queue.offer(name, walk.query, 1.0 - margin if margin is not None else 0.0)
             if walk.tentative is None:  # pragma: no cover - the heuristic always answers

@@ -9,10 +9,11 @@ each row's lane). :func:`read_batch` decodes the body instead with msgspec into 
 of the contract (:class:`_LightObservation`): every field as ``Observation`` declares it (types,
 strictness, lengths and ranges: 1 to 15 rows of five numbers each, every number within
 ``MAX_ABS_VALUE``; no string for a number, no boolean for one; a repeated key last-wins, as in
-the contract's reader), none of its validators, at less than half of pydantic's cost for the
-same Python lists and floats. It then checks what it left out over the whole batch at once, on
-the ``[N, 15, 5]`` array the surrogate's features read
-(:class:`~oracle_service.domain.features.Batch`):
+the contract's reader), none of its validators. A row is read as one object the garbage
+collector does not track (:class:`_Row`, five numbers, no more, no fewer), and the rows of the
+batch go at once into the ``[N, 15, 5]`` array the surrogate's features read
+(:class:`~oracle_service.domain.features.Batch`). It then checks what it left out over the
+whole batch at once, on that array:
 
 * every number finite and within ``MAX_ABS_VALUE`` (again, on the array);
 * presences 0 or 1, the ego's 1 (``Observation._check_rows``);
@@ -21,9 +22,11 @@ the ``[N, 15, 5]`` array the surrogate's features read
   padding), ``ego_lane`` equal to ``vehicle_lanes[0]``, and on the highway every present vehicle
   where its lane says (the floating-point operations of ``_highway_lanes_agree``, in its order).
 
-A body that passes all of them is valid, and its observations are built as validation builds
-them (the light copy's values, which are the contract's: the same types, values and fields
-set). Any doubt, whatever it is, sends the body through ``validate_body`` with the contract's
+A body that passes all of them is valid: its observations are a
+:class:`~oracle_service.domain.stacked.Stacked` (the arrays, and each observation built as
+validation builds it, the light copy's values, which are the contract's: the same types, values
+and fields set, only when something reads it; a batch the surrogate answers builds none).
+Any doubt, whatever it is, sends the body through ``validate_body`` with the contract's
 own model: a refused body is told exactly what it was told before, status, locations and
 messages (tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the
 contract's recorded bodies, and on numbers, repeated keys and spellings at the parsers' edges).
@@ -44,6 +47,7 @@ from msgspec import UNSET, Meta, Struct, UnsetType
 
 from oracle_service.contract.body import validate_body
 from oracle_service.contract.schemas import (
+    ACTION_NAMES,
     DEFAULT_LANES,
     LANE_TOLERANCE,
     LANE_WIDTH,
@@ -74,11 +78,18 @@ _set = object.__setattr__
 
 @dataclass(frozen=True, slots=True)
 class ReadBatch:
-    """A valid batch: its observations and, where the fast path read it, their kinematics
-    stacked as ``features.Batch.rows`` stacks them ([N, 15, 5], zeros past an item's rows)."""
+    """A valid batch: its observations; where the fast path read it, a
+    :class:`~oracle_service.domain.stacked.Stacked` (its arrays, each observation built as
+    validation builds it when first read), else the contract's list of them."""
 
-    items: list[Observation]
-    rows: NDArray[Any] | None = None
+    items: Sequence[Observation]
+
+    @property
+    def rows(self) -> NDArray[Any] | None:
+        """The kinematics stacked as ``features.Batch.rows`` stacks them ([N, 15, 5], zeros
+        past an item's rows), where the fast path read the body."""
+        items = self.items
+        return None if isinstance(items, list) else items.rows  # type: ignore[attr-defined]
 
 
 def read_batch(body: bytes) -> ReadBatch:
@@ -86,13 +97,24 @@ def read_batch(body: bytes) -> ReadBatch:
     ``validate_body(body, BatchRequest)`` answers, refusals included (see the module)."""
     fast = _fast(body[3:] if body.startswith(_BOM) else body)
     if fast is not None:
-        return fast
+        return ReadBatch(fast)
     return ReadBatch(validate_body(body, BatchRequest).items)
 
 
 _Number = Annotated[float, Meta(ge=-MAX_ABS_VALUE, le=MAX_ABS_VALUE)]
-_Row = Annotated[list[_Number], Meta(min_length=ROW_WIDTH, max_length=ROW_WIDTH)]
 _Lane = Annotated[int, Meta(ge=-_LANE_BOUND, le=_LANE_BOUND)]
+
+
+class _Row(Struct, array_like=True, forbid_unknown_fields=True, gc=False):
+    """A kinematics row, ``list[float]`` of five as the contract declares it (five numbers, no
+    more, no fewer, each within its range), read as one object that the garbage collector
+    does not track (a list per row made a third of the read's CPU, in collections)."""
+
+    presence: _Number
+    x: _Number
+    y: _Number
+    vx: _Number
+    vy: _Number
 
 
 class _LightObservation(Struct, forbid_unknown_fields=True, gc=False):
@@ -113,12 +135,15 @@ class _LightBatch(Struct, forbid_unknown_fields=True, gc=False):
     items: Annotated[list[_LightObservation], Meta(min_length=1, max_length=MAX_BATCH)]
 
 
-if list(_LightObservation.__struct_fields__) != list(Observation.model_fields) or list(
-    _LightBatch.__struct_fields__
-) != list(BatchRequest.model_fields):  # pragma: no cover - a contract edit
+if (
+    list(_LightObservation.__struct_fields__) != list(Observation.model_fields)
+    or list(_LightBatch.__struct_fields__) != list(BatchRequest.model_fields)
+    or len(_Row.__struct_fields__) != ROW_WIDTH
+):  # pragma: no cover - a contract edit
     raise ImportError("the batch body's light types no longer mirror the contract")
 _decode = msgspec.json.Decoder(_LightBatch).decode
 _asdict = msgspec.structs.asdict
+_astuple = msgspec.structs.astuple
 #: What the decoder raises for a body it doubts (UnicodeDecodeError is a ValueError).
 _DOUBTS = (msgspec.DecodeError, msgspec.ValidationError, ValueError)
 _DEFAULTS = {
@@ -126,21 +151,54 @@ _DEFAULTS = {
     for name, field in Observation.model_fields.items()
     if not field.is_required()
 }
+_ACTION_INDEX = {name: j for j, name in enumerate(ACTION_NAMES)}
 
 
-def _fast(body: bytes) -> ReadBatch | None:
+def _fast(body: bytes) -> Any:
+    """The body's observations stacked (a ``Stacked``), or None where anything is in doubt."""
     # Only where numpy is loaded already (a surrogate's model loads it): never imported here,
     # on a request's path or its thread (see oracle_service.links.surrogate on such imports).
-    features = sys.modules.get("oracle_service.domain.features")
-    if features is None:
+    if "oracle_service.domain.features" not in sys.modules:
         return None
+    import numpy as np
+
+    from oracle_service.domain.stacked import Stacked
+
     try:
         light = _decode(body)
     except _DOUBTS:
         return None
-    observations = []
-    for item in light.items:
-        values = _asdict(item)  # the fields in Observation's order (checked above)
+    items = light.items
+    n = len(items)
+    kinematics = [item.kinematics for item in items]
+    sizes = [len(k) for k in kinematics]
+    total = sum(sizes)
+    flat = np.fromiter(_flat(map(_astuple, _flat(kinematics))), np.float64, total * ROW_WIDTH)
+    if total == n * MAX_ROWS:  # every item has all its rows
+        rows = flat.reshape(n, MAX_ROWS, ROW_WIDTH)
+    else:  # zeros past each item's rows
+        counts = np.array(sizes, dtype=np.intp)
+        rows = np.zeros((n, MAX_ROWS, ROW_WIDTH), dtype=np.float64)
+        row = np.arange(total) - np.repeat(np.cumsum(counts) - counts, counts)
+        rows[np.repeat(np.arange(n), counts), row] = flat.reshape(total, ROW_WIDTH)
+    envs: list[str] = [item.env for item in items]
+    lanes = [
+        DEFAULT_LANES[env] if (count := item.lanes_count) is None or count is UNSET else count
+        for item, env in zip(items, envs, strict=True)
+    ]
+    stated = [None if (e := item.ego_lane) is UNSET else e for item in items]
+    listed = [None if (v := item.vehicle_lanes) is UNSET else v for item in items]
+    ego_lane = _agrees(rows, envs, lanes, stated, listed, sizes)
+    if ego_lane is None:
+        return None
+    index = _ACTION_INDEX
+    last = [-1 if (a := item.last_action) is None or a is UNSET else index[a] for item in items]
+
+    def make(k: int) -> Observation:
+        """The ``k``-th observation as validation builds it (the light copy's values, which are
+        the contract's, its kinematics the rows' numbers: the same floats)."""
+        values = _asdict(items[k])  # the fields in Observation's order (checked above)
+        values["kinematics"] = rows[k, : sizes[k]].tolist()
         if UNSET in values.values():
             fields_set = {name for name, value in values.items() if value is not UNSET}
             for name in values.keys() - fields_set:
@@ -152,49 +210,56 @@ def _fast(body: bytes) -> ReadBatch | None:
         _set(observation, "__pydantic_fields_set__", fields_set)
         _set(observation, "__pydantic_extra__", None)
         _set(observation, "__pydantic_private__", None)
-        observations.append(observation)
-    lanes = [
-        o.lanes_count if o.lanes_count is not None else DEFAULT_LANES[o.env] for o in observations
-    ]
-    kinematics = [o.kinematics for o in observations]
-    rows = features.Batch.from_records(kinematics, lanes, [None] * len(observations)).rows
-    if not _agrees(observations, rows, lanes):
-        return None
-    return ReadBatch(observations, rows)
+        return observation
+
+    return Stacked(
+        rows,
+        np.array(lanes, dtype=np.int64),
+        np.array(last, dtype=np.int64),
+        ego_lane,
+        envs,
+        make=make,
+    )
 
 
-def _agrees(items: Sequence[Any], rows: NDArray[Any], lanes: list[int]) -> bool:
-    """Whether every check the light model left out passes for every item (module docstring)."""
+def _agrees(
+    rows: NDArray[Any],
+    envs: list[str],
+    lanes: list[int],
+    stated: list[int | None],
+    listed: list[list[int] | None],
+    sizes: list[int],
+) -> NDArray[Any] | None:
+    """Whether every check the light model left out passes for every item (module docstring):
+    the ego's lane as each item states it (``vehicle_lanes[0]``, else ``ego_lane``, else -1)
+    where they do, else None."""
     import numpy as np
 
     if not bool((np.abs(rows) <= MAX_ABS_VALUE).all()):  # NaN and infinities fail too
-        return False
+        return None
     presence = rows[:, :, 0]
     if not bool(((presence == 0.0) | (presence == 1.0)).all() and (presence[:, 0] == 1.0).all()):
-        return False
-    n = len(items)
-    highway = np.array([item.env == "highway" for item in items])
-    stated = [item.ego_lane for item in items]
-    listed = [item.vehicle_lanes for item in items]
+        return None
+    n = len(envs)
+    highway = np.array([env == "highway" for env in envs])
     if not highway.all() and any(
         stated[k] is None or listed[k] is None for k in np.flatnonzero(~highway).tolist()
     ):
-        return False  # a roundabout needs both
+        return None  # a roundabout needs both
     count = np.array(lanes, dtype=np.int64)
     has_list = np.array([v is not None for v in listed])
     stated_lane = np.array([-1 if e is None else e for e in stated], dtype=np.int64)
     has_stated = stated_lane >= 0  # ego_lane's constraint: None or 0..9
     if (has_stated & (stated_lane >= count)).any():
-        return False
+        return None
     if has_list.all():
-        lists: list[list[int]] = listed
+        lists: list[list[int]] = listed  # type: ignore[assignment]  # no None (all listed)
     else:
         lists = [v if v is not None else [] for v in listed]
-    sizes = [len(v) for v in lists]
-    rows_given = np.array([len(item.kinematics) for item in items])
-    if (has_list & (np.array(sizes) != rows_given)).any():
-        return False
-    if min(sizes) == max(sizes) == MAX_ROWS:
+    listed_sizes = [len(v) for v in lists]
+    if (has_list & (np.array(listed_sizes) != np.array(sizes))).any():
+        return None
+    if min(listed_sizes) == max(listed_sizes) == MAX_ROWS:
         vehicle = np.array(lists, dtype=np.int64)
     else:  # zeros past each list's end (and for an item without one)
         filled = [v + [0] * (MAX_ROWS - len(v)) for v in lists]
@@ -202,16 +267,16 @@ def _agrees(items: Sequence[Any], rows: NDArray[Any], lanes: list[int]) -> bool:
         vehicle = vehicle.reshape(n, MAX_ROWS)
     ego_lane = np.where(has_list, vehicle[:, 0], stated_lane)  # -1 where neither says
     if (has_list & has_stated & (vehicle[:, 0] != stated_lane)).any():
-        return False
+        return None
     # Each listed lane a lane of the road; -1 (unknown) only for a padding row. Rows past an
     # item's own are zeros in both arrays, which pass.
     present = presence == 1.0
     if not bool(
         ((vehicle >= -1) & (vehicle < count[:, None]) & ~((vehicle == -1) & present)).all()
     ):
-        return False
+        return None
     if not highway.any():
-        return True
+        return ego_lane
     # Observation._highway_lanes_agree, its operations in its order, on the highway items.
     half = LANE_WIDTH / 2 + LANE_TOLERANCE
     top = (count - 1) * LANE_WIDTH + half
@@ -227,4 +292,4 @@ def _agrees(items: Sequence[Any], rows: NDArray[Any], lanes: list[int]) -> bool:
         (-half <= y) & (y <= top[:, None]),
     )
     others = (ok | ~present[:, 1:]).all(axis=1)
-    return bool((own & others | ~highway).all())
+    return ego_lane if bool((own & others | ~highway).all()) else None

@@ -7,12 +7,13 @@ import logging
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import ClassVar, Literal
 
 from oracle_service.contract.schemas import Action, ActionName, LinkStatus, Observation
 from oracle_service.domain.heuristic.safety import unsafe_actions
 from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.domain.scene import Scene, analyse
+from oracle_service.domain.stacked import Source, Stacked
 
 log = logging.getLogger(__name__)
 
@@ -34,35 +35,38 @@ class Query:
     scenes no link built, from :func:`derive_unsafe`'s analysis of the whole batch at once."""
 
     __slots__ = (
+        "_observation",
         "_prompt",
         "_prompt_id",
         "_scene",
         "_unsafe",
-        "observation",
-        "rows",
+        "source",
         "surrogate_min_confidence",
         "teacher_model",
     )
 
     def __init__(
         self,
-        observation: Observation,
+        observation: Observation | None,  # None: the one at ``source``, built when read
         teacher_model: str,  # the model whose answers the cache serves for this chain
         surrogate_min_confidence: float = 0.9,
         *,
         prompt_id: str | None = None,  # prompt_id(teacher_model, prompt), when already known
+        source: Source | None = None,
     ) -> None:
-        self.observation = observation
+        if observation is None and source is None:
+            raise ValueError("a query needs its observation or the stacked batch holding it")
+        self._observation = observation
         self.teacher_model = teacher_model
         self.surrogate_min_confidence = surrogate_min_confidence
         self._scene: Scene | None = None
         self._prompt: Prompt | None = None
         self._prompt_id = prompt_id
         self._unsafe: list[ActionName] | None = None
-        #: Where a link stacked the observation's rows (the surrogate: ``features.Batch``):
-        #: the [N, 15, 5] array and this observation's index in it. The unsafe analysis of the
-        #: batch reads them there, then lets go of them.
-        self.rows: tuple[Any, int] | None = None
+        #: Where the observation is stacked with its batch's (:class:`Stacked`: the batch
+        #: route's reader, or the surrogate's features): the batch and its index there. The
+        #: surrogate and the unsafe analysis of the batch read its arrays there.
+        self.source = source
 
     @classmethod
     def of(
@@ -72,7 +76,31 @@ class Query:
         return cls(observation, teacher_model, surrogate_min_confidence)
 
     def __repr__(self) -> str:
-        return f"Query({self.observation.env}, {self.teacher_model}, {self._prompt_id})"
+        return f"Query({self.env}, {self.teacher_model}, {self._prompt_id})"
+
+    @property
+    def observation(self) -> Observation:
+        """The observation (built from its stacked batch when first read)."""
+        observation = self._observation
+        if observation is None:
+            stack, k = self.source  # type: ignore[misc]  # one of the two is set (__init__)
+            observation = self._observation = stack[k]
+        return observation
+
+    @property
+    def env(self) -> str:
+        """``observation.env``, without building the observation."""
+        observation = self._observation
+        if observation is not None:
+            return observation.env
+        stack, k = self.source  # type: ignore[misc]  # one of the two is set (__init__)
+        return stack.envs[k]
+
+    def detach(self) -> None:
+        """Let go of the stacked batch (its observation built first): what a query kept
+        beyond its request does (the teacher queue's), so that it holds no batch's arrays."""
+        self.observation  # noqa: B018 - built and kept
+        self.source = None
 
     @property
     def scene(self) -> Scene:
@@ -109,26 +137,22 @@ class Query:
     def derive_unsafe(queries: Sequence[Query]) -> None:
         """Compute :attr:`unsafe` for every query. Where at least :data:`VECTOR_MIN` highway
         queries have no scene (the surrogate answered them), they are analysed together from
-        their observations' rows (:func:`~oracle_service.links.safety_arrays.highway_unsafe`:
+        their stacked batch's arrays (:func:`~oracle_service.links.safety_arrays.stacked_unsafe`:
         the same names, in a fraction of a scene's cost); the others from their scenes."""
-        bare = [
-            q
-            for q in queries
-            if q._unsafe is None and q._scene is None and q.observation.env == "highway"
-        ]
+        bare = [q for q in queries if q._unsafe is None and q._scene is None and q.env == "highway"]
         if len(bare) >= VECTOR_MIN:
             try:  # numpy: installed wherever a surrogate is (the `serve` extra)
-                from oracle_service.links.safety_arrays import highway_unsafe, stacked
+                from oracle_service.links.safety_arrays import stacked_unsafe
             except ImportError:  # pragma: no cover - an oracle without numpy
                 pass
             else:
-                rows = stacked([q.rows for q in bare])
-                names = highway_unsafe([q.observation for q in bare], rows)
-                for query, unsafe in zip(bare, names, strict=True):
+                stack = Stacked.gather([q.source for q in bare])
+                if stack is None:
+                    stack = Stacked.of([q.observation for q in bare])
+                for query, unsafe in zip(bare, stacked_unsafe(stack), strict=True):
                     query._unsafe = unsafe
         for query in queries:
             query.unsafe  # noqa: B018 - computed and kept
-            query.rows = None  # read: a query the teacher queue keeps holds no batch's array
 
     @staticmethod
     def derive(queries: Sequence[Query], what: Reads) -> None:

@@ -31,7 +31,6 @@ import numpy as np
 
 from oracle_service.contract.schemas import (
     ACTION_NAMES,
-    DEFAULT_LANES,
     LANE_WIDTH,
     Action,
     ActionName,
@@ -45,6 +44,7 @@ from oracle_service.domain.scene import (
     SETTLED_OFFSET,
     VEHICLE_LENGTH,
 )
+from oracle_service.domain.stacked import Stacked
 
 if TYPE_CHECKING:
     from numpy.typing import NDArray
@@ -68,32 +68,22 @@ def highway_unsafe(
     observation's rows), when the caller has them already."""
     if not observations:
         return []
-    if rows is None:
-        from oracle_service.domain.features import Batch
+    return stacked_unsafe(Stacked.of(observations, rows), limits)
 
-        rows = Batch.of(observations).rows
-    gaps = _gaps(_ego(observations, rows), rows, limits)
+
+def stacked_unsafe(stack: Stacked, limits: SafetyLimits = LIMITS) -> list[list[ActionName]]:
+    """:func:`highway_unsafe` of a stacked batch, from its arrays alone (no observation of it
+    is built)."""
+    if not len(stack):
+        return []
+    rows = stack.rows
+    gaps = _gaps(_ego(stack), rows, limits)
     unsafe = gaps < limits.min_gap
     every = np.flatnonzero(unsafe.all(axis=1))
     if len(every):  # the least risky (the first of equals) is left out
         unsafe[every, np.argmax(gaps[every], axis=1)] = False
-    return [list(_NAMES[mask]) for mask in (unsafe @ _BITS).tolist()]
-
-
-def stacked(rows: Sequence[tuple[NDArray[Any], int] | None]) -> NDArray[Any] | None:
-    """The rows that links kept for a batch's observations (``Query.rows``: an array and an
-    index in it), as one array; None unless every one was kept (:func:`highway_unsafe` then
-    stacks the observations itself)."""
-    kept = [r for r in rows if r is not None]
-    if not kept or len(kept) < len(rows):
-        return None
-    array = kept[0][0]
-    if any(r[0] is not array for r in kept):
-        return np.stack([a[k] for a, k in kept])
-    index = [k for _, k in kept]
-    if index == list(range(len(array))):
-        return array  # the surrogate's whole batch, in its order
-    return array[index]
+    names = _NAMES
+    return [list(names[mask]) for mask in (unsafe @ _BITS).tolist()]
 
 
 class Ego(NamedTuple):
@@ -110,21 +100,12 @@ class Ego(NamedTuple):
     high: NDArray[np.float64]
 
 
-def _ego(observations: Sequence[Observation], rows: NDArray[Any]) -> Ego:
-    other = next((o.env for o in observations if o.env != "highway"), None)
+def _ego(stack: Stacked) -> Ego:
+    other = next((env for env in stack.envs if env != "highway"), None)
     if other is not None:
         raise ValueError(f"highway_unsafe analyses highway observations only, not {other}")
-    # Observation.road_lanes, and the ego's lane as the scene takes it, by comprehensions.
-    road = DEFAULT_LANES["highway"]
-    lanes = [road if (stated := o.lanes_count) is None else stated for o in observations]
-    given = [
-        listed[0]
-        if (listed := o.vehicle_lanes) is not None
-        else -1
-        if (ego_lane := o.ego_lane) is None
-        else ego_lane
-        for o in observations
-    ]
+    # Observation.road_lanes, and the ego's lane as the observation states it (-1: unstated).
+    rows = stack.rows
     ego = rows[:, 0, :]
     y, vx, vy = ego[:, 2], ego[:, 3], ego[:, 4]
     # Straight along the road: the speed is vx and the heading 0, exactly as math has them.
@@ -134,8 +115,8 @@ def _ego(observations: Sequence[Observation], rows: NDArray[Any]) -> Ego:
     for k, x, z in zip(turned.tolist(), vx[turned].tolist(), vy[turned].tolist(), strict=True):
         speed[k] = v = math.hypot(x, z)
         lateral[k] = v * math.sin(math.atan2(z, x) if v > 0.1 else 0.0)
-    count = np.array(lanes, dtype=np.float64)
-    lane = np.array(given, dtype=np.float64)
+    count = stack.lanes_count.astype(np.float64)
+    lane = stack.ego_lane.astype(np.float64)
     lane = np.where(lane < 0.0, np.floor(y / LANE_WIDTH + 0.5), lane)  # schemas.lane_of_y
     lane = np.minimum(np.maximum(lane, 0.0), count - 1.0)
     # corridor.own_band, on arrays.

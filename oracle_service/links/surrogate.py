@@ -161,18 +161,20 @@ class SurrogateLink(Link):
         model = self._model  # read once: a swap mid-batch does not mix two models
         if model is None:
             return [Pass(reason="unavailable", detail=self._error or NO_MODEL)] * len(queries)
-        from oracle_service.domain.features import Batch
-        from oracle_service.links.safety_arrays import stacked
+        from oracle_service.domain.stacked import Stacked
 
         envs = model.envs
-        covered = [q for q in queries if q.observation.env in envs]
+        covered = [q for q in queries if q.env in envs]
         if not covered:
             return [_not_covered(q) for q in queries]
-        # The rows the chain was handed (the batch route's reader stacked them), else stacked here.
-        batch = Batch.of([q.observation for q in covered], stacked([q.rows for q in covered]))
-        rows = batch.rows
-        for k, query in enumerate(covered):
-            query.rows = (rows, k)  # the batch's unsafe analysis reads them (Query.derive_unsafe)
+        # The batch the chain was handed stacked (the batch route's reader stacks it), else
+        # stacked here, where the batch's unsafe analysis finds it again (Query.derive_unsafe).
+        stack = Stacked.gather([q.source for q in covered])
+        if stack is None:
+            stack = Stacked.of([q.observation for q in covered])
+            for k, query in enumerate(covered):
+                query.source = (stack, k)
+        batch = stack.batch
         actions, confidences, margins = model.predict_with_margin(batch)
         results: list[Answer | Pass] = []  # of the covered queries, in order
         for query, action, confidence, margin in zip(
@@ -197,7 +199,7 @@ class SurrogateLink(Link):
 
 
 def _not_covered(query: Query) -> Pass:
-    return Pass(reason="env", detail=f"{query.observation.env} is not in the surrogate's data")
+    return Pass(reason="env", detail=f"{query.env} is not in the surrogate's data")
 
 
 def _swap(model: SurrogateModel) -> dict[str, Any]:

@@ -36,6 +36,7 @@ from oracle_service.domain.heuristic.safety import (
     unsafe_actions,
 )
 from oracle_service.domain.scene import Scene, analyse
+from oracle_service.domain.stacked import Stacked
 from oracle_service.links.base import VECTOR_MIN, Query
 from oracle_service.links.safety_arrays import (
     Ego,
@@ -45,7 +46,6 @@ from oracle_service.links.safety_arrays import (
     _gaps,
     _near,
     highway_unsafe,
-    stacked,
 )
 from trainer.observation import OracleObserver
 
@@ -146,7 +146,7 @@ def assert_same(observations: list[Observation]) -> None:
     scenes = [analyse(o) for o in observations]
     expected_gaps = np.array([highway_gaps(s) for s in scenes])
     rows = Batch.of(observations).rows
-    ego = _ego(observations, rows)
+    ego = _ego(Stacked.of(observations, rows))
     assert_ingredients(observations, scenes, ego, _near(ego, rows, LIMITS))
     gaps = _gaps(ego, rows, LIMITS)
     differ = np.flatnonzero((gaps != expected_gaps).any(axis=1))
@@ -233,26 +233,31 @@ def test_a_batch_of_both_envs_is_analysed_as_each_item_alone() -> None:
     assert all(q._scene is not None for q in few)
 
 
-def test_the_rows_a_surrogate_stacked_are_used_as_they_are() -> None:
+def test_the_batch_a_surrogate_stacked_is_used_as_it_is() -> None:
     rng = np.random.default_rng(8)
     many = [random_highway(rng) for _ in range(64)]
-    rows = Batch.of(many).rows
+    stack = Stacked.of(many)
+    np.testing.assert_array_equal(stack.rows, Batch.of(many).rows)
     queries = [Query.of(o, "heuristic") for o in many]
     for k, query in enumerate(queries):
-        query.rows = (rows, k)
-    kept = [q.rows for q in queries]
-    assert stacked(kept) is rows  # the whole batch in its order: as is
+        query.source = (stack, k)
+    kept = [q.source for q in queries]
+    assert Stacked.gather(kept) is stack  # the whole batch in its order: as is
     Query.derive_unsafe(queries)
     assert [q.unsafe for q in queries] == [unsafe_actions(analyse(o)) for o in many]
-    # Read, the rows are let go: a query kept afterwards (the teacher queue's) holds no array.
-    assert all(q.rows is None for q in queries)
-    # Part of the batch, or rows from two batches: the right rows, in the queries' order.
-    some = [kept[k] for k in (5, 2, 40)]
-    np.testing.assert_array_equal(stacked(some), rows[[5, 2, 40]])
-    other = Batch.of(many[:3]).rows
-    mixed = [(rows, 9), (other, 1), (rows, 0)]
-    np.testing.assert_array_equal(stacked(mixed), np.stack([rows[9], other[1], rows[0]]))
-    assert stacked([None, *[q.rows for q in queries[1:]]]) is None
+    # Part of the batch, or observations of two batches: the right ones, in the queries' order.
+    some = Stacked.gather([kept[k] for k in (5, 2, 40)])
+    assert some is not None and list(some) == [many[5], many[2], many[40]]
+    np.testing.assert_array_equal(some.rows, stack.rows[[5, 2, 40]])
+    other = Stacked.of(many[:3])
+    mixed = Stacked.gather([(stack, 9), (other, 1), (stack, 0)])
+    assert mixed is not None and list(mixed) == [many[9], many[1], many[0]]
+    np.testing.assert_array_equal(mixed.rows, stack.rows[[9, 1, 0]])  # other's 1 is many[1]
+    np.testing.assert_array_equal(mixed.ego_lane, stack.ego_lane[[9, 1, 0]])
+    assert Stacked.gather([None, *kept[1:]]) is None
+    # A query kept beyond its request (the teacher queue's) lets go of the batch.
+    queries[0].detach()
+    assert queries[0].source is None and queries[0].observation is many[0]
 
 
 def test_names_are_in_action_order_never_all_five_and_not_shared() -> None:
