@@ -137,12 +137,26 @@ def test_a_replica_killed_mid_burst_costs_no_answer(
     statuses: list[int] = []
     done = threading.Semaphore(0)
 
+    cut: list[int] = []  # answers whose head had left the killed replica, but not their body
+
     def ask(i: int) -> int:
         with httpx.Client(base_url=balancer.url, headers={"X-API-Key": KEY}, timeout=60) as h:
-            if i % 4 == 0:
-                status = h.post("/recommend/batch", json={"items": bodies[:4]}).status_code
-            else:
-                status = h.post("/recommend", json=bodies[i % len(bodies)]).status_code
+            for attempt in range(2):
+                try:
+                    if i % 4 == 0:
+                        status = h.post("/recommend/batch", json={"items": bodies[:4]}).status_code
+                    else:
+                        status = h.post("/recommend", json=bodies[i % len(bodies)]).status_code
+                    break
+                except httpx.RemoteProtocolError as exc:
+                    # uvicorn writes an answer's head and its body in two writes; a replica
+                    # killed between them (likelier on a loaded box, where it can be
+                    # descheduled there) has sent nginx a head it has passed on, and no proxy
+                    # can send that request elsewhere once its client has the head. The
+                    # project's client (trainer.client.OracleClient) asks again, as here.
+                    if attempt or "complete message body" not in str(exc):
+                        raise
+                    cut.append(i)
         done.release()
         return status
 
@@ -155,6 +169,7 @@ def test_a_replica_killed_mid_burst_costs_no_answer(
         statuses = [f.result() for f in futures]
     assert replicas[0].proc is not None and replicas[0].proc.returncode == -9
     assert statuses == [200] * total, {s: statuses.count(s) for s in set(statuses)}
+    assert len(cut) <= 8, f"{len(cut)} answers cut: more than were in flight at the kill"
     # nginx saw the dead replica fail and passed those requests on to a live one.
     dead = f"127.0.0.1:{replicas[0].port}"
     passed_on = [line for line in balancer.access_lines() if f"upstream={dead}, " in line]
