@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -69,11 +70,23 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
         _LIBC.prctl(_PR_SET_PDEATHSIG, sig)
 
 
+_HANDED_OUT: set[int] = set()  # ports this process has given its servers
+_HANDED_OUT_LOCK = threading.Lock()
+
+
 def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free on ``host`` now (the system's pick), for a server about to start."""
-    with socket.socket() as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
+    """A TCP port free on ``host`` now (the system's pick), for a server about to start; never
+    one this process has handed out before. Servers started side by side (a pool's threads)
+    could otherwise get the same port, released by the first before its server bound it: the
+    second server then fails to bind, and a probe of its URL is answered by the first."""
+    with _HANDED_OUT_LOCK:
+        while True:
+            with socket.socket() as s:
+                s.bind((host, 0))
+                port = int(s.getsockname()[1])
+            if port not in _HANDED_OUT:
+                _HANDED_OUT.add(port)
+                return port
 
 
 @contextlib.contextmanager

@@ -211,3 +211,14 @@ def test_a_server_ends_with_the_process_that_started_it_even_killed(tmp_path: Pa
         parent.wait(10)
         if pid is not None and _state(pid) not in (None, "Z"):
             os.kill(pid, signal.SIGKILL)  # not left behind a failed test
+
+
+def test_free_port_never_hands_out_a_port_twice_in_a_process() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from common import processes
+
+    with ThreadPoolExecutor(8) as pool:
+        ports = list(pool.map(lambda _: processes.free_port(), range(200)))
+    assert len(set(ports)) == len(ports)
+    assert set(ports) <= processes._HANDED_OUT
