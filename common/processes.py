@@ -25,6 +25,7 @@ import threading
 import time
 import urllib.error
 import urllib.request
+from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Self
@@ -208,7 +209,7 @@ def http_ok(url: str, headers: Mapping[str, str] | None = None, timeout: float =
         return False
 
 
-class ServerProcess:
+class ServerProcess(ABC):
     """A server with a command of its own in a child process, its output in ``log_path``
     (and its stdout in ``stdout`` when given): :meth:`start` runs :meth:`command` and waits
     until :meth:`answers`; :meth:`stop` ends it (SIGTERM, then SIGKILL); a ``with`` block does
@@ -238,16 +239,17 @@ class ServerProcess:
         self.end_with_parent = end_with_parent
         self.proc: subprocess.Popen[bytes] | None = None
 
+    @abstractmethod
     def command(self) -> list[str]:
-        raise NotImplementedError
+        """The server's command line."""
 
     def environment(self) -> Mapping[str, str] | None:
         """The child's whole environment (default None: this process's)."""
         return None
 
+    @abstractmethod
     def answers(self) -> bool:
         """Whether the started server serves now."""
-        raise NotImplementedError
 
     def start(self, timeout: float | None = None) -> Self:
         """Start the server and wait until it answers: :class:`StartError` with its log's end

@@ -140,7 +140,8 @@ class Stacked:
         observation = self._items[k]
         if observation is None:
             make = self._make
-            assert make is not None
+            if make is None:
+                raise RuntimeError(f"item {k} of a stacked batch has no observation to build")
             observation = self._items[k] = make(k)
         return observation
 
