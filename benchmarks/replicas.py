@@ -72,13 +72,19 @@ def oracle(work: Path, name: str, cache_dir: Path, **env: str) -> Iterator[str]:
         stop(process)
 
 
-def warm(url: str, bodies: list[dict[str, Any]]) -> None:
+def warm(url: str, bodies: list[dict[str, Any]], timeout: float = 10.0) -> None:
+    """Ask each body once, then again until every answer comes from the cache: the cache's
+    writes are deferred, so a read straight after the first answer may not see it yet."""
     with httpx.Client(base_url=url, timeout=60) as client:
         for body in bodies:
             client.post("/recommend", json=body).raise_for_status()
-        sources = {client.post("/recommend", json=b).json()["source"] for b in bodies}
-    if sources != {"cache"}:
-        raise RuntimeError(f"warm-up of {url} did not fill its cache: sources {sources}")
+        deadline = time.monotonic() + timeout
+        while (sources := {client.post("/recommend", json=b).json()["source"] for b in bodies}) != {
+            "cache"
+        }:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"warm-up of {url} did not fill its cache: sources {sources}")
+            time.sleep(0.1)
 
 
 def redis_answers(url: str, expected: int, timeout: float = 10.0) -> int:
