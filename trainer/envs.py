@@ -30,6 +30,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -292,6 +293,15 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return obs, info
 
 
+def headless_video_driver() -> None:
+    """On a machine with no display, SDL's ``offscreen`` video driver for highway-env's viewer:
+    left to choose, SDL tries Wayland first and prints ``error: XDG_RUNTIME_DIR is invalid or
+    not set`` on every headless run. Not ``dummy``: with that one the viewer draws nothing. A
+    driver the user chose is kept."""
+    if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+
 def make_env(
     config: EnvConfig | None = None,
     render_mode: str | None = None,
@@ -304,5 +314,6 @@ def make_env(
     env_config = config.highway_env_config()
     if render_mode is not None:
         env_config["offscreen_rendering"] = True
+        headless_video_driver()
     env = gym.make(config.env_id, config=env_config, render_mode=render_mode)
     return ThesisKnobs(env, config, numpy_observation=numpy_observation)

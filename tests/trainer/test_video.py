@@ -30,10 +30,11 @@ def film(steps: int) -> list[np.ndarray]:
         env.close()
 
 
-@pytest.mark.parametrize("driver", ["dummy", None])
+@pytest.mark.parametrize("driver", ["dummy", "offscreen", None])
 def test_the_frames_are_drawn_whatever_the_sdl_driver(monkeypatch, driver) -> None:
     if driver is None:
-        monkeypatch.delenv("SDL_VIDEODRIVER", raising=False)
+        monkeypatch.setenv("SDL_VIDEODRIVER", "")  # recorded, so that the test's end restores it
+        monkeypatch.delenv("SDL_VIDEODRIVER")
     else:
         monkeypatch.setenv("SDL_VIDEODRIVER", driver)
     frames = film(steps=2)
@@ -57,3 +58,17 @@ def test_the_strip_is_a_png_and_the_environment_is_left_alone(tmp_path, monkeypa
     with Image.open(path) as strip:
         height, width = frames[0].shape[:2]
         assert strip.size == (width, 2 * (height + 4))
+
+
+def test_a_headless_machine_gets_the_offscreen_driver_and_a_chosen_one_is_kept(monkeypatch) -> None:
+    # SDL left to choose tries Wayland first and prints "XDG_RUNTIME_DIR is invalid or not set"
+    # on every headless run; make_env picks the offscreen driver, with which frames are drawn.
+    for name in ("DISPLAY", "WAYLAND_DISPLAY", "SDL_VIDEODRIVER"):
+        monkeypatch.setenv(name, "")  # recorded, so that the test's end restores them
+        monkeypatch.delenv(name)
+    frames = film(steps=1)
+    assert os.environ["SDL_VIDEODRIVER"] == "offscreen"
+    assert frames[0].mean() > 60, "a black frame"
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    film(steps=0)
+    assert os.environ["SDL_VIDEODRIVER"] == "dummy"
