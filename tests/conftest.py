@@ -25,13 +25,20 @@ __all__ = ["ROOT", "OracleProcess", "distinct_observations", "free_port", "highw
 # pytester runs pytest inside a test (tests/test_tiers.py).
 pytest_plugins = ["tests.helpers.tiers", "pytester"]
 
-# The suite's longest tests (minutes each on two cores), started first: ``make test`` spreads
-# the suite over pytest-xdist workers, and a long test collected last would run alone.
+# The suite's longest tests (half a minute to minutes each on two cores), longest first, started
+# before the rest: ``make test`` spreads the suite over pytest-xdist workers, and a long test
+# collected last would run alone. (The xdist groups, e.g. test_sweep.py's "ray", are handed out
+# before any single test: pytest-xdist orders its work units by their number of tests.)
 LONGEST_FIRST = (
-    "tests/study/test_study.py::test_a_study_killed_mid_training_resumes_and_reports",
-    "tests/trainer/test_demo.py",
-    "tests/trainer/test_sweep.py",
     "tests/study/test_async_study.py",
+    "tests/study/test_study.py::test_a_study_killed_mid_training_resumes_and_reports",
+    "tests/study/test_study_choice_run.py",
+    "tests/trainer/test_demo.py",
+    "tests/study/test_study_arms.py::test_a_study_of_teaching_arms_trains_evaluates_with_and_",
+    "tests/trainer/test_sweep.py",
+    "tests/test_bench_async_decisions.py::test_the_bootstrap_and_the_first_model_are_as_before",
+    "tests/test_bench_heuristic_driver.py::test_the_drivers_decide_as_they_did_with_the_",
+    "tests/oracle_service/test_dashboard_browser.py::test_the_dashboard_shows_what_the_",
     "tests/trainer/test_resilience.py",
     "tests/trainer/test_overlap.py",
 )
