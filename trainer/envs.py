@@ -35,12 +35,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
-import highway_env  # noqa: F401  (registers the envs)
 import numpy as np
 
 from common.cli import option
 from oracle_service.contract.schemas import ENV_NAMES, EnvName
-from trainer.kinematics import numpy_kinematics
 
 Range = tuple[float, float]
 
@@ -279,6 +277,8 @@ class ThesisKnobs(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.episode_knobs = knobs
         obs, info = self.env.reset(seed=seed, options=options)
         if self.numpy_observation:  # reset built highway-env's observation type anew
+            from trainer.kinematics import numpy_kinematics
+
             numpy_kinematics(self.env)
         spacing = knobs.get("initial_spacing", 1.0)
         if spacing != 1.0:
@@ -310,6 +310,12 @@ def make_env(
     """A highway-env env for ``config`` (default: the highway training setting).
     ``numpy_observation=False``: highway-env's own Kinematics code builds the agent's
     observation at every step (the same arrays, through pandas; for comparisons)."""
+    # highway-env (it registers the envs) is imported by the first env made, not with this
+    # module: EnvConfig, the presets and the wrapper are all that the study, its drivers and
+    # the sweep need of it, and its import (pandas, matplotlib, pygame) costs each of those
+    # processes more than a second of CPU.
+    import highway_env  # noqa: F401
+
     config = config or EnvConfig()
     env_config = config.highway_env_config()
     if render_mode is not None:

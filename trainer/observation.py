@@ -11,8 +11,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from highway_env.envs.common.observation import KinematicObservation
-
 from oracle_service.contract.schemas import ACTION_NAMES, ENV_NAMES, EnvName
 
 ORACLE_ROWS = 15  # the contract's maximum: ego + 14 nearest vehicles
@@ -25,6 +23,10 @@ class OracleObserver:
     def __init__(self, env: Any, rows: int = ORACLE_ROWS) -> None:
         if not 1 <= rows <= ORACLE_ROWS:
             raise ValueError(f"rows must be in 1..{ORACLE_ROWS}, got {rows}")
+        # Here, not with the module: an observer is made for an env, so highway-env is loaded
+        # by then, and a process that only imports the module (the study's) skips its import.
+        from highway_env.envs.common.observation import KinematicObservation
+
         self.env = env.unwrapped
         self.rows = rows
         self.env_name = _env_name(self.env)

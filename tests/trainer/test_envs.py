@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 pytest.importorskip("highway_env")
 
+from tests.conftest import ROOT
 from trainer.envs import HIGHWAY_TARGET_SPEEDS, PRESETS, EnvConfig, make_env, preset
 
 
@@ -85,3 +89,27 @@ def test_a_preset_is_a_copy_and_an_unknown_one_names_the_known():
     assert PRESETS["dilu"].vehicles_density == 2.0 and PRESETS["dilu"].extra == {}
     with pytest.raises(ValueError, match=r"unknown env preset 'DiLu'; known presets: train, dilu"):
         preset("DiLu")
+
+
+@pytest.mark.slow  # a Python process of its own, to see what its imports load
+def test_the_processes_that_make_no_env_do_not_import_the_simulator():
+    """The study, its asynchronous runs' driver and the sweep read ``EnvConfig`` and the arms
+    but make no env: highway-env (it imports pandas, matplotlib and pygame, more than a second
+    of CPU in every such process) is loaded by the first env made, and the oracle's observer
+    with it. Then an env is made there as anywhere else."""
+    heavy = ["highway_env", "pandas", "matplotlib", "pygame"]
+    code = (
+        "import sys\n"
+        "import trainer.study.__main__, trainer.study.async_run, trainer.sweep.__main__\n"
+        "import trainer.observation, trainer.study.cost, trainer.teaching.demonstrations\n"
+        f"print(sorted(m for m in {heavy!r} if m in sys.modules))\n"
+        "from trainer.envs import make_env\n"
+        "from trainer.observation import OracleObserver\n"
+        "env = make_env()\n"
+        "obs, _ = env.reset(seed=0)\n"
+        "print(obs.shape, OracleObserver(env).observe()['env'])\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.splitlines() == ["[]", "(10, 5) highway"], done.stdout
