@@ -47,6 +47,7 @@ TINY = [
     "async.tranche_every=100",
     "async.distill_every=10",
     "report.noninferiority={'rl+async' = ['rl+llm', 0.05]}",
+    "cost.samples=5",  # the prompt sizes the cost table prices on: any number will do here
 ]
 
 pytestmark = [
