@@ -41,7 +41,7 @@ from typing import Any
 
 import httpx
 
-from benchmarks._util import free_port, observations, publish, wait_ready
+from benchmarks._util import free_port, observations, publish
 from benchmarks.recommend_throughput import wrk
 from common.processes import stop
 from fakes.servers import Balancer, RedisProcess, find_nginx
@@ -53,7 +53,7 @@ from oracle_service.links.base import Answer, Query
 from oracle_service.links.llm import Completion, LLMLink
 from oracle_service.settings import Settings
 from oracle_service.store.connection import connect, key
-from trainer.oracle_process import spawn
+from trainer.oracle_process import spawn_ready
 
 LLM_CALL_S = 1.5  # the latency of the fake Claude of the LLM benchmarks
 
@@ -61,12 +61,10 @@ LLM_CALL_S = 1.5  # the latency of the fake Claude of the LLM benchmarks
 @contextlib.contextmanager
 def oracle(work: Path, name: str, cache_dir: Path, **env: str) -> Iterator[str]:
     """One ``python -m oracle_service`` (chain ``cache,heuristic``) on a free port; its URL."""
-    port = free_port()
-    with (work / f"{name}.log").open("ab") as log:
-        process = spawn(port, cache_dir, log, "cache,heuristic", **env)
-    url = f"http://127.0.0.1:{port}"
+    log_path = work / f"{name}.log"
+    with log_path.open("ab") as log:
+        process, url = spawn_ready(cache_dir, log, "cache,heuristic", env, log_path=log_path)
     try:
-        wait_ready(url, timeout=60)
         yield url
     finally:
         stop(process)

@@ -4,9 +4,13 @@ servers' (Redis, nginx, the local LLM) all use.
 A server is started with its output appended to a log file (:func:`start`), waited on until it
 answers (:func:`wait_until`, with a probe such as :func:`listening` or :func:`http_ok`: a
 :class:`StartError` naming the log and quoting its end when it exits first or does not answer in
-time), and stopped with SIGTERM, then SIGKILL (:func:`stop`). It ends with the process that
+time; with its port, only an answer from the server's own listener counts, and
+:class:`PortTaken` says another process took the port first), and stopped with SIGTERM, then
+SIGKILL (:func:`stop`). :func:`start_on_free_port` starts one on a port of :func:`free_port`,
+and again on a fresh port when it loses its port that way. It ends with the process that
 started it (:func:`die_with_parent`, Linux's PR_SET_PDEATHSIG), even one killed by SIGKILL.
-:class:`ServerProcess` ties these together for a server with a command of its own.
+:class:`ServerProcess` ties these together for a server with a command of its own (and its
+:attr:`~ServerProcess.port`).
 
 The standard library only: the trainer, the fakes and the benchmarks share it.
 """
@@ -21,7 +25,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 import urllib.error
 import urllib.request
@@ -30,7 +33,10 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO, Self
 
+from common.ports import Holder, free_port, port_holder
+
 __all__ = [
+    "PortTaken",
     "ServerProcess",
     "StartError",
     "die_with_parent",
@@ -40,6 +46,7 @@ __all__ = [
     "listening",
     "log_tail",
     "start",
+    "start_on_free_port",
     "stop",
     "wait_until",
 ]
@@ -62,6 +69,22 @@ class StartError(RuntimeError):
     its log and quotes the log's end."""
 
 
+class PortTaken(StartError):
+    """A server that lost its port to another process before it bound it (:func:`free_port`
+    cannot reserve one): it exited saying the address is in use, or another process holds the
+    port; a launcher starts it again on a fresh port."""
+
+    def __init__(self, message: str, port: int) -> None:
+        super().__init__(message)
+        self.port = port
+
+
+#: How many starts a launcher makes on fresh ports when a server loses its port to another.
+PORT_ATTEMPTS = 4
+
+_IN_USE = b"address already in use"  # what uvicorn, nginx, redis-server and Python all log
+
+
 def die_with_parent(sig: int = signal.SIGTERM) -> None:
     """In a child before exec (Linux): send it ``sig`` when the process that started it dies,
     even by SIGKILL, so that no worker, oracle or server outlives a killed supervisor. Linux
@@ -69,25 +92,6 @@ def die_with_parent(sig: int = signal.SIGTERM) -> None:
     Elsewhere: nothing."""
     if _LIBC is not None:
         _LIBC.prctl(_PR_SET_PDEATHSIG, sig)
-
-
-_HANDED_OUT: set[int] = set()  # ports this process has given its servers
-_HANDED_OUT_LOCK = threading.Lock()
-
-
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free on ``host`` now (the system's pick), for a server about to start; never
-    one this process has handed out before. Servers started side by side (a pool's threads)
-    could otherwise get the same port, released by the first before its server bound it: the
-    second server then fails to bind, and a probe of its URL is answered by the first."""
-    with _HANDED_OUT_LOCK:
-        while True:
-            with socket.socket() as s:
-                s.bind((host, 0))
-                port = int(s.getsockname()[1])
-            if port not in _HANDED_OUT:
-                _HANDED_OUT.add(port)
-                return port
 
 
 @contextlib.contextmanager
@@ -166,27 +170,151 @@ def wait_until(
     log_path: Path | None = None,
     poll: float = 0.05,
     stop_timeout: float = 10.0,
+    port: int | None = None,
+    log_offset: int = 0,
 ) -> None:
     """Poll ``answers()`` every ``poll`` seconds until it is true. :class:`StartError` when
     ``process`` exits first, or when ``timeout`` seconds pass (the process is then stopped,
     not left running behind a caller that gave up on it); its message names ``what`` and the
-    log at ``log_path``, and quotes the log's end."""
+    log at ``log_path``, and quotes the log's end.
+
+    With ``port``, an answer counts only when the socket listening there is ``process``'s own
+    or a descendant's (:func:`~common.ports.port_holder`): another process that took the port
+    first would answer a probe of a server that can no longer bind it.
+    :class:`PortTaken` when the server exits saying the address is in use (its log past
+    ``log_offset``, the size the log had when it started), or another process holds the port
+    when it exits or its time is up."""
     deadline = time.monotonic() + timeout
+    foreign = False  # another process was seen holding the port
     while True:
         code = process.poll()
         if code is not None:
             why = f"{what} exited with {code} before it answered"
             break
         if answers():
-            return
+            if port is None:
+                return
+            holder = port_holder(process.pid, port)
+            if holder in (Holder.OURS, Holder.UNKNOWN):
+                return
+            foreign = foreign or holder is Holder.FOREIGN
         if time.monotonic() > deadline:
             stop(process, stop_timeout)
             why = f"{what} was not ready after {timeout:g} s (stopped)"
             break
         time.sleep(poll)
+    if port is not None and (
+        foreign
+        or port_holder(process.pid, port) is Holder.FOREIGN
+        or _IN_USE in _log_since(log_path, log_offset)
+    ):
+        stop(process, stop_timeout)
+        raise PortTaken(f"{why}: port {port} is another process's", port)
     if log_path is None:
         raise StartError(why)
     raise StartError(f"{why}; the end of its log {log_path}:\n{log_tail(log_path)}")
+
+
+def _log_size(path: Path | None) -> int:
+    try:
+        return 0 if path is None else path.stat().st_size
+    except OSError:
+        return 0
+
+
+def _log_since(path: Path | None, offset: int) -> bytes:
+    """What the log at ``path`` holds past ``offset``, lower-cased (b'' without a log)."""
+    if path is None:
+        return b""
+    try:
+        with path.open("rb") as f:
+            f.seek(offset)
+            return f.read().lower()
+    except OSError:
+        return b""
+
+
+def start_on_free_port(
+    command: Callable[[int], Sequence[str]],
+    answers: Callable[[int], bool],
+    log: Output,
+    *,
+    what: str,
+    timeout: float,
+    log_path: Path | None = None,
+    port: int | None = None,
+    attempts: int = PORT_ATTEMPTS,
+    poll: float = 0.05,
+    stop_timeout: float = 10.0,
+    stdout: Output | None = None,
+    env: Mapping[str, str] | None = None,
+    cwd: Path | None = None,
+    end_with_parent: int | None = signal.SIGTERM,
+) -> tuple[subprocess.Popen[bytes], int]:
+    """Start ``command(port)`` (:func:`start`) on ``port`` (default :func:`free_port`) and wait
+    until ``answers(port)`` from this very server (:func:`wait_until` with its port); a start
+    that loses its port to another process (:class:`PortTaken`) is made again on a fresh port,
+    ``attempts`` starts in all. Returns the process and its port. ``log_path`` is the file the
+    errors name and the address-in-use message is looked for in (default ``log`` when it is
+    one)."""
+    if log_path is None and isinstance(log, Path):
+        log_path = log
+
+    def launch(port: int) -> subprocess.Popen[bytes]:
+        return start(
+            command(port), log, stdout=stdout, env=env, cwd=cwd, end_with_parent=end_with_parent
+        )
+
+    return _launch(
+        launch,
+        answers,
+        free_port() if port is None else port,
+        attempts=attempts,
+        what=what,
+        timeout=timeout,
+        log_path=log_path,
+        poll=poll,
+        stop_timeout=stop_timeout,
+    )
+
+
+def _launch(
+    launch: Callable[[int], subprocess.Popen[bytes]],
+    answers: Callable[[int], bool],
+    port: int,
+    *,
+    attempts: int,
+    what: str,
+    timeout: float,
+    log_path: Path | None,
+    poll: float,
+    stop_timeout: float,
+) -> tuple[subprocess.Popen[bytes], int]:
+    """``launch(port)`` and :func:`wait_until` it answers on ``port``; again on a fresh port
+    after a :class:`PortTaken`, ``attempts`` starts in all."""
+    if attempts < 1:
+        raise ValueError(f"attempts must be at least 1, not {attempts}")
+    for attempt in range(1, attempts + 1):
+        offset = _log_size(log_path)
+        process = launch(port)
+        try:
+            wait_until(
+                functools.partial(answers, port),
+                process,
+                what=what,
+                timeout=timeout,
+                log_path=log_path,
+                poll=poll,
+                stop_timeout=stop_timeout,
+                port=port,
+                log_offset=offset,
+            )
+            return process, port
+        except PortTaken:
+            if attempt == attempts:
+                raise
+            port = free_port()
+    raise RuntimeError("unreachable: the last attempt returns or raises")
 
 
 def listening(port: int, host: str = "127.0.0.1") -> bool:
@@ -226,6 +354,12 @@ class ServerProcess(ABC):
     poll = 0.05
     #: The child's working directory (None: this process's).
     cwd: Path | None = None
+    #: The TCP port it listens on, when it has one (a subclass sets it; :meth:`command` and
+    #: :meth:`answers` read it): a start then counts only an answer from this very server.
+    port: int | None = None
+    #: Whether a start that loses :attr:`port` to another process may move the server to a
+    #: fresh port; False once it has served, for its clients know that port.
+    movable = True
 
     def __init__(
         self,
@@ -254,8 +388,44 @@ class ServerProcess(ABC):
     def start(self, timeout: float | None = None) -> Self:
         """Start the server and wait until it answers: :class:`StartError` with its log's end
         when it exits first or does not answer within ``timeout`` seconds (default
-        :attr:`startup_timeout`)."""
-        self.proc = start(
+        :attr:`startup_timeout`). With a :attr:`port`, only an answer from this very server
+        counts, and a start that loses the port to another process is made again on a fresh
+        one (:func:`free_port`; :attr:`port` then says which) while :attr:`movable`."""
+        wait = self.startup_timeout if timeout is None else timeout
+        if self.port is None:
+            self.proc = self._spawn()
+            wait_until(
+                self.answers,
+                self.proc,
+                what=self.what,
+                timeout=wait,
+                log_path=self.log_path,
+                poll=self.poll,
+                stop_timeout=self.stop_timeout,
+            )
+            return self
+
+        def launch(port: int) -> subprocess.Popen[bytes]:
+            self.port = port  # before command(): it names the port
+            self.proc = self._spawn()
+            return self.proc
+
+        _launch(
+            launch,
+            lambda _port: self.answers(),
+            self.port,
+            attempts=PORT_ATTEMPTS if self.movable else 1,
+            what=self.what,
+            timeout=wait,
+            log_path=self.log_path,
+            poll=self.poll,
+            stop_timeout=self.stop_timeout,
+        )
+        self.movable = False  # it served on this port: its clients know it
+        return self
+
+    def _spawn(self) -> subprocess.Popen[bytes]:
+        return start(
             self.command(),
             self.log_path,
             stdout=self.stdout,
@@ -263,16 +433,6 @@ class ServerProcess(ABC):
             cwd=self.cwd,
             end_with_parent=self.end_with_parent,
         )
-        wait_until(
-            self.answers,
-            self.proc,
-            what=self.what,
-            timeout=self.startup_timeout if timeout is None else timeout,
-            log_path=self.log_path,
-            poll=self.poll,
-            stop_timeout=self.stop_timeout,
-        )
-        return self
 
     def running(self) -> bool:
         return self.proc is not None and self.proc.poll() is None

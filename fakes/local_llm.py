@@ -87,15 +87,22 @@ class LocalLLM(ServerProcess):
         if threads < 1:
             raise ValueError(f"threads must be at least 1, not {threads}")
         self.directory = Path(directory)
-        self.port = port
+        self.port: int = port  # a fresh one when another process takes it first (start)
         self.model = model
         self.python = python if python is not None else server_python()
         self.threads = threads
         self.n_ctx = n_ctx
-        self.url = f"http://127.0.0.1:{port}"
-        self.base_url = f"{self.url}/v1"  # OPENAI_BASE_URL
         self.model_name = MODEL_NAME if model is None else Path(model).stem
         super().__init__(self.directory / "llm-server.log", end_with_parent=signal.SIGKILL)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def base_url(self) -> str:
+        """``OPENAI_BASE_URL``."""
+        return f"{self.url}/v1"
 
     def command(self) -> list[str]:
         cmd = [

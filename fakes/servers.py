@@ -4,7 +4,9 @@ a ``redis-server`` run as compose runs it. Here beside the fakes because both th
 benchmarks use them (the benchmarks may not import the tests); the service never does.
 
 The caller picks the loopback port (``common.processes.free_port``, which
-``tests.helpers.processes`` and ``benchmarks._util`` hand on), so that there is one way to pick one.
+``tests.helpers.processes`` and ``benchmarks._util`` hand on), so that there is one way to pick one;
+a server that loses it to another process before it binds it is started on a fresh one, so
+``url`` is read after ``start()``.
 Both are :class:`common.processes.ServerProcess` subclasses: the project's one launcher starts
 them with their logs, waits until they answer, stops them (SIGTERM, then SIGKILL) and ends them
 with the process that started them.
@@ -71,8 +73,7 @@ class Balancer(ServerProcess):
         self.binary = found
         self.upstreams = [httpx.URL(u) for u in upstreams]
         self.directory = Path(directory)
-        self.port = port
-        self.url = f"http://127.0.0.1:{self.port}"
+        self.port: int = port  # a fresh one when another process takes it first (start)
         self.access_log = access_log
         self.server_options = server_options  # of each `server` line, as compose's upstream.conf
         self.config = Path(config)
@@ -80,6 +81,10 @@ class Balancer(ServerProcess):
             self.directory / "error.log",
             stdout=self.access_log_path if access_log else subprocess.DEVNULL,
         )
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
 
     @property
     def error_log_path(self) -> Path:
@@ -150,9 +155,12 @@ class RedisProcess(ServerProcess):
             raise FileNotFoundError("redis-server is not installed (Debian: apt-get install redis)")
         self.binary = found
         self.directory = Path(directory)
-        self.port = port
-        self.url = f"redis://127.0.0.1:{self.port}/0"
+        self.port: int = port  # a fresh one when another process takes it first (start)
         super().__init__(self.directory / "redis.log")
+
+    @property
+    def url(self) -> str:
+        return f"redis://127.0.0.1:{self.port}/0"
 
     def command(self) -> list[str]:
         self.directory.mkdir(parents=True, exist_ok=True)  # its --dir

@@ -14,7 +14,7 @@ from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import IO
 
-from common.processes import free_port, http_ok, start, stop, wait_until
+from common.processes import http_ok, start, start_on_free_port, stop
 
 
 def command(port: int) -> list[str]:
@@ -28,10 +28,42 @@ def spawn(
     """``python -m oracle_service`` on ``127.0.0.1:port`` with ``chain`` and ``cache_dir``, its
     output into ``log``; ``env`` adds settings (``ORACLE_ADMIN_KEY=...``). The caller's
     ``ORACLE_API_KEY`` is not passed on: the child answers without one."""
+    return launch(port, log, _environment(cache_dir, chain, env))
+
+
+def _environment(cache_dir: Path, chain: str, env: Mapping[str, str]) -> dict[str, str]:
     environ = dict(os.environ)
     environ.pop("ORACLE_API_KEY", None)
     environ.update(ORACLE_CHAIN=chain, ORACLE_CACHE_DIR=str(cache_dir), **env)
-    return launch(port, log, environ)
+    return environ
+
+
+def spawn_ready(
+    cache_dir: Path,
+    log: Path | IO[bytes] | int,
+    chain: str = "cache,heuristic",
+    env: Mapping[str, str] | None = None,
+    *,
+    log_path: Path | None = None,
+    what: str = "the local oracle",
+    timeout: float | None = None,
+) -> tuple[subprocess.Popen[bytes], str]:
+    """:func:`spawn` (``env`` its added settings) on a free loopback port, waited on until its
+    own ``/ready`` answers 200 (:func:`~common.processes.start_on_free_port`: a start that
+    loses its port to another process is made again on a fresh one); returns the process and
+    its URL. ``log_path`` names the log in a failed start's
+    :class:`~common.processes.StartError` (default ``log`` when it is a path); ``timeout``
+    defaults to :data:`STARTUP_TIMEOUT`."""
+    process, port = start_on_free_port(
+        command,
+        lambda port: http_ok(f"http://127.0.0.1:{port}/ready"),
+        log,
+        what=what,
+        timeout=STARTUP_TIMEOUT if timeout is None else timeout,
+        log_path=log_path,
+        env=_environment(cache_dir, chain, env or {}),
+    )
+    return process, f"http://127.0.0.1:{port}"
 
 
 def launch(
@@ -77,18 +109,11 @@ def local_oracle(
         if cache_dir is None:
             cache_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="oracle-")))
         cache_dir.mkdir(parents=True, exist_ok=True)
-        port = free_port()
         log_path = cache_dir / "oracle.log"
-        process = spawn(port, cache_dir, stack.enter_context(log_path.open("ab")), chain, **env)
-        url = f"http://127.0.0.1:{port}"
+        process, url = spawn_ready(
+            cache_dir, stack.enter_context(log_path.open("ab")), chain, env, log_path=log_path
+        )
         try:
-            wait_until(
-                lambda: http_ok(f"{url}/ready"),
-                process,
-                what="the local oracle",
-                timeout=STARTUP_TIMEOUT,
-                log_path=log_path,
-            )
             yield url
         finally:
             stop(process)

@@ -17,7 +17,10 @@ from pathlib import Path
 
 import pytest
 
+from common import ports, processes
+from common.ports import Holder, port_holder
 from common.processes import (
+    PortTaken,
     ServerProcess,
     StartError,
     free_port,
@@ -25,6 +28,7 @@ from common.processes import (
     listening,
     log_tail,
     start,
+    start_on_free_port,
     stop,
 )
 from fakes.local_llm import LocalLLM
@@ -216,9 +220,125 @@ def test_a_server_ends_with_the_process_that_started_it_even_killed(tmp_path: Pa
 def test_free_port_never_hands_out_a_port_twice_in_a_process() -> None:
     from concurrent.futures import ThreadPoolExecutor
 
-    from common import processes
-
     with ThreadPoolExecutor(8) as pool:
-        ports = list(pool.map(lambda _: processes.free_port(), range(200)))
-    assert len(set(ports)) == len(ports)
-    assert set(ports) <= processes._HANDED_OUT
+        handed = list(pool.map(lambda _: free_port(), range(200)))
+    assert len(set(handed)) == len(handed)
+    assert set(handed) <= ports._HANDED_OUT
+
+
+def test_port_holder_tells_its_own_listener_from_another_and_from_none(ready_server: str) -> None:
+    """In-process: this process's listener is its own; to a process that is not this one
+    (no such pid) the same listener is foreign; a port nobody listens on is nobody's."""
+    port = int(ready_server.rsplit(":", 1)[1])
+    assert port_holder(os.getpid(), port) is Holder.OURS
+    assert port_holder(2**31 - 1, port) is Holder.FOREIGN  # above any pid_max
+    assert port_holder(os.getpid(), free_port()) is Holder.NOBODY
+
+
+class _Foreign(http.server.BaseHTTPRequestHandler):
+    """Another process's server that took the port first: it answers every path 200, as
+    another test's oracle answers ``/ready`` or ``/health``."""
+
+    def do_GET(self) -> None:
+        body = b"foreign"
+        self.send_response(200)
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    def log_message(self, *args: object) -> None:
+        pass
+
+
+@pytest.fixture
+def foreign_port() -> Iterator[int]:
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Foreign)
+    threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True).start()
+    yield int(server.server_address[1])
+    server.shutdown()
+    server.server_close()
+
+
+#: ``python -m http.server`` serving ``whoami`` ("child") from its folder on ``argv[1]``.
+def _http_child(port: int, folder: Path) -> list[str]:
+    folder.mkdir(exist_ok=True)
+    (folder / "whoami").write_text("child")
+    return [sys.executable, "-m", "http.server", str(port), "--bind", "127.0.0.1",
+            "--directory", str(folder)]  # fmt: skip
+
+
+def _served(port: int) -> bytes:
+    with processes._DIRECT.open(f"http://127.0.0.1:{port}/whoami", timeout=10) as answer:
+        body: bytes = answer.read()
+        return body
+
+
+class HttpChild(ServerProcess):
+    what = "the http child"
+    poll = 0.02
+
+    def __init__(self, folder: Path, port: int) -> None:
+        super().__init__(folder / "child.log")
+        self.folder = folder
+        self.port = port
+
+    def command(self) -> list[str]:
+        return _http_child(self.port, self.folder / "www")
+
+    def answers(self) -> bool:
+        return http_ok(f"http://127.0.0.1:{self.port}/whoami")
+
+
+@pytest.mark.slow  # small Python children
+def test_a_server_whose_port_another_process_took_starts_again_on_its_own(
+    tmp_path: Path, foreign_port: int
+) -> None:
+    """Handed a port that another server took first (free_port cannot reserve one: another
+    xdist worker may be handed it too), the child cannot bind it, and the other server answers
+    its probe: the old launcher called that ready. Now it waits for its own listener, and
+    starts again on a fresh port when the child exits with the address in use."""
+    with HttpChild(tmp_path, foreign_port) as child:
+        assert child.port != foreign_port
+        assert child.proc is not None and child.running()
+        assert port_holder(child.proc.pid, child.port) is Holder.OURS
+        assert _served(child.port) == b"child"
+    assert b"address already in use" in (tmp_path / "child.log").read_bytes().lower()
+
+
+@pytest.mark.slow  # small Python children
+def test_a_kept_port_taken_by_another_process_is_an_error_not_a_false_ready(
+    tmp_path: Path, foreign_port: int
+) -> None:
+    """A server that has served keeps its port (its clients know it): a restart that finds
+    another process there fails, naming the port, instead of reporting that one ready."""
+    child = HttpChild(tmp_path, foreign_port)
+    child.movable = False
+    with pytest.raises(PortTaken, match=f"port {foreign_port} is another process's") as raised:
+        child.start(timeout=60)
+    assert raised.value.port == foreign_port and isinstance(raised.value, StartError)
+    assert child.proc is not None and child.proc.poll() is not None
+
+
+@pytest.mark.slow  # small Python children
+def test_start_on_free_port_moves_off_a_port_another_process_took(
+    tmp_path: Path, foreign_port: int, monkeypatch
+) -> None:
+    """The launcher's function form (the local oracle, the fake teachers, the benchmarks'
+    oracles): ``free_port`` hands out a port another server holds; the start is made again on
+    the next one."""
+    handed = iter([foreign_port])
+    monkeypatch.setattr(processes, "free_port", lambda: next(handed, None) or free_port())
+    process, port = start_on_free_port(
+        lambda p: _http_child(p, tmp_path / "www"),
+        lambda p: http_ok(f"http://127.0.0.1:{p}/whoami"),
+        tmp_path / "child.log",
+        what="the http child",
+        timeout=60,
+        poll=0.02,
+    )
+    try:
+        assert port != foreign_port
+        assert port_holder(process.pid, port) is Holder.OURS
+        assert _served(port) == b"child"
+    finally:
+        stop(process)

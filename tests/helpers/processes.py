@@ -36,13 +36,25 @@ class OracleProcess(ServerProcess):
     stop_timeout = 15.0
     cwd = ROOT
 
-    def __init__(self, env: dict[str, str], log_path: Path, launcher: tuple[str, ...] = ()) -> None:
+    def __init__(
+        self,
+        env: dict[str, str],
+        log_path: Path,
+        launcher: tuple[str, ...] = (),
+        port: int | None = None,
+    ) -> None:
         # Not tied to the starting thread: tests start replicas from pools' threads.
         super().__init__(log_path, end_with_parent=None)
-        self.port = free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
+        # A port of its own moves when another process takes it before the oracle binds it; a
+        # port given (another oracle's, to come back on) stays.
+        self.port: int = free_port() if port is None else port
+        self.movable = port is None
         self.env = env
         self.launcher = launcher
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
 
     def command(self) -> list[str]:
         return [*self.launcher, *command(self.port)]

@@ -34,7 +34,7 @@ from surrogate.distill_state import State, Workdir
 from surrogate.distiller import Distiller
 from surrogate.holdout import Score, choose_holdout, judge, unseen_by
 from surrogate.teacher_log import Label, read_labels
-from tests.conftest import ROOT, OracleProcess
+from tests.conftest import ROOT, OracleProcess, free_port
 from tests.distill_lines import log_line
 from tests.surrogate.conftest import random_observation, synthetic_frame
 
@@ -458,7 +458,8 @@ def test_watch_refits_as_labels_arrive_survives_the_oracle_away_and_stops_on_sig
     append(log, heuristic_records(120, seed=8))
     env = {"ORACLE_CHAIN": "cache,heuristic", "ORACLE_ADMIN_KEY": ADMIN_KEY,
            "ORACLE_CACHE_DIR": str(tmp_path / "cache")}  # fmt: skip
-    server = OracleProcess(env, tmp_path / "oracle.log")  # not started yet
+    # Not started yet, and its URL already given: a port of its own, kept (not moved).
+    server = OracleProcess(env, tmp_path / "oracle.log", port=free_port())
     command = [sys.executable, "-m", "surrogate.distill", "--watch", "--poll", "0.2",
                *argv(server.url, log, out, "--every", "100")]  # fmt: skip
     child_env = {k: v for k, v in os.environ.items() if not k.startswith("ORACLE_")}

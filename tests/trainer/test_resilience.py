@@ -59,8 +59,9 @@ def test_training_rides_out_an_oracle_restart(tmp_path):
             time.sleep(0.1)
         at_restart = read_progress(run)
         # The same port and cache: the oracle is back.
-        back = OracleProcess({"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-2.log")
-        back.port, back.url = oracle.port, oracle.url
+        back = OracleProcess(
+            {"ORACLE_CACHE_DIR": str(cache)}, tmp_path / "oracle-2.log", port=oracle.port
+        )
         back.start()
         try:
             output, _ = trainer.communicate(timeout=240)

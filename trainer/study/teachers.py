@@ -17,13 +17,12 @@ The fake is started as a process (``python -m``), never imported: ``trainer`` do
 from __future__ import annotations
 
 import contextlib
-import functools
 import logging
 import sys
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
-from common.processes import StartError, free_port, listening, start, stop, wait_until
+from common.processes import StartError, listening, start_on_free_port, stop
 from trainer.study.errors import StudyError
 
 log = logging.getLogger(__name__)
@@ -54,17 +53,19 @@ def fake_servers(
     with contextlib.ExitStack() as stack:
         urls: dict[float, str] = {}
         for latency in sorted(set(latencies)):
-            port = free_port()
             log_path = folder / f"fake-teacher-{latency:g}s.log"
-            cmd = [sys.executable, "-m", "fakes.teacher", "--profile", profile,
-                   "--port", str(port), "--latency", f"{latency:g}"]  # fmt: skip
-            process = start(cmd, log_path)
-            stack.callback(stop, process)
+
+            def command(port: int, latency: float = latency) -> list[str]:
+                return [sys.executable, "-m", "fakes.teacher", "--profile", profile,
+                        "--port", str(port), "--latency", f"{latency:g}"]  # fmt: skip
+
             try:
-                wait_until(functools.partial(listening, port), process, what="the fake teacher",
-                           timeout=START_TIMEOUT_S, log_path=log_path, poll=0.1)  # fmt: skip
+                process, port = start_on_free_port(command, listening, log_path,
+                                                   what="the fake teacher",
+                                                   timeout=START_TIMEOUT_S, poll=0.1)  # fmt: skip
             except StartError as exc:
                 raise StudyError(str(exc)) from None
+            stack.callback(stop, process)
             urls[latency] = f"http://127.0.0.1:{port}"
             log.info("fake teacher %s at %g s latency: %s (log %s)",
                      profile, latency, urls[latency], log_path)  # fmt: skip
