@@ -151,7 +151,9 @@ class Schedule(Protocol):
         ...
 
     async def run(self, job_id: str, body: Callable[[], Awaitable[None]]) -> None:
-        """Run ``body`` (the job's work) if this process may run ``job_id`` now."""
+        """Run ``body`` (the job's work) if this process may run ``job_id`` now: never while a
+        body of the same job runs (here, or for the shared schedule on any replica); such a run
+        returns at once."""
         ...
 
     def answering(self) -> AbstractContextManager[None]:

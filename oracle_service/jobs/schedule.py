@@ -2,7 +2,9 @@
 
 :class:`OwnJobs` satisfies :class:`~oracle_service.jobs.protocol.Schedule`. After a crash
 (SIGKILL included) the service resumes every job that was running when it starts; items already
-written are never asked again.
+written are never asked again. A job's body runs in one task of the process at a time: a run of
+a job whose body runs already returns at once (as the shared schedule's does, whose lease is
+held), so two tasks never answer the same items.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ class OwnJobs:
 
     def __init__(self, store: JobStore) -> None:
         self.store = store
+        self._running: set[str] = set()  # the jobs whose body runs now
 
     async def resume(self, runner: JobStarter, delay: float) -> list[str]:
         jobs = await self.store.running()
@@ -33,7 +36,14 @@ class OwnJobs:
         return jobs
 
     async def run(self, job_id: str, body: Callable[[], Awaitable[None]]) -> None:
-        await body()
+        """``body``, unless a body of ``job_id`` runs already in this process."""
+        if job_id in self._running:
+            return
+        self._running.add(job_id)
+        try:
+            await body()
+        finally:
+            self._running.discard(job_id)
 
     def answering(self) -> AbstractContextManager[None]:
         return contextlib.nullcontext()

@@ -3,8 +3,9 @@ one (``OwnJobs``: a process runs the jobs of its own cache directory) and the sh
 (``LeasedJobs``: replicas on a real redis-server, one at a time per job, under a lease).
 
 What both promise the runner: a job left running by a process that stopped is taken up by the
-next one, once, and a finished job never; ``run`` runs a job's body and lets it run again once
-it has returned; an error of the body that is no store's reaches the caller as it is, inside
+next one, once, and a finished job never; ``run`` runs a job's body, never twice at once (of
+runs started together one runs it, the others return), and lets it run again once it has
+returned; an error of the body that is no store's reaches the caller as it is, inside
 ``answering`` too; after ``aclose`` the schedule starts nothing more. How each decides who runs
 a job (a lease, or the directory) is its own: ``test_redis_jobs.py`` tests the leases.
 """
@@ -26,6 +27,7 @@ from oracle_service.store.connection import RedisStore
 from tests.helpers.stores import both_implementations
 
 LEASE_S = 0.3  # the shared schedule looks for work every third of it
+HELD_S = 30.0  # a lease held through a test
 
 
 class Starter:
@@ -48,7 +50,7 @@ class Schedules:
         self.kind, self.directory, self.server = kind, directory, server
         self.opened: list[tuple[JobStore, Schedule, RedisStore | None]] = []
 
-    async def open(self) -> tuple[JobStore, Schedule]:
+    async def open(self, lease_s: float = LEASE_S) -> tuple[JobStore, Schedule]:
         redis = None
         store: JobStore
         schedule: Schedule
@@ -58,7 +60,7 @@ class Schedules:
         else:
             redis = RedisStore(self.server.url)
             shared = RedisJobStore(redis)
-            store, schedule = shared, LeasedJobs(shared, lease_s=LEASE_S)
+            store, schedule = shared, LeasedJobs(shared, lease_s=lease_s)
         self.opened.append((store, schedule, redis))
         return store, schedule
 
@@ -129,6 +131,38 @@ def test_run_runs_the_body_and_again_once_it_has_returned(schedules: Schedules) 
         await asyncio.create_task(schedule.run(job_id, work))
         await asyncio.create_task(schedule.run(job_id, work))
         assert ran == [0, 1]
+
+    schedules.run(body)
+
+
+def test_runs_of_one_job_at_once_run_its_body_once(schedules: Schedules) -> None:
+    """Exactness under concurrency: of many runs of one job started at once in a process (its
+    runner's tasks; for the shared schedule, and another replica's too), one runs the body and
+    the others return without running it; once it has returned the job may run again."""
+
+    async def body(schedules: Schedules) -> None:
+        # A lease no stall of a loaded box outlasts: a lost lease would let another run in.
+        store, schedule = await schedules.open(lease_s=HELD_S)
+        job_id = await store.create(items(1), "heuristic", "online")
+        others = [schedule]
+        if schedules.kind != "sqlite":  # a second replica on the same store
+            others.append((await schedules.open(lease_s=HELD_S))[1])
+        running, finish, ran = asyncio.Event(), asyncio.Event(), []
+
+        async def work() -> None:
+            ran.append(1)
+            running.set()
+            await finish.wait()  # the job's work, until every other run has returned
+
+        first = asyncio.create_task(schedule.run(job_id, work))
+        await running.wait()
+        rest = [asyncio.create_task(s.run(job_id, work)) for s in others for _ in range(4)]
+        async with asyncio.timeout(30):
+            assert await asyncio.gather(*rest) == [None] * len(rest)  # returned, not run
+        finish.set()
+        assert await first is None and ran == [1]
+        await asyncio.create_task(schedule.run(job_id, work))
+        assert ran == [1, 1]
 
     schedules.run(body)
 

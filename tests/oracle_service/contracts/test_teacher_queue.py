@@ -3,9 +3,10 @@
 
 Offers' outcomes (the same documented values from both), the order (most uncertain first, then
 oldest; the least uncertain evicted), dedup, pacing, passes counted by reason, bad options
-refused, many concurrent offers of few prompts (each queued and asked once), and a restart (the
+refused, many concurrent offers of few prompts (each queued and asked once), a restart (the
 shared queue's waiting items survive its replica and redis-server; the embedded queue's are lost
-with its process, as documented).
+with its process, as documented), and Redis away (the shared queue's offers dropped, its worker
+going on once Redis is back).
 """
 
 from __future__ import annotations
@@ -255,3 +256,37 @@ def test_what_waits_at_a_restart(queues: Queues) -> None:
         assert sorted(stored) == sorted(link.asked)
 
     queues.run(body)
+
+
+@pytest.mark.slow  # a redis-server
+def test_redis_away_drops_offers_and_the_queue_goes_on_once_it_is_back(redis_server: Any) -> None:
+    """What the shared queue does where the embedded one has no counterpart: an offer that
+    cannot reach Redis is ``dropped`` (the chain offers its prompt again later), never an error
+    on the request's path, and the worker outlives the outage and asks what is offered after."""
+
+    async def body() -> None:
+        link, stored = GatedLink(), []
+
+        def store(key: str, answer: Answer, source: str, model: str) -> None:
+            stored.append(key)
+
+        redis = RedisStore(redis_server.url, retry_interval=0.1)
+        queue = SharedTeacherQueue({"claude": link}, Metrics(), store, redis_store=redis)
+        before, after = queries(2)
+        try:
+            async with working(queue):
+                redis_server.kill()
+                assert await asyncio.wait_for(queue.offer("claude", before, 0.5), 20) == "dropped"
+                redis_server.start()
+                deadline = time.monotonic() + 20
+                while (outcome := await queue.offer("claude", after, 0.5)) == "dropped":
+                    assert time.monotonic() < deadline, "offers still dropped with Redis back"
+                    await asyncio.sleep(0.1)
+                assert outcome == "queued"
+                assert await queue.drained(timeout=20)
+        finally:
+            await queue.aclose()
+            await redis.aclose()
+        assert link.asked == [after.prompt_id] and stored == link.asked
+
+    asyncio.run(body())
