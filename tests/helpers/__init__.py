@@ -12,6 +12,8 @@
 * :mod:`tests.helpers.stores` — the fixture of a store's contract suite that yields both its
   implementations, the embedded one and the Redis one on a real ``redis-server``;
 * :mod:`tests.helpers.jobs` — ``wait_done`` and ``results`` of a ``/label`` job, sync and async;
+* :mod:`tests.helpers.waits` — ``wait_for``: a condition asked until it holds, with a deadline,
+  instead of a fixed sleep;
 * :mod:`tests.helpers.study` — a finished evaluation's folder, for the study's readers;
 * :mod:`tests.helpers.browser` — headless Chromium over the DevTools protocol;
 * :mod:`tests.helpers.tiers` — which tests are ``slow`` (they start processes or train), and

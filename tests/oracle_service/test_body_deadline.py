@@ -117,6 +117,7 @@ def test_a_whole_body_costs_no_timer_per_request(monkeypatch):
     assert len(timers) <= 1, timers
 
 
+@pytest.mark.serial  # a wall-clock window (0.49-0.75 s; a body 0.15 s before its deadline)
 def test_a_body_late_at_its_deadline_is_408_and_one_on_time_is_answered(caplog):
     """Deadlines run from each request's start: of three requests begun 0.2 s apart whose
     bodies stall, the one whose body is finished before its deadline is answered, each other
@@ -150,6 +151,7 @@ def test_a_body_late_at_its_deadline_is_408_and_one_on_time_is_answered(caplog):
     assert sum("answered 408" in r.getMessage() for r in caplog.records) == 2
 
 
+@pytest.mark.serial  # a wall-clock bound (refused within 0.8 s): not beside two other workers
 def test_past_the_deadline_bytes_already_there_are_read_and_a_wait_is_408():
     """An app busy past the deadline still gets the body bytes that had arrived; only a
     ``receive`` that would have to wait for more is refused, at once."""

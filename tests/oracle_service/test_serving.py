@@ -20,7 +20,8 @@ from fastapi import FastAPI
 from uvicorn.protocols.http.h11_impl import H11Protocol
 
 from oracle_service.http.serving import ConnectionLimits, uvicorn_options
-from tests.conftest import ROOT, free_port
+from tests.conftest import ROOT
+from tests.helpers.waits import wait_for
 
 TIMEOUT = 0.5  # [s]
 
@@ -60,18 +61,16 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
     async def ping() -> dict[str, bool]:
         return {"ok": True}
 
-    port = free_port()
+    listener, port = bound()
     config = uvicorn.Config(
         app, host="127.0.0.1", port=port, **uvicorn_options(ConnectionLimits(TIMEOUT), base),
         log_level="warning", lifespan="off",
     )  # fmt: skip
     server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [listener]}, daemon=True)
     thread.start()
     try:
-        deadline = time.monotonic() + 10
-        while not server.started and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_for(lambda: server.started, what="uvicorn started", timeout=30, poll=0.02)
         for start in (b"", b"GET /ping HTTP/1.1\r\nHost: x\r\n"):
             with socket.create_connection(("127.0.0.1", port)) as sock:
                 sock.sendall(start)
@@ -91,6 +90,15 @@ def test_an_unfinished_head_is_closed_and_a_whole_request_answered(base):
         thread.join(timeout=10)
 
 
+def bound() -> tuple[socket.socket, int]:
+    """A loopback socket bound here, on a port the system picks, and that port: the server in
+    a thread serves on it. A port picked free and bound later by the server could be taken
+    meanwhile by another test worker's server, whose answers the test would then read."""
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    return listener, int(listener.getsockname()[1])
+
+
 @contextlib.contextmanager
 def serving(limits: ConnectionLimits, base: type, loop: str = "auto") -> Iterator[int]:
     """A uvicorn with ``limits`` in a thread, serving ``GET /ping``: its port."""
@@ -100,18 +108,16 @@ def serving(limits: ConnectionLimits, base: type, loop: str = "auto") -> Iterato
     async def ping() -> dict[str, bool]:
         return {"ok": True}
 
-    port = free_port()
+    listener, port = bound()
     config = uvicorn.Config(
         app, host="127.0.0.1", port=port, **uvicorn_options(limits, base), log_level="warning",
         lifespan="off", loop=loop,
     )  # fmt: skip
     server = uvicorn.Server(config)
-    thread = threading.Thread(target=server.run, daemon=True)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [listener]}, daemon=True)
     thread.start()
     try:
-        deadline = time.monotonic() + 10
-        while not server.started and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_for(lambda: server.started, what="uvicorn started", timeout=30, poll=0.02)
         yield port
     finally:
         server.should_exit = True
@@ -173,6 +179,7 @@ def test_a_head_that_arrives_whole_costs_no_timer(base, monkeypatch):
     assert len(armed) == 1
 
 
+@pytest.mark.serial  # a wall-clock window (0.45-0.75 s): not beside two other workers
 @pytest.mark.parametrize("base", bases(), ids=lambda b: b.__name__)
 def test_a_later_head_in_pieces_is_closed_at_its_deadline_from_its_first_byte(base):
     """On a kept-alive connection, a head sent in pieces: the deadline runs from its first
