@@ -218,8 +218,12 @@ def test_a_study_of_teaching_arms_trains_evaluates_with_and_without_the_shield(t
         "env.highway.seeds=[0]",
         "env.highway.timesteps=100",
         "train.checkpoint_every=100",
+        # Five other vehicles (not 20) and 20 s episodes, as in tests/study/test_study.py: cheaper
+        # steps for the run, its overlap's env and its evaluations.
+        "env.highway.config={vehicles_count = 5, duration = 20}",
         "env.highway.evaluate={train = 1, dilu = 0}",
         "evaluation.shield=true",
+        "cost.samples=5",  # the prompt sizes the cost table prices on: any number will do here
     ]
     cmd = [sys.executable, "-m", "trainer.study", str(SMOKE), "--out", str(out), "--parallel",
            "2", "--refresh", "5", *(a for o in overrides for a in ("--set", o))]  # fmt: skip
