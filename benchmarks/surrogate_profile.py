@@ -54,16 +54,14 @@ ADMIN = "bench-admin"
 STAGES: tuple[tuple[str, str, str], ...] = (
     ("the body read: JSON, validation, rows", "oracle_service.http.routers.recommend",
      "read_batch"),
-    ("the chain (all of recommend_many)", "oracle_service.domain.chain:AnswerChain",
-     "recommend_many"),
-    ("  the surrogate link (all of answer_many)", "oracle_service.links.surrogate:SurrogateLink",
-     "answer_many"),
+    ("the chain (all of answer_batch)", "oracle_service.domain.chain:AnswerChain",
+     "answer_batch"),
+    ("  the surrogate link (all of answer_stacked)",
+     "oracle_service.links.surrogate:SurrogateLink", "answer_stacked"),
     ("    the features", "oracle_service.domain.features", "features"),
     ("    the prediction", "oracle_service.surrogate_model:SurrogateModel", "predict_proba"),
-    ("  the unsafe analysis", "oracle_service.links.base:Query", "derive_unsafe"),
-    ("  the answers settled (Recommendation objects)", "oracle_service.domain.chain:AnswerChain",
-     "_settle"),
-    ("the answer's JSON", "oracle_service.contract.schemas:BatchResponse", "model_dump_json"),
+    ("  the unsafe analysis", "oracle_service.links.safety_arrays", "unsafe_masks"),
+    ("the answer's JSON", "oracle_service.domain.batch_answers:BatchAnswers", "json"),
 )  # fmt: skip
 
 

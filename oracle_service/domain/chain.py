@@ -36,6 +36,12 @@ the recommendation is built, never stored in the cache: it is a function of the 
 the answerer. Items whose scene no link built (the surrogate's answers) are analysed together
 from their observations' rows (:meth:`Query.derive_unsafe
 <oracle_service.links.base.Query.derive_unsafe>`), with the same names.
+
+Held answers. A stacked batch (the batch route's) whose chain starts with the surrogate is
+answered by it at once (:meth:`AnswerChain.answer_batch`, :meth:`Link.answer_stacked
+<oracle_service.links.base.Link.answer_stacked>`): the highway items it answers stay arrays until
+the response is written (:mod:`oracle_service.domain.batch_answers`), with no query, answer or
+recommendation object each; only the others walk the chain.
 """
 
 from __future__ import annotations
@@ -45,7 +51,7 @@ import time
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Literal
 
 from oracle_service.cache import AnswerCache
 from oracle_service.contract.schemas import (
@@ -56,11 +62,12 @@ from oracle_service.contract.schemas import (
     Observation,
     Recommendation,
 )
+from oracle_service.domain.batch_answers import BatchAnswers, Held, recommendation
 from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.domain.scene import analyse
 from oracle_service.domain.stacked import Stacked
 from oracle_service.errors import BackendUnavailable, ConfigError
-from oracle_service.links.base import Answer, Link, Pass, Query
+from oracle_service.links.base import VECTOR_MIN, Answer, Link, Pass, Query
 from oracle_service.metrics import Metrics
 
 if TYPE_CHECKING:
@@ -240,36 +247,62 @@ class AnswerChain:
         :class:`~oracle_service.domain.stacked.Stacked` (the batch route's reader stacks its
         body): each query then reads its observation there, built only where a link reads it,
         and the surrogate's features and the unsafe analysis read the batch's arrays."""
+        return (await self.answer_batch(observations, config)).recommendations()
+
+    async def answer_batch(
+        self,
+        observations: Sequence[Observation] | Stacked,
+        config: ChainConfig | None = None,
+    ) -> BatchAnswers:
+        """:meth:`recommend_many`'s answers as the batch route writes them. Where the chain's
+        first link answers a stacked batch of at least :data:`VECTOR_MIN` at once
+        (:meth:`Link.answer_stacked`: the surrogate), the highway items it answers are held as
+        arrays (:class:`~oracle_service.domain.batch_answers.Held`: no query, answer or
+        recommendation object each, their unsafe actions from the batch's analysis); every other
+        item walks the chain, from the first link's pass on it, as in :meth:`recommend_many`."""
         start = time.perf_counter()
         # Read once: a concurrent swap does not affect this request.
         config = config if config is not None else self._config
         model = self.teacher_model(config)
         threshold = config.surrogate_min_confidence
+        size = len(observations)
+        held: Held | None = None
+        first: list[Answer | Pass] | None = None  # the first link's results for the walks
+        positions: Sequence[int] = range(size)
         if isinstance(observations, Stacked):
             stack = observations
-            walks = [
-                _Walk(Query(None, model, threshold, source=(stack, k))) for k in range(len(stack))
-            ]
+            if size >= VECTOR_MIN:
+                at_once = self._at_once(stack, config, start)
+                if at_once is not None:
+                    held, positions, first = at_once
+            walks = [_Walk(Query(None, model, threshold, source=(stack, k))) for k in positions]
         else:
             walks = [_Walk(Query(o, model, threshold)) for o in observations]
+
+        def answers() -> BatchAnswers:
+            return BatchAnswers(size, held, positions, [walk.answer for walk in walks])  # type: ignore[misc]  # all answered
+
         if not walks:
-            return []
+            return answers()
         pending = walks
         queue = self.queue if config.mode == "async" else None
-        for name in config.chain:
+        for step, name in enumerate(config.chain):
             link = self.links[name]
             if queue is not None and link.waits_on_io and link.teacher and link.available:
                 await self._defer(queue, name, pending, start)
-                return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
+                return answers()
             queries = [walk.query for walk in pending]
-            Query.derive(queries, link.reads)  # what the link reads, step by step
-            try:
-                if len(pending) == 1:  # one item (every /recommend): the link's plain call
-                    results = [await link.answer(queries[0])]
-                else:
-                    results = await link.answer_many(queries)
-            except Exception as exc:  # a link's fault must never fail the request
-                results = _failed(link, pending, exc)
+            if step == 0 and first is not None:  # given by answer_stacked already
+                results = first
+            else:
+                Query.derive(queries, link.reads)  # what the link reads, step by step
+                try:
+                    if len(pending) == 1:  # one item (every /recommend): the link's plain call
+                        results = [await link.answer(queries[0])]
+                    else:
+                        results = await link.answer_many(queries)
+                except Exception as exc:  # a link's fault must never fail the request
+                    results = _failed(link, pending, exc)
             still: list[_Walk] = []
             answered: list[tuple[_Walk, Answer]] = []
             for walk, result in zip(pending, results, strict=True):
@@ -291,7 +324,7 @@ class AnswerChain:
             if answered:
                 self._settle(name, link, answered, start)
             if not still:
-                return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
+                return answers()
             pending = still
         # Last resort: a tentative answer, flagged fallback.
         guesses: dict[str, list[tuple[_Walk, Answer]]] = {}
@@ -305,7 +338,58 @@ class AnswerChain:
         unanswered = next((walk for walk in pending if walk.tentative is None), None)
         if unanswered is not None:
             raise self._unavailable(config, unanswered.reasons)
-        return [walk.answer for walk in walks]  # type: ignore[misc]  # all answered
+        return answers()
+
+    def _at_once(
+        self, stack: Stacked, config: ChainConfig, start: float
+    ) -> tuple[Held, list[int], list[Answer | Pass]] | None:
+        """The first link's answers to the whole of ``stack`` (:meth:`Link.answer_stacked`):
+        the highway items it answers, held and settled (counted, their unsafe actions from the
+        batch's arrays); the positions of the others, in order, and the link's result for each
+        (a pass, or the answer to an item of another env, settled as the chain settles them).
+        None where the link answers item by item, is a teacher (its answers are cached under
+        their prompt ids), or raised (answer_many then says why, item by item)."""
+        name = config.chain[0]
+        link = self.links[name]
+        if link.teacher:
+            return None
+        try:
+            stacked = link.answer_stacked(stack, config.surrogate_min_confidence)
+        except Exception:
+            return None
+        if stacked is None:
+            return None
+        import numpy as np
+
+        from oracle_service.links.safety_arrays import unsafe_masks
+
+        envs = stack.envs
+        accepted = stacked.accepted
+        positions, results = stacked.rest, stacked.results
+        highway = np.array([envs[k] == "highway" for k in accepted.tolist()], dtype=bool)
+        if not highway.all():  # the others walk on from their answers, in the batch's order
+            pairs = [*zip(positions, results, strict=True)]
+            pairs += [
+                (int(accepted[j]), stacked.answer(j)) for j in np.flatnonzero(~highway).tolist()
+            ]
+            pairs.sort(key=lambda pair: pair[0])
+            positions, results = [k for k, _ in pairs], [r for _, r in pairs]
+        index = accepted[highway]
+        part = stack if len(index) == len(stack) else stack.take(index.tolist())
+        masks = unsafe_masks(part)
+        elapsed = time.perf_counter() - start
+        if len(index):
+            self.metrics.answered_many(name, False, elapsed, len(index))
+            self.answer_counts[name] += len(index)
+        held = Held(
+            name,
+            index,
+            stacked.actions[highway],
+            stacked.confidences[highway],
+            masks,
+            elapsed * 1000.0,
+        )
+        return held, positions, results
 
     async def _defer(
         self, queue: TeacherQueue, name: str, walks: list[_Walk], start: float
@@ -373,29 +457,7 @@ def _failed(link: Link, walks: list[_Walk], exc: Exception) -> list[Answer | Pas
 
 
 _LABELS: dict[Action, ActionName] = dict(zip(Action, ACTION_NAMES, strict=True))
-_FIELDS = set(Recommendation.model_fields)
-if (
-    Recommendation.__private_attributes__
-    or Recommendation.__pydantic_post_init__
-    or Recommendation.model_config.get("extra") == "allow"
-    or any(f.alias or f.validation_alias for f in Recommendation.model_fields.values())
-):  # pragma: no cover - a schema edit that _recommendation would get wrong
-    raise ImportError("Recommendation needs model_construct: see chain._recommendation")
-_new = Recommendation.__new__
-_set = object.__setattr__
-
-
-def _recommendation(fields: dict[str, Any]) -> Recommendation:
-    """``Recommendation.model_construct(**fields)``, ``fields`` naming every field: what
-    pydantic's model_construct does for a model without aliases, private attributes, extras or a
-    post-init hook (checked above), without its walk over the fields for names, aliases and
-    defaults, which was a tenth of a surrogate batch item's cost."""
-    recommendation = _new(Recommendation)
-    _set(recommendation, "__dict__", fields)
-    _set(recommendation, "__pydantic_fields_set__", _FIELDS.copy())
-    _set(recommendation, "__pydantic_extra__", None)
-    _set(recommendation, "__pydantic_private__", None)
-    return recommendation
+_recommendation = recommendation  # the name settling used (tests/oracle_service/test_settle.py)
 
 
 def _stamped(answer: Answer, source: str, model: str) -> Answer:

@@ -164,16 +164,23 @@ def _lane_of(y: NDArray[Any], lanes: NDArray[Any]) -> NDArray[Any]:
 
 
 def _nearest(key: NDArray[Any], mask: NDArray[Any]) -> tuple[NDArray[Any], ...]:
-    """Per batch row: the column of the smallest ``key`` where ``mask`` and whether there is
-    one, then the same for the second smallest."""
+    """Per row of the last axis: the column of the smallest ``key`` where ``mask`` and whether
+    there is one, then the same for the second smallest."""
     masked = np.where(mask, key, np.inf)
-    order = np.argsort(masked, axis=1, kind="stable")[:, :2]
-    picked = np.take_along_axis(masked, order, axis=1)
+    order = np.argsort(masked, axis=-1, kind="stable")[..., :2]
+    picked = np.take_along_axis(masked, order, axis=-1)
     found = np.isfinite(picked)
-    return order[:, 0], found[:, 0], order[:, 1], found[:, 1]
+    return order[..., 0], found[..., 0], order[..., 1], found[..., 1]
+
+
+#: The lanes' shifts from the ego's, in the columns' order (_LANES), as a column for [3, N].
+_SHIFTS = np.array([[float(shift)] for _, shift in _LANES])
+_OWN = [shift for _, shift in _LANES].index(0)
 
 
 def _scene(batch: Batch) -> NDArray[np.float64]:
+    """The ``scene`` features: the three lanes' at once, each array [3, N, ...] by lane (the
+    same operations, element by element, as a lane at a time: the same numbers)."""
     rows = batch.rows
     n = len(batch)
     lanes = batch.lanes_count
@@ -220,30 +227,34 @@ def _scene(batch: Batch) -> NDArray[np.float64]:
         lanes,
     ]
     ego_next = ego_y + ego_vy * LATERAL_LOOKAHEAD
-    for _, shift in _LANES:
-        target = ego_lane + shift
-        exists = (target >= 0) & (target < lanes)
-        if shift == 0:  # the ego's own path: its band now and a second ahead
-            band_low, band_high = np.minimum(ego_y, ego_next), np.maximum(ego_y, ego_next)
-        else:
-            band_low = band_high = target * LANE_WIDTH
-        meets = (high >= band_low[:, None] - CORRIDOR_HALF_WIDTH) & (
-            low <= band_high[:, None] + CORRIDOR_HALF_WIDTH
-        )
-        inside = present & meets & exists[:, None]
-        lead_col, lead_found, lead2_col, lead2_found = _nearest(dx, inside & ahead)
-        follow_col, follow_found, _, _ = _nearest(-dx, inside & ~ahead)
-        lead = gaps(lead_col, lead_found, leading=True)
-        lead2 = gaps(lead2_col, lead2_found, leading=True)
-        follow = gaps(follow_col, follow_found, leading=False)
-        # The speed the lane allows over the horizon: each vehicle ahead, plus the gap to it
-        # spread over LANE_HORIZON seconds; the slowest of them sets it.
-        allowed = np.where(
-            inside & ahead, speed + np.maximum(gap_all, 0.0) / LANE_HORIZON, np.inf
-        ).min(axis=1)
-        columns += [exists.astype(np.float64), *lead, lead2[0], lead2[1]]
-        columns += [np.minimum(allowed, MAX_SPEED), *follow]
-        columns.append((inside & ahead).sum(axis=1).astype(np.float64))
+    target = ego_lane + _SHIFTS  # [3, N]
+    exists = (target >= 0) & (target < lanes)
+    # A lane's band is its centre; the ego's own path is its band now and a second ahead.
+    band_low = target * LANE_WIDTH
+    band_high = band_low.copy()
+    band_low[_OWN], band_high[_OWN] = np.minimum(ego_y, ego_next), np.maximum(ego_y, ego_next)
+    meets = (high >= band_low[:, :, None] - CORRIDOR_HALF_WIDTH) & (
+        low <= band_high[:, :, None] + CORRIDOR_HALF_WIDTH
+    )
+    inside = present & meets & exists[:, :, None]
+    leading = inside & ahead
+    lead_col, lead_found, lead2_col, lead2_found = _nearest(dx, leading)
+    follow_col, follow_found, _, _ = _nearest(-dx, inside & ~ahead)
+    lead = gaps(lead_col, lead_found, leading=True)
+    lead2 = gaps(lead2_col, lead2_found, leading=True)
+    follow = gaps(follow_col, follow_found, leading=False)
+    # The speed the lane allows over the horizon: each vehicle ahead, plus the gap to it
+    # spread over LANE_HORIZON seconds; the slowest of them sets it.
+    allowed = np.where(leading, speed + np.maximum(gap_all, 0.0) / LANE_HORIZON, np.inf).min(
+        axis=-1
+    )
+    allowed = np.minimum(allowed, MAX_SPEED)
+    counted = leading.sum(axis=-1).astype(np.float64)
+    exists_f = exists.astype(np.float64)
+    for j in range(len(_LANES)):
+        columns += [exists_f[j], *(c[j] for c in lead), lead2[0][j], lead2[1][j]]
+        columns += [allowed[j], *(c[j] for c in follow)]
+        columns.append(counted[j])
 
     last = np.zeros((n, len(ACTION_NAMES) + 1))
     last[ar, np.where(batch.last_action >= 0, batch.last_action, len(ACTION_NAMES))] = 1.0

@@ -7,13 +7,16 @@ import logging
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from oracle_service.contract.schemas import Action, ActionName, LinkStatus, Observation
 from oracle_service.domain.heuristic.safety import unsafe_actions
 from oracle_service.domain.prompts import Prompt, build_prompt, prompt_id
 from oracle_service.domain.scene import Scene, analyse
 from oracle_service.domain.stacked import Source, Stacked
+
+if TYPE_CHECKING:
+    from numpy.typing import NDArray
 
 log = logging.getLogger(__name__)
 
@@ -194,6 +197,29 @@ class Pass:
     tentative: Answer | None = None
 
 
+@dataclass(frozen=True, slots=True)
+class StackedAnswers:
+    """A link's answers to a whole stacked batch at once (:meth:`Link.answer_stacked`): the
+    items it answers as arrays (their positions in the batch, ``accepted``, and each one's
+    action index, confidence and margin), and for every other item (positions ``rest``, in
+    order) its :class:`Answer` or :class:`Pass` as :meth:`Link.answer_many` gives it."""
+
+    accepted: NDArray[Any]  # [A] intp
+    actions: NDArray[Any]  # [A] int64, Action indices
+    confidences: NDArray[Any]  # [A] float64
+    margins: NDArray[Any]  # [A] float64
+    rest: list[int]
+    results: list[Answer | Pass]
+
+    def answer(self, j: int) -> Answer:
+        """The ``j``-th accepted answer as an :class:`Answer`."""
+        return Answer(
+            action=Action(int(self.actions[j])),
+            confidence=float(self.confidences[j]),
+            margin=float(self.margins[j]),
+        )
+
+
 class Link(ABC):
     """A link of the answer chain."""
 
@@ -232,6 +258,13 @@ class Link(ABC):
         if self.waits_on_io:
             return list(await asyncio.gather(*(self._safe(q) for q in queries)))
         return [await self._safe(q) for q in queries]
+
+    def answer_stacked(self, stack: Stacked, threshold: float) -> StackedAnswers | None:
+        """Answer a whole stacked batch (whose queries all have ``surrogate_min_confidence``
+        ``threshold``) at once, as arrays, without a query per item; None where the link
+        answers item by item (every link but the surrogate): the chain then asks
+        :meth:`answer_many`. Called only for the first link of a chain."""
+        return None
 
     async def _safe(self, query: Query) -> Answer | Pass:
         try:

@@ -56,6 +56,7 @@ _BITS = np.array([1 << a for a in range(_ACTIONS)], dtype=np.int64)
 _NAMES: tuple[tuple[ActionName, ...], ...] = tuple(
     tuple(ACTION_NAMES[a] for a in range(_ACTIONS) if mask >> a & 1) for mask in range(32)
 )
+UNSAFE_NAMES = _NAMES  #: the names of a mask of :func:`unsafe_masks`
 
 
 def highway_unsafe(
@@ -74,16 +75,23 @@ def highway_unsafe(
 def stacked_unsafe(stack: Stacked, limits: SafetyLimits = LIMITS) -> list[list[ActionName]]:
     """:func:`highway_unsafe` of a stacked batch, from its arrays alone (no observation of it
     is built)."""
+    names = _NAMES
+    return [list(names[mask]) for mask in unsafe_masks(stack, limits).tolist()]
+
+
+def unsafe_masks(stack: Stacked, limits: SafetyLimits = LIMITS) -> NDArray[np.int64]:
+    """:func:`stacked_unsafe` as one bit mask an item ([N] int64; bit ``a``: action ``a`` is
+    unsafe), whose names are ``UNSAFE_NAMES[mask]``."""
     if not len(stack):
-        return []
+        return np.zeros(0, dtype=np.int64)
     rows = stack.rows
     gaps = _gaps(_ego(stack), rows, limits)
     unsafe = gaps < limits.min_gap
     every = np.flatnonzero(unsafe.all(axis=1))
     if len(every):  # the least risky (the first of equals) is left out
         unsafe[every, np.argmax(gaps[every], axis=1)] = False
-    names = _NAMES
-    return [list(names[mask]) for mask in (unsafe @ _BITS).tolist()]
+    masks: NDArray[np.int64] = unsafe @ _BITS
+    return masks
 
 
 class Ego(NamedTuple):

@@ -37,9 +37,10 @@ from typing import TYPE_CHECKING, Any
 
 from oracle_service.contract.schemas import Action, LinkStatus
 from oracle_service.errors import ModelRefused
-from oracle_service.links.base import Answer, Link, Pass, Query
+from oracle_service.links.base import Answer, Link, Pass, Query, StackedAnswers
 
 if TYPE_CHECKING:
+    from oracle_service.domain.stacked import Stacked
     from oracle_service.surrogate_model import SurrogateModel
 
 log = logging.getLogger(__name__)
@@ -176,30 +177,72 @@ class SurrogateLink(Link):
                 query.source = (stack, k)
         batch = stack.batch
         actions, confidences, margins = model.predict_with_margin(batch)
-        results: list[Answer | Pass] = []  # of the covered queries, in order
-        for query, action, confidence, margin in zip(
-            covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True
-        ):
-            threshold = query.surrogate_min_confidence
-            guess = Answer(action=_ACTIONS[action], confidence=confidence, margin=margin)
-            if confidence >= threshold:
-                results.append(guess)
-            else:
-                results.append(
-                    Pass(
-                        reason="low_confidence",
-                        detail=f"p={confidence:.2f} < {threshold:.2f}",
-                        tentative=guess,
-                    )
-                )
+        results: list[Answer | Pass] = [  # of the covered queries, in order
+            _result(action, confidence, margin, query.surrogate_min_confidence)
+            for query, action, confidence, margin in zip(
+                covered, actions.tolist(), confidences.tolist(), margins.tolist(), strict=True
+            )
+        ]
         if len(covered) == len(queries):
             return results
         by_query = {id(q): result for q, result in zip(covered, results, strict=True)}
         return [by_query[id(q)] if id(q) in by_query else _not_covered(q) for q in queries]
 
+    def answer_stacked(self, stack: Stacked, threshold: float) -> StackedAnswers | None:
+        """:meth:`answer_many` of the whole batch, the answers that reach ``threshold`` kept
+        as arrays (one prediction, no query, no :class:`Answer` for them)."""
+        model = self._model  # read once, as answer_many does
+        if model is None:
+            return None
+        import numpy as np
+
+        envs = model.envs
+        covered = [k for k, env in enumerate(stack.envs) if env in envs]
+        if not covered:
+            return None
+        part = stack if len(covered) == len(stack) else stack.take(covered)
+        actions, confidences, margins = model.predict_with_margin(part.batch)
+        sure = confidences >= threshold
+        taken = np.flatnonzero(sure)
+        rest: list[int] = []
+        results: list[Answer | Pass] = []
+        if len(taken) < len(stack):  # the others in order: below the threshold, or no env
+            unsure = {covered[j]: j for j in np.flatnonzero(~sure).tolist()}
+            known = set(covered)
+            for k, env in enumerate(stack.envs):
+                j = unsure.get(k)
+                if j is not None:
+                    rest.append(k)
+                    results.append(
+                        _result(
+                            int(actions[j]), float(confidences[j]), float(margins[j]), threshold
+                        )
+                    )
+                elif k not in known:
+                    rest.append(k)
+                    results.append(_not_covered_env(env))
+        index = np.asarray(covered, dtype=np.intp)[taken]
+        return StackedAnswers(
+            index, actions[taken], confidences[taken], margins[taken], rest, results
+        )
+
+
+def _result(action: int, confidence: float, margin: float, threshold: float) -> Answer | Pass:
+    """The surrogate's answer, or below ``threshold`` its pass with the answer as tentative."""
+    guess = Answer(action=_ACTIONS[action], confidence=confidence, margin=margin)
+    if confidence >= threshold:
+        return guess
+    return Pass(
+        reason="low_confidence", detail=f"p={confidence:.2f} < {threshold:.2f}", tentative=guess
+    )
+
 
 def _not_covered(query: Query) -> Pass:
-    return Pass(reason="env", detail=f"{query.env} is not in the surrogate's data")
+    return _not_covered_env(query.env)
+
+
+def _not_covered_env(env: str) -> Pass:
+    return Pass(reason="env", detail=f"{env} is not in the surrogate's data")
 
 
 def _swap(model: SurrogateModel) -> dict[str, Any]:

@@ -68,7 +68,5 @@ async def recommend_batch(request: Request) -> Response:
         if len(body) > OFF_LOOP_BYTES
         else read_batch(body)
     )
-    items = await chain_of(request).recommend_many(batch.items)
-    return Response(
-        BatchResponse.model_construct(items=items).model_dump_json(), media_type="application/json"
-    )
+    answers = await chain_of(request).answer_batch(batch.items)
+    return Response(answers.json(), media_type="application/json")
