@@ -18,6 +18,7 @@ import pytest
 from fakes import FakeAnthropic
 from oracle_service.distill import DistillationLog
 from tests.conftest import distinct_observations, highway_obs
+from tests.helpers import waits
 from tests.helpers.llm import ADMIN, DECIDE, claude_env, claude_settings, fake_cost, llm_app
 
 pytestmark = pytest.mark.anyio
@@ -200,7 +201,8 @@ def test_sigkill_mid_queue_loses_nothing_of_the_ledger_or_the_log(oracle_server,
             assert time.monotonic() < deadline
             time.sleep(0.01)
         first.stop(sig="kill")
-        time.sleep(0.5)  # calls the dead process left on the fake finish there
+        # The calls the dead process left on the fake finish there (answered or abandoned).
+        waits.wait_for(lambda: fake.in_flight == 0, what="the fake's calls ended", timeout=30)
         assert fake.calls < len(items)
 
         records = list(DistillationLog(tmp_path / "cache"))

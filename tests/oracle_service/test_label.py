@@ -14,6 +14,7 @@ from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
 from tests.helpers.jobs import results, results_async, wait_done, wait_done_async
 from tests.helpers.llm import DECIDE, claude_env, claude_settings, fake_cost, llm_app
+from tests.helpers.waits import wait_for
 
 pytestmark = pytest.mark.anyio
 
@@ -118,7 +119,8 @@ def test_sigkill_mid_job_resumes_without_asking_twice(tmp_path, oracle_server):
         with httpx.Client(base_url=second.url, timeout=30) as http:
             status = wait_done(http, job["job_id"], timeout=60)
             labeled = results(http, job["job_id"])
-        time.sleep(0.3)  # let calls that the killed process left behind finish on the fake
+        # The calls that the killed process left behind finish on the fake.
+        wait_for(lambda: fake.in_flight == 0, what="the fake's calls ended", timeout=30)
     assert (status["state"], status["done"], status["failed"]) == ("done", 30, 0)
     assert [r["index"] for r in labeled] == list(range(30))  # nothing lost, nothing twice
     assert done_at_kill >= 8

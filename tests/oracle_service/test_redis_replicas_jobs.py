@@ -19,6 +19,7 @@ from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations
 from tests.helpers.jobs import results, wait_done
 from tests.helpers.llm import DECIDE, claude_env
+from tests.helpers.waits import wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -108,7 +109,8 @@ def test_a_job_whose_replica_is_sigkilled_completes_on_another(
         while (successor := redis.get(lease)) is not None and time.monotonic() < release_by:
             time.sleep(0.05)
         labeled = [results(url, job_id) for url in survivors]
-        time.sleep(0.3)  # calls the killed replica left on the fake finish there
+        # The calls the killed replica left on the fake finish there.
+        wait_for(lambda: fake.in_flight == 0, what="the fake's calls ended", timeout=30)
         redis.close()
     handovers = lease_takes(three, job_id) - 1  # the kill's, and any lease lost to a stall
     assert (final["state"], final["done"], final["failed"]) == ("done", n, 0)

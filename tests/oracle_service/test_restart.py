@@ -12,6 +12,7 @@ import pytest
 from fakes import FakeAnthropic
 from tests.conftest import distinct_observations
 from tests.helpers.llm import DECIDE, claude_env, fake_cost
+from tests.helpers.waits import wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -41,7 +42,8 @@ def test_sigkill_mid_burst_keeps_cache_and_ledger(oracle_server):
         first.stop(sig="kill")
         for t in threads:
             t.join()
-        time.sleep(0.3)  # calls the dead process left on the fake finish there
+        # The calls the dead process left on the fake finish there (answered or abandoned).
+        wait_for(lambda: fake.in_flight == 0, what="the fake's calls ended", timeout=30)
         assert 0 < len(answered) < len(items)
 
         second = oracle_server(**env)  # same cache directory
