@@ -1,4 +1,4 @@
-"""What the benchmarks share: ports, readiness, real highway-env observations."""
+"""What the benchmarks share: ports, readiness, the cache warm-up, real highway-env observations."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import httpx
 
 from common.processes import free_port
 
-__all__ = ["free_port", "observations", "save_result", "wait_ready"]
+__all__ = ["free_port", "observations", "save_result", "wait_ready", "warm"]
 
 
 def wait_ready(url: str, timeout: float = 30.0) -> float:
@@ -29,6 +29,21 @@ def wait_ready(url: str, timeout: float = 30.0) -> float:
             pass
         time.sleep(0.01)
     raise RuntimeError(f"{url} not ready after {timeout}s")
+
+
+def warm(url: str, bodies: list[dict[str, Any]], timeout: float = 10.0) -> None:
+    """Ask each body once, then again until every answer comes from the cache: the cache's
+    writes are deferred, so a read straight after the first answer may not see it yet."""
+    with httpx.Client(base_url=url, timeout=60) as client:
+        for body in bodies:
+            client.post("/recommend", json=body).raise_for_status()
+        deadline = time.monotonic() + timeout
+        while (sources := {client.post("/recommend", json=b).json()["source"] for b in bodies}) != {
+            "cache"
+        }:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"warm-up of {url} did not fill its cache: sources {sources}")
+            time.sleep(0.1)
 
 
 def observations(

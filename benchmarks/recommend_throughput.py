@@ -31,9 +31,7 @@ import textwrap
 import time
 from pathlib import Path
 
-import httpx
-
-from benchmarks._util import free_port, observations, publish, wait_ready
+from benchmarks._util import free_port, observations, publish, wait_ready, warm
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -130,12 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         wait_ready(f"http://127.0.0.1:{trivial_port}")
         oracle_url = f"http://127.0.0.1:{oracle_port}"
-        with httpx.Client(base_url=oracle_url) as client:  # warm the cache
-            for body in bodies:
-                client.post("/recommend", json=body).raise_for_status()
-            sources = {client.post("/recommend", json=b).json()["source"] for b in bodies}
-        if sources != {"cache"}:
-            raise RuntimeError(f"warm-up did not fill the cache: sources {sources}")
+        warm(oracle_url, bodies)  # the cache's writes are deferred: asked until all are cached
         results: dict[str, list[float]] = {"oracle": [], "trivial": [], "trivial-dict": []}
         for _ in range(args.rounds):
             for name, url, path in (

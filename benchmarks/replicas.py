@@ -39,9 +39,7 @@ from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
-
-from benchmarks._util import free_port, observations, publish
+from benchmarks._util import free_port, observations, publish, warm
 from benchmarks.recommend_throughput import wrk
 from common.processes import stop
 from fakes.servers import Balancer, RedisProcess, find_nginx
@@ -68,21 +66,6 @@ def oracle(work: Path, name: str, cache_dir: Path, **env: str) -> Iterator[str]:
         yield url
     finally:
         stop(process)
-
-
-def warm(url: str, bodies: list[dict[str, Any]], timeout: float = 10.0) -> None:
-    """Ask each body once, then again until every answer comes from the cache: the cache's
-    writes are deferred, so a read straight after the first answer may not see it yet."""
-    with httpx.Client(base_url=url, timeout=60) as client:
-        for body in bodies:
-            client.post("/recommend", json=body).raise_for_status()
-        deadline = time.monotonic() + timeout
-        while (sources := {client.post("/recommend", json=b).json()["source"] for b in bodies}) != {
-            "cache"
-        }:
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"warm-up of {url} did not fill its cache: sources {sources}")
-            time.sleep(0.1)
 
 
 def redis_answers(url: str, expected: int, timeout: float = 10.0) -> int:

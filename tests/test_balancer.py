@@ -26,6 +26,7 @@ from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations
 from tests.helpers.processes import OracleProcess
 from tests.helpers.servers import RedisServer, nginx_balancer
+from tests.helpers.waits import wait_for
 
 pytestmark = pytest.mark.slow  # nginx in front of oracle processes
 
@@ -124,8 +125,9 @@ def test_requests_spread_over_every_replica_and_keys_pass(
         budget = httpx.get(replica.url + "/budget", headers={"X-API-Key": KEY}, timeout=10)
         assert budget.json()["limit_calls"] == 7
     store = connect(redis_server.url)
-    try:  # whichever replica answered, each prompt's answer is in the one store
-        assert store.hlen(key("answers")) == len(bodies)
+    try:  # whichever replica answered, each prompt's answer is in the one store (a moment
+        # after it was given: the cache's writes to Redis are deferred)
+        wait_for(lambda: store.hlen(key("answers")) == len(bodies), what="the answers", timeout=30)
     finally:
         store.close()
 

@@ -19,8 +19,10 @@ import pytest
 
 from fakes import FakeAnthropic
 from oracle_service.distill import DistillationLog
+from oracle_service.store.connection import connect, key
 from tests.conftest import distinct_observations, highway_obs
 from tests.helpers.llm import DECIDE, claude_env
+from tests.helpers.waits import wait_for
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
@@ -78,7 +80,12 @@ def test_three_replicas_ask_once_per_prompt_and_no_faster_than_one(
         view = queue_of(urls[1])
         assert fake.calls == 1
         assert view["queued"] == 1 and view["duplicates"] == 8 and view["depth"] == 0
-        # The answer is in the shared cache: any replica now serves it, unasked.
+        # The answer reaches the shared cache a moment after the queue counts it (the cache's
+        # writes to Redis are deferred; a deferred stand-in is never cached): any replica then
+        # serves it, unasked.
+        store = connect(redis_server.url)
+        wait_for(lambda: store.hlen(key("answers")) == 1, what="the answer in Redis", timeout=30)
+        store.close()
         again = httpx.post(f"{urls[2]}/recommend", json=same, timeout=30).json()
         assert again["source"] == "cache" and not again.get("deferred")
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures
+from pathlib import Path
 
 import httpx
 import pytest
@@ -11,6 +12,7 @@ from oracle_service.contract.schemas import Observation
 from oracle_service.domain.heuristic.safety import unsafe_actions
 from oracle_service.domain.scene import analyse
 from tests.conftest import distinct_observations, highway_obs
+from tests.helpers.waits import wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -50,13 +52,24 @@ def test_every_answer_names_its_unsafe_actions(oracle_server):
     assert batch[1]["unsafe"] == []
 
 
-def test_two_processes_share_one_cache(oracle_server):
+def test_two_processes_share_one_cache(oracle_server, tmp_path):
     a = oracle_server(ORACLE_CHAIN="cache,heuristic")
     b = oracle_server(ORACLE_CHAIN="cache,heuristic")
     bodies = distinct_observations(4)
     with httpx.Client(base_url=a.url) as ha, httpx.Client(base_url=b.url) as hb:
         assert {ha.post("/recommend", json=x).json()["source"] for x in bodies} == {"heuristic"}
+        # A heuristic answer reaches the cache directory a moment after it is given (the
+        # cache's writes are deferred): b, asked before, would answer it itself.
+        wait_for(lambda: stored(tmp_path / "cache") == 4, what="a's answers on disk", timeout=30)
         assert {hb.post("/recommend", json=x).json()["source"] for x in bodies} == {"cache"}
+
+
+def stored(directory: Path) -> int:
+    """The answers in the cache directory's diskcache (its probe key left out)."""
+    import diskcache
+
+    with diskcache.Cache(str(directory)) as disk:
+        return max(len(disk) - 1, 0)
 
 
 def test_concurrent_clients_and_batch(oracle_server):
