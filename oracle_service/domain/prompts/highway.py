@@ -218,8 +218,10 @@ def _reaching_in(scene: Scene) -> dict[tuple[int, str], Vehicle]:
         )
         side = "ahead" if v.dx >= 0.0 else "behind"
         for lane in range(first, last + 1):
+            if lane == v.lane:  # most sweeps reach their own lane alone: nothing to look up
+                continue
             best = nearest.get((lane, side))
-            if lane != v.lane and (best is None or abs(v.dx) < abs(best.dx)):
+            if best is None or abs(v.dx) < abs(best.dx):
                 nearest[(lane, side)] = v
     shown: dict[tuple[int, str], Vehicle] = {}
     for (lane, side), v in nearest.items():
