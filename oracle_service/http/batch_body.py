@@ -12,8 +12,21 @@ strictness, lengths and ranges: 1 to 15 rows of five numbers each, every number 
 the contract's reader), none of its validators. A row is read as one object the garbage
 collector does not track (:class:`_Row`, five numbers, no more, no fewer), and the rows of the
 batch go at once into the ``[N, 15, 5]`` array the surrogate's features read
-(:class:`~oracle_service.domain.features.Batch`). It then checks what it left out over the
-whole batch at once, on that array:
+(:class:`~oracle_service.domain.features.Batch`).
+
+Before that light read, :func:`_read_raw` tries a faster one of the same numbers: each
+observation's ``kinematics`` is kept as its raw JSON (``msgspec.Raw``, the JSON already checked
+by the decoder), the other fields are decoded as the light copy decodes them. The kinematics
+of the whole batch are then read at once, in C: their *skeleton* (the bytes left once the
+characters a JSON number is spelled with, and whitespace, are taken out) must be that of 1 to
+15 rows of five values (``[[,,,,],[,,,,]]``: only numbers consist of those characters alone),
+and the numbers, the brackets taken out, are decoded by msgspec as one ``list[float]``: the
+same parser, for the same type, as the light read's, so the same floats, to the bit (ints and
+``-0`` included). Anything else (a string, ``true``, ``null``, an object, a row of another
+width, no rows, more than 15) makes it give the batch up to the light read, whose answer is
+today's, refusals included. Its numbers are unbounded (the range is checked below, on the
+array, as the light read's would refuse them). It then checks what it left out over the whole
+batch at once, on that array:
 
 * every number finite and within ``MAX_ABS_VALUE`` (again, on the array);
 * presences 0 or 1, the ego's 1 (``Observation._check_rows``);
@@ -29,7 +42,9 @@ and fields set, only when something reads it; a batch the surrogate answers buil
 Any doubt, whatever it is, sends the body through ``validate_body`` with the contract's
 own model: a refused body is told exactly what it was told before, status, locations and
 messages (tests/oracle_service/test_batch_body.py holds the two paths to the same answer on the
-contract's recorded bodies, and on numbers, repeated keys and spellings at the parsers' edges).
+contract's recorded bodies, and on numbers, repeated keys and spellings at the parsers' edges;
+tests/oracle_service/test_batch_body_raw.py holds the raw read to the light one's numbers, bit for
+bit, on the benchmark's bodies and on random and edge ones).
 The fast path needs numpy, and takes it only where it is loaded already (a surrogate's model
 loads it); until then every body takes the contract's way.
 """
@@ -40,6 +55,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from itertools import chain
+from struct import pack_into as _pack_into
 from typing import TYPE_CHECKING, Annotated, Any
 
 import msgspec
@@ -135,13 +151,45 @@ class _LightBatch(Struct, forbid_unknown_fields=True, gc=False):
     items: Annotated[list[_LightObservation], Meta(min_length=1, max_length=MAX_BATCH)]
 
 
+class _RawObservation(Struct, forbid_unknown_fields=True, gc=False):
+    """``_LightObservation`` with its kinematics left as their JSON (:func:`_read_raw`)."""
+
+    env: EnvName
+    kinematics: msgspec.Raw
+    lanes_count: Annotated[int, Meta(ge=1, le=MAX_LANES)] | UnsetType | None = UNSET
+    ego_lane: Annotated[int, Meta(ge=0, lt=MAX_LANES)] | UnsetType | None = UNSET
+    vehicle_lanes: Annotated[list[_Lane], Meta(max_length=MAX_ROWS)] | UnsetType | None = UNSET
+    last_action: ActionName | UnsetType | None = UNSET
+    prompt: PromptVariant | UnsetType = UNSET
+
+
+class _RawBatch(Struct, forbid_unknown_fields=True, gc=False):
+    items: Annotated[list[_RawObservation], Meta(min_length=1, max_length=MAX_BATCH)]
+
+
 if (
     list(_LightObservation.__struct_fields__) != list(Observation.model_fields)
+    or list(_RawObservation.__struct_fields__) != list(Observation.model_fields)
     or list(_LightBatch.__struct_fields__) != list(BatchRequest.model_fields)
+    or list(_RawBatch.__struct_fields__) != list(BatchRequest.model_fields)
     or len(_Row.__struct_fields__) != ROW_WIDTH
 ):  # pragma: no cover - a contract edit
     raise ImportError("the batch body's light types no longer mirror the contract")
 _decode = msgspec.json.Decoder(_LightBatch).decode
+_decode_raw = msgspec.json.Decoder(_RawBatch).decode
+_decode_numbers = msgspec.json.Decoder(list[float]).decode
+#: What a JSON number is spelled with, and JSON's whitespace: taken out of the kinematics,
+#: they leave their skeleton (the brackets, and a comma between two values).
+_NUMBER_BYTES = b"0123456789+-.eE \t\n\r"
+#: The skeleton of each number of rows of ``ROW_WIDTH`` values that ``kinematics`` may hold.
+_SKELETONS = {
+    b"[" + b",".join([b"[" + b"," * (ROW_WIDTH - 1) + b"]"] * rows) + b"]": rows
+    for rows in range(1, MAX_ROWS + 1)
+}
+#: The batch's kinematics are joined by this byte (no skeleton holds it); it becomes a comma
+#: between their numbers.
+_APART = b";"
+_COMMA = bytes.maketrans(_APART, b",")
 _asdict = msgspec.structs.asdict
 _astuple = msgspec.structs.astuple
 #: What the decoder raises for a body it doubts (UnicodeDecodeError is a ValueError).
@@ -154,6 +202,55 @@ _DEFAULTS = {
 _ACTION_INDEX = {name: j for j, name in enumerate(ACTION_NAMES)}
 
 
+#: A batch's items as read, each observation's number of rows, and their rows' numbers, flat.
+_Read = tuple[Sequence[Any], list[int], "NDArray[Any]"]
+
+
+def _read_light(body: bytes) -> _Read | None:
+    """The body as the light copy of the contract reads it (every number a Python float in a
+    row struct, then copied into the array), or None where it doubts it."""
+    import numpy as np
+
+    try:
+        items = _decode(body).items
+    except _DOUBTS:
+        return None
+    kinematics = [item.kinematics for item in items]
+    sizes = [len(k) for k in kinematics]
+    count = sum(sizes) * ROW_WIDTH
+    return items, sizes, np.fromiter(_flat(map(_astuple, _flat(kinematics))), np.float64, count)
+
+
+def _read_raw(body: bytes) -> _Read | None:
+    """What :func:`_read_light` reads, bit for bit, with every number of the batch decoded at
+    once (the module docstring), but for numbers out of range, which it leaves to the checks
+    on the array; None for anything else that is not rows of numbers."""
+    import numpy as np
+
+    try:
+        items = _decode_raw(body).items
+    except _DOUBTS:
+        return None
+    joined = _APART.join([item.kinematics for item in items])
+    skeletons = joined.translate(None, _NUMBER_BYTES).split(_APART)
+    sizes = list(map(_SKELETONS.get, skeletons))
+    if len(sizes) != len(items) or None in sizes:
+        return None
+    try:
+        numbers = _decode_numbers(b"[" + joined.translate(_COMMA, b"[]") + b"]")
+    except _DOUBTS:
+        return None
+    rows: list[int] = sizes  # type: ignore[assignment]  # no None (checked)
+    count = sum(rows) * ROW_WIDTH
+    if len(numbers) != count:
+        return None
+    # The floats packed as C doubles (their bits), then viewed as the array: a third of what
+    # numpy takes to read them from the list one by one.
+    packed = bytearray(count * 8)  # writable, as the light read's array is
+    _pack_into(f"{count}d", packed, 0, *numbers)
+    return items, rows, np.frombuffer(packed, dtype=np.float64)
+
+
 def _fast(body: bytes) -> Any:
     """The body's observations stacked (a ``Stacked``), or None where anything is in doubt."""
     # Only where numpy is loaded already (a surrogate's model loads it): never imported here,
@@ -164,16 +261,12 @@ def _fast(body: bytes) -> Any:
 
     from oracle_service.domain.stacked import Stacked
 
-    try:
-        light = _decode(body)
-    except _DOUBTS:
+    read = _read_raw(body) or _read_light(body)
+    if read is None:
         return None
-    items = light.items
+    items, sizes, flat = read
     n = len(items)
-    kinematics = [item.kinematics for item in items]
-    sizes = [len(k) for k in kinematics]
     total = sum(sizes)
-    flat = np.fromiter(_flat(map(_astuple, _flat(kinematics))), np.float64, total * ROW_WIDTH)
     if total == n * MAX_ROWS:  # every item has all its rows
         rows = flat.reshape(n, MAX_ROWS, ROW_WIDTH)
     else:  # zeros past each item's rows
