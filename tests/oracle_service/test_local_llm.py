@@ -86,11 +86,15 @@ def prompt_tokens(llm: LocalLLM, body: dict[str, Any]) -> int:
     return int(reply.json()["usage"]["prompt_tokens"])
 
 
+@pytest.mark.parametrize("mode", ["json_object", "grammar"])
 async def test_a_structured_answer_comes_from_the_model_and_the_ledger_is_exact(
-    local_llm, tmp_path
+    local_llm, tmp_path, mode
 ):
+    """``json_object`` (a ``response_format`` with a schema) and ``grammar`` (a GBNF grammar in
+    the request's ``grammar`` field) are both held by this server: the answer is the action's
+    JSON, read as structured, billed at the server's own token counts."""
     body = highway_obs(last_action="IDLE")
-    async with async_app(tmp_path, **settings(local_llm, "json_object")) as (http, _app):
+    async with async_app(tmp_path, **settings(local_llm, mode)) as (http, _app):
         rec = (await http.post("/recommend", json=body)).json()
         again = (await http.post("/recommend", json=body)).json()
         budget = (await http.get("/budget")).json()
@@ -98,7 +102,7 @@ async def test_a_structured_answer_comes_from_the_model_and_the_ledger_is_exact(
     assert rec["label"] in ACTION_NAMES
     assert (again["source"], again["label"]) == ("cache", rec["label"])  # asked once
     (record,) = DistillationLog(tmp_path / "cache")
-    assert record.model == f"openai:{local_llm.model_name}+json_object"
+    assert record.model == f"openai:{local_llm.model_name}+{mode}"
     assert record.label == rec["label"] and record.rationale is None
     # The ledger: one call, the server's own token counts, priced at ORACLE_PRICES' rates.
     usage = record.usage
