@@ -500,3 +500,76 @@ def test_prompt_id_separators_are_unambiguous() -> None:
     c = Prompt("highway", "", "s", "u")
     assert prompt_id("modelf", b) != prompt_id("model", a)
     assert prompt_id("model", c) != prompt_id("mode", dataclasses.replace(c, variant="l"))
+
+
+# --- the cut-in sweep against its first, plain form -------------------------------------------
+
+
+def _reaching_in_reference(scene: Scene) -> dict:
+    """prompts.highway._reaching_in as first written (builtin min and max, no fast path): the
+    rewritten one must find the same vehicles for every scene."""
+    import math
+
+    from oracle_service.contract.schemas import LANE_WIDTH
+    from oracle_service.domain.scene import (
+        CORRIDOR_HALF_WIDTH,
+        LATERAL_LOOKAHEAD,
+        VEHICLE_LENGTH,
+    )
+
+    ego_y = scene.ego_position[1]
+    ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
+    nearest: dict = {}
+    for v in scene.vehicles:
+        y0 = ego_y + v.dy
+        y1 = y0 + (ego_vy + v.dvy) * LATERAL_LOOKAHEAD
+        first = max(math.ceil((min(y0, y1) - CORRIDOR_HALF_WIDTH) / LANE_WIDTH), 0)
+        last = min(
+            math.floor((max(y0, y1) + CORRIDOR_HALF_WIDTH) / LANE_WIDTH), scene.lanes_count - 1
+        )
+        side = "ahead" if v.dx >= 0.0 else "behind"
+        for lane in range(first, last + 1):
+            if lane == v.lane:
+                continue
+            best = nearest.get((lane, side))
+            if best is None or abs(v.dx) < abs(best.dx):
+                nearest[(lane, side)] = v
+    shown = {}
+    for (lane, side), v in nearest.items():
+        view = scene.lanes[lane]
+        own = view.leader if side == "ahead" else view.follower
+        if own is None or abs(v.dx) - VEHICLE_LENGTH < own.gap:
+            shown[(lane, side)] = v
+    return shown
+
+
+_vehicle = st.tuples(
+    st.floats(-80.0, 80.0),  # dx [m]
+    st.floats(-2.2, 2.2),  # off its lane's centre [m]
+    st.floats(-10.0, 10.0),  # dvx [m/s]
+    st.one_of(st.just(0.0), st.floats(-4.0, 4.0)),  # dvy [m/s]: most keep their lane
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    lanes=st.integers(1, 5),
+    data=st.data(),
+    others=st.lists(st.tuples(st.integers(0, 4), _vehicle), max_size=14),
+    heading=st.one_of(st.just(0.0), st.floats(-0.3, 0.3)),
+)
+def test_the_cut_in_sweep_finds_what_its_plain_form_finds(lanes, data, others, heading) -> None:
+    import math
+
+    from oracle_service.domain.prompts.highway import _reaching_in
+
+    ego_lane = data.draw(st.integers(0, lanes - 1))
+    ego_offset = data.draw(st.floats(-1.5, 1.5))
+    speed = data.draw(st.floats(0.0, 35.0))
+    ego_y = 4.0 * ego_lane + ego_offset
+    rows = [[1.0, 100.0, ego_y, speed * math.cos(heading), speed * math.sin(heading)]]
+    for lane, (dx, off, dvx, dvy) in others:
+        lane = min(lane, lanes - 1)
+        rows.append([1.0, dx, 4.0 * lane + off - ego_y, dvx, dvy])
+    scene = analyse(Observation(env="highway", kinematics=rows, lanes_count=lanes))
+    assert _reaching_in(scene) == _reaching_in_reference(scene)

@@ -207,18 +207,29 @@ def _reaching_in(scene: Scene) -> dict[tuple[int, str], Vehicle]:
     """
     ego_y = scene.ego_position[1]
     ego_vy = scene.ego_speed * math.sin(scene.ego_heading)
+    top = scene.lanes_count - 1
+    ceil, floor = math.ceil, math.floor
     nearest: dict[tuple[int, str], Vehicle] = {}
     for v in scene.vehicles:
-        y0 = ego_y + v.dy
-        y1 = y0 + (ego_vy + v.dvy) * LATERAL_LOOKAHEAD
-        # The lanes whose centre line the sweep [y0, y1] comes within the half width of.
-        first = max(math.ceil((min(y0, y1) - CORRIDOR_HALF_WIDTH) / LANE_WIDTH), 0)
-        last = min(
-            math.floor((max(y0, y1) + CORRIDOR_HALF_WIDTH) / LANE_WIDTH), scene.lanes_count - 1
-        )
+        low = ego_y + v.dy
+        high = low + (ego_vy + v.dvy) * LATERAL_LOOKAHEAD
+        if high < low:
+            low, high = high, low
+        # The lanes whose centre line the sweep [low, high] comes within the half width of
+        # (comparisons, not the builtins min and max: this runs for every vehicle of every
+        # prompt, a cached answer's included).
+        first = ceil((low - CORRIDOR_HALF_WIDTH) / LANE_WIDTH)
+        if first < 0:
+            first = 0
+        last = floor((high + CORRIDOR_HALF_WIDTH) / LANE_WIDTH)
+        if last > top:
+            last = top
+        home = v.lane
+        if last < first or (first == home and last == home):
+            continue  # most sweeps reach their own lane alone: nothing to look up
         side = "ahead" if v.dx >= 0.0 else "behind"
         for lane in range(first, last + 1):
-            if lane == v.lane:  # most sweeps reach their own lane alone: nothing to look up
+            if lane == home:
                 continue
             best = nearest.get((lane, side))
             if best is None or abs(v.dx) < abs(best.dx):
