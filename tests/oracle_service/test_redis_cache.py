@@ -100,6 +100,55 @@ async def test_a_shared_cache_that_does_not_answer_holds_its_lookup_not_the_even
     assert "Timeout" in str(cache._store.store.error)  # the breaker is open: it timed out
 
 
+@pytest.mark.anyio
+async def test_the_lookups_of_one_turn_of_the_loop_are_one_hmget(tmp_path, redis_server):
+    """Twenty requests' lookups that reach the store in one turn of the event loop (as the
+    requests of one read from the sockets do) are sent as one HMGET; each gets its own keys'
+    records, in its order, hits and misses alike; a lookup whose request was cancelled leaves
+    the batch and the others are answered; a lone lookup is one HMGET of its own."""
+    writer = _cache(tmp_path / "w", redis_server.url)
+    for i in range(30):
+        writer.set(f"k{i}", Answer(Action(i % 5), source="heuristic", model="heuristic"))
+    await writer.flush()
+    store = SharedAnswers(RedisStore(redis_server.url))
+    wanted = [[f"k{(7 * n + j) % 40}" for j in range(1 + n % 4)] for n in range(20)]
+    before = _calls(redis_server.url, "hmget")
+    lookups = [asyncio.ensure_future(store.get_many(keys)) for keys in wanted]
+    gone = asyncio.ensure_future(store.get_many(["k1", "k2"]))
+    await asyncio.sleep(0)  # every lookup has joined the turn's batch
+    gone.cancel()
+    found = await asyncio.gather(*lookups)
+    assert _calls(redis_server.url, "hmget") == before + 1 and store.batches == 1
+    for keys, records in zip(wanted, found, strict=True):
+        expected = [int(k[1:]) % 5 if int(k[1:]) < 30 else None for k in keys]
+        assert [r["action"] if r else None for r in records] == expected
+    assert gone.cancelled()
+    (alone,) = await store.get_many(["k3"])
+    assert alone is not None and alone["action"] == 3
+    assert _calls(redis_server.url, "hmget") == before + 2 and store.batches == 2
+    assert await store.get_many([]) == [] and store.batches == 2  # nothing to ask
+    await store.aclose()
+    await store.store.aclose()
+    await writer.aclose()
+
+
+@pytest.mark.anyio
+async def test_the_lookups_of_one_turn_all_miss_when_redis_does_not_answer(tmp_path):
+    """A Redis that accepts connections and never answers: every lookup of the turn waits out
+    the one HMGET's socket timeout and is a miss."""
+    import socket
+
+    hole = socket.socket()
+    hole.bind(("127.0.0.1", 0))
+    hole.listen(8)
+    store = SharedAnswers(RedisStore(f"redis://127.0.0.1:{hole.getsockname()[1]}/0"))
+    try:
+        found = await asyncio.gather(*(store.get_many([f"k{i}", "x"]) for i in range(5)))
+    finally:
+        hole.close()
+    assert found == [[None, None]] * 5 and store.batches == 1
+
+
 async def _ask_counting(calls: list[str], who: str, delay: float) -> Answer | Pass:
     calls.append(who)
     await asyncio.sleep(delay)
