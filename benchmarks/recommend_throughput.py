@@ -50,6 +50,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from benchmarks._util import free_port, observations, publish, wait_ready, warm
+from common.processes import cpu_seconds
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -115,16 +116,6 @@ def wrk_run(
     if not m or not done:
         raise RuntimeError(f"could not read wrk output:\n{out}")
     return float(m.group(1)), int(done.group(1))
-
-
-def cpu_seconds(pid: int) -> float | None:
-    """The CPU time (user + system) process ``pid`` has used, from ``/proc``; None where there
-    is no ``/proc``."""
-    try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def serve(args: list[str], env: dict[str, str], cwd: Path = ROOT) -> subprocess.Popen[bytes]:

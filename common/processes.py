@@ -21,6 +21,7 @@ import contextlib
 import ctypes
 import functools
 import http.client
+import os
 import signal
 import socket
 import subprocess
@@ -315,6 +316,16 @@ def _launch(
                 raise
             port = free_port()
     raise RuntimeError("unreachable: the last attempt returns or raises")
+
+
+def cpu_seconds(pid: int) -> float | None:
+    """The CPU time (user + system) process ``pid`` has used, from Linux's ``/proc``; None
+    where it cannot be read (no such process, no ``/proc``)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def listening(port: int, host: str = "127.0.0.1") -> bool:

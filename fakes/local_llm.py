@@ -24,7 +24,7 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Self
 
-from common.processes import ServerProcess
+from common.processes import ServerProcess, cpu_seconds
 
 ROOT = Path(__file__).resolve().parent.parent
 SERVER_SCRIPT = ROOT / "scripts" / "llm_server.py"
@@ -145,11 +145,7 @@ class LocalLLM(ServerProcess):
         in flight."""
         if not self.running() or self.proc is None:
             return 0.0
-        try:
-            fields = Path(f"/proc/{self.proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            return 0.0
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        return cpu_seconds(self.proc.pid) or 0.0
 
     def oracle_env(self, structured: str = "json_object") -> dict[str, str]:
         """The environment of an oracle whose ``openai`` link asks this server, held to the
