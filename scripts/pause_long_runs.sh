@@ -1,5 +1,6 @@
 #!/bin/sh
-# Pause or continue the long runs of scripts/long_runs.sh (the study, bench-calls and every
+# Pause or continue the long runs of scripts/long_runs.sh and scripts/local_llm_runs.sh (the
+# studies, bench-calls, the local model's benchmarks and every
 # process they started: trainers, oracles, fake teachers, the distiller), for a quiet box while a
 # timing measurement or a fresh-clone `make test` runs:
 #   sh scripts/pause_long_runs.sh STOP     ...     sh scripts/pause_long_runs.sh CONT
@@ -9,7 +10,7 @@
 # say so beside any other figure taken across one.
 set -u
 case "${1:-}" in STOP|CONT) ;; *) echo "usage: $0 STOP|CONT" >&2; exit 2 ;; esac
-roots=$(pgrep -f "scripts/long_runs.sh|trainer.study studies/|benchmarks.async_teacher" | grep -vx "$$")
+roots=$(pgrep -f "scripts/long_runs.sh|scripts/local_llm_runs.sh|trainer.study studies/|benchmarks.async_teacher|benchmarks.local_llm|benchmarks.prompt_variants" | grep -vx "$$")
 [ -n "$roots" ] || { echo "no long runs"; exit 0; }
 all="$roots"; frontier="$roots"
 while [ -n "$frontier" ]; do

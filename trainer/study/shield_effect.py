@@ -197,7 +197,8 @@ def table_lines(figures: Mapping[str, Any]) -> list[str]:
         for state in (False, True):
             s = f[state]["mean_speed"]
             cells.append("–" if s is None else f"{s.interval.point:.2f}")
-        cells.append(f"{f[True]['per_decision']:.3f}")
+        replaced = f[True]["per_decision"]
+        cells.append("–" if math.isnan(replaced) else f"{replaced:.3f}")
         body.append(cells)
     lines = [
         f"# The shield's effect on setting `{figures['setting']}`",
