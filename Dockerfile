@@ -48,7 +48,7 @@ CMD ["python", "-m", "surrogate.distill", "--help"]
 # OpenAI-compatible server on the shipped SmolLM2-135M weights, through the same two scripts as
 # `make llm-server`, in a venv of its own (its FastAPI and uvicorn ranges are not the oracle's).
 # PyPI has llama-cpp-python as source only: llama.cpp is compiled in a stage with the compilers
-# (10-20 minutes on two cores; Docker's layer cache keeps it), and the image gets the venv alone.
+# (about 6 minutes on two idle cores; Docker's layer cache keeps it), and the image gets the venv alone.
 FROM python:3.11-slim AS llm-build
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1
 WORKDIR /build

@@ -7,7 +7,7 @@
 # and pydantic-settings ranges, which must not move the oracle's pins (nor the oracle's its).
 #
 # PyPI has llama-cpp-python as source only, so pip builds llama.cpp here: a C/C++ compiler and
-# CMake >= 3.21 are needed (pip fetches CMake when the system has none), and about 10-20 minutes
+# CMake >= 3.21 are needed (pip fetches CMake when the system has none), and about 6 minutes
 # on two cores, once. pip keeps the built wheel in its cache (~/.cache/pip) and later installs
 # take it from there in seconds. That cache does not know CMAKE_ARGS: after changing them, run
 # `pip cache remove llama_cpp_python` first, or the old build comes back.
