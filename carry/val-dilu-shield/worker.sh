@@ -17,7 +17,7 @@ for arm in llm placebo advice shield distill dqfd jsrl llm-dqfd-distill; do
   [ -f carry/val-dilu-shield/$job/episodes.csv ] && continue
   mkdir -p runs/val/locks; mkdir runs/val/locks/$job 2>/dev/null || continue
   rm -rf $out
-  if [ $arm = llm ]; then pol=llm,rl+llm; else pol=rl+$arm; fi
+  if [ $arm = llm ]; then pol=llm,rl+llm; else pol=rl+$(echo $arm | tr - +); fi  # the arm's policy
   flag=; [ $mode = shield ] && flag=--shield
   echo "$(date -u +%T) start $job"
   OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 .venv/bin/python -m trainer.evaluate \
