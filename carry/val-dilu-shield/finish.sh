@@ -2,7 +2,8 @@
 # After carry/val-dilu-shield/worker.sh: `sh carry/val-dilu-shield/finish.sh carry` copies each
 # finished job's episodes (runs/val/<job>/episodes.csv) here, to be committed while the
 # validation is unfinished; `sh carry/val-dilu-shield/finish.sh table`, once all 16 jobs are
-# done, tags them as study episode rows (results/teaching-validation-episodes.csv) and writes
+# done, checks the unshielded ones against the study's choice.json (check_choice.py), tags
+# them as study episode rows (results/teaching-validation-episodes.csv) and writes
 # the table (results/teaching-validation-shield.md, .csv).
 set -eu
 cd "$(dirname "$0")/../.."
@@ -27,6 +28,7 @@ table)
     off="$off $(folder noshield-$arm)"; on="$on $(folder shield-$arm)"
   done
   py=.venv/bin/python
+  $py $here/check_choice.py  # the unshielded jobs reproduce the study's validation
   $py -m trainer.study.shield_effect tag $off --setting val-dilu --no-shield --out runs/val/off.csv
   $py -m trainer.study.shield_effect tag $on --setting val-dilu --shield --with runs/val/off.csv \
     --out results/teaching-validation-episodes.csv
